@@ -1,0 +1,161 @@
+//! A local-only baseline design: Theorem 1's equilibrium, analytic PI gains, no consensus.
+//!
+//! Each DG with its own load and no lines is the third-order loop (paper Eq. (27) with
+//! K = 0, lines removed)
+//!
+//! ```text
+//!   C Ṽ' = −Y Ṽ + Ĩ,   L Ĩ' = (kP − 1) Ṽ − R Ĩ + kI ṽ,   ṽ' = Ṽ
+//!   ⇒  L C s³ + (L Y + R C) s² + (1 + R Y − kP) s − kI = 0.
+//! ```
+//!
+//! The s² coefficient does not depend on the gains, so the pole sum is fixed at
+//! −(L Y + R C)/(L C); the two gains place a triple real pole at p = −(L Y + R C)/(3 L C):
+//! `kP = 1 + R Y − 3 p² L C`, `kI = p³ L C` (p < 0, so kI < 0). This is not the paper's
+//! synthesis; it gives the FMU and the experiments a design before the LMI stages exist, and
+//! the networked loop's eigenvalues are still checked (the `certificate` says it is not
+//! certified).
+
+use crate::equilibrium::{self, EquilibriumSettings};
+use crate::DesignError;
+use dcmg_fmu::design::{
+    self, Certificate, Design, Distributed, LineIndices, LocalGains, SolverInfo,
+};
+use dcmg_fmu::model::equations::{error_system, Gains};
+use dcmg_fmu::Microgrid;
+use nalgebra::DMatrix;
+use std::time::Instant;
+
+/// The triple-pole PI gains `(kP, kI)` of one DG.
+pub fn triple_pole_pi(r: f64, l: f64, c: f64, y: f64) -> (f64, f64) {
+    let p = -(l * y + r * c) / (3.0 * l * c);
+    let kp = 1.0 + r * y - 3.0 * p * p * l * c;
+    let ki = p * p * p * l * c;
+    (kp, ki)
+}
+
+/// Largest real part of the eigenvalues of a square matrix (1/s).
+pub fn max_real_eigenvalue(a: &DMatrix<f64>) -> f64 {
+    a.complex_eigenvalues()
+        .iter()
+        .map(|z| z.re)
+        .fold(f64::NEG_INFINITY, f64::max)
+}
+
+/// Build the local-only design.
+pub fn local_only(
+    microgrid: &Microgrid,
+    settings: &EquilibriumSettings,
+) -> Result<Design, DesignError> {
+    let start = Instant::now();
+    let eq = equilibrium::solve(microgrid, settings)?;
+    let n = microgrid.n_dgs();
+    let (kp, ki): (Vec<f64>, Vec<f64>) = microgrid
+        .dgs
+        .iter()
+        .map(|d| triple_pole_pi(d.r_t, d.l_t, d.c_t, d.load.conductance()))
+        .unzip();
+    let k = DMatrix::zeros(n, n);
+    let sys = error_system(
+        microgrid,
+        &Gains {
+            kp: kp.clone(),
+            ki: ki.clone(),
+            k: k.clone(),
+        },
+    );
+    let max_real_eig = max_real_eigenvalue(&sys.A);
+    let mut settings_map = serde_json::Map::new();
+    settings_map.insert("mode".into(), "local".into());
+    settings_map.insert("graph".into(), "none".into());
+    settings_map.insert("alpha_v".into(), settings.alpha_v.into());
+    settings_map.insert("alpha_i".into(), settings.alpha_i.into());
+    settings_map.insert(
+        "local_rule".into(),
+        "triple real pole of the isolated DG at -(L_t Y_L + R_t C_t)/(3 L_t C_t)".into(),
+    );
+    Ok(Design {
+        schema: design::SCHEMA.to_string(),
+        microgrid: microgrid.clone(),
+        settings: settings_map,
+        equilibrium: eq.to_block(),
+        local: kp
+            .iter()
+            .zip(&ki)
+            .map(|(&kp, &ki)| LocalGains {
+                kp,
+                ki,
+                nu: None,
+                rho: None,
+                extra: Default::default(),
+            })
+            .collect(),
+        lines: (0..microgrid.n_lines())
+            .map(|_| LineIndices {
+                nu: None,
+                rho: None,
+                extra: Default::default(),
+            })
+            .collect(),
+        distributed: Distributed {
+            k: vec![vec![0.0; n]; n],
+            links: design::links_of(microgrid, &k),
+            gamma: None,
+            extra: Default::default(),
+        },
+        certificate: Certificate {
+            holds: false,
+            performance_output: "voltage".into(),
+            gamma: None,
+            hinf_performance: None,
+            gamma_all: None,
+            hinf_norm: None,
+            max_real_eig,
+            lmi_min_eig: None,
+            slack_trace: 0.0,
+            extra: Default::default(),
+        },
+        solver: SolverInfo {
+            name: "clarabel".into(),
+            seconds: start.elapsed().as_secs_f64(),
+            status: eq.status.clone(),
+            extra: Default::default(),
+        },
+        secondary: None,
+        extra: Default::default(),
+    })
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn triple_pole_places_the_isolated_poles() {
+        let (r, l, c, y) = (0.05, 0.01, 0.0022, 0.2);
+        let (kp, ki) = triple_pole_pi(r, l, c, y);
+        let p = -(l * y + r * c) / (3.0 * l * c);
+        // the characteristic polynomial vanishes at p with multiplicity 3
+        let poly =
+            |s: f64| l * c * s.powi(3) + (l * y + r * c) * s * s + (1.0 + r * y - kp) * s - ki;
+        let d1 = |s: f64| 3.0 * l * c * s * s + 2.0 * (l * y + r * c) * s + (1.0 + r * y - kp);
+        assert!(poly(p).abs() < 1e-12 && d1(p).abs() < 1e-12);
+    }
+
+    #[test]
+    fn baseline_on_shipped_grids_is_stable() {
+        for name in ["paper-4dg", "paper-4dg-varied", "paper-10dg"] {
+            let path = std::path::Path::new(env!("CARGO_MANIFEST_DIR"))
+                .join(format!("../examples/{name}.json"));
+            let m = Microgrid::from_path(&path).unwrap();
+            let d = local_only(&m, &EquilibriumSettings::default()).unwrap();
+            assert!(
+                d.certificate.max_real_eig < 0.0,
+                "{name}: {}",
+                d.certificate.max_real_eig
+            );
+            let text = d.to_json_pretty();
+            let again = Design::from_json_str(&text, name).unwrap();
+            assert_eq!(again, d);
+        }
+    }
+}

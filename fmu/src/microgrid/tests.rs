@@ -1,0 +1,259 @@
+//! Every rule of FORMAT.md has a failing example here; each error must name the element
+//! and the field and show the offending value.
+
+use super::*;
+use serde_json::{json, Value};
+
+fn base() -> Value {
+    json!({
+        "schema": "dcmg/1",
+        "name": "t",
+        "v_nominal": 48.0, "v_min": 45.6, "v_max": 50.4,
+        "dgs": [
+            {"id": "DG1", "p_rated": 800.0, "r_t": 0.05, "l_t": 0.01, "c_t": 0.0022,
+             "load": {"r": 5.0, "i": 3.0, "p": 0.0}},
+            {"id": "DG2", "p_rated": 700.0, "r_t": 0.05, "l_t": 0.01, "c_t": 0.0022,
+             "load": {"r": null, "i": 3.0, "p": 0.0}},
+            {"id": "DG3", "p_rated": 700.0, "r_t": 0.05, "l_t": 0.01, "c_t": 0.0022,
+             "load": {"r": 5.0, "i": 0.0, "p": 10.0}}
+        ],
+        "lines": [
+            {"id": "L1", "from": "DG1", "to": "DG3", "r": 0.02, "l": 0.01},
+            {"id": "L2", "from": "DG2", "to": "DG3", "r": 0.02, "l": 0.01}
+        ]
+    })
+}
+
+fn parse(v: Value) -> Result<Microgrid, MicrogridError> {
+    Microgrid::from_json_str(&v.to_string(), "t.json")
+}
+
+fn error_of(v: Value) -> String {
+    parse(v).expect_err("must be rejected").to_string()
+}
+
+#[test]
+fn base_is_valid_and_incidence_follows_the_convention() {
+    let m = parse(base()).unwrap();
+    let b = m.incidence();
+    assert_eq!(b.shape(), (3, 2));
+    assert_eq!(b[(0, 0)], 1.0);
+    assert_eq!(b[(2, 0)], -1.0);
+    assert_eq!(b[(1, 1)], 1.0);
+    assert_eq!(b[(2, 1)], -1.0);
+    assert_eq!(b[(1, 0)], 0.0);
+    // every column sums to zero: a line leaves one DG and enters another
+    for l in 0..2 {
+        assert_eq!(b.column(l).sum(), 0.0);
+    }
+    let rated = m.i_rated();
+    assert!((rated[0] - 800.0 / 48.0).abs() < 1e-15);
+    assert_eq!(m.load_conductance()[1], 0.0);
+    assert_eq!(m.load_conductance()[0], 0.2);
+    let lap = m.line_laplacian();
+    assert!((lap[(2, 2)] - 100.0).abs() < 1e-12);
+    assert!(lap.row_sum().iter().all(|s| s.abs() < 1e-12));
+    assert_eq!(m.physical_neighbours(), vec![(0, 2), (1, 2)]);
+}
+
+#[test]
+fn shipped_examples_parse() {
+    for name in ["paper-4dg", "paper-4dg-varied", "paper-10dg"] {
+        let path = std::path::Path::new(env!("CARGO_MANIFEST_DIR"))
+            .join("../examples")
+            .join(format!("{name}.json"));
+        let m = Microgrid::from_path(&path).unwrap();
+        assert_eq!(m.name, name);
+    }
+}
+
+#[test]
+fn round_trips_through_json() {
+    let m = parse(base()).unwrap();
+    let again = Microgrid::from_json_str(&m.to_json_pretty(), "again").unwrap();
+    assert_eq!(m, again);
+}
+
+fn with(path: &[&str], value: Value) -> Value {
+    let mut v = base();
+    let mut cursor = &mut v;
+    for key in &path[..path.len() - 1] {
+        cursor = match key.parse::<usize>() {
+            Ok(i) => &mut cursor[i],
+            Err(_) => &mut cursor[*key],
+        };
+    }
+    let last = path[path.len() - 1];
+    cursor[last] = value;
+    v
+}
+
+#[test]
+fn each_positive_dg_field_is_checked() {
+    for field in ["p_rated", "r_t", "l_t", "c_t"] {
+        for (bad, shown) in [(json!(0.0), "0"), (json!(-0.002), "-0.002")] {
+            let e = error_of(with(&["dgs", "2", field], bad));
+            assert_eq!(
+                e,
+                format!("t.json: DG3.{field} must be > 0, got {shown}"),
+                "{field}"
+            );
+        }
+    }
+}
+
+#[test]
+fn load_fields_are_checked() {
+    assert_eq!(
+        error_of(with(&["dgs", "0", "load", "r"], json!(0.0))),
+        "t.json: DG1.load.r must be > 0, got 0"
+    );
+    assert_eq!(
+        error_of(with(&["dgs", "0", "load", "i"], json!(-1.0))),
+        "t.json: DG1.load.i must be >= 0, got -1"
+    );
+    assert_eq!(
+        error_of(with(&["dgs", "1", "load", "p"], json!(-5.0))),
+        "t.json: DG2.load.p must be >= 0, got -5"
+    );
+}
+
+#[test]
+fn line_fields_are_checked() {
+    assert_eq!(
+        error_of(with(&["lines", "1", "r"], json!(-0.1))),
+        "t.json: L2.r must be > 0, got -0.1"
+    );
+    assert_eq!(
+        error_of(with(&["lines", "1", "l"], json!(0.0))),
+        "t.json: L2.l must be > 0, got 0"
+    );
+    assert_eq!(
+        error_of(with(&["lines", "0", "from"], json!("DG9"))),
+        "t.json: L1.from must name an existing DG, got \"DG9\""
+    );
+    assert_eq!(
+        error_of(with(&["lines", "0", "to"], json!("nowhere"))),
+        "t.json: L1.to must name an existing DG, got \"nowhere\""
+    );
+    assert_eq!(
+        error_of(with(&["lines", "0", "to"], json!("DG1"))),
+        "t.json: L1.to must differ from `from` (\"DG1\"), got \"DG1\""
+    );
+}
+
+#[test]
+fn voltage_band_is_checked() {
+    assert_eq!(
+        error_of(with(&["v_nominal"], json!(-48.0))),
+        "t.json: microgrid.v_nominal must be > 0, got -48"
+    );
+    assert_eq!(
+        error_of(with(&["v_min"], json!(0.0))),
+        "t.json: microgrid.v_min must be > 0, got 0"
+    );
+    assert_eq!(
+        error_of(with(&["v_min"], json!(49.0))),
+        "t.json: microgrid.v_min must be <= v_nominal (48), got 49"
+    );
+    assert_eq!(
+        error_of(with(&["v_max"], json!(47.0))),
+        "t.json: microgrid.v_max must be >= v_nominal (48), got 47"
+    );
+}
+
+#[test]
+fn counts_are_checked() {
+    let mut v = base();
+    v["dgs"] = json!([v["dgs"][0].clone()]);
+    v["lines"] = json!([]);
+    assert_eq!(
+        error_of(v),
+        "t.json: microgrid.dgs must list at least 2 DGs, got 1"
+    );
+    assert_eq!(
+        error_of(with(&["lines"], json!([]))),
+        "t.json: microgrid.lines must list at least 1 line, got 0"
+    );
+}
+
+#[test]
+fn ids_are_unique_across_dgs_and_lines() {
+    assert_eq!(
+        error_of(with(&["dgs", "1", "id"], json!("DG1"))),
+        "t.json: DG1.id must be unique (already used by a DG), got \"DG1\""
+    );
+    assert_eq!(
+        error_of(with(&["lines", "1", "id"], json!("DG2"))),
+        "t.json: DG2.id must be unique (already used by a DG), got \"DG2\""
+    );
+    assert!(error_of(with(&["dgs", "1", "id"], json!(""))).contains("id must be a non-empty name"));
+    assert!(
+        error_of(with(&["dgs", "1", "id"], json!("a\nb"))).contains("without control characters")
+    );
+}
+
+#[test]
+fn schema_and_name_are_checked() {
+    assert_eq!(
+        error_of(with(&["schema"], json!("dcmg/2"))),
+        "t.json: microgrid.schema must be \"dcmg/1\", got \"dcmg/2\""
+    );
+    assert_eq!(
+        error_of(with(&["name"], json!(" "))),
+        "t.json: microgrid.name must not be empty, got \" \""
+    );
+}
+
+#[test]
+fn disconnected_grid_is_rejected() {
+    let mut v = base();
+    v["lines"] = json!([{"id": "L1", "from": "DG1", "to": "DG3", "r": 0.02, "l": 0.01}]);
+    assert_eq!(
+        error_of(v),
+        "t.json: the physical graph is not connected: DG2 are not reachable from DG1"
+    );
+}
+
+#[test]
+fn unknown_and_missing_fields_name_the_element() {
+    let e = error_of(with(&["dgs", "1", "colour"], json!("red")));
+    assert!(e.starts_with("t.json: DG2: unknown field `colour`"), "{e}");
+    let mut v = base();
+    v["dgs"][2].as_object_mut().unwrap().remove("c_t");
+    assert_eq!(error_of(v), "t.json: DG3: missing field `c_t`");
+    let e = error_of(with(&["extra"], json!(1)));
+    assert!(
+        e.starts_with("t.json: microgrid: unknown field `extra`"),
+        "{e}"
+    );
+    let e = error_of(with(&["lines", "0", "r"], json!("0.02")));
+    assert!(e.starts_with("t.json: L1: invalid type: string"), "{e}");
+    let mut v = base();
+    v["dgs"][0].as_object_mut().unwrap().remove("id");
+    assert_eq!(error_of(v), "t.json: dgs[0]: missing field `id`");
+}
+
+#[test]
+fn malformed_json_is_one_line() {
+    let e = Microgrid::from_json_str("{\"schema\": \"dcmg/1\",", "t.json")
+        .unwrap_err()
+        .to_string();
+    assert!(
+        e.starts_with("t.json: malformed JSON: EOF while parsing"),
+        "{e}"
+    );
+    assert!(!e.contains('\n'));
+    let e = Microgrid::from_json_str("[1, 2]", "t.json")
+        .unwrap_err()
+        .to_string();
+    assert!(e.starts_with("t.json: microgrid: invalid type"), "{e}");
+}
+
+#[test]
+fn missing_file_is_reported() {
+    let e = Microgrid::from_path(std::path::Path::new("/nonexistent/x.json"))
+        .unwrap_err()
+        .to_string();
+    assert!(e.starts_with("/nonexistent/x.json: cannot read:"), "{e}");
+}

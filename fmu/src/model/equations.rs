@@ -1,0 +1,204 @@
+//! The networked error system (paper Sec. V-B, Eqs. (27)–(33)), assembled as one LTI system
+//!
+//! ```text
+//!   x̃' = A x̃ + E w,        x̃ = [Ṽ_1, Ĩ_t1, ṽ_1, …, Ṽ_N, Ĩ_tN, ṽ_N, Ĩ_1, …, Ĩ_L]
+//!                           w = [w_v1, w_c1, …, w_vN, w_cN, w̄_1, …, w̄_L]
+//! ```
+//!
+//! Per DG i (with `P_nj = I_rated,j`, the per-unit base of FORMAT.md):
+//!
+//! ```text
+//!   C_ti Ṽ_i'  = −Y_Li Ṽ_i + Ĩ_ti − Σ_l B_il Ĩ_l                                  + w_vi
+//!   L_ti Ĩ_ti' = −Ṽ_i − R_ti Ĩ_ti + kP_i Ṽ_i + kI_i ṽ_i + Σ_j k_ij (Ĩ_tj/P_nj − Ĩ_ti/P_ni) + w_ci
+//!        ṽ_i'  =  Ṽ_i
+//! ```
+//!
+//! and per line l (the line disturbance enters as a voltage, as DESIGN-FORMAT.md fixes):
+//!
+//! ```text
+//!   L_l Ĩ_l' = −R_l Ĩ_l + Σ_i B_il Ṽ_i + w̄_l
+//! ```
+//!
+//! The constant-power part of the load is not in this linear model (the synthesis assumes
+//! P_L = 0, paper Eq. (6)). The matrix `A` is also the Jacobian of the FMU's right-hand side
+//! with every layer on and no constant-power load, which the FMU's tests check.
+
+use crate::microgrid::Microgrid;
+use nalgebra::{DMatrix, DVector};
+
+/// Index of DG i's voltage error Ṽ_i in the error state.
+pub fn v_index(i: usize) -> usize {
+    3 * i
+}
+
+/// Index of DG i's converter-current error Ĩ_ti.
+pub fn it_index(i: usize) -> usize {
+    3 * i + 1
+}
+
+/// Index of DG i's integrator error ṽ_i.
+pub fn int_index(i: usize) -> usize {
+    3 * i + 2
+}
+
+/// Index of line l's current error Ĩ_l in a microgrid of `n` DGs.
+pub fn line_index(n: usize, l: usize) -> usize {
+    3 * n + l
+}
+
+/// The controller gains the error system depends on.
+#[derive(Debug, Clone, PartialEq)]
+pub struct Gains {
+    /// Local proportional gains kP_i (V/V).
+    pub kp: Vec<f64>,
+    /// Local integral gains kI_i (V/(V·s)).
+    pub ki: Vec<f64>,
+    /// Consensus gains, `k[(i, j)] = k_ij` (V), zero diagonal.
+    pub k: DMatrix<f64>,
+}
+
+/// The LTI error system `x̃' = A x̃ + E w`.
+#[derive(Debug, Clone, PartialEq)]
+#[allow(non_snake_case)]
+pub struct ErrorSystem {
+    pub A: DMatrix<f64>,
+    pub E: DMatrix<f64>,
+}
+
+impl ErrorSystem {
+    /// Number of states, 3N + L.
+    pub fn n_states(&self) -> usize {
+        self.A.nrows()
+    }
+
+    /// Number of disturbances, 2N + L.
+    pub fn n_disturbances(&self) -> usize {
+        self.E.ncols()
+    }
+}
+
+/// The output matrix that picks the voltage errors Ṽ_i (the `"voltage"` performance output).
+pub fn voltage_output(microgrid: &Microgrid) -> DMatrix<f64> {
+    let n = microgrid.n_dgs();
+    let mut c = DMatrix::zeros(n, 3 * n + microgrid.n_lines());
+    for i in 0..n {
+        c[(i, v_index(i))] = 1.0;
+    }
+    c
+}
+
+/// The consensus matrix on the converter-current errors: row i of the result, applied to
+/// `[Ĩ_t1 … Ĩ_tN]`, is `Σ_j k_ij (Ĩ_tj/P_nj − Ĩ_ti/P_ni)` (in V).
+pub fn consensus_matrix(microgrid: &Microgrid, k: &DMatrix<f64>) -> DMatrix<f64> {
+    let n = microgrid.n_dgs();
+    let rated = microgrid.i_rated();
+    let mut m = DMatrix::zeros(n, n);
+    for i in 0..n {
+        for j in 0..n {
+            if i != j {
+                m[(i, j)] += k[(i, j)] / rated[j];
+                m[(i, i)] -= k[(i, j)] / rated[i];
+            }
+        }
+    }
+    m
+}
+
+/// Assemble `A` and `E` for a microgrid, load conductances `y_load` (S) and gains.
+#[allow(non_snake_case)]
+pub fn error_system_with_loads(
+    microgrid: &Microgrid,
+    y_load: &DVector<f64>,
+    gains: &Gains,
+) -> ErrorSystem {
+    let n = microgrid.n_dgs();
+    let nl = microgrid.n_lines();
+    assert_eq!(y_load.len(), n, "one load conductance per DG");
+    assert_eq!(gains.kp.len(), n, "one kP per DG");
+    assert_eq!(gains.ki.len(), n, "one kI per DG");
+    assert_eq!(gains.k.shape(), (n, n), "k is N×N");
+    let b = microgrid.incidence();
+    let consensus = consensus_matrix(microgrid, &gains.k);
+    let ns = 3 * n + nl;
+    let mut A = DMatrix::zeros(ns, ns);
+    let mut E = DMatrix::zeros(ns, 2 * n + nl);
+    for (i, dg) in microgrid.dgs.iter().enumerate() {
+        let (v, it, int) = (v_index(i), it_index(i), int_index(i));
+        A[(v, v)] = -y_load[i] / dg.c_t;
+        A[(v, it)] = 1.0 / dg.c_t;
+        for l in 0..nl {
+            A[(v, line_index(n, l))] = -b[(i, l)] / dg.c_t;
+        }
+        A[(it, v)] = (gains.kp[i] - 1.0) / dg.l_t;
+        A[(it, int)] = gains.ki[i] / dg.l_t;
+        for j in 0..n {
+            A[(it, it_index(j))] += consensus[(i, j)] / dg.l_t;
+        }
+        A[(it, it)] -= dg.r_t / dg.l_t;
+        A[(int, v)] = 1.0;
+        E[(v, 2 * i)] = 1.0 / dg.c_t;
+        E[(it, 2 * i + 1)] = 1.0 / dg.l_t;
+    }
+    for (l, line) in microgrid.lines.iter().enumerate() {
+        let row = line_index(n, l);
+        A[(row, row)] = -line.r / line.l;
+        for i in 0..n {
+            A[(row, v_index(i))] = b[(i, l)] / line.l;
+        }
+        E[(row, 2 * n + l)] = 1.0 / line.l;
+    }
+    ErrorSystem { A, E }
+}
+
+/// The error system at the microgrid file's own loads.
+pub fn error_system(microgrid: &Microgrid, gains: &Gains) -> ErrorSystem {
+    error_system_with_loads(microgrid, &microgrid.load_conductance(), gains)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn grid() -> Microgrid {
+        let path =
+            std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("../examples/paper-4dg.json");
+        Microgrid::from_path(&path).unwrap()
+    }
+
+    #[test]
+    fn consensus_rows_vanish_at_proportional_sharing() {
+        let m = grid();
+        let n = m.n_dgs();
+        let k = DMatrix::from_fn(
+            n,
+            n,
+            |i, j| if i == j { 0.0 } else { (1 + i + 2 * j) as f64 },
+        );
+        let c = consensus_matrix(&m, &k);
+        // Ĩ_t = I_rated · s for any s: every DG's per-unit current is equal, so u_G = 0
+        let shared = m.i_rated() * 0.37;
+        assert!((c * shared).amax() < 1e-12);
+    }
+
+    #[test]
+    fn dimensions_and_line_coupling_are_antisymmetric_up_to_capacitance() {
+        let m = grid();
+        let n = m.n_dgs();
+        let g = Gains {
+            kp: vec![-1.0; n],
+            ki: vec![-10.0; n],
+            k: DMatrix::zeros(n, n),
+        };
+        let s = error_system(&m, &g);
+        assert_eq!(s.n_states(), 3 * n + m.n_lines());
+        assert_eq!(s.n_disturbances(), 2 * n + m.n_lines());
+        // C_ti A[v_i, I_l] = −B_il = −L_l A[I_l, v_i]: the lossless part of the network
+        for (i, dg) in m.dgs.iter().enumerate() {
+            for (l, line) in m.lines.iter().enumerate() {
+                let a = dg.c_t * s.A[(v_index(i), line_index(n, l))];
+                let b = line.l * s.A[(line_index(n, l), v_index(i))];
+                assert!((a + b).abs() < 1e-12);
+            }
+        }
+    }
+}
