@@ -136,8 +136,18 @@ struct RawMicrogrid {
 /// A label for array element `index` of `kind` (`DG3` when it has a string id, else `dgs[2]`).
 fn element_label(value: &serde_json::Value, kind: &str, index: usize) -> String {
     match value.get("id").and_then(|v| v.as_str()) {
-        Some(id) if !id.is_empty() => id.to_string(),
+        Some(id) if !id.is_empty() => printable(id),
         _ => format!("{kind}[{index}]"),
+    }
+}
+
+/// An id as it may appear in a one-line message: verbatim, or quoted and escaped when it
+/// holds control characters.
+fn printable(id: &str) -> String {
+    if id.chars().any(|c| c.is_control()) {
+        format!("{id:?}")
+    } else {
+        id.to_string()
     }
 }
 
@@ -307,7 +317,7 @@ impl Microgrid {
             let element = if id.is_empty() {
                 format!("element {index}")
             } else {
-                id.to_string()
+                printable(id)
             };
             if id.trim().is_empty() || id.chars().any(|c| c.is_control()) {
                 return Err(check.fail(

@@ -257,3 +257,72 @@ fn missing_file_is_reported() {
         .to_string();
     assert!(e.starts_with("/nonexistent/x.json: cannot read:"), "{e}");
 }
+
+mod fuzz {
+    //! The parser and validator never panic, whatever the bytes or the numbers.
+    use super::*;
+    use proptest::prelude::*;
+
+    fn mutate(mut v: Value, path: Vec<usize>, replacement: Value) -> Value {
+        fn walk(v: &mut Value, path: &[usize], replacement: Value) {
+            let Some((&first, rest)) = path.split_first() else {
+                *v = replacement;
+                return;
+            };
+            match v {
+                Value::Object(map) if !map.is_empty() => {
+                    let key = map.keys().nth(first % map.len()).cloned().unwrap();
+                    walk(map.get_mut(&key).unwrap(), rest, replacement)
+                }
+                Value::Array(items) if !items.is_empty() => {
+                    let n = items.len();
+                    walk(&mut items[first % n], rest, replacement)
+                }
+                _ => *v = replacement,
+            }
+        }
+        walk(&mut v, &path, replacement);
+        v
+    }
+
+    fn any_value() -> impl Strategy<Value = Value> {
+        prop_oneof![
+            Just(Value::Null),
+            any::<bool>().prop_map(Value::from),
+            any::<f64>()
+                .prop_map(|x| serde_json::Number::from_f64(x).map_or(Value::Null, Value::Number)),
+            (-1e300f64..1e300).prop_map(Value::from),
+            any::<i64>().prop_map(Value::from),
+            "[a-zA-Z0-9 ._\n\t-]{0,6}".prop_map(Value::from),
+            Just(json!([])),
+            Just(json!({})),
+        ]
+    }
+
+    proptest! {
+        #![proptest_config(ProptestConfig::with_cases(2000))]
+
+        #[test]
+        fn mutated_documents_never_panic(path in proptest::collection::vec(0usize..16, 0..5), replacement in any_value()) {
+            let text = mutate(base(), path, replacement).to_string();
+            if let Err(e) = Microgrid::from_json_str(&text, "fuzz.json") {
+                let message = e.to_string();
+                prop_assert!(message.starts_with("fuzz.json"), "{}", message);
+                prop_assert!(!message.contains('\n'), "{}", message);
+            }
+        }
+
+        #[test]
+        fn arbitrary_bytes_never_panic(bytes in proptest::collection::vec(any::<u8>(), 0..256)) {
+            let text = String::from_utf8_lossy(&bytes);
+            prop_assert!(Microgrid::from_json_str(&text, "bytes.json").is_err() || text.contains("dcmg/1"));
+        }
+
+        #[test]
+        fn truncations_never_panic(cut in 0usize..2000) {
+            let text = base().to_string();
+            let cut = cut.min(text.len());
+            let _ = Microgrid::from_json_str(&text[..cut], "cut.json");
+        }
+    }
+}
