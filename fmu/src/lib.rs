@@ -4,12 +4,20 @@
 //! * [`design`] — the `dcmg-design/1` file the designer writes and the FMU reads.
 //! * [`model`] — the closed-loop equations (the designer certifies the very matrices the
 //!   FMU simulates).
+//! * [`variables`] — the FMU's variable table (names, value references, units,
+//!   causalities), the one source of get/set dispatch, modelDescription.xml and the docs.
+//! * [`instance`] — one FMI 2.0 co-simulation instance: state machine, get/set, stepping,
+//!   FMU states; safe Rust, no FMI C type.
 //!
 //! The FMI C shell lives in the `dcmg-fmi` crate (`fmu/ffi`), the only unsafe code.
 
 pub mod design;
+pub mod instance;
 pub mod microgrid;
 pub mod model;
+#[doc(hidden)]
+pub mod shim;
+pub mod variables;
 
 pub use design::Design;
 pub use microgrid::{Microgrid, MicrogridError};
