@@ -29,6 +29,8 @@ enum Command {
     Equilibrium(cmd::equilibrium::Args),
     /// Synthesise the controller and write a design file (dcmg-design/1).
     Synthesize(cmd::synthesize::Args),
+    /// Package a design file as an FMI 2.0 co-simulation FMU (<name>.fmu).
+    Package(cmd::package::Args),
 }
 
 fn run(cli: Cli) -> Result<()> {
@@ -36,6 +38,7 @@ fn run(cli: Cli) -> Result<()> {
         Command::Generate(args) => cmd::generate::run(args),
         Command::Equilibrium(args) => cmd::equilibrium::run(args),
         Command::Synthesize(args) => cmd::synthesize::run(args),
+        Command::Package(args) => cmd::package::run(args),
     }
 }
 

@@ -1,1 +1,469 @@
-//! modelDescription.xml for FMI 2.0 co-simulation (work in progress; see issue 4).
+//! `modelDescription.xml` (FMI 2.0 co-simulation) as serde types, built from the FMU's
+//! variable table ([`dcmg_fmu::variables::VariableTable`]) — the same table that drives
+//! get/set in the binary, so the XML cannot drift from what the binary does.
+//!
+//! What it writes (FMU-INTERFACE.md):
+//! * every `CoSimulation` capability flag explicitly;
+//! * `UnitDefinitions` with the SI `BaseUnit` exponents of each unit;
+//! * `TypeDefinitions` with the `control.mode` Enumeration;
+//! * `LogCategories` of [`dcmg_fmu::instance::LogCategory`];
+//! * `DefaultExperiment` 0 … 10 s, step 1e-4 s;
+//! * `ModelStructure`: `Outputs` with their true direct feedthrough (FMI 2.0.4 §2.2.8: the
+//!   knowns at a communication point are the inputs; voltages and currents are states, so
+//!   they depend on no input; `u` depends on the layer switches, which select the terms of
+//!   u = s_S u_S + s_L u_L + s_G u_G); `InitialUnknowns` (outputs and calculated
+//!   parameters) with their dependencies on the initial values and parameters, except `u`,
+//!   whose initial value depends on most parameters and is declared as depending on all.
+
+use dcmg_fmu::design::Design;
+use dcmg_fmu::instance::LogCategory;
+use dcmg_fmu::variables::{
+    format_real, Causality, Slot, Unit, VarType, Variable, VariableTable, CONTROL_MODE_ITEMS,
+    CONTROL_MODE_TYPE,
+};
+use serde::Serialize;
+
+/// Why the XML could not be written.
+#[derive(Debug, thiserror::Error)]
+pub enum ModelDescError {
+    #[error("cannot serialise modelDescription.xml: {0}")]
+    Serialize(#[from] quick_xml::SeError),
+}
+
+#[derive(Debug, Serialize)]
+#[serde(rename = "fmiModelDescription")]
+pub struct FmiModelDescription {
+    #[serde(rename = "@fmiVersion")]
+    pub fmi_version: String,
+    #[serde(rename = "@modelName")]
+    pub model_name: String,
+    #[serde(rename = "@guid")]
+    pub guid: String,
+    #[serde(rename = "@description")]
+    pub description: String,
+    #[serde(rename = "@version")]
+    pub version: String,
+    #[serde(rename = "@generationTool")]
+    pub generation_tool: String,
+    #[serde(rename = "@variableNamingConvention")]
+    pub variable_naming_convention: String,
+    #[serde(rename = "@numberOfEventIndicators")]
+    pub number_of_event_indicators: u32,
+    #[serde(rename = "CoSimulation")]
+    pub co_simulation: CoSimulation,
+    #[serde(rename = "UnitDefinitions")]
+    pub unit_definitions: UnitDefinitions,
+    #[serde(rename = "TypeDefinitions")]
+    pub type_definitions: TypeDefinitions,
+    #[serde(rename = "LogCategories")]
+    pub log_categories: LogCategories,
+    #[serde(rename = "DefaultExperiment")]
+    pub default_experiment: DefaultExperiment,
+    #[serde(rename = "ModelVariables")]
+    pub model_variables: ModelVariables,
+    #[serde(rename = "ModelStructure")]
+    pub model_structure: ModelStructure,
+}
+
+/// The `CoSimulation` element with every capability flag written out.
+#[derive(Debug, Serialize)]
+pub struct CoSimulation {
+    #[serde(rename = "@modelIdentifier")]
+    pub model_identifier: String,
+    #[serde(rename = "@needsExecutionTool")]
+    pub needs_execution_tool: bool,
+    #[serde(rename = "@canHandleVariableCommunicationStepSize")]
+    pub can_handle_variable_communication_step_size: bool,
+    #[serde(rename = "@canInterpolateInputs")]
+    pub can_interpolate_inputs: bool,
+    #[serde(rename = "@maxOutputDerivativeOrder")]
+    pub max_output_derivative_order: u32,
+    #[serde(rename = "@canRunAsynchronuously")]
+    pub can_run_asynchronuously: bool,
+    #[serde(rename = "@canBeInstantiatedOnlyOncePerProcess")]
+    pub can_be_instantiated_only_once_per_process: bool,
+    #[serde(rename = "@canNotUseMemoryManagementFunctions")]
+    pub can_not_use_memory_management_functions: bool,
+    #[serde(rename = "@canGetAndSetFMUstate")]
+    pub can_get_and_set_fmu_state: bool,
+    #[serde(rename = "@canSerializeFMUstate")]
+    pub can_serialize_fmu_state: bool,
+    #[serde(rename = "@providesDirectionalDerivative")]
+    pub provides_directional_derivative: bool,
+}
+
+#[derive(Debug, Serialize)]
+pub struct UnitDefinitions {
+    #[serde(rename = "Unit")]
+    pub units: Vec<UnitDef>,
+}
+
+#[derive(Debug, Serialize)]
+pub struct UnitDef {
+    #[serde(rename = "@name")]
+    pub name: String,
+    #[serde(rename = "BaseUnit")]
+    pub base_unit: BaseUnit,
+}
+
+/// SI exponents; zero exponents are left out (their default is 0).
+#[derive(Debug, Serialize)]
+pub struct BaseUnit {
+    #[serde(rename = "@kg", skip_serializing_if = "Option::is_none")]
+    pub kg: Option<i8>,
+    #[serde(rename = "@m", skip_serializing_if = "Option::is_none")]
+    pub m: Option<i8>,
+    #[serde(rename = "@s", skip_serializing_if = "Option::is_none")]
+    pub s: Option<i8>,
+    #[serde(rename = "@A", skip_serializing_if = "Option::is_none")]
+    pub a: Option<i8>,
+}
+
+#[derive(Debug, Serialize)]
+pub struct TypeDefinitions {
+    #[serde(rename = "SimpleType")]
+    pub simple_types: Vec<SimpleType>,
+}
+
+#[derive(Debug, Serialize)]
+pub struct SimpleType {
+    #[serde(rename = "@name")]
+    pub name: String,
+    #[serde(rename = "@description")]
+    pub description: String,
+    #[serde(rename = "Enumeration")]
+    pub enumeration: EnumerationType,
+}
+
+#[derive(Debug, Serialize)]
+pub struct EnumerationType {
+    #[serde(rename = "Item")]
+    pub items: Vec<Item>,
+}
+
+#[derive(Debug, Serialize)]
+pub struct Item {
+    #[serde(rename = "@name")]
+    pub name: String,
+    #[serde(rename = "@value")]
+    pub value: i32,
+    #[serde(rename = "@description")]
+    pub description: String,
+}
+
+#[derive(Debug, Serialize)]
+pub struct LogCategories {
+    #[serde(rename = "Category")]
+    pub categories: Vec<Category>,
+}
+
+#[derive(Debug, Serialize)]
+pub struct Category {
+    #[serde(rename = "@name")]
+    pub name: String,
+    #[serde(rename = "@description")]
+    pub description: String,
+}
+
+#[derive(Debug, Serialize)]
+pub struct DefaultExperiment {
+    #[serde(rename = "@startTime")]
+    pub start_time: String,
+    #[serde(rename = "@stopTime")]
+    pub stop_time: String,
+    #[serde(rename = "@stepSize")]
+    pub step_size: String,
+}
+
+#[derive(Debug, Serialize)]
+pub struct ModelVariables {
+    #[serde(rename = "ScalarVariable")]
+    pub variables: Vec<ScalarVariable>,
+}
+
+#[derive(Debug, Serialize)]
+pub struct ScalarVariable {
+    #[serde(rename = "@name")]
+    pub name: String,
+    #[serde(rename = "@valueReference")]
+    pub value_reference: u32,
+    #[serde(rename = "@description")]
+    pub description: String,
+    #[serde(rename = "@causality")]
+    pub causality: String,
+    #[serde(rename = "@variability")]
+    pub variability: String,
+    #[serde(rename = "@initial", skip_serializing_if = "Option::is_none")]
+    pub initial: Option<String>,
+    #[serde(rename = "$value")]
+    pub value: TypedValue,
+}
+
+/// The type element of a ScalarVariable.
+#[derive(Debug, Serialize)]
+pub enum TypedValue {
+    Real {
+        #[serde(rename = "@unit", skip_serializing_if = "Option::is_none")]
+        unit: Option<String>,
+        #[serde(rename = "@min", skip_serializing_if = "Option::is_none")]
+        min: Option<String>,
+        #[serde(rename = "@start", skip_serializing_if = "Option::is_none")]
+        start: Option<String>,
+    },
+    Integer {
+        #[serde(rename = "@start", skip_serializing_if = "Option::is_none")]
+        start: Option<String>,
+    },
+    Boolean {
+        #[serde(rename = "@start", skip_serializing_if = "Option::is_none")]
+        start: Option<String>,
+    },
+    String {
+        #[serde(rename = "@start", skip_serializing_if = "Option::is_none")]
+        start: Option<String>,
+    },
+    Enumeration {
+        #[serde(rename = "@declaredType")]
+        declared_type: String,
+        #[serde(rename = "@start", skip_serializing_if = "Option::is_none")]
+        start: Option<String>,
+    },
+}
+
+#[derive(Debug, Serialize)]
+pub struct ModelStructure {
+    #[serde(rename = "Outputs")]
+    pub outputs: Unknowns,
+    #[serde(rename = "InitialUnknowns")]
+    pub initial_unknowns: Unknowns,
+}
+
+#[derive(Debug, Serialize)]
+pub struct Unknowns {
+    #[serde(rename = "Unknown")]
+    pub unknowns: Vec<Unknown>,
+}
+
+#[derive(Debug, Serialize)]
+pub struct Unknown {
+    /// 1-based position in ModelVariables.
+    #[serde(rename = "@index")]
+    pub index: usize,
+    /// `None`: depends on every known (attribute absent). `Some("")`: on none.
+    #[serde(rename = "@dependencies", skip_serializing_if = "Option::is_none")]
+    pub dependencies: Option<String>,
+}
+
+/// The generation tool written into the XML.
+pub const GENERATION_TOOL: &str = concat!("dcmg ", env!("CARGO_PKG_VERSION"));
+
+fn index_of(var: &Variable) -> usize {
+    var.value_reference as usize + 1
+}
+
+fn join(indices: impl IntoIterator<Item = usize>) -> String {
+    let mut v: Vec<usize> = indices.into_iter().collect();
+    v.sort_unstable();
+    v.dedup();
+    v.iter().map(usize::to_string).collect::<Vec<_>>().join(" ")
+}
+
+/// Direct feedthrough of an output at a communication point (knowns: the inputs).
+fn output_dependencies(table: &VariableTable, var: &Variable) -> String {
+    match var.slot {
+        Slot::U(_) => join(
+            table
+                .variables()
+                .iter()
+                .filter(|v| matches!(v.slot, Slot::Layer(_)))
+                .map(index_of),
+        ),
+        _ => String::new(),
+    }
+}
+
+/// Dependencies of an initial unknown on the knowns of initialization mode (inputs and
+/// `initial="exact"` parameters); `None` = all of them.
+fn initial_dependencies(table: &VariableTable, var: &Variable) -> Option<String> {
+    let select = |pred: &dyn Fn(Slot) -> bool| {
+        join(
+            table
+                .variables()
+                .iter()
+                .filter(|v| pred(v.slot))
+                .map(index_of),
+        )
+    };
+    match var.slot {
+        Slot::V(i) => Some(select(&|s| s == Slot::V0(i))),
+        Slot::It(i) | Slot::Ipu(i) => Some(select(&|s| s == Slot::It0(i))),
+        Slot::ILine(l) => Some(select(&|s| s == Slot::I0(l))),
+        Slot::VAvg => Some(select(&|s| matches!(s, Slot::V0(_)))),
+        Slot::IpuSpread => Some(select(&|s| matches!(s, Slot::It0(_)))),
+        Slot::US(i) => Some(select(&|s| s == Slot::VRef(i) || s == Slot::Is)),
+        _ => None,
+    }
+}
+
+impl FmiModelDescription {
+    /// The model description of the FMU built from `design`.
+    pub fn new(design: &Design, table: &VariableTable, guid: &str) -> Self {
+        let m = &design.microgrid;
+        let variables = table.variables();
+        let model_variables = variables
+            .iter()
+            .map(|v| {
+                let start = v.start.map(|s| s.to_string());
+                let value = match v.var_type {
+                    VarType::Real => TypedValue::Real {
+                        unit: v.unit.map(|u| u.name().to_string()),
+                        min: v.min.map(format_real),
+                        start,
+                    },
+                    VarType::Integer => TypedValue::Integer { start },
+                    VarType::Boolean => TypedValue::Boolean { start },
+                    VarType::String => TypedValue::String { start },
+                    VarType::Enumeration => TypedValue::Enumeration {
+                        declared_type: CONTROL_MODE_TYPE.to_string(),
+                        start,
+                    },
+                };
+                ScalarVariable {
+                    name: v.name.clone(),
+                    value_reference: v.value_reference,
+                    description: v.description.clone(),
+                    causality: v.causality.as_str().to_string(),
+                    variability: v.variability.as_str().to_string(),
+                    initial: v.initial.map(|i| i.as_str().to_string()),
+                    value,
+                }
+            })
+            .collect();
+        let outputs = variables
+            .iter()
+            .filter(|v| v.causality == Causality::Output)
+            .map(|v| Unknown {
+                index: index_of(v),
+                dependencies: Some(output_dependencies(table, v)),
+            })
+            .collect();
+        let initial_unknowns = variables
+            .iter()
+            .filter(|v| {
+                v.causality == Causality::Output || v.causality == Causality::CalculatedParameter
+            })
+            .map(|v| Unknown {
+                index: index_of(v),
+                dependencies: initial_dependencies(table, v),
+            })
+            .collect();
+        let base = |u: Unit| {
+            let e = u.base();
+            let nz = |x: i8| (x != 0).then_some(x);
+            BaseUnit {
+                kg: nz(e[0]),
+                m: nz(e[1]),
+                s: nz(e[2]),
+                a: nz(e[3]),
+            }
+        };
+        FmiModelDescription {
+            fmi_version: "2.0".into(),
+            model_name: m.name.clone(),
+            guid: guid.to_string(),
+            description: format!(
+                "Controlled DC microgrid {} ({} DGs, {} lines): buck converters with RLC filters, ZIP loads, RL lines, and the dissipativity-based distributed controller of the design (certificate {})",
+                m.name,
+                m.n_dgs(),
+                m.n_lines(),
+                if design.certificate.holds { "holds" } else { "does not hold" }
+            ),
+            version: env!("CARGO_PKG_VERSION").into(),
+            generation_tool: GENERATION_TOOL.into(),
+            variable_naming_convention: "structured".into(),
+            number_of_event_indicators: 0,
+            co_simulation: CoSimulation {
+                model_identifier: "dcmg".into(),
+                needs_execution_tool: false,
+                can_handle_variable_communication_step_size: true,
+                can_interpolate_inputs: false,
+                max_output_derivative_order: 0,
+                can_run_asynchronuously: false,
+                can_be_instantiated_only_once_per_process: false,
+                can_not_use_memory_management_functions: true,
+                can_get_and_set_fmu_state: true,
+                can_serialize_fmu_state: true,
+                provides_directional_derivative: false,
+            },
+            unit_definitions: UnitDefinitions {
+                units: Unit::ALL
+                    .iter()
+                    .map(|u| UnitDef {
+                        name: u.name().to_string(),
+                        base_unit: base(*u),
+                    })
+                    .collect(),
+            },
+            type_definitions: TypeDefinitions {
+                simple_types: vec![SimpleType {
+                    name: CONTROL_MODE_TYPE.into(),
+                    description: "control law of the converters".into(),
+                    enumeration: EnumerationType {
+                        items: CONTROL_MODE_ITEMS
+                            .iter()
+                            .map(|(name, value, description)| Item {
+                                name: (*name).into(),
+                                value: *value,
+                                description: (*description).into(),
+                            })
+                            .collect(),
+                    },
+                }],
+            },
+            log_categories: LogCategories {
+                categories: LogCategory::ALL
+                    .iter()
+                    .map(|c| Category {
+                        name: c.name().into(),
+                        description: c.description().into(),
+                    })
+                    .collect(),
+            },
+            default_experiment: DefaultExperiment {
+                start_time: "0".into(),
+                stop_time: "10".into(),
+                step_size: "1e-4".into(),
+            },
+            model_variables: ModelVariables {
+                variables: model_variables,
+            },
+            model_structure: ModelStructure {
+                outputs: Unknowns { unknowns: outputs },
+                initial_unknowns: Unknowns {
+                    unknowns: initial_unknowns,
+                },
+            },
+        }
+    }
+
+    /// The XML text, with declaration, indented by two spaces.
+    pub fn to_xml(&self) -> Result<String, ModelDescError> {
+        let mut text = String::from("<?xml version=\"1.0\" encoding=\"UTF-8\"?>\n");
+        let mut ser = quick_xml::se::Serializer::new(&mut text);
+        ser.indent(' ', 2);
+        self.serialize(ser)?;
+        text.push('\n');
+        Ok(text)
+    }
+}
+
+/// Everything `dcmg package` needs from a design file's text: the model description XML
+/// and the GUID (the same the binary recomputes at instantiation).
+pub fn model_description_xml(design: &Design) -> Result<(String, String), String> {
+    let table = VariableTable::from_design(design).map_err(|e| e.to_string())?;
+    let guid = dcmg_fmu::variables::guid(&table, design);
+    let xml = FmiModelDescription::new(design, &table, &guid)
+        .to_xml()
+        .map_err(|e| e.to_string())?;
+    Ok((xml, guid))
+}

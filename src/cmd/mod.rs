@@ -2,6 +2,7 @@
 
 pub mod equilibrium;
 pub mod generate;
+pub mod package;
 pub mod synthesize;
 
 use anyhow::{Context, Result};
