@@ -3,24 +3,90 @@
 //! * [`equations`] — the linear error system that the designer certifies.
 //! * this module — the same closed loop in absolute coordinates, as the FMU simulates it:
 //!   ZIP loads and disturbances from the inputs, the three control layers with their switches,
-//!   the tunable parameters, and exact stepping over a communication step.
+//!   the secondary sharing layer, the droop baseline, the tunable parameters, and exact
+//!   stepping over a communication step ([`Simulator`]).
+//!
+//! # The paper's controller (`ControlMode::Dissipativity`)
 //!
 //! Absolute-coordinate equations (paper Eqs. (1)–(5), (7), (9), (12)), per DG i:
 //!
 //! ```text
 //!   C_ti V_i'  = I_ti − I_Li(V_i) − Σ_l B_il I_l + w_vi
 //!   L_ti I_ti' = −V_i − R_ti I_ti + u_i + w_ci
-//!        v_i'  = V_i − V_ri                      (held while layers.local is off)
-//!   u_i = s_S u_iS + s_L (kP_i (V_i − V_ri) + kI_i v_i) + s_G Σ_j k_ij (I_tj/I_rated,j − I_ti/I_rated,i)
-//!   u_iS = V_ri + R_ti I_rated,i I_s
+//!        v_i'  = s_L (V_i − V*_ri)                 (held while layers.local is off)
+//!   u_i = s_S u_iS + s_L (kP_i (V_i − V*_ri) + kI_i v_i) + s_G Σ_j k_ij (y_j − y_i)
+//!   u_iS = V*_ri + R_ti I_rated,i I_s,      y_i = I_ti / I_rated,i
 //!   I_Li(V) = Y_Li V + Ī_Li + P_Li · g(V),  g(V) = 1/V for V ≥ V_th, V/V_th² below
 //! ```
 //!
-//! and per line l: `L_l I_l' = −R_l I_l + Σ_i B_il V_i + w̄_l`. The switches s_S, s_L, s_G are
-//! the `layers.*` inputs.
+//! and per line l: `L_l I_l' = −R_l I_l + Σ_i B_il V_i + w̄_l`. The switches s_S, s_L, s_G
+//! ∈ {0, 1} are the `layers.*` inputs; g is continuous at V_th (FMU-INTERFACE.md `cpl.V_th`).
+//!
+//! **Secondary sharing layer** (`layers.secondary`, switch s_2; issue 5). A PI consensus on
+//! the per-unit currents over the communication graph `a_ij` (symmetric, 0/1):
+//!
+//! ```text
+//!   e_i   = Σ_j a_ij (y_i − y_j)
+//!   z_i'  = −s_2 k e_i                       (held while the layer is off)
+//!   V*_ri = V_ri + s_2 (z_i − k_p e_i)       (used everywhere above, u_iS included)
+//! ```
+//!
+//! Because `a` is symmetric, Σ_i e_i = 0 and Σ_i z_i is invariant: starting from z = 0 the
+//! mean reference stays Σ V_ri / N. At an equilibrium with the layer on, z' = 0 forces e = 0,
+//! i.e. y_i = y_j on every connected component of `a`: exact proportional sharing.
+//! With s_2 = 1 and every other layer on, at P = 0, this is still an LTI system.
+//!
+//! # The droop baseline (`ControlMode::Droop`; issue 5)
+//!
+//! Standard primary I–V droop with a secondary average-voltage restoration (hierarchical
+//! control as reviewed by Dragičević et al., "DC Microgrids—Part I", IEEE Trans. Power
+//! Electron. 31(7), 2016, Sec. III–IV; the droop coefficients d_i ∝ 1/I_rated,i give
+//! proportional sharing up to line drops, cf. Guo et al., 2018):
+//!
+//! ```text
+//!   V*_i  = V_nom − d_i I_ti + δ                     (droop reference, V)
+//!   u_i   = s_S V*_i + s_L (kP_i (V_i − V*_i) + kI_i v_i)
+//!   v_i'  = s_L (V_i − V*_i)                         (inner voltage PI, the design's gains)
+//!   δ'    = s_G k_avg (V_nom − (1/N) Σ_i V_i)        (secondary, one common shift δ)
+//! ```
+//!
+//! In droop mode `layers.distributed` switches the secondary average-voltage integrator
+//! (it is the layer that needs communication), the consensus gains k_ij and
+//! `layers.secondary` are unused. Defaults ([`DroopGains::from_microgrid`]):
+//! `d_i = ΔV / I_rated,i` with `ΔV = (v_nominal − v_min)/2` (rated current droops by half
+//! the admissible band), `k_avg = 5 1/s` (τ = 0.2 s, much slower than the primary loop).
+//!
+//! # State
+//!
+//! The state vector ([`State::to_vec`]) is, in this order,
+//! `[V_1, I_t1, v_1, …, V_N, I_tN, v_N, I_1, …, I_L, z_1, …, z_N, δ]` (length 4N + L + 1).
+//! Its first 3N + L entries follow the error system's order ([`equations`]); in the
+//! paper's mode with every layer on (secondary off) and P = 0 the Jacobian of the right-hand
+//! side restricted to them is exactly `equations::error_system_with_loads(..).A`.
+//!
+//! # Stepping
+//!
+//! Inputs are held over a communication step of length h (zero-order hold). Then
+//! `x' = A x + c + n(x)` with `A`, `c` affine in the inputs and `n(x)` the constant-power
+//! current. With every `P_L = 0` the step is exact:
+//! `x(h) = Φ x(0) + Γ c` with `[[Φ, Γ], [0, I]] = exp([[A, I], [0, 0]] h)` (Padé 13 with
+//! scaling and squaring, [`expm`]), cached per h and per everything that changes A.
+//! With constant-power loads an embedded Dormand–Prince 5(4) pair with error control
+//! (relative tolerance [`CPL_RTOL`]) integrates the full nonlinear system up to exactly
+//! t + h (the last substep is shortened).
 
 pub mod equations;
+pub mod expm;
 
+mod closed_loop;
+mod integrate;
+mod simulator;
+
+pub use integrate::CPL_RTOL;
+pub use simulator::{Simulator, StepStats};
+
+use crate::design::Design;
+use crate::microgrid::Microgrid;
 use nalgebra::DMatrix;
 
 /// Which control law drives the converters (`control.mode`).
@@ -72,6 +138,129 @@ pub struct Inputs {
     pub layers: Layers,
 }
 
+impl Inputs {
+    /// The start values of FMU-INTERFACE.md: the microgrid file's loads (Y = 1/load.r or 0,
+    /// I = load.i, P = load.p), no disturbance, default layers.
+    pub fn from_microgrid(m: &Microgrid) -> Inputs {
+        Inputs {
+            load_y: m.dgs.iter().map(|d| d.load.conductance()).collect(),
+            load_i: m.dgs.iter().map(|d| d.load.i).collect(),
+            load_p: m.dgs.iter().map(|d| d.load.p).collect(),
+            w_v: vec![0.0; m.n_dgs()],
+            w_c: vec![0.0; m.n_dgs()],
+            w_line: vec![0.0; m.n_lines()],
+            layers: Layers::default(),
+        }
+    }
+
+    /// True when no constant-power load is present (the closed loop is LTI).
+    pub fn is_linear(&self) -> bool {
+        self.load_p.iter().all(|&p| p == 0.0)
+    }
+}
+
+/// Gains of the secondary sharing layer (`layers.secondary`).
+#[derive(Debug, Clone, PartialEq)]
+pub struct SecondaryGains {
+    /// Integral consensus gain k in V/(pu·s): z_i' = −k e_i.
+    pub k: f64,
+    /// Proportional consensus gain k_p in V/pu: V*_ri = V_ri + z_i − k_p e_i.
+    pub k_p: f64,
+    /// Symmetric 0/1 communication graph a_ij (zero diagonal).
+    pub a: DMatrix<f64>,
+}
+
+impl SecondaryGains {
+    /// Default integral gain k (V/(pu·s)).
+    pub const DEFAULT_K: f64 = 1.0;
+    /// Default proportional gain k_p (V/pu).
+    pub const DEFAULT_K_P: f64 = 0.5;
+
+    /// The defaults of issue 5 from a design: a `secondary` block's `k`, `k_p`, `links` when
+    /// present, else k = 1, k_p = 0.5 and a_ij = 1 wherever the design has a consensus link
+    /// in either direction, or every pair of physical neighbours if it has none.
+    pub fn from_design(d: &Design) -> SecondaryGains {
+        let m = &d.microgrid;
+        let n = m.n_dgs();
+        let block = d.secondary.as_ref();
+        let number = |key: &str, default: f64| {
+            block
+                .and_then(|b| b.get(key))
+                .and_then(|v| v.as_f64())
+                .unwrap_or(default)
+        };
+        let mut links: Vec<(usize, usize)> = Vec::new();
+        let parse_links = |value: &serde_json::Value| -> Vec<(usize, usize)> {
+            value
+                .as_array()
+                .map(|pairs| {
+                    pairs
+                        .iter()
+                        .filter_map(|p| {
+                            let from = m.dg_index(p.get(0)?.as_str()?)?;
+                            let to = m.dg_index(p.get(1)?.as_str()?)?;
+                            Some((from, to))
+                        })
+                        .collect()
+                })
+                .unwrap_or_default()
+        };
+        if let Some(v) = block.and_then(|b| b.get("links")) {
+            links = parse_links(v);
+        }
+        if links.is_empty() {
+            for i in 0..n {
+                for j in 0..n {
+                    if i != j && d.distributed.k[i][j] != 0.0 {
+                        links.push((i, j));
+                    }
+                }
+            }
+        }
+        if links.is_empty() {
+            links = m.physical_neighbours();
+        }
+        let mut a = DMatrix::zeros(n, n);
+        for (i, j) in links {
+            if i != j {
+                a[(i, j)] = 1.0;
+                a[(j, i)] = 1.0;
+            }
+        }
+        SecondaryGains {
+            k: number("k", Self::DEFAULT_K),
+            k_p: number("k_p", Self::DEFAULT_K_P),
+            a,
+        }
+    }
+}
+
+/// Parameters of the droop baseline (`control.mode = droop`).
+#[derive(Debug, Clone, PartialEq)]
+pub struct DroopGains {
+    /// Nominal voltage the droop starts from and the secondary restores, V_nom (V).
+    pub v_nom: f64,
+    /// Droop coefficients d_i (V/A = Ω).
+    pub d: Vec<f64>,
+    /// Secondary average-voltage integral gain k_avg (1/s).
+    pub k_avg: f64,
+}
+
+impl DroopGains {
+    /// Default secondary average-voltage gain (1/s).
+    pub const DEFAULT_K_AVG: f64 = 5.0;
+
+    /// Defaults: V_nom = v_nominal, d_i = ((v_nominal − v_min)/2) / I_rated,i, k_avg = 5 1/s.
+    pub fn from_microgrid(m: &Microgrid) -> DroopGains {
+        let dv = 0.5 * (m.v_nominal - m.v_min);
+        DroopGains {
+            v_nom: m.v_nominal,
+            d: m.i_rated().iter().map(|ir| dv / ir).collect(),
+            k_avg: Self::DEFAULT_K_AVG,
+        }
+    }
+}
+
 /// Tunable parameters (FMI `parameter`s) the closed loop depends on.
 #[derive(Debug, Clone, PartialEq)]
 pub struct Parameters {
@@ -88,6 +277,28 @@ pub struct Parameters {
     pub mode: ControlMode,
     /// Below this voltage a constant-power load draws P·V/V_th² (V).
     pub cpl_v_th: f64,
+    /// The secondary sharing layer's gains and graph.
+    pub secondary: SecondaryGains,
+    /// The droop baseline's parameters.
+    pub droop: DroopGains,
+}
+
+impl Parameters {
+    /// The design's references and gains, the paper's mode, `cpl.V_th = 0.7 v_nominal`,
+    /// and the default secondary and droop gains.
+    pub fn from_design(d: &Design) -> Parameters {
+        Parameters {
+            v_ref: d.equilibrium.v_ref.clone(),
+            kp: d.kp(),
+            ki: d.ki(),
+            k: d.k_matrix(),
+            i_s: d.equilibrium.i_s,
+            mode: ControlMode::Dissipativity,
+            cpl_v_th: 0.7 * d.microgrid.v_nominal,
+            secondary: SecondaryGains::from_design(d),
+            droop: DroopGains::from_microgrid(&d.microgrid),
+        }
+    }
 }
 
 /// The continuous state.
@@ -101,6 +312,76 @@ pub struct State {
     pub v_int: Vec<f64>,
     /// Line currents I_l (A).
     pub i_line: Vec<f64>,
+    /// Secondary sharing layer's reference shifts z_i (V).
+    pub z: Vec<f64>,
+    /// Droop mode's common secondary voltage shift δ (V).
+    pub delta: f64,
+}
+
+impl State {
+    /// Length of the state vector for N DGs and L lines: 4N + L + 1.
+    pub fn len_for(n_dgs: usize, n_lines: usize) -> usize {
+        4 * n_dgs + n_lines + 1
+    }
+
+    /// Everything at zero.
+    pub fn zeros(n_dgs: usize, n_lines: usize) -> State {
+        State {
+            v: vec![0.0; n_dgs],
+            i_t: vec![0.0; n_dgs],
+            v_int: vec![0.0; n_dgs],
+            i_line: vec![0.0; n_lines],
+            z: vec![0.0; n_dgs],
+            delta: 0.0,
+        }
+    }
+
+    /// Number of DGs.
+    pub fn n_dgs(&self) -> usize {
+        self.v.len()
+    }
+
+    /// Number of lines.
+    pub fn n_lines(&self) -> usize {
+        self.i_line.len()
+    }
+
+    /// The state vector `[V_1, I_t1, v_1, …, I_1, …, I_L, z_1, …, z_N, δ]` (see the module
+    /// documentation); [`State::from_slice`] inverts it bit for bit.
+    pub fn to_vec(&self) -> Vec<f64> {
+        let n = self.n_dgs();
+        let mut x = Vec::with_capacity(Self::len_for(n, self.n_lines()));
+        for i in 0..n {
+            x.extend_from_slice(&[self.v[i], self.i_t[i], self.v_int[i]]);
+        }
+        x.extend_from_slice(&self.i_line);
+        x.extend_from_slice(&self.z);
+        x.push(self.delta);
+        x
+    }
+
+    /// Rebuild a state from [`State::to_vec`]'s layout.
+    pub fn from_slice(n_dgs: usize, n_lines: usize, x: &[f64]) -> Result<State, ModelError> {
+        let expected = Self::len_for(n_dgs, n_lines);
+        if x.len() != expected {
+            return Err(ModelError::BadLength {
+                name: "state vector".to_string(),
+                expected,
+                got: x.len(),
+            });
+        }
+        let n = n_dgs;
+        let line0 = 3 * n;
+        let z0 = 3 * n + n_lines;
+        Ok(State {
+            v: (0..n).map(|i| x[3 * i]).collect(),
+            i_t: (0..n).map(|i| x[3 * i + 1]).collect(),
+            v_int: (0..n).map(|i| x[3 * i + 2]).collect(),
+            i_line: x[line0..z0].to_vec(),
+            z: x[z0..z0 + n].to_vec(),
+            delta: x[z0 + n],
+        })
+    }
 }
 
 /// What the FMU reports.
@@ -116,3 +397,31 @@ pub struct Outputs {
     pub v_avg: f64,
     pub i_pu_spread: f64,
 }
+
+/// Why the model refused a call. Variable names follow FMU-INTERFACE.md (`DG1.load.Y`, …).
+#[derive(Debug, Clone, PartialEq, thiserror::Error)]
+pub enum ModelError {
+    #[error("{name} must be finite, got {value}")]
+    NonFinite { name: String, value: f64 },
+    #[error("{name} must be >= 0, got {value}")]
+    Negative { name: String, value: f64 },
+    #[error("{name} {rule}, got {value}")]
+    OutOfRange {
+        name: String,
+        rule: String,
+        value: f64,
+    },
+    #[error("communication step must be finite and > 0, got {h}")]
+    BadStep { h: f64 },
+    #[error("{name} must have {expected} entries, got {got}")]
+    BadLength {
+        name: String,
+        expected: usize,
+        got: usize,
+    },
+    #[error("integration failed {t} s into a step of {h} s: {reason}")]
+    Diverged { t: f64, h: f64, reason: String },
+}
+
+#[cfg(test)]
+mod tests;

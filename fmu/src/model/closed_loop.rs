@@ -1,0 +1,445 @@
+//! The closed loop's right-hand side, two ways:
+//!
+//! * [`Plant::rhs`] evaluates the equations of the module documentation term by term, as
+//!   written (the reference the tests hold everything else against);
+//! * [`Plant::affine`] assembles the same equations as `x' = A x + c` (everything except the
+//!   constant-power current [`Plant::add_cpl`]), which the exact and the adaptive steppers use.
+
+use super::{ControlMode, Inputs, ModelError, Parameters, State};
+use crate::microgrid::Microgrid;
+use nalgebra::{DMatrix, DVector};
+
+/// The plant data the equations need, in the state order of the module documentation.
+#[derive(Debug, Clone)]
+pub(crate) struct Plant {
+    pub n: usize,
+    pub nl: usize,
+    pub dg_ids: Vec<String>,
+    pub line_ids: Vec<String>,
+    pub c_t: Vec<f64>,
+    pub l_t: Vec<f64>,
+    pub r_t: Vec<f64>,
+    pub i_rated: Vec<f64>,
+    pub line_r: Vec<f64>,
+    pub line_l: Vec<f64>,
+    /// `(from, to)` DG indices per line: B[from][l] = +1, B[to][l] = −1.
+    pub ends: Vec<(usize, usize)>,
+}
+
+/// Index of V_i in the state vector.
+pub(crate) fn iv(i: usize) -> usize {
+    3 * i
+}
+/// Index of I_ti.
+pub(crate) fn ii(i: usize) -> usize {
+    3 * i + 1
+}
+/// Index of the integrator v_i.
+pub(crate) fn iint(i: usize) -> usize {
+    3 * i + 2
+}
+
+fn s(on: bool) -> f64 {
+    if on {
+        1.0
+    } else {
+        0.0
+    }
+}
+
+impl Plant {
+    pub fn new(m: &Microgrid) -> Plant {
+        Plant {
+            n: m.n_dgs(),
+            nl: m.n_lines(),
+            dg_ids: m.dgs.iter().map(|d| d.id.clone()).collect(),
+            line_ids: m.lines.iter().map(|l| l.id.clone()).collect(),
+            c_t: m.dgs.iter().map(|d| d.c_t).collect(),
+            l_t: m.dgs.iter().map(|d| d.l_t).collect(),
+            r_t: m.dgs.iter().map(|d| d.r_t).collect(),
+            i_rated: m.i_rated().iter().copied().collect(),
+            line_r: m.lines.iter().map(|l| l.r).collect(),
+            line_l: m.lines.iter().map(|l| l.l).collect(),
+            ends: m.line_ends(),
+        }
+    }
+
+    pub fn n_states(&self) -> usize {
+        State::len_for(self.n, self.nl)
+    }
+
+    pub fn iline(&self, l: usize) -> usize {
+        3 * self.n + l
+    }
+
+    pub fn iz(&self, i: usize) -> usize {
+        3 * self.n + self.nl + i
+    }
+
+    pub fn idelta(&self) -> usize {
+        4 * self.n + self.nl
+    }
+
+    /// Per-unit currents y_i = I_ti / I_rated,i of a state vector.
+    fn per_unit(&self, x: &[f64]) -> Vec<f64> {
+        (0..self.n).map(|i| x[ii(i)] / self.i_rated[i]).collect()
+    }
+
+    /// The secondary layer's consensus error e_i = Σ_j a_ij (y_i − y_j).
+    fn sharing_error(&self, p: &Parameters, y: &[f64]) -> Vec<f64> {
+        (0..self.n)
+            .map(|i| {
+                (0..self.n)
+                    .map(|j| p.secondary.a[(i, j)] * (y[i] - y[j]))
+                    .sum()
+            })
+            .collect()
+    }
+
+    /// The voltage references the controller tracks: V*_ri (paper's mode) or the droop
+    /// reference V*_i (droop mode).
+    fn references(&self, p: &Parameters, u: &Inputs, x: &[f64]) -> Vec<f64> {
+        match p.mode {
+            ControlMode::Dissipativity => {
+                let s2 = s(u.layers.secondary);
+                let e = self.sharing_error(p, &self.per_unit(x));
+                (0..self.n)
+                    .map(|i| p.v_ref[i] + s2 * (x[self.iz(i)] - p.secondary.k_p * e[i]))
+                    .collect()
+            }
+            ControlMode::Droop => (0..self.n)
+                .map(|i| p.droop.v_nom - p.droop.d[i] * x[ii(i)] + x[self.idelta()])
+                .collect(),
+        }
+    }
+
+    /// The converter voltage commands u_i, term by term.
+    pub fn control(&self, p: &Parameters, u: &Inputs, x: &[f64]) -> Vec<f64> {
+        let layers = u.layers;
+        let r = self.references(p, u, x);
+        let y = self.per_unit(x);
+        (0..self.n)
+            .map(|i| {
+                let v = x[iv(i)];
+                let local = p.kp[i] * (v - r[i]) + p.ki[i] * x[iint(i)];
+                match p.mode {
+                    ControlMode::Dissipativity => {
+                        let u_s = r[i] + self.r_t[i] * self.i_rated[i] * p.i_s;
+                        let u_g: f64 = (0..self.n)
+                            .filter(|&j| j != i)
+                            .map(|j| p.k[(i, j)] * (y[j] - y[i]))
+                            .sum();
+                        s(layers.steady_state) * u_s
+                            + s(layers.local) * local
+                            + s(layers.distributed) * u_g
+                    }
+                    ControlMode::Droop => s(layers.steady_state) * r[i] + s(layers.local) * local,
+                }
+            })
+            .collect()
+    }
+
+    /// The constant-power load's current P·g(V) (A).
+    pub fn cpl_current(p_load: f64, v: f64, v_th: f64) -> f64 {
+        if p_load == 0.0 {
+            0.0
+        } else if v >= v_th {
+            p_load / v
+        } else {
+            p_load * v / (v_th * v_th)
+        }
+    }
+
+    /// The full right-hand side x' = f(x), written term by term from the equations.
+    pub fn rhs(&self, p: &Parameters, u: &Inputs, x: &[f64]) -> Vec<f64> {
+        let n = self.n;
+        let mut dx = vec![0.0; self.n_states()];
+        let ctrl = self.control(p, u, x);
+        let r = self.references(p, u, x);
+        let mut network = vec![0.0; n]; // Σ_l B_il I_l
+        for (l, &(from, to)) in self.ends.iter().enumerate() {
+            network[from] += x[self.iline(l)];
+            network[to] -= x[self.iline(l)];
+        }
+        for i in 0..n {
+            let v = x[iv(i)];
+            let load =
+                u.load_y[i] * v + u.load_i[i] + Self::cpl_current(u.load_p[i], v, p.cpl_v_th);
+            dx[iv(i)] = (x[ii(i)] - load - network[i] + u.w_v[i]) / self.c_t[i];
+            dx[ii(i)] = (-v - self.r_t[i] * x[ii(i)] + ctrl[i] + u.w_c[i]) / self.l_t[i];
+            dx[iint(i)] = s(u.layers.local) * (v - r[i]);
+        }
+        for (l, &(from, to)) in self.ends.iter().enumerate() {
+            let drive = x[iv(from)] - x[iv(to)];
+            dx[self.iline(l)] =
+                (-self.line_r[l] * x[self.iline(l)] + drive + u.w_line[l]) / self.line_l[l];
+        }
+        match p.mode {
+            ControlMode::Dissipativity => {
+                let e = self.sharing_error(p, &self.per_unit(x));
+                let s2 = s(u.layers.secondary);
+                for (i, e_i) in e.iter().enumerate() {
+                    dx[self.iz(i)] = -s2 * p.secondary.k * e_i;
+                }
+            }
+            ControlMode::Droop => {
+                let v_avg = (0..n).map(|i| x[iv(i)]).sum::<f64>() / n as f64;
+                dx[self.idelta()] =
+                    s(u.layers.distributed) * p.droop.k_avg * (p.droop.v_nom - v_avg);
+            }
+        }
+        dx
+    }
+
+    /// Add the constant-power loads' contribution −P_i g(V_i)/C_ti to dx.
+    pub fn add_cpl(&self, p: &Parameters, u: &Inputs, x: &[f64], dx: &mut [f64]) {
+        for i in 0..self.n {
+            if u.load_p[i] != 0.0 {
+                dx[iv(i)] -= Self::cpl_current(u.load_p[i], x[iv(i)], p.cpl_v_th) / self.c_t[i];
+            }
+        }
+    }
+
+    /// `x' = A x + c` for everything except the constant-power loads.
+    #[allow(non_snake_case)]
+    pub fn affine(&self, p: &Parameters, u: &Inputs) -> (DMatrix<f64>, DVector<f64>) {
+        let A = self.matrix(p, u);
+        let c = self.constant(p, u);
+        (A, c)
+    }
+
+    /// The state matrix A (depends on gains, Y, layers, mode; not on references or disturbances).
+    #[allow(non_snake_case)]
+    pub fn matrix(&self, p: &Parameters, u: &Inputs) -> DMatrix<f64> {
+        let n = self.n;
+        let ns = self.n_states();
+        let mut A = DMatrix::zeros(ns, ns);
+        let layers = u.layers;
+        let (s_s, s_l, s_g, s_2) = (
+            s(layers.steady_state),
+            s(layers.local),
+            s(layers.distributed),
+            s(layers.secondary),
+        );
+        for i in 0..n {
+            A[(iv(i), iv(i))] = -u.load_y[i] / self.c_t[i];
+            A[(iv(i), ii(i))] = 1.0 / self.c_t[i];
+        }
+        for (l, &(from, to)) in self.ends.iter().enumerate() {
+            let row = self.iline(l);
+            A[(iv(from), row)] -= 1.0 / self.c_t[from];
+            A[(iv(to), row)] += 1.0 / self.c_t[to];
+            A[(row, row)] = -self.line_r[l] / self.line_l[l];
+            A[(row, iv(from))] += 1.0 / self.line_l[l];
+            A[(row, iv(to))] -= 1.0 / self.line_l[l];
+        }
+        match p.mode {
+            ControlMode::Dissipativity => {
+                // e = E I_t with E_ij = Ls_ij / I_rated,j (Ls the Laplacian of a)
+                let mut e = DMatrix::<f64>::zeros(n, n);
+                for i in 0..n {
+                    for j in 0..n {
+                        if i != j {
+                            let a = p.secondary.a[(i, j)];
+                            e[(i, i)] += a / self.i_rated[i];
+                            e[(i, j)] -= a / self.i_rated[j];
+                        }
+                    }
+                }
+                for i in 0..n {
+                    let lt = self.l_t[i];
+                    // u_i = α_i V*_ri + s_S R I_r I_s + s_L kP V_i + s_L kI v_i + s_G (M I_t)_i
+                    let alpha = s_s - s_l * p.kp[i];
+                    A[(ii(i), iv(i))] = (s_l * p.kp[i] - 1.0) / lt;
+                    A[(ii(i), ii(i))] -= self.r_t[i] / lt;
+                    A[(ii(i), iint(i))] = s_l * p.ki[i] / lt;
+                    for j in 0..n {
+                        if j != i {
+                            let kij = s_g * p.k[(i, j)];
+                            A[(ii(i), ii(j))] += kij / self.i_rated[j] / lt;
+                            A[(ii(i), ii(i))] -= kij / self.i_rated[i] / lt;
+                        }
+                        let shift = s_2 * p.secondary.k_p * e[(i, j)];
+                        A[(ii(i), ii(j))] -= alpha * shift / lt;
+                        A[(iint(i), ii(j))] += s_l * shift;
+                        A[(self.iz(i), ii(j))] = -s_2 * p.secondary.k * e[(i, j)];
+                    }
+                    A[(ii(i), self.iz(i))] = alpha * s_2 / lt;
+                    A[(iint(i), iv(i))] = s_l;
+                    A[(iint(i), self.iz(i))] = -s_l * s_2;
+                }
+            }
+            ControlMode::Droop => {
+                let d = &p.droop;
+                for i in 0..n {
+                    let lt = self.l_t[i];
+                    // u_i = α_i V*_i + s_L kP V_i + s_L kI v_i, V*_i = V_nom − d_i I_ti + δ
+                    let alpha = s_s - s_l * p.kp[i];
+                    A[(ii(i), iv(i))] = (s_l * p.kp[i] - 1.0) / lt;
+                    A[(ii(i), ii(i))] = (-self.r_t[i] - alpha * d.d[i]) / lt;
+                    A[(ii(i), iint(i))] = s_l * p.ki[i] / lt;
+                    A[(ii(i), self.idelta())] = alpha / lt;
+                    A[(iint(i), iv(i))] = s_l;
+                    A[(iint(i), ii(i))] = s_l * d.d[i];
+                    A[(iint(i), self.idelta())] = -s_l;
+                    A[(self.idelta(), iv(i))] = -s_g * d.k_avg / n as f64;
+                }
+            }
+        }
+        A
+    }
+
+    /// The constant term c (loads' constant currents, references, disturbances).
+    pub fn constant(&self, p: &Parameters, u: &Inputs) -> DVector<f64> {
+        let n = self.n;
+        let mut c = DVector::zeros(self.n_states());
+        let layers = u.layers;
+        let (s_s, s_l, s_g) = (
+            s(layers.steady_state),
+            s(layers.local),
+            s(layers.distributed),
+        );
+        for i in 0..n {
+            c[iv(i)] = (-u.load_i[i] + u.w_v[i]) / self.c_t[i];
+            let alpha = s_s - s_l * p.kp[i];
+            let (reference, feedforward) = match p.mode {
+                ControlMode::Dissipativity => {
+                    (p.v_ref[i], s_s * self.r_t[i] * self.i_rated[i] * p.i_s)
+                }
+                ControlMode::Droop => (p.droop.v_nom, 0.0),
+            };
+            c[ii(i)] = (alpha * reference + feedforward + u.w_c[i]) / self.l_t[i];
+            c[iint(i)] = -s_l * reference;
+        }
+        for l in 0..self.nl {
+            c[self.iline(l)] = u.w_line[l] / self.line_l[l];
+        }
+        if p.mode == ControlMode::Droop {
+            c[self.idelta()] = s_g * p.droop.k_avg * p.droop.v_nom;
+        }
+        c
+    }
+
+    // ---- validation ---------------------------------------------------------------------
+
+    fn check_len(&self, name: &str, got: usize, expected: usize) -> Result<(), ModelError> {
+        if got == expected {
+            Ok(())
+        } else {
+            Err(ModelError::BadLength {
+                name: name.to_string(),
+                expected,
+                got,
+            })
+        }
+    }
+
+    fn finite(name: impl FnOnce() -> String, value: f64) -> Result<(), ModelError> {
+        if value.is_finite() {
+            Ok(())
+        } else {
+            Err(ModelError::NonFinite {
+                name: name(),
+                value,
+            })
+        }
+    }
+
+    fn finite_non_negative(name: impl Fn() -> String, value: f64) -> Result<(), ModelError> {
+        Self::finite(&name, value)?;
+        if value < 0.0 {
+            return Err(ModelError::Negative {
+                name: name(),
+                value,
+            });
+        }
+        Ok(())
+    }
+
+    /// Refuse inputs of the wrong length, non-finite values, negative loads.
+    pub fn check_inputs(&self, u: &Inputs) -> Result<(), ModelError> {
+        let n = self.n;
+        self.check_len("load.Y", u.load_y.len(), n)?;
+        self.check_len("load.I", u.load_i.len(), n)?;
+        self.check_len("load.P", u.load_p.len(), n)?;
+        self.check_len("w_v", u.w_v.len(), n)?;
+        self.check_len("w_c", u.w_c.len(), n)?;
+        self.check_len("line w", u.w_line.len(), self.nl)?;
+        for (i, id) in self.dg_ids.iter().enumerate() {
+            Self::finite_non_negative(|| format!("{id}.load.Y"), u.load_y[i])?;
+            Self::finite_non_negative(|| format!("{id}.load.I"), u.load_i[i])?;
+            Self::finite_non_negative(|| format!("{id}.load.P"), u.load_p[i])?;
+            Self::finite(|| format!("{id}.w_v"), u.w_v[i])?;
+            Self::finite(|| format!("{id}.w_c"), u.w_c[i])?;
+        }
+        for (l, id) in self.line_ids.iter().enumerate() {
+            Self::finite(|| format!("{id}.w"), u.w_line[l])?;
+        }
+        Ok(())
+    }
+
+    /// Refuse parameters of the wrong shape or non-finite values.
+    pub fn check_parameters(&self, p: &Parameters) -> Result<(), ModelError> {
+        let n = self.n;
+        self.check_len("V_ref", p.v_ref.len(), n)?;
+        self.check_len("kP", p.kp.len(), n)?;
+        self.check_len("kI", p.ki.len(), n)?;
+        self.check_len("k (rows)", p.k.nrows(), n)?;
+        self.check_len("k (columns)", p.k.ncols(), n)?;
+        self.check_len("secondary.a (rows)", p.secondary.a.nrows(), n)?;
+        self.check_len("secondary.a (columns)", p.secondary.a.ncols(), n)?;
+        self.check_len("droop.d", p.droop.d.len(), n)?;
+        for (i, id) in self.dg_ids.iter().enumerate() {
+            Self::finite(|| format!("{id}.V_ref"), p.v_ref[i])?;
+            Self::finite(|| format!("{id}.kP"), p.kp[i])?;
+            Self::finite(|| format!("{id}.kI"), p.ki[i])?;
+            Self::finite(|| format!("{id}.droop.d"), p.droop.d[i])?;
+            for (j, jd) in self.dg_ids.iter().enumerate() {
+                Self::finite(|| format!("{id}.k.{jd}"), p.k[(i, j)])?;
+                Self::finite(|| format!("secondary.a[{id}][{jd}]"), p.secondary.a[(i, j)])?;
+                if p.secondary.a[(i, j)] != p.secondary.a[(j, i)] {
+                    return Err(ModelError::OutOfRange {
+                        name: format!("secondary.a[{id}][{jd}]"),
+                        rule: format!("must equal secondary.a[{jd}][{id}] (symmetric graph)"),
+                        value: p.secondary.a[(i, j)],
+                    });
+                }
+            }
+        }
+        Self::finite(|| "I_s".to_string(), p.i_s)?;
+        Self::finite(|| "secondary.k".to_string(), p.secondary.k)?;
+        Self::finite(|| "secondary.k_p".to_string(), p.secondary.k_p)?;
+        Self::finite(|| "droop.V_nom".to_string(), p.droop.v_nom)?;
+        Self::finite(|| "droop.k_avg".to_string(), p.droop.k_avg)?;
+        Self::finite(|| "cpl.V_th".to_string(), p.cpl_v_th)?;
+        if p.cpl_v_th <= 0.0 {
+            return Err(ModelError::OutOfRange {
+                name: "cpl.V_th".to_string(),
+                rule: "must be > 0".to_string(),
+                value: p.cpl_v_th,
+            });
+        }
+        Ok(())
+    }
+
+    /// Refuse a state of the wrong shape or with non-finite entries.
+    pub fn check_state(&self, x: &State) -> Result<(), ModelError> {
+        let n = self.n;
+        self.check_len("state V", x.v.len(), n)?;
+        self.check_len("state I_t", x.i_t.len(), n)?;
+        self.check_len("state v", x.v_int.len(), n)?;
+        self.check_len("state line I", x.i_line.len(), self.nl)?;
+        self.check_len("state z", x.z.len(), n)?;
+        for (i, id) in self.dg_ids.iter().enumerate() {
+            Self::finite(|| format!("{id}.V"), x.v[i])?;
+            Self::finite(|| format!("{id}.I_t"), x.i_t[i])?;
+            Self::finite(|| format!("{id}.v"), x.v_int[i])?;
+            Self::finite(|| format!("{id}.z"), x.z[i])?;
+        }
+        for (l, id) in self.line_ids.iter().enumerate() {
+            Self::finite(|| format!("{id}.I"), x.i_line[l])?;
+        }
+        Self::finite(|| "droop.delta".to_string(), x.delta)?;
+        Ok(())
+    }
+}

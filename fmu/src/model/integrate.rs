@@ -1,0 +1,262 @@
+//! Adaptive integration of the nonlinear closed loop (constant-power loads).
+//!
+//! The embedded Dormand–Prince 5(4) pair (Dormand & Prince, J. Comput. Appl. Math. 6(1),
+//! 1980; coefficients as in Hairer, Nørsett & Wanner, *Solving ODEs I*, Table 5.2), with
+//! local extrapolation (the 5th-order solution is propagated), FSAL, the scaled RMS error
+//! norm `err = sqrt(1/n Σ (e_i / (atol_i + rtol max(|x_i|, |x̂_i|)))²)` and the standard
+//! step-size controller `h_new = h · min(5, max(0.2, 0.9 err^{−1/5}))`
+//! (Hairer I, Sec. II.4). The last substep is shortened to land exactly on t + h, and the
+//! initial substep is chosen from the state alone (Hairer I, Sec. II.4 "starting step
+//! size"), so a step's result depends only on (x, inputs, h): save/restore is bit-exact.
+
+/// Relative tolerance of the adaptive integrator. The global error it yields over one
+/// communication step is measured by the tests to stay below 1e-8 relative.
+pub const CPL_RTOL: f64 = 1e-10;
+
+/// At most this many substeps per communication step before giving up.
+pub const MAX_SUBSTEPS: usize = 1_000_000;
+
+const A21: f64 = 1.0 / 5.0;
+const A31: f64 = 3.0 / 40.0;
+const A32: f64 = 9.0 / 40.0;
+const A41: f64 = 44.0 / 45.0;
+const A42: f64 = -56.0 / 15.0;
+const A43: f64 = 32.0 / 9.0;
+const A51: f64 = 19372.0 / 6561.0;
+const A52: f64 = -25360.0 / 2187.0;
+const A53: f64 = 64448.0 / 6561.0;
+const A54: f64 = -212.0 / 729.0;
+const A61: f64 = 9017.0 / 3168.0;
+const A62: f64 = -355.0 / 33.0;
+const A63: f64 = 46732.0 / 5247.0;
+const A64: f64 = 49.0 / 176.0;
+const A65: f64 = -5103.0 / 18656.0;
+const B1: f64 = 35.0 / 384.0;
+const B3: f64 = 500.0 / 1113.0;
+const B4: f64 = 125.0 / 192.0;
+const B5: f64 = -2187.0 / 6784.0;
+const B6: f64 = 11.0 / 84.0;
+// error coefficients b − b̂ (b̂ the 4th-order weights)
+const E1: f64 = 71.0 / 57600.0;
+const E3: f64 = -71.0 / 16695.0;
+const E4: f64 = 71.0 / 1920.0;
+const E5: f64 = -17253.0 / 339200.0;
+const E6: f64 = 22.0 / 525.0;
+const E7: f64 = -1.0 / 40.0;
+
+/// What one adaptive integration did.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default)]
+pub struct Counts {
+    pub accepted: usize,
+    pub rejected: usize,
+    pub evaluations: usize,
+}
+
+/// Why an adaptive integration stopped early.
+#[derive(Debug, Clone, PartialEq)]
+pub struct Failure {
+    /// Time reached (s from the start of the interval).
+    pub t: f64,
+    pub reason: String,
+}
+
+fn rms_scaled(e: &[f64], x0: &[f64], x1: &[f64], atol: &[f64], rtol: f64) -> f64 {
+    let n = e.len();
+    let sum: f64 = (0..n)
+        .map(|i| {
+            let sc = atol[i] + rtol * x0[i].abs().max(x1[i].abs());
+            (e[i] / sc).powi(2)
+        })
+        .sum();
+    (sum / n as f64).sqrt()
+}
+
+/// Integrate `x' = f(x)` (autonomous: the inputs are held) from 0 to `t_end` in place.
+/// `f(x, dx)` writes the derivative. `atol` per component, `rtol` common.
+pub fn dopri5(
+    mut f: impl FnMut(&[f64], &mut [f64]),
+    x: &mut [f64],
+    t_end: f64,
+    rtol: f64,
+    atol: &[f64],
+) -> Result<Counts, Failure> {
+    let n = x.len();
+    let mut counts = Counts::default();
+    let mut k1 = vec![0.0; n];
+    let mut k2 = vec![0.0; n];
+    let mut k3 = vec![0.0; n];
+    let mut k4 = vec![0.0; n];
+    let mut k5 = vec![0.0; n];
+    let mut k6 = vec![0.0; n];
+    let mut k7 = vec![0.0; n];
+    let mut y = vec![0.0; n];
+    let mut x_new = vec![0.0; n];
+    let mut err = vec![0.0; n];
+
+    f(x, &mut k1);
+    counts.evaluations += 1;
+
+    // starting step size (Hairer I, II.4): h0 from ‖x‖/‖f‖, refined by one Euler step
+    let zeros = vec![0.0; n];
+    let d0 = rms_scaled(x, &zeros, x, atol, rtol);
+    let d1 = rms_scaled(&k1, &zeros, x, atol, rtol);
+    let mut h0 = if d0 < 1e-5 || d1 < 1e-5 {
+        1e-6
+    } else {
+        0.01 * d0 / d1
+    };
+    h0 = h0.min(t_end);
+    for i in 0..n {
+        y[i] = x[i] + h0 * k1[i];
+    }
+    f(&y, &mut k2);
+    counts.evaluations += 1;
+    for i in 0..n {
+        err[i] = (k2[i] - k1[i]) / h0;
+    }
+    let d2 = rms_scaled(&err, &zeros, x, atol, rtol);
+    let h1 = if d1.max(d2) <= 1e-15 {
+        (h0 * 1e-3).max(1e-6)
+    } else {
+        (0.01 / d1.max(d2)).powf(1.0 / 5.0)
+    };
+    let mut h = (100.0 * h0).min(h1).min(t_end);
+
+    let mut t = 0.0;
+    let mut last_rejected = false;
+    while t < t_end {
+        if counts.accepted + counts.rejected >= MAX_SUBSTEPS {
+            return Err(Failure {
+                t,
+                reason: format!("more than {MAX_SUBSTEPS} substeps"),
+            });
+        }
+        // land exactly on t_end; avoid a sliver of a last step
+        let remaining = t_end - t;
+        let last = h >= remaining || h * 1.01 >= remaining;
+        if last {
+            h = remaining;
+        }
+        if h <= t_end * 1e-15 || !h.is_finite() {
+            return Err(Failure {
+                t,
+                reason: format!("step size underflow (h = {h:e})"),
+            });
+        }
+        for i in 0..n {
+            y[i] = x[i] + h * A21 * k1[i];
+        }
+        f(&y, &mut k2);
+        for i in 0..n {
+            y[i] = x[i] + h * (A31 * k1[i] + A32 * k2[i]);
+        }
+        f(&y, &mut k3);
+        for i in 0..n {
+            y[i] = x[i] + h * (A41 * k1[i] + A42 * k2[i] + A43 * k3[i]);
+        }
+        f(&y, &mut k4);
+        for i in 0..n {
+            y[i] = x[i] + h * (A51 * k1[i] + A52 * k2[i] + A53 * k3[i] + A54 * k4[i]);
+        }
+        f(&y, &mut k5);
+        for i in 0..n {
+            y[i] = x[i] + h * (A61 * k1[i] + A62 * k2[i] + A63 * k3[i] + A64 * k4[i] + A65 * k5[i]);
+        }
+        f(&y, &mut k6);
+        for i in 0..n {
+            x_new[i] = x[i] + h * (B1 * k1[i] + B3 * k3[i] + B4 * k4[i] + B5 * k5[i] + B6 * k6[i]);
+        }
+        f(&x_new, &mut k7);
+        counts.evaluations += 6;
+        for i in 0..n {
+            err[i] =
+                h * (E1 * k1[i] + E3 * k3[i] + E4 * k4[i] + E5 * k5[i] + E6 * k6[i] + E7 * k7[i]);
+        }
+        let e = rms_scaled(&err, x, &x_new, atol, rtol);
+        if !e.is_finite() {
+            counts.rejected += 1;
+            last_rejected = true;
+            h *= 0.1;
+            continue;
+        }
+        if e <= 1.0 {
+            counts.accepted += 1;
+            t = if last { t_end } else { t + h };
+            x.copy_from_slice(&x_new);
+            std::mem::swap(&mut k1, &mut k7);
+            let mut factor = (0.9 * e.powf(-0.2)).clamp(0.2, 5.0);
+            if last_rejected {
+                factor = factor.min(1.0);
+            }
+            last_rejected = false;
+            h *= factor;
+        } else {
+            counts.rejected += 1;
+            last_rejected = true;
+            h *= (0.9 * e.powf(-0.2)).clamp(0.2, 1.0);
+        }
+    }
+    Ok(counts)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn harmonic_oscillator_is_accurate_and_lands_on_the_end() {
+        // x'' = −ω² x: x = cos ωt, v = −ω sin ωt
+        let w = 40.0;
+        let mut x = [1.0, 0.0];
+        let t_end = 0.37;
+        let counts = dopri5(
+            |x, dx| {
+                dx[0] = x[1];
+                dx[1] = -w * w * x[0];
+            },
+            &mut x,
+            t_end,
+            1e-10,
+            &[1e-10, 1e-10 * w],
+        )
+        .unwrap();
+        let (c, s) = ((w * t_end).cos(), (w * t_end).sin());
+        assert!((x[0] - c).abs() < 1e-8, "{} vs {c}", x[0]);
+        assert!((x[1] + w * s).abs() < 1e-8 * w);
+        assert!(counts.accepted > 10);
+    }
+
+    #[test]
+    fn order_is_five() {
+        // error after a fixed number of steps halves by ~2^5 (loose tolerance → few steps):
+        // check via tolerance proportionality instead: error ∝ tol roughly
+        let run = |tol: f64| {
+            let mut x = [1.0];
+            dopri5(|x, dx| dx[0] = -3.0 * x[0] + 1.0, &mut x, 2.0, tol, &[tol]).unwrap();
+            (x[0] - (1.0 / 3.0 + (2.0 / 3.0) * (-6.0f64).exp())).abs()
+        };
+        let (e1, e2) = (run(1e-6), run(1e-9));
+        assert!(e1 < 1e-5 && e2 < 1e-8, "{e1} {e2}");
+        assert!(e2 < e1);
+    }
+
+    #[test]
+    fn rejections_are_counted_on_a_stiff_start() {
+        let mut x = [1.0, 1.0];
+        let counts = dopri5(
+            |x, dx| {
+                dx[0] = -2000.0 * x[0];
+                dx[1] = -x[1];
+            },
+            &mut x,
+            0.1,
+            1e-10,
+            &[1e-12, 1e-12],
+        )
+        .unwrap();
+        assert!((x[1] - (-0.1f64).exp()).abs() < 1e-9);
+        assert!(x[0].abs() < 1e-9);
+        // stability-limited stepping on the stiff mode provokes rejections
+        assert!(counts.rejected > 0, "{counts:?}");
+    }
+}

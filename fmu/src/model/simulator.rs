@@ -1,0 +1,256 @@
+//! [`Simulator`]: the plant data, the step-matrix cache, and the stepping entry points.
+
+use super::closed_loop::{ii, iv, Plant};
+use super::expm::zoh_step_matrix;
+use super::integrate::{dopri5, CPL_RTOL};
+use super::{ControlMode, Inputs, ModelError, Outputs, Parameters, State};
+use crate::microgrid::Microgrid;
+use nalgebra::{DMatrix, DVector};
+use std::sync::Arc;
+
+/// What one communication step did.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub struct StepStats {
+    /// Accepted internal substeps (1 for an exact step).
+    pub substeps: usize,
+    /// Rejected internal substeps (0 for an exact step).
+    pub rejected: usize,
+    /// True when the step was the exact ZOH matrix exponential (no constant-power load).
+    pub exact: bool,
+}
+
+/// How many step matrices (distinct h / A pairs) are kept.
+const CACHE_SIZE: usize = 8;
+
+/// The cache key: the bits of h and of everything A depends on.
+fn matrix_key(h: Option<f64>, p: &Parameters, u: &Inputs) -> Vec<u64> {
+    let mut key = Vec::with_capacity(8 + 4 * p.kp.len() + 2 * p.k.len());
+    key.push(h.map_or(u64::MAX, f64::to_bits));
+    key.push(match p.mode {
+        ControlMode::Dissipativity => 0,
+        ControlMode::Droop => 1,
+    });
+    let l = u.layers;
+    key.push(
+        (l.steady_state as u64)
+            | (l.local as u64) << 1
+            | (l.distributed as u64) << 2
+            | (l.secondary as u64) << 3,
+    );
+    let floats =
+        p.kp.iter()
+            .chain(&p.ki)
+            .chain(p.k.iter())
+            .chain(&u.load_y)
+            .chain(std::iter::once(&p.secondary.k))
+            .chain(std::iter::once(&p.secondary.k_p))
+            .chain(p.secondary.a.iter())
+            .chain(&p.droop.d)
+            .chain(std::iter::once(&p.droop.k_avg));
+    key.extend(floats.map(|v| v.to_bits()));
+    key
+}
+
+/// The controlled microgrid, ready to step. Owns the plant data and caches of step
+/// matrices; `Clone` copies the caches (cheap: they are shared, immutable).
+#[derive(Debug, Clone)]
+pub struct Simulator {
+    plant: Plant,
+    /// Most recently used first: (key, [Φ | Γ]) for exact steps.
+    steps: Vec<(Vec<u64>, Arc<DMatrix<f64>>)>,
+    /// (key, A) for the adaptive path.
+    matrices: Vec<(Vec<u64>, Arc<DMatrix<f64>>)>,
+    /// Per-component absolute tolerance scales (V for voltages, A for currents).
+    atol: Vec<f64>,
+}
+
+fn lookup(
+    cache: &mut Vec<(Vec<u64>, Arc<DMatrix<f64>>)>,
+    key: &[u64],
+) -> Option<Arc<DMatrix<f64>>> {
+    let pos = cache.iter().position(|(k, _)| k.as_slice() == key)?;
+    let entry = cache.remove(pos);
+    let m = entry.1.clone();
+    cache.insert(0, entry);
+    Some(m)
+}
+
+fn store(cache: &mut Vec<(Vec<u64>, Arc<DMatrix<f64>>)>, key: Vec<u64>, m: Arc<DMatrix<f64>>) {
+    cache.insert(0, (key, m));
+    cache.truncate(CACHE_SIZE);
+}
+
+impl Simulator {
+    /// A simulator for a (validated) microgrid.
+    pub fn new(microgrid: &Microgrid) -> Simulator {
+        let plant = Plant::new(microgrid);
+        let i_scale = plant.i_rated.iter().copied().fold(0.0, f64::max);
+        let v_scale = microgrid.v_nominal;
+        let mut atol = vec![0.0; plant.n_states()];
+        for i in 0..plant.n {
+            atol[iv(i)] = v_scale;
+            atol[ii(i)] = i_scale;
+            // integrator in V·s: the voltage scale over 10 ms
+            atol[super::closed_loop::iint(i)] = 0.01 * v_scale;
+            atol[plant.iz(i)] = v_scale;
+        }
+        for l in 0..plant.nl {
+            atol[plant.iline(l)] = i_scale;
+        }
+        atol[plant.idelta()] = v_scale;
+        for a in &mut atol {
+            *a *= CPL_RTOL;
+        }
+        Simulator {
+            plant,
+            steps: Vec::new(),
+            matrices: Vec::new(),
+            atol,
+        }
+    }
+
+    /// Number of DGs.
+    pub fn n_dgs(&self) -> usize {
+        self.plant.n
+    }
+
+    /// Number of lines.
+    pub fn n_lines(&self) -> usize {
+        self.plant.nl
+    }
+
+    /// Length of the state vector (4N + L + 1).
+    pub fn n_states(&self) -> usize {
+        self.plant.n_states()
+    }
+
+    /// The outputs at a state (u_i, per-unit currents, mean voltage, sharing spread).
+    /// Lengths are not checked here; [`Simulator::check`] does that.
+    pub fn outputs(&self, state: &State, p: &Parameters, u: &Inputs) -> Outputs {
+        let x = state.to_vec();
+        let n = self.plant.n;
+        let i_pu: Vec<f64> = (0..n)
+            .map(|i| state.i_t[i] / self.plant.i_rated[i])
+            .collect();
+        let (lo, hi) = i_pu
+            .iter()
+            .fold((f64::INFINITY, f64::NEG_INFINITY), |(lo, hi), &y| {
+                (lo.min(y), hi.max(y))
+            });
+        Outputs {
+            v: state.v.clone(),
+            i_t: state.i_t.clone(),
+            u: self.plant.control(p, u, &x),
+            i_line: state.i_line.clone(),
+            v_avg: state.v.iter().sum::<f64>() / n as f64,
+            i_pu_spread: hi - lo,
+            i_pu,
+        }
+    }
+
+    /// Validate a (state, parameters, inputs) triple: lengths, finiteness, signs.
+    pub fn check(&self, state: &State, p: &Parameters, u: &Inputs) -> Result<(), ModelError> {
+        self.plant.check_state(state)?;
+        self.plant.check_parameters(p)?;
+        self.plant.check_inputs(u)
+    }
+
+    /// The right-hand side x' = f(x) at a state vector (the equations term by term).
+    pub fn derivative(&self, x: &[f64], p: &Parameters, u: &Inputs) -> Vec<f64> {
+        self.plant.rhs(p, u, x)
+    }
+
+    /// `x' = A x + c` without the constant-power loads (A is the Jacobian at P = 0).
+    #[allow(non_snake_case)]
+    pub fn linear_part(&self, p: &Parameters, u: &Inputs) -> (DMatrix<f64>, DVector<f64>) {
+        self.plant.affine(p, u)
+    }
+
+    /// Advance `state` by `h > 0` with the inputs held. On error the state is unchanged.
+    pub fn step(
+        &mut self,
+        state: &mut State,
+        p: &Parameters,
+        u: &Inputs,
+        h: f64,
+    ) -> Result<StepStats, ModelError> {
+        if !(h.is_finite() && h > 0.0) {
+            return Err(ModelError::BadStep { h });
+        }
+        self.check(state, p, u)?;
+        let x0 = state.to_vec();
+        let c = self.plant.constant(p, u);
+        let (x1, stats) = if u.is_linear() {
+            let key = matrix_key(Some(h), p, u);
+            let m = match lookup(&mut self.steps, &key) {
+                Some(m) => m,
+                None => {
+                    let a = self.plant.matrix(p, u);
+                    let m = zoh_step_matrix(&a, h).ok_or_else(|| ModelError::Diverged {
+                        t: 0.0,
+                        h,
+                        reason: "the step's matrix exponential overflows (unstable loop or too long a step)".to_string(),
+                    })?;
+                    let m = Arc::new(m);
+                    store(&mut self.steps, key, m.clone());
+                    m
+                }
+            };
+            let n = x0.len();
+            let mut xc = DVector::zeros(2 * n);
+            xc.rows_mut(0, n).copy_from_slice(&x0);
+            xc.rows_mut(n, n).copy_from(&c);
+            let x1: Vec<f64> = (m.as_ref() * xc).iter().copied().collect();
+            (
+                x1,
+                StepStats {
+                    substeps: 1,
+                    rejected: 0,
+                    exact: true,
+                },
+            )
+        } else {
+            let key = matrix_key(None, p, u);
+            let a = match lookup(&mut self.matrices, &key) {
+                Some(a) => a,
+                None => {
+                    let a = Arc::new(self.plant.matrix(p, u));
+                    store(&mut self.matrices, key, a.clone());
+                    a
+                }
+            };
+            let plant = &self.plant;
+            let mut x = x0.clone();
+            let f = |x: &[f64], dx: &mut [f64]| {
+                let xv = nalgebra::DVectorView::from_slice(x, x.len());
+                let mut d = nalgebra::DVectorViewMut::from_slice(dx, x.len());
+                d.copy_from(&c);
+                d.gemv(1.0, a.as_ref(), &xv, 1.0);
+                plant.add_cpl(p, u, x, dx);
+            };
+            let counts =
+                dopri5(f, &mut x, h, CPL_RTOL, &self.atol).map_err(|e| ModelError::Diverged {
+                    t: e.t,
+                    h,
+                    reason: e.reason,
+                })?;
+            (
+                x,
+                StepStats {
+                    substeps: counts.accepted,
+                    rejected: counts.rejected,
+                    exact: false,
+                },
+            )
+        };
+        if let Some(i) = x1.iter().position(|v| !v.is_finite()) {
+            return Err(ModelError::Diverged {
+                t: h,
+                h,
+                reason: format!("state entry {i} became {}", x1[i]),
+            });
+        }
+        *state = State::from_slice(self.plant.n, self.plant.nl, &x1)?;
+        Ok(stats)
+    }
+}
