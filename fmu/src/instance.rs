@@ -44,8 +44,9 @@
 //! design is refused.
 
 use crate::design::Design;
-use crate::model::{ControlMode, Inputs, Layers, Outputs, Parameters, State};
-use crate::shim::{ModelError, Simulator};
+use crate::model::{
+    ControlMode, Inputs, Layers, ModelError, Outputs, Parameters, Simulator, State,
+};
 use crate::variables::{
     fnv1a_64, guid, Causality, Layer, Slot, VarType, Variability, Variable, VariableTable,
     VariablesError, CONTROL_MODE_ITEMS,
@@ -902,6 +903,8 @@ impl Instance {
                 d.params.v_ref[i] + dg.r_t * i_rated * d.params.i_s
             }
             Slot::Integrator(i) => self.current_state().v_int[i],
+            Slot::SecondaryShift(i) => self.current_state().z[i],
+            Slot::DroopShift => self.current_state().delta,
             Slot::Layer(_) | Slot::Mode => f64::NAN,
         }
     }

@@ -15,8 +15,6 @@ pub mod design;
 pub mod instance;
 pub mod microgrid;
 pub mod model;
-#[doc(hidden)]
-pub mod shim;
 pub mod variables;
 
 pub use design::Design;

@@ -248,6 +248,10 @@ pub enum Slot {
     US(usize),
     /// The PI integrator state v_i.
     Integrator(usize),
+    /// The secondary sharing layer's reference shift z_i.
+    SecondaryShift(usize),
+    /// The droop baseline's common secondary voltage shift δ.
+    DroopShift,
 }
 
 /// One scalar variable.
@@ -426,7 +430,8 @@ impl Builder {
 
 impl VariableTable {
     /// Every variable of FMU-INTERFACE.md for this design, plus the calculated parameters
-    /// `<DG>.u_S` and the integrator states `<DG>.v` (locals).
+    /// `<DG>.u_S` and, as locals, the integrator states `<DG>.v`, the secondary layer's
+    /// reference shifts `<DG>.z` and the droop baseline's shift `droop.delta`.
     pub fn from_design(design: &Design) -> Result<Self, VariablesError> {
         let m = &design.microgrid;
         let dg: Vec<String> = m
@@ -740,6 +745,26 @@ impl VariableTable {
                 Slot::Integrator(i),
             );
         }
+        for (i, d) in m.dgs.iter().enumerate() {
+            b.push(
+                format!("{}.z", dg[i]),
+                LOCAL_REAL,
+                Some(Unit::V),
+                None,
+                None,
+                format!("reference shift of {} by the secondary sharing layer", d.id),
+                Slot::SecondaryShift(i),
+            );
+        }
+        b.push(
+            "droop.delta".into(),
+            LOCAL_REAL,
+            Some(Unit::V),
+            None,
+            None,
+            "common voltage shift of the droop baseline's secondary restoration".into(),
+            Slot::DroopShift,
+        );
 
         let mut names: Vec<&str> = b.variables.iter().map(|v| v.name.as_str()).collect();
         names.sort_unstable();
