@@ -561,7 +561,8 @@ fn call_sequence_table_follows_the_standard() {
 fn bad_values_are_refused_with_a_named_reason_and_the_instance_recovers() {
     let a = &fixture().api;
     let f = fixture();
-    let cases: Vec<(&str, Box<dyn Fn(C) -> c_int>, &str)> = vec![
+    type Case = (&'static str, Box<dyn Fn(C) -> c_int>, &'static str);
+    let cases: Vec<Case> = vec![
         (
             "NaN load",
             Box::new(|c| set_real(c, "DG1.load.Y", f64::NAN)),
