@@ -1,0 +1,88 @@
+"""Shared pytest fixtures: the repository, the built `dcmg` tool, the example microgrids,
+and FMUs built from freshly synthesised designs (never hand-typed gains).
+
+Run from the repository root with the README's venv:
+    /work/main/.venv/bin/python -m pytest tests/python
+"""
+
+import dataclasses
+import json
+import pathlib
+import subprocess
+
+import pytest
+
+ROOT = pathlib.Path(__file__).resolve().parents[2]
+
+
+@pytest.fixture(scope="session")
+def repo_root() -> pathlib.Path:
+    return ROOT
+
+
+@pytest.fixture(scope="session")
+def dcmg_bin(repo_root) -> pathlib.Path:
+    """target/release/dcmg, built with `cargo build --release` if it is missing."""
+    exe = repo_root / "target" / "release" / "dcmg"
+    if not exe.exists():
+        subprocess.run(["cargo", "build", "--release"], cwd=repo_root, check=True)
+    return exe
+
+
+@pytest.fixture(scope="session")
+def examples(repo_root) -> dict:
+    """The shipped microgrids by name: {'paper-4dg': Path, ...}."""
+    return {p.stem: p for p in sorted((repo_root / "examples").glob("*.json"))}
+
+
+def run_dcmg(dcmg_bin, *args) -> subprocess.CompletedProcess:
+    """Run the CLI; raise with its stderr on failure."""
+    proc = subprocess.run([str(dcmg_bin), *map(str, args)], capture_output=True, text=True)
+    if proc.returncode != 0:
+        raise RuntimeError(f"dcmg {' '.join(map(str, args))} failed:\n{proc.stderr}")
+    return proc
+
+
+def synthesize(dcmg_bin, microgrid, out, modes=("paper", "local")) -> str:
+    """Synthesise a design with the first mode the CLI accepts; returns the mode used."""
+    errors = []
+    for mode in modes:
+        proc = subprocess.run(
+            [str(dcmg_bin), "synthesize", str(microgrid), "-o", str(out),
+             "--mode", mode, "--allow-uncertified"],
+            capture_output=True, text=True)
+        if proc.returncode == 0:
+            return mode
+        errors.append(f"--mode {mode}: {proc.stderr.strip()}")
+    raise RuntimeError("dcmg synthesize failed:\n" + "\n".join(errors))
+
+
+@dataclasses.dataclass
+class BuiltFmu:
+    name: str
+    fmu: pathlib.Path
+    design_file: pathlib.Path
+    mode: str
+
+    @property
+    def design(self) -> dict:
+        return json.loads(self.design_file.read_text())
+
+
+@pytest.fixture(scope="session")
+def built_fmus(tmp_path_factory, dcmg_bin, examples) -> dict:
+    """FMUs of the shipped microgrids, each from a fresh design: {'paper-4dg': BuiltFmu}."""
+    out = tmp_path_factory.mktemp("fmus")
+    built = {}
+    for name in ("paper-4dg", "paper-10dg"):
+        design = out / f"{name}.design.json"
+        mode = synthesize(dcmg_bin, examples[name], design)
+        fmu = out / f"{name}.fmu"
+        run_dcmg(dcmg_bin, "package", design, "-o", fmu)
+        built[name] = BuiltFmu(name, fmu, design, mode)
+    return built
+
+
+@pytest.fixture(scope="session")
+def fmu4(built_fmus) -> BuiltFmu:
+    return built_fmus["paper-4dg"]
