@@ -297,3 +297,97 @@ def test_libcosim_runs_it_like_fmpy(fmu4):
     ref_x = ref.simulate(base, 1e-3, steps)[-1]
     scale = np.maximum(np.abs(ref_x), 1.0)
     assert (np.abs(np.array(values) - ref_x) / scale).max() <= 1e-8
+
+
+@pytest.mark.parametrize("name", ["paper-4dg", "paper-10dg"])
+def test_both_shipped_microgrids_match_the_reference(built_fmus, name):
+    built = built_fmus[name]
+    design = built.design
+    ref = Reference(design)
+    h, steps = 1e-3, 120
+    sched = schedule_for(ref, design) if ref.n >= 4 else (lambda t: base_inputs(ref, design))
+    assert_close(run_slave(built.fmu, ref, sched, h, steps), ref.simulate(sched, h, steps), 1e-8)
+
+
+def cpl_run(fmu4, from_equilibrium, h=1e-3, steps=100):
+    """FMU vs scipy DOP853 (rtol 1e-12, per communication step with inputs held) with
+    constant-power loads switched on at 0.02 s (DG1) and 0.06 s (DG3); the same equations,
+    I_P(V) = P/V above cpl.V_th and P V / V_th^2 below. Returns the max scaled deviation."""
+    from scipy.integrate import solve_ivp
+
+    design = fmu4.design
+    ref = Reference(design)
+    md = read_model_description(str(fmu4.fmu))
+    v_th = float(next(v.start for v in md.modelVariables if v.name == "cpl.V_th"))
+    Y0, I0, wv0, wc0, wl0 = base_inputs(ref, design)
+
+    def sched_p(t):
+        p = np.zeros(ref.n)
+        if t >= 0.02 - 1e-12:
+            p[0] = 150.0
+        if t >= 0.06 - 1e-12:
+            p[2] = 300.0
+        return p
+
+    def rhs(_, x, A, c, p):
+        dx = A @ x + c
+        for i in range(ref.n):
+            V = x[3 * i]
+            ip = p[i] / V if V >= v_th else p[i] * V / v_th ** 2
+            dx[3 * i] -= ip / ref.C[i]
+        return dx
+
+    eq = design["equilibrium"]
+    x = np.zeros(ref.size())
+    start = {}
+    if from_equilibrium:
+        for i, g in enumerate(ref.dgs):
+            x[3 * i], x[3 * i + 1] = eq["v_ref"][i], eq["i_t"][i]
+            start[f"{g}.V0"], start[f"{g}.I_t0"] = eq["v_ref"][i], eq["i_t"][i]
+        for l, name in enumerate(ref.lines):
+            x[3 * ref.n + l] = eq["i_line"][l]
+            start[f"{name}.I0"] = eq["i_line"][l]
+    ref_rows = [x.copy()]
+    A, c = ref.system(Y0, I0, wv0, wc0, wl0)
+    scale = np.array([50.0, 20.0, 1.0] * ref.n + [10.0] * ref.L)
+    for k in range(steps):
+        sol = solve_ivp(rhs, (0, h), x, method="DOP853", rtol=1e-12, atol=1e-12 * scale,
+                        args=(A, c, sched_p(k * h)))
+        x = sol.y[:, -1]
+        ref_rows.append(x.copy())
+
+    vrs = {v.name: v.valueReference for v in md.modelVariables}
+    slave = FMU2Slave(guid=md.guid, unzipDirectory=extract(str(fmu4.fmu)), modelIdentifier="dcmg",
+                      instanceName="cpl")
+    slave.instantiate()
+    slave.setupExperiment(startTime=0.0)
+    if start:
+        slave.setReal([vrs[n] for n in start], list(start.values()))
+    slave.enterInitializationMode()
+    slave.exitInitializationMode()
+    p_vrs = [vrs[f"{g}.load.P"] for g in ref.dgs]
+    out_vrs = [vrs[n] for n in ref.names()]
+    rows = [slave.getReal(out_vrs)]
+    for k in range(steps):
+        slave.setReal(p_vrs, list(sched_p(k * h)))
+        slave.doStep(k * h, h)
+        rows.append(slave.getReal(out_vrs))
+    slave.freeInstance()
+    fmu_x, ref_x = np.array(rows), np.array(ref_rows)
+    sc = np.maximum(np.abs(ref_x).max(axis=0), 1e-6)
+    return (np.abs(fmu_x - ref_x) / sc).max()
+
+
+def test_constant_power_load_from_equilibrium_matches_an_ode_solution(fmu4):
+    err = cpl_run(fmu4, from_equilibrium=True)
+    print(f"constant-power loads from equilibrium: max scaled deviation {err:.2e}")
+    assert err <= 1e-8
+
+
+@pytest.mark.xfail(strict=False, reason="start-up through the cpl.V_th kink: the model core's "
+                   "adaptive integrator measured ~1.7e-7 scaled deviation (contract: 1e-8); "
+                   "reported to the model core (branch fmu-model)")
+def test_constant_power_load_through_the_v_th_kink_matches_an_ode_solution(fmu4):
+    err = cpl_run(fmu4, from_equilibrium=False)
+    print(f"constant-power loads from 0 V through V_th: max scaled deviation {err:.2e}")
+    assert err <= 1e-8
