@@ -106,6 +106,7 @@ pub struct fmi2EventInfo {
 const MAX_COUNT: usize = 1 << 24;
 
 /// The importer's logger, copied at instantiation.
+#[derive(Clone)]
 struct Logger {
     callback: fmi2CallbackLogger,
     env: fmi2ComponentEnvironment,
@@ -526,12 +527,22 @@ pub unsafe extern "C" fn fmi2Instantiate(
     let logger = Logger {
         callback,
         env,
-        name: c_message(name.as_deref().unwrap_or("dcmg")),
+        name: CString::new(name.as_deref().unwrap_or("dcmg").replace('\0', " "))
+            .unwrap_or_default(),
     };
+    let spare = logger.clone();
     let outcome = catch_unwind(AssertUnwindSafe(|| {
         instantiate(name, fmuType, guid, location, logger, loggingOn != 0)
     }));
-    outcome.unwrap_or(std::ptr::null_mut())
+    outcome.unwrap_or_else(|payload| {
+        let text = panic_text(payload.as_ref());
+        spare.send(
+            fmi2Fatal,
+            "logStatusFatal",
+            &format!("fmi2Instantiate: panic caught at the FMI boundary: {text}"),
+        );
+        std::ptr::null_mut()
+    })
 }
 
 /// `fmi2FreeInstance`. NULL and unknown components are ignored.
