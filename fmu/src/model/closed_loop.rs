@@ -2,8 +2,9 @@
 //!
 //! * [`Plant::rhs`] evaluates the equations of the module documentation term by term, as
 //!   written (the reference the tests hold everything else against);
-//! * [`Plant::affine`] assembles the same equations as `x' = A x + c` (everything except the
-//!   constant-power current [`Plant::add_cpl`]), which the exact and the adaptive steppers use.
+//! * [`Plant::affine`] assembles the same equations as `x' = A x + c`, everything except the
+//!   constant-power current (which the adaptive stepper adds on frozen branches); both
+//!   steppers use it.
 
 use super::{ControlMode, Inputs, ModelError, Parameters, State};
 use crate::microgrid::Microgrid;
@@ -189,15 +190,6 @@ impl Plant {
             }
         }
         dx
-    }
-
-    /// Add the constant-power loads' contribution −P_i g(V_i)/C_ti to dx.
-    pub fn add_cpl(&self, p: &Parameters, u: &Inputs, x: &[f64], dx: &mut [f64]) {
-        for i in 0..self.n {
-            if u.load_p[i] != 0.0 {
-                dx[iv(i)] -= Self::cpl_current(u.load_p[i], x[iv(i)], p.cpl_v_th) / self.c_t[i];
-            }
-        }
     }
 
     /// `x' = A x + c` for everything except the constant-power loads.

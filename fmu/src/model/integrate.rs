@@ -50,6 +50,8 @@ pub struct Counts {
     pub accepted: usize,
     pub rejected: usize,
     pub evaluations: usize,
+    /// Substeps shortened to land on a switching surface (counted in `rejected` too).
+    pub events: usize,
 }
 
 /// Why an adaptive integration stopped early.
@@ -58,6 +60,14 @@ pub struct Failure {
     /// Time reached (s from the start of the interval).
     pub t: f64,
     pub reason: String,
+}
+
+/// A switching surface `x[index] = threshold` where the right-hand side changes branch
+/// (continuously, with a jump in its derivative: the constant-power load at V_th).
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct Switch {
+    pub index: usize,
+    pub threshold: f64,
 }
 
 fn rms_scaled(e: &[f64], x0: &[f64], x1: &[f64], atol: &[f64], rtol: f64) -> f64 {
@@ -71,14 +81,54 @@ fn rms_scaled(e: &[f64], x0: &[f64], x1: &[f64], atol: &[f64], rtol: f64) -> f64
     (sum / n as f64).sqrt()
 }
 
+/// The first θ ∈ (0, 1] where the cubic Hermite interpolant of q (q(0) = q0 > 0,
+/// q(1) = q1 < 0, slopes d0, d1 per unit θ) crosses 0, by bisection.
+fn hermite_root(q0: f64, q1: f64, d0: f64, d1: f64) -> f64 {
+    let q = |t: f64| {
+        let t2 = t * t;
+        let t3 = t2 * t;
+        (2.0 * t3 - 3.0 * t2 + 1.0) * q0
+            + (t3 - 2.0 * t2 + t) * d0
+            + (-2.0 * t3 + 3.0 * t2) * q1
+            + (t3 - t2) * d1
+    };
+    // the interpolant may dip below 0 before the end: bracket the first sign change
+    let mut hi = 1.0;
+    for k in 1..=16 {
+        let t = k as f64 / 16.0;
+        if q(t) <= 0.0 {
+            hi = t;
+            break;
+        }
+    }
+    let mut lo = (hi - 1.0 / 16.0f64).max(0.0);
+    for _ in 0..60 {
+        let mid = 0.5 * (lo + hi);
+        if q(mid) > 0.0 {
+            lo = mid;
+        } else {
+            hi = mid;
+        }
+    }
+    hi
+}
+
 /// Integrate `x' = f(x)` (autonomous: the inputs are held) from 0 to `t_end` in place.
-/// `f(x, dx)` writes the derivative. `atol` per component, `rtol` common.
+///
+/// `f(x, branches, dx)` writes the derivative using, for each [`Switch`] k, the branch
+/// `branches[k]` (true: the side `x[index] ≥ threshold`), continued analytically across the
+/// surface, so every substep integrates a smooth field. When an accepted substep ends on
+/// the other side of a surface, it is redone, shortened to the crossing (root of the cubic
+/// Hermite interpolant of the switching function); once a substep ends within `1e-9 ·
+/// threshold` of the surface and moving across it, that branch flips. `atol` per
+/// component, `rtol` common.
 pub fn dopri5(
-    mut f: impl FnMut(&[f64], &mut [f64]),
+    mut f: impl FnMut(&[f64], &[bool], &mut [f64]),
     x: &mut [f64],
     t_end: f64,
     rtol: f64,
     atol: &[f64],
+    switches: &[Switch],
 ) -> Result<Counts, Failure> {
     let n = x.len();
     let mut counts = Counts::default();
@@ -92,8 +142,19 @@ pub fn dopri5(
     let mut y = vec![0.0; n];
     let mut x_new = vec![0.0; n];
     let mut err = vec![0.0; n];
+    let mut branches: Vec<bool> = switches.iter().map(|s| x[s.index] >= s.threshold).collect();
+    // signed distance to surface k on the current branch's side (> 0: inside the branch)
+    let side = |k: usize, branch: bool, v: f64| {
+        let d = v - switches[k].threshold;
+        if branch {
+            d
+        } else {
+            -d
+        }
+    };
+    let tol_event = |k: usize| 1e-9 * switches[k].threshold.abs().max(1e-300);
 
-    f(x, &mut k1);
+    f(x, &branches, &mut k1);
     counts.evaluations += 1;
 
     // starting step size (Hairer I, II.4): h0 from ‖x‖/‖f‖, refined by one Euler step
@@ -109,7 +170,7 @@ pub fn dopri5(
     for i in 0..n {
         y[i] = x[i] + h0 * k1[i];
     }
-    f(&y, &mut k2);
+    f(&y, &branches, &mut k2);
     counts.evaluations += 1;
     for i in 0..n {
         err[i] = (k2[i] - k1[i]) / h0;
@@ -124,6 +185,8 @@ pub fn dopri5(
 
     let mut t = 0.0;
     let mut last_rejected = false;
+    // the step size to resume with after a substep shortened to an event
+    let mut resume: Option<f64> = None;
     while t < t_end {
         if counts.accepted + counts.rejected >= MAX_SUBSTEPS {
             return Err(Failure {
@@ -146,27 +209,27 @@ pub fn dopri5(
         for i in 0..n {
             y[i] = x[i] + h * A21 * k1[i];
         }
-        f(&y, &mut k2);
+        f(&y, &branches, &mut k2);
         for i in 0..n {
             y[i] = x[i] + h * (A31 * k1[i] + A32 * k2[i]);
         }
-        f(&y, &mut k3);
+        f(&y, &branches, &mut k3);
         for i in 0..n {
             y[i] = x[i] + h * (A41 * k1[i] + A42 * k2[i] + A43 * k3[i]);
         }
-        f(&y, &mut k4);
+        f(&y, &branches, &mut k4);
         for i in 0..n {
             y[i] = x[i] + h * (A51 * k1[i] + A52 * k2[i] + A53 * k3[i] + A54 * k4[i]);
         }
-        f(&y, &mut k5);
+        f(&y, &branches, &mut k5);
         for i in 0..n {
             y[i] = x[i] + h * (A61 * k1[i] + A62 * k2[i] + A63 * k3[i] + A64 * k4[i] + A65 * k5[i]);
         }
-        f(&y, &mut k6);
+        f(&y, &branches, &mut k6);
         for i in 0..n {
             x_new[i] = x[i] + h * (B1 * k1[i] + B3 * k3[i] + B4 * k4[i] + B5 * k5[i] + B6 * k6[i]);
         }
-        f(&x_new, &mut k7);
+        f(&x_new, &branches, &mut k7);
         counts.evaluations += 6;
         for i in 0..n {
             err[i] =
@@ -179,22 +242,72 @@ pub fn dopri5(
             h *= 0.1;
             continue;
         }
-        if e <= 1.0 {
-            counts.accepted += 1;
-            t = if last { t_end } else { t + h };
-            x.copy_from_slice(&x_new);
-            std::mem::swap(&mut k1, &mut k7);
-            let mut factor = (0.9 * e.powf(-0.2)).clamp(0.2, 5.0);
-            if last_rejected {
-                factor = factor.min(1.0);
-            }
-            last_rejected = false;
-            h *= factor;
-        } else {
+        if e > 1.0 {
             counts.rejected += 1;
             last_rejected = true;
             h *= (0.9 * e.powf(-0.2)).clamp(0.2, 1.0);
+            continue;
         }
+        // accurate on the frozen branches: did it leave one of them?
+        let mut theta: f64 = 1.0;
+        let mut flipped_at_start = false;
+        for (k, sw) in switches.iter().enumerate() {
+            let q1 = side(k, branches[k], x_new[sw.index]);
+            if q1 >= -tol_event(k) {
+                continue;
+            }
+            let q0 = side(k, branches[k], x[sw.index]);
+            if q0 <= tol_event(k) {
+                // already on the surface and leaving it: switch now, redo the substep
+                branches[k] = !branches[k];
+                flipped_at_start = true;
+                continue;
+            }
+            let sign = if branches[k] { 1.0 } else { -1.0 };
+            let (d0, d1) = (sign * h * k1[sw.index], sign * h * k7[sw.index]);
+            theta = theta.min(hermite_root(q0, q1, d0, d1));
+        }
+        if flipped_at_start {
+            f(x, &branches, &mut k1);
+            counts.evaluations += 1;
+            counts.events += 1;
+            counts.rejected += 1;
+            continue;
+        }
+        if theta < 1.0 {
+            counts.events += 1;
+            counts.rejected += 1;
+            resume.get_or_insert(h);
+            h *= theta.max(1e-6);
+            continue;
+        }
+        counts.accepted += 1;
+        t = if last { t_end } else { t + h };
+        x.copy_from_slice(&x_new);
+        std::mem::swap(&mut k1, &mut k7);
+        // a substep that ends on a surface, moving across it, switches the branch
+        let mut flipped = false;
+        for (k, sw) in switches.iter().enumerate() {
+            let q = side(k, branches[k], x[sw.index]);
+            let sign = if branches[k] { 1.0 } else { -1.0 };
+            if q <= tol_event(k) && sign * k1[sw.index] < 0.0 {
+                branches[k] = !branches[k];
+                flipped = true;
+            }
+        }
+        if flipped {
+            f(x, &branches, &mut k1);
+            counts.evaluations += 1;
+        }
+        let mut factor = (0.9 * e.powf(-0.2)).clamp(0.2, 5.0);
+        if last_rejected {
+            factor = factor.min(1.0);
+        }
+        last_rejected = false;
+        h = match resume.take() {
+            Some(before) => before,
+            None => h * factor,
+        };
     }
     Ok(counts)
 }
@@ -210,7 +323,7 @@ mod tests {
         let mut x = [1.0, 0.0];
         let t_end = 0.37;
         let counts = dopri5(
-            |x, dx| {
+            |x, _, dx| {
                 dx[0] = x[1];
                 dx[1] = -w * w * x[0];
             },
@@ -218,6 +331,7 @@ mod tests {
             t_end,
             1e-10,
             &[1e-10, 1e-10 * w],
+            &[],
         )
         .unwrap();
         let (c, s) = ((w * t_end).cos(), (w * t_end).sin());
@@ -232,7 +346,15 @@ mod tests {
         // check via tolerance proportionality instead: error ∝ tol roughly
         let run = |tol: f64| {
             let mut x = [1.0];
-            dopri5(|x, dx| dx[0] = -3.0 * x[0] + 1.0, &mut x, 2.0, tol, &[tol]).unwrap();
+            dopri5(
+                |x, _, dx| dx[0] = -3.0 * x[0] + 1.0,
+                &mut x,
+                2.0,
+                tol,
+                &[tol],
+                &[],
+            )
+            .unwrap();
             (x[0] - (1.0 / 3.0 + (2.0 / 3.0) * (-6.0f64).exp())).abs()
         };
         let (e1, e2) = (run(1e-6), run(1e-9));
@@ -244,7 +366,7 @@ mod tests {
     fn rejections_are_counted_on_a_stiff_start() {
         let mut x = [1.0, 1.0];
         let counts = dopri5(
-            |x, dx| {
+            |x, _, dx| {
                 dx[0] = -2000.0 * x[0];
                 dx[1] = -x[1];
             },
@@ -252,11 +374,54 @@ mod tests {
             0.1,
             1e-10,
             &[1e-12, 1e-12],
+            &[],
         )
         .unwrap();
         assert!((x[1] - (-0.1f64).exp()).abs() < 1e-9);
         assert!(x[0].abs() < 1e-9);
         // stability-limited stepping on the stiff mode provokes rejections
         assert!(counts.rejected > 0, "{counts:?}");
+    }
+
+    #[test]
+    fn a_kink_is_located_and_crossed_accurately() {
+        // x' = −g(x) with g(x) = x above 1 and x³ below (continuous, kinked at x = 1),
+        // from x = 2: x = 2 e^{−t} until t* = ln 2, then x = 1/sqrt(1 + 2 (t − t*))
+        let g = |x: f64, upper: bool| if upper { x } else { x * x * x };
+        let t_end = 2.3;
+        let exact = 1.0 / (1.0 + 2.0 * (t_end - 2f64.ln())).sqrt();
+        let mut x = [2.0];
+        let counts = dopri5(
+            |x, b, dx| dx[0] = -g(x[0], b[0]),
+            &mut x,
+            t_end,
+            1e-10,
+            &[1e-12],
+            &[Switch {
+                index: 0,
+                threshold: 1.0,
+            }],
+        )
+        .unwrap();
+        let located = (x[0] - exact).abs() / exact;
+        // without the switch the kink costs accuracy or many rejections
+        let mut y = [2.0];
+        let plain = dopri5(
+            |x, _, dx| dx[0] = -g(x[0], x[0] >= 1.0),
+            &mut y,
+            t_end,
+            1e-10,
+            &[1e-12],
+            &[],
+        )
+        .unwrap();
+        eprintln!(
+            "kink: located {:.2e} ({counts:?}), plain {:.2e} ({plain:?})",
+            located,
+            (y[0] - exact).abs() / exact
+        );
+        assert!(located < 1e-9, "{} vs {exact}", x[0]);
+        assert!(10.0 * located < (y[0] - exact).abs() / exact);
+        assert!(counts.events >= 1, "{counts:?}");
     }
 }

@@ -2,7 +2,7 @@
 
 use super::closed_loop::{ii, iv, Plant};
 use super::expm::zoh_step_matrix;
-use super::integrate::{dopri5, CPL_RTOL};
+use super::integrate::{dopri5, Switch, CPL_RTOL};
 use super::{ControlMode, Inputs, ModelError, Outputs, Parameters, State};
 use crate::microgrid::Microgrid;
 use nalgebra::{DMatrix, DVector};
@@ -220,20 +220,36 @@ impl Simulator {
                 }
             };
             let plant = &self.plant;
+            // the constant-power loads: one switching surface V_i = V_th each
+            let cpl: Vec<usize> = (0..plant.n).filter(|&i| u.load_p[i] != 0.0).collect();
+            let switches: Vec<Switch> = cpl
+                .iter()
+                .map(|&i| Switch {
+                    index: iv(i),
+                    threshold: p.cpl_v_th,
+                })
+                .collect();
+            let v_th2 = p.cpl_v_th * p.cpl_v_th;
             let mut x = x0.clone();
-            let f = |x: &[f64], dx: &mut [f64]| {
+            let f = |x: &[f64], branches: &[bool], dx: &mut [f64]| {
                 let xv = nalgebra::DVectorView::from_slice(x, x.len());
                 let mut d = nalgebra::DVectorViewMut::from_slice(dx, x.len());
                 d.copy_from(&c);
                 d.gemv(1.0, a.as_ref(), &xv, 1.0);
-                plant.add_cpl(p, u, x, dx);
+                for (k, &i) in cpl.iter().enumerate() {
+                    let v = x[iv(i)];
+                    // g(V) on the substep's branch, continued across V_th
+                    let g = if branches[k] { 1.0 / v } else { v / v_th2 };
+                    dx[iv(i)] -= u.load_p[i] * g / plant.c_t[i];
+                }
             };
-            let counts =
-                dopri5(f, &mut x, h, CPL_RTOL, &self.atol).map_err(|e| ModelError::Diverged {
+            let counts = dopri5(f, &mut x, h, CPL_RTOL, &self.atol, &switches).map_err(|e| {
+                ModelError::Diverged {
                     t: e.t,
                     h,
                     reason: e.reason,
-                })?;
+                }
+            })?;
             (
                 x,
                 StepStats {

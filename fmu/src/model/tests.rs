@@ -474,3 +474,276 @@ fn switched_off_layers_hold_their_states_and_drop_their_terms() {
         }
     }
 }
+
+/// Constant-power loads on top of the file's loads.
+fn cpl_inputs(m: &Microgrid, watts: f64) -> Inputs {
+    let mut u = Inputs::from_microgrid(m);
+    for (i, p) in u.load_p.iter_mut().enumerate() {
+        *p = watts * (1.0 + 0.25 * i as f64);
+    }
+    u
+}
+
+#[test]
+fn constant_power_step_is_accurate_against_a_fine_rk4_reference() {
+    let m = grid("paper-4dg.json");
+    let d = design(&m, 40.0);
+    let mut sim = Simulator::new(&m);
+    let p = Parameters::from_design(&d);
+    for (label, x0, h, watts) in [
+        ("near equilibrium, 1 ms", perturbed(&d), 1e-3, 150.0),
+        ("near equilibrium, 7.3 ms", perturbed(&d), 7.3e-3, 150.0),
+        // start-up from 0 V: the loads follow the V/V_th² branch, then cross V_th
+        ("start-up from 0 V, 150 ms", State::zeros(4, 4), 0.15, 100.0),
+    ] {
+        let u = cpl_inputs(&m, watts);
+        let reference = rk4_reference(&sim, &x0, &p, &u, h, (h / 1e-7) as usize);
+        let mut s = x0.clone();
+        let stats = sim.step(&mut s, &p, &u, h).unwrap();
+        assert!(!stats.exact);
+        let err = rel_err(&s.to_vec(), &reference);
+        eprintln!("CPL {label}: rel err {err:.2e}, {stats:?}");
+        assert!(err < 1e-8, "{label}: {err:e}");
+        assert!(stats.substeps >= 1);
+        if x0.v[0] == 0.0 {
+            // the start-up crossed V_th on the way up
+            assert!(s.v.iter().all(|&v| v > p.cpl_v_th), "{:?}", s.v);
+        }
+    }
+}
+
+#[test]
+fn constant_power_results_do_not_depend_on_the_step_size() {
+    let m = grid("paper-4dg.json");
+    let d = design(&m, 40.0);
+    let mut sim = Simulator::new(&m);
+    let p = Parameters::from_design(&d);
+    let u = cpl_inputs(&m, 150.0);
+    let x0 = perturbed(&d);
+    let t_end = 0.05;
+    let run = |sim: &mut Simulator, h: f64| {
+        let mut s = x0.clone();
+        let mut t = 0.0;
+        let (mut substeps, mut calls) = (0, 0);
+        while t < t_end - 1e-13 {
+            let step = h.min(t_end - t);
+            substeps += sim.step(&mut s, &p, &u, step).unwrap().substeps;
+            calls += 1;
+            t += step;
+        }
+        (s.to_vec(), substeps, calls)
+    };
+    let (a, sa, ca) = run(&mut sim, 1e-3);
+    let (b, sb, cb) = run(&mut sim, 1e-4);
+    let (c, sc, cc) = run(&mut sim, 3.7e-4);
+    let (e, se, ce) = run(&mut sim, t_end);
+    eprintln!(
+        "CPL h-independence over {t_end} s: 1e-4 vs 1e-3 {:.2e}, 3.7e-4 vs 1e-3 {:.2e}, one step vs 1e-3 {:.2e}; substeps/calls {sa}/{ca} {sb}/{cb} {sc}/{cc} {se}/{ce}",
+        rel_err(&b, &a),
+        rel_err(&c, &a),
+        rel_err(&e, &a)
+    );
+    for (other, label) in [(&b, "1e-4"), (&c, "3.7e-4"), (&e, "one step")] {
+        assert!(
+            rel_err(other, &a) < 1e-8,
+            "{label}: {:e}",
+            rel_err(other, &a)
+        );
+    }
+    // one long step takes several substeps (the error control works inside a step)
+    assert!(se > 5);
+}
+
+#[test]
+fn stiff_consensus_gains_are_handled_with_counted_rejections() {
+    // k = 1000 V/pu over L_t = 0.01 H: fast modes ~1e5 1/s
+    let m = grid("paper-4dg.json");
+    let d = design(&m, 1000.0);
+    let mut sim = Simulator::new(&m);
+    let p = Parameters::from_design(&d);
+    let (a, _) = sim.linear_part(&p, &Inputs::from_microgrid(&m));
+    let fastest = a
+        .complex_eigenvalues()
+        .iter()
+        .map(|z| z.norm())
+        .fold(0.0, f64::max);
+    let u = cpl_inputs(&m, 150.0);
+    let x0 = perturbed(&d);
+    let h = 5e-3;
+    let reference = rk4_reference(&sim, &x0, &p, &u, h, (h / 2e-8) as usize);
+    let mut s = x0.clone();
+    let stats = sim.step(&mut s, &p, &u, h).unwrap();
+    let err = rel_err(&s.to_vec(), &reference);
+    eprintln!("stiff CPL (|λ|max {fastest:.3e} 1/s): rel err {err:.2e}, {stats:?}");
+    assert!(err < 1e-8, "{err:e}");
+    assert!(stats.substeps > 10);
+}
+
+#[test]
+fn bad_values_are_refused_with_the_variable_name_and_leave_the_state_alone() {
+    let m = grid("paper-4dg.json");
+    let d = design(&m, 40.0);
+    let mut sim = Simulator::new(&m);
+    let p = Parameters::from_design(&d);
+    let u = Inputs::from_microgrid(&m);
+    let x0 = perturbed(&d);
+    let mut s = x0.clone();
+    let expect =
+        |sim: &mut Simulator, s: &mut State, p: &Parameters, u: &Inputs, h: f64, want: &str| {
+            let e = sim.step(s, p, u, h).unwrap_err();
+            assert!(e.to_string().contains(want), "{e} should name {want}");
+            e
+        };
+    for h in [0.0, -1e-3, f64::NAN, f64::INFINITY] {
+        assert!(matches!(
+            expect(&mut sim, &mut s, &p, &u, h, "step"),
+            ModelError::BadStep { .. }
+        ));
+    }
+    let mut bad = u.clone();
+    bad.load_y[1] = -0.1;
+    assert!(matches!(
+        expect(&mut sim, &mut s, &p, &bad, 1e-3, "DG2.load.Y"),
+        ModelError::Negative { .. }
+    ));
+    let mut bad = u.clone();
+    bad.load_i[2] = f64::NAN;
+    assert!(matches!(
+        expect(&mut sim, &mut s, &p, &bad, 1e-3, "DG3.load.I"),
+        ModelError::NonFinite { .. }
+    ));
+    let mut bad = u.clone();
+    bad.load_p[3] = -5.0;
+    expect(&mut sim, &mut s, &p, &bad, 1e-3, "DG4.load.P");
+    let mut bad = u.clone();
+    bad.w_line[0] = f64::INFINITY;
+    expect(&mut sim, &mut s, &p, &bad, 1e-3, "L1.w");
+    let mut bad = u.clone();
+    bad.w_c.pop();
+    assert!(matches!(
+        expect(&mut sim, &mut s, &p, &bad, 1e-3, "w_c"),
+        ModelError::BadLength {
+            expected: 4,
+            got: 3,
+            ..
+        }
+    ));
+    let mut bp = p.clone();
+    bp.kp[0] = f64::NAN;
+    expect(&mut sim, &mut s, &bp, &u, 1e-3, "DG1.kP");
+    let mut bp = p.clone();
+    bp.k[(0, 2)] = f64::NEG_INFINITY;
+    expect(&mut sim, &mut s, &bp, &u, 1e-3, "DG1.k.DG3");
+    let mut bp = p.clone();
+    bp.cpl_v_th = 0.0;
+    expect(&mut sim, &mut s, &bp, &u, 1e-3, "cpl.V_th");
+    let mut bp = p.clone();
+    bp.secondary.a[(0, 1)] = 0.5;
+    expect(&mut sim, &mut s, &bp, &u, 1e-3, "secondary.a");
+    let mut bs = s.clone();
+    bs.i_line[2] = f64::NAN;
+    expect(&mut sim, &mut bs, &p, &u, 1e-3, "L3.I");
+    assert_eq!(s, x0, "a refused step must not touch the state");
+    // an unstable loop over a long step overflows: an error, not a panic or an inf state
+    let mut bp = p.clone();
+    bp.kp = vec![50.0; 4];
+    let e = expect(&mut sim, &mut s, &bp, &u, 1e3, "overflow");
+    assert!(matches!(e, ModelError::Diverged { .. }));
+    let mut cpl = u.clone();
+    cpl.load_p = vec![100.0; 4];
+    let e = sim.step(&mut s, &bp, &cpl, 1e3).unwrap_err();
+    assert!(matches!(e, ModelError::Diverged { .. }), "{e}");
+    assert_eq!(s, x0);
+    // and the simulator is still usable
+    sim.step(&mut s, &p, &u, 1e-3).unwrap();
+}
+
+/// Run to (near) steady state with exact steps.
+fn settle(sim: &mut Simulator, s: &mut State, p: &Parameters, u: &Inputs, seconds: f64) {
+    let h = 1e-2;
+    for _ in 0..(seconds / h).round() as usize {
+        sim.step(s, p, u, h).unwrap();
+    }
+}
+
+#[test]
+fn the_secondary_layer_restores_sharing_after_load_changes_and_keeps_the_mean_voltage() {
+    // (grid, consensus gain K of the test design, secondary k, k_p): the defaults with
+    // K = 0 (issue 5's setting); with K > 0 the consensus already shrinks e, so the
+    // secondary gains must grow with K (the defaults then settle only over minutes)
+    for (name, k_cons, k, k_p) in [
+        ("paper-4dg.json", 0.0, 1.0, 0.5),
+        ("paper-10dg.json", 0.0, 1.0, 0.5),
+        ("paper-4dg.json", 40.0, 1000.0, 50.0),
+        ("paper-10dg.json", 250.0, 10000.0, 500.0),
+    ] {
+        let m = grid(name);
+        let n = m.n_dgs();
+        let d = design(&m, k_cons);
+        let mut sim = Simulator::new(&m);
+        let mut p = Parameters::from_design(&d);
+        p.secondary.k = k;
+        p.secondary.k_p = k_p;
+        let mut u = Inputs::from_microgrid(&m);
+        // a load change the controller was not designed for: +3 A on DG1, R_L of DG2 / 1.5
+        u.load_i[0] += 3.0;
+        u.load_y[1] *= 1.5;
+        let mean_ref = p.v_ref.iter().sum::<f64>() / n as f64;
+        let x0 = equilibrium_state(&d);
+        let mut without = x0.clone();
+        settle(&mut sim, &mut without, &p, &u, 300.0);
+        let spread_without = sim.outputs(&without, &p, &u).i_pu_spread;
+        u.layers.secondary = true;
+        let mut with = x0.clone();
+        settle(&mut sim, &mut with, &p, &u, 30.0);
+        let out = sim.outputs(&with, &p, &u);
+        eprintln!(
+            "{name} K={k_cons} k={k} k_p={k_p}: spread without secondary {spread_without:.3e} (300 s), with {:.3e} (30 s); V_avg {:.6} (mean V_r {mean_ref:.6}); Σz {:.1e}",
+            out.i_pu_spread,
+            out.v_avg,
+            with.z.iter().sum::<f64>()
+        );
+        assert!(spread_without > 3e-3, "the paper's loop loses sharing");
+        assert!(out.i_pu_spread < 1e-4);
+        assert!((out.v_avg - mean_ref).abs() < 1e-9 * mean_ref);
+        // Σz is conserved up to rounding (which grows with the gain k)
+        assert!(with.z.iter().sum::<f64>().abs() < 1e-8);
+        // it is a steady state
+        let f = sim.derivative(&with.to_vec(), &p, &u);
+        assert!(f.iter().all(|v| v.abs() < 1e-4), "{f:?}");
+    }
+}
+
+#[test]
+fn droop_shares_roughly_and_its_secondary_restores_the_mean_voltage() {
+    let m = grid("paper-4dg.json");
+    let n = m.n_dgs();
+    let d = design(&m, 40.0);
+    let mut sim = Simulator::new(&m);
+    let mut p = Parameters::from_design(&d);
+    p.mode = ControlMode::Droop;
+    let mut u = Inputs::from_microgrid(&m);
+    let mut s = State::zeros(n, m.n_lines());
+    s.v = vec![m.v_nominal; n];
+    settle(&mut sim, &mut s, &p, &u, 20.0);
+    let out = sim.outputs(&s, &p, &u);
+    eprintln!(
+        "droop: V_avg {:.6}, spread {:.3e}, δ {:.4}",
+        out.v_avg, out.i_pu_spread, s.delta
+    );
+    assert!((out.v_avg - m.v_nominal).abs() < 1e-6 * m.v_nominal);
+    // each DG sits on its droop line: V_i = V_nom − d_i I_ti + δ
+    for i in 0..n {
+        let line = p.droop.v_nom - p.droop.d[i] * s.i_t[i] + s.delta;
+        assert!((s.v[i] - line).abs() < 1e-6, "DG{i}: {} vs {line}", s.v[i]);
+    }
+    assert!(out.i_pu_spread < 0.05, "droop shares up to line drops");
+    // without its secondary (layers.distributed off) the mean voltage sags below V_nom
+    u.layers.distributed = false;
+    let mut s2 = State::zeros(n, m.n_lines());
+    s2.v = vec![m.v_nominal; n];
+    settle(&mut sim, &mut s2, &p, &u, 20.0);
+    let sag = m.v_nominal - sim.outputs(&s2, &p, &u).v_avg;
+    assert!(sag > 0.1, "sag {sag}");
+    assert_eq!(s2.delta, 0.0);
+}
