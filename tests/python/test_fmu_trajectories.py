@@ -384,9 +384,6 @@ def test_constant_power_load_from_equilibrium_matches_an_ode_solution(fmu4):
     assert err <= 1e-8
 
 
-@pytest.mark.xfail(strict=False, reason="start-up through the cpl.V_th kink: the model core's "
-                   "adaptive integrator measured ~1.7e-7 scaled deviation (contract: 1e-8); "
-                   "reported to the model core (branch fmu-model)")
 def test_constant_power_load_through_the_v_th_kink_matches_an_ode_solution(fmu4):
     err = cpl_run(fmu4, from_equilibrium=False)
     print(f"constant-power loads from 0 V through V_th: max scaled deviation {err:.2e}")
