@@ -467,3 +467,126 @@ pub fn model_description_xml(design: &Design) -> Result<(String, String), String
         .map_err(|e| e.to_string())?;
     Ok((xml, guid))
 }
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use quick_xml::events::Event;
+    use std::collections::HashMap;
+
+    fn design() -> Design {
+        let path =
+            std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("../examples/paper-4dg.json");
+        let microgrid = dcmg_fmu::Microgrid::from_path(&path).unwrap();
+        dcmg_designer::baseline::local_only(&microgrid, &Default::default()).unwrap()
+    }
+
+    /// (element name, attributes) of every start/empty element, in document order.
+    fn elements(xml: &str) -> Vec<(String, HashMap<String, String>)> {
+        let mut reader = quick_xml::Reader::from_str(xml);
+        let mut out = Vec::new();
+        loop {
+            match reader.read_event().expect("well-formed XML") {
+                Event::Start(e) | Event::Empty(e) => {
+                    let attrs = e
+                        .attributes()
+                        .map(|a| {
+                            let a = a.unwrap();
+                            (
+                                a.key.as_ref().to_string(),
+                                a.normalized_value(quick_xml::XmlVersion::Implicit1_0)
+                                    .unwrap()
+                                    .into_owned(),
+                            )
+                        })
+                        .collect();
+                    out.push((e.name().as_ref().to_string(), attrs));
+                }
+                Event::Eof => break,
+                _ => {}
+            }
+        }
+        out
+    }
+
+    #[test]
+    fn the_xml_follows_the_table() {
+        let design = design();
+        let (xml, guid) = model_description_xml(&design).unwrap();
+        let (again, _) = model_description_xml(&design).unwrap();
+        assert_eq!(xml, again, "deterministic");
+        let table = VariableTable::from_design(&design).unwrap();
+        let els = elements(&xml);
+        assert_eq!(els[0].0, "fmiModelDescription");
+        assert_eq!(els[0].1["guid"], guid);
+        let vars: Vec<_> = els.iter().filter(|e| e.0 == "ScalarVariable").collect();
+        assert_eq!(vars.len(), table.variables().len());
+        for (v, e) in table.variables().iter().zip(&vars) {
+            assert_eq!(e.1["name"], v.name);
+            assert_eq!(e.1["valueReference"], v.value_reference.to_string());
+            assert_eq!(e.1["causality"], v.causality.as_str());
+        }
+        // Outputs: one Unknown per output, in order; u depends exactly on the layer inputs.
+        let pos = els.iter().position(|e| e.0 == "Outputs").unwrap();
+        let init = els.iter().position(|e| e.0 == "InitialUnknowns").unwrap();
+        let outputs: Vec<_> = els[pos..init].iter().filter(|e| e.0 == "Unknown").collect();
+        let declared: Vec<_> = table
+            .variables()
+            .iter()
+            .filter(|v| v.causality == Causality::Output)
+            .collect();
+        assert_eq!(outputs.len(), declared.len());
+        for (u, v) in outputs.iter().zip(&declared) {
+            assert_eq!(u.1["index"], (v.value_reference + 1).to_string());
+            let deps: Vec<&Variable> = u.1["dependencies"]
+                .split_whitespace()
+                .map(|i| &table.variables()[i.parse::<usize>().unwrap() - 1])
+                .collect();
+            if matches!(v.slot, Slot::U(_)) {
+                assert_eq!(deps.len(), 4, "{}", v.name);
+                assert!(deps
+                    .iter()
+                    .all(|d| d.var_type == VarType::Boolean && d.causality == Causality::Input));
+            } else {
+                assert!(
+                    deps.is_empty(),
+                    "{} is a state: no direct feedthrough",
+                    v.name
+                );
+            }
+        }
+        // InitialUnknowns: outputs and calculated parameters; dependencies are knowns.
+        let initial: Vec<_> = els[init..].iter().filter(|e| e.0 == "Unknown").collect();
+        let n_calc = table
+            .variables()
+            .iter()
+            .filter(|v| v.causality == Causality::CalculatedParameter)
+            .count();
+        assert_eq!(initial.len(), declared.len() + n_calc);
+        for u in initial {
+            if let Some(deps) = u.1.get("dependencies") {
+                for i in deps.split_whitespace() {
+                    let d = &table.variables()[i.parse::<usize>().unwrap() - 1];
+                    assert!(
+                        d.causality == Causality::Input
+                            || (d.causality == Causality::Parameter
+                                && d.initial == Some(dcmg_fmu::variables::Initial::Exact)),
+                        "{} is not a known of initialization mode",
+                        d.name
+                    );
+                }
+            }
+        }
+        // Every unit used is defined.
+        let defined: Vec<&str> = els
+            .iter()
+            .filter(|e| e.0 == "Unit")
+            .map(|e| e.1["name"].as_str())
+            .collect();
+        for e in els.iter().filter(|e| e.0 == "Real") {
+            if let Some(unit) = e.1.get("unit") {
+                assert!(defined.contains(&unit.as_str()), "{unit}");
+            }
+        }
+    }
+}

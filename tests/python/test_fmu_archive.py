@@ -8,6 +8,7 @@ import sys
 import xml.etree.ElementTree as ET
 import zipfile
 
+import numpy as np
 import pytest
 from fmpy import read_model_description
 from fmpy.validation import validate_fmu
@@ -162,3 +163,30 @@ def test_guid_changes_with_the_design(fmu4, dcmg_bin, tmp_path):
     again = tmp_path / "again.fmu"
     run_dcmg(dcmg_bin, "package", fmu4.design_file, "-o", again)
     assert again.read_bytes() == fmu4.fmu.read_bytes()
+
+
+def test_ids_that_are_not_identifiers_become_quoted_names(dcmg_bin, examples, tmp_path):
+    """Ids are taken from the microgrid file; non-identifiers are FMI Q-names."""
+    from conftest import run_dcmg, synthesize
+    grid = json.loads(examples["paper-4dg"].read_text())
+    rename = {"DG1": "DG-1", "DG2": "north bus", "DG3": "3rd", "DG4": "dg.4"}
+    for g in grid["dgs"]:
+        g["id"] = rename[g["id"]]
+    for l in grid["lines"]:
+        l["from"], l["to"] = rename[l["from"]], rename[l["to"]]
+    grid["lines"][0]["id"] = "line #1"
+    src = tmp_path / "renamed.json"
+    src.write_text(json.dumps(grid))
+    design = tmp_path / "renamed.design.json"
+    synthesize(dcmg_bin, src, design)
+    fmu = tmp_path / "renamed.fmu"
+    run_dcmg(dcmg_bin, "package", design, "-o", fmu)
+    assert validate_fmu(str(fmu)) == []
+    names = {v.name for v in read_model_description(str(fmu)).modelVariables}
+    for expected in ["'DG-1'.V", "'north bus'.load.Y", "'3rd'.u", "'dg.4'.I_pu", "'line #1'.I",
+                     "'DG-1'.V_ref"]:
+        assert expected in names, expected
+    from fmpy import simulate_fmu
+    res = simulate_fmu(str(fmu), fmi_type="CoSimulation", stop_time=0.01, output_interval=1e-3,
+                       output=["'DG-1'.V", "'line #1'.I"])
+    assert np.isfinite(res["'DG-1'.V"]).all()
