@@ -267,3 +267,38 @@ def test_layer_switches_and_mode_are_reachable(unpacked):
     with pytest.raises(FMICallException):
         slave.setInteger([mode], [3])
     slave.freeInstance()
+
+
+def test_the_binary_never_writes_to_stdout_or_stderr(unpacked, tmp_path):
+    """Errors, illegal calls and damaged states in a fresh process with a silent logger:
+    whatever reaches stdout/stderr would come from the shared library."""
+    md, unzip = unpacked
+    script = textwrap.dedent(f"""
+        import ctypes
+        from fmpy import read_model_description
+        from fmpy.fmi2 import FMU2Slave, fmi2CallbackFunctions, fmi2CallbackLoggerTYPE
+        seen = []
+        cb = fmi2CallbackFunctions()
+        cb.logger = fmi2CallbackLoggerTYPE(lambda *a: seen.append(a))
+        md = read_model_description({str(unzip)!r})
+        s = FMU2Slave(guid=md.guid, unzipDirectory={str(unzip)!r}, modelIdentifier="dcmg", instanceName="quiet")
+        s.instantiate(callbacks=cb, loggingOn=True)
+        s.setDebugLogging(True, [])
+        for call in (lambda: s.doStep(0.0, 1e-3), lambda: s.getReal([999999]),
+                     lambda: s.deSerializeFMUstate(b"garbage"), lambda: s.setReal([0], [float("nan")])):
+            try:
+                call()
+            except Exception:
+                pass
+        s.reset()
+        s.setupExperiment(startTime=0.0)
+        s.enterInitializationMode()
+        s.exitInitializationMode()
+        s.doStep(0.0, 1e-3)
+        s.terminate()
+        s.freeInstance()
+        assert len(seen) >= 4, seen
+    """)
+    proc = subprocess.run([sys.executable, "-c", script], capture_output=True, text=True)
+    assert proc.returncode == 0, proc.stderr
+    assert proc.stdout == "" and proc.stderr == "", (proc.stdout, proc.stderr)
