@@ -43,8 +43,9 @@ def run_dcmg(dcmg_bin, *args) -> subprocess.CompletedProcess:
     return proc
 
 
-def synthesize(dcmg_bin, microgrid, out, modes=("paper", "local")) -> str:
-    """Synthesise a design with the first mode the CLI accepts; returns the mode used."""
+def synthesize(dcmg_bin, microgrid, out, modes=("certified", "paper", "local")) -> str:
+    """Synthesise a design with the first mode the CLI accepts (certified designs have
+    consensus links, so they exercise the most of the FMU); returns the mode used."""
     errors = []
     for mode in modes:
         proc = subprocess.run(
