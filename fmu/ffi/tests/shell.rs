@@ -422,7 +422,7 @@ fn bad_values_are_refused_with_a_named_reason_and_the_instance_recovers() {
     }
     // Wrong GUID, model exchange, missing resources.
     let tag = NEXT_TAG.fetch_add(1, std::sync::atomic::Ordering::Relaxed);
-    let cb = Box::leak(callbacks(tag));
+    let cb = keep(callbacks(tag));
     // SAFETY: valid strings and callbacks.
     unsafe {
         let bad = (a.fmi2Instantiate)(
@@ -474,7 +474,7 @@ fn resource_uris_in_every_usual_shape() {
         path.clone(),
     ] {
         let tag = NEXT_TAG.fetch_add(1, std::sync::atomic::Ordering::Relaxed);
-        let cb = Box::leak(callbacks(tag));
+        let cb = keep(callbacks(tag));
         let uri_c = CString::new(uri.clone()).unwrap();
         // SAFETY: valid strings and callbacks.
         let c = unsafe {
