@@ -302,3 +302,20 @@ def test_the_binary_never_writes_to_stdout_or_stderr(unpacked, tmp_path):
     proc = subprocess.run([sys.executable, "-c", script], capture_output=True, text=True)
     assert proc.returncode == 0, proc.stderr
     assert proc.stdout == "" and proc.stderr == "", (proc.stdout, proc.stderr)
+
+
+@pytest.mark.parametrize("location", [b"http://example.org/nothing", b"", b"file://otherhost/x"])
+def test_unusable_resource_uri_falls_back_to_the_library_location(unpacked, location):
+    """The binary finds resources/design.json next to binaries/linux64/dcmg.so (dladdr)."""
+    md, unzip = unpacked
+    slave = FMU2Slave(guid=md.guid, unzipDirectory=unzip, modelIdentifier="dcmg", instanceName="fb")
+    log = Logged()
+    slave.callbacks = log.callbacks
+    slave.component = slave.fmi2Instantiate(b"fb", 1, md.guid.encode(), location,
+                                            ctypes.byref(log.callbacks), 0, 0)
+    assert slave.component, log.text()
+    slave.setupExperiment(startTime=0.0)
+    slave.enterInitializationMode()
+    slave.exitInitializationMode()
+    slave.doStep(0.0, 1e-3)
+    slave.freeInstance()
