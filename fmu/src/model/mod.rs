@@ -73,7 +73,22 @@
 //! scaling and squaring, [`expm`]), cached per h and per everything that changes A.
 //! With constant-power loads an embedded Dormand–Prince 5(4) pair with error control
 //! (relative tolerance [`CPL_RTOL`]) integrates the full nonlinear system up to exactly
-//! t + h (the last substep is shortened).
+//! t + h (the last substep is shortened). Each substep runs on a frozen branch of g
+//! (analytically continued across V_th); a substep that crosses V_th is redone, shortened
+//! to the crossing, so the kink of g costs no accuracy. The first substep size depends on
+//! (x, inputs, h) only, so a restored state reproduces a run bit for bit.
+//!
+//! Accuracy measured by the tests (relative to the largest state entry): exact steps vs an
+//! independent RK4 run of the term-by-term equations ≤ 1e-12 (≈ 4e-15 on designer-written
+//! designs); 10 × 1e-4 vs 1 × 1e-3 ≤ 1e-12; constant-power steps vs a fine RK4 reference
+//! 3e-11 … 6e-10 (start-up from 0 V through V_th included); CPL trajectories at h = 1e-4,
+//! 3.7e-4 and one 50 ms step agree with h = 1e-3 to ≤ 3e-10.
+//!
+//! # Not modelled
+//!
+//! Converter current and voltage limits: u_i and I_ti are unbounded, the integrators have
+//! no anti-windup. Loading beyond rating simply asks the converters for more than rated
+//! current.
 
 pub mod equations;
 pub mod expm;
@@ -209,6 +224,12 @@ impl SecondaryGains {
             links = parse_links(v);
         }
         if links.is_empty() {
+            links = d
+                .distributed
+                .links
+                .iter()
+                .filter_map(|[from, to]| Some((m.dg_index(from)?, m.dg_index(to)?)))
+                .collect();
             for i in 0..n {
                 for j in 0..n {
                     if i != j && d.distributed.k[i][j] != 0.0 {

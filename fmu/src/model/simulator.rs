@@ -148,6 +148,11 @@ impl Simulator {
         }
     }
 
+    /// How many exact step matrices are cached (at most 8, most recently used kept).
+    pub fn cached_step_matrices(&self) -> usize {
+        self.steps.len()
+    }
+
     /// Validate a (state, parameters, inputs) triple: lengths, finiteness, signs.
     pub fn check(&self, state: &State, p: &Parameters, u: &Inputs) -> Result<(), ModelError> {
         self.plant.check_state(state)?;

@@ -747,3 +747,162 @@ fn droop_shares_roughly_and_its_secondary_restores_the_mean_voltage() {
     assert!(sag > 0.1, "sag {sag}");
     assert_eq!(s2.delta, 0.0);
 }
+
+/// The same fixed-point and exactness checks on a design the designer wrote:
+/// `DCMG_TEST_DESIGN=/tmp/d.json cargo test --release -p dcmg-fmu designer_design -- --ignored`
+/// (after `dcmg synthesize examples/paper-4dg.json -o /tmp/d.json --allow-uncertified`).
+#[test]
+#[ignore = "needs DCMG_TEST_DESIGN=<design file written by the designer>"]
+fn designer_design_equilibrium_is_a_fixed_point() {
+    let path = std::env::var("DCMG_TEST_DESIGN").expect("set DCMG_TEST_DESIGN");
+    let d = Design::from_path(std::path::Path::new(&path)).unwrap();
+    let m = d.microgrid.clone();
+    let mut sim = Simulator::new(&m);
+    let p = Parameters::from_design(&d);
+    let mut u = Inputs::from_microgrid(&m);
+    u.layers.secondary = true;
+    let x0 = equilibrium_state(&d);
+    let mut s = x0.clone();
+    for _ in 0..1000 {
+        sim.step(&mut s, &p, &u, 1e-2).unwrap();
+    }
+    let err = rel_err(&s.to_vec(), &x0.to_vec());
+    eprintln!("{path}: drift over 10 s {err:.2e}");
+    assert!(err < 1e-9, "drift {err:e}");
+    let out = sim.outputs(&s, &p, &u);
+    for i in 0..m.n_dgs() {
+        assert!((out.u[i] - d.equilibrium.u_s[i]).abs() < 1e-9 * d.equilibrium.u_s[i]);
+    }
+    let x1 = perturbed(&d);
+    let reference = rk4_reference(&sim, &x1, &p, &u, 5e-3, 50_000);
+    let mut s1 = x1.clone();
+    sim.step(&mut s1, &p, &u, 5e-3).unwrap();
+    let err = rel_err(&s1.to_vec(), &reference);
+    eprintln!("{path}: exact step vs RK4 {err:.2e}");
+    assert!(err < 1e-12);
+}
+
+#[test]
+fn step_matrices_are_cached_per_h_and_per_matrix_and_reused() {
+    fn send_clone<T: Send + Sync + Clone>() {}
+    send_clone::<Simulator>();
+    let m = grid("paper-4dg.json");
+    let d = design(&m, 40.0);
+    let mut sim = Simulator::new(&m);
+    let p = Parameters::from_design(&d);
+    let mut u = Inputs::from_microgrid(&m);
+    let mut s = perturbed(&d);
+    sim.step(&mut s, &p, &u, 1e-3).unwrap();
+    sim.step(&mut s, &p, &u, 1e-3).unwrap();
+    assert_eq!(sim.cached_step_matrices(), 1);
+    // disturbances, constant-current loads and references enter c only: no new matrix
+    u.w_v[0] = 1.0;
+    u.load_i[1] = 7.0;
+    let mut p2 = p.clone();
+    p2.v_ref[2] += 0.5;
+    sim.step(&mut s, &p2, &u, 1e-3).unwrap();
+    assert_eq!(sim.cached_step_matrices(), 1);
+    // a new h, a new conductance, a layer switch, a gain: one matrix each
+    sim.step(&mut s, &p2, &u, 2.5e-4).unwrap();
+    u.load_y[0] *= 2.0;
+    sim.step(&mut s, &p2, &u, 1e-3).unwrap();
+    u.layers.distributed = false;
+    sim.step(&mut s, &p2, &u, 1e-3).unwrap();
+    p2.kp[3] -= 0.1;
+    sim.step(&mut s, &p2, &u, 1e-3).unwrap();
+    assert_eq!(sim.cached_step_matrices(), 5);
+    // a cached matrix gives the same bits as a freshly computed one
+    let mut fresh = Simulator::new(&m);
+    let (mut a, mut b) = (s.clone(), s.clone());
+    sim.step(&mut a, &p2, &u, 1e-3).unwrap();
+    fresh.step(&mut b, &p2, &u, 1e-3).unwrap();
+    assert_eq!(a, b);
+    // clones share nothing mutable: stepping one leaves the other's cache alone
+    let mut other = sim.clone();
+    for k in 0..10 {
+        other.step(&mut b, &p2, &u, 1e-5 * (k + 1) as f64).unwrap();
+    }
+    assert_eq!(sim.cached_step_matrices(), 5);
+    assert_eq!(other.cached_step_matrices(), 8);
+}
+
+/// Rough cost figures (not a benchmark harness):
+/// `cargo test --release -p dcmg-fmu timing -- --ignored --nocapture`.
+#[test]
+#[ignore = "timing figures only"]
+fn timing() {
+    use std::time::Instant;
+    for (name, k) in [("paper-4dg.json", 40.0), ("paper-10dg.json", 250.0)] {
+        let m = grid(name);
+        let d = design(&m, k);
+        let mut sim = Simulator::new(&m);
+        let p = Parameters::from_design(&d);
+        let u = Inputs::from_microgrid(&m);
+        let mut s = perturbed(&d);
+        let t0 = Instant::now();
+        sim.step(&mut s, &p, &u, 1e-3).unwrap();
+        let first = t0.elapsed();
+        let t0 = Instant::now();
+        let steps = 10_000;
+        for _ in 0..steps {
+            sim.step(&mut s, &p, &u, 1e-3).unwrap();
+        }
+        let cached = t0.elapsed() / steps;
+        let u = cpl_inputs(&m, 100.0);
+        let t0 = Instant::now();
+        let mut substeps = 0;
+        for _ in 0..1000 {
+            substeps += sim.step(&mut s, &p, &u, 1e-3).unwrap().substeps;
+        }
+        let cpl = t0.elapsed() / 1000;
+        eprintln!(
+            "{name}: {} states; first exact step (exp) {first:?}, cached exact step {cached:?}, CPL step {cpl:?} ({:.1} substeps)",
+            s.to_vec().len(),
+            substeps as f64 / 1000.0
+        );
+    }
+}
+
+#[test]
+fn secondary_graph_defaults_follow_the_design() {
+    let m = grid("paper-4dg.json");
+    // no links: every physical neighbour pair, symmetric
+    let d = design(&m, 0.0);
+    let g = SecondaryGains::from_design(&d);
+    assert_eq!((g.k, g.k_p), (1.0, 0.5));
+    let mut want = DMatrix::zeros(4, 4);
+    for (a, b) in m.physical_neighbours() {
+        want[(a, b)] = 1.0;
+        want[(b, a)] = 1.0;
+    }
+    assert_eq!(g.a, want);
+    // one directed consensus link DG4 → DG1: a is symmetric on that pair only
+    let mut d = design(&m, 0.0);
+    d.distributed.k[0][3] = 5.0;
+    d.distributed.links = vec![["DG4".to_string(), "DG1".to_string()]];
+    let g = SecondaryGains::from_design(&d);
+    let mut want = DMatrix::zeros(4, 4);
+    want[(0, 3)] = 1.0;
+    want[(3, 0)] = 1.0;
+    assert_eq!(g.a, want);
+    // a `secondary` block overrides gains and links
+    d.secondary = Some(serde_json::json!({"k": 3.0, "k_p": 0.25, "links": [["DG1", "DG2"]]}));
+    let g = SecondaryGains::from_design(&d);
+    assert_eq!((g.k, g.k_p), (3.0, 0.25));
+    assert_eq!(g.a[(0, 1)], 1.0);
+    assert_eq!(g.a[(1, 0)], 1.0);
+    assert_eq!(g.a.sum(), 2.0);
+    // the rest of Parameters::from_design
+    let p = Parameters::from_design(&d);
+    assert_eq!(p.cpl_v_th, 0.7 * m.v_nominal);
+    assert_eq!(p.mode, ControlMode::Dissipativity);
+    assert_eq!(p.droop.v_nom, m.v_nominal);
+    for (i, ir) in m.i_rated().iter().enumerate() {
+        assert!((p.droop.d[i] * ir - 0.5 * (m.v_nominal - m.v_min)).abs() < 1e-12);
+    }
+    let u = Inputs::from_microgrid(&m);
+    assert_eq!(u.load_y, vec![0.2; 4]);
+    assert_eq!(u.load_i, vec![3.0; 4]);
+    assert_eq!(u.layers, Layers::default());
+    assert!(!u.layers.secondary);
+}
