@@ -348,15 +348,43 @@ impl Plant {
         Ok(())
     }
 
-    /// Refuse inputs of the wrong length, non-finite values, negative loads.
-    pub fn check_inputs(&self, u: &Inputs) -> Result<(), ModelError> {
+    /// Refuse inputs of the wrong length.
+    pub fn input_shapes(&self, u: &Inputs) -> Result<(), ModelError> {
         let n = self.n;
         self.check_len("load.Y", u.load_y.len(), n)?;
         self.check_len("load.I", u.load_i.len(), n)?;
         self.check_len("load.P", u.load_p.len(), n)?;
         self.check_len("w_v", u.w_v.len(), n)?;
         self.check_len("w_c", u.w_c.len(), n)?;
-        self.check_len("line w", u.w_line.len(), self.nl)?;
+        self.check_len("line w", u.w_line.len(), self.nl)
+    }
+
+    /// Refuse parameters of the wrong shape.
+    pub fn parameter_shapes(&self, p: &Parameters) -> Result<(), ModelError> {
+        let n = self.n;
+        self.check_len("V_ref", p.v_ref.len(), n)?;
+        self.check_len("kP", p.kp.len(), n)?;
+        self.check_len("kI", p.ki.len(), n)?;
+        self.check_len("k (rows)", p.k.nrows(), n)?;
+        self.check_len("k (columns)", p.k.ncols(), n)?;
+        self.check_len("secondary.a (rows)", p.secondary.a.nrows(), n)?;
+        self.check_len("secondary.a (columns)", p.secondary.a.ncols(), n)?;
+        self.check_len("droop.d", p.droop.d.len(), n)
+    }
+
+    /// Refuse a state of the wrong shape.
+    pub fn state_shapes(&self, x: &State) -> Result<(), ModelError> {
+        let n = self.n;
+        self.check_len("state V", x.v.len(), n)?;
+        self.check_len("state I_t", x.i_t.len(), n)?;
+        self.check_len("state v", x.v_int.len(), n)?;
+        self.check_len("state line I", x.i_line.len(), self.nl)?;
+        self.check_len("state z", x.z.len(), n)
+    }
+
+    /// Refuse inputs of the wrong length, non-finite values, negative loads.
+    pub fn check_inputs(&self, u: &Inputs) -> Result<(), ModelError> {
+        self.input_shapes(u)?;
         for (i, id) in self.dg_ids.iter().enumerate() {
             Self::finite_non_negative(|| format!("{id}.load.Y"), u.load_y[i])?;
             Self::finite_non_negative(|| format!("{id}.load.I"), u.load_i[i])?;
@@ -372,15 +400,7 @@ impl Plant {
 
     /// Refuse parameters of the wrong shape or non-finite values.
     pub fn check_parameters(&self, p: &Parameters) -> Result<(), ModelError> {
-        let n = self.n;
-        self.check_len("V_ref", p.v_ref.len(), n)?;
-        self.check_len("kP", p.kp.len(), n)?;
-        self.check_len("kI", p.ki.len(), n)?;
-        self.check_len("k (rows)", p.k.nrows(), n)?;
-        self.check_len("k (columns)", p.k.ncols(), n)?;
-        self.check_len("secondary.a (rows)", p.secondary.a.nrows(), n)?;
-        self.check_len("secondary.a (columns)", p.secondary.a.ncols(), n)?;
-        self.check_len("droop.d", p.droop.d.len(), n)?;
+        self.parameter_shapes(p)?;
         for (i, id) in self.dg_ids.iter().enumerate() {
             Self::finite(|| format!("{id}.V_ref"), p.v_ref[i])?;
             Self::finite(|| format!("{id}.kP"), p.kp[i])?;
@@ -416,12 +436,7 @@ impl Plant {
 
     /// Refuse a state of the wrong shape or with non-finite entries.
     pub fn check_state(&self, x: &State) -> Result<(), ModelError> {
-        let n = self.n;
-        self.check_len("state V", x.v.len(), n)?;
-        self.check_len("state I_t", x.i_t.len(), n)?;
-        self.check_len("state v", x.v_int.len(), n)?;
-        self.check_len("state line I", x.i_line.len(), self.nl)?;
-        self.check_len("state z", x.z.len(), n)?;
+        self.state_shapes(x)?;
         for (i, id) in self.dg_ids.iter().enumerate() {
             Self::finite(|| format!("{id}.V"), x.v[i])?;
             Self::finite(|| format!("{id}.I_t"), x.i_t[i])?;

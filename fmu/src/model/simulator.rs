@@ -125,10 +125,23 @@ impl Simulator {
     }
 
     /// The outputs at a state (u_i, per-unit currents, mean voltage, sharing spread).
-    /// Lengths are not checked here; [`Simulator::check`] does that.
+    /// Never panics: if a vector has the wrong length (see [`Simulator::check`]), every
+    /// output is NaN; non-finite values propagate.
     pub fn outputs(&self, state: &State, p: &Parameters, u: &Inputs) -> Outputs {
-        let x = state.to_vec();
         let n = self.plant.n;
+        if self.shapes(state, p, u).is_err() {
+            let nan = vec![f64::NAN; n];
+            return Outputs {
+                v: nan.clone(),
+                i_t: nan.clone(),
+                i_pu: nan.clone(),
+                u: nan,
+                i_line: vec![f64::NAN; self.plant.nl],
+                v_avg: f64::NAN,
+                i_pu_spread: f64::NAN,
+            };
+        }
+        let x = state.to_vec();
         let i_pu: Vec<f64> = (0..n)
             .map(|i| state.i_t[i] / self.plant.i_rated[i])
             .collect();
@@ -148,6 +161,18 @@ impl Simulator {
         }
     }
 
+    fn shapes(&self, state: &State, p: &Parameters, u: &Inputs) -> Result<(), ModelError> {
+        self.plant.state_shapes(state)?;
+        self.plant.parameter_shapes(p)?;
+        self.plant.input_shapes(u)
+    }
+
+    /// The plant data (for the crate's tests).
+    #[cfg(test)]
+    pub(crate) fn plant(&self) -> &Plant {
+        &self.plant
+    }
+
     /// How many exact step matrices are cached (at most 8, most recently used kept).
     pub fn cached_step_matrices(&self) -> usize {
         self.steps.len()
@@ -161,14 +186,28 @@ impl Simulator {
     }
 
     /// The right-hand side x' = f(x) at a state vector (the equations term by term).
-    pub fn derivative(&self, x: &[f64], p: &Parameters, u: &Inputs) -> Vec<f64> {
-        self.plant.rhs(p, u, x)
+    pub fn derivative(
+        &self,
+        x: &[f64],
+        p: &Parameters,
+        u: &Inputs,
+    ) -> Result<Vec<f64>, ModelError> {
+        let state = State::from_slice(self.plant.n, self.plant.nl, x)?;
+        self.shapes(&state, p, u)?;
+        Ok(self.plant.rhs(p, u, x))
     }
 
-    /// `x' = A x + c` without the constant-power loads (A is the Jacobian at P = 0).
+    /// `x' = A x + c` without the constant-power loads (A is the Jacobian at P = 0), in the
+    /// state order of [`State::to_vec`].
     #[allow(non_snake_case)]
-    pub fn linear_part(&self, p: &Parameters, u: &Inputs) -> (DMatrix<f64>, DVector<f64>) {
-        self.plant.affine(p, u)
+    pub fn linear_part(
+        &self,
+        p: &Parameters,
+        u: &Inputs,
+    ) -> Result<(DMatrix<f64>, DVector<f64>), ModelError> {
+        self.plant.parameter_shapes(p)?;
+        self.plant.input_shapes(u)?;
+        Ok(self.plant.affine(p, u))
     }
 
     /// Advance `state` by `h > 0` with the inputs held. On error the state is unchanged.

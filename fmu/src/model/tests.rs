@@ -105,24 +105,25 @@ fn rk4_reference(
     h: f64,
     steps: usize,
 ) -> Vec<f64> {
+    let plant = sim.plant();
     let mut x = x.to_vec();
     let dt = h / steps as f64;
     let n = x.len();
     let mut y = vec![0.0; n];
     for _ in 0..steps {
-        let k1 = sim.derivative(&x, p, u);
+        let k1 = plant.rhs(p, u, &x);
         for i in 0..n {
             y[i] = x[i] + 0.5 * dt * k1[i];
         }
-        let k2 = sim.derivative(&y, p, u);
+        let k2 = plant.rhs(p, u, &y);
         for i in 0..n {
             y[i] = x[i] + 0.5 * dt * k2[i];
         }
-        let k3 = sim.derivative(&y, p, u);
+        let k3 = plant.rhs(p, u, &y);
         for i in 0..n {
             y[i] = x[i] + dt * k3[i];
         }
-        let k4 = sim.derivative(&y, p, u);
+        let k4 = plant.rhs(p, u, &y);
         for i in 0..n {
             x[i] += dt / 6.0 * (k1[i] + 2.0 * k2[i] + 2.0 * k3[i] + k4[i]);
         }
@@ -220,9 +221,9 @@ fn affine_form_equals_the_term_by_term_equations() {
             p.mode = mode;
             let mut u = busy_inputs(&m);
             u.layers = layers;
-            let (a, c) = sim.linear_part(&p, &u);
+            let (a, c) = sim.linear_part(&p, &u).unwrap();
             let affine = &a * DVector::from_column_slice(&x) + &c;
-            let direct = sim.derivative(&x, &p, &u);
+            let direct = sim.derivative(&x, &p, &u).unwrap();
             let err = rel_err(affine.as_slice(), &direct);
             assert!(err < 1e-13, "{mode:?} {layers:?}: {err:e}");
         }
@@ -246,7 +247,10 @@ fn jacobian_with_every_layer_on_is_the_certified_error_matrix() {
             let (mut xp, mut xm) = (x0.clone(), x0.clone());
             xp[j] += step;
             xm[j] -= step;
-            let (fp, fm) = (sim.derivative(&xp, &p, &u), sim.derivative(&xm, &p, &u));
+            let (fp, fm) = (
+                sim.derivative(&xp, &p, &u).unwrap(),
+                sim.derivative(&xm, &p, &u).unwrap(),
+            );
             for i in 0..ns {
                 jac[(i, j)] = (fp[i] - fm[i]) / (2.0 * step);
             }
@@ -263,7 +267,7 @@ fn jacobian_with_every_layer_on_is_the_certified_error_matrix() {
         let err = (&block - &certified).amax() / certified.amax();
         assert!(err < 1e-9, "{name}: {err:e}");
         // the assembled A is the same matrix, and the extra states do not feed back
-        let (a, _) = sim.linear_part(&p, &u);
+        let (a, _) = sim.linear_part(&p, &u).unwrap();
         let err = (a.view((0, 0), (ne, ne)) - &certified).amax() / certified.amax();
         assert!(err < 1e-15, "{name}: assembled {err:e}");
         assert_eq!(a.view((0, ne), (ne, ns - ne)).amax(), 0.0);
@@ -358,7 +362,7 @@ fn the_design_equilibrium_is_a_fixed_point() {
         let mut u = Inputs::from_microgrid(&m);
         u.layers.secondary = true;
         let x0 = equilibrium_state(&d);
-        let f = sim.derivative(&x0.to_vec(), &p, &u);
+        let f = sim.derivative(&x0.to_vec(), &p, &u).unwrap();
         // residuals of the load balance are ~1e-12 A, divided by C_t ~ 2e-3 F
         assert!(f.iter().all(|v| v.abs() < 1e-8), "{name}: f = {f:?}");
         let mut s = x0.clone();
@@ -390,12 +394,12 @@ fn every_mode_is_stable_on_the_test_designs() {
         let mut p = Parameters::from_design(&d);
         let mut u = Inputs::from_microgrid(&m);
         let base: Vec<usize> = (0..3 * n + nl).collect();
-        let (a, _) = sim.linear_part(&p, &u);
+        let (a, _) = sim.linear_part(&p, &u).unwrap();
         let paper = max_real_eig(&sub(&a, &base));
         assert!(paper < 0.0, "{name}: paper's loop {paper}");
         // secondary on: z joins; Σ z is conserved, so exactly one eigenvalue is 0
         u.layers.secondary = true;
-        let (a, _) = sim.linear_part(&p, &u);
+        let (a, _) = sim.linear_part(&p, &u).unwrap();
         let with_z: Vec<usize> = (0..4 * n + nl).collect();
         let mut re: Vec<f64> = sub(&a, &with_z)
             .complex_eigenvalues()
@@ -408,7 +412,7 @@ fn every_mode_is_stable_on_the_test_designs() {
         // droop with its secondary average-voltage integrator
         u.layers.secondary = false;
         p.mode = ControlMode::Droop;
-        let (a, _) = sim.linear_part(&p, &u);
+        let (a, _) = sim.linear_part(&p, &u).unwrap();
         let mut droop = base.clone();
         droop.push(4 * n + nl);
         let e = max_real_eig(&sub(&a, &droop));
@@ -561,7 +565,7 @@ fn stiff_consensus_gains_are_handled_with_counted_rejections() {
     let d = design(&m, 1000.0);
     let mut sim = Simulator::new(&m);
     let p = Parameters::from_design(&d);
-    let (a, _) = sim.linear_part(&p, &Inputs::from_microgrid(&m));
+    let (a, _) = sim.linear_part(&p, &Inputs::from_microgrid(&m)).unwrap();
     let fastest = a
         .complex_eigenvalues()
         .iter()
@@ -709,7 +713,7 @@ fn the_secondary_layer_restores_sharing_after_load_changes_and_keeps_the_mean_vo
         // Σz is conserved up to rounding (which grows with the gain k)
         assert!(with.z.iter().sum::<f64>().abs() < 1e-8);
         // it is a steady state
-        let f = sim.derivative(&with.to_vec(), &p, &u);
+        let f = sim.derivative(&with.to_vec(), &p, &u).unwrap();
         assert!(f.iter().all(|v| v.abs() < 1e-4), "{f:?}");
     }
 }
@@ -905,4 +909,88 @@ fn secondary_graph_defaults_follow_the_design() {
     assert_eq!(u.load_i, vec![3.0; 4]);
     assert_eq!(u.layers, Layers::default());
     assert!(!u.layers.secondary);
+}
+
+/// Writes a trajectory for an outside cross-check (numpy/scipy from the design file alone):
+/// `DCMG_TEST_DESIGN=d.json DCMG_DUMP=out.json cargo test --release -p dcmg-fmu dump -- --ignored`.
+/// Schedule: start at V = v_nominal, everything else 0; +2 A on DG1's constant-current load
+/// at 50 ms; w_v = 0.5 A on DG2 at 100 ms; distributed layer off at 150 ms; h = 1 ms to 0.2 s.
+#[test]
+#[ignore = "needs DCMG_TEST_DESIGN and DCMG_DUMP"]
+fn dump_trajectory_for_an_outside_cross_check() {
+    let path = std::env::var("DCMG_TEST_DESIGN").expect("set DCMG_TEST_DESIGN");
+    let out = std::env::var("DCMG_DUMP").expect("set DCMG_DUMP");
+    let d = Design::from_path(std::path::Path::new(&path)).unwrap();
+    let m = d.microgrid.clone();
+    let mut sim = Simulator::new(&m);
+    let p = Parameters::from_design(&d);
+    let mut u = Inputs::from_microgrid(&m);
+    let mut s = State::zeros(m.n_dgs(), m.n_lines());
+    s.v = vec![m.v_nominal; m.n_dgs()];
+    let mut rows = vec![s.to_vec()];
+    let mut us = vec![sim.outputs(&s, &p, &u).u];
+    for k in 0..200 {
+        if k == 50 {
+            u.load_i[0] += 2.0;
+        }
+        if k == 100 {
+            u.w_v[1] = 0.5;
+        }
+        if k == 150 {
+            u.layers.distributed = false;
+        }
+        sim.step(&mut s, &p, &u, 1e-3).unwrap();
+        rows.push(s.to_vec());
+        us.push(sim.outputs(&s, &p, &u).u);
+    }
+    let doc = serde_json::json!({"x": rows, "u": us});
+    std::fs::write(out, doc.to_string()).unwrap();
+}
+
+#[test]
+fn wrong_shapes_give_errors_or_nan_outputs_never_a_panic() {
+    let m = grid("paper-4dg.json");
+    let d = design(&m, 40.0);
+    let sim = Simulator::new(&m);
+    let p = Parameters::from_design(&d);
+    let u = Inputs::from_microgrid(&m);
+    let s = State::zeros(3, 4);
+    let out = sim.outputs(&s, &p, &u);
+    assert!(out.v.iter().all(|v| v.is_nan()) && out.v_avg.is_nan());
+    assert_eq!(out.v.len(), 4);
+    assert!(sim.derivative(&[0.0; 5], &p, &u).is_err());
+    let mut bp = p.clone();
+    bp.k = DMatrix::zeros(3, 3);
+    assert!(sim.linear_part(&bp, &u).is_err());
+    assert!(sim.check(&State::zeros(4, 4), &bp, &u).is_err());
+}
+
+#[test]
+fn a_restored_state_reproduces_a_constant_power_run_bit_for_bit() {
+    let m = grid("paper-4dg.json");
+    let d = design(&m, 40.0);
+    let p = Parameters::from_design(&d);
+    let u = cpl_inputs(&m, 120.0);
+    let mut sim = Simulator::new(&m);
+    let mut s = perturbed(&d);
+    let mut saved = Vec::new();
+    let mut tail = Vec::new();
+    for k in 0..10 {
+        if k == 5 {
+            saved = s.to_vec();
+        }
+        sim.step(&mut s, &p, &u, 1e-3).unwrap();
+        if k >= 5 {
+            tail.push(s.to_vec());
+        }
+    }
+    // a fresh simulator (empty caches) from the saved vector
+    let mut other = Simulator::new(&m);
+    let mut r = State::from_slice(4, 4, &saved).unwrap();
+    for want in &tail {
+        other.step(&mut r, &p, &u, 1e-3).unwrap();
+        let got: Vec<u64> = r.to_vec().iter().map(|v| v.to_bits()).collect();
+        let want: Vec<u64> = want.iter().map(|v| v.to_bits()).collect();
+        assert_eq!(got, want);
+    }
 }
