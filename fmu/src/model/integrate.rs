@@ -9,9 +9,11 @@
 //! initial substep is chosen from the state alone (Hairer I, Sec. II.4 "starting step
 //! size"), so a step's result depends only on (x, inputs, h): save/restore is bit-exact.
 
-/// Relative tolerance of the adaptive integrator. The global error it yields over one
-/// communication step is measured by the tests to stay below 1e-8 relative.
-pub const CPL_RTOL: f64 = 1e-10;
+/// Relative tolerance of the adaptive integrator (the absolute tolerances are this times
+/// V_nominal for voltages, the largest I_rated for currents). Four decades below the 1e-8
+/// the FMU promises, so that even the per-component relative error stays below it (the
+/// tests measure ≤ 6e-10); near equilibrium a 1 ms step still takes only ~2 substeps.
+pub const CPL_RTOL: f64 = 1e-12;
 
 /// At most this many substeps per communication step before giving up.
 pub const MAX_SUBSTEPS: usize = 1_000_000;

@@ -80,9 +80,11 @@
 //!
 //! Accuracy measured by the tests (relative to the largest state entry): exact steps vs an
 //! independent RK4 run of the term-by-term equations ≤ 1e-12 (≈ 4e-15 on designer-written
-//! designs); 10 × 1e-4 vs 1 × 1e-3 ≤ 1e-12; constant-power steps vs a fine RK4 reference
-//! 3e-11 … 6e-10 (start-up from 0 V through V_th included); CPL trajectories at h = 1e-4,
-//! 3.7e-4 and one 50 ms step agree with h = 1e-3 to ≤ 3e-10.
+//! designs; ≈ 1e-14 against scipy's expm built from the design file alone over 200 steps);
+//! 10 × 1e-4 vs 1 × 1e-3 ≤ 1e-12; constant-power steps vs a fine RK4 reference
+//! 3e-13 … 4e-12 (each component relative to itself: ≤ 6e-10; start-up from 0 V through
+//! V_th included); CPL trajectories at h = 1e-4, 3.7e-4 and one 50 ms step agree with
+//! h = 1e-3 to ≤ 3e-12.
 //!
 //! # Not modelled
 //!

@@ -141,6 +141,14 @@ fn rel_err(a: &[f64], b: &[f64]) -> f64 {
         / scale
 }
 
+/// Largest component error, each component relative to its own magnitude (floored at
+/// 1e-6), the stricter figure the pytest cross-checks use.
+fn rel_err_per_component(a: &[f64], b: &[f64]) -> f64 {
+    a.iter()
+        .zip(b)
+        .fold(0.0f64, |m, (x, y)| m.max((x - y).abs() / y.abs().max(1e-6)))
+}
+
 /// A state away from equilibrium (deterministic).
 fn perturbed(d: &Design) -> State {
     let mut s = equilibrium_state(d);
@@ -506,8 +514,10 @@ fn constant_power_step_is_accurate_against_a_fine_rk4_reference() {
         let stats = sim.step(&mut s, &p, &u, h).unwrap();
         assert!(!stats.exact);
         let err = rel_err(&s.to_vec(), &reference);
-        eprintln!("CPL {label}: rel err {err:.2e}, {stats:?}");
+        let per = rel_err_per_component(&s.to_vec(), &reference);
+        eprintln!("CPL {label}: rel err {err:.2e} (per component {per:.2e}), {stats:?}");
         assert!(err < 1e-8, "{label}: {err:e}");
+        assert!(per < 1e-8, "{label}: per component {per:e}");
         assert!(stats.substeps >= 1);
         if x0.v[0] == 0.0 {
             // the start-up crossed V_th on the way up
