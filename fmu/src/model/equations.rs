@@ -155,6 +155,82 @@ pub fn error_system(microgrid: &Microgrid, gains: &Gains) -> ErrorSystem {
     error_system_with_loads(microgrid, &microgrid.load_conductance(), gains)
 }
 
+/// The error system with the secondary sharing layer on (issue 5; see the `model` module
+/// documentation), every other layer on and P_L = 0, restricted to its invariant subspace
+/// Σ z_i = 0.
+///
+/// With e = Λ Ĩ_t, `Λ_ij = Ls_ij / P_nj` (Ls the Laplacian of the symmetric graph `a`), the
+/// rows of the error system above gain
+///
+/// ```text
+///   L_ti Ĩ_ti' += (1 − kP_i) (z_i − k_p e_i),    ṽ_i' −= z_i − k_p e_i,    z_i' = −k e_i
+/// ```
+///
+/// Since 1ᵀ Λ = 0, Σ z_i is conserved (a zero eigenvalue that is no instability: it only
+/// moves the mean reference, and starts at 0). The returned system uses coordinates
+/// `z = Q ζ` with `Q ∈ ℝ^{N×(N−1)}` the orthonormal Helmert basis of 1^⊥, so its state is
+/// `[x̃ (3N + L), ζ (N − 1)]`, its `A` is Hurwitz exactly when the secondary loop is
+/// stable, and its `E` extends [`error_system_with_loads`]'s by zero rows.
+#[allow(non_snake_case)]
+pub fn secondary_error_system(
+    microgrid: &Microgrid,
+    y_load: &DVector<f64>,
+    gains: &Gains,
+    secondary: &super::SecondaryGains,
+) -> ErrorSystem {
+    let n = microgrid.n_dgs();
+    let nl = microgrid.n_lines();
+    let base = error_system_with_loads(microgrid, y_load, gains);
+    let ne = 3 * n + nl;
+    let rated = microgrid.i_rated();
+    let mut lambda = DMatrix::<f64>::zeros(n, n);
+    for i in 0..n {
+        for j in 0..n {
+            if i != j {
+                let a = secondary.a[(i, j)];
+                lambda[(i, i)] += a / rated[i];
+                lambda[(i, j)] -= a / rated[j];
+            }
+        }
+    }
+    // full matrix over [x̃, z]
+    let mut full = DMatrix::zeros(ne + n, ne + n);
+    full.view_mut((0, 0), (ne, ne)).copy_from(&base.A);
+    for (i, dg) in microgrid.dgs.iter().enumerate() {
+        let alpha = 1.0 - gains.kp[i];
+        full[(it_index(i), ne + i)] += alpha / dg.l_t;
+        full[(int_index(i), ne + i)] -= 1.0;
+        for j in 0..n {
+            let shift = secondary.k_p * lambda[(i, j)];
+            full[(it_index(i), it_index(j))] -= alpha * shift / dg.l_t;
+            full[(int_index(i), it_index(j))] += shift;
+            full[(ne + i, it_index(j))] = -secondary.k * lambda[(i, j)];
+        }
+    }
+    let q = helmert_basis(n);
+    let mut t = DMatrix::zeros(ne + n, ne + n - 1);
+    t.view_mut((0, 0), (ne, ne)).fill_with_identity();
+    t.view_mut((ne, ne), (n, n - 1)).copy_from(&q);
+    let A = t.transpose() * full * &t;
+    let mut E = DMatrix::zeros(ne + n - 1, base.E.ncols());
+    E.view_mut((0, 0), (ne, base.E.ncols())).copy_from(&base.E);
+    ErrorSystem { A, E }
+}
+
+/// An orthonormal basis of the vectors with zero sum (columns q_k = (1, …, 1, −k, 0, …) /
+/// sqrt(k (k + 1)), k = 1 … N − 1).
+pub fn helmert_basis(n: usize) -> DMatrix<f64> {
+    let mut q = DMatrix::zeros(n, n.saturating_sub(1));
+    for k in 1..n {
+        let norm = ((k * (k + 1)) as f64).sqrt();
+        for r in 0..k {
+            q[(r, k - 1)] = 1.0 / norm;
+        }
+        q[(k, k - 1)] = -(k as f64) / norm;
+    }
+    q
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;

@@ -1004,3 +1004,48 @@ fn a_restored_state_reproduces_a_constant_power_run_bit_for_bit() {
         assert_eq!(got, want);
     }
 }
+
+#[test]
+fn the_secondary_error_system_is_the_simulated_loop_on_the_zero_sum_subspace() {
+    for (name, k) in [("paper-4dg.json", 40.0), ("paper-10dg.json", 250.0)] {
+        let m = grid(name);
+        let (n, nl) = (m.n_dgs(), m.n_lines());
+        let ne = 3 * n + nl;
+        let d = design(&m, k);
+        let sim = Simulator::new(&m);
+        let mut p = Parameters::from_design(&d);
+        p.secondary.k = 7.0;
+        p.secondary.k_p = 1.5;
+        let mut u = busy_inputs(&m);
+        u.layers.secondary = true;
+        let gains = Gains {
+            kp: p.kp.clone(),
+            ki: p.ki.clone(),
+            k: p.k.clone(),
+        };
+        let y = DVector::from_vec(u.load_y.clone());
+        let sys = equations::secondary_error_system(&m, &y, &gains, &p.secondary);
+        assert_eq!(sys.n_states(), ne + n - 1);
+        // the simulated loop's Jacobian over [x̃, z], mapped through T = diag(I, Q)
+        let (a, _) = sim.linear_part(&p, &u).unwrap();
+        let idx: Vec<usize> = (0..ne + n).collect();
+        let full = sub(&a, &idx);
+        let q = equations::helmert_basis(n);
+        assert!((q.transpose() * &q - DMatrix::<f64>::identity(n - 1, n - 1)).amax() < 1e-15);
+        assert!((q.transpose() * DVector::from_element(n, 1.0)).amax() < 1e-15);
+        let mut t = DMatrix::zeros(ne + n, ne + n - 1);
+        t.view_mut((0, 0), (ne, ne)).fill_with_identity();
+        t.view_mut((ne, ne), (n, n - 1)).copy_from(&q);
+        let mapped = t.transpose() * &full * &t;
+        let err = (&mapped - &sys.A).amax() / sys.A.amax();
+        assert!(err < 1e-14, "{name}: {err:e}");
+        // 1^⊥ is invariant: the z rows of the full matrix have zero column sums
+        let z_rows = full.view((ne, 0), (n, ne + n)).row_sum();
+        assert!(z_rows.amax() < 1e-12 * full.amax());
+        // same spectrum as the full loop minus the conserved mode, and Hurwitz
+        let mut full_re: Vec<f64> = full.complex_eigenvalues().iter().map(|z| z.re).collect();
+        full_re.sort_by(|x, y| y.total_cmp(x));
+        let reduced = max_real_eig(&sys.A);
+        assert!(reduced < 0.0 && (reduced - full_re[1]).abs() < 1e-6 * full_re[1].abs().max(1e-3));
+    }
+}
