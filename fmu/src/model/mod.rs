@@ -177,6 +177,13 @@ impl Inputs {
 }
 
 /// Gains of the secondary sharing layer (`layers.secondary`).
+///
+/// Measured with the defaults (tests of this module): on the designer's local-only designs
+/// (K = 0) sharing after +3 A per DG is restored to a spread < 1e-3 in 6.4 s (paper-4dg)
+/// and 10.6 s (paper-10dg), limited by the slow local PI loop (slowest mode −0.07 and
+/// −0.02 1/s), not by the layer. With consensus gains K > 0 the consensus already shrinks
+/// e and the defaults become slow (slowest mode −5e-3 1/s with K = 40 V/pu on paper-4dg);
+/// k and k_p must then grow roughly with K (k = 1000, k_p = 50 settle in seconds there).
 #[derive(Debug, Clone, PartialEq)]
 pub struct SecondaryGains {
     /// Integral consensus gain k in V/(pu·s): z_i' = −k e_i.

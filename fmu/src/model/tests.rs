@@ -1049,3 +1049,50 @@ fn the_secondary_error_system_is_the_simulated_loop_on_the_zero_sum_subspace() {
         assert!(reduced < 0.0 && (reduced - full_re[1]).abs() < 1e-6 * full_re[1].abs().max(1e-3));
     }
 }
+
+/// Issue 5's load-change figures on a designer-written design (printed, loosely asserted):
+/// `DCMG_TEST_DESIGN=d.json cargo test --release -p dcmg-fmu load_change -- --ignored --nocapture`.
+#[test]
+#[ignore = "needs DCMG_TEST_DESIGN=<design file written by the designer>"]
+fn load_change_sharing_on_a_designer_design() {
+    let path = std::env::var("DCMG_TEST_DESIGN").expect("set DCMG_TEST_DESIGN");
+    let d = Design::from_path(std::path::Path::new(&path)).unwrap();
+    let m = d.microgrid.clone();
+    let n = m.n_dgs();
+    let mut sim = Simulator::new(&m);
+    let p = Parameters::from_design(&d);
+    for (label, di, fy) in [
+        ("+3 A per DG", 3.0, 1.0),
+        ("+3 A per DG, R_L halved", 3.0, 2.0),
+    ] {
+        for secondary in [false, true] {
+            let mut u = Inputs::from_microgrid(&m);
+            for i in 0..n {
+                u.load_i[i] += di;
+                u.load_y[i] *= fy;
+            }
+            u.layers.secondary = secondary;
+            let mut s = equilibrium_state(&d);
+            let mut settled = None;
+            let h = 1e-3;
+            for k in 0..60_000 {
+                sim.step(&mut s, &p, &u, h).unwrap();
+                let spread = sim.outputs(&s, &p, &u).i_pu_spread;
+                if spread >= 1e-3 {
+                    settled = None;
+                } else if settled.is_none() {
+                    settled = Some((k + 1) as f64 * h);
+                }
+            }
+            let out = sim.outputs(&s, &p, &u);
+            let loading = out.i_pu.iter().sum::<f64>() / n as f64;
+            eprintln!(
+                "{path} {label}, secondary {secondary}: spread at 60 s {:.3e}, below 1e-3 from {settled:?} s, mean loading {loading:.3} pu, V_avg {:.4}",
+                out.i_pu_spread, out.v_avg
+            );
+            if secondary {
+                assert!(out.i_pu_spread < 1e-3);
+            }
+        }
+    }
+}
