@@ -73,7 +73,24 @@
 //! scaling and squaring, [`expm`]), cached per h and per everything that changes A.
 //! With constant-power loads an embedded Dormand–Prince 5(4) pair with error control
 //! (relative tolerance [`CPL_RTOL`]) integrates the full nonlinear system up to exactly
-//! t + h (the last substep is shortened).
+//! t + h (the last substep is shortened). Each substep runs on a frozen branch of g
+//! (analytically continued across V_th); a substep that crosses V_th is redone, shortened
+//! to the crossing, so the kink of g costs no accuracy. The first substep size depends on
+//! (x, inputs, h) only, so a restored state reproduces a run bit for bit.
+//!
+//! Accuracy measured by the tests (relative to the largest state entry): exact steps vs an
+//! independent RK4 run of the term-by-term equations ≤ 1e-12 (≈ 4e-15 on designer-written
+//! designs; ≈ 1e-14 against scipy's expm built from the design file alone over 200 steps);
+//! 10 × 1e-4 vs 1 × 1e-3 ≤ 1e-12; constant-power steps vs a fine RK4 reference
+//! 3e-13 … 4e-12 (each component relative to itself: ≤ 6e-10; start-up from 0 V through
+//! V_th included); CPL trajectories at h = 1e-4, 3.7e-4 and one 50 ms step agree with
+//! h = 1e-3 to ≤ 3e-12.
+//!
+//! # Not modelled
+//!
+//! Converter current and voltage limits: u_i and I_ti are unbounded, the integrators have
+//! no anti-windup. Loading beyond rating simply asks the converters for more than rated
+//! current.
 
 pub mod equations;
 pub mod expm;
@@ -160,6 +177,13 @@ impl Inputs {
 }
 
 /// Gains of the secondary sharing layer (`layers.secondary`).
+///
+/// Measured with the defaults (tests of this module): on the designer's local-only designs
+/// (K = 0) sharing after +3 A per DG is restored to a spread < 1e-3 in 6.4 s (paper-4dg)
+/// and 10.6 s (paper-10dg), limited by the slow local PI loop (slowest mode −0.07 and
+/// −0.02 1/s), not by the layer. With consensus gains K > 0 the consensus already shrinks
+/// e and the defaults become slow (slowest mode −5e-3 1/s with K = 40 V/pu on paper-4dg);
+/// k and k_p must then grow roughly with K (k = 1000, k_p = 50 settle in seconds there).
 #[derive(Debug, Clone, PartialEq)]
 pub struct SecondaryGains {
     /// Integral consensus gain k in V/(pu·s): z_i' = −k e_i.
@@ -209,6 +233,12 @@ impl SecondaryGains {
             links = parse_links(v);
         }
         if links.is_empty() {
+            links = d
+                .distributed
+                .links
+                .iter()
+                .filter_map(|[from, to]| Some((m.dg_index(from)?, m.dg_index(to)?)))
+                .collect();
             for i in 0..n {
                 for j in 0..n {
                     if i != j && d.distributed.k[i][j] != 0.0 {
