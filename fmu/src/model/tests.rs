@@ -1,0 +1,1098 @@
+//! Tests of the closed loop against independent computations: the error system of
+//! [`equations`], a term-by-term right-hand side integrated by classical RK4 with a tiny
+//! fixed step, and properties that must hold (fixed points, invariants, h-independence).
+
+use super::closed_loop::{ii, iint, iv};
+use super::equations::{self, Gains};
+use super::*;
+use crate::microgrid::Microgrid;
+use nalgebra::{DMatrix, DVector};
+
+fn grid(name: &str) -> Microgrid {
+    let path = std::path::Path::new(env!("CARGO_MANIFEST_DIR"))
+        .join("../examples")
+        .join(name);
+    Microgrid::from_path(&path).unwrap()
+}
+
+/// A design built here from first principles: Theorem 1's equilibrium conditions solved
+/// directly (V_r from the load balance with the mean of V_r at v_nominal), triple-pole PI
+/// gains, and consensus gains `k_consensus` on every physical neighbour pair.
+fn design(m: &Microgrid, k_consensus: f64) -> Design {
+    let n = m.n_dgs();
+    let y = m.load_conductance();
+    let lap = m.line_laplacian();
+    let mm = DMatrix::from_diagonal(&y) + &lap;
+    let lu = mm.clone().lu();
+    let w_rated = lu.solve(&m.i_rated()).unwrap();
+    let w_load = lu.solve(&m.load_current()).unwrap();
+    let i_s = (m.v_nominal + w_load.mean()) / w_rated.mean();
+    let v_ref = &w_rated * i_s - &w_load;
+    let b = m.incidence();
+    let r_inv = DVector::from_iterator(m.n_lines(), m.lines.iter().map(|l| 1.0 / l.r));
+    let i_line = DMatrix::from_diagonal(&r_inv) * b.transpose() * &v_ref;
+    let i_t = m.i_rated() * i_s;
+    let u_s: Vec<f64> = (0..n)
+        .map(|i| v_ref[i] + m.dgs[i].r_t * m.i_rated()[i] * i_s)
+        .collect();
+    let local: Vec<serde_json::Value> = m
+        .dgs
+        .iter()
+        .map(|d| {
+            let yl = d.load.conductance();
+            let p = -(d.l_t * yl + d.r_t * d.c_t) / (3.0 * d.l_t * d.c_t);
+            let kp = 1.0 + d.r_t * yl - 3.0 * p * p * d.l_t * d.c_t;
+            let ki = p * p * p * d.l_t * d.c_t;
+            serde_json::json!({"kp": kp, "ki": ki, "nu": null, "rho": null})
+        })
+        .collect();
+    let mut k = vec![vec![0.0; n]; n];
+    let mut links = Vec::new();
+    if k_consensus != 0.0 {
+        for (a, c) in m.physical_neighbours() {
+            k[a][c] = k_consensus;
+            k[c][a] = k_consensus;
+            links.push([m.dgs[a].id.clone(), m.dgs[c].id.clone()]);
+            links.push([m.dgs[c].id.clone(), m.dgs[a].id.clone()]);
+        }
+    }
+    let doc = serde_json::json!({
+        "schema": "dcmg-design/1",
+        "microgrid": serde_json::to_value(m).unwrap(),
+        "settings": {"graph": "test"},
+        "equilibrium": {
+            "v_ref": v_ref.as_slice(), "i_s": i_s, "i_t": i_t.as_slice(),
+            "i_line": i_line.as_slice(), "u_s": u_s
+        },
+        "local": local,
+        "lines": vec![serde_json::json!({"nu": null, "rho": null}); m.n_lines()],
+        "distributed": {"k": k, "links": links, "gamma": null},
+        "certificate": {
+            "holds": false, "performance_output": "voltage", "gamma": null,
+            "hinf_performance": null, "gamma_all": null, "hinf_norm": null,
+            "max_real_eig": 0.0, "lmi_min_eig": null, "slack_trace": 0.0
+        },
+        "solver": {"name": "test", "seconds": 0.0, "status": "none"}
+    });
+    Design::from_json_str(&doc.to_string(), "test design").unwrap()
+}
+
+/// The design's equilibrium as a state (z = 0, δ = 0, integrators at the value that
+/// cancels the steady-state offset: at V = V_r, I_t = I_E, u must equal u_S, so kI v = 0).
+fn equilibrium_state(d: &Design) -> State {
+    let m = &d.microgrid;
+    let mut s = State::zeros(m.n_dgs(), m.n_lines());
+    s.v = d.equilibrium.v_ref.clone();
+    s.i_t = d.equilibrium.i_t.clone();
+    s.i_line = d.equilibrium.i_line.clone();
+    s
+}
+
+fn max_real_eig(a: &DMatrix<f64>) -> f64 {
+    a.complex_eigenvalues()
+        .iter()
+        .map(|z| z.re)
+        .fold(f64::NEG_INFINITY, f64::max)
+}
+
+/// Classical RK4 with a fixed step on the term-by-term right-hand side: the independent
+/// reference for both the exact and the adaptive stepper.
+fn rk4_reference(
+    sim: &Simulator,
+    x: &State,
+    p: &Parameters,
+    u: &Inputs,
+    h: f64,
+    steps: usize,
+) -> Vec<f64> {
+    let plant = sim.plant();
+    let mut x = x.to_vec();
+    let dt = h / steps as f64;
+    let n = x.len();
+    let mut y = vec![0.0; n];
+    for _ in 0..steps {
+        let k1 = plant.rhs(p, u, &x);
+        for i in 0..n {
+            y[i] = x[i] + 0.5 * dt * k1[i];
+        }
+        let k2 = plant.rhs(p, u, &y);
+        for i in 0..n {
+            y[i] = x[i] + 0.5 * dt * k2[i];
+        }
+        let k3 = plant.rhs(p, u, &y);
+        for i in 0..n {
+            y[i] = x[i] + dt * k3[i];
+        }
+        let k4 = plant.rhs(p, u, &y);
+        for i in 0..n {
+            x[i] += dt / 6.0 * (k1[i] + 2.0 * k2[i] + 2.0 * k3[i] + k4[i]);
+        }
+    }
+    x
+}
+
+/// Largest component error relative to the state's scale (max |x| over the voltages and
+/// currents), the figure the tolerances below are stated in.
+fn rel_err(a: &[f64], b: &[f64]) -> f64 {
+    let scale = b.iter().fold(0.0f64, |m, v| m.max(v.abs())).max(1e-300);
+    a.iter()
+        .zip(b)
+        .fold(0.0f64, |m, (x, y)| m.max((x - y).abs()))
+        / scale
+}
+
+/// Largest component error, each component relative to its own magnitude (floored at
+/// 1e-6), the stricter figure the pytest cross-checks use.
+fn rel_err_per_component(a: &[f64], b: &[f64]) -> f64 {
+    a.iter()
+        .zip(b)
+        .fold(0.0f64, |m, (x, y)| m.max((x - y).abs() / y.abs().max(1e-6)))
+}
+
+/// A state away from equilibrium (deterministic).
+fn perturbed(d: &Design) -> State {
+    let mut s = equilibrium_state(d);
+    for i in 0..s.v.len() {
+        s.v[i] += 0.8 * (i as f64 + 1.0) - 1.5;
+        s.i_t[i] -= 0.6 * i as f64;
+        s.v_int[i] = 0.01 * i as f64;
+        s.z[i] = 0.1 * (i as f64 - 1.5);
+    }
+    for (l, c) in s.i_line.iter_mut().enumerate() {
+        *c += 0.3 * l as f64 - 0.4;
+    }
+    s
+}
+
+#[test]
+fn state_vector_round_trips_bit_for_bit() {
+    let d = design(&grid("paper-4dg.json"), 30.0);
+    let mut s = perturbed(&d);
+    s.delta = 0.1 + 1e-17;
+    s.v[0] = f64::MIN_POSITIVE;
+    let x = s.to_vec();
+    assert_eq!(x.len(), State::len_for(4, 4));
+    let back = State::from_slice(4, 4, &x).unwrap();
+    assert_eq!(back, s);
+    assert_eq!(
+        back.to_vec()
+            .iter()
+            .map(|v| v.to_bits())
+            .collect::<Vec<_>>(),
+        x.iter().map(|v| v.to_bits()).collect::<Vec<_>>()
+    );
+    assert!(matches!(
+        State::from_slice(4, 4, &x[1..]),
+        Err(ModelError::BadLength {
+            expected: 21,
+            got: 20,
+            ..
+        })
+    ));
+}
+
+fn all_layer_combinations() -> Vec<Layers> {
+    (0..16u8)
+        .map(|b| Layers {
+            steady_state: b & 1 != 0,
+            local: b & 2 != 0,
+            distributed: b & 4 != 0,
+            secondary: b & 8 != 0,
+        })
+        .collect()
+}
+
+/// Inputs with every kind of term non-zero (P = 0).
+fn busy_inputs(m: &Microgrid) -> Inputs {
+    let mut u = Inputs::from_microgrid(m);
+    for i in 0..m.n_dgs() {
+        u.load_i[i] += 0.5 * i as f64;
+        u.load_y[i] *= 1.0 + 0.1 * i as f64;
+        u.w_v[i] = 0.3 - 0.2 * i as f64;
+        u.w_c[i] = -0.1 * i as f64;
+    }
+    for l in 0..m.n_lines() {
+        u.w_line[l] = 0.05 * l as f64;
+    }
+    u
+}
+
+#[test]
+fn affine_form_equals_the_term_by_term_equations() {
+    let m = grid("paper-4dg.json");
+    let d = design(&m, 40.0);
+    let sim = Simulator::new(&m);
+    let x = perturbed(&d).to_vec();
+    for mode in [ControlMode::Dissipativity, ControlMode::Droop] {
+        for layers in all_layer_combinations() {
+            let mut p = Parameters::from_design(&d);
+            p.mode = mode;
+            let mut u = busy_inputs(&m);
+            u.layers = layers;
+            let (a, c) = sim.linear_part(&p, &u).unwrap();
+            let affine = &a * DVector::from_column_slice(&x) + &c;
+            let direct = sim.derivative(&x, &p, &u).unwrap();
+            let err = rel_err(affine.as_slice(), &direct);
+            assert!(err < 1e-13, "{mode:?} {layers:?}: {err:e}");
+        }
+    }
+}
+
+#[test]
+fn jacobian_with_every_layer_on_is_the_certified_error_matrix() {
+    for (name, k) in [("paper-4dg.json", 40.0), ("paper-10dg.json", 250.0)] {
+        let m = grid(name);
+        let d = design(&m, k);
+        let sim = Simulator::new(&m);
+        let p = Parameters::from_design(&d);
+        let u = busy_inputs(&m);
+        let x0 = perturbed(&d).to_vec();
+        let ns = x0.len();
+        // central differences of the term-by-term right-hand side (affine at P = 0)
+        let mut jac = DMatrix::zeros(ns, ns);
+        for j in 0..ns {
+            let step = 1e-3 * (1.0 + x0[j].abs());
+            let (mut xp, mut xm) = (x0.clone(), x0.clone());
+            xp[j] += step;
+            xm[j] -= step;
+            let (fp, fm) = (
+                sim.derivative(&xp, &p, &u).unwrap(),
+                sim.derivative(&xm, &p, &u).unwrap(),
+            );
+            for i in 0..ns {
+                jac[(i, j)] = (fp[i] - fm[i]) / (2.0 * step);
+            }
+        }
+        let gains = Gains {
+            kp: p.kp.clone(),
+            ki: p.ki.clone(),
+            k: p.k.clone(),
+        };
+        let y = DVector::from_vec(u.load_y.clone());
+        let certified = equations::error_system_with_loads(&m, &y, &gains).A;
+        let ne = certified.nrows();
+        let block = jac.view((0, 0), (ne, ne)).into_owned();
+        let err = (&block - &certified).amax() / certified.amax();
+        assert!(err < 1e-9, "{name}: {err:e}");
+        // the assembled A is the same matrix, and the extra states do not feed back
+        let (a, _) = sim.linear_part(&p, &u).unwrap();
+        let err = (a.view((0, 0), (ne, ne)) - &certified).amax() / certified.amax();
+        assert!(err < 1e-15, "{name}: assembled {err:e}");
+        assert_eq!(a.view((0, ne), (ne, ns - ne)).amax(), 0.0);
+        assert_eq!(a.view((ne, 0), (ns - ne, ns)).amax(), 0.0);
+    }
+}
+
+#[test]
+fn exact_step_matches_an_independent_rk4_integration() {
+    let m = grid("paper-4dg.json");
+    let d = design(&m, 40.0);
+    let mut sim = Simulator::new(&m);
+    for (mode, secondary) in [
+        (ControlMode::Dissipativity, false),
+        (ControlMode::Dissipativity, true),
+        (ControlMode::Droop, false),
+    ] {
+        let mut p = Parameters::from_design(&d);
+        p.mode = mode;
+        let mut u = busy_inputs(&m);
+        u.layers.secondary = secondary;
+        let x0 = perturbed(&d);
+        let h = 5e-3;
+        let reference = rk4_reference(&sim, &x0, &p, &u, h, 50_000);
+        let mut s = x0.clone();
+        let stats = sim.step(&mut s, &p, &u, h).unwrap();
+        assert_eq!(
+            stats,
+            StepStats {
+                substeps: 1,
+                rejected: 0,
+                exact: true
+            }
+        );
+        let err = rel_err(&s.to_vec(), &reference);
+        assert!(err < 1e-12, "{mode:?} secondary {secondary}: {err:e}");
+    }
+}
+
+#[test]
+fn results_do_not_depend_on_the_step_size() {
+    let m = grid("paper-4dg.json");
+    let d = design(&m, 40.0);
+    let mut sim = Simulator::new(&m);
+    let p = Parameters::from_design(&d);
+    let mut u = busy_inputs(&m);
+    u.layers.secondary = true;
+    let x0 = perturbed(&d);
+    let mut coarse = x0.clone();
+    sim.step(&mut coarse, &p, &u, 1e-3).unwrap();
+    let mut fine = x0.clone();
+    for _ in 0..10 {
+        sim.step(&mut fine, &p, &u, 1e-4).unwrap();
+    }
+    let err = rel_err(&fine.to_vec(), &coarse.to_vec());
+    assert!(err < 1e-12, "10 × 1e-4 vs 1e-3: {err:e}");
+    // a schedule on a common grid: 0.2 s in 1e-3, in 1e-4 and in 3.7e-4 (+ the remainder)
+    let run = |sim: &mut Simulator, h: f64| {
+        let mut s = x0.clone();
+        let mut t = 0.0;
+        let t_end = 0.2;
+        let mut u = u.clone();
+        while t < t_end - 1e-12 {
+            let step = h.min(t_end - t);
+            // load step at 0.1 s (on every grid: 0.1 is a multiple of 1e-4 and 1e-3; the
+            // 3.7e-4 grid is cut at 0.1 below)
+            u.load_i[0] = if t >= 0.1 - 1e-12 { 5.0 } else { 3.0 };
+            let step = if t < 0.1 - 1e-12 {
+                step.min(0.1 - t)
+            } else {
+                step
+            };
+            sim.step(&mut s, &p, &u, step).unwrap();
+            t += step;
+        }
+        s.to_vec()
+    };
+    let a = run(&mut sim, 1e-3);
+    let b = run(&mut sim, 1e-4);
+    let c = run(&mut sim, 3.7e-4);
+    assert!(rel_err(&b, &a) < 1e-11, "{:e}", rel_err(&b, &a));
+    assert!(rel_err(&c, &a) < 1e-11, "{:e}", rel_err(&c, &a));
+}
+
+#[test]
+fn the_design_equilibrium_is_a_fixed_point() {
+    for (name, k) in [("paper-4dg.json", 40.0), ("paper-10dg.json", 250.0)] {
+        let m = grid(name);
+        let d = design(&m, k);
+        let mut sim = Simulator::new(&m);
+        let p = Parameters::from_design(&d);
+        let mut u = Inputs::from_microgrid(&m);
+        u.layers.secondary = true;
+        let x0 = equilibrium_state(&d);
+        let f = sim.derivative(&x0.to_vec(), &p, &u).unwrap();
+        // residuals of the load balance are ~1e-12 A, divided by C_t ~ 2e-3 F
+        assert!(f.iter().all(|v| v.abs() < 1e-8), "{name}: f = {f:?}");
+        let mut s = x0.clone();
+        for _ in 0..100 {
+            sim.step(&mut s, &p, &u, 1e-2).unwrap();
+        }
+        let err = rel_err(&s.to_vec(), &x0.to_vec());
+        assert!(err < 1e-9, "{name}: drift {err:e}");
+        let out = sim.outputs(&s, &p, &u);
+        assert!(out.i_pu_spread < 1e-9);
+        for i in 0..m.n_dgs() {
+            assert!((out.u[i] - d.equilibrium.u_s[i]).abs() < 1e-9 * d.equilibrium.u_s[i]);
+        }
+    }
+}
+
+/// The submatrix of the given state indices.
+fn sub(a: &DMatrix<f64>, idx: &[usize]) -> DMatrix<f64> {
+    DMatrix::from_fn(idx.len(), idx.len(), |r, c| a[(idx[r], idx[c])])
+}
+
+#[test]
+fn every_mode_is_stable_on_the_test_designs() {
+    for (name, k) in [("paper-4dg.json", 40.0), ("paper-10dg.json", 250.0)] {
+        let m = grid(name);
+        let (n, nl) = (m.n_dgs(), m.n_lines());
+        let d = design(&m, k);
+        let sim = Simulator::new(&m);
+        let mut p = Parameters::from_design(&d);
+        let mut u = Inputs::from_microgrid(&m);
+        let base: Vec<usize> = (0..3 * n + nl).collect();
+        let (a, _) = sim.linear_part(&p, &u).unwrap();
+        let paper = max_real_eig(&sub(&a, &base));
+        assert!(paper < 0.0, "{name}: paper's loop {paper}");
+        // secondary on: z joins; Σ z is conserved, so exactly one eigenvalue is 0
+        u.layers.secondary = true;
+        let (a, _) = sim.linear_part(&p, &u).unwrap();
+        let with_z: Vec<usize> = (0..4 * n + nl).collect();
+        let mut re: Vec<f64> = sub(&a, &with_z)
+            .complex_eigenvalues()
+            .iter()
+            .map(|z| z.re)
+            .collect();
+        re.sort_by(|x, y| y.total_cmp(x));
+        assert!(re[0].abs() < 1e-9, "{name}: conserved Σz mode {}", re[0]);
+        assert!(re[1] < 0.0, "{name}: secondary loop {}", re[1]);
+        // droop with its secondary average-voltage integrator
+        u.layers.secondary = false;
+        p.mode = ControlMode::Droop;
+        let (a, _) = sim.linear_part(&p, &u).unwrap();
+        let mut droop = base.clone();
+        droop.push(4 * n + nl);
+        let e = max_real_eig(&sub(&a, &droop));
+        assert!(e < 0.0, "{name}: droop {e}");
+    }
+}
+
+#[test]
+fn switched_off_layers_hold_their_states_and_drop_their_terms() {
+    let m = grid("paper-4dg.json");
+    let n = m.n_dgs();
+    let d = design(&m, 40.0);
+    let mut sim = Simulator::new(&m);
+    let p = Parameters::from_design(&d);
+    let x0 = perturbed(&d);
+    for layers in all_layer_combinations() {
+        let mut u = busy_inputs(&m);
+        u.layers = layers;
+        let mut s = x0.clone();
+        sim.step(&mut s, &p, &u, 2e-3).unwrap();
+        let x = s.to_vec();
+        let x0v = x0.to_vec();
+        if !layers.local {
+            for i in 0..n {
+                assert_eq!(x[iint(i)], x0v[iint(i)], "{layers:?}: integrator {i} moved");
+            }
+        } else {
+            assert!((0..n).any(|i| x[iint(i)] != x0v[iint(i)]));
+        }
+        if !layers.secondary {
+            assert_eq!(s.z, x0.z, "{layers:?}: z moved");
+        } else {
+            let sum: f64 = s.z.iter().sum();
+            let sum0: f64 = x0.z.iter().sum();
+            assert!((sum - sum0).abs() < 1e-13, "{layers:?}: Σz {sum0} → {sum}");
+        }
+        assert_eq!(s.delta, x0.delta, "δ is unused in the paper's mode");
+        // u term by term
+        let out = sim.outputs(&x0, &p, &u);
+        let y: Vec<f64> = (0..n).map(|i| x0v[ii(i)] / m.i_rated()[i]).collect();
+        for i in 0..n {
+            let shift = if layers.secondary {
+                let e: f64 = (0..n).map(|j| p.secondary.a[(i, j)] * (y[i] - y[j])).sum();
+                x0.z[i] - p.secondary.k_p * e
+            } else {
+                0.0
+            };
+            let vr = p.v_ref[i] + shift;
+            let mut want = 0.0;
+            if layers.steady_state {
+                want += vr + m.dgs[i].r_t * m.i_rated()[i] * p.i_s;
+            }
+            if layers.local {
+                want += p.kp[i] * (x0v[iv(i)] - vr) + p.ki[i] * x0.v_int[i];
+            }
+            if layers.distributed {
+                want += (0..n).map(|j| p.k[(i, j)] * (y[j] - y[i])).sum::<f64>();
+            }
+            assert!(
+                (out.u[i] - want).abs() < 1e-12 * want.abs().max(1.0),
+                "{layers:?}"
+            );
+        }
+    }
+}
+
+/// Constant-power loads on top of the file's loads.
+fn cpl_inputs(m: &Microgrid, watts: f64) -> Inputs {
+    let mut u = Inputs::from_microgrid(m);
+    for (i, p) in u.load_p.iter_mut().enumerate() {
+        *p = watts * (1.0 + 0.25 * i as f64);
+    }
+    u
+}
+
+#[test]
+fn constant_power_step_is_accurate_against_a_fine_rk4_reference() {
+    let m = grid("paper-4dg.json");
+    let d = design(&m, 40.0);
+    let mut sim = Simulator::new(&m);
+    let p = Parameters::from_design(&d);
+    for (label, x0, h, watts) in [
+        ("near equilibrium, 1 ms", perturbed(&d), 1e-3, 150.0),
+        ("near equilibrium, 7.3 ms", perturbed(&d), 7.3e-3, 150.0),
+        // start-up from 0 V: the loads follow the V/V_th² branch, then cross V_th
+        ("start-up from 0 V, 150 ms", State::zeros(4, 4), 0.15, 100.0),
+    ] {
+        let u = cpl_inputs(&m, watts);
+        let reference = rk4_reference(&sim, &x0, &p, &u, h, (h / 1e-7) as usize);
+        let mut s = x0.clone();
+        let stats = sim.step(&mut s, &p, &u, h).unwrap();
+        assert!(!stats.exact);
+        let err = rel_err(&s.to_vec(), &reference);
+        let per = rel_err_per_component(&s.to_vec(), &reference);
+        eprintln!("CPL {label}: rel err {err:.2e} (per component {per:.2e}), {stats:?}");
+        assert!(err < 1e-8, "{label}: {err:e}");
+        assert!(per < 1e-8, "{label}: per component {per:e}");
+        assert!(stats.substeps >= 1);
+        if x0.v[0] == 0.0 {
+            // the start-up crossed V_th on the way up
+            assert!(s.v.iter().all(|&v| v > p.cpl_v_th), "{:?}", s.v);
+        }
+    }
+}
+
+#[test]
+fn constant_power_results_do_not_depend_on_the_step_size() {
+    let m = grid("paper-4dg.json");
+    let d = design(&m, 40.0);
+    let mut sim = Simulator::new(&m);
+    let p = Parameters::from_design(&d);
+    let u = cpl_inputs(&m, 150.0);
+    let x0 = perturbed(&d);
+    let t_end = 0.05;
+    let run = |sim: &mut Simulator, h: f64| {
+        let mut s = x0.clone();
+        let mut t = 0.0;
+        let (mut substeps, mut calls) = (0, 0);
+        while t < t_end - 1e-13 {
+            let step = h.min(t_end - t);
+            substeps += sim.step(&mut s, &p, &u, step).unwrap().substeps;
+            calls += 1;
+            t += step;
+        }
+        (s.to_vec(), substeps, calls)
+    };
+    let (a, sa, ca) = run(&mut sim, 1e-3);
+    let (b, sb, cb) = run(&mut sim, 1e-4);
+    let (c, sc, cc) = run(&mut sim, 3.7e-4);
+    let (e, se, ce) = run(&mut sim, t_end);
+    eprintln!(
+        "CPL h-independence over {t_end} s: 1e-4 vs 1e-3 {:.2e}, 3.7e-4 vs 1e-3 {:.2e}, one step vs 1e-3 {:.2e}; substeps/calls {sa}/{ca} {sb}/{cb} {sc}/{cc} {se}/{ce}",
+        rel_err(&b, &a),
+        rel_err(&c, &a),
+        rel_err(&e, &a)
+    );
+    for (other, label) in [(&b, "1e-4"), (&c, "3.7e-4"), (&e, "one step")] {
+        assert!(
+            rel_err(other, &a) < 1e-8,
+            "{label}: {:e}",
+            rel_err(other, &a)
+        );
+    }
+    // one long step takes several substeps (the error control works inside a step)
+    assert!(se > 5);
+}
+
+#[test]
+fn stiff_consensus_gains_are_handled_with_counted_rejections() {
+    // k = 1000 V/pu over L_t = 0.01 H: fast modes ~1e5 1/s
+    let m = grid("paper-4dg.json");
+    let d = design(&m, 1000.0);
+    let mut sim = Simulator::new(&m);
+    let p = Parameters::from_design(&d);
+    let (a, _) = sim.linear_part(&p, &Inputs::from_microgrid(&m)).unwrap();
+    let fastest = a
+        .complex_eigenvalues()
+        .iter()
+        .map(|z| z.norm())
+        .fold(0.0, f64::max);
+    let u = cpl_inputs(&m, 150.0);
+    let x0 = perturbed(&d);
+    let h = 5e-3;
+    let reference = rk4_reference(&sim, &x0, &p, &u, h, (h / 2e-8) as usize);
+    let mut s = x0.clone();
+    let stats = sim.step(&mut s, &p, &u, h).unwrap();
+    let err = rel_err(&s.to_vec(), &reference);
+    eprintln!("stiff CPL (|λ|max {fastest:.3e} 1/s): rel err {err:.2e}, {stats:?}");
+    assert!(err < 1e-8, "{err:e}");
+    assert!(stats.substeps > 10);
+}
+
+#[test]
+fn bad_values_are_refused_with_the_variable_name_and_leave_the_state_alone() {
+    let m = grid("paper-4dg.json");
+    let d = design(&m, 40.0);
+    let mut sim = Simulator::new(&m);
+    let p = Parameters::from_design(&d);
+    let u = Inputs::from_microgrid(&m);
+    let x0 = perturbed(&d);
+    let mut s = x0.clone();
+    let expect =
+        |sim: &mut Simulator, s: &mut State, p: &Parameters, u: &Inputs, h: f64, want: &str| {
+            let e = sim.step(s, p, u, h).unwrap_err();
+            assert!(e.to_string().contains(want), "{e} should name {want}");
+            e
+        };
+    for h in [0.0, -1e-3, f64::NAN, f64::INFINITY] {
+        assert!(matches!(
+            expect(&mut sim, &mut s, &p, &u, h, "step"),
+            ModelError::BadStep { .. }
+        ));
+    }
+    let mut bad = u.clone();
+    bad.load_y[1] = -0.1;
+    assert!(matches!(
+        expect(&mut sim, &mut s, &p, &bad, 1e-3, "DG2.load.Y"),
+        ModelError::Negative { .. }
+    ));
+    let mut bad = u.clone();
+    bad.load_i[2] = f64::NAN;
+    assert!(matches!(
+        expect(&mut sim, &mut s, &p, &bad, 1e-3, "DG3.load.I"),
+        ModelError::NonFinite { .. }
+    ));
+    let mut bad = u.clone();
+    bad.load_p[3] = -5.0;
+    expect(&mut sim, &mut s, &p, &bad, 1e-3, "DG4.load.P");
+    let mut bad = u.clone();
+    bad.w_line[0] = f64::INFINITY;
+    expect(&mut sim, &mut s, &p, &bad, 1e-3, "L1.w");
+    let mut bad = u.clone();
+    bad.w_c.pop();
+    assert!(matches!(
+        expect(&mut sim, &mut s, &p, &bad, 1e-3, "w_c"),
+        ModelError::BadLength {
+            expected: 4,
+            got: 3,
+            ..
+        }
+    ));
+    let mut bp = p.clone();
+    bp.kp[0] = f64::NAN;
+    expect(&mut sim, &mut s, &bp, &u, 1e-3, "DG1.kP");
+    let mut bp = p.clone();
+    bp.k[(0, 2)] = f64::NEG_INFINITY;
+    expect(&mut sim, &mut s, &bp, &u, 1e-3, "DG1.k.DG3");
+    let mut bp = p.clone();
+    bp.cpl_v_th = 0.0;
+    expect(&mut sim, &mut s, &bp, &u, 1e-3, "cpl.V_th");
+    let mut bp = p.clone();
+    bp.secondary.a[(0, 1)] = 0.5;
+    expect(&mut sim, &mut s, &bp, &u, 1e-3, "secondary.a");
+    let mut bs = s.clone();
+    bs.i_line[2] = f64::NAN;
+    expect(&mut sim, &mut bs, &p, &u, 1e-3, "L3.I");
+    assert_eq!(s, x0, "a refused step must not touch the state");
+    // an unstable loop over a long step overflows: an error, not a panic or an inf state
+    let mut bp = p.clone();
+    bp.kp = vec![50.0; 4];
+    let e = expect(&mut sim, &mut s, &bp, &u, 1e3, "overflow");
+    assert!(matches!(e, ModelError::Diverged { .. }));
+    let mut cpl = u.clone();
+    cpl.load_p = vec![100.0; 4];
+    let e = sim.step(&mut s, &bp, &cpl, 1e3).unwrap_err();
+    assert!(matches!(e, ModelError::Diverged { .. }), "{e}");
+    assert_eq!(s, x0);
+    // and the simulator is still usable
+    sim.step(&mut s, &p, &u, 1e-3).unwrap();
+}
+
+/// Run to (near) steady state with exact steps.
+fn settle(sim: &mut Simulator, s: &mut State, p: &Parameters, u: &Inputs, seconds: f64) {
+    let h = 1e-2;
+    for _ in 0..(seconds / h).round() as usize {
+        sim.step(s, p, u, h).unwrap();
+    }
+}
+
+#[test]
+fn the_secondary_layer_restores_sharing_after_load_changes_and_keeps_the_mean_voltage() {
+    // (grid, consensus gain K of the test design, secondary k, k_p): the defaults with
+    // K = 0 (issue 5's setting); with K > 0 the consensus already shrinks e, so the
+    // secondary gains must grow with K (the defaults then settle only over minutes)
+    for (name, k_cons, k, k_p) in [
+        ("paper-4dg.json", 0.0, 1.0, 0.5),
+        ("paper-10dg.json", 0.0, 1.0, 0.5),
+        ("paper-4dg.json", 40.0, 1000.0, 50.0),
+        ("paper-10dg.json", 250.0, 10000.0, 500.0),
+    ] {
+        let m = grid(name);
+        let n = m.n_dgs();
+        let d = design(&m, k_cons);
+        let mut sim = Simulator::new(&m);
+        let mut p = Parameters::from_design(&d);
+        p.secondary.k = k;
+        p.secondary.k_p = k_p;
+        let mut u = Inputs::from_microgrid(&m);
+        // a load change the controller was not designed for: +3 A on DG1, R_L of DG2 / 1.5
+        u.load_i[0] += 3.0;
+        u.load_y[1] *= 1.5;
+        let mean_ref = p.v_ref.iter().sum::<f64>() / n as f64;
+        let x0 = equilibrium_state(&d);
+        let mut without = x0.clone();
+        settle(&mut sim, &mut without, &p, &u, 300.0);
+        let spread_without = sim.outputs(&without, &p, &u).i_pu_spread;
+        u.layers.secondary = true;
+        let mut with = x0.clone();
+        settle(&mut sim, &mut with, &p, &u, 30.0);
+        let out = sim.outputs(&with, &p, &u);
+        eprintln!(
+            "{name} K={k_cons} k={k} k_p={k_p}: spread without secondary {spread_without:.3e} (300 s), with {:.3e} (30 s); V_avg {:.6} (mean V_r {mean_ref:.6}); Σz {:.1e}",
+            out.i_pu_spread,
+            out.v_avg,
+            with.z.iter().sum::<f64>()
+        );
+        assert!(spread_without > 3e-3, "the paper's loop loses sharing");
+        assert!(out.i_pu_spread < 1e-4);
+        assert!((out.v_avg - mean_ref).abs() < 1e-9 * mean_ref);
+        // Σz is conserved up to rounding (which grows with the gain k)
+        assert!(with.z.iter().sum::<f64>().abs() < 1e-8);
+        // it is a steady state
+        let f = sim.derivative(&with.to_vec(), &p, &u).unwrap();
+        assert!(f.iter().all(|v| v.abs() < 1e-4), "{f:?}");
+    }
+}
+
+#[test]
+fn droop_shares_roughly_and_its_secondary_restores_the_mean_voltage() {
+    let m = grid("paper-4dg.json");
+    let n = m.n_dgs();
+    let d = design(&m, 40.0);
+    let mut sim = Simulator::new(&m);
+    let mut p = Parameters::from_design(&d);
+    p.mode = ControlMode::Droop;
+    let mut u = Inputs::from_microgrid(&m);
+    let mut s = State::zeros(n, m.n_lines());
+    s.v = vec![m.v_nominal; n];
+    settle(&mut sim, &mut s, &p, &u, 20.0);
+    let out = sim.outputs(&s, &p, &u);
+    eprintln!(
+        "droop: V_avg {:.6}, spread {:.3e}, δ {:.4}",
+        out.v_avg, out.i_pu_spread, s.delta
+    );
+    assert!((out.v_avg - m.v_nominal).abs() < 1e-6 * m.v_nominal);
+    // each DG sits on its droop line: V_i = V_nom − d_i I_ti + δ
+    for i in 0..n {
+        let line = p.droop.v_nom - p.droop.d[i] * s.i_t[i] + s.delta;
+        assert!((s.v[i] - line).abs() < 1e-6, "DG{i}: {} vs {line}", s.v[i]);
+    }
+    assert!(out.i_pu_spread < 0.05, "droop shares up to line drops");
+    // without its secondary (layers.distributed off) the mean voltage sags below V_nom
+    u.layers.distributed = false;
+    let mut s2 = State::zeros(n, m.n_lines());
+    s2.v = vec![m.v_nominal; n];
+    settle(&mut sim, &mut s2, &p, &u, 20.0);
+    let sag = m.v_nominal - sim.outputs(&s2, &p, &u).v_avg;
+    assert!(sag > 0.1, "sag {sag}");
+    assert_eq!(s2.delta, 0.0);
+}
+
+/// The same fixed-point and exactness checks on a design the designer wrote:
+/// `DCMG_TEST_DESIGN=/tmp/d.json cargo test --release -p dcmg-fmu designer_design -- --ignored`
+/// (after `dcmg synthesize examples/paper-4dg.json -o /tmp/d.json --allow-uncertified`).
+#[test]
+#[ignore = "needs DCMG_TEST_DESIGN=<design file written by the designer>"]
+fn designer_design_equilibrium_is_a_fixed_point() {
+    let path = std::env::var("DCMG_TEST_DESIGN").expect("set DCMG_TEST_DESIGN");
+    let d = Design::from_path(std::path::Path::new(&path)).unwrap();
+    let m = d.microgrid.clone();
+    let mut sim = Simulator::new(&m);
+    let p = Parameters::from_design(&d);
+    let mut u = Inputs::from_microgrid(&m);
+    u.layers.secondary = true;
+    let x0 = equilibrium_state(&d);
+    let mut s = x0.clone();
+    for _ in 0..1000 {
+        sim.step(&mut s, &p, &u, 1e-2).unwrap();
+    }
+    let err = rel_err(&s.to_vec(), &x0.to_vec());
+    eprintln!("{path}: drift over 10 s {err:.2e}");
+    assert!(err < 1e-9, "drift {err:e}");
+    let out = sim.outputs(&s, &p, &u);
+    for i in 0..m.n_dgs() {
+        assert!((out.u[i] - d.equilibrium.u_s[i]).abs() < 1e-9 * d.equilibrium.u_s[i]);
+    }
+    let x1 = perturbed(&d);
+    let reference = rk4_reference(&sim, &x1, &p, &u, 5e-3, 50_000);
+    let mut s1 = x1.clone();
+    sim.step(&mut s1, &p, &u, 5e-3).unwrap();
+    let err = rel_err(&s1.to_vec(), &reference);
+    eprintln!("{path}: exact step vs RK4 {err:.2e}");
+    assert!(err < 1e-12);
+}
+
+#[test]
+fn step_matrices_are_cached_per_h_and_per_matrix_and_reused() {
+    fn send_clone<T: Send + Sync + Clone>() {}
+    send_clone::<Simulator>();
+    let m = grid("paper-4dg.json");
+    let d = design(&m, 40.0);
+    let mut sim = Simulator::new(&m);
+    let p = Parameters::from_design(&d);
+    let mut u = Inputs::from_microgrid(&m);
+    let mut s = perturbed(&d);
+    sim.step(&mut s, &p, &u, 1e-3).unwrap();
+    sim.step(&mut s, &p, &u, 1e-3).unwrap();
+    assert_eq!(sim.cached_step_matrices(), 1);
+    // disturbances, constant-current loads and references enter c only: no new matrix
+    u.w_v[0] = 1.0;
+    u.load_i[1] = 7.0;
+    let mut p2 = p.clone();
+    p2.v_ref[2] += 0.5;
+    sim.step(&mut s, &p2, &u, 1e-3).unwrap();
+    assert_eq!(sim.cached_step_matrices(), 1);
+    // a new h, a new conductance, a layer switch, a gain: one matrix each
+    sim.step(&mut s, &p2, &u, 2.5e-4).unwrap();
+    u.load_y[0] *= 2.0;
+    sim.step(&mut s, &p2, &u, 1e-3).unwrap();
+    u.layers.distributed = false;
+    sim.step(&mut s, &p2, &u, 1e-3).unwrap();
+    p2.kp[3] -= 0.1;
+    sim.step(&mut s, &p2, &u, 1e-3).unwrap();
+    assert_eq!(sim.cached_step_matrices(), 5);
+    // a cached matrix gives the same bits as a freshly computed one
+    let mut fresh = Simulator::new(&m);
+    let (mut a, mut b) = (s.clone(), s.clone());
+    sim.step(&mut a, &p2, &u, 1e-3).unwrap();
+    fresh.step(&mut b, &p2, &u, 1e-3).unwrap();
+    assert_eq!(a, b);
+    // clones share nothing mutable: stepping one leaves the other's cache alone
+    let mut other = sim.clone();
+    for k in 0..10 {
+        other.step(&mut b, &p2, &u, 1e-5 * (k + 1) as f64).unwrap();
+    }
+    assert_eq!(sim.cached_step_matrices(), 5);
+    assert_eq!(other.cached_step_matrices(), 8);
+}
+
+/// Rough cost figures (not a benchmark harness):
+/// `cargo test --release -p dcmg-fmu timing -- --ignored --nocapture`.
+#[test]
+#[ignore = "timing figures only"]
+fn timing() {
+    use std::time::Instant;
+    for (name, k) in [("paper-4dg.json", 40.0), ("paper-10dg.json", 250.0)] {
+        let m = grid(name);
+        let d = design(&m, k);
+        let mut sim = Simulator::new(&m);
+        let p = Parameters::from_design(&d);
+        let u = Inputs::from_microgrid(&m);
+        let mut s = perturbed(&d);
+        let t0 = Instant::now();
+        sim.step(&mut s, &p, &u, 1e-3).unwrap();
+        let first = t0.elapsed();
+        let t0 = Instant::now();
+        let steps = 10_000;
+        for _ in 0..steps {
+            sim.step(&mut s, &p, &u, 1e-3).unwrap();
+        }
+        let cached = t0.elapsed() / steps;
+        let u = cpl_inputs(&m, 100.0);
+        let t0 = Instant::now();
+        let mut substeps = 0;
+        for _ in 0..1000 {
+            substeps += sim.step(&mut s, &p, &u, 1e-3).unwrap().substeps;
+        }
+        let cpl = t0.elapsed() / 1000;
+        eprintln!(
+            "{name}: {} states; first exact step (exp) {first:?}, cached exact step {cached:?}, CPL step {cpl:?} ({:.1} substeps)",
+            s.to_vec().len(),
+            substeps as f64 / 1000.0
+        );
+    }
+}
+
+#[test]
+fn secondary_graph_defaults_follow_the_design() {
+    let m = grid("paper-4dg.json");
+    // no links: every physical neighbour pair, symmetric
+    let d = design(&m, 0.0);
+    let g = SecondaryGains::from_design(&d);
+    assert_eq!((g.k, g.k_p), (1.0, 0.5));
+    let mut want = DMatrix::zeros(4, 4);
+    for (a, b) in m.physical_neighbours() {
+        want[(a, b)] = 1.0;
+        want[(b, a)] = 1.0;
+    }
+    assert_eq!(g.a, want);
+    // one directed consensus link DG4 → DG1: a is symmetric on that pair only
+    let mut d = design(&m, 0.0);
+    d.distributed.k[0][3] = 5.0;
+    d.distributed.links = vec![["DG4".to_string(), "DG1".to_string()]];
+    let g = SecondaryGains::from_design(&d);
+    let mut want = DMatrix::zeros(4, 4);
+    want[(0, 3)] = 1.0;
+    want[(3, 0)] = 1.0;
+    assert_eq!(g.a, want);
+    // a `secondary` block overrides gains and links
+    d.secondary = Some(serde_json::json!({"k": 3.0, "k_p": 0.25, "links": [["DG1", "DG2"]]}));
+    let g = SecondaryGains::from_design(&d);
+    assert_eq!((g.k, g.k_p), (3.0, 0.25));
+    assert_eq!(g.a[(0, 1)], 1.0);
+    assert_eq!(g.a[(1, 0)], 1.0);
+    assert_eq!(g.a.sum(), 2.0);
+    // the rest of Parameters::from_design
+    let p = Parameters::from_design(&d);
+    assert_eq!(p.cpl_v_th, 0.7 * m.v_nominal);
+    assert_eq!(p.mode, ControlMode::Dissipativity);
+    assert_eq!(p.droop.v_nom, m.v_nominal);
+    for (i, ir) in m.i_rated().iter().enumerate() {
+        assert!((p.droop.d[i] * ir - 0.5 * (m.v_nominal - m.v_min)).abs() < 1e-12);
+    }
+    let u = Inputs::from_microgrid(&m);
+    assert_eq!(u.load_y, vec![0.2; 4]);
+    assert_eq!(u.load_i, vec![3.0; 4]);
+    assert_eq!(u.layers, Layers::default());
+    assert!(!u.layers.secondary);
+}
+
+/// Writes a trajectory for an outside cross-check (numpy/scipy from the design file alone):
+/// `DCMG_TEST_DESIGN=d.json DCMG_DUMP=out.json cargo test --release -p dcmg-fmu dump -- --ignored`.
+/// Schedule: start at V = v_nominal, everything else 0; +2 A on DG1's constant-current load
+/// at 50 ms; w_v = 0.5 A on DG2 at 100 ms; distributed layer off at 150 ms; h = 1 ms to 0.2 s.
+#[test]
+#[ignore = "needs DCMG_TEST_DESIGN and DCMG_DUMP"]
+fn dump_trajectory_for_an_outside_cross_check() {
+    let path = std::env::var("DCMG_TEST_DESIGN").expect("set DCMG_TEST_DESIGN");
+    let out = std::env::var("DCMG_DUMP").expect("set DCMG_DUMP");
+    let d = Design::from_path(std::path::Path::new(&path)).unwrap();
+    let m = d.microgrid.clone();
+    let mut sim = Simulator::new(&m);
+    let p = Parameters::from_design(&d);
+    let mut u = Inputs::from_microgrid(&m);
+    let mut s = State::zeros(m.n_dgs(), m.n_lines());
+    s.v = vec![m.v_nominal; m.n_dgs()];
+    let mut rows = vec![s.to_vec()];
+    let mut us = vec![sim.outputs(&s, &p, &u).u];
+    for k in 0..200 {
+        if k == 50 {
+            u.load_i[0] += 2.0;
+        }
+        if k == 100 {
+            u.w_v[1] = 0.5;
+        }
+        if k == 150 {
+            u.layers.distributed = false;
+        }
+        sim.step(&mut s, &p, &u, 1e-3).unwrap();
+        rows.push(s.to_vec());
+        us.push(sim.outputs(&s, &p, &u).u);
+    }
+    let doc = serde_json::json!({"x": rows, "u": us});
+    std::fs::write(out, doc.to_string()).unwrap();
+}
+
+#[test]
+fn wrong_shapes_give_errors_or_nan_outputs_never_a_panic() {
+    let m = grid("paper-4dg.json");
+    let d = design(&m, 40.0);
+    let sim = Simulator::new(&m);
+    let p = Parameters::from_design(&d);
+    let u = Inputs::from_microgrid(&m);
+    let s = State::zeros(3, 4);
+    let out = sim.outputs(&s, &p, &u);
+    assert!(out.v.iter().all(|v| v.is_nan()) && out.v_avg.is_nan());
+    assert_eq!(out.v.len(), 4);
+    assert!(sim.derivative(&[0.0; 5], &p, &u).is_err());
+    let mut bp = p.clone();
+    bp.k = DMatrix::zeros(3, 3);
+    assert!(sim.linear_part(&bp, &u).is_err());
+    assert!(sim.check(&State::zeros(4, 4), &bp, &u).is_err());
+}
+
+#[test]
+fn a_restored_state_reproduces_a_constant_power_run_bit_for_bit() {
+    let m = grid("paper-4dg.json");
+    let d = design(&m, 40.0);
+    let p = Parameters::from_design(&d);
+    let u = cpl_inputs(&m, 120.0);
+    let mut sim = Simulator::new(&m);
+    let mut s = perturbed(&d);
+    let mut saved = Vec::new();
+    let mut tail = Vec::new();
+    for k in 0..10 {
+        if k == 5 {
+            saved = s.to_vec();
+        }
+        sim.step(&mut s, &p, &u, 1e-3).unwrap();
+        if k >= 5 {
+            tail.push(s.to_vec());
+        }
+    }
+    // a fresh simulator (empty caches) from the saved vector
+    let mut other = Simulator::new(&m);
+    let mut r = State::from_slice(4, 4, &saved).unwrap();
+    for want in &tail {
+        other.step(&mut r, &p, &u, 1e-3).unwrap();
+        let got: Vec<u64> = r.to_vec().iter().map(|v| v.to_bits()).collect();
+        let want: Vec<u64> = want.iter().map(|v| v.to_bits()).collect();
+        assert_eq!(got, want);
+    }
+}
+
+#[test]
+fn the_secondary_error_system_is_the_simulated_loop_on_the_zero_sum_subspace() {
+    for (name, k) in [("paper-4dg.json", 40.0), ("paper-10dg.json", 250.0)] {
+        let m = grid(name);
+        let (n, nl) = (m.n_dgs(), m.n_lines());
+        let ne = 3 * n + nl;
+        let d = design(&m, k);
+        let sim = Simulator::new(&m);
+        let mut p = Parameters::from_design(&d);
+        p.secondary.k = 7.0;
+        p.secondary.k_p = 1.5;
+        let mut u = busy_inputs(&m);
+        u.layers.secondary = true;
+        let gains = Gains {
+            kp: p.kp.clone(),
+            ki: p.ki.clone(),
+            k: p.k.clone(),
+        };
+        let y = DVector::from_vec(u.load_y.clone());
+        let sys = equations::secondary_error_system(&m, &y, &gains, &p.secondary);
+        assert_eq!(sys.n_states(), ne + n - 1);
+        // the simulated loop's Jacobian over [x̃, z], mapped through T = diag(I, Q)
+        let (a, _) = sim.linear_part(&p, &u).unwrap();
+        let idx: Vec<usize> = (0..ne + n).collect();
+        let full = sub(&a, &idx);
+        let q = equations::helmert_basis(n);
+        assert!((q.transpose() * &q - DMatrix::<f64>::identity(n - 1, n - 1)).amax() < 1e-15);
+        assert!((q.transpose() * DVector::from_element(n, 1.0)).amax() < 1e-15);
+        let mut t = DMatrix::zeros(ne + n, ne + n - 1);
+        t.view_mut((0, 0), (ne, ne)).fill_with_identity();
+        t.view_mut((ne, ne), (n, n - 1)).copy_from(&q);
+        let mapped = t.transpose() * &full * &t;
+        let err = (&mapped - &sys.A).amax() / sys.A.amax();
+        assert!(err < 1e-14, "{name}: {err:e}");
+        // 1^⊥ is invariant: the z rows of the full matrix have zero column sums
+        let z_rows = full.view((ne, 0), (n, ne + n)).row_sum();
+        assert!(z_rows.amax() < 1e-12 * full.amax());
+        // same spectrum as the full loop minus the conserved mode, and Hurwitz
+        let mut full_re: Vec<f64> = full.complex_eigenvalues().iter().map(|z| z.re).collect();
+        full_re.sort_by(|x, y| y.total_cmp(x));
+        let reduced = max_real_eig(&sys.A);
+        assert!(reduced < 0.0 && (reduced - full_re[1]).abs() < 1e-6 * full_re[1].abs().max(1e-3));
+    }
+}
+
+/// Issue 5's load-change figures on a designer-written design (printed, loosely asserted):
+/// `DCMG_TEST_DESIGN=d.json cargo test --release -p dcmg-fmu load_change -- --ignored --nocapture`.
+#[test]
+#[ignore = "needs DCMG_TEST_DESIGN=<design file written by the designer>"]
+fn load_change_sharing_on_a_designer_design() {
+    let path = std::env::var("DCMG_TEST_DESIGN").expect("set DCMG_TEST_DESIGN");
+    let d = Design::from_path(std::path::Path::new(&path)).unwrap();
+    let m = d.microgrid.clone();
+    let n = m.n_dgs();
+    let mut sim = Simulator::new(&m);
+    let p = Parameters::from_design(&d);
+    for (label, di, fy) in [
+        ("+3 A per DG", 3.0, 1.0),
+        ("+3 A per DG, R_L halved", 3.0, 2.0),
+    ] {
+        for secondary in [false, true] {
+            let mut u = Inputs::from_microgrid(&m);
+            for i in 0..n {
+                u.load_i[i] += di;
+                u.load_y[i] *= fy;
+            }
+            u.layers.secondary = secondary;
+            let mut s = equilibrium_state(&d);
+            let mut settled = None;
+            let h = 1e-3;
+            for k in 0..60_000 {
+                sim.step(&mut s, &p, &u, h).unwrap();
+                let spread = sim.outputs(&s, &p, &u).i_pu_spread;
+                if spread >= 1e-3 {
+                    settled = None;
+                } else if settled.is_none() {
+                    settled = Some((k + 1) as f64 * h);
+                }
+            }
+            let out = sim.outputs(&s, &p, &u);
+            let loading = out.i_pu.iter().sum::<f64>() / n as f64;
+            eprintln!(
+                "{path} {label}, secondary {secondary}: spread at 60 s {:.3e}, below 1e-3 from {settled:?} s, mean loading {loading:.3} pu, V_avg {:.4}",
+                out.i_pu_spread, out.v_avg
+            );
+            if secondary {
+                assert!(out.i_pu_spread < 1e-3);
+            }
+        }
+    }
+}
