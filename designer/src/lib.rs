@@ -13,6 +13,7 @@ extern crate openblas_src;
 pub mod baseline;
 pub mod equilibrium;
 pub mod generate;
+pub mod tuning;
 
 /// Why a design stage failed. Solver outcomes become errors only here, at the API edge.
 #[derive(Debug, Clone, PartialEq, thiserror::Error)]

@@ -1,0 +1,179 @@
+//! Common local PI gains that make the *networked* loop decay fast and robustly.
+//!
+//! Tuning each DG in isolation ignores what dominates the closed loop here: the stiff line
+//! network. With K = 0 the error system of equations.rs has, besides the fast converter
+//! modes, "differential" integrator modes whose rate is roughly
+//! `kI / (1 − kP + R_t λ(B R⁻¹ Bᵀ))`: with the line Laplacian's eigenvalues in the hundreds
+//! of siemens, an isolated-DG design (such as the triple pole of `baseline`) leaves modes at
+//! a few hundredths of 1/s — a loop that takes a minute to settle. No PI gain can beat the
+//! line-loop modes `−R_l/L_l` (circulating currents), so the reachable decay rate saturates
+//! near `min_l R_l/L_l`.
+//!
+//! Rule. Let `α(kP, kI) = −max Re λ(A(kP, kI, K = 0))` with the same gains at every DG, on
+//! the grid `kP ∈ {0.5, 0, −0.25·2^m}`, `kI ∈ {−0.5·2^m}` (factor-2 steps). The *robust* rate
+//! `α_r` of a grid point is the smallest α over the point and its eight grid neighbours, so a
+//! choice keeps its rate under a factor-2 error in either gain. Among the points with
+//! `α_r ≥ (1 − slack) · max α_r` the one with the least effort `|kP| + |kI| / max α_r` (both
+//! in V/V) is chosen.
+
+use crate::baseline::max_real_eigenvalue;
+use dcmg_fmu::model::equations::{error_system, Gains};
+use dcmg_fmu::Microgrid;
+use nalgebra::DMatrix;
+
+/// The chosen common gains and the figures behind the choice.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct PiChoice {
+    /// Proportional gain kP (V/V).
+    pub kp: f64,
+    /// Integral gain kI (V/(V·s)).
+    pub ki: f64,
+    /// Decay rate α at the chosen gains (1/s).
+    pub decay: f64,
+    /// Robust decay rate (worst over the factor-2 neighbourhood, 1/s).
+    pub robust_decay: f64,
+    /// The best robust decay rate on the grid (1/s).
+    pub best_robust_decay: f64,
+}
+
+const KP_STEPS: usize = 10;
+const KI_STEPS: usize = 15;
+
+fn kp_grid() -> Vec<f64> {
+    let mut g = vec![0.5, 0.0];
+    g.extend((0..KP_STEPS).map(|m| -0.25 * 2f64.powi(m as i32)));
+    g
+}
+
+fn ki_grid() -> Vec<f64> {
+    (0..KI_STEPS).map(|m| -0.5 * 2f64.powi(m as i32)).collect()
+}
+
+/// Decay rate of the networked loop with common gains and no consensus (1/s; −∞ if unstable
+/// or not finite).
+pub fn decay_rate(microgrid: &Microgrid, kp: f64, ki: f64) -> f64 {
+    let n = microgrid.n_dgs();
+    let sys = error_system(
+        microgrid,
+        &Gains {
+            kp: vec![kp; n],
+            ki: vec![ki; n],
+            k: DMatrix::zeros(n, n),
+        },
+    );
+    let a = -max_real_eigenvalue(&sys.A);
+    if a.is_finite() {
+        a
+    } else {
+        f64::NEG_INFINITY
+    }
+}
+
+/// Choose common PI gains by the rule of the module documentation.
+pub fn robust_common_pi(microgrid: &Microgrid, slack: f64) -> PiChoice {
+    let kps = kp_grid();
+    let kis = ki_grid();
+    let alpha: Vec<Vec<f64>> = kps
+        .iter()
+        .map(|&kp| {
+            kis.iter()
+                .map(|&ki| decay_rate(microgrid, kp, ki))
+                .collect()
+        })
+        .collect();
+    let robust = |a: usize, b: usize| -> f64 {
+        let rows = a.saturating_sub(1)..=(a + 1).min(kps.len() - 1);
+        let cols = b.saturating_sub(1)..=(b + 1).min(kis.len() - 1);
+        alpha[rows]
+            .iter()
+            .flat_map(|row| row[cols.clone()].iter().copied())
+            .fold(f64::INFINITY, f64::min)
+    };
+    let mut best = f64::NEG_INFINITY;
+    for a in 0..kps.len() {
+        for b in 0..kis.len() {
+            best = best.max(robust(a, b));
+        }
+    }
+    let mut choice: Option<(f64, PiChoice)> = None;
+    for a in 0..kps.len() {
+        for b in 0..kis.len() {
+            let r = robust(a, b);
+            if r >= (1.0 - slack) * best {
+                let effort = kps[a].abs() + kis[b].abs() / best;
+                if choice.is_none_or(|(e, _)| effort < e) {
+                    choice = Some((
+                        effort,
+                        PiChoice {
+                            kp: kps[a],
+                            ki: kis[b],
+                            decay: alpha[a][b],
+                            robust_decay: r,
+                            best_robust_decay: best,
+                        },
+                    ));
+                }
+            }
+        }
+    }
+    choice.expect("the grid's best point always qualifies").1
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn example(name: &str) -> Microgrid {
+        let path = std::path::Path::new(env!("CARGO_MANIFEST_DIR"))
+            .join(format!("../examples/{name}.json"));
+        Microgrid::from_path(&path).unwrap()
+    }
+
+    #[test]
+    fn choice_is_robustly_stable_and_near_the_best() {
+        for name in ["paper-4dg", "paper-10dg"] {
+            let m = example(name);
+            let c = robust_common_pi(&m, 0.1);
+            assert!(c.robust_decay >= 0.9 * c.best_robust_decay);
+            // factor-2 errors in either gain keep the loop stable with at least the robust rate
+            for (fp, fi) in [
+                (2.0, 1.0),
+                (0.5, 1.0),
+                (1.0, 2.0),
+                (1.0, 0.5),
+                (2.0, 2.0),
+                (0.5, 0.5),
+            ] {
+                let a = decay_rate(&m, c.kp * fp, c.ki * fi);
+                assert!(
+                    a >= c.robust_decay * (1.0 - 1e-9),
+                    "{name}: {a} at ({fp}, {fi})"
+                );
+            }
+        }
+    }
+
+    /// The decay rate cannot beat the slowest line-loop mode −R_l/L_l when the grid has a loop
+    /// (paper-4dg: DG2–DG3–DG4), and the choice gets within 10 % of that bound.
+    #[test]
+    fn decay_saturates_at_the_line_loop_mode() {
+        let m = example("paper-4dg");
+        let bound = m
+            .lines
+            .iter()
+            .map(|l| l.r / l.l)
+            .fold(f64::INFINITY, f64::min);
+        let c = robust_common_pi(&m, 0.1);
+        assert!(c.decay <= bound * (1.0 + 1e-9));
+        assert!(c.decay >= 0.9 * bound, "{} vs {bound}", c.decay);
+    }
+
+    #[test]
+    fn isolated_tuning_is_much_slower_on_the_network() {
+        let m = example("paper-4dg");
+        let d = &m.dgs[0];
+        let (kp, ki) = crate::baseline::triple_pole_pi(d.r_t, d.l_t, d.c_t, d.load.conductance());
+        let c = robust_common_pi(&m, 0.1);
+        assert!(decay_rate(&m, kp, ki) < 0.1 * c.decay);
+    }
+}
