@@ -11,8 +11,13 @@
 extern crate openblas_src;
 
 pub mod baseline;
+pub mod certificate;
+pub mod certified;
 pub mod equilibrium;
 pub mod generate;
+pub mod paper;
+pub mod synthesis;
+pub mod verify;
 
 /// Why a design stage failed. Solver outcomes become errors only here, at the API edge.
 #[derive(Debug, Clone, PartialEq, thiserror::Error)]

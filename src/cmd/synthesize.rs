@@ -2,13 +2,30 @@
 
 use anyhow::{bail, Result};
 use dcmg_designer::baseline;
+use dcmg_designer::certified::{CertifiedSettings, Graph};
 use dcmg_designer::equilibrium::EquilibriumSettings;
+use dcmg_designer::paper::PaperSettings;
+use dcmg_designer::synthesis;
+use dcmg_fmu::design::Design;
 use std::path::PathBuf;
 
 #[derive(Clone, Copy, PartialEq, Eq, clap::ValueEnum)]
 pub enum Mode {
     /// Analytic local PI gains only (triple-pole placement), no consensus; not certified.
     Local,
+    /// The paper's pipeline: line indices, Theorem 4 local synthesis, Theorem 3 co-design.
+    Paper,
+    /// Structured H∞ search of PI + consensus gains with an L1 link penalty, then a
+    /// Riccati bounded-real certificate (no slack).
+    Certified,
+}
+
+#[derive(Clone, Copy, PartialEq, Eq, clap::ValueEnum)]
+pub enum GraphArg {
+    /// Only DGs joined by a line may communicate.
+    Hard,
+    /// Any pair may communicate; non-physical links cost more.
+    Soft,
 }
 
 #[derive(clap::Args)]
@@ -17,12 +34,62 @@ pub struct Args {
     microgrid: PathBuf,
     #[arg(long, value_enum, default_value_t = Mode::Local)]
     mode: Mode,
+    #[arg(long, value_enum, default_value_t = GraphArg::Hard)]
+    graph: GraphArg,
     /// Weight α_V of Theorem 1.
     #[arg(long, default_value_t = 1.0)]
     alpha_v: f64,
     /// Weight α_I of Theorem 1.
     #[arg(long, default_value_t = 0.1)]
     alpha_i: f64,
+    /// Certified: L1 link weight (relative to the K = 0 norm, per unit of scaled gain).
+    #[arg(long, default_value_t = CertifiedSettings::default().link_weight)]
+    link_weight: f64,
+    /// Soft graph: cost factor of a non-physical link (both modes).
+    #[arg(long, default_value_t = CertifiedSettings::default().soft_factor)]
+    soft_factor: f64,
+    /// Certified: decay-rate floor as a fraction of the start's decay rate.
+    #[arg(long, default_value_t = CertifiedSettings::default().decay_fraction)]
+    decay_fraction: f64,
+    /// Certified: allowed relative excess of the all-states bound over its K = 0 value.
+    #[arg(long, default_value_t = CertifiedSettings::default().all_gain_tolerance)]
+    all_gain_tolerance: f64,
+    /// Certified: keep the triple-pole local PI gains (search only the consensus gains).
+    #[arg(long)]
+    fixed_local: bool,
+    /// Certified: search iterations per start.
+    #[arg(long, default_value_t = CertifiedSettings::default().iterations)]
+    iterations: usize,
+    /// Certified: random restarts.
+    #[arg(long, default_value_t = CertifiedSettings::default().restarts)]
+    restarts: usize,
+    /// Certified: seed of the restarts.
+    #[arg(long, default_value_t = CertifiedSettings::default().seed)]
+    seed: u64,
+    /// Paper: design parameter p_i of every DG.
+    #[arg(long, default_value_t = PaperSettings::default().p_dg)]
+    p_dg: f64,
+    /// Paper: design parameter p̄_l of every line.
+    #[arg(long, default_value_t = PaperSettings::default().p_line)]
+    p_line: f64,
+    /// Paper: the line index ν̄_l (< 0; the printed 0 makes W singular).
+    #[arg(long, default_value_t = PaperSettings::default().nu_line)]
+    nu_line: f64,
+    /// Paper: weight c_1 of γ̃.
+    #[arg(long, default_value_t = PaperSettings::default().c1)]
+    c1: f64,
+    /// Paper: link cost c_ij of a physical link.
+    #[arg(long, default_value_t = PaperSettings::default().c_link)]
+    c_link: f64,
+    /// Paper: slack penalty α.
+    #[arg(long, default_value_t = PaperSettings::default().alpha)]
+    alpha: f64,
+    /// Paper: slack bound η on tr(s_W).
+    #[arg(long, default_value_t = PaperSettings::default().eta)]
+    eta: f64,
+    /// Paper: upper bound γ̄ on γ̃ = γ².
+    #[arg(long, default_value_t = PaperSettings::default().gamma_bar)]
+    gamma_bar: f64,
     /// Write the design even if its certificate does not hold.
     #[arg(long)]
     allow_uncertified: bool,
@@ -31,34 +98,132 @@ pub struct Args {
     output: PathBuf,
 }
 
+fn summary(d: &Design) -> String {
+    let mut s = String::new();
+    s.push_str("  DG        kP           kI           nu          rho\n");
+    let f = |x: Option<f64>| x.map_or("-".to_string(), |v| format!("{v:.4e}"));
+    for (dg, g) in d.microgrid.dgs.iter().zip(&d.local) {
+        s.push_str(&format!(
+            "  {:<6} {:>11.4e}  {:>11.4e}  {:>11}  {:>11}\n",
+            dg.id,
+            g.kp,
+            g.ki,
+            f(g.nu),
+            f(g.rho)
+        ));
+    }
+    let k = d.k_matrix();
+    let links: Vec<String> = d
+        .distributed
+        .links
+        .iter()
+        .map(|[a, b]| {
+            let (j, i) = (
+                d.microgrid.dg_index(a).unwrap_or(0),
+                d.microgrid.dg_index(b).unwrap_or(0),
+            );
+            format!("{a}->{b} ({:.3e})", k[(i, j)])
+        })
+        .collect();
+    s.push_str(&format!(
+        "  links ({}): {}\n",
+        links.len(),
+        if links.is_empty() {
+            "none".to_string()
+        } else {
+            links.join(", ")
+        }
+    ));
+    let c = &d.certificate;
+    s.push_str(&format!(
+        "  performance output {:?}: gamma = {}  vs  H-inf = {}\n",
+        c.performance_output,
+        f(c.gamma),
+        f(c.hinf_performance)
+    ));
+    s.push_str(&format!(
+        "  all error states:        gamma = {}  vs  H-inf = {}\n",
+        f(c.gamma_all),
+        f(c.hinf_norm)
+    ));
+    s.push_str(&format!(
+        "  max Re(eig) = {:.4e} 1/s, lmi_min_eig = {}, slack trace = {:.3e}, certificate {}\n",
+        c.max_real_eig,
+        f(c.lmi_min_eig),
+        c.slack_trace,
+        if c.holds { "HOLDS" } else { "does NOT hold" }
+    ));
+    s
+}
+
 pub fn run(args: Args) -> Result<()> {
     let microgrid = super::load_microgrid(&args.microgrid)?;
     let settings = EquilibriumSettings {
         alpha_v: args.alpha_v,
         alpha_i: args.alpha_i,
     };
+    let graph = match args.graph {
+        GraphArg::Hard => Graph::Hard,
+        GraphArg::Soft => Graph::Soft,
+    };
+    let start = std::time::Instant::now();
+    let mut progress = |stage: &str, seconds: f64, detail: &str| {
+        eprintln!("[{stage:>12}] {seconds:8.3} s  {detail}");
+    };
     let design = match args.mode {
         Mode::Local => baseline::local_only(&microgrid, &settings)?,
+        Mode::Certified => {
+            let cs = CertifiedSettings {
+                graph,
+                link_weight: args.link_weight,
+                soft_factor: args.soft_factor,
+                decay_fraction: args.decay_fraction,
+                all_gain_tolerance: args.all_gain_tolerance,
+                retune_local: !args.fixed_local,
+                iterations: args.iterations,
+                restarts: args.restarts,
+                seed: args.seed,
+                ..CertifiedSettings::default()
+            };
+            synthesis::certified_design(&microgrid, &settings, &cs, &mut progress)?
+        }
+        Mode::Paper => {
+            let ps = PaperSettings {
+                graph,
+                p_dg: args.p_dg,
+                p_line: args.p_line,
+                nu_line: args.nu_line,
+                c1: args.c1,
+                c_link: args.c_link,
+                soft_factor: args.soft_factor,
+                alpha: args.alpha,
+                eta: args.eta,
+                gamma_bar: args.gamma_bar,
+                ..PaperSettings::default()
+            };
+            dcmg_designer::paper::paper_design(&microgrid, &settings, &ps, &mut progress)?
+        }
     };
     super::write_output(&args.output, &(design.to_json_pretty() + "\n"))?;
+    eprint!("{}", summary(&design));
     eprintln!(
-        "wrote {} design for {} to {} (max Re(eig) = {:.3} 1/s, certificate {})",
+        "wrote {} design for {} to {} in {:.2} s",
         match args.mode {
             Mode::Local => "local-only",
+            Mode::Paper => "paper",
+            Mode::Certified => "certified",
         },
         microgrid.name,
         args.output.display(),
-        design.certificate.max_real_eig,
-        if design.certificate.holds {
-            "holds"
-        } else {
-            "does not hold"
-        }
+        start.elapsed().as_secs_f64()
     );
-    if !design.certificate.holds && !args.allow_uncertified {
-        bail!(
-            "the design's certificate does not hold; pass --allow-uncertified to accept it anyway"
-        );
+    if !design.certificate.holds {
+        eprintln!("warning: the design's certificate does not hold");
+        if !args.allow_uncertified {
+            bail!(
+                "the design's certificate does not hold; pass --allow-uncertified to accept it anyway"
+            );
+        }
     }
     Ok(())
 }

@@ -1,0 +1,605 @@
+//! `certified` mode: structured H∞ synthesis of the paper's controller, then a certificate.
+//!
+//! The controller keeps the paper's structure: PI loops `u_iL = kP_i Ṽ_i + kI_i ṽ_i`
+//! (paper Eq. (10)) and consensus on per-unit currents
+//! `u_iG = Σ_j k_ij (Ĩ_tj/P_nj − Ĩ_ti/P_ni)` (Eq. (12)), which is a weighted Laplacian row
+//! (`K_I P_n 1 = 0`, it vanishes at proportional sharing) for any k_ij. The decision
+//! vector θ holds kP_i, kI_i and k_ij for the allowed directed pairs (`--graph hard`: DGs
+//! joined by a line; `--graph soft`: every ordered pair, non-physical ones cost
+//! `soft_factor` times more).
+//!
+//! **Objective** (non-smooth): `F(θ) = ‖T_{w→Ṽ}(θ)‖∞ + λ Σ_ij c_ij |θ_ij|`, with
+//! `λ = link_weight · γ_0` (γ_0 the K = 0 value). The H∞ norm is the peak of
+//! `σ_max(G(jω))` over a frequency set (0, A's eigenvalue frequencies, a log grid, then a
+//! golden-section refinement around the three best points); its gradient at the peak is
+//! `∂σ/∂A_pq = Re(conj(b_p) a_q)` with `a = (jωI − A)⁻¹ E v`, `b = (jωI − A)⁻ᴴ Cᵀ u`
+//! (u, v the top singular vectors), and A is affine in θ. The L1 term is handled by a
+//! proximal step (soft thresholding), which sets unneeded links exactly to zero.
+//!
+//! **Constraints** kept along the way by rejecting steps (the start is feasible):
+//! `max Re λ(A) ≤ −(1+10⁻³) σ_floor` with `σ_floor = decay_fraction · σ_0` (σ_0 the decay
+//! rate of the start), and the all-states norm at its sampled frequencies not above the
+//! K = 0 value of the start (it peaks at ω = 0 and its DC value does not depend on k).
+//!
+//! Restarts from a few random consensus gains; links below `prune_relative · max|k|` are
+//! pruned. Then [`crate::verify`] computes the exact norms (Hamiltonian iteration) and the
+//! Riccati bounded-real certificates; the reported γ is the certified bound.
+
+use crate::baseline::triple_pole_pi;
+use crate::certificate::{frequency_points, sigma_max};
+use crate::verify::{self, Output, Verification};
+use dcmg_fmu::model::equations::{
+    error_system, int_index, it_index, v_index, voltage_output, Gains,
+};
+use dcmg_fmu::Microgrid;
+use nalgebra::DMatrix;
+use serde::{Deserialize, Serialize};
+
+/// Which communication links may be used.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "lowercase")]
+pub enum Graph {
+    /// Only DGs joined by a line talk.
+    Hard,
+    /// Any pair may talk; non-physical pairs are penalised more.
+    Soft,
+}
+
+impl Graph {
+    pub fn name(self) -> &'static str {
+        match self {
+            Graph::Hard => "hard",
+            Graph::Soft => "soft",
+        }
+    }
+}
+
+/// Knobs of the certified synthesis.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct CertifiedSettings {
+    pub graph: Graph,
+    /// L1 weight per unit of scaled gain, relative to the K = 0 norm γ_0.
+    pub link_weight: f64,
+    /// Extra cost factor of a non-physical link (soft graph).
+    pub soft_factor: f64,
+    /// The decay-rate floor as a fraction of the start's decay rate.
+    pub decay_fraction: f64,
+    /// Relative tolerance of the all-states norm against its K = 0 value.
+    pub all_gain_tolerance: f64,
+    /// Re-tune the local PI gains in the same search.
+    pub retune_local: bool,
+    /// Proximal-gradient iterations per start.
+    pub iterations: usize,
+    /// Random restarts (besides the start at k = 0).
+    pub restarts: usize,
+    /// Links with |k| below this fraction of the largest are pruned.
+    pub prune_relative: f64,
+    /// Seed of the restarts.
+    pub seed: u64,
+}
+
+impl Default for CertifiedSettings {
+    fn default() -> Self {
+        Self {
+            graph: Graph::Hard,
+            link_weight: 0.01,
+            soft_factor: 3.0,
+            decay_fraction: 0.5,
+            all_gain_tolerance: 2e-3,
+            retune_local: true,
+            iterations: 120,
+            restarts: 1,
+            prune_relative: 1e-3,
+            seed: 1,
+        }
+    }
+}
+
+impl CertifiedSettings {
+    pub fn validate(&self) -> Result<(), String> {
+        let pos = |v: f64, name: &str| {
+            if v.is_finite() && v >= 0.0 {
+                Ok(())
+            } else {
+                Err(format!("{name} must be finite and ≥ 0, got {v}"))
+            }
+        };
+        pos(self.link_weight, "link_weight")?;
+        pos(self.soft_factor, "soft_factor")?;
+        pos(self.all_gain_tolerance, "all_gain_tolerance")?;
+        pos(self.prune_relative, "prune_relative")?;
+        if !(self.decay_fraction.is_finite() && (0.0..1.0).contains(&self.decay_fraction)) {
+            return Err(format!(
+                "decay_fraction must be in [0, 1), got {}",
+                self.decay_fraction
+            ));
+        }
+        Ok(())
+    }
+}
+
+/// The parametrisation θ ↦ gains.
+struct Structure {
+    n: usize,
+    /// Allowed directed pairs (i listens to j) with their L1 cost factor.
+    pairs: Vec<(usize, usize, f64)>,
+    kp_scale: Vec<f64>,
+    ki_scale: Vec<f64>,
+    k_scale: f64,
+    retune_local: bool,
+    kp0: Vec<f64>,
+    ki0: Vec<f64>,
+    l_t: Vec<f64>,
+    rated: Vec<f64>,
+}
+
+impl Structure {
+    fn n_local(&self) -> usize {
+        if self.retune_local {
+            2 * self.n
+        } else {
+            0
+        }
+    }
+
+    fn gains(&self, theta: &[f64]) -> Gains {
+        let n = self.n;
+        let (kp, ki) = if self.retune_local {
+            (
+                (0..n).map(|i| theta[i] * self.kp_scale[i]).collect(),
+                (0..n).map(|i| theta[n + i] * self.ki_scale[i]).collect(),
+            )
+        } else {
+            (self.kp0.clone(), self.ki0.clone())
+        };
+        let mut k = DMatrix::zeros(n, n);
+        let off = self.n_local();
+        for (p, &(i, j, _)) in self.pairs.iter().enumerate() {
+            k[(i, j)] = theta[off + p] * self.k_scale;
+        }
+        Gains { kp, ki, k }
+    }
+
+    /// ∂σ/∂θ from the matrix gradient `g_pq = ∂σ/∂A_pq` (given as a closure).
+    fn gradient(&self, g: impl Fn(usize, usize) -> f64) -> Vec<f64> {
+        let n = self.n;
+        let mut out = Vec::with_capacity(self.n_local() + self.pairs.len());
+        if self.retune_local {
+            for i in 0..n {
+                out.push(g(it_index(i), v_index(i)) * self.kp_scale[i] / self.l_t[i]);
+            }
+            for i in 0..n {
+                out.push(g(it_index(i), int_index(i)) * self.ki_scale[i] / self.l_t[i]);
+            }
+        }
+        for &(i, j, _) in &self.pairs {
+            let d = g(it_index(i), it_index(j)) / (self.rated[j] * self.l_t[i])
+                - g(it_index(i), it_index(i)) / (self.rated[i] * self.l_t[i]);
+            out.push(d * self.k_scale);
+        }
+        out
+    }
+}
+
+/// One evaluation of the smooth part.
+struct Eval {
+    sigma: f64,
+    /// The min-norm element of the convex hull of the active peak gradients.
+    grad: Vec<f64>,
+    max_re: f64,
+}
+
+fn log_grid(lo: f64, hi: f64, m: usize) -> Vec<f64> {
+    (0..m)
+        .map(|k| (lo.ln() + (hi.ln() - lo.ln()) * k as f64 / (m - 1) as f64).exp())
+        .collect()
+}
+
+/// Refined local maxima `(ω, σ)` of σ_max(G(jω)), largest first (at most three).
+#[allow(non_snake_case)]
+fn peaks(
+    A: &DMatrix<f64>,
+    E: &DMatrix<f64>,
+    c: &DMatrix<f64>,
+    eig: &[nalgebra::Complex<f64>],
+    grid: usize,
+    keep: usize,
+) -> Vec<(f64, f64)> {
+    let mods: Vec<f64> = eig.iter().map(|z| z.norm()).filter(|&m| m > 0.0).collect();
+    let lo = mods.iter().copied().fold(f64::INFINITY, f64::min) * 0.1;
+    let hi = mods.iter().copied().fold(0.0, f64::max) * 10.0;
+    let mut freqs = vec![0.0];
+    freqs.extend(eig.iter().filter(|z| z.im > 0.0).map(|z| z.im));
+    freqs.extend(log_grid(lo, hi, grid));
+    freqs.sort_by(|x, y| x.total_cmp(y));
+    let vals: Vec<f64> = freqs.iter().map(|&w| sigma_max(A, E, c, w)).collect();
+    let mut idx: Vec<usize> = (0..freqs.len())
+        .filter(|&k| {
+            (k == 0 || vals[k] >= vals[k - 1]) && (k + 1 == freqs.len() || vals[k] >= vals[k + 1])
+        })
+        .collect();
+    idx.sort_by(|&x, &y| vals[y].total_cmp(&vals[x]));
+    idx.truncate(keep);
+    let mut out = Vec::new();
+    for &k in &idx {
+        let (mut w, mut s) = (freqs[k], vals[k]);
+        if k + 1 < freqs.len() {
+            // golden section on [ω_{k−1}, ω_{k+1}]
+            let (mut a, mut b) = (if k > 0 { freqs[k - 1] } else { 0.0 }, freqs[k + 1]);
+            let phi = 0.618_033_988_749_895;
+            let mut x1 = b - phi * (b - a);
+            let mut x2 = a + phi * (b - a);
+            let mut f1 = sigma_max(A, E, c, x1);
+            let mut f2 = sigma_max(A, E, c, x2);
+            for _ in 0..22 {
+                if f1 > f2 {
+                    b = x2;
+                    x2 = x1;
+                    f2 = f1;
+                    x1 = b - phi * (b - a);
+                    f1 = sigma_max(A, E, c, x1);
+                } else {
+                    a = x1;
+                    x1 = x2;
+                    f1 = f2;
+                    x2 = a + phi * (b - a);
+                    f2 = sigma_max(A, E, c, x2);
+                }
+            }
+            for (x, f) in [(x1, f1), (x2, f2)] {
+                if f > s {
+                    s = f;
+                    w = x;
+                }
+            }
+        }
+        out.push((w, s));
+    }
+    out.sort_by(|x, y| y.1.total_cmp(&x.1));
+    out
+}
+
+/// Min-norm point of the convex hull of `gs` (Frank–Wolfe on the simplex).
+fn min_norm_combination(gs: &[Vec<f64>]) -> Vec<f64> {
+    let m = gs.len();
+    if m == 1 {
+        return gs[0].clone();
+    }
+    let dot = |x: &[f64], y: &[f64]| x.iter().zip(y).map(|(a, b)| a * b).sum::<f64>();
+    let gram: Vec<Vec<f64>> = gs
+        .iter()
+        .map(|x| gs.iter().map(|y| dot(x, y)).collect())
+        .collect();
+    let mut lam = vec![1.0 / m as f64; m];
+    for it in 0..500 {
+        let grad: Vec<f64> = (0..m)
+            .map(|k| (0..m).map(|l| gram[k][l] * lam[l]).sum())
+            .collect();
+        let (kmin, _) =
+            grad.iter().enumerate().fold(
+                (0, f64::INFINITY),
+                |acc, (k, &g)| if g < acc.1 { (k, g) } else { acc },
+            );
+        let step = 2.0 / (it as f64 + 2.0);
+        for (k, l) in lam.iter_mut().enumerate() {
+            *l = (1.0 - step) * *l + if k == kmin { step } else { 0.0 };
+        }
+    }
+    let dim = gs[0].len();
+    (0..dim)
+        .map(|d| (0..m).map(|k| lam[k] * gs[k][d]).sum())
+        .collect()
+}
+
+/// Peak of σ_max over frequency (sampled + refined) and a descent-relevant gradient.
+fn evaluate(
+    microgrid: &Microgrid,
+    structure: &Structure,
+    theta: &[f64],
+    c: &DMatrix<f64>,
+) -> Option<Eval> {
+    let sys = error_system(microgrid, &structure.gains(theta));
+    let eig: Vec<_> = sys.A.complex_eigenvalues().iter().copied().collect();
+    let max_re = eig.iter().map(|z| z.re).fold(f64::NEG_INFINITY, f64::max);
+    if max_re.is_nan() || max_re >= 0.0 {
+        return Some(Eval {
+            sigma: f64::INFINITY,
+            grad: vec![],
+            max_re,
+        });
+    }
+    let pk = peaks(&sys.A, &sys.E, c, &eig, 40, 3);
+    let best = pk.first()?.1;
+    let mut gs = Vec::new();
+    for &(w, s) in &pk {
+        if s < (1.0 - 1e-2) * best {
+            continue;
+        }
+        for fp in frequency_points(&sys.A, &sys.E, c, w, 1e-3) {
+            gs.push(structure.gradient(|p, q| (fp.b[p].conj() * fp.a[q]).re));
+        }
+    }
+    if gs.is_empty() {
+        return None;
+    }
+    Some(Eval {
+        sigma: best,
+        grad: min_norm_combination(&gs),
+        max_re,
+    })
+}
+
+/// The all-states peak estimate (same sampling and refinement).
+fn all_states_estimate(microgrid: &Microgrid, gains: &Gains) -> f64 {
+    let sys = error_system(microgrid, gains);
+    let eig: Vec<_> = sys.A.complex_eigenvalues().iter().copied().collect();
+    if eig.iter().any(|z| z.re >= 0.0) {
+        return f64::INFINITY;
+    }
+    let c = Output::All.matrix(microgrid);
+    peaks(&sys.A, &sys.E, &c, &eig, 12, 1)
+        .first()
+        .map(|p| p.1)
+        .unwrap_or(f64::INFINITY)
+}
+
+/// The synthesis result, before it becomes a design file.
+#[derive(Debug, Clone)]
+pub struct CertifiedResult {
+    pub gains: Gains,
+    pub verification: Verification,
+    /// The K = 0 voltage-output norm of the start (γ_0).
+    pub gamma_start: f64,
+    /// The all-states norm of the start with K = 0 (the cap).
+    pub all_reference: f64,
+    /// The decay-rate floor σ_floor (1/s).
+    pub decay_floor: f64,
+    /// Decay rate of the start.
+    pub decay_start: f64,
+    /// Search iterations used over all starts.
+    pub iterations: usize,
+    pub links_before_pruning: usize,
+    /// Whether the all-states bound stays within tolerance of the K = 0 value.
+    pub all_within_reference: bool,
+    /// Wall-clock seconds of the search and of the verification.
+    pub search_seconds: f64,
+    pub verify_seconds: f64,
+}
+
+impl CertifiedResult {
+    /// Everything the `certified` mode promises: both gain certificates, the decay floor,
+    /// and the all-states bound within tolerance of its K = 0 value.
+    pub fn holds(&self) -> bool {
+        self.verification.holds() && self.all_within_reference
+    }
+}
+
+struct SplitMix(u64);
+impl SplitMix {
+    fn next(&mut self) -> f64 {
+        self.0 = self.0.wrapping_add(0x9E37_79B9_7F4A_7C15);
+        let mut z = self.0;
+        z = (z ^ (z >> 30)).wrapping_mul(0xBF58_476D_1CE4_E5B9);
+        z = (z ^ (z >> 27)).wrapping_mul(0x94D0_49BB_1331_11EB);
+        ((z ^ (z >> 31)) >> 11) as f64 / (1u64 << 53) as f64
+    }
+}
+
+/// Run the structured H∞ search and verify the result.
+pub fn synthesize(microgrid: &Microgrid, settings: &CertifiedSettings) -> CertifiedResult {
+    let clock = std::time::Instant::now();
+    let n = microgrid.n_dgs();
+    let (kp0, ki0): (Vec<f64>, Vec<f64>) = microgrid
+        .dgs
+        .iter()
+        .map(|d| triple_pole_pi(d.r_t, d.l_t, d.c_t, d.load.conductance()))
+        .unzip();
+    let rated: Vec<f64> = microgrid.i_rated().iter().copied().collect();
+    let physical = microgrid.physical_neighbours();
+    let mut pairs = Vec::new();
+    for i in 0..n {
+        for j in 0..n {
+            if i == j {
+                continue;
+            }
+            let is_phys = physical.contains(&(i.min(j), i.max(j)));
+            match (settings.graph, is_phys) {
+                (_, true) => pairs.push((i, j, 1.0)),
+                (Graph::Soft, false) => pairs.push((i, j, settings.soft_factor)),
+                (Graph::Hard, false) => {}
+            }
+        }
+    }
+    // k_ij / (P_nj L_ti) comparable with R_ti / L_ti when k ≈ R_t P_n: scale k by
+    // the mean of R_t · I_rated · 10 (one unit of θ is a strong link).
+    let k_scale = 10.0
+        * microgrid
+            .dgs
+            .iter()
+            .zip(&rated)
+            .map(|(d, r)| d.r_t * r)
+            .sum::<f64>()
+        / n as f64;
+    let structure = Structure {
+        n,
+        pairs,
+        kp_scale: kp0.iter().map(|k| k.abs().max(0.1)).collect(),
+        ki_scale: ki0.iter().map(|k| k.abs().max(0.1)).collect(),
+        k_scale,
+        retune_local: settings.retune_local,
+        kp0: kp0.clone(),
+        ki0: ki0.clone(),
+        l_t: microgrid.dgs.iter().map(|d| d.l_t).collect(),
+        rated,
+    };
+    let c = voltage_output(microgrid);
+    let n_local = structure.n_local();
+    let mut theta0 = vec![0.0; n_local + structure.pairs.len()];
+    if settings.retune_local {
+        for i in 0..n {
+            theta0[i] = kp0[i] / structure.kp_scale[i];
+            theta0[n + i] = ki0[i] / structure.ki_scale[i];
+        }
+    }
+    let start = evaluate(microgrid, &structure, &theta0, &c).expect("the start is evaluable");
+    let gamma0 = start.sigma;
+    let decay_start = -start.max_re;
+    let decay_floor = settings.decay_fraction * decay_start;
+    let all_reference = verify::all_states_norm_without_consensus(microgrid, &kp0, &ki0);
+    // the cap: the K = 0 value of the start, with half the tolerance kept for the certificate
+    let all_cap = all_reference * (1.0 + 0.3 * settings.all_gain_tolerance);
+    let lambda = settings.link_weight * gamma0;
+    let l1 = |theta: &[f64]| -> f64 {
+        structure
+            .pairs
+            .iter()
+            .enumerate()
+            .map(|(p, &(_, _, w))| w * theta[n_local + p].abs())
+            .sum::<f64>()
+            * lambda
+    };
+    let feasible = |theta: &[f64], e: &Eval| -> bool {
+        e.sigma.is_finite()
+            && e.max_re <= -(1.0 + 1e-3) * decay_floor
+            && all_states_estimate(microgrid, &structure.gains(theta)) <= all_cap
+    };
+
+    let mut rng = SplitMix(settings.seed);
+    let mut best: Option<(f64, Vec<f64>)> = None;
+    let mut iterations = 0;
+    for restart in 0..=settings.restarts {
+        let mut theta = theta0.clone();
+        if restart > 0 {
+            for p in 0..structure.pairs.len() {
+                theta[n_local + p] = 0.3 * (rng.next() - 0.5);
+            }
+        }
+        let Some(mut cur) = evaluate(microgrid, &structure, &theta, &c) else {
+            continue;
+        };
+        if !feasible(&theta, &cur) {
+            continue;
+        }
+        let mut f_cur = cur.sigma + l1(&theta);
+        let gnorm = cur
+            .grad
+            .iter()
+            .map(|g| g * g)
+            .sum::<f64>()
+            .sqrt()
+            .max(1e-12);
+        let mut t = 0.05 / gnorm * cur.sigma.max(1e-9);
+        let mut stall = 0;
+        for _ in 0..settings.iterations {
+            iterations += 1;
+            let mut accepted = false;
+            for _ in 0..12 {
+                let mut trial: Vec<f64> = theta
+                    .iter()
+                    .zip(&cur.grad)
+                    .map(|(x, g)| x - t * g)
+                    .collect();
+                for (p, &(_, _, w)) in structure.pairs.iter().enumerate() {
+                    let x = trial[n_local + p];
+                    let thr = t * lambda * w;
+                    trial[n_local + p] = x.signum() * (x.abs() - thr).max(0.0);
+                }
+                if let Some(e) = evaluate(microgrid, &structure, &trial, &c) {
+                    let f = e.sigma + l1(&trial);
+                    if f < f_cur && feasible(&trial, &e) {
+                        let gain = (f_cur - f) / f_cur;
+                        stall = if gain < 1e-5 { stall + 1 } else { 0 };
+                        theta = trial;
+                        cur = e;
+                        f_cur = f;
+                        accepted = true;
+                        t *= 1.6;
+                        break;
+                    }
+                }
+                t *= 0.35;
+            }
+            if !accepted || stall >= 8 {
+                break;
+            }
+        }
+        if best.as_ref().is_none_or(|b| f_cur < b.0) {
+            best = Some((f_cur, theta));
+        }
+    }
+    let mut theta = best.map(|b| b.1).unwrap_or(theta0);
+    let kmax = (0..structure.pairs.len())
+        .map(|p| theta[n_local + p].abs())
+        .fold(0.0, f64::max);
+    let links_before_pruning = (0..structure.pairs.len())
+        .filter(|&p| theta[n_local + p] != 0.0)
+        .count();
+    for p in 0..structure.pairs.len() {
+        if theta[n_local + p].abs() <= settings.prune_relative * kmax {
+            theta[n_local + p] = 0.0;
+        }
+    }
+    let gains = structure.gains(&theta);
+    let search_seconds = clock.elapsed().as_secs_f64();
+    let verification = verify::verify(microgrid, &gains, Output::Voltage, Some(decay_floor));
+    let all_within_reference = verification
+        .all
+        .as_ref()
+        .is_some_and(|(_, cert)| cert.gamma <= (1.0 + settings.all_gain_tolerance) * all_reference);
+    CertifiedResult {
+        gains,
+        verification,
+        gamma_start: gamma0,
+        all_reference,
+        decay_floor,
+        decay_start,
+        iterations,
+        links_before_pruning,
+        all_within_reference,
+        search_seconds,
+        verify_seconds: clock.elapsed().as_secs_f64() - search_seconds,
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn example(name: &str) -> Microgrid {
+        let path = std::path::Path::new(env!("CARGO_MANIFEST_DIR"))
+            .join(format!("../examples/{name}.json"));
+        Microgrid::from_path(&path).unwrap()
+    }
+
+    #[test]
+    fn probe_paper_4dg() {
+        for name in ["paper-4dg", "paper-10dg"] {
+            for graph in [Graph::Hard, Graph::Soft] {
+                let t = std::time::Instant::now();
+                let m = example(name);
+                let r = synthesize(
+                    &m,
+                    &CertifiedSettings {
+                        graph,
+                        ..Default::default()
+                    },
+                );
+                let v = &r.verification;
+                eprintln!(
+                    "{name} {graph:?}: {:.2}s gamma0 {:.4} perf {:?} all {:?} ref {:.3} eig {:.3} floor {:.3} decay {:?} it {} links {} {:?}",
+                    t.elapsed().as_secs_f64(),
+                    r.gamma_start,
+                    v.performance.as_ref().map(|p| (p.0.value(), p.1.gamma, p.1.holds, p.1.lmi_min_eig)),
+                    v.all.as_ref().map(|p| (p.0.value(), p.1.gamma, p.1.holds)),
+                    r.all_reference,
+                    v.max_real_eig,
+                    r.decay_floor,
+                    v.decay.as_ref().map(|d| d.holds),
+                    r.iterations,
+                    r.links_before_pruning,
+                    r.gains.kp,
+                );
+            }
+        }
+    }
+}

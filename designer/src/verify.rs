@@ -1,0 +1,128 @@
+//! The `certificate` block of every design: the checks of [`crate::certificate`] applied
+//! to the closed loop the FMU runs (`dcmg_fmu::model::equations::error_system`).
+//!
+//! Disturbances are always `w = (w_v, w_c per DG, w̄ per line)`; the outputs are
+//! `z = Ṽ` (`"voltage"`, [`voltage_output`]) and `z = x̃` (`"all"`, the paper's z_c with
+//! H = I, H̄ = I). The reported `hinf_*` are lower bounds from the Hamiltonian iteration
+//! (within `hinf_tol` of the true norm); the reported `gamma*` are Riccati-certified upper
+//! bounds (Cholesky-checked, no slack).
+
+use crate::certificate::{self, CertificateError, DecayCertificate, GainCertificate, HinfNorm};
+use dcmg_fmu::model::equations::{error_system, voltage_output, ErrorSystem, Gains};
+use dcmg_fmu::Microgrid;
+use nalgebra::DMatrix;
+
+/// Relative tolerance of the H∞ iteration used in verification.
+pub const HINF_TOL: f64 = 1e-7;
+
+/// The performance output z.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum Output {
+    /// The DG voltage errors Ṽ.
+    Voltage,
+    /// Every error state (the paper's z_c).
+    All,
+}
+
+impl Output {
+    pub fn name(self) -> &'static str {
+        match self {
+            Output::Voltage => "voltage",
+            Output::All => "all",
+        }
+    }
+
+    /// The output matrix C of z = C x̃.
+    pub fn matrix(self, microgrid: &Microgrid) -> DMatrix<f64> {
+        match self {
+            Output::Voltage => voltage_output(microgrid),
+            Output::All => {
+                let n = 3 * microgrid.n_dgs() + microgrid.n_lines();
+                DMatrix::identity(n, n)
+            }
+        }
+    }
+}
+
+/// Everything computed after synthesis.
+#[derive(Debug, Clone, PartialEq)]
+pub struct Verification {
+    pub max_real_eig: f64,
+    pub performance: Option<(HinfNorm, GainCertificate)>,
+    pub all: Option<(HinfNorm, GainCertificate)>,
+    pub decay: Option<DecayCertificate>,
+    pub error: Option<String>,
+}
+
+impl Verification {
+    /// Both gain certificates and (if asked) the decay certificate hold.
+    pub fn holds(&self) -> bool {
+        self.max_real_eig < 0.0
+            && self.performance.as_ref().is_some_and(|p| p.1.holds)
+            && self.all.as_ref().is_some_and(|p| p.1.holds)
+            && self.decay.as_ref().is_none_or(|d| d.holds)
+    }
+}
+
+/// H∞ norm and certificate for one output.
+pub fn gain(
+    sys: &ErrorSystem,
+    c: &DMatrix<f64>,
+) -> Result<(HinfNorm, GainCertificate), CertificateError> {
+    let h = certificate::hinf_norm(&sys.A, &sys.E, c, HINF_TOL)?;
+    let cert = certificate::certify_gain(&sys.A, &sys.E, c, h.value());
+    Ok((h, cert))
+}
+
+/// Verify a closed loop: eigenvalues, both norms with their certificates, and (when
+/// `decay_floor` is given) the decay-rate certificate.
+pub fn verify(
+    microgrid: &Microgrid,
+    gains: &Gains,
+    output: Output,
+    decay_floor: Option<f64>,
+) -> Verification {
+    let sys = error_system(microgrid, gains);
+    let max_real_eig = certificate::max_real_eig(&sys.A);
+    let mut v = Verification {
+        max_real_eig,
+        performance: None,
+        all: None,
+        decay: None,
+        error: None,
+    };
+    if max_real_eig.is_nan() || max_real_eig >= 0.0 {
+        v.error = Some(format!(
+            "the closed loop is not Hurwitz (max Re λ = {max_real_eig:.4e} 1/s)"
+        ));
+        return v;
+    }
+    match gain(&sys, &output.matrix(microgrid)) {
+        Ok(p) => v.performance = Some(p),
+        Err(e) => v.error = Some(e.to_string()),
+    }
+    match gain(&sys, &Output::All.matrix(microgrid)) {
+        Ok(p) => v.all = Some(p),
+        Err(e) => v.error = Some(e.to_string()),
+    }
+    if let Some(sigma) = decay_floor {
+        v.decay = Some(certificate::certify_decay(&sys.A, sigma));
+    }
+    v
+}
+
+/// The H∞ norm to all error states of the same local gains with K = 0 (a lower bound).
+pub fn all_states_norm_without_consensus(microgrid: &Microgrid, kp: &[f64], ki: &[f64]) -> f64 {
+    let n = microgrid.n_dgs();
+    let sys = error_system(
+        microgrid,
+        &Gains {
+            kp: kp.to_vec(),
+            ki: ki.to_vec(),
+            k: DMatrix::zeros(n, n),
+        },
+    );
+    certificate::hinf_norm(&sys.A, &sys.E, &Output::All.matrix(microgrid), HINF_TOL)
+        .map(|h| h.value())
+        .unwrap_or(f64::INFINITY)
+}
