@@ -15,6 +15,7 @@ pub mod certificate;
 pub mod certified;
 pub mod equilibrium;
 pub mod generate;
+pub mod lmi;
 pub mod paper;
 pub mod synthesis;
 pub mod verify;
