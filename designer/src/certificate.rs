@@ -15,7 +15,9 @@
 //!    eigenvalues), each step takes γ = (1 + 2 tol) γ_lb; if H(γ) has no imaginary
 //!    eigenvalue then ‖G‖∞ ∈ [γ_lb, γ] and we stop; otherwise its imaginary eigenvalues
 //!    jω_1 < … < jω_k bound the intervals where σ_max(G(jω)) ≥ γ, and γ_lb becomes the
-//!    largest σ_max at their midpoints (at least γ, since H(γ) did have such an eigenvalue).
+//!    largest σ_max at their midpoints. A crossing counts only if σ_max at that ω confirms
+//!    it (≥ (1 − 10⁻⁶)γ), so rounding-level real parts of eigenvalues are not taken for
+//!    crossings.
 //! 3. **Bounded-real certificate** (strict bounded-real lemma): ‖G‖∞ < γ iff there is
 //!    `P ≻ 0` with
 //!    ```text
@@ -222,17 +224,22 @@ pub fn hinf_norm(
     }
     let eet = e * e.transpose();
     let ctc = c.transpose() * c;
-    let scale = a.amax().max(1.0);
     for it in 1..=60 {
         let gamma = (1.0 + 2.0 * tol) * lower;
         let h = hamiltonian(a, &(&eet / (gamma * gamma)), &ctc);
+        let hscale = h.amax();
         let mut ws: Vec<f64> = h
             .complex_eigenvalues()
             .iter()
-            .filter(|z| z.im >= 0.0 && z.re.abs() <= 1e-8 * scale.max(z.norm()))
+            .filter(|z| z.im >= 0.0 && z.re.abs() <= 1e-10 * hscale.max(z.norm()))
             .map(|z| z.im)
             .collect();
-        if ws.is_empty() {
+        // an imaginary eigenvalue jω means σ_i(G(jω)) = γ exactly: confirm it, so that
+        // rounding-level real parts are not mistaken for crossings
+        let confirmed = ws
+            .iter()
+            .any(|&w| sigma_max(a, e, c, w) >= (1.0 - 1e-6) * gamma);
+        if ws.is_empty() || !confirmed {
             return Ok(HinfNorm {
                 lower,
                 upper: gamma,
@@ -250,8 +257,14 @@ pub fn hinf_norm(
                 best = (s, m);
             }
         }
-        // H(γ) has an imaginary eigenvalue, so ‖G‖∞ ≥ γ even if no midpoint shows it.
+        for &w in &ws {
+            let s = sigma_max(a, e, c, w);
+            if s > best.0 {
+                best = (s, w);
+            }
+        }
         if best.0 < gamma {
+            // a confirmed crossing at γ: the norm is at least γ
             best.0 = gamma;
         }
         lower = best.0;

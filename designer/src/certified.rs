@@ -571,11 +571,56 @@ mod tests {
         Microgrid::from_path(&path).unwrap()
     }
 
+    /// The properties every certified design must have, checked independently of the
+    /// certificate code where possible: a dense frequency sweep never exceeds γ, the
+    /// closed loop is Hurwitz, consensus rows vanish at proportional sharing, and the hard
+    /// graph uses physical links only.
+    fn check(m: &Microgrid, r: &CertifiedResult, graph: Graph) {
+        let v = &r.verification;
+        assert!(r.holds(), "{}: {v:?}", m.name);
+        assert!(v.max_real_eig < 0.0);
+        let (h, cert) = v.performance.as_ref().unwrap();
+        assert!(h.value() <= cert.gamma && cert.lmi_min_eig > 0.0 && cert.p_min_eig > 0.0);
+        let sys = error_system(m, &r.gains);
+        let c = voltage_output(m);
+        let sweep = log_grid(1e-3, 1e5, 400)
+            .into_iter()
+            .chain([0.0])
+            .map(|w| sigma_max(&sys.A, &sys.E, &c, w))
+            .fold(0.0, f64::max);
+        assert!(
+            sweep <= cert.gamma,
+            "{}: sweep {sweep} > gamma {}",
+            m.name,
+            cert.gamma
+        );
+        let rated = m.i_rated();
+        let cons = dcmg_fmu::model::equations::consensus_matrix(m, &r.gains.k);
+        assert!((cons * &rated).amax() < 1e-9 * (1.0 + r.gains.k.amax()));
+        if graph == Graph::Hard {
+            let phys = m.physical_neighbours();
+            for i in 0..m.n_dgs() {
+                for j in 0..m.n_dgs() {
+                    if r.gains.k[(i, j)] != 0.0 {
+                        assert!(
+                            phys.contains(&(i.min(j), i.max(j))),
+                            "{}: link {j}->{i}",
+                            m.name
+                        );
+                    }
+                }
+            }
+        }
+        // the all-states bound stays at its K = 0 value (within tolerance)
+        let all = v.all.as_ref().unwrap();
+        assert!(all.1.holds && all.1.gamma <= (1.0 + 2e-3) * r.all_reference);
+        assert!(v.decay.as_ref().unwrap().holds && -v.max_real_eig >= r.decay_floor);
+    }
+
     #[test]
-    fn probe_paper_4dg() {
-        for name in ["paper-4dg", "paper-10dg"] {
+    fn shipped_four_dg_grids_are_certified() {
+        for name in ["paper-4dg", "paper-4dg-varied"] {
             for graph in [Graph::Hard, Graph::Soft] {
-                let t = std::time::Instant::now();
                 let m = example(name);
                 let r = synthesize(
                     &m,
@@ -584,22 +629,37 @@ mod tests {
                         ..Default::default()
                     },
                 );
-                let v = &r.verification;
-                eprintln!(
-                    "{name} {graph:?}: {:.2}s gamma0 {:.4} perf {:?} all {:?} ref {:.3} eig {:.3} floor {:.3} decay {:?} it {} links {} {:?}",
-                    t.elapsed().as_secs_f64(),
-                    r.gamma_start,
-                    v.performance.as_ref().map(|p| (p.0.value(), p.1.gamma, p.1.holds, p.1.lmi_min_eig)),
-                    v.all.as_ref().map(|p| (p.0.value(), p.1.gamma, p.1.holds)),
-                    r.all_reference,
-                    v.max_real_eig,
-                    r.decay_floor,
-                    v.decay.as_ref().map(|d| d.holds),
-                    r.iterations,
-                    r.links_before_pruning,
-                    r.gains.kp,
-                );
+                check(&m, &r, graph);
+                // and it improves on the K = 0 start
+                assert!(r.verification.performance.as_ref().unwrap().0.value() < r.gamma_start);
             }
+        }
+    }
+
+    #[test]
+    fn generated_grids_are_certified() {
+        for (dgs, seed) in [(3, 11), (5, 12), (8, 13), (12, 14)] {
+            let m = crate::generate::generate(&crate::generate::GenerateOptions {
+                dgs,
+                seed,
+                ..Default::default()
+            })
+            .unwrap();
+            let graph = if dgs % 2 == 0 {
+                Graph::Soft
+            } else {
+                Graph::Hard
+            };
+            let r = synthesize(
+                &m,
+                &CertifiedSettings {
+                    graph,
+                    iterations: if dgs > 8 { 6 } else { 25 },
+                    restarts: 0,
+                    ..Default::default()
+                },
+            );
+            check(&m, &r, graph);
         }
     }
 }
