@@ -84,7 +84,7 @@ impl Default for CertifiedSettings {
             graph: Graph::Hard,
             link_weight: 0.01,
             soft_factor: 3.0,
-            decay_fraction: 0.5,
+            decay_fraction: 0.9,
             all_gain_tolerance: 2e-3,
             retune_local: true,
             iterations: 120,

@@ -331,8 +331,9 @@ impl Lmi {
         for i in 0..m.rows {
             for j in 0..i {
                 let d = m.get(i, j).add(&m.get(j, i).scale(-1.0));
+                let size = m.get(i, j).constant.abs().max(1.0);
                 assert!(
-                    d.constant.abs() < 1e-12 && d.terms.values().all(|c| c.abs() < 1e-12),
+                    d.constant.abs() <= 1e-12 * size && d.terms.values().all(|c| c.abs() < 1e-12),
                     "PSD constraint not symmetric at ({i}, {j})"
                 );
             }

@@ -569,6 +569,144 @@ fn w_row_name(net: &Network, r: usize) -> String {
     format!("row {r}")
 }
 
+/// The infeasibility message naming W's binding 2×2 minor (at Q = 0, γ̃ = γ̄).
+fn binding_error(w: &MatExpr, net: &Network, s: &PaperSettings, status: &str) -> DesignError {
+    let dim = w.rows;
+    let nvars = w
+        .data
+        .iter()
+        .flat_map(|a| a.terms.keys().copied())
+        .max()
+        .map_or(0, |k| k + 1);
+    let mut w0 = w.eval(&vec![0.0; nvars]);
+    let nw = 2 * net.n + net.nl;
+    for k in dim - nw..dim {
+        w0[(k, k)] = s.gamma_bar;
+    }
+    let (a, b, det) = worst_minor(&w0);
+    DesignError::Infeasible {
+        stage: "global",
+        reason: format!(
+            "Theorem 3 LMI ({dim}×{dim}{}): {status}; binding: 2×2 minor ({}, {}) of W has determinant {det:.3e} for every Q",
+            if s.slack { ", with slack" } else { ", no slack" },
+            w_row_name(net, a),
+            w_row_name(net, b)
+        ),
+    }
+}
+
+/// Theorem 3 through the exact Schur reduction of W's constant rows, with the slack
+/// s_W = s·I found by bisection on s (W + sI ⪰ εI is monotone in s): for fixed s the
+/// rows S without decision variables give W_SS + (s−ε)I constant, and
+/// W + (s−ε)I ⪰ 0 ⇔ W_SS + (s−ε)I ≻ 0 ∧ W_TT + (s−ε)I − W_TS (W_SS + (s−ε)I)⁻¹ W_ST ⪰ 0.
+fn solve_reduced(
+    base: &Lmi,
+    w: &MatExpr,
+    net: &Network,
+    s: &PaperSettings,
+) -> Result<(crate::lmi::Solution, f64), DesignError> {
+    let dim = w.rows;
+    let var_rows: Vec<usize> = (0..dim)
+        .filter(|&r| (0..dim).any(|c| !w.get(r, c).terms.is_empty()))
+        .collect();
+    let srows: Vec<usize> = (0..dim).filter(|r| !var_rows.contains(r)).collect();
+    let wss = DMatrix::from_fn(srows.len(), srows.len(), |a, b| {
+        w.get(srows[a], srows[b]).constant
+    });
+    let m = var_rows.len();
+    let wts = DMatrix::from_fn(m, srows.len(), |a, b| w.get(var_rows[a], srows[b]).constant);
+    let lmin = crate::certificate::min_eig(&wss);
+    let solve_at = |sv: f64| -> Result<Option<crate::lmi::Solution>, DesignError> {
+        let shift = sv - s.epsilon;
+        let shifted = &wss + DMatrix::identity(srows.len(), srows.len()) * shift;
+        if crate::certificate::min_eig(&shifted) <= 0.0 {
+            return Ok(None);
+        }
+        let Some(inv) = shifted.try_inverse() else {
+            return Ok(None);
+        };
+        let corr = &wts * inv * wts.transpose();
+        let corr = (&corr + corr.transpose()) * 0.5;
+        let mut red = MatExpr::zeros(m, m);
+        for a in 0..m {
+            for b in 0..m {
+                let mut e = w.get(var_rows[a], var_rows[b]).clone();
+                e.constant -= corr[(a, b)];
+                if a == b {
+                    e.constant += shift;
+                }
+                *red.get_mut(a, b) = e;
+            }
+        }
+        let mut lmi = base.clone();
+        lmi.psd(red);
+        let sol = lmi
+            .solve(1e-8, 300)
+            .map_err(|message| DesignError::Solver {
+                stage: "global",
+                message,
+            })?;
+        Ok(sol.ok().then_some(sol))
+    };
+    let infeasible = |what: String| {
+        let (a, b, det) = worst_minor(&wss);
+        DesignError::Infeasible {
+            stage: "global",
+            reason: format!(
+                "{what}: W's constant principal submatrix W_SS ({n}×{n}, W is {dim}×{dim} and was Schur-reduced above max_sdp_dim = {}) has λmin = {lmin:.3e}; worst 2×2 minor ({}, {}) has determinant {det:.3e}",
+                s.max_sdp_dim,
+                w_row_name(net, srows[a]),
+                w_row_name(net, srows[b]),
+                n = srows.len(),
+            ),
+        }
+    };
+    if !s.slack {
+        return match solve_at(0.0)? {
+            Some(sol) => Ok((sol, 0.0)),
+            None => Err(infeasible("W ≻ 0 is infeasible without slack".into())),
+        };
+    }
+    // bisection on the slack level s
+    let mut lo = (-lmin + s.epsilon).max(0.0);
+    let mut hi = lo * (1.0 + 1e-6) + s.epsilon;
+    let mut best = None;
+    for _ in 0..60 {
+        if let Some(sol) = solve_at(hi)? {
+            best = Some(sol);
+            break;
+        }
+        lo = hi;
+        hi = 2.0 * hi + 1.0;
+    }
+    let Some(mut best) = best else {
+        return Err(infeasible(
+            "no slack level makes W + s_W ⪰ 0 feasible".into(),
+        ));
+    };
+    for _ in 0..40 {
+        if hi - lo <= 1e-6 * hi {
+            break;
+        }
+        let mid = 0.5 * (lo + hi);
+        match solve_at(mid)? {
+            Some(sol) => {
+                hi = mid;
+                best = sol;
+            }
+            None => lo = mid,
+        }
+    }
+    let trace = dim as f64 * hi;
+    if trace > s.eta {
+        return Err(infeasible(format!(
+            "the slack needed, tr(s_W) = {trace:.3e}, exceeds eta = {:.3e}",
+            s.eta
+        )));
+    }
+    Ok((best, trace))
+}
+
 /// Theorem 3.
 pub fn global_design(
     microgrid: &Microgrid,
@@ -618,110 +756,56 @@ pub fn global_design(
     lmi.minimize(&Affine::var(g), s.c1);
     let w = w_matrix(&net, &q, &Affine::var(g));
     let dim = w.rows;
-    // which rows of W hold a decision variable
-    let var_rows: Vec<usize> = (0..dim)
-        .filter(|&r| (0..dim).any(|c| !w.get(r, c).terms.is_empty()))
-        .collect();
     let reduced = dim > s.max_sdp_dim;
-    let (target, const_rows, ws_inv_parts) = if reduced {
-        let srows: Vec<usize> = (0..dim).filter(|r| !var_rows.contains(r)).collect();
-        let wss = DMatrix::from_fn(srows.len(), srows.len(), |a, b| {
-            w.get(srows[a], srows[b]).constant
-        });
-        let lmin = crate::certificate::min_eig(&wss);
-        if lmin <= 0.0 {
-            let (a, b, det) = worst_minor(&wss);
-            return Err(DesignError::Infeasible {
-                stage: "global",
-                reason: format!(
-                    "W ≻ 0 is impossible for every Q and γ̃: its constant principal submatrix W_SS ({}×{}) has λmin = {lmin:.3e}; worst 2×2 minor ({}, {}) has determinant {det:.3e} (W is {dim}×{dim}, above max_sdp_dim = {}, so it was Schur-reduced)",
-                    srows.len(),
-                    srows.len(),
-                    w_row_name(&net, srows[a]),
-                    w_row_name(&net, srows[b]),
-                    s.max_sdp_dim
-                ),
-            });
-        }
-        let wss_inv = wss.try_inverse().expect("positive definite");
-        // W_TT − W_TS W_SS⁻¹ W_ST
-        let m = var_rows.len();
-        let mut red = MatExpr::zeros(m, m);
-        let wts = DMatrix::from_fn(m, srows.len(), |a, b| w.get(var_rows[a], srows[b]).constant);
-        let corr = &wts * &wss_inv * wts.transpose();
-        for a in 0..m {
-            for b in 0..m {
-                let mut e = w.get(var_rows[a], var_rows[b]).clone();
-                e.constant -= corr[(a, b)];
-                *red.get_mut(a, b) = e;
+    let (sol, slack_trace) = if reduced {
+        solve_reduced(&lmi, &w, &net, s)?
+    } else {
+        let m = dim;
+        let mut lhs = w.clone();
+        let slack = if s.slack && !s.full_slack {
+            let sv = lmi.scalar();
+            lmi.nonneg(Affine::var(sv));
+            for k in 0..m {
+                lhs.get_mut(k, k).add_assign_scaled(&Affine::var(sv), 1.0);
             }
-        }
-        (red, srows, Some(()))
-    } else {
-        (w.clone(), vec![], None)
-    };
-    let _ = (&const_rows, ws_inv_parts);
-    let m = target.rows;
-    let mut lhs = target.clone();
-    let slack = if s.slack && !s.full_slack {
-        let sv = lmi.scalar();
-        lmi.nonneg(Affine::var(sv));
+            let tr = Affine::term(sv, m as f64);
+            lmi.nonneg(Affine::constant(s.eta).add(&tr.scale(-1.0)));
+            lmi.minimize(&tr, s.alpha);
+            Some(tr)
+        } else if s.slack {
+            let sw = lmi.symmetric(m);
+            lhs = lhs.add(&sw);
+            let mut tr = Affine::default();
+            for k in 0..m {
+                tr.add_assign_scaled(sw.get(k, k), 1.0);
+            }
+            lmi.psd(sw);
+            lmi.nonneg(Affine::constant(s.eta).add(&tr.scale(-1.0)));
+            lmi.minimize(&tr, s.alpha);
+            Some(tr)
+        } else {
+            None
+        };
         for k in 0..m {
-            lhs.get_mut(k, k).add_assign_scaled(&Affine::var(sv), 1.0);
+            lhs.get_mut(k, k)
+                .add_assign_scaled(&Affine::constant(-s.epsilon), 1.0);
         }
-        let tr = Affine::term(sv, m as f64);
-        lmi.nonneg(Affine::constant(s.eta).add(&tr.scale(-1.0)));
-        lmi.minimize(&tr, s.alpha);
-        Some(tr)
-    } else if s.slack {
-        let sw = lmi.symmetric(m);
-        lhs = lhs.add(&sw);
-        let mut tr = Affine::default();
-        for k in 0..m {
-            tr.add_assign_scaled(sw.get(k, k), 1.0);
+        lmi.psd(lhs);
+        let sol = lmi
+            .solve(1e-8, 300)
+            .map_err(|message| DesignError::Solver {
+                stage: "global",
+                message,
+            })?;
+        if !sol.ok() {
+            return Err(binding_error(&w, &net, s, &format!("{:?}", sol.status)));
         }
-        lmi.psd(sw);
-        lmi.nonneg(Affine::constant(s.eta).add(&tr.scale(-1.0)));
-        lmi.minimize(&tr, s.alpha);
-        Some(tr)
-    } else {
-        None
+        let tr = slack.as_ref().map_or(0.0, |tr| tr.eval(&sol.x));
+        (sol, tr)
     };
-    for k in 0..m {
-        lhs.get_mut(k, k)
-            .add_assign_scaled(&Affine::constant(-s.epsilon), 1.0);
-    }
-    lmi.psd(lhs);
-    let sol = lmi
-        .solve(1e-8, 300)
-        .map_err(|message| DesignError::Solver {
-            stage: "global",
-            message,
-        })?;
-    if !sol.ok() {
-        // name the binding condition: the worst minor of W at Q = 0, γ̃ = γ̄
-        let w0 = w.eval(&vec![0.0; lmi.n_vars()]);
-        let mut w0 = w0;
-        let nw = 2 * n + microgrid.n_lines();
-        for k in dim - nw..dim {
-            w0[(k, k)] = s.gamma_bar;
-        }
-        let (a, b, det) = worst_minor(&w0);
-        return Err(DesignError::Infeasible {
-            stage: "global",
-            reason: format!(
-                "Theorem 3 LMI ({dim}×{dim}{}): {:?}; binding: 2×2 minor ({}, {}) of W has determinant {det:.3e} for every Q",
-                if s.slack { ", with slack" } else { ", no slack" },
-                sol.status,
-                w_row_name(&net, a),
-                w_row_name(&net, b)
-            ),
-        });
-    }
     let x = &sol.x;
     let wv = w.eval(x);
     let w_min_eig = crate::certificate::min_eig(&wv);
-    let slack_trace = slack.as_ref().map_or(0.0, |tr| tr.eval(x));
     // K = X_p⁻¹ Q → k_ij = Q_I[i,j] L_ti P_nj / (−p_i ν_i)
     let mut k = DMatrix::zeros(n, n);
     for i in 0..n {
