@@ -1035,6 +1035,102 @@ mod tests {
         }
     }
 
+    /// The paper pipeline runs end to end and reports its (failing) certificate truthfully.
+    #[test]
+    fn paper_mode_reports_its_certificate_truthfully() {
+        let m = example("paper-4dg");
+        let mut log = |_: &str, _: f64, _: &str| {};
+        let d = paper_design(
+            &m,
+            &EquilibriumSettings::default(),
+            &PaperSettings::default(),
+            &mut log,
+        )
+        .unwrap();
+        let c = &d.certificate;
+        let w_min = c.lmi_min_eig.unwrap();
+        // holds iff every condition holds; with the printed structure W is indefinite
+        assert_eq!(
+            c.holds,
+            w_min > 0.0 && c.slack_trace <= 1e-9 && c.hinf_norm.unwrap() <= c.gamma.unwrap()
+        );
+        assert!(w_min < 0.0 && c.slack_trace > 0.0 && !c.holds);
+        // the slack level equals what W needs: λmin(W) ≈ −tr(s_W)/dim
+        let dim = 11 * m.n_dgs() + 4 * m.n_lines();
+        assert!((w_min + c.slack_trace / dim as f64).abs() <= 1e-3 * w_min.abs());
+        // hard graph: physical links only; Laplacian rows
+        let phys = m.physical_neighbours();
+        let k = d.k_matrix();
+        for i in 0..m.n_dgs() {
+            for j in 0..m.n_dgs() {
+                if k[(i, j)] != 0.0 {
+                    assert!(phys.contains(&(i.min(j), i.max(j))));
+                }
+            }
+        }
+        assert!(d
+            .local
+            .iter()
+            .all(|g| g.nu.unwrap() < 0.0 && g.rho.unwrap() > 0.0));
+        assert!(d.lines.iter().all(|g| g.nu.unwrap() < 0.0));
+    }
+
+    #[test]
+    fn paper_mode_without_slack_names_the_stage_and_the_minor() {
+        let m = example("paper-4dg");
+        let mut log = |_: &str, _: f64, _: &str| {};
+        let s = PaperSettings {
+            slack: false,
+            ..Default::default()
+        };
+        let e = paper_design(&m, &EquilibriumSettings::default(), &s, &mut log).unwrap_err();
+        let text = e.to_string();
+        assert!(
+            text.starts_with("global: infeasible") && text.contains("minor"),
+            "{text}"
+        );
+        // the same through the Schur-reduced path
+        let s = PaperSettings {
+            slack: false,
+            max_sdp_dim: 10,
+            ..Default::default()
+        };
+        let text = paper_design(&m, &EquilibriumSettings::default(), &s, &mut log)
+            .unwrap_err()
+            .to_string();
+        assert!(text.contains("W_SS") && text.contains("minor"), "{text}");
+    }
+
+    /// The Schur-reduced path with slack bisection agrees with the direct solve.
+    #[test]
+    fn schur_reduction_agrees_with_the_full_lmi() {
+        let m = example("paper-4dg");
+        let mut log = |_: &str, _: f64, _: &str| {};
+        // with the γ̃ weight negligible both minimise the slack level alone
+        let s = PaperSettings {
+            c1: 1e-9,
+            ..Default::default()
+        };
+        let full = paper_design(&m, &EquilibriumSettings::default(), &s, &mut log).unwrap();
+        let s = PaperSettings {
+            c1: 1e-9,
+            max_sdp_dim: 10,
+            ..Default::default()
+        };
+        let red = paper_design(&m, &EquilibriumSettings::default(), &s, &mut log).unwrap();
+        let (a, b) = (full.certificate.slack_trace, red.certificate.slack_trace);
+        assert!((a - b).abs() <= 1e-3 * a, "{a} vs {b}");
+        // and the bisection's slack is never above the joint optimum's
+        let full = paper_design(
+            &m,
+            &EquilibriumSettings::default(),
+            &PaperSettings::default(),
+            &mut log,
+        )
+        .unwrap();
+        assert!(b <= full.certificate.slack_trace * (1.0 + 1e-6));
+    }
+
     #[test]
     fn zero_nu_line_is_refused() {
         let s = PaperSettings {

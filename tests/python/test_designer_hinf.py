@@ -164,3 +164,17 @@ def test_certified_hard_uses_physical_links_and_laplacian_rows(tmp_path):
          for i in range(len(rated))]
     assert np.allclose(u, 0.0)
     assert d["certificate"]["holds"]
+
+
+@pytest.mark.skipif(not DCMG.exists(), reason="build target/release/dcmg first")
+def test_failing_certificate_exits_non_zero(tmp_path):
+    out = tmp_path / "paper.json"
+    cmd = [str(DCMG), "synthesize", str(ROOT / "examples" / "paper-4dg.json"), "--mode", "paper", "-o", str(out)]
+    r = subprocess.run(cmd, capture_output=True, text=True, timeout=300)
+    assert r.returncode != 0
+    assert "warning" in r.stderr and "does not hold" in r.stderr
+    for stage in ("equilibrium", "lines", "local", "global", "verification"):
+        assert f"{stage}]" in r.stderr
+    d = json.loads(out.read_text())
+    assert d["certificate"]["holds"] is False
+    assert d["certificate"]["lmi_min_eig"] < 0 and d["certificate"]["slack_trace"] > 0
