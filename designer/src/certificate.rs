@@ -280,11 +280,15 @@ pub fn hinf_norm(
 
 /// Matrix sign function by the scaled Newton iteration.
 fn matrix_sign(h: &DMatrix<f64>) -> Result<DMatrix<f64>, CertificateError> {
+    // The result only seeds a candidate P that is then checked by Cholesky, so an
+    // iterate that stagnates at a small step is accepted too.
     let n = h.nrows();
     let mut z = h.clone();
+    let mut best_diff = f64::INFINITY;
     for it in 0..100 {
-        let lu = z.clone().lu();
-        let inv = lu
+        let inv = z
+            .clone()
+            .lu()
             .try_inverse()
             .ok_or(CertificateError::SignNoConvergence)?;
         // determinant scaling c = |det Z|^(−1/n), only in the first iterations
@@ -302,9 +306,17 @@ fn matrix_sign(h: &DMatrix<f64>) -> Result<DMatrix<f64>, CertificateError> {
         if !size.is_finite() {
             return Err(CertificateError::SignNoConvergence);
         }
-        if diff <= 1e-13 * size && it > 2 {
+        let rel = diff / size;
+        if rel <= 1e-13 && it > 2 {
             return Ok(z);
         }
+        if it > 12 && rel >= 0.5 * best_diff && rel <= 1e-7 {
+            return Ok(z);
+        }
+        best_diff = best_diff.min(rel);
+    }
+    if best_diff <= 1e-7 {
+        return Ok(z);
     }
     Err(CertificateError::SignNoConvergence)
 }
@@ -516,6 +528,7 @@ mod tests {
     fn decay_certificate_brackets_the_spectral_abscissa() {
         let (a, _, _) = second_order(0.3); // Re λ = −0.3
         assert!(certify_decay(&a, 0.29).holds);
+        assert!(certify_decay(&a, 0.2999).holds);
         assert!(!certify_decay(&a, 0.31).holds);
     }
 

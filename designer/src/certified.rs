@@ -17,7 +17,7 @@
 //! proximal step (soft thresholding), which sets unneeded links exactly to zero.
 //!
 //! **Constraints** kept along the way by rejecting steps (the start is feasible):
-//! `max Re λ(A) ≤ −(1+10⁻³) σ_floor` with `σ_floor = decay_fraction · σ_0` (σ_0 the decay
+//! `max Re λ(A) ≤ −(1+10⁻²) σ_floor` with `σ_floor = decay_fraction · σ_0` (σ_0 the decay
 //! rate of the start), and the all-states norm at its sampled frequencies not above the
 //! K = 0 value of the start (it peaks at ω = 0 and its DC value does not depend on k).
 //!
@@ -460,7 +460,7 @@ pub fn synthesize(microgrid: &Microgrid, settings: &CertifiedSettings) -> Certif
     };
     let feasible = |theta: &[f64], e: &Eval| -> bool {
         e.sigma.is_finite()
-            && e.max_re <= -(1.0 + 1e-3) * decay_floor
+            && e.max_re <= -(1.0 + 1e-2) * decay_floor
             && all_states_estimate(microgrid, &structure.gains(theta)) <= all_cap
     };
 
