@@ -71,17 +71,33 @@ fn to_complex(m: &DMatrix<f64>) -> DMatrix<Complex<f64>> {
     m.map(|x| Complex::new(x, 0.0))
 }
 
-/// Only σ_max(G(jω)).
+/// Only σ_max(G(jω)). With fewer outputs than inputs the adjoint
+/// `Gᴴ = Eᵀ (−jωI − Aᵀ)⁻¹ Cᵀ` is formed instead (fewer right-hand sides).
 pub fn sigma_max(a: &DMatrix<f64>, e: &DMatrix<f64>, c: &DMatrix<f64>, omega: f64) -> f64 {
     let n = a.nrows();
-    let mut m = to_complex(&(-a));
+    let adjoint = c.nrows() < e.ncols();
+    let mut m = if adjoint {
+        to_complex(&(-a.transpose()))
+    } else {
+        to_complex(&(-a))
+    };
+    let jw = Complex::new(0.0, if adjoint { -omega } else { omega });
     for i in 0..n {
-        m[(i, i)] += Complex::new(0.0, omega);
+        m[(i, i)] += jw;
     }
-    let Some(x) = m.lu().solve(&to_complex(e)) else {
+    let rhs = if adjoint {
+        to_complex(&c.transpose())
+    } else {
+        to_complex(e)
+    };
+    let Some(x) = m.lu().solve(&rhs) else {
         return f64::INFINITY;
     };
-    let g = to_complex(c) * x;
+    let g = if adjoint {
+        to_complex(&e.transpose()) * x
+    } else {
+        to_complex(c) * x
+    };
     g.singular_values().max()
 }
 

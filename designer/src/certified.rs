@@ -337,7 +337,12 @@ fn all_states_estimate(microgrid: &Microgrid, gains: &Gains) -> f64 {
         return f64::INFINITY;
     }
     let c = Output::All.matrix(microgrid);
-    peaks(&sys.A, &sys.E, &c, &eig, 12, 1)
+    // the all-states peak sits at or near ω = 0: a short grid, no eigen-frequencies
+    let slow: Vec<_> = eig
+        .iter()
+        .map(|z| nalgebra::Complex::new(z.re, 0.0))
+        .collect();
+    peaks(&sys.A, &sys.E, &c, &slow, 12, 1)
         .first()
         .map(|p| p.1)
         .unwrap_or(f64::INFINITY)
