@@ -1,11 +1,19 @@
 //! `dcmg-designer`: from a microgrid to a design file.
 //!
-//! Stages (each reports its own errors with [`DesignError`]):
+//! Stages (each reports its own errors with [`DesignError`]; [`synthesis`] runs them with
+//! timings):
 //! 1. [`equilibrium`] — Theorem 1's QP for the references `V_r` and the sharing index `I_s`.
-//! 2. line passivity indices, local PI synthesis, global consensus/topology co-design and
-//!    the after-the-fact certificate (issue 3).
+//! 2. `paper` mode ([`paper`]): line indices (line lemma, ν̄ < 0), local PI synthesis
+//!    (Theorem 4 with the PI pattern forced), global consensus/topology co-design
+//!    (Theorem 3, W with slack, Schur-reduced when large).
+//! 3. `certified` mode ([`certified`]): structured H∞ search over PI and consensus gains
+//!    with an L1 link penalty, pruning, then the certificate.
+//! 4. [`certificate`] / [`verify`] — eigenvalues, H∞ norms (Hamiltonian iteration), Riccati
+//!    bounded-real and Lyapunov decay certificates for every design.
 //!
-//! The generator of random test microgrids is in [`generate`].
+//! [`lmi`] is the LMI modelling layer over Clarabel; [`baseline`] the local-only design;
+//! [`generate`] the generator of random test microgrids. The derivations are in
+//! `docs/derivation.md`.
 
 // Links the system OpenBLAS that Clarabel's SDP support calls.
 extern crate openblas_src;
