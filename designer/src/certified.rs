@@ -391,7 +391,10 @@ impl SplitMix {
 }
 
 /// Run the structured H∞ search and verify the result.
-pub fn synthesize(microgrid: &Microgrid, settings: &CertifiedSettings) -> CertifiedResult {
+pub fn synthesize(
+    microgrid: &Microgrid,
+    settings: &CertifiedSettings,
+) -> Result<CertifiedResult, crate::DesignError> {
     let clock = std::time::Instant::now();
     let n = microgrid.n_dgs();
     let (kp0, ki0): (Vec<f64>, Vec<f64>) = microgrid
@@ -446,7 +449,18 @@ pub fn synthesize(microgrid: &Microgrid, settings: &CertifiedSettings) -> Certif
             theta0[n + i] = ki0[i] / structure.ki_scale[i];
         }
     }
-    let start = evaluate(microgrid, &structure, &theta0, &c).expect("the start is evaluable");
+    let start = match evaluate(microgrid, &structure, &theta0, &c) {
+        Some(e) if e.sigma.is_finite() => e,
+        other => {
+            return Err(crate::DesignError::Infeasible {
+                stage: "local",
+                reason: format!(
+                    "the triple-pole PI start is not a stable loop (max Re λ = {:.4e} 1/s)",
+                    other.map_or(f64::NAN, |e| e.max_re)
+                ),
+            })
+        }
+    };
     let gamma0 = start.sigma;
     let decay_start = -start.max_re;
     let decay_floor = settings.decay_fraction * decay_start;
@@ -551,7 +565,7 @@ pub fn synthesize(microgrid: &Microgrid, settings: &CertifiedSettings) -> Certif
         .all
         .as_ref()
         .is_some_and(|(_, cert)| cert.gamma <= (1.0 + settings.all_gain_tolerance) * all_reference);
-    CertifiedResult {
+    Ok(CertifiedResult {
         gains,
         verification,
         gamma_start: gamma0,
@@ -563,7 +577,7 @@ pub fn synthesize(microgrid: &Microgrid, settings: &CertifiedSettings) -> Certif
         all_within_reference,
         search_seconds,
         verify_seconds: clock.elapsed().as_secs_f64() - search_seconds,
-    }
+    })
 }
 
 #[cfg(test)]
@@ -633,7 +647,8 @@ mod tests {
                         graph,
                         ..Default::default()
                     },
-                );
+                )
+                .unwrap();
                 check(&m, &r, graph);
                 // and it improves on the K = 0 start
                 assert!(r.verification.performance.as_ref().unwrap().0.value() < r.gamma_start);
@@ -663,7 +678,8 @@ mod tests {
                     restarts: 0,
                     ..Default::default()
                 },
-            );
+            )
+            .unwrap();
             check(&m, &r, graph);
         }
     }

@@ -164,9 +164,23 @@ pub fn certified_design(
         0.0,
         "not used (certified mode needs no line indices)",
     );
-    let r = certified::synthesize(microgrid, settings);
+    let r = certified::synthesize(microgrid, settings)?;
     progress(
-        "local+global",
+        "local",
+        0.0,
+        &format!(
+            "start: triple-pole PI gains with K = 0 (gamma_v = {:.4}, decay rate {:.4} 1/s); {}",
+            r.gamma_start,
+            r.decay_start,
+            if settings.retune_local {
+                "re-tuned jointly in the global search"
+            } else {
+                "kept fixed"
+            }
+        ),
+    );
+    progress(
+        "global",
         r.search_seconds,
         &format!(
             "structured H-inf search: {} iterations, gamma_v {:.4} (K = 0 start) -> {:.4}, {} links kept of {}",
@@ -220,4 +234,41 @@ pub fn certified_design(
     Ok(assemble(
         microgrid, s, &eq, &r.gains, None, None, gamma, cert, solver,
     ))
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    /// Designs written by both modes parse back through the FMU's own reader.
+    #[test]
+    fn designs_round_trip_through_the_fmu_reader() {
+        let path =
+            std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("../examples/paper-4dg.json");
+        let m = Microgrid::from_path(&path).unwrap();
+        let mut stages = Vec::new();
+        let mut log = |s: &str, _: f64, _: &str| stages.push(s.to_string());
+        let c = certified_design(
+            &m,
+            &EquilibriumSettings::default(),
+            &CertifiedSettings::default(),
+            &mut log,
+        )
+        .unwrap();
+        let p = crate::paper::paper_design(
+            &m,
+            &EquilibriumSettings::default(),
+            &crate::paper::PaperSettings::default(),
+            &mut log,
+        )
+        .unwrap();
+        for d in [c, p] {
+            let again = Design::from_json_str(&d.to_json_pretty(), "test").unwrap();
+            assert_eq!(again, d);
+            assert!(d.settings.contains_key("mode") && d.settings.contains_key("graph"));
+        }
+        for s in ["equilibrium", "lines", "local", "global", "verification"] {
+            assert!(stages.iter().any(|x| x.contains(s)), "{s}: {stages:?}");
+        }
+    }
 }
