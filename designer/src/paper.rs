@@ -48,7 +48,7 @@ use crate::synthesis::{self, Progress};
 use crate::verify::{self, Output};
 use crate::DesignError;
 use dcmg_fmu::design::{Design, Extra, SolverInfo};
-use dcmg_fmu::model::equations::{int_index, it_index, line_index, v_index, Gains};
+use dcmg_fmu::model::equations::{it_index, v_index, Gains};
 use dcmg_fmu::Microgrid;
 use nalgebra::DMatrix;
 use serde::{Deserialize, Serialize};
@@ -955,7 +955,6 @@ pub fn paper_design(
         status: global.status.clone(),
         extra: Default::default(),
     };
-    let _ = (int_index(0), line_index(0, 0));
     Ok(synthesis::assemble(
         microgrid,
         sm,

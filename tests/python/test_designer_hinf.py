@@ -122,6 +122,7 @@ CASES = [
     ("paper-4dg", ("--mode", "certified", "--graph", "hard")),
     ("paper-4dg-varied", ("--mode", "certified", "--graph", "soft")),
     ("paper-4dg", ("--mode", "paper", "--graph", "hard")),
+    ("paper-10dg", ("--mode", "certified", "--graph", "soft")),
 ]
 
 
