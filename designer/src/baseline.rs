@@ -1,7 +1,9 @@
-//! A local-only baseline design: Theorem 1's equilibrium, analytic PI gains, no consensus.
+//! A local-only baseline design: Theorem 1's equilibrium, common PI gains tuned on the
+//! networked loop ([`crate::tuning`]), no consensus. Not the paper's synthesis: a usable,
+//! uncertified loop (the `certificate` block says so) and the start of `certified` mode.
 //!
-//! Each DG with its own load and no lines is the third-order loop (paper Eq. (27) with
-//! K = 0, lines removed)
+//! For comparison, [`triple_pole_pi`] is the classic isolated-DG tuning. Each DG with its
+//! own load and no lines is the third-order loop (paper Eq. (27) with K = 0, lines removed)
 //!
 //! ```text
 //!   C Ṽ' = −Y Ṽ + Ĩ,   L Ĩ' = (kP − 1) Ṽ − R Ĩ + kI ṽ,   ṽ' = Ṽ
@@ -10,10 +12,8 @@
 //!
 //! The s² coefficient does not depend on the gains, so the pole sum is fixed at
 //! −(L Y + R C)/(L C); the two gains place a triple real pole at p = −(L Y + R C)/(3 L C):
-//! `kP = 1 + R Y − 3 p² L C`, `kI = p³ L C` (p < 0, so kI < 0). This is not the paper's
-//! synthesis; it gives the FMU and the experiments a design before the LMI stages exist, and
-//! the networked loop's eigenvalues are still checked (the `certificate` says it is not
-//! certified).
+//! `kP = 1 + R Y − 3 p² L C`, `kI = p³ L C` (p < 0, so kI < 0). On the line network these
+//! gains leave integrator modes near −0.06 1/s (see `tuning`), which is why they are not used.
 
 use crate::equilibrium::{self, EquilibriumSettings};
 use crate::DesignError;
@@ -49,11 +49,8 @@ pub fn local_only(
     let start = Instant::now();
     let eq = equilibrium::solve(microgrid, settings)?;
     let n = microgrid.n_dgs();
-    let (kp, ki): (Vec<f64>, Vec<f64>) = microgrid
-        .dgs
-        .iter()
-        .map(|d| triple_pole_pi(d.r_t, d.l_t, d.c_t, d.load.conductance()))
-        .unzip();
+    let pi = crate::tuning::robust_common_pi(microgrid, 0.1);
+    let (kp, ki) = (vec![pi.kp; n], vec![pi.ki; n]);
     let k = DMatrix::zeros(n, n);
     let sys = error_system(
         microgrid,
@@ -71,7 +68,7 @@ pub fn local_only(
     settings_map.insert("alpha_i".into(), settings.alpha_i.into());
     settings_map.insert(
         "local_rule".into(),
-        "triple real pole of the isolated DG at -(L_t Y_L + R_t C_t)/(3 L_t C_t)".into(),
+        "common PI gains with the best factor-2-robust decay rate of the networked loop (K = 0), designer/src/tuning.rs".into(),
     );
     Ok(Design {
         schema: design::SCHEMA.to_string(),

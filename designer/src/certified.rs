@@ -25,7 +25,6 @@
 //! pruned. Then [`crate::verify`] computes the exact norms (Hamiltonian iteration) and the
 //! Riccati bounded-real certificates; the reported γ is the certified bound.
 
-use crate::baseline::triple_pole_pi;
 use crate::certificate::{frequency_points, sigma_max};
 use crate::verify::{self, Output, Verification};
 use dcmg_fmu::model::equations::{
@@ -397,11 +396,10 @@ pub fn synthesize(
 ) -> Result<CertifiedResult, crate::DesignError> {
     let clock = std::time::Instant::now();
     let n = microgrid.n_dgs();
-    let (kp0, ki0): (Vec<f64>, Vec<f64>) = microgrid
-        .dgs
-        .iter()
-        .map(|d| triple_pole_pi(d.r_t, d.l_t, d.c_t, d.load.conductance()))
-        .unzip();
+    // start from common PI gains tuned on the networked loop (see `tuning`): an isolated-DG
+    // tuning leaves modes near -0.06 1/s that the decay floor would then protect
+    let start_pi = crate::tuning::robust_common_pi(microgrid, 0.1);
+    let (kp0, ki0) = (vec![start_pi.kp; n], vec![start_pi.ki; n]);
     let rated: Vec<f64> = microgrid.i_rated().iter().copied().collect();
     let physical = microgrid.physical_neighbours();
     let mut pairs = Vec::new();
@@ -455,7 +453,7 @@ pub fn synthesize(
             return Err(crate::DesignError::Infeasible {
                 stage: "local",
                 reason: format!(
-                    "the triple-pole PI start is not a stable loop (max Re λ = {:.4e} 1/s)",
+                    "the networked PI start (see tuning.rs) is not a stable loop (max Re λ = {:.4e} 1/s)",
                     other.map_or(f64::NAN, |e| e.max_re)
                 ),
             })

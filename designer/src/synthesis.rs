@@ -169,7 +169,7 @@ pub fn certified_design(
         "local",
         0.0,
         &format!(
-            "start: triple-pole PI gains with K = 0 (gamma_v = {:.4}, decay rate {:.4} 1/s); {}",
+            "start: common networked PI gains with K = 0 (gamma_v = {:.4}, decay rate {:.4} 1/s); {}",
             r.gamma_start,
             r.decay_start,
             if settings.retune_local {

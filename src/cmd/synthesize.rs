@@ -11,7 +11,7 @@ use std::path::PathBuf;
 
 #[derive(Clone, Copy, PartialEq, Eq, clap::ValueEnum)]
 pub enum Mode {
-    /// Analytic local PI gains only (triple-pole placement), no consensus; not certified.
+    /// Local PI gains only (common gains tuned on the networked loop), no consensus; not certified.
     Local,
     /// The paper's pipeline: line indices, Theorem 4 local synthesis, Theorem 3 co-design.
     Paper,
@@ -54,7 +54,7 @@ pub struct Args {
     /// Certified: allowed relative excess of the all-states bound over its K = 0 value.
     #[arg(long, default_value_t = CertifiedSettings::default().all_gain_tolerance)]
     all_gain_tolerance: f64,
-    /// Certified: keep the triple-pole local PI gains (search only the consensus gains).
+    /// Certified: keep the start PI gains (search only the consensus gains).
     #[arg(long)]
     fixed_local: bool,
     /// Certified: search iterations per start.
