@@ -2,8 +2,9 @@
 //!
 //! * [`Plant::rhs`] evaluates the equations of the module documentation term by term, as
 //!   written (the reference the tests hold everything else against);
-//! * [`Plant::affine`] assembles the same equations as `x' = A x + c` (everything except the
-//!   constant-power current [`Plant::add_cpl`]), which the exact and the adaptive steppers use.
+//! * [`Plant::affine`] assembles the same equations as `x' = A x + c`, everything except the
+//!   constant-power current (which the adaptive stepper adds on frozen branches); both
+//!   steppers use it.
 
 use super::{ControlMode, Inputs, ModelError, Parameters, State};
 use crate::microgrid::Microgrid;
@@ -191,15 +192,6 @@ impl Plant {
         dx
     }
 
-    /// Add the constant-power loads' contribution −P_i g(V_i)/C_ti to dx.
-    pub fn add_cpl(&self, p: &Parameters, u: &Inputs, x: &[f64], dx: &mut [f64]) {
-        for i in 0..self.n {
-            if u.load_p[i] != 0.0 {
-                dx[iv(i)] -= Self::cpl_current(u.load_p[i], x[iv(i)], p.cpl_v_th) / self.c_t[i];
-            }
-        }
-    }
-
     /// `x' = A x + c` for everything except the constant-power loads.
     #[allow(non_snake_case)]
     pub fn affine(&self, p: &Parameters, u: &Inputs) -> (DMatrix<f64>, DVector<f64>) {
@@ -356,15 +348,43 @@ impl Plant {
         Ok(())
     }
 
-    /// Refuse inputs of the wrong length, non-finite values, negative loads.
-    pub fn check_inputs(&self, u: &Inputs) -> Result<(), ModelError> {
+    /// Refuse inputs of the wrong length.
+    pub fn input_shapes(&self, u: &Inputs) -> Result<(), ModelError> {
         let n = self.n;
         self.check_len("load.Y", u.load_y.len(), n)?;
         self.check_len("load.I", u.load_i.len(), n)?;
         self.check_len("load.P", u.load_p.len(), n)?;
         self.check_len("w_v", u.w_v.len(), n)?;
         self.check_len("w_c", u.w_c.len(), n)?;
-        self.check_len("line w", u.w_line.len(), self.nl)?;
+        self.check_len("line w", u.w_line.len(), self.nl)
+    }
+
+    /// Refuse parameters of the wrong shape.
+    pub fn parameter_shapes(&self, p: &Parameters) -> Result<(), ModelError> {
+        let n = self.n;
+        self.check_len("V_ref", p.v_ref.len(), n)?;
+        self.check_len("kP", p.kp.len(), n)?;
+        self.check_len("kI", p.ki.len(), n)?;
+        self.check_len("k (rows)", p.k.nrows(), n)?;
+        self.check_len("k (columns)", p.k.ncols(), n)?;
+        self.check_len("secondary.a (rows)", p.secondary.a.nrows(), n)?;
+        self.check_len("secondary.a (columns)", p.secondary.a.ncols(), n)?;
+        self.check_len("droop.d", p.droop.d.len(), n)
+    }
+
+    /// Refuse a state of the wrong shape.
+    pub fn state_shapes(&self, x: &State) -> Result<(), ModelError> {
+        let n = self.n;
+        self.check_len("state V", x.v.len(), n)?;
+        self.check_len("state I_t", x.i_t.len(), n)?;
+        self.check_len("state v", x.v_int.len(), n)?;
+        self.check_len("state line I", x.i_line.len(), self.nl)?;
+        self.check_len("state z", x.z.len(), n)
+    }
+
+    /// Refuse inputs of the wrong length, non-finite values, negative loads.
+    pub fn check_inputs(&self, u: &Inputs) -> Result<(), ModelError> {
+        self.input_shapes(u)?;
         for (i, id) in self.dg_ids.iter().enumerate() {
             Self::finite_non_negative(|| format!("{id}.load.Y"), u.load_y[i])?;
             Self::finite_non_negative(|| format!("{id}.load.I"), u.load_i[i])?;
@@ -380,15 +400,7 @@ impl Plant {
 
     /// Refuse parameters of the wrong shape or non-finite values.
     pub fn check_parameters(&self, p: &Parameters) -> Result<(), ModelError> {
-        let n = self.n;
-        self.check_len("V_ref", p.v_ref.len(), n)?;
-        self.check_len("kP", p.kp.len(), n)?;
-        self.check_len("kI", p.ki.len(), n)?;
-        self.check_len("k (rows)", p.k.nrows(), n)?;
-        self.check_len("k (columns)", p.k.ncols(), n)?;
-        self.check_len("secondary.a (rows)", p.secondary.a.nrows(), n)?;
-        self.check_len("secondary.a (columns)", p.secondary.a.ncols(), n)?;
-        self.check_len("droop.d", p.droop.d.len(), n)?;
+        self.parameter_shapes(p)?;
         for (i, id) in self.dg_ids.iter().enumerate() {
             Self::finite(|| format!("{id}.V_ref"), p.v_ref[i])?;
             Self::finite(|| format!("{id}.kP"), p.kp[i])?;
@@ -424,12 +436,7 @@ impl Plant {
 
     /// Refuse a state of the wrong shape or with non-finite entries.
     pub fn check_state(&self, x: &State) -> Result<(), ModelError> {
-        let n = self.n;
-        self.check_len("state V", x.v.len(), n)?;
-        self.check_len("state I_t", x.i_t.len(), n)?;
-        self.check_len("state v", x.v_int.len(), n)?;
-        self.check_len("state line I", x.i_line.len(), self.nl)?;
-        self.check_len("state z", x.z.len(), n)?;
+        self.state_shapes(x)?;
         for (i, id) in self.dg_ids.iter().enumerate() {
             Self::finite(|| format!("{id}.V"), x.v[i])?;
             Self::finite(|| format!("{id}.I_t"), x.i_t[i])?;
