@@ -145,6 +145,8 @@ pub fn dopri5(
     let mut x_new = vec![0.0; n];
     let mut err = vec![0.0; n];
     let mut branches: Vec<bool> = switches.iter().map(|s| x[s.index] >= s.threshold).collect();
+    // whether switch k was flipped at the start of the current substep already
+    let mut flipped_here = vec![false; switches.len()];
     // signed distance to surface k on the current branch's side (> 0: inside the branch)
     let side = |k: usize, branch: bool, v: f64| {
         let d = v - switches[k].threshold;
@@ -260,9 +262,15 @@ pub fn dopri5(
             }
             let q0 = side(k, branches[k], x[sw.index]);
             if q0 <= tol_event(k) {
-                // already on the surface and leaving it: switch now, redo the substep
-                branches[k] = !branches[k];
-                flipped_at_start = true;
+                if !flipped_here[k] {
+                    // already on the surface and leaving it: switch now, redo the substep
+                    branches[k] = !branches[k];
+                    flipped_here[k] = true;
+                    flipped_at_start = true;
+                } else {
+                    // grazing (both branches leave their side): shorten until it does not
+                    theta = theta.min(0.5);
+                }
                 continue;
             }
             let sign = if branches[k] { 1.0 } else { -1.0 };
@@ -284,6 +292,7 @@ pub fn dopri5(
             continue;
         }
         counts.accepted += 1;
+        flipped_here.iter_mut().for_each(|f| *f = false);
         t = if last { t_end } else { t + h };
         x.copy_from_slice(&x_new);
         std::mem::swap(&mut k1, &mut k7);
@@ -425,5 +434,35 @@ mod tests {
         assert!(located < 1e-9, "{} vs {exact}", x[0]);
         assert!(10.0 * located < (y[0] - exact).abs() / exact);
         assert!(counts.events >= 1, "{counts:?}");
+    }
+
+    #[test]
+    fn a_trajectory_grazing_the_surface_terminates_accurately() {
+        // x'' = −1 from x = 0.5, x' = 1: the apex x = 1 touches the surface x = 1 at t = 1
+        // (x' = 0 there); the field does not depend on the branch, so the exact solution
+        // is the parabola whatever the switch logic does
+        for threshold in [1.0, 1.0 + 1e-12, 1.0 - 1e-12] {
+            let mut x = [0.5, 1.0];
+            let counts = dopri5(
+                |x, _, dx| {
+                    dx[0] = x[1];
+                    dx[1] = -1.0;
+                },
+                &mut x,
+                2.0,
+                1e-12,
+                &[1e-12, 1e-12],
+                &[Switch {
+                    index: 0,
+                    threshold,
+                }],
+            )
+            .unwrap();
+            assert!(
+                (x[0] - 0.5).abs() < 1e-10 && (x[1] + 1.0).abs() < 1e-10,
+                "{x:?}"
+            );
+            assert!(counts.accepted < 1000, "{counts:?}");
+        }
     }
 }
