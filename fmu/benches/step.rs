@@ -1,0 +1,101 @@
+//! A criterion-free micro benchmark of the model core's step:
+//! `cargo bench -p dcmg-fmu --bench step`.
+//!
+//! Per shipped microgrid: the first exact step (matrix exponential of the augmented
+//! system), a cached exact step (one mat-vec), and a step with constant-power loads
+//! (adaptive Dormand–Prince), all at h = 1 ms, with triple-pole local PI gains and
+//! consensus gains of 40 V/pu on every physical neighbour pair.
+
+use dcmg_fmu::model::{
+    ControlMode, DroopGains, Inputs, Parameters, SecondaryGains, Simulator, State,
+};
+use dcmg_fmu::Microgrid;
+use nalgebra::DMatrix;
+use std::hint::black_box;
+use std::time::{Duration, Instant};
+
+fn parameters(m: &Microgrid) -> Parameters {
+    let n = m.n_dgs();
+    let (kp, ki): (Vec<f64>, Vec<f64>) = m
+        .dgs
+        .iter()
+        .map(|d| {
+            let y = d.load.conductance();
+            let p = -(d.l_t * y + d.r_t * d.c_t) / (3.0 * d.l_t * d.c_t);
+            (
+                1.0 + d.r_t * y - 3.0 * p * p * d.l_t * d.c_t,
+                p * p * p * d.l_t * d.c_t,
+            )
+        })
+        .unzip();
+    let mut k = DMatrix::zeros(n, n);
+    let mut a = DMatrix::zeros(n, n);
+    for (i, j) in m.physical_neighbours() {
+        k[(i, j)] = 40.0;
+        k[(j, i)] = 40.0;
+        a[(i, j)] = 1.0;
+        a[(j, i)] = 1.0;
+    }
+    Parameters {
+        v_ref: vec![m.v_nominal; n],
+        kp,
+        ki,
+        k,
+        i_s: 0.7,
+        mode: ControlMode::Dissipativity,
+        cpl_v_th: 0.7 * m.v_nominal,
+        secondary: SecondaryGains {
+            k: SecondaryGains::DEFAULT_K,
+            k_p: SecondaryGains::DEFAULT_K_P,
+            a,
+        },
+        droop: DroopGains::from_microgrid(m),
+    }
+}
+
+fn per_step(total: Duration, steps: usize) -> String {
+    format!("{:>9.2} µs", total.as_secs_f64() * 1e6 / steps as f64)
+}
+
+fn main() {
+    let root = std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("../examples");
+    for name in ["paper-4dg.json", "paper-10dg.json"] {
+        let m = Microgrid::from_path(&root.join(name)).expect("shipped microgrid");
+        let p = parameters(&m);
+        let mut u = Inputs::from_microgrid(&m);
+        let mut state = State::zeros(m.n_dgs(), m.n_lines());
+        state.v = vec![m.v_nominal; m.n_dgs()];
+        state.i_t = m.i_rated().iter().map(|i| 0.7 * i).collect();
+        let h = 1e-3;
+
+        let mut sim = Simulator::new(&m);
+        let t0 = Instant::now();
+        sim.step(&mut state, &p, &u, h).expect("step");
+        let first = t0.elapsed();
+
+        let steps = 20_000;
+        let t0 = Instant::now();
+        for _ in 0..steps {
+            black_box(sim.step(&mut state, &p, &u, h).expect("step"));
+        }
+        let cached = t0.elapsed();
+
+        u.load_p = vec![100.0; m.n_dgs()];
+        let cpl_steps = 2_000;
+        let mut substeps = 0;
+        let t0 = Instant::now();
+        for _ in 0..cpl_steps {
+            substeps += black_box(sim.step(&mut state, &p, &u, h).expect("step")).substeps;
+        }
+        let cpl = t0.elapsed();
+
+        println!(
+            "{name:<16} {:>3} states | first exact step {} | cached exact step {} | CPL step {} ({:.1} substeps)",
+            sim.n_states(),
+            per_step(first, 1),
+            per_step(cached, steps),
+            per_step(cpl, cpl_steps),
+            substeps as f64 / cpl_steps as f64
+        );
+    }
+}
