@@ -79,9 +79,10 @@
 //! (x, inputs, h) only, so a restored state reproduces a run bit for bit.
 //!
 //! Accuracy measured by the tests (relative to the largest state entry): exact steps vs an
-//! independent RK4 run of the term-by-term equations ≤ 1e-12 (≈ 4e-15 on designer-written
-//! designs; ≈ 1e-14 against scipy's expm built from the design file alone over 200 steps);
-//! 10 × 1e-4 vs 1 × 1e-3 ≤ 1e-12; constant-power steps vs a fine RK4 reference
+//! independent RK4 run of the term-by-term equations 5e-15 … 1e-14 (every mode; ≈ 4e-15
+//! on designer-written designs; ≈ 1e-14 against scipy's expm built from the design file
+//! alone over 200 steps); 10 × 1e-4 vs 1 × 1e-3: 4e-15; a 0.2 s input schedule at 1e-4 and
+//! 3.7e-4 vs 1e-3: ≤ 3e-14; constant-power steps vs a fine RK4 reference
 //! 3e-13 … 4e-12 (each component relative to itself: ≤ 6e-10; start-up from 0 V through
 //! V_th included); CPL trajectories at h = 1e-4, 3.7e-4 and one 50 ms step agree with
 //! h = 1e-3 to ≤ 3e-12.

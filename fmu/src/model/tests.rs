@@ -311,6 +311,7 @@ fn exact_step_matches_an_independent_rk4_integration() {
             }
         );
         let err = rel_err(&s.to_vec(), &reference);
+        eprintln!("exact vs RK4, {mode:?}, secondary {secondary}: {err:.2e}");
         assert!(err < 1e-12, "{mode:?} secondary {secondary}: {err:e}");
     }
 }
@@ -331,6 +332,7 @@ fn results_do_not_depend_on_the_step_size() {
         sim.step(&mut fine, &p, &u, 1e-4).unwrap();
     }
     let err = rel_err(&fine.to_vec(), &coarse.to_vec());
+    eprintln!("exact: 10 × 1e-4 vs 1 × 1e-3: {err:.2e}");
     assert!(err < 1e-12, "10 × 1e-4 vs 1e-3: {err:e}");
     // a schedule on a common grid: 0.2 s in 1e-3, in 1e-4 and in 3.7e-4 (+ the remainder)
     let run = |sim: &mut Simulator, h: f64| {
@@ -356,6 +358,11 @@ fn results_do_not_depend_on_the_step_size() {
     let a = run(&mut sim, 1e-3);
     let b = run(&mut sim, 1e-4);
     let c = run(&mut sim, 3.7e-4);
+    eprintln!(
+        "exact: 0.2 s schedule, 1e-4 vs 1e-3 {:.2e}, 3.7e-4 vs 1e-3 {:.2e}",
+        rel_err(&b, &a),
+        rel_err(&c, &a)
+    );
     assert!(rel_err(&b, &a) < 1e-11, "{:e}", rel_err(&b, &a));
     assert!(rel_err(&c, &a) < 1e-11, "{:e}", rel_err(&c, &a));
 }
