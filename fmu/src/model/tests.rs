@@ -334,6 +334,18 @@ fn results_do_not_depend_on_the_step_size() {
     let err = rel_err(&fine.to_vec(), &coarse.to_vec());
     eprintln!("exact: 10 × 1e-4 vs 1 × 1e-3: {err:.2e}");
     assert!(err < 1e-12, "10 × 1e-4 vs 1e-3: {err:e}");
+    // long steps (many squarings) agree too: 1 × 2 s vs 2000 × 1 ms, stiff design
+    let dk = design(&m, 1000.0);
+    let pk = Parameters::from_design(&dk);
+    let mut long = x0.clone();
+    sim.step(&mut long, &pk, &u, 2.0).unwrap();
+    let mut many = x0.clone();
+    for _ in 0..2000 {
+        sim.step(&mut many, &pk, &u, 1e-3).unwrap();
+    }
+    let err = rel_err(&long.to_vec(), &many.to_vec());
+    eprintln!("exact: 1 × 2 s vs 2000 × 1e-3 (K = 1000): {err:.2e}");
+    assert!(err < 1e-11, "{err:e}");
     // a schedule on a common grid: 0.2 s in 1e-3, in 1e-4 and in 3.7e-4 (+ the remainder)
     let run = |sim: &mut Simulator, h: f64| {
         let mut s = x0.clone();
