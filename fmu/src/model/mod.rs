@@ -38,10 +38,11 @@
 //!
 //! # The droop baseline (`ControlMode::Droop`; issue 5)
 //!
-//! Standard primary I–V droop with a secondary average-voltage restoration (hierarchical
-//! control as reviewed by Dragičević et al., "DC Microgrids—Part I", IEEE Trans. Power
-//! Electron. 31(7), 2016, Sec. III–IV; the droop coefficients d_i ∝ 1/I_rated,i give
-//! proportional sharing up to line drops, cf. Guo et al., 2018):
+//! Standard primary I–V droop with a centralised secondary average-voltage restoration, the
+//! hierarchical scheme reviewed by Dragičević et al., "DC Microgrids—Part I: A Review of
+//! Control Strategies and Stabilization Techniques", IEEE Trans. Power Electron. 31(7),
+//! 2016. Droop coefficients d_i ∝ 1/I_rated,i make the droop lines equal in per unit, so
+//! the DGs share in proportion to their ratings up to the line voltage drops:
 //!
 //! ```text
 //!   V*_i  = V_nom − d_i I_ti + δ                     (droop reference, V)
