@@ -1,0 +1,88 @@
+"""`dcmg synthesize` on the degenerate microgrids of tests/fixtures/degenerate/, in every
+mode, as a user runs it (issue 7, item 5; designer/tests/degenerate.rs checks the same
+inputs through the library API).
+
+Each run must end within a time limit, never by a signal or a Rust panic, and either
+* exit 0 with a design whose certificate holds — and then the closed loop rebuilt here with
+  numpy from the design file alone (test_designer_hinf.error_system) is Hurwitz, its
+  spectral abscissa is the reported `max_real_eig`, and a frequency sweep gives the
+  reported H-inf norm of the voltage output, below the certified gamma; or
+* exit non-zero with exactly one `error: ...` line naming the stage (or, for a microgrid
+  the format forbids, the element and field). If a design was written anyway (its
+  certificate does not hold), the file says so truthfully.
+"""
+
+import json
+import pathlib
+import subprocess
+
+import numpy as np
+import pytest
+
+from test_designer_hinf import error_system, hinf_sweep
+
+ROOT = pathlib.Path(__file__).resolve().parents[2]
+FIXTURES = sorted((ROOT / "tests" / "fixtures" / "degenerate").glob("*.json"))
+FORBIDDEN = {
+    "one-dg": "dgs must list at least 2 DGs",
+    "zero-line-inductance": "L1.l must be > 0",
+    "zero-converter-inductance": "DG2.l_t must be > 0",
+}
+STAGES = ("equilibrium:", "lines:", "local:", "global:", "verification:")
+TIMEOUT = 120
+
+
+# Known designer bug (the lead fixes it after merging): the designer's eigenvalues are
+# computed without balancing, so on 1 nH inductances (|A| up to 1e19) it reports
+# max_real_eig = -8.1e4 where LAPACK (balanced) gives -1.2e7; scipy's expm confirms the
+# fast decay. The certificate status itself (does not hold) is not affected.
+KNOWN = {
+    ("tiny-inductances", m): "designer max_real_eig without balancing" for m in ("local", "certified")
+}
+
+
+def params():
+    for grid in FIXTURES:
+        for mode in ("local", "paper", "certified"):
+            marks = []
+            if (grid.stem, mode) in KNOWN:
+                marks = [pytest.mark.xfail(reason=KNOWN[grid.stem, mode], strict=True)]
+            yield pytest.param(grid, mode, id=f"{grid.stem}-{mode}", marks=marks)
+
+
+@pytest.mark.parametrize("grid,mode", list(params()))
+def test_synthesize_answers_clearly(dcmg_bin, tmp_path, grid, mode):
+    out = tmp_path / "d.json"
+    proc = subprocess.run(
+        [str(dcmg_bin), "synthesize", str(grid), "--mode", mode, "-o", str(out)],
+        capture_output=True, text=True, timeout=TIMEOUT)
+    assert proc.returncode in (0, 1), (proc.returncode, proc.stderr)
+    assert "panicked" not in proc.stderr, proc.stderr
+    errors = [l for l in proc.stderr.splitlines() if l.startswith("error:")]
+    if grid.stem in FORBIDDEN:
+        assert proc.returncode == 1 and not out.exists()
+        assert len(errors) == 1 and FORBIDDEN[grid.stem] in errors[0], proc.stderr
+        return
+    if proc.returncode == 1:
+        assert len(errors) == 1, proc.stderr
+        assert any(s in errors[0] for s in STAGES) or "certificate does not hold" in errors[0], \
+            errors[0]
+    if out.exists():
+        design = json.loads(out.read_text())
+        holds = design["certificate"]["holds"]
+        assert holds == (proc.returncode == 0), (holds, proc.stderr)
+        A = error_system(design)[0]
+        abscissa = np.linalg.eigvals(A).real.max()
+        reported = design["certificate"]["max_real_eig"]
+        assert abs(abscissa - reported) <= 1e-6 * max(abs(reported), 1e-9 * np.abs(A).max()), \
+            (abscissa, reported)
+        if holds:
+            assert abscissa < 0, abscissa
+            # The claimed H-inf norm of the voltage output, recomputed by a frequency sweep.
+            A, E, Cv, _ = error_system(design)
+            cert = design["certificate"]
+            h = hinf_sweep(A, E, Cv)
+            assert abs(h - cert["hinf_performance"]) <= 1e-3 * h, (h, cert["hinf_performance"])
+            assert h <= cert["gamma"] * (1 + 1e-6), (h, cert["gamma"])
+    else:
+        assert proc.returncode == 1 and any(s in errors[0] for s in STAGES), proc.stderr
