@@ -4,8 +4,9 @@
   (string access, the FMU-state functions other than get/serialize, the remaining status
   getters, directional and input derivatives), in every state the FMU can reach; the
   expected cells are written from FMI 2.0.4 §4.2.4, not from the FMU;
-* `stepCanceled` is unreachable: fmi2DoStep is synchronous (never fmi2Pending), so
-  fmi2CancelStep is refused in every state — checked over all states;
+* (`stepCanceled` is unreachable: fmi2DoStep is synchronous, never fmi2Pending, so
+  fmi2CancelStep is refused in every state — test_fmu_sequences.py checks that);
+* a foreign or freed FMU-state handle is refused;
 * eight FMU2Slave instances stepped from eight Python threads in lock step (ctypes
   releases the GIL during the calls, so they overlap) give the same bits as sequential runs.
 """
@@ -35,7 +36,6 @@ ALLOWED = {
     # providesDirectionalDerivative = false, canInterpolateInputs = false.
     "fmi2GetDirectionalDerivative": [],
     "fmi2SetRealInputDerivatives": [],
-    "fmi2CancelStep": [],
 }
 
 
@@ -67,7 +67,6 @@ CALLS = {
         [vr["DG1.V"]], [vr["DG1.load.I"]], [1.0]),
     "fmi2SetRealInputDerivatives": lambda s, vr, blob: s.setRealInputDerivatives(
         [vr["DG1.load.I"]], [1], [0.0]),
-    "fmi2CancelStep": lambda s, vr, blob: s.cancelStep(),
 }
 
 

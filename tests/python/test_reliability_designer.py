@@ -86,3 +86,29 @@ def test_synthesize_answers_clearly(dcmg_bin, tmp_path, grid, mode):
             assert h <= cert["gamma"] * (1 + 1e-6), (h, cert["gamma"])
     else:
         assert proc.returncode == 1 and any(s in errors[0] for s in STAGES), proc.stderr
+
+
+@pytest.mark.parametrize("grid,mode", [
+    ("tiny-inductances", "local"),
+    ("extreme-impedances", "certified"),
+    ("extreme-ratings", "certified"),
+    ("parallel-lines", "paper"),
+    ("no-loads", "local"),
+])
+def test_degenerate_designs_run_in_the_fmu(dcmg_bin, tmp_path, grid, mode):
+    """A design of a degenerate grid, packaged and stepped by fmpy with a load step: every
+    output stays finite (the model steps exactly, so even 1 nH loops are fine)."""
+    from fmpy import read_model_description, simulate_fmu
+    design, fmu = tmp_path / "d.json", tmp_path / "g.fmu"
+    path = ROOT / "tests" / "fixtures" / "degenerate" / f"{grid}.json"
+    subprocess.run([str(dcmg_bin), "synthesize", str(path), "--mode", mode, "-o", str(design),
+                    "--allow-uncertified"], check=True, capture_output=True, timeout=TIMEOUT)
+    subprocess.run([str(dcmg_bin), "package", str(design), "-o", str(fmu)], check=True,
+                   capture_output=True, timeout=TIMEOUT)
+    md = read_model_description(str(fmu))
+    names = [v.name for v in md.modelVariables if v.causality == "output" and v.type == "Real"]
+    load = np.array([(0.0, 0.0), (0.02, 3.0)], dtype=[("time", np.float64), ("DG1.load.I", np.float64)])
+    result = simulate_fmu(str(fmu), fmi_type="CoSimulation", stop_time=0.05, output_interval=1e-3,
+                          input=load, output=names)
+    values = np.array([result[n] for n in names])
+    assert values.size > 0 and np.isfinite(values).all()
