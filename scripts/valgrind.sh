@@ -29,9 +29,10 @@ CASES=${DCMG_VALGRIND_CASES:-300}
 OUT=target/valgrind
 mkdir -p "$OUT"
 
-echo "== building the dcmg-fmi test binaries (release)"
-cargo build --release -p dcmg-fmi --locked
-cargo test --release -p dcmg-fmi --locked --no-run --message-format=json >"$OUT/build.json"
+echo "== building the test binaries (release; the same artifacts as the normal test run)"
+# --workspace, not -p dcmg-fmi: the same feature set as `cargo test --release --workspace`,
+# so nothing is rebuilt; libdcmg.so is built next to the test binaries (target/release/deps).
+cargo test --release --workspace --locked --no-run --message-format=json >"$OUT/build.json"
 # The integration-test executables, by test target name.
 mapfile -t BINS < <(python3 - "$OUT/build.json" <<'EOF'
 import json, sys

@@ -260,10 +260,12 @@ fn execute(c: C, m: &Model, held: &mut Vec<Held>, call: &Call) -> (c_int, Option
     let input = vr("DG1.load.I");
     let output = vr("DG1.V");
     let unknown = 4_000_000u32;
+    // A garbage handle far from any the FMU issues (its handles count up from 1 over the
+    // whole process, so a small garbage value such as 0xbad can be a live handle).
     let handle = |held: &Vec<Held>, which: usize| {
         held.get(which)
             .map(|h| h.handle)
-            .unwrap_or(0xbad as *mut c_void)
+            .unwrap_or((usize::MAX - 0xbad) as *mut c_void)
     };
     // SAFETY: every array passed is NULL or holds at least `count` elements; FMU-state
     // handles are ones this instance issued (possibly freed: the FMU compares, never
