@@ -38,10 +38,11 @@
 //!
 //! # The droop baseline (`ControlMode::Droop`; issue 5)
 //!
-//! Standard primary I–V droop with a secondary average-voltage restoration (hierarchical
-//! control as reviewed by Dragičević et al., "DC Microgrids—Part I", IEEE Trans. Power
-//! Electron. 31(7), 2016, Sec. III–IV; the droop coefficients d_i ∝ 1/I_rated,i give
-//! proportional sharing up to line drops, cf. Guo et al., 2018):
+//! Standard primary I–V droop with a centralised secondary average-voltage restoration, the
+//! hierarchical scheme reviewed by Dragičević et al., "DC Microgrids—Part I: A Review of
+//! Control Strategies and Stabilization Techniques", IEEE Trans. Power Electron. 31(7),
+//! 2016. Droop coefficients d_i ∝ 1/I_rated,i make the droop lines equal in per unit, so
+//! the DGs share in proportion to their ratings up to the line voltage drops:
 //!
 //! ```text
 //!   V*_i  = V_nom − d_i I_ti + δ                     (droop reference, V)
@@ -79,9 +80,10 @@
 //! (x, inputs, h) only, so a restored state reproduces a run bit for bit.
 //!
 //! Accuracy measured by the tests (relative to the largest state entry): exact steps vs an
-//! independent RK4 run of the term-by-term equations ≤ 1e-12 (≈ 4e-15 on designer-written
-//! designs; ≈ 1e-14 against scipy's expm built from the design file alone over 200 steps);
-//! 10 × 1e-4 vs 1 × 1e-3 ≤ 1e-12; constant-power steps vs a fine RK4 reference
+//! independent RK4 run of the term-by-term equations 5e-15 … 1e-14 (every mode; ≈ 4e-15
+//! on designer-written designs; ≈ 1e-14 against scipy's expm built from the design file
+//! alone over 200 steps); 10 × 1e-4 vs 1 × 1e-3: 4e-15; a 0.2 s input schedule at 1e-4 and
+//! 3.7e-4 vs 1e-3: ≤ 3e-14; constant-power steps vs a fine RK4 reference
 //! 3e-13 … 4e-12 (each component relative to itself: ≤ 6e-10; start-up from 0 V through
 //! V_th included); CPL trajectories at h = 1e-4, 3.7e-4 and one 50 ms step agree with
 //! h = 1e-3 to ≤ 3e-12.
