@@ -31,6 +31,8 @@ enum Command {
     Synthesize(cmd::synthesize::Args),
     /// Package a design file as an FMI 2.0 co-simulation FMU (<name>.fmu).
     Package(cmd::package::Args),
+    /// Choose and certify the secondary sharing layer's gains; write the design with them.
+    Secondary(cmd::secondary::Args),
 }
 
 fn run(cli: Cli) -> Result<()> {
@@ -39,6 +41,7 @@ fn run(cli: Cli) -> Result<()> {
         Command::Equilibrium(args) => cmd::equilibrium::run(args),
         Command::Synthesize(args) => cmd::synthesize::run(args),
         Command::Package(args) => cmd::package::run(args),
+        Command::Secondary(args) => cmd::secondary::run(args),
     }
 }
 

@@ -17,6 +17,7 @@ pub mod equilibrium;
 pub mod generate;
 pub mod lmi;
 pub mod paper;
+pub mod secondary;
 pub mod synthesis;
 pub mod verify;
 

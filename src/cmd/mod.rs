@@ -3,6 +3,7 @@
 pub mod equilibrium;
 pub mod generate;
 pub mod package;
+pub mod secondary;
 pub mod synthesize;
 
 use anyhow::{Context, Result};
