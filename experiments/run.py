@@ -28,6 +28,7 @@ from fmusim import Event, Fmu, enum_value, simulate  # noqa: E402
 
 ROOT = pathlib.Path(__file__).resolve().parents[1]
 DCMG = ROOT / "target" / "release" / "dcmg"
+DPI = 90
 H = 1e-3  # communication step (s); exact ZOH stepping makes results independent of it
 
 
@@ -38,12 +39,18 @@ def dcmg(*args):
     return result
 
 
-def build(grid: str, mode: str, graph: str, out: pathlib.Path, extra=()) -> tuple[pathlib.Path, dict]:
-    """Synthesise a design and package it; returns (fmu path, design)."""
-    tag = f"{grid}-{mode}-{graph}" + "".join(f"-{a}" for a in extra if not str(a).startswith("--"))
+def build(grid: str, mode: str, graph: str, out: pathlib.Path, extra=(), tag=None) -> tuple[pathlib.Path, dict]:
+    """`dcmg synthesize` (certificate reported, not required), `dcmg secondary` (chooses
+    and certifies the secondary layer's gains, writes the `secondary` block), `dcmg package`.
+    Returns (fmu path, design)."""
+    tag = tag or f"{grid}-{mode}-{graph}"
+    raw = out / f"{tag}.raw.json"
     design = out / f"{tag}.design.json"
     fmu = out / f"{tag}.fmu"
-    dcmg("synthesize", ROOT / "examples" / f"{grid}.json", "--mode", mode, "--graph", graph, *extra, "-o", design)
+    dcmg("synthesize", ROOT / "examples" / f"{grid}.json", "--mode", mode, "--graph", graph, *extra,
+         "--allow-uncertified", "-o", raw)
+    dcmg("secondary", raw, "-o", design)
+    raw.unlink()
     dcmg("package", design, "-o", fmu)
     return fmu, json.loads(design.read_text())
 
@@ -108,6 +115,7 @@ def phase_metrics(res, design, events, t_end):
     t = res["t"]
     V = np.stack([res[f"{i}.V"] for i in ids])
     Ipu = np.stack([res[f"{i}.I_pu"] for i in ids])
+    events = [e for e in events if e.t < t_end]
     bounds = [0.0] + [e.t for e in events] + [t_end]
     labels = ["start"] + [e.label for e in events]
     rows = []
@@ -166,7 +174,7 @@ def plot_run(res, design, events, path, title):
     ax1.grid(alpha=0.3)
     ax2.grid(alpha=0.3)
     fig.tight_layout()
-    fig.savefig(path, dpi=110)
+    fig.savefig(path, dpi=DPI)
     plt.close(fig)
 
 
@@ -201,7 +209,10 @@ class Report:
         self.parts.append(text)
 
     def figure(self, name, caption):
-        rel = (self.out / name).relative_to(ROOT)
+        try:
+            rel = (self.out / name).relative_to(ROOT)
+        except ValueError:
+            rel = self.out / name
         self.parts.append(f"![{caption}]({rel})\n\n*{caption}*\n")
 
 
@@ -292,7 +303,7 @@ def experiment_disturbance(report, fmu, design, grid, t_end):
     ax1.set_title(f"{grid}: disturbance rejection (w_v, w_c, w̄ ~ N(0, 0.5), h = {H:g} s)")
     fig.tight_layout()
     name = f"{grid}-disturbance.png"
-    fig.savefig(report.out / name, dpi=110)
+    fig.savefig(report.out / name, dpi=DPI)
     plt.close(fig)
     v_ref = np.array(design["equilibrium"]["v_ref"])
     V = np.stack([noisy[f"{i}.V"] for i in ids])
@@ -308,44 +319,325 @@ def experiment_disturbance(report, fmu, design, grid, t_end):
     return dict(std=float(dev.std()), max=float(np.abs(dev).max()))
 
 
+
+def avg_metrics(res, design, events, t_end):
+    """Per phase, on the average voltage V_avg against mean(V_r): peak deviation, settling
+    (1 % band), overshoot above / undershoot below (%), spread at the end and its mean."""
+    vr = float(np.mean(design["equilibrium"]["v_ref"]))
+    t = res["t"]
+    events = [e for e in events if e.t < t_end]
+    bounds = [0.0] + [e.t for e in events] + [t_end]
+    labels = ["start"] + [e.label for e in events]
+    rows = []
+    for (t0, t1), label in zip(zip(bounds[:-1], bounds[1:]), labels):
+        m = (t >= t0) & (t <= t1)
+        v = res["V_avg"][m]
+        dev = np.abs(v - vr)
+        outside = np.where(dev > 0.01 * vr)[0]
+        settle = 0.0 if outside.size == 0 else (math.inf if outside[-1] == m.sum() - 1 else t[m][outside[-1]] - t0)
+        rows.append(dict(
+            phase=f"{label} [{t0:g}, {t1:g}) s", peak_dev=float(dev.max()), settle=float(settle),
+            overshoot=float(max(0.0, (v.max() - vr) / vr * 100)), undershoot=float(max(0.0, (vr - v.min()) / vr * 100)),
+            spread_end=float(res["I_pu_spread"][m][-1]), spread_mean=float(res["I_pu_spread"][m].mean()),
+        ))
+    return rows
+
+
+def avg_table(rows_by_name):
+    head = "| controller | phase | max abs(V_avg − V_r) [V] | settling 1 % [s] | overshoot [%] | undershoot [%] | spread at end [pu] | mean spread [pu] |\n|---|---|---|---|---|---|---|---|\n"
+    for name, rows in rows_by_name.items():
+        for r in rows:
+            settle = "not settled" if math.isinf(r["settle"]) else f"{r['settle']:.3f}"
+            head += (f"| {name} | {r['phase']} | {r['peak_dev']:.4f} | {settle} | {r['overshoot']:.3f} | {r['undershoot']:.3f} "
+                     f"| {r['spread_end']:.2e} | {r['spread_mean']:.2e} |\n")
+    return head
+
+
+def secondary_text(design):
+    sec = design.get("secondary") or {}
+    cert = sec.get("certificate", {})
+    box = cert.get("box") or {}
+    return (
+        f"Secondary layer gains (from `dcmg secondary`): k = {sec.get('k', float('nan')):.4g} V/(pu·s), "
+        f"k_p = {sec.get('k_p', float('nan')):.4g} V/pu over {len(sec.get('links', []))} undirected links; "
+        f"certificate holds: {cert.get('holds')} ({box.get('status', '—')}, load scale {box.get('load_scale')}, "
+        f"gain scale {box.get('gain_scale')}, guaranteed decay {box.get('decay_rate', float('nan')):.3g} 1/s); "
+        f"max Re λ with the layer {cert.get('max_real_eig', float('nan')):.4f} 1/s "
+        f"(grid of {cert.get('grid_points')} points over load × gain scale [0.5, 2]²: {cert.get('grid_max_real_eig', float('nan')):.4f}), "
+        f"without it {cert.get('primary_max_real_eig', float('nan')):.4f} 1/s.\n\n"
+    )
+
+
+def design_text(design):
+    c = design["certificate"]
+    n_links, kmax, kmean = gains_summary(design)
+    return (
+        f"Design: mode `{design['settings'].get('mode', '?')}`, graph `{design['settings'].get('graph', '?')}`, "
+        f"certificate holds: **{c['holds']}**, max Re λ = {c['max_real_eig']:.4f} 1/s, "
+        f"{n_links} directed links, max abs(k) = {kmax:.4g} V, mean abs(k) = {kmean:.4g} V, I_s = {design['equilibrium']['i_s']:.4f}.\n\n"
+    )
+
+
+def plot_topologies(designs, titles, path):
+    fig, axes = plt.subplots(1, len(designs), figsize=(3.0 * len(designs), 3.2))
+    axes = np.atleast_1d(axes)
+    for ax, d, title in zip(axes, designs, titles):
+        if d is None:
+            continue
+        plot_topology(d, ax, title)
+    fig.tight_layout()
+    fig.savefig(path, dpi=DPI)
+    plt.close(fig)
+
+
+def physical_only(design):
+    d = dict(design)
+    d["distributed"] = dict(design["distributed"], links=[])
+    return d
+
+
+def soft_gains_lower(hard, soft):
+    """The paper's claim, decided with a 10 % margin on both max and mean abs(k)."""
+    return bool(soft["kmax"] < 0.9 * hard["kmax"] and soft["kmean"] < 0.9 * hard["kmean"])
+
+
+def experiment_topology(report, grid, built, t_end):
+    """Hard vs soft graph: pictures, gains, the same load steps."""
+    hard, soft = built["hard"][1], built["soft"][1]
+    name = f"{grid}-topologies.png"
+    plot_topologies([physical_only(hard), hard, soft],
+                    ["(a) physical (grey: lines)", "(b) hard: links (red)", "(c) soft: links (red)"], report.out / name)
+    report.add(f"### {grid}: hard vs soft communication graph\n")
+    report.figure(name, f"{grid}: physical topology and the hard / soft communication graphs")
+    table = "| graph | certificate holds | directed links | max abs(k) [V] | mean abs(k) [V] | max Re λ [1/s] |\n|---|---|---|---|---|---|\n"
+    out = {}
+    runs = {}
+    for g in ("hard", "soft"):
+        d = built[g][1]
+        n_links, kmax, kmean = gains_summary(d)
+        table += f"| {g} | {d['certificate']['holds']} | {n_links} | {kmax:.4g} | {kmean:.4g} | {d['certificate']['max_real_eig']:.4f} |\n"
+        events = load_step_events(d)
+        res = simulate(built[g][2], t_end, H, record_names(d), start=equilibrium_start(d), events=events)
+        runs[g] = avg_metrics(res, d, events, t_end)
+        out[g] = dict(links=n_links, kmax=kmax, kmean=kmean, rows=runs[g], v_avg=res["V_avg"], t=res["t"])
+    report.add(table + "\n")
+    fig, ax = plt.subplots(figsize=(8, 3.2))
+    for g in ("hard", "soft"):
+        ax.plot(out[g]["t"], out[g]["v_avg"], lw=1, label=g)
+    ax.set_xlabel("t [s]")
+    ax.set_ylabel("V_avg [V]")
+    ax.legend()
+    ax.grid(alpha=0.3)
+    ax.set_title(f"{grid}: average voltage under the load steps, hard vs soft graph")
+    fig.tight_layout()
+    name = f"{grid}-hard-vs-soft.png"
+    fig.savefig(report.out / name, dpi=DPI)
+    plt.close(fig)
+    report.figure(name, f"{grid}: average voltage, hard vs soft")
+    report.add(avg_table(runs))
+    ratio = (out["hard"]["kmax"] / out["soft"]["kmax"]) if out["soft"]["kmax"] > 0 else math.inf
+    claim = soft_gains_lower(out["hard"], out["soft"])
+    out["claim_holds"] = claim
+    report.add(
+        f"\nPaper's claim: soft-graph gains lower than hard (max 1268 vs 270, mean 826 vs 117). Here max abs(k) hard / soft = {ratio:.3g}, "
+        f"mean {out['hard']['kmean']:.4g} vs {out['soft']['kmean']:.4g}: "
+        + ("the claim holds in our designs (both max and mean at least 10 % lower).\n" if claim
+           else "**the claim does not hold in our designs** (soft max and mean abs(k) not both at least 10 % lower than hard).\n")
+    )
+    for g in ("hard", "soft"):
+        out[g].pop("v_avg")
+        out[g].pop("t")
+    return out
+
+
+def experiment_droop(report, fmu, design, grid, t_end):
+    """Droop baseline vs the paper's controller under the same load steps."""
+    events = load_step_events(design)
+    start = equilibrium_start(design)
+    res_d = simulate(fmu, t_end, H, record_names(design), start=start, events=events)
+    start_droop = dict(start)
+    start_droop["control.mode"] = enum_value(fmu, "control.mode", "droop")
+    start_droop["layers.distributed"] = False  # droop's secondary restoration from 1 s, as the paper
+    ev_droop = [Event(1.0, {"layers.distributed": True}, "droop secondary on")] + events
+    res_r = simulate(fmu, t_end, H, record_names(design), start=start_droop, events=ev_droop)
+    fig, ax = plt.subplots(figsize=(8, 3.2))
+    ax.plot(res_d["t"], res_d["V_avg"], lw=1, label="dissipativity (paper's controller)")
+    ax.plot(res_r["t"], res_r["V_avg"], lw=1, label="droop + secondary average-voltage restoration")
+    for e in ev_droop:
+        ax.axvline(e.t, color="grey", ls=":", lw=0.8)
+    ax.set_xlabel("t [s]")
+    ax.set_ylabel("V_avg [V]")
+    ax.grid(alpha=0.3)
+    ax.legend(fontsize=8)
+    ax.set_title(f"{grid}: average voltage, dissipativity vs droop")
+    fig.tight_layout()
+    name = f"{grid}-droop.png"
+    fig.savefig(report.out / name, dpi=DPI)
+    plt.close(fig)
+    rows = {"dissipativity": avg_metrics(res_d, design, events, t_end), "droop": avg_metrics(res_r, design, ev_droop, t_end)}
+    # compare the transient of each load step (phases after the load events)
+    step_labels = [e.label for e in events]
+    def peaks(rws):
+        return [max(r["overshoot"], r["undershoot"]) for r in rws if any(r["phase"].startswith(lbl) for lbl in step_labels)]
+    pd, pr = peaks(rows["dissipativity"]), peaks(rows["droop"])
+    claim = all(a < b for a, b in zip(pd, pr))
+    report.add(f"### {grid}: comparison with droop control\n")
+    report.add(
+        "Droop law (FMU `control.mode = droop`, model docs of `fmu/src/model/mod.rs`): V*_i = V_nom − d_i I_ti + δ, "
+        "d_i = ((v_nominal − v_min)/2)/I_rated,i (equal per-unit droop), inner voltage PI with the design's gains, "
+        "secondary average-voltage restoration δ' = k_avg (V_nom − mean V_i), k_avg = 5 1/s; the standard hierarchical "
+        "scheme reviewed by Dragičević et al., IEEE Trans. Power Electron. 31(7), 2016. The paper cites Guo et al. 2018 "
+        "for its droop gains; we did not re-tune them. Both runs start at the design's equilibrium; droop's restoration "
+        "is switched on at 1 s as in the paper.\n\n"
+    )
+    report.figure(name, f"{grid}: average voltage, dissipativity vs droop")
+    report.add(avg_table(rows))
+    report.add(
+        f"\nLargest excursion of V_avg from V_r after each load step (% of V_r): dissipativity {', '.join(f'{x:.3f}' for x in pd)}; "
+        f"droop {', '.join(f'{x:.3f}' for x in pr)}. Paper's claim (droop has larger peaks at every load change): "
+        + ("**holds** in our model.\n" if claim else "**does not hold** in our model.\n")
+    )
+    return dict(rows=rows, peaks_dissipativity=pd, peaks_droop=pr, claim_holds=bool(claim))
+
+
+def experiment_beyond_rating(report, fmu, design, grid, t_end):
+    """+3 A per DG and R_L halved: beyond rating."""
+    events = load_step_events(design, added_current=3.0, y_factor=2.0)
+    start = equilibrium_start(design)
+    start["layers.secondary"] = True
+    res = simulate(fmu, t_end, H, record_names(design), start=start, events=events)
+    name = f"{grid}-beyond-rating.png"
+    title = f"{grid}: load steps beyond rating (+3 A per DG, R_L halved), secondary on"
+    plot_run(res, design, events, report.out / name, title)
+    rows = phase_metrics(res, design, events, t_end)
+    report.add(f"### {title}\n")
+    report.add(
+        "**The FMU does not model converter current or voltage limits, and its integrators have no anti-windup.** "
+        "Beyond rating the simulated converters simply deliver more than rated current (the loading column), "
+        "so voltages and sharing are still restored; a real converter would hit its current limit, lose voltage "
+        "regulation and its integrators would wind up. These numbers therefore describe an idealised plant.\n\n"
+    )
+    report.figure(name, title)
+    report.add(metrics_table(rows))
+    return rows
+
+
+def experiment_links(report, grid, weights, out, t_end):
+    """Links vs performance: sweep the certified mode's link weight on the soft graph."""
+    points = []
+    designs = []
+    for w in weights:
+        fmu_path, d = build(grid, "certified", "soft", out, extra=("--link-weight", w), tag=f"{grid}-links-{w:g}")
+        fmu = Fmu(fmu_path)
+        events = load_step_events(d)
+        res = simulate(fmu, t_end, H, record_names(d), start=equilibrium_start(d), events=events)
+        fmu.close()
+        ids = ids_of(d)
+        m = res["t"] >= 2.0
+        V = np.stack([res[f"{i}.V"][m] for i in ids])
+        verr = float(np.mean(np.abs(V - np.array(d["equilibrium"]["v_ref"])[:, None])))
+        serr = float(np.mean(res["I_pu_spread"][m]))
+        n_links, kmax, kmean = gains_summary(d)
+        points.append(dict(weight=w, links=n_links, v_err=verr, spread=serr, kmax=kmax, holds=d["certificate"]["holds"]))
+        designs.append(d)
+    fig, (a1, a2) = plt.subplots(1, 2, figsize=(9, 3.2))
+    xs = [p["links"] for p in points]
+    a1.plot(xs, [p["v_err"] for p in points], "o-")
+    a2.plot(xs, [p["spread"] for p in points], "o-")
+    a1.set_xlabel("directed links")
+    a2.set_xlabel("directed links")
+    a1.set_ylabel("mean abs(V − V_r) over t ≥ 2 s [V]")
+    a2.set_ylabel("mean per-unit spread over t ≥ 2 s")
+    for a in (a1, a2):
+        a.grid(alpha=0.3)
+    fig.suptitle(f"{grid}: links vs performance (certified mode, soft graph, link-weight sweep)", fontsize=9)
+    fig.tight_layout()
+    name = f"{grid}-links-performance.png"
+    fig.savefig(out / name, dpi=DPI)
+    plt.close(fig)
+    name2 = f"{grid}-links-topologies.png"
+    plot_topologies(designs, [f"w = {p['weight']:g}: {p['links']} links" for p in points], out / name2)
+    report.add(f"## {grid}: links vs performance (paper Fig. 1)\n")
+    report.figure(name, "average voltage error and sharing error vs number of links")
+    report.figure(name2, "the topologies of the sweep")
+    t = "| link weight | directed links | max abs(k) [V] | certificate holds | mean abs(V − V_r) [V] | mean spread [pu] |\n|---|---|---|---|---|---|\n"
+    for p in points:
+        t += f"| {p['weight']:g} | {p['links']} | {p['kmax']:.4g} | {p['holds']} | {p['v_err']:.3e} | {p['spread']:.3e} |\n"
+    report.add(t)
+    return points
+
+
 def main():
     parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     parser.add_argument("--out", default=str(ROOT / "experiments" / "out"))
     parser.add_argument("--md", default=str(ROOT / "EXPERIMENTS.md"))
     parser.add_argument("--mode", default="certified", help="designer mode for the main designs")
-    parser.add_argument("--quick", action="store_true", help="shorter runs (for smoke tests)")
+    parser.add_argument("--quick", action="store_true", help="shorter runs, 4-DG grid only (smoke test)")
     args = parser.parse_args()
     out = pathlib.Path(args.out)
     out.mkdir(parents=True, exist_ok=True)
-    t_end = 4.0 if args.quick else 10.0
+    t_end = 4.5 if args.quick else 10.0
     report = Report(out)
     started = time.time()
     summary = {}
 
-    for grid in ["paper-4dg", "paper-10dg"]:
-        print(f"[{time.time() - started:6.1f} s] {grid}: designs and FMUs", flush=True)
-        fmu_path, design = build(grid, args.mode, "hard", out)
-        fmu = Fmu(fmu_path)
-        report.add(f"## {grid}\n")
-        print(f"[{time.time() - started:6.1f} s] {grid}: layer activation", flush=True)
-        experiment_activation(report, fmu, design, grid, t_end, varied=False)
-        experiment_activation(report, fmu, design, grid, t_end, varied=True)
-        print(f"[{time.time() - started:6.1f} s] {grid}: load changes", flush=True)
-        _, rows_paper = experiment_load_changes(report, fmu, design, grid, t_end)
-        _, rows_sec = experiment_load_changes(report, fmu, design, grid, t_end, secondary=True)
-        summary[grid] = dict(paper=rows_paper, secondary=rows_sec)
-        print(f"[{time.time() - started:6.1f} s] {grid}: disturbances", flush=True)
-        summary[grid]["disturbance"] = experiment_disturbance(report, fmu, design, grid, t_end)
-        fmu.close()
+    def log(msg):
+        print(f"[{time.time() - started:6.1f} s] {msg}", flush=True)
 
+    grids = ["paper-4dg"] if args.quick else ["paper-4dg", "paper-10dg"]
+    for grid in grids:
+        log(f"{grid}: designs and FMUs")
+        built = {}
+        for g in ("hard", "soft"):
+            fmu_path, design = build(grid, args.mode, g, out)
+            built[g] = (fmu_path, design, Fmu(fmu_path))
+        _, design, fmu = built["hard"]
+        s = summary[grid] = {}
+        report.add(f"## {grid}\n")
+        report.add(design_text(design) + secondary_text(design))
+        log(f"{grid}: layer activation")
+        _, s["activation"] = experiment_activation(report, fmu, design, grid, t_end, varied=False)
+        _, s["activation_varied"] = experiment_activation(report, fmu, design, grid, t_end, varied=True)
+        log(f"{grid}: load changes")
+        report.add("Load changes within rating: +1 A per DG at 2 s, Y_L × 1/0.9 at 4 s, restored at 8 s "
+                   "(loading columns: per-unit current at the end of each phase).\n\n")
+        _, s["paper"] = experiment_load_changes(report, fmu, design, grid, t_end)
+        _, s["secondary"] = experiment_load_changes(report, fmu, design, grid, t_end, secondary=True)
+        ends = [r["spread_end"] for r in s["secondary"]]
+        report.add(f"\nWith the secondary layer the per-unit spread at the end of every phase is at most {max(ends):.2e} "
+                   f"({'< 1e-3 in every phase' if max(ends) < 1e-3 else '**not below 1e-3 in every phase**'}).\n")
+        if grid == "paper-4dg" or not args.quick:
+            log(f"{grid}: beyond rating")
+            s["beyond_rating"] = experiment_beyond_rating(report, fmu, design, grid, t_end)
+        log(f"{grid}: hard vs soft")
+        s["topology"] = experiment_topology(report, grid, built, t_end)
+        log(f"{grid}: disturbances")
+        s["disturbance"] = experiment_disturbance(report, fmu, design, grid, t_end)
+        log(f"{grid}: droop")
+        s["droop"] = experiment_droop(report, fmu, design, grid, t_end)
+        for g in built.values():
+            g[2].close()
+    log("links vs performance")
+    weights = [0.1, 0.01, 3e-3, 1e-3, 1e-4, 0.0] if not args.quick else [0.1, 0.0]
+    summary["links"] = experiment_links(report, "paper-4dg", weights, out, t_end)
+
+    for f in out.glob("*.fmu"):
+        f.unlink()  # rebuilt on every run; the design files stay as the record
     (out / "summary.json").write_text(json.dumps(summary, indent=1))
     header = (
         "# Experiments\n\n"
-        "Regenerate with `.venv/bin/python experiments/run.py` (figures in experiments/out/). "
-        f"Every run drives the packaged FMU with fmpy at h = {H:g} s.\n\n"
+        "Regenerate everything (designs, FMUs, figures, this file) with\n\n"
+        "    cargo build --release && .venv/bin/python experiments/run.py\n\n"
+        f"(figures in experiments/out/, numbers also in experiments/out/summary.json). Every run drives the FMU "
+        f"built by `dcmg synthesize` + `dcmg secondary` + `dcmg package` with fmpy, call by call, at h = {H:g} s. "
+        "Metrics per phase (between input events): max abs(V_i − V_ri) over DGs, settling = last time any DG is "
+        "outside the 1 % band of V_ri, measured from the phase start ('not settled' if still outside at its end), "
+        "overshoot / undershoot = largest excursion above / below V_ri in %, per-unit spread = max − min of "
+        "I_ti/I_rated,i. Numbers are as they came out; nothing was tuned to the result.\n\n"
+        f"Run time: {time.time() - started:.0f} s.\n\n"
     )
     pathlib.Path(args.md).write_text(header + "\n".join(report.parts))
-    print(f"[{time.time() - started:6.1f} s] wrote {args.md}", flush=True)
+    log(f"wrote {args.md}")
 
 
 if __name__ == "__main__":

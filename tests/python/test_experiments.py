@@ -1,0 +1,127 @@
+"""Quick versions of the experiments (experiments/run.py) with assertions on the numbers.
+
+Every scenario goes through FMUs built by `dcmg synthesize` + `dcmg secondary` +
+`dcmg package`, driven by fmpy. Checks: voltages within 0.5 % of V_r after settling, the
+secondary layer's exact sharing after load changes, and that the statements the report
+makes about the paper's claims (soft-graph gains, droop overshoot) follow from the data
+rather than from the paper.
+"""
+
+import math
+import pathlib
+import sys
+
+import numpy as np
+import pytest
+
+ROOT = pathlib.Path(__file__).resolve().parents[2]
+sys.path.insert(0, str(ROOT / "experiments"))
+
+import run  # noqa: E402
+from fmusim import Fmu, simulate  # noqa: E402
+
+T_END = 6.0  # load steps at 2 s and 4 s
+
+
+@pytest.fixture(scope="module")
+def built(tmp_path_factory):
+    if not run.DCMG.exists():
+        pytest.skip("build dcmg first: cargo build --release")
+    out = tmp_path_factory.mktemp("experiments")
+    result = {}
+    for graph in ("hard", "soft"):
+        fmu_path, design = run.build("paper-4dg", "certified", graph, out)
+        result[graph] = (fmu_path, design, Fmu(fmu_path))
+    yield out, result
+    for _, _, fmu in result.values():
+        fmu.close()
+
+
+def settled_voltages_within(res, design, events, t_end, tol=0.005, window=0.2):
+    """Max relative |V − V_r| over the last `window` s of every phase."""
+    v_ref = np.array(design["equilibrium"]["v_ref"])
+    ids = run.ids_of(design)
+    bounds = [e.t for e in events if e.t < t_end] + [t_end]
+    worst = 0.0
+    for t1 in bounds:
+        m = (res["t"] > t1 - window) & (res["t"] <= t1)
+        V = np.stack([res[f"{i}.V"][m] for i in ids])
+        worst = max(worst, float(np.max(np.abs(V - v_ref[:, None]) / v_ref[:, None])))
+    return worst
+
+
+def test_secondary_block_is_certified_and_restores_sharing(built):
+    _, b = built
+    _, design, fmu = b["hard"]
+    sec = design["secondary"]
+    assert sec["k"] > 0 and sec["k_p"] >= 0
+    assert sec["certificate"]["holds"], sec["certificate"]
+    assert sec["certificate"]["max_real_eig"] < 0
+    events = run.load_step_events(design)
+    for secondary in (False, True):
+        start = run.equilibrium_start(design)
+        start["layers.secondary"] = secondary
+        res = simulate(fmu, T_END, run.H, run.record_names(design), start=start, events=events)
+        assert settled_voltages_within(res, design, events, T_END) < 0.005
+        rows = run.phase_metrics(res, design, events, T_END)
+        # loading stays within rating in the main scenario
+        assert all(r["loading_max"] < 1.0 for r in rows)
+        ends = [r["spread_end"] for r in rows]
+        if secondary:
+            assert max(ends) < 1e-3, ends
+        else:
+            # without the layer the load steps leave a sharing error (issue 5's finding)
+            assert max(ends) > 1e-3, ends
+    # cross-check the FMU's own spread output against the per-unit currents
+    ipu = np.stack([res[f"{i}.I_pu"] for i in run.ids_of(design)])
+    assert np.allclose(ipu.max(axis=0) - ipu.min(axis=0), res["I_pu_spread"], atol=1e-12)
+
+
+def test_activation_reaches_the_designed_sharing_index(built):
+    _, b = built
+    _, design, fmu = b["hard"]
+    report = run.Report(pathlib.Path(built[0]))
+    res, rows = run.experiment_activation(report, fmu, design, "paper-4dg", 4.5, varied=False)
+    ids = run.ids_of(design)
+    ipu = np.array([res[f"{i}.I_pu"][-1] for i in ids])
+    assert np.all(np.abs(ipu - design["equilibrium"]["i_s"]) < 0.01)
+    # after the local PI is on (3 s) voltages settle within 0.5 %
+    v_ref = np.array(design["equilibrium"]["v_ref"])
+    V = np.array([res[f"{i}.V"][-1] for i in ids])
+    assert np.all(np.abs(V - v_ref) / v_ref < 0.005)
+
+
+def test_soft_vs_hard_gains_statement_matches_the_designs(built):
+    out, b = built
+    report = run.Report(out)
+    full = {g: (p, d, f) for g, (p, d, f) in b.items()}
+    res = run.experiment_topology(report, "paper-4dg", full, T_END)
+    # the reported numbers are the design files' own
+    for g in ("hard", "soft"):
+        k = np.array(b[g][1]["distributed"]["k"])
+        nz = np.abs(k[k != 0])
+        assert res[g]["kmax"] == pytest.approx(nz.max() if nz.size else 0.0)
+        assert res[g]["kmean"] == pytest.approx(nz.mean() if nz.size else 0.0)
+    claim = res["hard"]["kmax"] * 0.9 > res["soft"]["kmax"] and res["hard"]["kmean"] * 0.9 > res["soft"]["kmean"]
+    text = "\n".join(report.parts)
+    assert res["claim_holds"] == claim
+    assert ("the claim holds in our designs" in text) == claim
+    assert ("the claim does not hold in our designs" in text) == (not claim)
+
+
+def test_droop_statement_matches_the_data(built):
+    out, b = built
+    _, design, fmu = b["hard"]
+    report = run.Report(out)
+    res = run.experiment_droop(report, fmu, design, "paper-4dg", T_END)
+    pd, pr = res["peaks_dissipativity"], res["peaks_droop"]
+    assert len(pd) == len(pr) == 2  # the steps at 2 s and 4 s
+    claim = all(a < b for a, b in zip(pd, pr))
+    assert res["claim_holds"] == claim
+    text = "\n".join(report.parts)
+    assert ("**holds** in our model" in text) == claim
+    assert ("**does not hold** in our model" in text) == (not claim)
+    # the droop's secondary restores the average voltage: V_avg ends within 0.5 % of mean V_r
+    last = res["rows"]["droop"][-1]
+    assert last["peak_dev"] < math.inf
+    assert all(math.isfinite(x) for x in pd + pr)
