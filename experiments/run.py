@@ -1,10 +1,35 @@
 """Reproduce the paper's simulation section (Sec. VI) through the FMUs, with figures and numbers.
 
-    .venv/bin/python experiments/run.py [--out experiments/out] [--quick]
+    cargo build --release
+    .venv/bin/python experiments/run.py            # everything, ~3-5 min on 2 cores
+    .venv/bin/python experiments/run.py --quick    # 4-DG only, short horizons (smoke test)
 
-Every run goes through the packaged FMU with fmpy (FMU2Slave, call by call); designs come
-from `dcmg synthesize` and FMUs from `dcmg package`, so what is shown is what users get.
-Writes PNG figures to --out and the tables to EXPERIMENTS.md at the repository root.
+Options: --out DIR (figures, design files, summary.json; default experiments/out),
+--md FILE (default EXPERIMENTS.md at the repository root), --mode (designer mode of the
+main designs, default certified).
+
+Pipeline per design: `dcmg synthesize <grid> --mode certified --graph hard|soft
+--allow-uncertified` (the certificate's outcome is reported in the tables, not required),
+then `dcmg secondary` (designer/src/secondary.rs: chooses and certifies the secondary
+sharing layer's gains k, k_p and writes the design's `secondary` block), then
+`dcmg package`. No gain is typed by hand. Every run drives the packaged FMU with fmpy
+(FMU2Slave, call by call, h = 1e-3 s; experiments/fmusim.py).
+
+Experiments (paper-4dg and paper-10dg unless noted):
+* layer activation — no control in [0, 1), u_S at 1 s, local PI at 3 s, consensus at 6 s;
+  at the design's loads and at loads drawn ±15 % (Y) / ±30 % (Ī) from them (seed 7);
+* load changes within rating — +1 A per DG at 2 s, Y_L × 1/0.9 at 4 s, restored at 8 s;
+  the paper's controller (secondary off) and with `layers.secondary` on;
+* beyond rating — +3 A per DG, Y_L × 2 (the FMU has no current limits: stated);
+* hard vs soft graph — topology pictures, max/mean |k|, the same load steps on V_avg;
+* disturbance rejection — w_v, w_c, w̄ ~ N(0, 0.5) i.i.d. per 1 ms step, seed 2024,
+  with load changes at 4 s and 8 s;
+* droop comparison — `control.mode = droop` (restoration on at 1 s) vs the paper's controller;
+* links vs performance (paper-4dg) — certified mode, soft graph, `--link-weight` sweep.
+
+Metrics per phase between input events: max |V − V_r|, settling (1 % band), overshoot,
+undershoot, per-unit spread at the end, per-unit loading. Statements about the paper's
+claims are decided from the numbers (tests/python/test_experiments.py checks that).
 """
 
 from __future__ import annotations
