@@ -71,17 +71,33 @@ fn to_complex(m: &DMatrix<f64>) -> DMatrix<Complex<f64>> {
     m.map(|x| Complex::new(x, 0.0))
 }
 
-/// Only σ_max(G(jω)).
+/// Only σ_max(G(jω)). With fewer outputs than inputs the adjoint
+/// `Gᴴ = Eᵀ (−jωI − Aᵀ)⁻¹ Cᵀ` is formed instead (fewer right-hand sides).
 pub fn sigma_max(a: &DMatrix<f64>, e: &DMatrix<f64>, c: &DMatrix<f64>, omega: f64) -> f64 {
     let n = a.nrows();
-    let mut m = to_complex(&(-a));
+    let adjoint = c.nrows() < e.ncols();
+    let mut m = if adjoint {
+        to_complex(&(-a.transpose()))
+    } else {
+        to_complex(&(-a))
+    };
+    let jw = Complex::new(0.0, if adjoint { -omega } else { omega });
     for i in 0..n {
-        m[(i, i)] += Complex::new(0.0, omega);
+        m[(i, i)] += jw;
     }
-    let Some(x) = m.lu().solve(&to_complex(e)) else {
+    let rhs = if adjoint {
+        to_complex(&c.transpose())
+    } else {
+        to_complex(e)
+    };
+    let Some(x) = m.lu().solve(&rhs) else {
         return f64::INFINITY;
     };
-    let g = to_complex(c) * x;
+    let g = if adjoint {
+        to_complex(&e.transpose()) * x
+    } else {
+        to_complex(c) * x
+    };
     g.singular_values().max()
 }
 
@@ -280,11 +296,15 @@ pub fn hinf_norm(
 
 /// Matrix sign function by the scaled Newton iteration.
 fn matrix_sign(h: &DMatrix<f64>) -> Result<DMatrix<f64>, CertificateError> {
+    // The result only seeds a candidate P that is then checked by Cholesky, so an
+    // iterate that stagnates at a small step is accepted too.
     let n = h.nrows();
     let mut z = h.clone();
+    let mut best_diff = f64::INFINITY;
     for it in 0..100 {
-        let lu = z.clone().lu();
-        let inv = lu
+        let inv = z
+            .clone()
+            .lu()
             .try_inverse()
             .ok_or(CertificateError::SignNoConvergence)?;
         // determinant scaling c = |det Z|^(−1/n), only in the first iterations
@@ -302,9 +322,17 @@ fn matrix_sign(h: &DMatrix<f64>) -> Result<DMatrix<f64>, CertificateError> {
         if !size.is_finite() {
             return Err(CertificateError::SignNoConvergence);
         }
-        if diff <= 1e-13 * size && it > 2 {
+        let rel = diff / size;
+        if rel <= 1e-13 && it > 2 {
             return Ok(z);
         }
+        if it > 12 && rel >= 0.5 * best_diff && rel <= 1e-7 {
+            return Ok(z);
+        }
+        best_diff = best_diff.min(rel);
+    }
+    if best_diff <= 1e-7 {
+        return Ok(z);
     }
     Err(CertificateError::SignNoConvergence)
 }
@@ -516,6 +544,7 @@ mod tests {
     fn decay_certificate_brackets_the_spectral_abscissa() {
         let (a, _, _) = second_order(0.3); // Re λ = −0.3
         assert!(certify_decay(&a, 0.29).holds);
+        assert!(certify_decay(&a, 0.2999).holds);
         assert!(!certify_decay(&a, 0.31).holds);
     }
 

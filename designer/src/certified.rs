@@ -17,7 +17,7 @@
 //! proximal step (soft thresholding), which sets unneeded links exactly to zero.
 //!
 //! **Constraints** kept along the way by rejecting steps (the start is feasible):
-//! `max Re λ(A) ≤ −(1+10⁻³) σ_floor` with `σ_floor = decay_fraction · σ_0` (σ_0 the decay
+//! `max Re λ(A) ≤ −(1+10⁻²) σ_floor` with `σ_floor = decay_fraction · σ_0` (σ_0 the decay
 //! rate of the start), and the all-states norm at its sampled frequencies not above the
 //! K = 0 value of the start (it peaks at ω = 0 and its DC value does not depend on k).
 //!
@@ -337,7 +337,12 @@ fn all_states_estimate(microgrid: &Microgrid, gains: &Gains) -> f64 {
         return f64::INFINITY;
     }
     let c = Output::All.matrix(microgrid);
-    peaks(&sys.A, &sys.E, &c, &eig, 12, 1)
+    // the all-states peak sits at or near ω = 0: a short grid, no eigen-frequencies
+    let slow: Vec<_> = eig
+        .iter()
+        .map(|z| nalgebra::Complex::new(z.re, 0.0))
+        .collect();
+    peaks(&sys.A, &sys.E, &c, &slow, 12, 1)
         .first()
         .map(|p| p.1)
         .unwrap_or(f64::INFINITY)
@@ -386,7 +391,10 @@ impl SplitMix {
 }
 
 /// Run the structured H∞ search and verify the result.
-pub fn synthesize(microgrid: &Microgrid, settings: &CertifiedSettings) -> CertifiedResult {
+pub fn synthesize(
+    microgrid: &Microgrid,
+    settings: &CertifiedSettings,
+) -> Result<CertifiedResult, crate::DesignError> {
     let clock = std::time::Instant::now();
     let n = microgrid.n_dgs();
     let (kp0, ki0): (Vec<f64>, Vec<f64>) = microgrid
@@ -441,7 +449,18 @@ pub fn synthesize(microgrid: &Microgrid, settings: &CertifiedSettings) -> Certif
             theta0[n + i] = ki0[i] / structure.ki_scale[i];
         }
     }
-    let start = evaluate(microgrid, &structure, &theta0, &c).expect("the start is evaluable");
+    let start = match evaluate(microgrid, &structure, &theta0, &c) {
+        Some(e) if e.sigma.is_finite() => e,
+        other => {
+            return Err(crate::DesignError::Infeasible {
+                stage: "local",
+                reason: format!(
+                    "the triple-pole PI start is not a stable loop (max Re λ = {:.4e} 1/s)",
+                    other.map_or(f64::NAN, |e| e.max_re)
+                ),
+            })
+        }
+    };
     let gamma0 = start.sigma;
     let decay_start = -start.max_re;
     let decay_floor = settings.decay_fraction * decay_start;
@@ -460,7 +479,7 @@ pub fn synthesize(microgrid: &Microgrid, settings: &CertifiedSettings) -> Certif
     };
     let feasible = |theta: &[f64], e: &Eval| -> bool {
         e.sigma.is_finite()
-            && e.max_re <= -(1.0 + 1e-3) * decay_floor
+            && e.max_re <= -(1.0 + 1e-2) * decay_floor
             && all_states_estimate(microgrid, &structure.gains(theta)) <= all_cap
     };
 
@@ -546,7 +565,7 @@ pub fn synthesize(microgrid: &Microgrid, settings: &CertifiedSettings) -> Certif
         .all
         .as_ref()
         .is_some_and(|(_, cert)| cert.gamma <= (1.0 + settings.all_gain_tolerance) * all_reference);
-    CertifiedResult {
+    Ok(CertifiedResult {
         gains,
         verification,
         gamma_start: gamma0,
@@ -558,7 +577,7 @@ pub fn synthesize(microgrid: &Microgrid, settings: &CertifiedSettings) -> Certif
         all_within_reference,
         search_seconds,
         verify_seconds: clock.elapsed().as_secs_f64() - search_seconds,
-    }
+    })
 }
 
 #[cfg(test)]
@@ -628,7 +647,8 @@ mod tests {
                         graph,
                         ..Default::default()
                     },
-                );
+                )
+                .unwrap();
                 check(&m, &r, graph);
                 // and it improves on the K = 0 start
                 assert!(r.verification.performance.as_ref().unwrap().0.value() < r.gamma_start);
@@ -658,7 +678,8 @@ mod tests {
                     restarts: 0,
                     ..Default::default()
                 },
-            );
+            )
+            .unwrap();
             check(&m, &r, graph);
         }
     }
