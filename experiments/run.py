@@ -592,6 +592,30 @@ def experiment_links(report, grid, weights, out, t_end):
     return points
 
 
+def summary_text(summary):
+    """Key numbers up front."""
+    lines = ["## Summary\n"]
+    for grid, s in summary.items():
+        if grid == "links":
+            continue
+        sec_end = max(r["spread_end"] for r in s["secondary"])
+        pap_end = max(r["spread_end"] for r in s["paper"])
+        peak = max(r["peak_dev"] for r in s["paper"][1:])
+        lines.append(
+            f"- {grid}: load steps within rating: max abs(V − V_r) {peak:.3f} V; per-unit spread at phase ends "
+            f"up to {pap_end:.2e} with the paper's controller, {sec_end:.2e} with the secondary layer "
+            f"({'< 1e-3 everywhere' if sec_end < 1e-3 else 'NOT < 1e-3 everywhere'}). "
+            f"Soft-graph gains lower than hard: {s['topology']['claim_holds']}. "
+            f"Droop peaks larger than dissipativity at every step: {s['droop']['claim_holds']}. "
+            f"Disturbance std of V − V_r: {s['disturbance']['std']:.3f} V."
+        )
+    if "links" in summary:
+        pts = summary["links"]
+        lines.append("- paper-4dg links sweep: " + "; ".join(
+            f"{p['links']} links → mean abs(V−V_r) {p['v_err']:.3e} V, spread {p['spread']:.3e}" for p in pts))
+    return "\n".join(lines) + "\n\n"
+
+
 def main():
     parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     parser.add_argument("--out", default=str(ROOT / "experiments" / "out"))
@@ -660,6 +684,16 @@ def main():
         "overshoot / undershoot = largest excursion above / below V_ri in %, per-unit spread = max − min of "
         "I_ti/I_rated,i. Numbers are as they came out; nothing was tuned to the result.\n\n"
         f"Run time: {time.time() - started:.0f} s.\n\n"
+        "**Secondary sharing layer.** `dcmg secondary` (designer/src/secondary.rs) chooses k, k_p on a grid "
+        "(k ∈ 10^-1…10^4, k_p ∈ {0} ∪ 10^-2…10^3) by exact step responses of the LTI error system with the layer on "
+        "(equations::secondary_error_system, reduced by the conserved Σz mode): every pair must be Hurwitz with "
+        "max Re λ ≤ −0.1 1/s at load scalings 0.5, 1, 1.5, and the fastest settling of spread (10⁻⁴ pu) and voltages "
+        "(1 mV) after three current steps wins, smaller gains on ties. The certificate is a common quadratic Lyapunov "
+        "matrix for the four vertices of a load-scale × gain-scale box (the closed-loop matrix is affine in both): "
+        "first the centre's Lyapunov matrix, else (≤ 30 states) an LMI on Clarabel; it holds only if Cholesky "
+        "factorisations of P and of every −(A_vᵀP + PA_v) succeed. Boxes tried widest first: [0.5, 2]², [0.5, 1.5]², "
+        "[0.75, 1.25]², [0.9, 1.1]².\n\n"
+        + summary_text(summary)
     )
     pathlib.Path(args.md).write_text(header + "\n".join(report.parts))
     log(f"wrote {args.md}")

@@ -639,26 +639,3 @@ mod tests {
         assert!(block["settling_s"].as_f64().unwrap() < 30.0);
     }
 }
-
-#[cfg(test)]
-mod probe {
-    use super::*;
-    #[test]
-    #[ignore]
-    fn probe_design_file() {
-        let path = std::env::var("DCMG_PROBE").unwrap();
-        let d = Design::from_path(std::path::Path::new(&path)).unwrap();
-        let a = adjacency(d.microgrid.n_dgs(), &graph(&d));
-        println!("primary {}", primary_abscissa(&d));
-        for &k in &[0.1, 1.0, 10.0, 100.0, 1000.0] {
-            for &kp in &[0.0, 0.1, 1.0, 10.0, 100.0] {
-                let (am, em) = closed_loop(&d, &a, 1.0, k, kp);
-                println!(
-                    "k {k} kp {kp} abs {:.4} settle {}",
-                    abscissa(&am),
-                    sharing_settling_time(&d.microgrid, &am, &em)
-                );
-            }
-        }
-    }
-}
