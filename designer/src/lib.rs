@@ -25,6 +25,7 @@ pub mod equilibrium;
 pub mod generate;
 pub mod lmi;
 pub mod paper;
+pub mod secondary;
 pub mod synthesis;
 pub mod tuning;
 pub mod verify;
