@@ -33,12 +33,9 @@ pub fn triple_pole_pi(r: f64, l: f64, c: f64, y: f64) -> (f64, f64) {
     (kp, ki)
 }
 
-/// Largest real part of the eigenvalues of a square matrix (1/s).
+/// Largest real part of the eigenvalues of a square matrix (1/s), on the balanced matrix.
 pub fn max_real_eigenvalue(a: &DMatrix<f64>) -> f64 {
-    a.complex_eigenvalues()
-        .iter()
-        .map(|z| z.re)
-        .fold(f64::NEG_INFINITY, f64::max)
+    crate::certificate::max_real_eig(a)
 }
 
 /// Build the local-only design.

@@ -49,9 +49,46 @@ pub enum CertificateError {
     SignNoConvergence,
 }
 
-/// Largest real part of the eigenvalues.
+/// Diagonal balancing (Parlett–Reinsch): `D⁻¹ A D` with D a diagonal of powers of two that
+/// equalise the off-diagonal row and column norms. A similarity transform, so the
+/// eigenvalues are those of `A`, and exact in floating point (powers of two); it keeps the
+/// QR iteration accurate when the entries span many orders of magnitude (e.g. nanohenry
+/// inductances give entries of 1e19 next to 1e-2).
+pub fn balance(a: &DMatrix<f64>) -> DMatrix<f64> {
+    let mut a = a.clone();
+    let n = a.nrows();
+    for _sweep in 0..200 {
+        let mut changed = false;
+        for i in 0..n {
+            let c: f64 = (0..n).filter(|&j| j != i).map(|j| a[(j, i)].abs()).sum();
+            let r: f64 = (0..n).filter(|&j| j != i).map(|j| a[(i, j)].abs()).sum();
+            if c == 0.0 || r == 0.0 || !(c.is_finite() && r.is_finite()) {
+                continue;
+            }
+            let f = 2f64.powi((0.5 * (r / c).log2()).round() as i32);
+            if c * f + r / f < 0.95 * (c + r) {
+                changed = true;
+                for j in 0..n {
+                    a[(j, i)] *= f;
+                    a[(i, j)] /= f;
+                }
+            }
+        }
+        if !changed {
+            break;
+        }
+    }
+    a
+}
+
+/// Eigenvalues, computed on the balanced matrix.
+pub fn eigenvalues(a: &DMatrix<f64>) -> nalgebra::DVector<nalgebra::Complex<f64>> {
+    balance(a).complex_eigenvalues()
+}
+
+/// Largest real part of the eigenvalues (1/s).
 pub fn max_real_eig(a: &DMatrix<f64>) -> f64 {
-    a.complex_eigenvalues()
+    eigenvalues(a)
         .iter()
         .map(|z| z.re)
         .fold(f64::NEG_INFINITY, f64::max)
@@ -191,7 +228,7 @@ fn hamiltonian(a: &DMatrix<f64>, r: &DMatrix<f64>, q: &DMatrix<f64>) -> DMatrix<
 /// parts (and moduli) of A's eigenvalues.
 pub fn candidate_frequencies(a: &DMatrix<f64>) -> Vec<f64> {
     let mut w = vec![0.0];
-    for z in a.complex_eigenvalues().iter() {
+    for z in eigenvalues(a).iter() {
         if z.im > 0.0 {
             w.push(z.im);
         }

@@ -327,9 +327,9 @@ fn parallel_lines() {
     check("parallel-lines", None);
 }
 
+/// 1 nH inductances put entries of 1e19 next to 1e-2 in A; the designer's eigenvalues are
+/// computed on the balanced matrix, so its max_real_eig agrees with the independent one.
 #[test]
-#[ignore = "designer bug: max_real_eig from an unbalanced eigen-solver is -8.1e4 where the loop's \
-            spectral abscissa is -1.2e7 (1 nH inductances, |A| up to 1e19); balance before Schur"]
 fn tiny_inductances_everywhere() {
     check("tiny-inductances", None);
 }

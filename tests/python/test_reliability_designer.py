@@ -32,13 +32,9 @@ STAGES = ("equilibrium:", "lines:", "local:", "global:", "verification:")
 TIMEOUT = 120
 
 
-# Known designer bug (the lead fixes it after merging): the designer's eigenvalues are
-# computed without balancing, so on 1 nH inductances (|A| up to 1e19) it reports
-# max_real_eig = -8.1e4 where LAPACK (balanced) gives -1.2e7; scipy's expm confirms the
-# fast decay. The certificate status itself (does not hold) is not affected.
-KNOWN = {
-    ("tiny-inductances", m): "designer max_real_eig without balancing" for m in ("local", "certified")
-}
+# Known designer limitations, marked strict xfail so that a fix shows up (none at present:
+# the eigenvalue bug on 1 nH inductances was fixed by balancing before the QR iteration).
+KNOWN: dict = {}
 
 
 def params():
