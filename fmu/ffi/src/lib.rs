@@ -1046,6 +1046,12 @@ pub unsafe extern "C" fn fmi2DoStep(
         inst.log_call(|| {
             format!("fmi2DoStep({currentCommunicationPoint}, {communicationStepSize})")
         });
+        // Benchmark baseline only (`--features trivial`, never in the shipped binary): the
+        // same shell path (lookup, lock, catch_unwind, conclude, log forwarding) without the
+        // model, so bench/fmu_stepping.sh can isolate the model's cost per step.
+        if cfg!(feature = "trivial") {
+            return Ok(());
+        }
         inst.do_step(currentCommunicationPoint, communicationStepSize)
     })
 }

@@ -23,36 +23,76 @@ pub struct StepStats {
 const CACHE_SIZE: usize = 8;
 
 /// The cache key: the bits of h and of everything A depends on.
-fn matrix_key(h: Option<f64>, p: &Parameters, u: &Inputs) -> Vec<u64> {
-    let mut key = Vec::with_capacity(8 + 4 * p.kp.len() + 2 * p.k.len());
-    key.push(h.map_or(u64::MAX, f64::to_bits));
-    key.push(match p.mode {
-        ControlMode::Dissipativity => 0,
-        ControlMode::Droop => 1,
-    });
+/// The cache key of a step matrix: h, mode, layers, then the bits of every parameter and
+/// input the matrix depends on, in the order of [`key_parts`].
+fn key_head(h: Option<f64>, p: &Parameters, u: &Inputs) -> [u64; 3] {
     let l = u.layers;
-    key.push(
+    [
+        h.map_or(u64::MAX, f64::to_bits),
+        match p.mode {
+            ControlMode::Dissipativity => 0,
+            ControlMode::Droop => 1,
+        },
         (l.steady_state as u64)
             | (l.local as u64) << 1
             | (l.distributed as u64) << 2
             | (l.secondary as u64) << 3,
-    );
-    let floats =
-        p.kp.iter()
-            .chain(&p.ki)
-            .chain(p.k.iter())
-            .chain(&u.load_y)
-            .chain(std::iter::once(&p.secondary.k))
-            .chain(std::iter::once(&p.secondary.k_p))
-            .chain(p.secondary.a.iter())
-            .chain(&p.droop.d)
-            .chain(std::iter::once(&p.droop.k_avg));
-    key.extend(floats.map(|v| v.to_bits()));
+    ]
+}
+
+fn key_parts<'a>(p: &'a Parameters, u: &'a Inputs) -> [&'a [f64]; 9] {
+    [
+        &p.kp,
+        &p.ki,
+        p.k.as_slice(),
+        &u.load_y,
+        std::slice::from_ref(&p.secondary.k),
+        std::slice::from_ref(&p.secondary.k_p),
+        p.secondary.a.as_slice(),
+        &p.droop.d,
+        std::slice::from_ref(&p.droop.k_avg),
+    ]
+}
+
+fn matrix_key(h: Option<f64>, p: &Parameters, u: &Inputs) -> Vec<u64> {
+    let parts = key_parts(p, u);
+    let mut key = Vec::with_capacity(3 + parts.iter().map(|s| s.len()).sum::<usize>());
+    key.extend(key_head(h, p, u));
+    for part in parts {
+        key.extend(part.iter().map(|v| v.to_bits()));
+    }
     key
 }
 
-/// The controlled microgrid, ready to step. Owns the plant data and caches of step
-/// matrices; `Clone` copies the caches (cheap: they are shared, immutable).
+/// Does `key` equal `matrix_key(h, p, u)`? (Compared slice by slice, without allocating.)
+fn key_matches(key: &[u64], h: Option<f64>, p: &Parameters, u: &Inputs) -> bool {
+    let parts = key_parts(p, u);
+    if key.len() != 3 + parts.iter().map(|s| s.len()).sum::<usize>()
+        || key[..3] != key_head(h, p, u)
+    {
+        return false;
+    }
+    let mut off = 3;
+    for part in parts {
+        let stored = &key[off..off + part.len()];
+        if !stored.iter().zip(part).all(|(k, v)| *k == v.to_bits()) {
+            return false;
+        }
+        off += part.len();
+    }
+    true
+}
+
+/// Position of the entry whose key is `matrix_key(h, p, u)`.
+fn position(
+    cache: &[(Vec<u64>, Arc<DMatrix<f64>>)],
+    h: Option<f64>,
+    p: &Parameters,
+    u: &Inputs,
+) -> Option<usize> {
+    cache.iter().position(|(k, _)| key_matches(k, h, p, u))
+}
+
 #[derive(Debug, Clone)]
 pub struct Simulator {
     plant: Plant,
@@ -62,6 +102,10 @@ pub struct Simulator {
     matrices: Vec<(Vec<u64>, Arc<DMatrix<f64>>)>,
     /// Per-component absolute tolerance scales (V for voltages, A for currents).
     atol: Vec<f64>,
+    /// The forced response Γ c of the last exact step, with the step matrix and the c it
+    /// was computed from: while neither changes (held inputs), a step is Φ x + (Γ c),
+    /// half the multiply-adds of [Φ | Γ] [x; c].
+    forced: Option<(Arc<DMatrix<f64>>, DVector<f64>, DVector<f64>)>,
 }
 
 fn lookup(
@@ -69,6 +113,20 @@ fn lookup(
     key: &[u64],
 ) -> Option<Arc<DMatrix<f64>>> {
     let pos = cache.iter().position(|(k, _)| k.as_slice() == key)?;
+    let entry = cache.remove(pos);
+    let m = entry.1.clone();
+    cache.insert(0, entry);
+    Some(m)
+}
+
+/// Move entry `pos` to the front and return its matrix.
+fn lookup_at(
+    cache: &mut Vec<(Vec<u64>, Arc<DMatrix<f64>>)>,
+    pos: usize,
+) -> Option<Arc<DMatrix<f64>>> {
+    if pos == 0 {
+        return cache.first().map(|e| e.1.clone());
+    }
     let entry = cache.remove(pos);
     let m = entry.1.clone();
     cache.insert(0, entry);
@@ -106,6 +164,7 @@ impl Simulator {
             steps: Vec::new(),
             matrices: Vec::new(),
             atol,
+            forced: None,
         }
     }
 
@@ -225,10 +284,11 @@ impl Simulator {
         let x0 = state.to_vec();
         let c = self.plant.constant(p, u);
         let (x1, stats) = if u.is_linear() {
-            let key = matrix_key(Some(h), p, u);
-            let m = match lookup(&mut self.steps, &key) {
+            let hit = position(&self.steps, Some(h), p, u);
+            let m = match hit.and_then(|pos| lookup_at(&mut self.steps, pos)) {
                 Some(m) => m,
                 None => {
+                    let key = matrix_key(Some(h), p, u);
                     let a = self.plant.matrix(p, u);
                     let m = zoh_step_matrix(&a, h).ok_or_else(|| ModelError::Diverged {
                         t: 0.0,
@@ -241,10 +301,17 @@ impl Simulator {
                 }
             };
             let n = x0.len();
-            let mut xc = DVector::zeros(2 * n);
-            xc.rows_mut(0, n).copy_from_slice(&x0);
-            xc.rows_mut(n, n).copy_from(&c);
-            let x1: Vec<f64> = (m.as_ref() * xc).iter().copied().collect();
+            let reuse =
+                matches!(&self.forced, Some((fm, fc, _)) if Arc::ptr_eq(fm, &m) && *fc == c);
+            if !reuse {
+                let gc = m.columns(n, n) * &c;
+                self.forced = Some((m.clone(), c, gc));
+            }
+            let gc = &self.forced.as_ref().expect("set above").2;
+            let mut x1 = gc.clone();
+            let xv = nalgebra::DVectorView::from_slice(&x0, n);
+            x1.gemv(1.0, &m.columns(0, n), &xv, 1.0);
+            let x1: Vec<f64> = x1.data.into();
             (
                 x1,
                 StepStats {
