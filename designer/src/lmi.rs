@@ -416,16 +416,29 @@ impl Lmi {
             .max_iter(max_iter)
             .build()
             .map_err(|e| format!("{e:?}"))?;
-        let mut solver =
-            DefaultSolver::new(&p, &q, &a, &b, &cones, settings).map_err(|e| format!("{e:?}"))?;
-        solver.solve();
-        let x = solver.solution.x.clone();
+        // Clarabel can panic on some large chordal decompositions (seen at 100 DGs in
+        // clique_graph.rs); a solver fault is an error of this stage, never a crash.
+        let solved = std::panic::catch_unwind(std::panic::AssertUnwindSafe(|| {
+            let mut solver = DefaultSolver::new(&p, &q, &a, &b, &cones, settings)
+                .map_err(|e| format!("{e:?}"))?;
+            solver.solve();
+            Ok::<_, String>(solver.solution)
+        }))
+        .map_err(|panic| {
+            let what = panic
+                .downcast_ref::<String>()
+                .map(String::as_str)
+                .or_else(|| panic.downcast_ref::<&str>().copied())
+                .unwrap_or("unknown panic");
+            format!("Clarabel panicked: {what}")
+        })??;
+        let x = solved.x.clone();
         Ok(Solution {
             objective: self.objective.eval(&x),
             x,
-            status: solver.solution.status,
-            iterations: solver.solution.iterations,
-            seconds: solver.solution.solve_time,
+            status: solved.status,
+            iterations: solved.iterations,
+            seconds: solved.solve_time,
         })
     }
 }

@@ -105,8 +105,11 @@ pub struct Simulator {
     /// The forced response Γ c of the last exact step, with the step matrix and the c it
     /// was computed from: while neither changes (held inputs), a step is Φ x + (Γ c),
     /// half the multiply-adds of [Φ | Γ] [x; c].
-    forced: Option<(Arc<DMatrix<f64>>, DVector<f64>, DVector<f64>)>,
+    forced: Option<ForcedResponse>,
 }
+
+/// `(step matrix [Φ | Γ], c, Γ c)` of the last exact step.
+type ForcedResponse = (Arc<DMatrix<f64>>, DVector<f64>, DVector<f64>);
 
 fn lookup(
     cache: &mut Vec<(Vec<u64>, Arc<DMatrix<f64>>)>,
