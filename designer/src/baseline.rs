@@ -33,11 +33,6 @@ pub fn triple_pole_pi(r: f64, l: f64, c: f64, y: f64) -> (f64, f64) {
     (kp, ki)
 }
 
-/// Largest real part of the eigenvalues of a square matrix (1/s), on the balanced matrix.
-pub fn max_real_eigenvalue(a: &DMatrix<f64>) -> f64 {
-    crate::certificate::max_real_eig(a)
-}
-
 /// Build the local-only design.
 pub fn local_only(
     microgrid: &Microgrid,
@@ -57,7 +52,7 @@ pub fn local_only(
             k: k.clone(),
         },
     );
-    let max_real_eig = max_real_eigenvalue(&sys.A);
+    let max_real_eig = crate::certificate::max_real_eig(&sys.A);
     let mut settings_map = serde_json::Map::new();
     settings_map.insert("mode".into(), "local".into());
     settings_map.insert("graph".into(), "none".into());

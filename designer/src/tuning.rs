@@ -16,7 +16,7 @@
 //! `α_r ≥ (1 − slack) · max α_r` the one with the least effort `|kP| + |kI| / max α_r` (both
 //! in V/V) is chosen.
 
-use crate::baseline::max_real_eigenvalue;
+use crate::certificate::max_real_eig;
 use dcmg_fmu::model::equations::{error_system, Gains};
 use dcmg_fmu::Microgrid;
 use nalgebra::DMatrix;
@@ -61,7 +61,7 @@ pub fn decay_rate(microgrid: &Microgrid, kp: f64, ki: f64) -> f64 {
             k: DMatrix::zeros(n, n),
         },
     );
-    let a = -max_real_eigenvalue(&sys.A);
+    let a = -max_real_eig(&sys.A);
     if a.is_finite() {
         a
     } else {
