@@ -582,11 +582,7 @@ pub fn synthesize(
 mod tests {
     use super::*;
 
-    fn example(name: &str) -> Microgrid {
-        let path = std::path::Path::new(env!("CARGO_MANIFEST_DIR"))
-            .join(format!("../examples/{name}.json"));
-        Microgrid::from_path(&path).unwrap()
-    }
+    use crate::test_example as example;
 
     /// The properties every certified design must have, checked independently of the
     /// certificate code where possible: a dense frequency sweep never exceeds γ, the

@@ -412,11 +412,7 @@ fn diagnose(
 mod tests {
     use super::*;
 
-    fn example(name: &str) -> Microgrid {
-        let path = std::path::Path::new(env!("CARGO_MANIFEST_DIR"))
-            .join(format!("../examples/{name}.json"));
-        Microgrid::from_path(&path).unwrap()
-    }
+    use crate::test_example as example;
 
     #[test]
     fn shipped_examples_satisfy_lemma_1() {

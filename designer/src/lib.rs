@@ -43,3 +43,11 @@ pub enum DesignError {
     #[error("settings: {0}")]
     Settings(String),
 }
+
+/// A shipped example microgrid (`examples/<name>.json`), for the unit tests.
+#[cfg(test)]
+pub(crate) fn test_example(name: &str) -> dcmg_fmu::Microgrid {
+    let path =
+        std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join(format!("../examples/{name}.json"));
+    dcmg_fmu::Microgrid::from_path(&path).expect("shipped examples are valid")
+}

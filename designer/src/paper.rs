@@ -972,11 +972,7 @@ pub fn paper_design(
 mod tests {
     use super::*;
 
-    fn example(name: &str) -> Microgrid {
-        let path = std::path::Path::new(env!("CARGO_MANIFEST_DIR"))
-            .join(format!("../examples/{name}.json"));
-        Microgrid::from_path(&path).unwrap()
-    }
+    use crate::test_example as example;
 
     /// The PI loop of Theorem 4 really has the indices it reports: the analysis LMI of
     /// Prop. 1 at fixed ν finds a ρ at least as large.

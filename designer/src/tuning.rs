@@ -123,11 +123,7 @@ pub fn robust_common_pi(microgrid: &Microgrid, slack: f64) -> PiChoice {
 mod tests {
     use super::*;
 
-    fn example(name: &str) -> Microgrid {
-        let path = std::path::Path::new(env!("CARGO_MANIFEST_DIR"))
-            .join(format!("../examples/{name}.json"));
-        Microgrid::from_path(&path).unwrap()
-    }
+    use crate::test_example as example;
 
     #[test]
     fn choice_is_robustly_stable_and_near_the_best() {
