@@ -36,6 +36,7 @@
 //!
 //! All of this is O(n³) dense linear algebra (n = 3N + L states).
 
+use crate::dense::ComplexLu;
 use nalgebra::{Complex, DMatrix, DVector};
 
 /// Why a verification could not be carried out.
@@ -81,17 +82,27 @@ pub fn balance(a: &DMatrix<f64>) -> DMatrix<f64> {
     a
 }
 
-/// Eigenvalues, computed on the balanced matrix.
+/// Eigenvalues, computed on the balanced matrix by LAPACK ([`crate::dense::eigenvalues`]);
+/// NaN entries if that fails (every caller then sees a NaN spectral abscissa).
 pub fn eigenvalues(a: &DMatrix<f64>) -> nalgebra::DVector<nalgebra::Complex<f64>> {
-    balance(a).complex_eigenvalues()
+    match crate::dense::eigenvalues(a) {
+        Some(ev) => nalgebra::DVector::from_vec(ev),
+        None => nalgebra::DVector::from_element(a.nrows(), Complex::new(f64::NAN, f64::NAN)),
+    }
 }
 
 /// Largest real part of the eigenvalues (1/s).
+/// NaN if the eigenvalues could not be computed.
 pub fn max_real_eig(a: &DMatrix<f64>) -> f64 {
-    eigenvalues(a)
-        .iter()
-        .map(|z| z.re)
-        .fold(f64::NEG_INFINITY, f64::max)
+    spectral_abscissa(eigenvalues(a).as_slice())
+}
+
+/// `max Re λ` of a spectrum, NaN if any eigenvalue is NaN (`f64::max` would drop it).
+pub fn spectral_abscissa(eig: &[Complex<f64>]) -> f64 {
+    if eig.iter().any(|z| z.re.is_nan()) {
+        return f64::NAN;
+    }
+    eig.iter().map(|z| z.re).fold(f64::NEG_INFINITY, f64::max)
 }
 
 /// σ_max(G(jω)) with its left/right singular vectors, and the vectors needed for the
@@ -127,7 +138,7 @@ pub fn sigma_max(a: &DMatrix<f64>, e: &DMatrix<f64>, c: &DMatrix<f64>, omega: f6
     } else {
         to_complex(e)
     };
-    let Some(x) = m.lu().solve(&rhs) else {
+    let Some(x) = ComplexLu::new(m).and_then(|lu| lu.solve(&rhs)) else {
         return f64::INFINITY;
     };
     let g = if adjoint {
@@ -135,7 +146,7 @@ pub fn sigma_max(a: &DMatrix<f64>, e: &DMatrix<f64>, c: &DMatrix<f64>, omega: f6
     } else {
         to_complex(c) * x
     };
-    g.singular_values().max()
+    crate::freq::sigma_max(&g)
 }
 
 /// σ_max(G(jω)) with the gradient vectors (see [`FrequencyPoint`]).
@@ -165,30 +176,21 @@ pub fn frequency_points(
     }
     let ec = to_complex(e);
     let cc = to_complex(c);
-    let Some(x) = m.clone().lu().solve(&ec) else {
+    let Some(lu) = ComplexLu::new(m) else {
         return vec![];
     };
-    let g = &cc * &x;
-    let svd = g.svd(true, true);
-    let (Some(u), Some(v_t)) = (svd.u.as_ref(), svd.v_t.as_ref()) else {
+    let Some(x) = lu.solve(&ec) else {
         return vec![];
     };
-    let smax = svd.singular_values.max();
-    let mut order: Vec<usize> = (0..svd.singular_values.len())
-        .filter(|&k| svd.singular_values[k] >= (1.0 - rel) * smax)
-        .collect();
-    order.sort_by(|&p, &q| svd.singular_values[q].total_cmp(&svd.singular_values[p]));
-    let adj = m.adjoint().lu();
+    let g = crate::dense::mul_c(&cc, &x);
     let mut out = Vec::new();
-    for k in order {
-        let uk = u.column(k).into_owned();
-        let vk = v_t.row(k).adjoint();
-        let Some(b) = adj.solve(&(cc.adjoint() * uk)) else {
+    for (sigma, uk, vk) in crate::dense::top_singular_triplets(&g, rel) {
+        let Some(b) = lu.solve_adjoint_vector(&(cc.adjoint() * uk)) else {
             continue;
         };
         out.push(FrequencyPoint {
             omega,
-            sigma: svd.singular_values[k],
+            sigma,
             a: &x * vk,
             b,
         });
@@ -224,16 +226,48 @@ fn hamiltonian(a: &DMatrix<f64>, r: &DMatrix<f64>, q: &DMatrix<f64>) -> DMatrix<
     h
 }
 
-/// Frequencies (rad/s) where σ_max(G(jω)) is worth evaluating first: 0 and the imaginary
-/// parts (and moduli) of A's eigenvalues.
+/// Frequencies (rad/s) where σ_max(G(jω)) is worth evaluating first: 0, the imaginary
+/// parts of A's [`RESONANCE_CANDIDATES`] least damped oscillatory eigenvalues (resonance
+/// peaks sit near them), and a log grid of [`GRID_CANDIDATES`] points spanning A's
+/// eigenvalue moduli. This only seeds the lower bound of the Hamiltonian iteration, which
+/// then finds the peak wherever it is; before, every eigenvalue's imaginary part and
+/// modulus was tried, ≈ 2n frequencies, which dominated the verification at 100 DGs.
 pub fn candidate_frequencies(a: &DMatrix<f64>) -> Vec<f64> {
+    candidates_from_eigenvalues(eigenvalues(a).as_slice())
+}
+
+/// Least damped oscillatory modes whose frequencies seed the H∞ iteration.
+pub const RESONANCE_CANDIDATES: usize = 24;
+/// Points of the log grid that seeds the H∞ iteration.
+pub const GRID_CANDIDATES: usize = 32;
+
+/// The imaginary parts of the [`RESONANCE_CANDIDATES`] least damped oscillatory
+/// eigenvalues (damping ratio ζ = −Re λ / |λ|, smallest first).
+pub fn resonance_frequencies(eig: &[Complex<f64>]) -> Vec<f64> {
+    let mut osc: Vec<&Complex<f64>> = eig.iter().filter(|z| z.im > 0.0).collect();
+    osc.sort_by(|x, y| (-x.re / x.norm()).total_cmp(&(-y.re / y.norm())));
+    osc.iter()
+        .take(RESONANCE_CANDIDATES)
+        .map(|z| z.im)
+        .collect()
+}
+
+/// [`candidate_frequencies`] from precomputed eigenvalues.
+pub fn candidates_from_eigenvalues(eig: &[Complex<f64>]) -> Vec<f64> {
     let mut w = vec![0.0];
-    for z in eigenvalues(a).iter() {
-        if z.im > 0.0 {
-            w.push(z.im);
-        }
-        if z.norm() > 0.0 {
-            w.push(z.norm());
+    w.extend(resonance_frequencies(eig));
+    let mods: Vec<f64> = eig
+        .iter()
+        .map(|z| z.norm())
+        .filter(|m| *m > 0.0 && m.is_finite())
+        .collect();
+    if let (Some(lo), Some(hi)) = (
+        mods.iter().copied().reduce(f64::min),
+        mods.iter().copied().reduce(f64::max),
+    ) {
+        let (lo, hi) = (lo.ln(), hi.ln());
+        for k in 0..GRID_CANDIDATES {
+            w.push((lo + (hi - lo) * k as f64 / (GRID_CANDIDATES - 1) as f64).exp());
         }
     }
     w.sort_by(|x, y| x.total_cmp(y));
@@ -242,6 +276,8 @@ pub fn candidate_frequencies(a: &DMatrix<f64>) -> Vec<f64> {
 }
 
 /// H∞ norm of `C (sI − A)⁻¹ E` by Boyd–Balakrishnan–Kabamba with relative tolerance `tol`.
+/// σ_max(G(jω)) is evaluated on the reduced system of [`crate::freq`]; the Hamiltonian's
+/// eigenvalues by LAPACK.
 pub fn hinf_norm(
     a: &DMatrix<f64>,
     e: &DMatrix<f64>,
@@ -255,13 +291,15 @@ pub fn hinf_norm(
     {
         return Err(CertificateError::NonFinite);
     }
-    let re = max_real_eig(a);
-    if re >= 0.0 {
+    let eig = eigenvalues(a);
+    let re = spectral_abscissa(eig.as_slice());
+    if re.is_nan() || re >= 0.0 {
         return Err(CertificateError::Unstable(re));
     }
+    let response = crate::freq::Response::new(a, e, c);
     let (mut lower, mut omega) = (0.0, 0.0);
-    for w in candidate_frequencies(a) {
-        let s = sigma_max(a, e, c, w);
+    for w in candidates_from_eigenvalues(eig.as_slice()) {
+        let s = response.sigma_max(w);
         if s > lower {
             lower = s;
             omega = w;
@@ -281,8 +319,7 @@ pub fn hinf_norm(
         let gamma = (1.0 + 2.0 * tol) * lower;
         let h = hamiltonian(a, &(&eet / (gamma * gamma)), &ctc);
         let hscale = h.amax();
-        let mut ws: Vec<f64> = h
-            .complex_eigenvalues()
+        let mut ws: Vec<f64> = eigenvalues(&h)
             .iter()
             .filter(|z| z.im >= 0.0 && z.re.abs() <= 1e-10 * hscale.max(z.norm()))
             .map(|z| z.im)
@@ -291,7 +328,7 @@ pub fn hinf_norm(
         // rounding-level real parts are not mistaken for crossings
         let confirmed = ws
             .iter()
-            .any(|&w| sigma_max(a, e, c, w) >= (1.0 - 1e-6) * gamma);
+            .any(|&w| response.sigma_max(w) >= (1.0 - 1e-6) * gamma);
         if ws.is_empty() || !confirmed {
             return Ok(HinfNorm {
                 lower,
@@ -305,13 +342,13 @@ pub fn hinf_norm(
         let mut best = (lower, omega);
         for pair in ws.windows(2) {
             let m = 0.5 * (pair[0] + pair[1]);
-            let s = sigma_max(a, e, c, m);
+            let s = response.sigma_max(m);
             if s > best.0 {
                 best = (s, m);
             }
         }
         for &w in &ws {
-            let s = sigma_max(a, e, c, w);
+            let s = response.sigma_max(w);
             if s > best.0 {
                 best = (s, w);
             }
@@ -339,15 +376,10 @@ fn matrix_sign(h: &DMatrix<f64>) -> Result<DMatrix<f64>, CertificateError> {
     let mut z = h.clone();
     let mut best_diff = f64::INFINITY;
     for it in 0..100 {
-        let inv = z
-            .clone()
-            .lu()
-            .try_inverse()
-            .ok_or(CertificateError::SignNoConvergence)?;
+        let (inv, logdet) =
+            crate::dense::inverse_and_log_det(&z).ok_or(CertificateError::SignNoConvergence)?;
         // determinant scaling c = |det Z|^(−1/n), only in the first iterations
         let c = if it < 10 {
-            let lu = z.clone().lu();
-            let logdet: f64 = lu.u().diagonal().iter().map(|d| d.abs().ln()).sum();
             (-logdet / n as f64).exp()
         } else {
             1.0

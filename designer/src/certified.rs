@@ -25,7 +25,8 @@
 //! pruned. Then [`crate::verify`] computes the exact norms (Hamiltonian iteration) and the
 //! Riccati bounded-real certificates; the reported γ is the certified bound.
 
-use crate::certificate::{frequency_points, sigma_max};
+use crate::certificate::{eigenvalues, frequency_points, resonance_frequencies, spectral_abscissa};
+use crate::freq::Response;
 use crate::verify::{self, Output, Verification};
 use dcmg_fmu::model::equations::{
     error_system, int_index, it_index, v_index, voltage_output, Gains,
@@ -194,12 +195,16 @@ fn log_grid(lo: f64, hi: f64, m: usize) -> Vec<f64> {
         .collect()
 }
 
-/// Refined local maxima `(ω, σ)` of σ_max(G(jω)), largest first (at most three).
-#[allow(non_snake_case)]
+/// Golden-section iterations of the peak refinement (the bracket shrinks to 0.618¹⁸ ≈
+/// 2·10⁻⁴ of the grid spacing; σ is smooth at a peak, so the value is off by ~10⁻⁸).
+const GOLDEN_STEPS: usize = 18;
+
+/// Refined local maxima `(ω, σ)` of σ_max(G(jω)), largest first (at most `keep`).
+/// The frequency set: 0, the imaginary parts of the least damped oscillatory eigenvalues
+/// ([`resonance_frequencies`]; all of them were tried before, ≈ n/2 at 100 DGs), and a log
+/// grid of `grid` points over A's eigenvalue moduli (×0.1 … ×10).
 fn peaks(
-    A: &DMatrix<f64>,
-    E: &DMatrix<f64>,
-    c: &DMatrix<f64>,
+    response: &Response,
     eig: &[nalgebra::Complex<f64>],
     grid: usize,
     keep: usize,
@@ -208,10 +213,13 @@ fn peaks(
     let lo = mods.iter().copied().fold(f64::INFINITY, f64::min) * 0.1;
     let hi = mods.iter().copied().fold(0.0, f64::max) * 10.0;
     let mut freqs = vec![0.0];
-    freqs.extend(eig.iter().filter(|z| z.im > 0.0).map(|z| z.im));
-    freqs.extend(log_grid(lo, hi, grid));
+    freqs.extend(resonance_frequencies(eig));
+    if lo.is_finite() && hi > lo {
+        freqs.extend(log_grid(lo, hi, grid));
+    }
     freqs.sort_by(|x, y| x.total_cmp(y));
-    let vals: Vec<f64> = freqs.iter().map(|&w| sigma_max(A, E, c, w)).collect();
+    freqs.dedup();
+    let vals: Vec<f64> = freqs.iter().map(|&w| response.sigma_max(w)).collect();
     let mut idx: Vec<usize> = (0..freqs.len())
         .filter(|&k| {
             (k == 0 || vals[k] >= vals[k - 1]) && (k + 1 == freqs.len() || vals[k] >= vals[k + 1])
@@ -219,6 +227,12 @@ fn peaks(
         .collect();
     idx.sort_by(|&x, &y| vals[y].total_cmp(&vals[x]));
     idx.truncate(keep);
+    // only peaks that can be active are refined: the gradient uses those within 1 % of
+    // the best (see `evaluate`), so a sampled peak more than 5 % below it is dropped
+    if let Some(&first) = idx.first() {
+        let best = vals[first];
+        idx.retain(|&k| vals[k] >= 0.95 * best);
+    }
     let mut out = Vec::new();
     for &k in &idx {
         let (mut w, mut s) = (freqs[k], vals[k]);
@@ -228,21 +242,21 @@ fn peaks(
             let phi = 0.618_033_988_749_895;
             let mut x1 = b - phi * (b - a);
             let mut x2 = a + phi * (b - a);
-            let mut f1 = sigma_max(A, E, c, x1);
-            let mut f2 = sigma_max(A, E, c, x2);
-            for _ in 0..22 {
+            let mut f1 = response.sigma_max(x1);
+            let mut f2 = response.sigma_max(x2);
+            for _ in 0..GOLDEN_STEPS {
                 if f1 > f2 {
                     b = x2;
                     x2 = x1;
                     f2 = f1;
                     x1 = b - phi * (b - a);
-                    f1 = sigma_max(A, E, c, x1);
+                    f1 = response.sigma_max(x1);
                 } else {
                     a = x1;
                     x1 = x2;
                     f1 = f2;
                     x2 = a + phi * (b - a);
-                    f2 = sigma_max(A, E, c, x2);
+                    f2 = response.sigma_max(x2);
                 }
             }
             for (x, f) in [(x1, f1), (x2, f2)] {
@@ -298,8 +312,8 @@ fn evaluate(
     c: &DMatrix<f64>,
 ) -> Option<Eval> {
     let sys = error_system(microgrid, &structure.gains(theta));
-    let eig: Vec<_> = sys.A.complex_eigenvalues().iter().copied().collect();
-    let max_re = eig.iter().map(|z| z.re).fold(f64::NEG_INFINITY, f64::max);
+    let eig: Vec<_> = eigenvalues(&sys.A).iter().copied().collect();
+    let max_re = spectral_abscissa(&eig);
     if max_re.is_nan() || max_re >= 0.0 {
         return Some(Eval {
             sigma: f64::INFINITY,
@@ -307,7 +321,7 @@ fn evaluate(
             max_re,
         });
     }
-    let pk = peaks(&sys.A, &sys.E, c, &eig, 40, 3);
+    let pk = peaks(&Response::new(&sys.A, &sys.E, c), &eig, 32, 3);
     let best = pk.first()?.1;
     let mut gs = Vec::new();
     for &(w, s) in &pk {
@@ -331,8 +345,9 @@ fn evaluate(
 /// The all-states peak estimate (same sampling and refinement).
 fn all_states_estimate(microgrid: &Microgrid, gains: &Gains) -> f64 {
     let sys = error_system(microgrid, gains);
-    let eig: Vec<_> = sys.A.complex_eigenvalues().iter().copied().collect();
-    if eig.iter().any(|z| z.re >= 0.0) {
+    let eig: Vec<_> = eigenvalues(&sys.A).iter().copied().collect();
+    let max_re = spectral_abscissa(&eig);
+    if max_re.is_nan() || max_re >= 0.0 {
         return f64::INFINITY;
     }
     let c = Output::All.matrix(microgrid);
@@ -341,7 +356,7 @@ fn all_states_estimate(microgrid: &Microgrid, gains: &Gains) -> f64 {
         .iter()
         .map(|z| nalgebra::Complex::new(z.re, 0.0))
         .collect();
-    peaks(&sys.A, &sys.E, &c, &slow, 12, 1)
+    peaks(&Response::new(&sys.A, &sys.E, &c), &slow, 12, 1)
         .first()
         .map(|p| p.1)
         .unwrap_or(f64::INFINITY)
@@ -599,7 +614,7 @@ mod tests {
         let sweep = log_grid(1e-3, 1e5, 400)
             .into_iter()
             .chain([0.0])
-            .map(|w| sigma_max(&sys.A, &sys.E, &c, w))
+            .map(|w| crate::certificate::sigma_max(&sys.A, &sys.E, &c, w))
             .fold(0.0, f64::max);
         assert!(
             sweep <= cert.gamma,

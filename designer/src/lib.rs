@@ -11,7 +11,9 @@
 //! 4. [`certificate`] / [`verify`] — eigenvalues, H∞ norms (Hamiltonian iteration), Riccati
 //!    bounded-real and Lyapunov decay certificates for every design.
 //!
-//! [`lmi`] is the LMI modelling layer over Clarabel; [`baseline`] the local-only design;
+//! [`dense`] wraps the faer kernels (eigenvalues, complex LU) of the verification and
+//! the search; [`freq`] evaluates frequency responses on the Schur complement of the lines
+//! and integrators. [`lmi`] is the LMI modelling layer over Clarabel; [`baseline`] the local-only design;
 //! [`generate`] the generator of random test microgrids. The derivations are in
 //! `docs/derivation.md`.
 
@@ -21,7 +23,9 @@ extern crate openblas_src;
 pub mod baseline;
 pub mod certificate;
 pub mod certified;
+pub mod dense;
 pub mod equilibrium;
+pub mod freq;
 pub mod generate;
 pub mod lmi;
 pub mod paper;
