@@ -13,10 +13,16 @@
 //! Clarabel's form is `min qᵀx` s.t. `Ax + s = b`, `s ∈ K`. A row `s = f(x) = c₀ + cᵀx`
 //! is written as `A_row = −cᵀ`, `b_row = c₀`.
 //!
+//! Only structurally nonzero entries reach Clarabel: an entry whose [`Affine`] is
+//! identically zero (no nonzero coefficient, zero constant) emits no entry of `A` and a zero
+//! `b`, so Clarabel's chordal decomposition sees a sparse PSD cone's pattern and splits it
+//! into its cliques (Theorem 3's W: 206×206 at 10 DGs, decomposed into ~190 small cones).
+//!
 //! L1 terms `|a(x)|` enter the objective through an epigraph variable `t ≥ |a|`
 //! (`t − a ≥ 0`, `t + a ≥ 0`), see [`Lmi::abs`]. A strict LMI `M ≻ 0` is modelled as
 //! `M − εI ⪰ 0` by the caller.
 
+use crate::DesignError;
 use clarabel::algebra::CscMatrix;
 use clarabel::solver::{
     DefaultSettingsBuilder, DefaultSolver, IPSolver, NonnegativeConeT, PSDTriangleConeT,
@@ -269,6 +275,45 @@ impl Solution {
             SolverStatus::Solved | SolverStatus::AlmostSolved
         )
     }
+
+    /// Clarabel found a certificate of (primal or dual) infeasibility: a statement about
+    /// the problem. Every other non-[`ok`](Self::ok) status (MaxIterations, MaxTime,
+    /// NumericalError, InsufficientProgress, …) is solver trouble and says nothing about it.
+    pub fn infeasible(&self) -> bool {
+        matches!(
+            self.status,
+            SolverStatus::PrimalInfeasible
+                | SolverStatus::DualInfeasible
+                | SolverStatus::AlmostPrimalInfeasible
+                | SolverStatus::AlmostDualInfeasible
+        )
+    }
+}
+
+/// Clarabel options of one solve (the rest are Clarabel's defaults).
+#[derive(Debug, Clone, PartialEq)]
+pub struct SolveOptions {
+    /// `tol_gap_abs = tol_gap_rel = tol_feas`.
+    pub tol: f64,
+    pub max_iter: u32,
+    /// Chordal-decomposition merge method: `"clique_graph"` (Clarabel's default),
+    /// `"parent_child"` or `"none"`. Clarabel 0.11.1's clique-graph merge panics on some
+    /// large patterns (the 100-DG W: index out of bounds in `clique_graph.rs`).
+    pub merge: &'static str,
+}
+
+impl SolveOptions {
+    pub fn new(tol: f64, max_iter: u32) -> Self {
+        Self {
+            tol,
+            max_iter,
+            merge: "clique_graph",
+        }
+    }
+
+    pub fn merge(self, merge: &'static str) -> Self {
+        Self { merge, ..self }
+    }
 }
 
 /// An LMI problem under construction.
@@ -402,6 +447,48 @@ impl Lmi {
 
     /// Solve with Clarabel (tolerances `tol`, at most `max_iter` iterations).
     pub fn solve(&self, tol: f64, max_iter: u32) -> Result<Solution, String> {
+        self.solve_with(&SolveOptions::new(tol, max_iter))
+    }
+
+    /// Solve as design stage `stage`: a solution if Clarabel solved (or almost solved) it,
+    /// else [`DesignError::Infeasible`] for a certificate of infeasibility and
+    /// [`DesignError::Solver`] for every other status (numerical trouble, iteration limit)
+    /// or a solver fault; `what` names the problem in the message.
+    pub fn solve_stage(
+        &self,
+        stage: &'static str,
+        options: &SolveOptions,
+        what: impl Fn() -> String,
+    ) -> Result<Solution, DesignError> {
+        let s = self
+            .solve_with(options)
+            .map_err(|message| DesignError::Solver {
+                stage,
+                message: format!("{}: {message}", what()),
+            })?;
+        if s.ok() {
+            Ok(s)
+        } else if s.infeasible() {
+            Err(DesignError::Infeasible {
+                stage,
+                reason: format!("{}: {:?}", what(), s.status),
+            })
+        } else {
+            Err(DesignError::Solver {
+                stage,
+                message: format!(
+                    "{}: Clarabel stopped with {:?} after {} iterations",
+                    what(),
+                    s.status,
+                    s.iterations
+                ),
+            })
+        }
+    }
+
+    /// Solve with Clarabel. Dual variables are not used, so Clarabel's completion of the
+    /// decomposed PSD duals is switched off.
+    pub fn solve_with(&self, options: &SolveOptions) -> Result<Solution, String> {
         let (a, b, cones) = self.data();
         let mut q = vec![0.0; self.n_vars];
         for (&k, &c) in &self.objective.terms {
@@ -410,10 +497,12 @@ impl Lmi {
         let p = CscMatrix::zeros((self.n_vars, self.n_vars));
         let settings = DefaultSettingsBuilder::default()
             .verbose(false)
-            .tol_gap_abs(tol)
-            .tol_gap_rel(tol)
-            .tol_feas(tol)
-            .max_iter(max_iter)
+            .tol_gap_abs(options.tol)
+            .tol_gap_rel(options.tol)
+            .tol_feas(options.tol)
+            .max_iter(options.max_iter)
+            .chordal_decomposition_merge_method(options.merge.to_string())
+            .chordal_decomposition_complete_dual(false)
             .build()
             .map_err(|e| format!("{e:?}"))?;
         // Clarabel can panic on some large chordal decompositions (seen at 100 DGs in
@@ -531,6 +620,27 @@ mod tests {
             crate::certificate::riccati(&a, &DMatrix::zeros(2, 2), &DMatrix::identity(2, 2))
                 .unwrap();
         assert!((pv - &exact).amax() < 1e-5, "{exact}");
+    }
+
+    /// Identically zero entries (also ones whose terms cancel) emit no entry of A and a
+    /// zero b, so Clarabel's chordal decomposition sees the matrix's sparsity.
+    #[test]
+    fn structural_zeros_emit_no_entries() {
+        let mut lmi = Lmi::new();
+        let x = lmi.scalar();
+        let mut m = MatExpr::zeros(3, 3);
+        *m.get_mut(0, 0) = Affine::var(x);
+        *m.get_mut(1, 1) = Affine::constant(1.0);
+        *m.get_mut(2, 2) = Affine::constant(1.0);
+        let cancelled = Affine::var(x).add(&Affine::term(x, -1.0));
+        *m.get_mut(0, 2) = cancelled.clone();
+        *m.get_mut(2, 0) = cancelled;
+        lmi.psd(m);
+        let (a, b, _) = lmi.data();
+        // svec order (0,0), (0,1), (1,1), (0,2), (1,2), (2,2)
+        assert_eq!(a.rowval, vec![0]);
+        assert_eq!(a.nzval, vec![-1.0]);
+        assert_eq!(b, vec![0.0, 0.0, 1.0, 0.0, 0.0, 1.0]);
     }
 
     #[test]

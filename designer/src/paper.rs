@@ -8,7 +8,7 @@
 //!    X̄¹¹ = −p̄ν̄ = 0, an all-zero block row of W, so W ≻ 0 is impossible; we fix
 //!    ν̄_l = `nu_line` < 0 and maximise ρ̄ with the LMI (analytic optimum
 //!    ρ̄ = R(1 + R|ν̄|) at P̄ = L(½ + R|ν̄|), checked in the tests).
-//! 2. **Local** (Theorem 4 / Corollary 1): per DG, with `A_i`, `B_i` of Eq. (20),
+//! 2. **Local** (Theorem 4 / Corollary 1): per DG (all DGs in one block-diagonal solve), with `A_i`, `B_i` of Eq. (20),
 //!    `[[ρ̃I, P, 0], [P, −He(A P + B K̃), −I + P/2], [0, ·, −νI]] ≻ 0`, `P ≻ 0`,
 //!    `K_i0 = K̃ P⁻¹`, ρ = 1/ρ̃, objective min ρ̃ − ν. A free K̃ gives a full 1×3 state
 //!    feedback; to obtain the PI pattern `[kP 0 kI]` we restrict P to the pattern
@@ -30,12 +30,14 @@
 //!    `k_ij = Q_I[i,j] L_ti P_nj / (−p_i ν_i)` (the printed K_ij carries the opposite sign of
 //!    the controller (12); we use the sign of (12)).
 //!
-//!    When W is larger than `max_sdp_dim`, Clarabel's dense PSD scaling does not fit in
-//!    memory; then the rows of W that hold no decision variable (all but the I_t rows of
+//!    W is one PSD cone with s as a variable at every size: it is sparse and Clarabel's
+//!    chordal decomposition splits it into its cliques. Only if `max_sdp_dim` is set and
+//!    W is larger, the rows of W that hold no decision variable (all but the I_t rows of
 //!    the first and fourth block rows and the w rows) are eliminated exactly by a Schur
-//!    complement, `W ≻ 0 ⇔ W_SS ≻ 0 and W_TT − W_TS W_SS⁻¹ W_ST ≻ 0`; if the constant part
-//!    W_SS is not positive definite the LMI is infeasible for every choice of the variables
-//!    and the stage reports its smallest eigenvalue and worst 2×2 minor.
+//!    complement, `W ≻ 0 ⇔ W_SS ≻ 0 and W_TT − W_TS W_SS⁻¹ W_ST ≻ 0`, with a bisection on
+//!    s; if the constant part W_SS is not positive definite the LMI is infeasible for every
+//!    choice of the variables and the stage reports its smallest eigenvalue and worst 2×2
+//!    minor.
 //! 4. **Verification**: λmin(W) at the solution without slack, tr(s_W), the true H∞ norm
 //!    to all error states vs the reported γ = √γ̃, eigenvalues; `holds` only if all agree.
 
@@ -43,7 +45,7 @@
 
 use crate::certified::Graph;
 use crate::equilibrium::{self, EquilibriumSettings};
-use crate::lmi::{Affine, Lmi, MatExpr};
+use crate::lmi::{Affine, Lmi, MatExpr, SolveOptions};
 use crate::synthesis::{self, Progress};
 use crate::verify::{self, Output};
 use crate::DesignError;
@@ -86,8 +88,9 @@ pub struct PaperSettings {
     pub prune_absolute: f64,
     /// Strictness margin ε of the strict LMIs.
     pub epsilon: f64,
-    /// Largest W solved as one dense PSD cone; larger ones are Schur-reduced.
-    pub max_sdp_dim: usize,
+    /// Largest W posed as one PSD cone; larger ones are Schur-reduced (`None`, the
+    /// default: never — W is sparse and Clarabel's chordal decomposition splits it).
+    pub max_sdp_dim: Option<usize>,
     /// Relative |k_ij| below which a link counts as absent.
     pub prune_relative: f64,
 }
@@ -109,7 +112,7 @@ impl Default for PaperSettings {
             full_slack: false,
             prune_absolute: 1e-6,
             epsilon: 1e-8,
-            max_sdp_dim: 90,
+            max_sdp_dim: None,
             prune_relative: 1e-6,
         }
     }
@@ -158,18 +161,9 @@ pub fn line_indices(microgrid: &Microgrid, nu_line: f64) -> Result<Vec<(f64, f64
         lmi.psd(m);
         lmi.nonneg(Affine::var(p));
         lmi.minimize(&Affine::var(rho), -1.0);
-        let s = lmi
-            .solve(1e-10, 100)
-            .map_err(|message| DesignError::Solver {
-                stage: "lines",
-                message,
-            })?;
-        if !s.ok() {
-            return Err(DesignError::Infeasible {
-                stage: "lines",
-                reason: format!("line {}: line lemma LMI {:?}", line.id, s.status),
-            });
-        }
+        let s = lmi.solve_stage("lines", &SolveOptions::new(1e-10, 100), || {
+            format!("line {}: line lemma LMI", line.id)
+        })?;
         out.push((nu_line, s.x[rho.0]));
     }
     Ok(out)
@@ -209,10 +203,18 @@ pub struct LocalDesign {
     pub rho: f64,
 }
 
-/// Theorem 4 for one DG with the PI pattern forced, then the analysis LMI.
-pub fn local_design(dg: &dcmg_fmu::microgrid::Dg, eps: f64) -> Result<LocalDesign, DesignError> {
+/// The decision variables of one DG's Theorem 4 LMI inside an [`Lmi`].
+struct Theorem4 {
+    p: MatExpr,
+    kt: MatExpr,
+    nu: crate::lmi::Var,
+    rho_t: crate::lmi::Var,
+}
+
+/// Add one DG's Theorem 4 LMI with the PI pattern (its 9×9 and 3×3 cones and its
+/// objective term ρ̃ − ν) to `lmi`.
+fn pose_theorem4(lmi: &mut Lmi, dg: &dcmg_fmu::microgrid::Dg, eps: f64) -> Theorem4 {
     let (a, b) = dg_matrices(dg);
-    let mut lmi = Lmi::new();
     // P with P01 = P12 = 0
     let p00 = Affine::var(lmi.scalar());
     let p11 = Affine::var(lmi.scalar());
@@ -263,40 +265,94 @@ pub fn local_design(dg: &dcmg_fmu::microgrid::Dg, eps: f64) -> Result<LocalDesig
     lmi.psd(pe);
     lmi.minimize(&Affine::var(rho_t), 1.0);
     lmi.minimize(&Affine::var(nu), -1.0);
-    let s = lmi
-        .solve(1e-9, 200)
-        .map_err(|message| DesignError::Solver {
-            stage: "local",
-            message,
-        })?;
-    if !s.ok() {
-        return Err(DesignError::Infeasible {
-            stage: "local",
-            reason: format!(
-                "DG {}: Theorem 4 LMI with the PI pattern (P01 = P12 = 0, K̃ = [k1 0 k3]): {:?}",
-                dg.id, s.status
-            ),
-        });
-    }
-    let pv = p.eval(&s.x);
-    let kv = kt.eval(&s.x);
+    Theorem4 { p, kt, nu, rho_t }
+}
+
+fn theorem4_what(dg: &dcmg_fmu::microgrid::Dg) -> String {
+    format!(
+        "DG {}: Theorem 4 LMI with the PI pattern (P01 = P12 = 0, K̃ = [k1 0 k3])",
+        dg.id
+    )
+}
+
+/// The PI gains and indices of one DG from a solution `x` of its Theorem 4 LMI.
+fn theorem4_result(
+    v: &Theorem4,
+    x: &[f64],
+    dg: &dcmg_fmu::microgrid::Dg,
+) -> Result<LocalDesign, DesignError> {
+    let pv = v.p.eval(x);
+    let kv = v.kt.eval(x);
     let pinv = pv.clone().try_inverse().ok_or(DesignError::Infeasible {
         stage: "local",
         reason: format!("DG {}: P is singular", dg.id),
     })?;
     let k = kv * pinv;
     let (kp, ki) = (k[(0, 0)], k[(0, 2)]);
-    let synthesis_indices = (s.x[nu.0], 1.0 / s.x[rho_t.0]);
+    let synthesis_indices = (x[v.nu.0], 1.0 / x[v.rho_t.0]);
     // Corollary 1 is an equivalence and K = K̃P⁻¹ has exactly the PI pattern, so the
     // synthesis indices are the PI loop's own.
-    let (nu2, rho2) = synthesis_indices;
+    let (nu, rho) = synthesis_indices;
     Ok(LocalDesign {
         kp,
         ki,
         synthesis_indices,
-        nu: nu2,
-        rho: rho2,
+        nu,
+        rho,
     })
+}
+
+/// Theorem 4 for one DG with the PI pattern forced.
+pub fn local_design(dg: &dcmg_fmu::microgrid::Dg, eps: f64) -> Result<LocalDesign, DesignError> {
+    let mut lmi = Lmi::new();
+    let v = pose_theorem4(&mut lmi, dg, eps);
+    let s = lmi.solve_stage("local", &local_options(), || theorem4_what(dg))?;
+    theorem4_result(&v, &s.x, dg)
+}
+
+/// Clarabel options of Theorem 4.
+fn local_options() -> SolveOptions {
+    SolveOptions::new(1e-9, 200)
+}
+
+/// Theorem 4 for every DG as ONE Clarabel problem: the DGs' LMIs share no variable, so
+/// the block-diagonal problem with the summed objective has the per-DG optima as its
+/// optimum. If the joint solve does not succeed, the DGs are solved one by one, so the
+/// error names the DG (and a DG that is merely hard for the joint solve still gets its own).
+/// Also returns how it was solved, for the stage's log line.
+pub fn local_designs(
+    dgs: &[dcmg_fmu::microgrid::Dg],
+    eps: f64,
+) -> Result<(Vec<LocalDesign>, String), DesignError> {
+    let mut lmi = Lmi::new();
+    let vars: Vec<Theorem4> = dgs
+        .iter()
+        .map(|dg| pose_theorem4(&mut lmi, dg, eps))
+        .collect();
+    match lmi.solve_stage("local", &local_options(), || "joint Theorem 4 LMI".into()) {
+        Ok(s) => {
+            let designs = vars
+                .iter()
+                .zip(dgs)
+                .map(|(v, dg)| theorem4_result(v, &s.x, dg))
+                .collect::<Result<Vec<_>, _>>()?;
+            let how = format!(
+                "one joint solve: {:?}, {} iterations",
+                s.status, s.iterations
+            );
+            Ok((designs, how))
+        }
+        Err(e) => {
+            let designs = dgs
+                .iter()
+                .map(|dg| local_design(dg, eps))
+                .collect::<Result<Vec<_>, _>>()?;
+            Ok((
+                designs,
+                format!("per DG after the joint solve failed ({e})"),
+            ))
+        }
+    }
 }
 
 /// IF-OFP indices (ν, ρ) of `x' = A x + η, y = x` by Prop. 1 (max ρ + ν).
@@ -338,18 +394,9 @@ pub fn analysis_indices(acl: &DMatrix<f64>, eps: f64) -> Result<(f64, f64), Desi
     lmi.nonneg(Affine::constant(1e6).add(&Affine::term(rho, -1.0)));
     lmi.minimize(&Affine::var(rho), -1.0);
     lmi.minimize(&Affine::var(nu), -1.0);
-    let s = lmi
-        .solve(1e-9, 200)
-        .map_err(|message| DesignError::Solver {
-            stage: "local",
-            message,
-        })?;
-    if !s.ok() {
-        return Err(DesignError::Infeasible {
-            stage: "local",
-            reason: format!("passivity analysis of the PI loop: {:?}", s.status),
-        });
-    }
+    let s = lmi.solve_stage("local", &SolveOptions::new(1e-9, 200), || {
+        "passivity analysis of the PI loop".into()
+    })?;
     Ok((s.x[nu.0], s.x[rho.0]))
 }
 
@@ -524,6 +571,9 @@ pub struct GlobalDesign {
     pub seconds: f64,
     pub dimension: usize,
     pub reduced: bool,
+    /// Clarabel's own time and iterations of the (last) solve.
+    pub solver_seconds: f64,
+    pub iterations: u32,
 }
 
 fn worst_minor(w: &DMatrix<f64>) -> (usize, usize, f64) {
@@ -569,8 +619,9 @@ fn w_row_name(net: &Network, r: usize) -> String {
     format!("row {r}")
 }
 
-/// The infeasibility message naming W's binding 2×2 minor (at Q = 0, γ̃ = γ̄).
-fn binding_error(w: &MatExpr, net: &Network, s: &PaperSettings, status: &str) -> DesignError {
+/// The infeasibility message naming W's binding 2×2 minor (at Q = 0, γ̃ = γ̄); `what` is
+/// the solver's verdict ("Theorem 3 LMI (…): PrimalInfeasible").
+fn binding_error(w: &MatExpr, net: &Network, s: &PaperSettings, what: &str) -> DesignError {
     let dim = w.rows;
     let nvars = w
         .data
@@ -587,12 +638,27 @@ fn binding_error(w: &MatExpr, net: &Network, s: &PaperSettings, status: &str) ->
     DesignError::Infeasible {
         stage: "global",
         reason: format!(
-            "Theorem 3 LMI ({dim}×{dim}{}): {status}; binding: 2×2 minor ({}, {}) of W has determinant {det:.3e} for every Q",
-            if s.slack { ", with slack" } else { ", no slack" },
+            "{what}{}; binding: 2×2 minor ({}, {}) of W has determinant {det:.3e} for every Q",
+            if s.slack {
+                ", with slack"
+            } else {
+                ", no slack"
+            },
             w_row_name(net, a),
             w_row_name(net, b)
         ),
     }
+}
+
+/// Clarabel options of Theorem 3. W is sparse (its zero pattern is structural: `Lmi`
+/// emits no entries for identically zero positions), so Clarabel's chordal decomposition
+/// splits the one PSD cone into its cliques. They are not merged: Clarabel 0.11.1's default
+/// clique-graph merge panics on the 100-DG pattern, and its parent–child merge returned a
+/// slack 0.7 % below the exact Schur-reduced bisection's minimum on paper-4dg (the test
+/// `schur_reduction_agrees_with_the_full_lmi`), i.e. an inaccurate point; unmerged is as
+/// fast at 10 and 100 DGs.
+fn global_options() -> SolveOptions {
+    SolveOptions::new(1e-8, 300).merge("none")
 }
 
 /// Theorem 3 through the exact Schur reduction of W's constant rows, with the slack
@@ -640,13 +706,13 @@ fn solve_reduced(
         }
         let mut lmi = base.clone();
         lmi.psd(red);
-        let sol = lmi
-            .solve(1e-8, 300)
-            .map_err(|message| DesignError::Solver {
-                stage: "global",
-                message,
-            })?;
-        Ok(sol.ok().then_some(sol))
+        match lmi.solve_stage("global", &global_options(), || {
+            format!("Schur-reduced Theorem 3 LMI at slack level s = {sv:.6e}")
+        }) {
+            Ok(sol) => Ok(Some(sol)),
+            Err(DesignError::Infeasible { .. }) => Ok(None),
+            Err(e) => Err(e),
+        }
     };
     let infeasible = |what: String| {
         let (a, b, det) = worst_minor(&wss);
@@ -654,7 +720,7 @@ fn solve_reduced(
             stage: "global",
             reason: format!(
                 "{what}: W's constant principal submatrix W_SS ({n}×{n}, W is {dim}×{dim} and was Schur-reduced above max_sdp_dim = {}) has λmin = {lmin:.3e}; worst 2×2 minor ({}, {}) has determinant {det:.3e}",
-                s.max_sdp_dim,
+                s.max_sdp_dim.unwrap_or(dim),
                 w_row_name(net, srows[a]),
                 w_row_name(net, srows[b]),
                 n = srows.len(),
@@ -756,7 +822,7 @@ pub fn global_design(
     lmi.minimize(&Affine::var(g), s.c1);
     let w = w_matrix(&net, &q, &Affine::var(g));
     let dim = w.rows;
-    let reduced = dim > s.max_sdp_dim;
+    let reduced = s.max_sdp_dim.is_some_and(|max| dim > max);
     let (sol, slack_trace) = if reduced {
         solve_reduced(&lmi, &w, &net, s)?
     } else {
@@ -792,14 +858,13 @@ pub fn global_design(
         }
         lmi.psd(lhs);
         let sol = lmi
-            .solve(1e-8, 300)
-            .map_err(|message| DesignError::Solver {
-                stage: "global",
-                message,
+            .solve_stage("global", &global_options(), || {
+                format!("Theorem 3 LMI ({dim}×{dim}, one PSD cone)")
+            })
+            .map_err(|e| match e {
+                DesignError::Infeasible { reason, .. } => binding_error(&w, &net, s, &reason),
+                e => e,
             })?;
-        if !sol.ok() {
-            return Err(binding_error(&w, &net, s, &format!("{:?}", sol.status)));
-        }
         let tr = slack.as_ref().map_or(0.0, |tr| tr.eval(&sol.x));
         (sol, tr)
     };
@@ -832,6 +897,8 @@ pub fn global_design(
         seconds: t.elapsed().as_secs_f64(),
         dimension: dim,
         reduced,
+        solver_seconds: sol.seconds,
+        iterations: sol.iterations,
     })
 }
 
@@ -863,16 +930,13 @@ pub fn paper_design(
         ),
     );
     let t = Instant::now();
-    let mut locals = Vec::new();
-    for dg in &microgrid.dgs {
-        locals.push(local_design(dg, settings.epsilon)?);
-    }
+    let (locals, how) = local_designs(&microgrid.dgs, settings.epsilon)?;
     let idx: Vec<(f64, f64)> = locals.iter().map(|l| (l.nu, l.rho)).collect();
     progress(
         "local",
         t.elapsed().as_secs_f64(),
         &format!(
-            "Theorem 4 with the PI pattern: kP in [{:.3e}, {:.3e}], kI in [{:.3e}, {:.3e}], nu in [{:.3e}, {:.3e}]",
+            "Theorem 4 with the PI pattern ({how}): kP in [{:.3e}, {:.3e}], kI in [{:.3e}, {:.3e}], nu in [{:.3e}, {:.3e}]",
             locals.iter().map(|l| l.kp).fold(f64::INFINITY, f64::min),
             locals.iter().map(|l| l.kp).fold(f64::NEG_INFINITY, f64::max),
             locals.iter().map(|l| l.ki).fold(f64::INFINITY, f64::min),
@@ -886,11 +950,13 @@ pub fn paper_design(
         "global",
         global.seconds,
         &format!(
-            "Theorem 3 ({}×{} W{}): {}, gamma = sqrt(gamma~) = {:.4e}, lambda_min(W) = {:.3e}, tr(s_W) = {:.3e}",
+            "Theorem 3 ({}×{} W{}): {} ({} iterations, Clarabel {:.3} s), gamma = sqrt(gamma~) = {:.4e}, lambda_min(W) = {:.3e}, tr(s_W) = {:.3e}",
             global.dimension,
             global.dimension,
             if global.reduced { ", Schur-reduced" } else { "" },
             global.status,
+            global.iterations,
+            global.solver_seconds,
             global.gamma_tilde.max(0.0).sqrt(),
             global.w_min_eig,
             global.slack_trace
@@ -1087,7 +1153,7 @@ mod tests {
         // the same through the Schur-reduced path
         let s = PaperSettings {
             slack: false,
-            max_sdp_dim: 10,
+            max_sdp_dim: Some(10),
             ..Default::default()
         };
         let text = paper_design(&m, &EquilibriumSettings::default(), &s, &mut log)
@@ -1109,7 +1175,7 @@ mod tests {
         let full = paper_design(&m, &EquilibriumSettings::default(), &s, &mut log).unwrap();
         let s = PaperSettings {
             c1: 1e-9,
-            max_sdp_dim: 10,
+            max_sdp_dim: Some(10),
             ..Default::default()
         };
         let red = paper_design(&m, &EquilibriumSettings::default(), &s, &mut log).unwrap();
