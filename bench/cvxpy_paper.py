@@ -7,13 +7,14 @@ settings (PaperSettings defaults), each timed including cvxpy's canonicalisation
 
 1. lines: per line, max ρ̄ s.t. [[2P̄R/L − ρ̄, −P̄/L + ½], [·, −ν̄]] ⪰ 0, P̄ ≥ 0 (ν̄ = −0.01);
 2. local (Theorem 4 with the PI pattern): per DG, P = [[p00,0,p02],[0,p11,0],[p02,0,p22]],
-   K̃ = [k1, 0, k3], min ρ̃ − ν s.t. [[ρ̃I, P, 0], [P, −He(AP + BK̃), −I + P/2],
-   [0, ·, −νI]] − εI ⪰ 0, P − εI ⪰ 0; then kP, kI = K̃P⁻¹, ρ = 1/ρ̃;
+   K̃ = [k1, 0, k3], ρ̃ − ν s.t. [[ρ̃I, P, 0], [P, −He(AP + BK̃), −I + P/2],
+   [0, ·, −νI]] − εI ⪰ 0, P − εI ⪰ 0; all DGs as ONE problem minimising Σ(ρ̃ − ν), as
+   dcmg does; then kP, kI = K̃P⁻¹, ρ = 1/ρ̃;
 3. global (Theorem 3): W of Eq. (46) (docs/derivation.md §3) from the cvxpy local and line
    indices, decision variables Q_I on the allowed pairs (hard graph), γ̃ and the slack
    s·I, min Σ c|Q_ij| + c₁γ̃ + α·dim·s s.t. W + sI − εI ⪰ 0, s ≥ 0, dim·s ≤ η,
-   0 ≤ γ̃ ≤ γ̄, Q_I P_n 1 = 0 — as ONE PSD cone of W's full size (dcmg solves it the same
-   way up to dim 90; above it dcmg Schur-reduces the constant rows and bisects on s).
+   0 ≤ γ̃ ≤ γ̄, Q_I P_n 1 = 0 — as ONE PSD cone of W's full size, as dcmg does (both
+   hand Clarabel the sparse cone; its chordal decomposition splits it).
 
 Prints one line per stage: `stage seconds summary`, flushed as it goes (the caller runs
 it under a timeout).
@@ -26,6 +27,7 @@ import cvxpy as cp
 import numpy as np
 import scipy.sparse as sp
 
+VERBOSE = False
 P_DG, P_LINE, NU_LINE, C1, C_LINK, ALPHA, ETA, GAMMA_BAR, EPS = 0.1, 0.01, -0.01, 1.0, 1.0, 1.0, 1e12, 1e8, 1e-8
 
 
@@ -45,7 +47,7 @@ def lines_stage(g):
 
 
 def local_stage(g):
-    out = []
+    cons, obj, vs = [], 0, []
     for dg in g["dgs"]:
         y = 1.0 / dg["load"]["r"] if dg["load"].get("r") else 0.0
         c, l, r = dg["c_t"], dg["l_t"], dg["r_t"]
@@ -60,8 +62,12 @@ def local_stage(g):
         i3 = np.eye(3)
         off = -i3 + P / 2
         m = cp.bmat([[rt * i3, P, np.zeros((3, 3))], [P, -he, off], [np.zeros((3, 3)), off.T, -nu * i3]])
-        cons = [(m + m.T) / 2 - EPS * np.eye(9) >> 0, P - EPS * i3 >> 0]
-        cp.Problem(cp.Minimize(rt - nu), cons).solve(**clarabel(1e-9, 200))
+        cons += [(m + m.T) / 2 - EPS * np.eye(9) >> 0, P - EPS * i3 >> 0]
+        obj = obj + rt - nu
+        vs.append((P, K, nu, rt))
+    cp.Problem(cp.Minimize(obj), cons).solve(**clarabel(1e-9, 200))
+    out = []
+    for P, K, nu, rt in vs:
         kk = np.array(K.value).reshape(1, 3) @ np.linalg.inv(np.array(P.value))
         out.append(dict(kp=kk[0, 0], ki=kk[0, 2], nu=float(nu.value), rho=1.0 / float(rt.value)))
     return out
@@ -123,7 +129,7 @@ def global_stage(g, local, lines):
     for i in range(n):
         cons.append(sum(q[k] * rated[j] for k, (ii, j) in enumerate(pairs) if ii == i) == 0)
     prob = cp.Problem(cp.Minimize(cost + C1 * gam + ALPHA * dim * s), cons)
-    prob.solve(**clarabel(1e-8, 300))
+    prob.solve(**clarabel(1e-8, 300), verbose=VERBOSE)
     return dict(dim=dim, status=prob.status, gamma=float(np.sqrt(max(gam.value, 0))), slack_trace=float(dim * s.value))
 
 

@@ -3,10 +3,17 @@
 # on the same generated instances, in the same run, with per-stage and total ratios.
 #
 #   bench/designer_vs_cvxpy.sh        # N = 4 10, seed 1; cvxpy under a 240 s timeout, 8 GiB cap
+#
+# Both processes run with OPENBLAS_NUM_THREADS=1 unless it is set: Clarabel's PSD cones call
+# BLAS/LAPACK on tiny matrices, and OpenBLAS's idle worker threads spin in sched_yield
+# (perf: ~30 % of dcmg's samples in __schedule/sched_yield on this shared 2-core machine).
+# OPENBLAS_NUM_THREADS=0 in the environment keeps OpenBLAS's own default.
 source "$(dirname "$0")/common.sh"
 SIZES=${SIZES:-"4 10"}
 SEED=${SEED:-1}
 TIMEOUT=${TIMEOUT:-240}
+if [ "${OPENBLAS_NUM_THREADS:-1}" = 0 ]; then unset OPENBLAS_NUM_THREADS; else export OPENBLAS_NUM_THREADS=${OPENBLAS_NUM_THREADS:-1}; fi
+echo "OPENBLAS_NUM_THREADS=${OPENBLAS_NUM_THREADS:-(OpenBLAS default)}"
 ensure_time
 ensure_dcmg
 ensure_venv
@@ -48,7 +55,9 @@ for st in ("lines", "local", "global"):
     tot_d += ds[0]
     if st in c:
         tot_c += c[st][0]
-        print(f"{st:<8} {ds[0]:>9.3f} {c[st][0]:>10.3f} {c[st][0] / ds[0]:>10.1f}x  {ds[1][:70]} | {c[st][1][:70]}")
+        # the CLI prints milliseconds: a stage under 0.5 ms counts as 0.5 ms (ratio "≥")
+        ge = ">=" if ds[0] < 0.0005 else "  "
+        print(f"{st:<8} {ds[0]:>9.3f} {c[st][0]:>10.3f} {ge}{c[st][0] / max(ds[0], 0.0005):>8.1f}x  {ds[1][:70]} | {c[st][1][:70]}")
     else:
         complete = False
         why = f"timed out ({timeout:.0f} s)" if rc == 124 else f"failed (exit {rc})"

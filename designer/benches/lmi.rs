@@ -3,8 +3,10 @@
 //!
 //! * `line_indices/paper-10dg`: the 24 line-lemma 2×2 LMIs;
 //! * `local_design/paper-10dg DG1`: one Theorem 4 LMI (9×9 and 3×3 PSD cones, PI pattern);
-//! * `global_design/paper-4dg`: Theorem 3's W (one dense PSD cone, slack s·I), from the
-//!   local and line indices computed once outside the loop;
+//! * `local_designs/paper-10dg`: all ten as one block-diagonal solve (what paper mode runs);
+//! * `global_design/paper-4dg`, `global_design/paper-10dg`: Theorem 3's W (one sparse PSD
+//!   cone, chordal-decomposed by Clarabel, slack s·I), from the local and line indices
+//!   computed once outside the loop;
 //! * `assembly/W-shaped affine matrix`: the `MatExpr` block assembly alone at the 10-DG W
 //!   size (206×206 with a 30×30 variable block), the part of Theorem 3 that is not Clarabel.
 
@@ -29,19 +31,22 @@ fn lmi_stages(c: &mut Criterion) {
     c.bench_function("local_design/paper-10dg DG1", |b| {
         b.iter(|| black_box(paper::local_design(&m10.dgs[0], s.epsilon).expect("local")))
     });
-    let m4 = grid("paper-4dg");
-    let lines = paper::line_indices(&m4, s.nu_line).expect("lines");
-    let local: Vec<(f64, f64)> = m4
-        .dgs
-        .iter()
-        .map(|d| {
-            let l = paper::local_design(d, s.epsilon).expect("local");
-            (l.nu, l.rho)
-        })
-        .collect();
-    c.bench_function("global_design/paper-4dg", |b| {
-        b.iter(|| black_box(paper::global_design(&m4, &local, &lines, &s).expect("global")))
+    c.bench_function("local_designs/paper-10dg", |b| {
+        b.iter(|| black_box(paper::local_designs(&m10.dgs, s.epsilon).expect("local")))
     });
+    for name in ["paper-4dg", "paper-10dg"] {
+        let m = grid(name);
+        let lines = paper::line_indices(&m, s.nu_line).expect("lines");
+        let local: Vec<(f64, f64)> = paper::local_designs(&m.dgs, s.epsilon)
+            .expect("local")
+            .0
+            .iter()
+            .map(|l| (l.nu, l.rho))
+            .collect();
+        c.bench_function(&format!("global_design/{name}"), |b| {
+            b.iter(|| black_box(paper::global_design(&m, &local, &lines, &s).expect("global")))
+        });
+    }
     let (nq, dim) = (30, 206);
     let constant = DMatrix::from_fn(dim, dim, |i, j| ((i * 7 + j * 3) % 11) as f64 - 5.0);
     c.bench_function("assembly/W-shaped affine matrix 206x206", |b| {
