@@ -643,6 +643,44 @@ mod tests {
         assert_eq!(b, vec![0.0, 0.0, 1.0, 0.0, 0.0, 1.0]);
     }
 
+    /// A certificate of infeasibility is `Infeasible`; running out of iterations is solver
+    /// trouble (`Solver`), not a statement about the problem.
+    #[test]
+    fn solve_stage_tells_infeasible_from_solver_trouble() {
+        let mut lmi = Lmi::new();
+        let x = lmi.scalar();
+        lmi.nonneg(Affine::var(x).add(&Affine::constant(-1.0))); // x ≥ 1
+        lmi.nonneg(Affine::term(x, -1.0)); // x ≤ 0
+        let e = lmi
+            .solve_stage("test", &SolveOptions::new(1e-9, 100), || {
+                "x ≥ 1, x ≤ 0".into()
+            })
+            .unwrap_err();
+        assert!(
+            matches!(e, DesignError::Infeasible { stage: "test", .. }),
+            "{e}"
+        );
+        let mut lmi = Lmi::new();
+        let t = lmi.scalar();
+        let m = DMatrix::from_row_slice(2, 2, &[2.0, 1.0, 1.0, 3.0]);
+        let mut e = MatExpr::from_const(&(-&m));
+        for i in 0..2 {
+            e.get_mut(i, i).add_assign_scaled(&Affine::var(t), 1.0);
+        }
+        lmi.psd(e);
+        lmi.minimize(&Affine::var(t), 1.0);
+        let e = lmi
+            .solve_stage("test", &SolveOptions::new(1e-9, 1), || "λmax".into())
+            .unwrap_err();
+        assert!(
+            matches!(&e, DesignError::Solver { message, .. } if message.contains("MaxIterations")),
+            "{e}"
+        );
+        assert!(lmi
+            .solve_stage("test", &SolveOptions::new(1e-9, 100), || "λmax".into())
+            .is_ok());
+    }
+
     #[test]
     fn l1_epigraph_and_equalities() {
         // min |x − 3| + |y| s.t. x + y = 1  →  any point with x ∈ [1, 3]... choose weights
