@@ -2,8 +2,10 @@
 //!
 //! Per shipped microgrid (paper-4dg, paper-10dg), h = 1 ms, the parameters of
 //! `common::parameters` (triple-pole PI, 40 V/pu consensus on physical neighbours):
-//! * `cached_step`: one exact step with the step matrix already cached (the FMU's
-//!   steady-state cost per fmi2DoStep, without the FMI shell);
+//! * `cached_step`: one exact step with the step matrix already cached, through
+//!   `Simulator::step` (parameters and inputs validated, cache key compared);
+//! * `held_step`: the same step through `Simulator::step_again`, what fmi2DoStep runs while
+//!   nothing was set since the last step (the FMU's steady-state cost, without the shell);
 //! * `zoh_matrix`: the matrix-exponential build `zoh_step_matrix(A, h)` of the
 //!   augmented system [[A, I], [0, 0]] (what a cache miss costs);
 //! * `first_step`: a fresh `Simulator` and its first step (cache miss: build + step).
@@ -37,6 +39,12 @@ fn hot_paths(c: &mut Criterion) {
         sim.step(&mut state, &p, &u, h).expect("step");
         c.bench_function(&format!("cached_step/{name}"), |b| {
             b.iter(|| black_box(sim.step(&mut state, &p, &u, h).expect("step")))
+        });
+        c.bench_function(&format!("held_step/{name}"), |b| {
+            b.iter(|| {
+                let stats = sim.step_again(&mut state, h).expect("held").expect("step");
+                black_box(stats)
+            })
         });
         let (a, _) = sim.linear_part(&p, &u).expect("shapes");
         c.bench_function(

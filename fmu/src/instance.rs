@@ -532,6 +532,10 @@ pub struct Instance {
     guid: String,
     sim: Simulator,
     data: Data,
+    /// True while the parameters and inputs are those of the last successful `fmi2DoStep`
+    /// (cleared by every store, `fmi2Reset` and `fmi2SetFMUstate`): the next step may then
+    /// reuse that step's validated matrices ([`Simulator::step_again`]).
+    held: bool,
     snapshots: HashMap<u64, Data>,
     logging_on: bool,
     categories: [bool; 5],
@@ -614,6 +618,7 @@ impl Instance {
             guid,
             sim,
             data,
+            held: false,
             snapshots: HashMap::new(),
             logging_on: false,
             categories: [true; 5],
@@ -817,6 +822,7 @@ impl Instance {
     pub fn reset(&mut self) -> Result<(), FmiError> {
         self.check_phase(Function::Reset)?;
         self.data = Data::from_design(&self.design);
+        self.held = false;
         Ok(())
     }
 
@@ -1033,6 +1039,7 @@ impl Instance {
     }
 
     fn store(&mut self, slot: Slot, value: NewValue) {
+        self.held = false;
         let d = &mut self.data;
         match (slot, value) {
             (Slot::LoadY(i), NewValue::Real(x)) => d.inputs.load_y[i] = x,
@@ -1144,13 +1151,17 @@ impl Instance {
                 return Err(FmiError::PastStopTime { t, h, stop });
             }
         }
-        let mut state = self.data.state.clone();
-        match self
-            .sim
-            .step(&mut state, &self.data.params, &self.data.inputs, h)
-        {
+        // the state is left alone on error (Simulator::step's contract)
+        let d = &mut self.data;
+        let again = if self.held {
+            self.sim.step_again(&mut d.state, h)
+        } else {
+            None
+        };
+        let result = again.unwrap_or_else(|| self.sim.step(&mut d.state, &d.params, &d.inputs, h));
+        self.held = result.is_ok();
+        match result {
             Ok(stats) => {
-                self.data.state = state;
                 self.data.time = t + h;
                 if self.logging_on && self.categories[LogCategory::Step.index()] {
                     self.emit(
@@ -1236,6 +1247,7 @@ impl Instance {
     pub fn set_fmu_state(&mut self, handle: u64) -> Result<(), FmiError> {
         self.check_phase(Function::SetFmuState)?;
         self.data = self.snapshot(Function::SetFmuState, handle)?.clone();
+        self.held = false;
         Ok(())
     }
 

@@ -84,8 +84,8 @@ fn key_matches(key: &[u64], h: Option<f64>, p: &Parameters, u: &Inputs) -> bool 
 }
 
 /// Position of the entry whose key is `matrix_key(h, p, u)`.
-fn position(
-    cache: &[(Vec<u64>, Arc<DMatrix<f64>>)],
+fn position<T>(
+    cache: &[(Vec<u64>, Arc<T>)],
     h: Option<f64>,
     p: &Parameters,
     u: &Inputs,
@@ -93,40 +93,147 @@ fn position(
     cache.iter().position(|(k, _)| key_matches(k, h, p, u))
 }
 
+/// Rows per panel of the exact step's mat-vec kernel ([`StepMatrix::apply`]).
+const PANEL: usize = 8;
+
+/// A cached exact step: what `x(h) = Φ x(0) + Γ c` needs, laid out for the per-step product.
+///
+/// The step is one dense mat-vec, so its layout is chosen for it: Φ is stored by panels of
+/// [`PANEL`] rows, column after column (`panels[p·k + j][r] = Φ[p·PANEL + r, j]`, zero rows
+/// padding the last panel), and the kernel keeps the panel's PANEL sums in registers while
+/// it walks the columns once: per column one broadcast of x_j and PANEL/2 SSE2
+/// multiply-adds, no reduction across lanes, and for every row the same order of additions
+/// as the column-by-column product `Γc + Σ_j Φ[·, j] x_j` it replaces.
+///
+/// The states whose dynamics are identically zero (the secondary shifts z with the layer
+/// off, δ outside droop mode) give unit rows of Φ and zero columns above them: with
+/// `k` the size of the leading block that remains, rows `k..n` are `x_i + (Γc)_i` and
+/// the product is `k × k` (paper-10dg: 54 of 65 states, 69 % of the multiply-adds).
+#[derive(Debug)]
+struct StepMatrix {
+    /// Γ = ∫₀ʰ e^{As} ds (n × n), for the forced response Γ c when c changes.
+    gamma: DMatrix<f64>,
+    /// Size of the leading block of Φ that is not the identity (see above).
+    k: usize,
+    /// `Φ[..k, ..k]` by panels (see above): ⌈k / PANEL⌉ · k columns of PANEL rows.
+    panels: Vec<[f64; PANEL]>,
+}
+
+impl StepMatrix {
+    /// From `[Φ | Γ]` (n × 2n, [`zoh_step_matrix`]).
+    fn new(m: &DMatrix<f64>) -> StepMatrix {
+        let n = m.nrows();
+        let phi = m.columns(0, n);
+        let mut k = n;
+        while k > 0 {
+            let i = k - 1;
+            let unit_row = (0..n).all(|j| phi[(i, j)] == if j == i { 1.0 } else { 0.0 });
+            let zero_column = (0..i).all(|r| phi[(r, i)] == 0.0);
+            if !(unit_row && zero_column) {
+                break;
+            }
+            k = i;
+        }
+        let mut panels = vec![[0.0; PANEL]; k.div_ceil(PANEL) * k];
+        for (p, panel) in panels.chunks_mut(k.max(1)).enumerate() {
+            for (j, col) in panel.iter_mut().enumerate() {
+                for (r, v) in col.iter_mut().enumerate() {
+                    let i = p * PANEL + r;
+                    if i < k {
+                        *v = phi[(i, j)];
+                    }
+                }
+            }
+        }
+        StepMatrix {
+            gamma: m.columns(n, n).into_owned(),
+            k,
+            panels,
+        }
+    }
+
+    /// `y = Φ x + gc` (all of length n).
+    fn apply(&self, x: &[f64], gc: &[f64], y: &mut [f64]) {
+        let k = self.k;
+        if k > 0 {
+            let xk = &x[..k];
+            for (p, panel) in self.panels.chunks_exact(k).enumerate() {
+                let base = p * PANEL;
+                let rows = PANEL.min(k - base);
+                let mut acc = [0.0; PANEL];
+                acc[..rows].copy_from_slice(&gc[base..base + rows]);
+                for (col, &xj) in panel.iter().zip(xk) {
+                    for r in 0..PANEL {
+                        acc[r] += col[r] * xj;
+                    }
+                }
+                y[base..base + rows].copy_from_slice(&acc[..rows]);
+            }
+        }
+        for ((yi, xi), gi) in y[k..].iter_mut().zip(&x[k..]).zip(&gc[k..]) {
+            *yi = gi + xi;
+        }
+    }
+}
+
+/// The last successful exact step: its h, step matrix, c and forced response Γ c. While
+/// (p, u, h) are held it is the whole of the next step but the product with Φ.
+#[derive(Debug, Clone)]
+struct Prepared {
+    h_bits: u64,
+    m: Arc<StepMatrix>,
+    c: DVector<f64>,
+    gc: Vec<f64>,
+}
+
 #[derive(Debug, Clone)]
 pub struct Simulator {
     plant: Plant,
-    /// Most recently used first: (key, [Φ | Γ]) for exact steps.
-    steps: Vec<(Vec<u64>, Arc<DMatrix<f64>>)>,
+    /// Most recently used first: (key, step matrix) for exact steps.
+    steps: Vec<(Vec<u64>, Arc<StepMatrix>)>,
     /// (key, A) for the adaptive path.
     matrices: Vec<(Vec<u64>, Arc<DMatrix<f64>>)>,
     /// Per-component absolute tolerance scales (V for voltages, A for currents).
     atol: Vec<f64>,
-    /// The forced response Γ c of the last exact step, with the step matrix and the c it
-    /// was computed from: while neither changes (held inputs), a step is Φ x + (Γ c),
-    /// half the multiply-adds of [Φ | Γ] [x; c].
-    forced: Option<ForcedResponse>,
+    /// The last step, if it was a successful exact one ([`Simulator::step_again`]).
+    prepared: Option<Prepared>,
+    /// Scratch state vectors (before, after) of a step: no allocation per step.
+    x0: Vec<f64>,
+    x1: Vec<f64>,
 }
 
-/// `(step matrix [Φ | Γ], c, Γ c)` of the last exact step.
-type ForcedResponse = (Arc<DMatrix<f64>>, DVector<f64>, DVector<f64>);
+/// Write `state` into `x` in the order of [`State::to_vec`] (shapes checked by the caller).
+fn gather(state: &State, x: &mut Vec<f64>) {
+    x.clear();
+    for ((v, i), w) in state.v.iter().zip(&state.i_t).zip(&state.v_int) {
+        x.extend_from_slice(&[*v, *i, *w]);
+    }
+    x.extend_from_slice(&state.i_line);
+    x.extend_from_slice(&state.z);
+    x.push(state.delta);
+}
 
-fn lookup(
-    cache: &mut Vec<(Vec<u64>, Arc<DMatrix<f64>>)>,
-    key: &[u64],
-) -> Option<Arc<DMatrix<f64>>> {
+/// The inverse of [`gather`], in place (shapes checked by the caller).
+fn scatter(x: &[f64], state: &mut State) {
+    let n = state.v.len();
+    for (i, xi) in x.chunks_exact(3).take(n).enumerate() {
+        state.v[i] = xi[0];
+        state.i_t[i] = xi[1];
+        state.v_int[i] = xi[2];
+    }
+    let (lines, rest) = x[3 * n..].split_at(state.i_line.len());
+    state.i_line.copy_from_slice(lines);
+    state.z.copy_from_slice(&rest[..n]);
+    state.delta = rest[n];
+}
+
+fn lookup<T>(cache: &mut Vec<(Vec<u64>, Arc<T>)>, key: &[u64]) -> Option<Arc<T>> {
     let pos = cache.iter().position(|(k, _)| k.as_slice() == key)?;
-    let entry = cache.remove(pos);
-    let m = entry.1.clone();
-    cache.insert(0, entry);
-    Some(m)
+    lookup_at(cache, pos)
 }
 
 /// Move entry `pos` to the front and return its matrix.
-fn lookup_at(
-    cache: &mut Vec<(Vec<u64>, Arc<DMatrix<f64>>)>,
-    pos: usize,
-) -> Option<Arc<DMatrix<f64>>> {
+fn lookup_at<T>(cache: &mut Vec<(Vec<u64>, Arc<T>)>, pos: usize) -> Option<Arc<T>> {
     if pos == 0 {
         return cache.first().map(|e| e.1.clone());
     }
@@ -136,7 +243,7 @@ fn lookup_at(
     Some(m)
 }
 
-fn store(cache: &mut Vec<(Vec<u64>, Arc<DMatrix<f64>>)>, key: Vec<u64>, m: Arc<DMatrix<f64>>) {
+fn store<T>(cache: &mut Vec<(Vec<u64>, Arc<T>)>, key: Vec<u64>, m: Arc<T>) {
     cache.insert(0, (key, m));
     cache.truncate(CACHE_SIZE);
 }
@@ -167,7 +274,9 @@ impl Simulator {
             steps: Vec::new(),
             matrices: Vec::new(),
             atol,
-            forced: None,
+            prepared: None,
+            x0: Vec::new(),
+            x1: Vec::new(),
         }
     }
 
@@ -235,6 +344,12 @@ impl Simulator {
         &self.plant
     }
 
+    /// The size of the leading block of Φ the last exact step multiplied (for the tests).
+    #[cfg(test)]
+    pub(crate) fn held_block(&self) -> Option<usize> {
+        self.prepared.as_ref().map(|p| p.m.k)
+    }
+
     /// How many exact step matrices are cached (at most 8, most recently used kept).
     pub fn cached_step_matrices(&self) -> usize {
         self.steps.len()
@@ -280,13 +395,15 @@ impl Simulator {
         u: &Inputs,
         h: f64,
     ) -> Result<StepStats, ModelError> {
+        // whatever happens below, the held step is no longer the last successful one
+        let previous = self.prepared.take();
         if !(h.is_finite() && h > 0.0) {
             return Err(ModelError::BadStep { h });
         }
         self.check(state, p, u)?;
-        let x0 = state.to_vec();
+        gather(state, &mut self.x0);
         let c = self.plant.constant(p, u);
-        let (x1, stats) = if u.is_linear() {
+        if u.is_linear() {
             let hit = position(&self.steps, Some(h), p, u);
             let m = match hit.and_then(|pos| lookup_at(&mut self.steps, pos)) {
                 Some(m) => m,
@@ -298,31 +415,26 @@ impl Simulator {
                         h,
                         reason: "the step's matrix exponential overflows (unstable loop or too long a step)".to_string(),
                     })?;
-                    let m = Arc::new(m);
+                    let m = Arc::new(StepMatrix::new(&m));
                     store(&mut self.steps, key, m.clone());
                     m
                 }
             };
-            let n = x0.len();
-            let reuse =
-                matches!(&self.forced, Some((fm, fc, _)) if Arc::ptr_eq(fm, &m) && *fc == c);
-            if !reuse {
-                let gc = m.columns(n, n) * &c;
-                self.forced = Some((m.clone(), c, gc));
-            }
-            let gc = &self.forced.as_ref().expect("set above").2;
-            let mut x1 = gc.clone();
-            let xv = nalgebra::DVectorView::from_slice(&x0, n);
-            x1.gemv(1.0, &m.columns(0, n), &xv, 1.0);
-            let x1: Vec<f64> = x1.data.into();
-            (
-                x1,
-                StepStats {
-                    substeps: 1,
-                    rejected: 0,
-                    exact: true,
-                },
-            )
+            // the forced response Γ c only when the matrix or c changed (held inputs)
+            let gc = match previous {
+                Some(prev) if Arc::ptr_eq(&prev.m, &m) && prev.c == c => prev.gc,
+                _ => (&m.gamma * &c).data.into(),
+            };
+            self.x1.resize(self.x0.len(), 0.0);
+            m.apply(&self.x0, &gc, &mut self.x1);
+            let stats = self.commit(state, h)?;
+            self.prepared = Some(Prepared {
+                h_bits: h.to_bits(),
+                m,
+                c,
+                gc,
+            });
+            Ok(stats)
         } else {
             let key = matrix_key(None, p, u);
             let a = match lookup(&mut self.matrices, &key) {
@@ -344,7 +456,7 @@ impl Simulator {
                 })
                 .collect();
             let v_th2 = p.cpl_v_th * p.cpl_v_th;
-            let mut x = x0.clone();
+            let mut x = self.x0.clone();
             let f = |x: &[f64], branches: &[bool], dx: &mut [f64]| {
                 let xv = nalgebra::DVectorView::from_slice(x, x.len());
                 let mut d = nalgebra::DVectorViewMut::from_slice(dx, x.len());
@@ -364,23 +476,57 @@ impl Simulator {
                     reason: e.reason,
                 }
             })?;
-            (
-                x,
-                StepStats {
-                    substeps: counts.accepted,
-                    rejected: counts.rejected,
-                    exact: false,
-                },
-            )
-        };
-        if let Some(i) = x1.iter().position(|v| !v.is_finite()) {
+            self.x1 = x;
+            self.commit(state, h).map(|_| StepStats {
+                substeps: counts.accepted,
+                rejected: counts.rejected,
+                exact: false,
+            })
+        }
+    }
+
+    /// The next step of a caller that holds the parameters and inputs: `Some` only when the
+    /// last call to [`Simulator::step`] (or to this) was a successful exact step with the
+    /// same `h` and `state` has the simulator's shape and finite entries; then it is that
+    /// step's `[Φ | Γ]` applied again — no validation of (p, u), no cache lookup, no forced
+    /// response, no allocation, one `k × k` mat-vec. The result is the one
+    /// `step(state, p, u, h)` gives with those (p, u). `None`: call `step`.
+    ///
+    /// The caller guarantees that (p, u) did not change since that last step (the FMU knows
+    /// it: every setter, `fmi2Reset` and `fmi2SetFMUstate` clear its flag); the simulator
+    /// cannot tell, since it keeps no copy of them.
+    pub fn step_again(
+        &mut self,
+        state: &mut State,
+        h: f64,
+    ) -> Option<Result<StepStats, ModelError>> {
+        let prepared = self.prepared.as_ref()?;
+        if prepared.h_bits != h.to_bits() || self.plant.state_shapes(state).is_err() {
+            return None;
+        }
+        gather(state, &mut self.x0);
+        if !self.x0.iter().all(|v| v.is_finite()) {
+            return None; // `step` names the entry
+        }
+        self.x1.resize(self.x0.len(), 0.0);
+        prepared.m.apply(&self.x0, &prepared.gc, &mut self.x1);
+        Some(self.commit(state, h))
+    }
+
+    /// Check the new state `self.x1` and write it into `state` (left alone on error).
+    fn commit(&self, state: &mut State, h: f64) -> Result<StepStats, ModelError> {
+        if let Some(i) = self.x1.iter().position(|v| !v.is_finite()) {
             return Err(ModelError::Diverged {
                 t: h,
                 h,
-                reason: format!("state entry {i} became {}", x1[i]),
+                reason: format!("state entry {i} became {}", self.x1[i]),
             });
         }
-        *state = State::from_slice(self.plant.n, self.plant.nl, &x1)?;
-        Ok(stats)
+        scatter(&self.x1, state);
+        Ok(StepStats {
+            substeps: 1,
+            rejected: 0,
+            exact: true,
+        })
     }
 }

@@ -1115,3 +1115,81 @@ fn load_change_sharing_on_a_designer_design() {
         }
     }
 }
+
+/// The exact step's panel kernel (leading block + identity tail) against the plain product
+/// `[Φ | Γ] [x; c]` of `expm::zoh_step_matrix` in nalgebra, for every mode and layer set
+/// (secondary on: z is active, no identity tail; droop: δ is active); and `step_again`
+/// gives exactly what `step` gives while (p, u, h) are held, and refuses otherwise.
+#[test]
+fn the_exact_step_is_the_zoh_product_and_step_again_repeats_it() {
+    for (name, kc) in [("paper-4dg.json", 40.0), ("paper-10dg.json", 250.0)] {
+        let m = grid(name);
+        let d = design(&m, kc);
+        for (mode, secondary) in [
+            (ControlMode::Dissipativity, false),
+            (ControlMode::Dissipativity, true),
+            (ControlMode::Droop, false),
+        ] {
+            let mut p = Parameters::from_design(&d);
+            p.mode = mode;
+            let mut u = Inputs::from_microgrid(&m);
+            u.layers.secondary = secondary;
+            u.w_v[0] = 0.7;
+            u.w_line[1] = -0.2;
+            let h = 1e-3;
+            let mut sim = Simulator::new(&m);
+            let mut s = perturbed(&d);
+            s.delta = 0.3;
+            let (a, c) = sim.linear_part(&p, &u).unwrap();
+            let mc = expm::zoh_step_matrix(&a, h).unwrap();
+            let n = a.nrows();
+            let mut reference = DVector::from_vec(s.to_vec());
+            for k in 0..6 {
+                let xc = DVector::from_iterator(2 * n, reference.iter().chain(c.iter()).copied());
+                reference = &mc * xc;
+                if k % 2 == 0 {
+                    sim.step(&mut s, &p, &u, h).unwrap();
+                } else {
+                    // the same step through `step` on a clone: the same bits
+                    let (mut other, mut t) = (sim.clone(), s.clone());
+                    other.step(&mut t, &p, &u, h).unwrap();
+                    let stats = sim.step_again(&mut s, h).expect("held").unwrap();
+                    assert!(stats.exact);
+                    assert_eq!(s, t, "{name} {mode:?} {secondary}: step {k}");
+                }
+                let err = (DVector::from_vec(s.to_vec()) - &reference).amax() / reference.amax();
+                assert!(
+                    err < 1e-14,
+                    "{name} {mode:?} {secondary}: step {k}: {err:e}"
+                );
+            }
+            // the identity tail: z (secondary off) and δ (paper's mode) have no dynamics;
+            // in droop mode δ is the last state and active, so there is no tail
+            let active = match (mode, secondary) {
+                (ControlMode::Dissipativity, false) => 3 * m.n_dgs() + m.n_lines(),
+                (ControlMode::Dissipativity, true) => n - 1,
+                (ControlMode::Droop, _) => n,
+            };
+            assert_eq!(
+                sim.held_block(),
+                Some(active),
+                "{name} {mode:?} {secondary}"
+            );
+            // another h, a non-finite state, a constant-power step: no held step
+            assert!(sim.step_again(&mut s.clone(), 2e-3).is_none());
+            let mut bad = s.clone();
+            bad.v[0] = f64::NAN;
+            assert!(sim.step_again(&mut bad, h).is_none());
+            u.load_p[0] = 100.0;
+            sim.step(&mut s, &p, &u, h).unwrap();
+            assert!(sim.step_again(&mut s.clone(), h).is_none());
+            // a refused step clears it as well
+            u.load_p[0] = 0.0;
+            sim.step(&mut s, &p, &u, h).unwrap();
+            assert!(sim.step_again(&mut s.clone(), h).is_some());
+            u.load_y[0] = -1.0;
+            assert!(sim.step(&mut s, &p, &u, h).is_err());
+            assert!(sim.step_again(&mut s.clone(), h).is_none());
+        }
+    }
+}
