@@ -152,25 +152,35 @@ impl StepMatrix {
         }
     }
 
-    /// `y = Φ x + gc` (all of length n).
+    /// Length of the vectors [`StepMatrix::apply`] takes as `gc` and `y`: n, or the k rows
+    /// of the panels if more (the padding rows of the last panel; their entries are junk).
+    fn padded_len(&self) -> usize {
+        self.gamma.nrows().max(self.k.div_ceil(PANEL) * PANEL)
+    }
+
+    /// `y[..n] = Φ x + gc[..n]` for x of length n and `gc`, `y` of [`StepMatrix::padded_len`]
+    /// (whole panels in and out: fixed-size moves, no bounds per row).
     fn apply(&self, x: &[f64], gc: &[f64], y: &mut [f64]) {
-        let k = self.k;
+        let (n, k) = (self.gamma.nrows(), self.k);
+        debug_assert!(x.len() == n && gc.len() == self.padded_len() && y.len() == gc.len());
         if k > 0 {
             let xk = &x[..k];
-            for (p, panel) in self.panels.chunks_exact(k).enumerate() {
-                let base = p * PANEL;
-                let rows = PANEL.min(k - base);
+            let panels = self.panels.chunks_exact(k);
+            for ((panel, g), out) in panels
+                .zip(gc.chunks_exact(PANEL))
+                .zip(y.chunks_exact_mut(PANEL))
+            {
                 let mut acc = [0.0; PANEL];
-                acc[..rows].copy_from_slice(&gc[base..base + rows]);
+                acc.copy_from_slice(g);
                 for (col, &xj) in panel.iter().zip(xk) {
                     for r in 0..PANEL {
                         acc[r] += col[r] * xj;
                     }
                 }
-                y[base..base + rows].copy_from_slice(&acc[..rows]);
+                out.copy_from_slice(&acc);
             }
         }
-        for ((yi, xi), gi) in y[k..].iter_mut().zip(&x[k..]).zip(&gc[k..]) {
+        for ((yi, xi), gi) in y[k..n].iter_mut().zip(&x[k..]).zip(&gc[k..n]) {
             *yi = gi + xi;
         }
     }
@@ -423,9 +433,13 @@ impl Simulator {
             // the forced response Γ c only when the matrix or c changed (held inputs)
             let gc = match previous {
                 Some(prev) if Arc::ptr_eq(&prev.m, &m) && prev.c == c => prev.gc,
-                _ => (&m.gamma * &c).data.into(),
+                _ => {
+                    let mut gc: Vec<f64> = (&m.gamma * &c).data.into();
+                    gc.resize(m.padded_len(), 0.0);
+                    gc
+                }
             };
-            self.x1.resize(self.x0.len(), 0.0);
+            self.x1.resize(m.padded_len(), 0.0);
             m.apply(&self.x0, &gc, &mut self.x1);
             let stats = self.commit(state, h)?;
             self.prepared = Some(Prepared {
@@ -508,21 +522,23 @@ impl Simulator {
         if !self.x0.iter().all(|v| v.is_finite()) {
             return None; // `step` names the entry
         }
-        self.x1.resize(self.x0.len(), 0.0);
+        self.x1.resize(prepared.m.padded_len(), 0.0);
         prepared.m.apply(&self.x0, &prepared.gc, &mut self.x1);
         Some(self.commit(state, h))
     }
 
-    /// Check the new state `self.x1` and write it into `state` (left alone on error).
+    /// Check the new state `self.x1[..n]` and write it into `state` (left alone on error).
     fn commit(&self, state: &mut State, h: f64) -> Result<StepStats, ModelError> {
-        if let Some(i) = self.x1.iter().position(|v| !v.is_finite()) {
+        let x1 = &self.x1[..self.x0.len()];
+        if !x1.iter().all(|v| v.is_finite()) {
+            let i = x1.iter().position(|v| !v.is_finite()).unwrap_or(0);
             return Err(ModelError::Diverged {
                 t: h,
                 h,
-                reason: format!("state entry {i} became {}", self.x1[i]),
+                reason: format!("state entry {i} became {}", x1[i]),
             });
         }
-        scatter(&self.x1, state);
+        scatter(x1, state);
         Ok(StepStats {
             substeps: 1,
             rejected: 0,
