@@ -72,6 +72,11 @@
 //! current. With every `P_L = 0` the step is exact:
 //! `x(h) = Φ x(0) + Γ c` with `[[Φ, Γ], [0, I]] = exp([[A, I], [0, 0]] h)` (Padé 13 with
 //! scaling and squaring, [`expm`]), cached per h and per everything that changes A.
+//! While (parameters, inputs, h) are held — the FMU knows: nothing was set since its last
+//! step — a step is [`Simulator::step_again`]: `Γ c` kept from the previous step, and
+//! `Φ x` alone, a dense mat-vec on the leading block of Φ that is not the identity (the
+//! shifts z with the secondary layer off and δ in the paper's mode have no dynamics: 54 of
+//! the 65 states at 10 DGs), in panels of 8 rows with the sums kept in registers.
 //! With constant-power loads an embedded Dormand–Prince 5(4) pair with error control
 //! (relative tolerance [`CPL_RTOL`]) integrates the full nonlinear system up to exactly
 //! t + h (the last substep is shortened). Each substep runs on a frozen branch of g
