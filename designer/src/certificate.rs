@@ -298,8 +298,9 @@ pub fn hinf_norm(
     }
     let response = crate::freq::Response::new(a, e, c);
     let (mut lower, mut omega) = (0.0, 0.0);
-    for w in candidates_from_eigenvalues(eig.as_slice()) {
-        let s = response.sigma_max(w);
+    let candidates = candidates_from_eigenvalues(eig.as_slice());
+    let values = crate::par::map(&candidates, |&w| response.sigma_max(w));
+    for (&w, &s) in candidates.iter().zip(&values) {
         if s > lower {
             lower = s;
             omega = w;
@@ -426,12 +427,7 @@ pub fn riccati(
         .copy_from(&(-(s.view((0, 0), (n, n)) + DMatrix::identity(n, n))));
     rhs.view_mut((n, 0), (n, n))
         .copy_from(&(-s.view((n, 0), (n, n))));
-    let qr = lhs.qr();
-    let qtb = qr.q().transpose() * rhs;
-    let p = qr
-        .r()
-        .solve_upper_triangular(&qtb)
-        .ok_or(CertificateError::SignNoConvergence)?;
+    let p = crate::dense::least_squares(&lhs, &rhs).ok_or(CertificateError::SignNoConvergence)?;
     let p = (&p + p.transpose()) * 0.5;
     if p.iter().any(|x| !x.is_finite()) {
         return Err(CertificateError::SignNoConvergence);
@@ -442,13 +438,15 @@ pub fn riccati(
 /// λmin of a symmetric matrix.
 pub fn min_eig(m: &DMatrix<f64>) -> f64 {
     let sym = (m + m.transpose()) * 0.5;
-    sym.symmetric_eigenvalues().min()
+    crate::dense::symmetric_eigenvalues(&sym)
+        .and_then(|ev| ev.into_iter().reduce(f64::min))
+        .unwrap_or(f64::NAN)
 }
 
 /// Cholesky-proved positive definiteness.
 pub fn is_positive_definite(m: &DMatrix<f64>) -> bool {
     let sym = (m + m.transpose()) * 0.5;
-    sym.cholesky().is_some()
+    crate::dense::cholesky_succeeds(&sym)
 }
 
 /// A bounded-real (L2-gain) certificate.
@@ -494,12 +492,13 @@ pub fn certify_gain(
             };
             let ric = a.transpose() * &p + &p * a + &p * &r * &p + &ctc;
             let neg = -ric;
+            let neg_min = min_eig(&neg);
             let cert = GainCertificate {
                 gamma,
                 hinf,
                 p_min_eig: min_eig(&p),
-                lmi_min_eig: min_eig(&neg),
-                relative_margin: min_eig(&neg) / p.amax().max(1e-300),
+                lmi_min_eig: neg_min,
+                relative_margin: neg_min / p.amax().max(1e-300),
                 delta,
                 holds: is_positive_definite(&p) && is_positive_definite(&neg),
             };

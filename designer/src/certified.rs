@@ -208,6 +208,7 @@ fn peaks(
     eig: &[nalgebra::Complex<f64>],
     grid: usize,
     keep: usize,
+    golden_steps: usize,
 ) -> Vec<(f64, f64)> {
     let mods: Vec<f64> = eig.iter().map(|z| z.norm()).filter(|&m| m > 0.0).collect();
     let lo = mods.iter().copied().fold(f64::INFINITY, f64::min) * 0.1;
@@ -219,7 +220,7 @@ fn peaks(
     }
     freqs.sort_by(|x, y| x.total_cmp(y));
     freqs.dedup();
-    let vals: Vec<f64> = freqs.iter().map(|&w| response.sigma_max(w)).collect();
+    let vals: Vec<f64> = crate::par::map(&freqs, |&w| response.sigma_max(w));
     let mut idx: Vec<usize> = (0..freqs.len())
         .filter(|&k| {
             (k == 0 || vals[k] >= vals[k - 1]) && (k + 1 == freqs.len() || vals[k] >= vals[k + 1])
@@ -244,7 +245,7 @@ fn peaks(
             let mut x2 = a + phi * (b - a);
             let mut f1 = response.sigma_max(x1);
             let mut f2 = response.sigma_max(x2);
-            for _ in 0..GOLDEN_STEPS {
+            for _ in 0..golden_steps {
                 if f1 > f2 {
                     b = x2;
                     x2 = x1;
@@ -321,7 +322,7 @@ fn evaluate(
             max_re,
         });
     }
-    let pk = peaks(&Response::new(&sys.A, &sys.E, c), &eig, 32, 3);
+    let pk = peaks(&Response::new(&sys.A, &sys.E, c), &eig, 32, 3, GOLDEN_STEPS);
     let best = pk.first()?.1;
     let mut gs = Vec::new();
     for &(w, s) in &pk {
@@ -356,7 +357,9 @@ fn all_states_estimate(microgrid: &Microgrid, gains: &Gains) -> f64 {
         .iter()
         .map(|z| nalgebra::Complex::new(z.re, 0.0))
         .collect();
-    peaks(&Response::new(&sys.A, &sys.E, &c), &slow, 12, 1)
+    // σ is even in ω and flat near its DC peak: 10 golden steps (0.618¹⁰ ≈ 8·10⁻³ of the
+    // first grid interval) leave a value error far below the cap's tolerance
+    peaks(&Response::new(&sys.A, &sys.E, &c), &slow, 12, 1, 10)
         .first()
         .map(|p| p.1)
         .unwrap_or(f64::INFINITY)

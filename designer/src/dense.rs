@@ -140,6 +140,32 @@ pub fn sigma_max(g: &DMatrix<Complex<f64>>) -> f64 {
     }
 }
 
+/// Eigenvalues of a real symmetric matrix (its lower triangle is read), ascending;
+/// `None` if the matrix is not finite or the iteration fails.
+pub fn symmetric_eigenvalues(m: &DMatrix<f64>) -> Option<Vec<f64>> {
+    if !finite(m) {
+        return None;
+    }
+    to_faer(m).self_adjoint_eigenvalues(faer::Side::Lower).ok()
+}
+
+/// Whether the Cholesky factorisation of a real symmetric matrix (lower triangle) exists
+/// with positive pivots: a proof of positive definiteness up to rounding in the pivots.
+pub fn cholesky_succeeds(m: &DMatrix<f64>) -> bool {
+    finite(m) && to_faer(m).llt(faer::Side::Lower).is_ok()
+}
+
+/// Least-squares solution of `A X = B` (A tall, full column rank) by Householder QR;
+/// `None` if the result is not finite.
+pub fn least_squares(a: &DMatrix<f64>, b: &DMatrix<f64>) -> Option<DMatrix<f64>> {
+    use faer::linalg::solvers::SolveLstsq;
+    if !(finite(a) && finite(b)) {
+        return None;
+    }
+    let x = to_nalgebra(&to_faer(a).qr().solve_lstsq(to_faer(b)));
+    finite(&x).then_some(x)
+}
+
 /// `A B` for complex matrices (nalgebra's complex product is a plain triple loop).
 pub fn mul_c(a: &DMatrix<Complex<f64>>, b: &DMatrix<Complex<f64>>) -> DMatrix<Complex<f64>> {
     to_nalgebra(&(to_faer(a) * to_faer(b)))
@@ -279,5 +305,27 @@ mod tests {
             let svd = g.singular_values().max();
             assert!((sigma_max(&g) - svd).abs() < 1e-12 * svd);
         }
+    }
+
+    #[test]
+    fn symmetric_kernels_agree_with_nalgebra() {
+        let b = pseudo_random(8, 8, 12);
+        let s = &b + b.transpose();
+        let mut ours = symmetric_eigenvalues(&s).unwrap();
+        let mut theirs: Vec<f64> = s.symmetric_eigenvalues().iter().copied().collect();
+        ours.sort_by(f64::total_cmp);
+        theirs.sort_by(f64::total_cmp);
+        for (x, y) in ours.iter().zip(&theirs) {
+            assert!((x - y).abs() < 1e-12);
+        }
+        let lmin = ours[0];
+        let pd = &s + DMatrix::identity(8, 8) * (1e-3 - lmin);
+        let not_pd = &s + DMatrix::identity(8, 8) * (-1e-3 - lmin);
+        assert!(cholesky_succeeds(&pd) && !cholesky_succeeds(&not_pd));
+        // least squares: an exactly consistent tall system is solved exactly
+        let a = pseudo_random(10, 4, 13);
+        let x = pseudo_random(4, 2, 14);
+        let got = least_squares(&a, &(&a * &x)).unwrap();
+        assert!((got - x).amax() < 1e-12);
     }
 }

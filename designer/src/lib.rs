@@ -29,6 +29,7 @@ pub mod freq;
 pub mod generate;
 pub mod lmi;
 pub mod paper;
+pub mod par;
 pub mod secondary;
 pub mod synthesis;
 pub mod tuning;

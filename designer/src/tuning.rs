@@ -73,14 +73,12 @@ pub fn decay_rate(microgrid: &Microgrid, kp: f64, ki: f64) -> f64 {
 pub fn robust_common_pi(microgrid: &Microgrid, slack: f64) -> PiChoice {
     let kps = kp_grid();
     let kis = ki_grid();
-    let alpha: Vec<Vec<f64>> = kps
+    let pairs: Vec<(f64, f64)> = kps
         .iter()
-        .map(|&kp| {
-            kis.iter()
-                .map(|&ki| decay_rate(microgrid, kp, ki))
-                .collect()
-        })
+        .flat_map(|&kp| kis.iter().map(move |&ki| (kp, ki)))
         .collect();
+    let rates = crate::par::map(&pairs, |&(kp, ki)| decay_rate(microgrid, kp, ki));
+    let alpha: Vec<Vec<f64>> = rates.chunks(kis.len()).map(|r| r.to_vec()).collect();
     let robust = |a: usize, b: usize| -> f64 {
         let rows = a.saturating_sub(1)..=(a + 1).min(kps.len() - 1);
         let cols = b.saturating_sub(1)..=(b + 1).min(kis.len() - 1);
