@@ -82,7 +82,7 @@ pub fn balance(a: &DMatrix<f64>) -> DMatrix<f64> {
     a
 }
 
-/// Eigenvalues, computed on the balanced matrix by LAPACK ([`crate::dense::eigenvalues`]);
+/// Eigenvalues, computed on the balanced matrix by faer ([`crate::dense::eigenvalues`]);
 /// NaN entries if that fails (every caller then sees a NaN spectral abscissa).
 pub fn eigenvalues(a: &DMatrix<f64>) -> nalgebra::DVector<nalgebra::Complex<f64>> {
     match crate::dense::eigenvalues(a) {
@@ -277,7 +277,7 @@ pub fn candidates_from_eigenvalues(eig: &[Complex<f64>]) -> Vec<f64> {
 
 /// H∞ norm of `C (sI − A)⁻¹ E` by Boyd–Balakrishnan–Kabamba with relative tolerance `tol`.
 /// σ_max(G(jω)) is evaluated on the reduced system of [`crate::freq`]; the Hamiltonian's
-/// eigenvalues by LAPACK.
+/// eigenvalues by faer ([`crate::dense`]).
 pub fn hinf_norm(
     a: &DMatrix<f64>,
     e: &DMatrix<f64>,
