@@ -187,6 +187,9 @@ struct Eval {
     /// The min-norm element of the convex hull of the active peak gradients.
     grad: Vec<f64>,
     max_re: f64,
+    /// The closed loop's error system and eigenvalues (reused by the all-states check).
+    sys: dcmg_fmu::model::equations::ErrorSystem,
+    eig: Vec<nalgebra::Complex<f64>>,
 }
 
 fn log_grid(lo: f64, hi: f64, m: usize) -> Vec<f64> {
@@ -320,6 +323,8 @@ fn evaluate(
             sigma: f64::INFINITY,
             grad: vec![],
             max_re,
+            sys,
+            eig,
         });
     }
     let pk = peaks(&Response::new(&sys.A, &sys.E, c), &eig, 32, 3, GOLDEN_STEPS);
@@ -340,14 +345,16 @@ fn evaluate(
         sigma: best,
         grad: min_norm_combination(&gs),
         max_re,
+        sys,
+        eig,
     })
 }
 
 /// The all-states peak estimate (same sampling and refinement).
-fn all_states_estimate(microgrid: &Microgrid, gains: &Gains) -> f64 {
-    let sys = error_system(microgrid, gains);
-    let eig: Vec<_> = eigenvalues(&sys.A).iter().copied().collect();
-    let max_re = spectral_abscissa(&eig);
+/// The all-states peak estimate of an evaluated point (its error system and eigenvalues).
+fn all_states_estimate(microgrid: &Microgrid, e: &Eval) -> f64 {
+    let (sys, eig) = (&e.sys, &e.eig);
+    let max_re = spectral_abscissa(eig);
     if max_re.is_nan() || max_re >= 0.0 {
         return f64::INFINITY;
     }
@@ -493,10 +500,10 @@ pub fn synthesize(
             .sum::<f64>()
             * lambda
     };
-    let feasible = |theta: &[f64], e: &Eval| -> bool {
+    let feasible = |e: &Eval| -> bool {
         e.sigma.is_finite()
             && e.max_re <= -(1.0 + 1e-2) * decay_floor
-            && all_states_estimate(microgrid, &structure.gains(theta)) <= all_cap
+            && all_states_estimate(microgrid, e) <= all_cap
     };
 
     let mut rng = SplitMix(settings.seed);
@@ -512,7 +519,7 @@ pub fn synthesize(
         let Some(mut cur) = evaluate(microgrid, &structure, &theta, &c) else {
             continue;
         };
-        if !feasible(&theta, &cur) {
+        if !feasible(&cur) {
             continue;
         }
         let mut f_cur = cur.sigma + l1(&theta);
@@ -541,7 +548,7 @@ pub fn synthesize(
                 }
                 if let Some(e) = evaluate(microgrid, &structure, &trial, &c) {
                     let f = e.sigma + l1(&trial);
-                    if f < f_cur && feasible(&trial, &e) {
+                    if f < f_cur && feasible(&e) {
                         let gain = (f_cur - f) / f_cur;
                         stall = if gain < 1e-5 { stall + 1 } else { 0 };
                         theta = trial;
