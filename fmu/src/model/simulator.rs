@@ -206,13 +206,39 @@ impl PanelProduct<'_> {
     #[inline(always)]
     fn run<const FUSED: bool>(self) {
         let k = self.x.len();
-        let panels = self.panels.chunks_exact(k);
-        for ((panel, g), out) in panels
-            .zip(self.gc.chunks_exact(PANEL))
-            .zip(self.y.chunks_exact_mut(PANEL))
-        {
+        let n_panels = self.panels.len() / k;
+        // GROUP panels at a time: their accumulators are independent, so the multiply-adds
+        // of one column overlap instead of waiting on each other's latency; each row still
+        // sums Γc first, then j = 0, 1, … (the same result bit for bit)
+        let mut p = 0;
+        while p + GROUP <= n_panels {
+            let mut acc = [[0.0; PANEL]; GROUP];
+            for (q, a) in acc.iter_mut().enumerate() {
+                a.copy_from_slice(&self.gc[(p + q) * PANEL..(p + q + 1) * PANEL]);
+            }
+            let cols: [&[[f64; PANEL]]; GROUP] =
+                std::array::from_fn(|q| &self.panels[(p + q) * k..(p + q + 1) * k]);
+            for (j, &xj) in self.x.iter().enumerate() {
+                for (a, c) in acc.iter_mut().zip(&cols) {
+                    let col = &c[j];
+                    for r in 0..PANEL {
+                        a[r] = if FUSED {
+                            col[r].mul_add(xj, a[r])
+                        } else {
+                            a[r] + col[r] * xj
+                        };
+                    }
+                }
+            }
+            for (q, a) in acc.iter().enumerate() {
+                self.y[(p + q) * PANEL..(p + q + 1) * PANEL].copy_from_slice(a);
+            }
+            p += GROUP;
+        }
+        for p in p..n_panels {
+            let panel = &self.panels[p * k..(p + 1) * k];
             let mut acc = [0.0; PANEL];
-            acc.copy_from_slice(g);
+            acc.copy_from_slice(&self.gc[p * PANEL..(p + 1) * PANEL]);
             for (col, &xj) in panel.iter().zip(self.x) {
                 for r in 0..PANEL {
                     acc[r] = if FUSED {
@@ -222,10 +248,13 @@ impl PanelProduct<'_> {
                     };
                 }
             }
-            out.copy_from_slice(&acc);
+            self.y[p * PANEL..(p + 1) * PANEL].copy_from_slice(&acc);
         }
     }
 }
+
+/// Panels processed together by [`PanelProduct::run`] (4 × 2 ymm accumulators with AVX2).
+const GROUP: usize = 4;
 
 impl pulp::WithSimd for PanelProduct<'_> {
     type Output = ();
