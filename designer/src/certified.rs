@@ -10,8 +10,10 @@
 //!
 //! **Objective** (non-smooth): `F(θ) = ‖T_{w→Ṽ}(θ)‖∞ + λ Σ_ij c_ij |θ_ij|`, with
 //! `λ = link_weight · γ_0` (γ_0 the K = 0 value). The H∞ norm is the peak of
-//! `σ_max(G(jω))` over a frequency set (0, A's eigenvalue frequencies, a log grid, then a
-//! golden-section refinement around the three best points); its gradient at the peak is
+//! `σ_max(G(jω))` over a frequency set (0, the imaginary parts of A's 24 least damped
+//! oscillatory eigenvalues, a 32-point log grid, evaluated on the reduced system of
+//! [`crate::freq`] on both cores, then a golden-section refinement around the up to three
+//! best sampled maxima within 5 % of the best); its gradient at the peak is
 //! `∂σ/∂A_pq = Re(conj(b_p) a_q)` with `a = (jωI − A)⁻¹ E v`, `b = (jωI − A)⁻ᴴ Cᵀ u`
 //! (u, v the top singular vectors), and A is affine in θ. The L1 term is handled by a
 //! proximal step (soft thresholding), which sets unneeded links exactly to zero.
