@@ -226,16 +226,6 @@ fn hamiltonian(a: &DMatrix<f64>, r: &DMatrix<f64>, q: &DMatrix<f64>) -> DMatrix<
     h
 }
 
-/// Frequencies (rad/s) where σ_max(G(jω)) is worth evaluating first: 0, the imaginary
-/// parts of A's [`RESONANCE_CANDIDATES`] least damped oscillatory eigenvalues (resonance
-/// peaks sit near them), and a log grid of [`GRID_CANDIDATES`] points spanning A's
-/// eigenvalue moduli. This only seeds the lower bound of the Hamiltonian iteration, which
-/// then finds the peak wherever it is; before, every eigenvalue's imaginary part and
-/// modulus was tried, ≈ 2n frequencies, which dominated the verification at 100 DGs.
-pub fn candidate_frequencies(a: &DMatrix<f64>) -> Vec<f64> {
-    candidates_from_eigenvalues(eigenvalues(a).as_slice())
-}
-
 /// Least damped oscillatory modes whose frequencies seed the H∞ iteration.
 pub const RESONANCE_CANDIDATES: usize = 24;
 /// Points of the log grid that seeds the H∞ iteration.
@@ -252,24 +242,37 @@ pub fn resonance_frequencies(eig: &[Complex<f64>]) -> Vec<f64> {
         .collect()
 }
 
-/// [`candidate_frequencies`] from precomputed eigenvalues.
+/// `m` log-spaced frequencies from `lo` to `hi` (both included).
+pub fn log_grid(lo: f64, hi: f64, m: usize) -> Vec<f64> {
+    (0..m)
+        .map(|k| (lo.ln() + (hi.ln() - lo.ln()) * k as f64 / (m - 1) as f64).exp())
+        .collect()
+}
+
+/// A log grid of `m` frequencies from min|λ|/`widen` to `widen`·max|λ| over the finite,
+/// nonzero eigenvalue moduli; empty if there are none.
+pub fn modulus_grid(eig: &[Complex<f64>], widen: f64, m: usize) -> Vec<f64> {
+    let mods = eig
+        .iter()
+        .map(|z| z.norm())
+        .filter(|m| *m > 0.0 && m.is_finite());
+    match (mods.clone().reduce(f64::min), mods.reduce(f64::max)) {
+        (Some(lo), Some(hi)) => log_grid(lo * (1.0 / widen), hi * widen, m),
+        _ => vec![],
+    }
+}
+
+/// Frequencies (rad/s) where σ_max(G(jω)) is worth evaluating first, from A's eigenvalues:
+/// 0, the imaginary parts of the [`RESONANCE_CANDIDATES`] least damped oscillatory
+/// eigenvalues (resonance peaks sit near them), and a log grid of [`GRID_CANDIDATES`]
+/// points spanning the eigenvalue moduli. This only seeds the lower bound of the
+/// Hamiltonian iteration, which then finds the peak wherever it is; before, every
+/// eigenvalue's imaginary part and modulus was tried, ≈ 2n frequencies, which dominated
+/// the verification at 100 DGs.
 pub fn candidates_from_eigenvalues(eig: &[Complex<f64>]) -> Vec<f64> {
     let mut w = vec![0.0];
     w.extend(resonance_frequencies(eig));
-    let mods: Vec<f64> = eig
-        .iter()
-        .map(|z| z.norm())
-        .filter(|m| *m > 0.0 && m.is_finite())
-        .collect();
-    if let (Some(lo), Some(hi)) = (
-        mods.iter().copied().reduce(f64::min),
-        mods.iter().copied().reduce(f64::max),
-    ) {
-        let (lo, hi) = (lo.ln(), hi.ln());
-        for k in 0..GRID_CANDIDATES {
-            w.push((lo + (hi - lo) * k as f64 / (GRID_CANDIDATES - 1) as f64).exp());
-        }
-    }
+    w.extend(modulus_grid(eig, 1.0, GRID_CANDIDATES));
     w.sort_by(|x, y| x.total_cmp(y));
     w.dedup_by(|x, y| (*x - *y).abs() <= 1e-9 * y.abs().max(1.0));
     w

@@ -27,7 +27,9 @@
 //! pruned. Then [`crate::verify`] computes the exact norms (Hamiltonian iteration) and the
 //! Riccati bounded-real certificates; the reported γ is the certified bound.
 
-use crate::certificate::{eigenvalues, frequency_points, resonance_frequencies, spectral_abscissa};
+use crate::certificate::{
+    eigenvalues, frequency_points, modulus_grid, resonance_frequencies, spectral_abscissa,
+};
 use crate::freq::Response;
 use crate::verify::{self, Output, Verification};
 use dcmg_fmu::model::equations::{
@@ -194,12 +196,6 @@ struct Eval {
     eig: Vec<nalgebra::Complex<f64>>,
 }
 
-fn log_grid(lo: f64, hi: f64, m: usize) -> Vec<f64> {
-    (0..m)
-        .map(|k| (lo.ln() + (hi.ln() - lo.ln()) * k as f64 / (m - 1) as f64).exp())
-        .collect()
-}
-
 /// Golden-section iterations of the peak refinement (the bracket shrinks to 0.618¹⁸ ≈
 /// 2·10⁻⁴ of the grid spacing; σ is smooth at a peak, so the value is off by ~10⁻⁸).
 const GOLDEN_STEPS: usize = 18;
@@ -215,14 +211,9 @@ fn peaks(
     keep: usize,
     golden_steps: usize,
 ) -> Vec<(f64, f64)> {
-    let mods: Vec<f64> = eig.iter().map(|z| z.norm()).filter(|&m| m > 0.0).collect();
-    let lo = mods.iter().copied().fold(f64::INFINITY, f64::min) * 0.1;
-    let hi = mods.iter().copied().fold(0.0, f64::max) * 10.0;
     let mut freqs = vec![0.0];
     freqs.extend(resonance_frequencies(eig));
-    if lo.is_finite() && hi > lo {
-        freqs.extend(log_grid(lo, hi, grid));
-    }
+    freqs.extend(modulus_grid(eig, 10.0, grid));
     freqs.sort_by(|x, y| x.total_cmp(y));
     freqs.dedup();
     let vals: Vec<f64> = crate::par::map(&freqs, |&w| response.sigma_max(w));
@@ -623,7 +614,7 @@ mod tests {
         assert!(h.value() <= cert.gamma && cert.lmi_min_eig > 0.0 && cert.p_min_eig > 0.0);
         let sys = error_system(m, &r.gains);
         let c = voltage_output(m);
-        let sweep = log_grid(1e-3, 1e5, 400)
+        let sweep = crate::certificate::log_grid(1e-3, 1e5, 400)
             .into_iter()
             .chain([0.0])
             .map(|w| crate::certificate::sigma_max(&sys.A, &sys.E, &c, w))

@@ -12,7 +12,7 @@
 //! * [`eigenvalues`]: faer's real Schur (Francis QR) on the Parlett–Reinsch balanced
 //!   matrix ([`crate::certificate::balance`]).
 //! * [`ComplexLu`]: LU with partial pivoting; solves with the matrix or its adjoint.
-//! * [`inverse`], [`log_abs_det`]: from the real LU with partial pivoting.
+//! * [`inverse_and_log_det`]: from the real LU with partial pivoting.
 //!
 //! Every function reports a failed factorisation (singular matrix, non-finite input) as
 //! `None` rather than panicking.
@@ -72,11 +72,6 @@ pub fn inverse_and_log_det(a: &DMatrix<f64>) -> Option<(DMatrix<f64>, f64)> {
     }
     let inv = to_nalgebra(&lu.inverse());
     (finite(&inv) && log_det.is_finite()).then_some((inv, log_det))
-}
-
-/// Inverse of a real square matrix; `None` if it is singular or not finite.
-pub fn inverse(a: &DMatrix<f64>) -> Option<DMatrix<f64>> {
-    inverse_and_log_det(a).map(|(inv, _)| inv)
 }
 
 /// An LU factorisation (partial pivoting) of a complex square matrix.
@@ -257,8 +252,8 @@ mod tests {
         let mut a = DMatrix::identity(3, 3);
         a[(1, 2)] = f64::NAN;
         assert!(eigenvalues(&a).is_none());
-        assert!(inverse(&a).is_none());
-        assert!(inverse(&DMatrix::zeros(3, 3)).is_none());
+        assert!(inverse_and_log_det(&a).is_none());
+        assert!(inverse_and_log_det(&DMatrix::zeros(3, 3)).is_none());
     }
 
     #[test]
