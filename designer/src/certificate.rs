@@ -287,6 +287,18 @@ pub fn hinf_norm(
     c: &DMatrix<f64>,
     tol: f64,
 ) -> Result<HinfNorm, CertificateError> {
+    hinf_norm_with_eigenvalues(a, e, c, tol, eigenvalues(a).as_slice())
+}
+
+/// [`hinf_norm`] with A's eigenvalues already computed (`eig` must be those of `a`), so a
+/// caller that evaluates several outputs of one loop computes them once.
+pub fn hinf_norm_with_eigenvalues(
+    a: &DMatrix<f64>,
+    e: &DMatrix<f64>,
+    c: &DMatrix<f64>,
+    tol: f64,
+    eig: &[Complex<f64>],
+) -> Result<HinfNorm, CertificateError> {
     if a.iter()
         .chain(e.iter())
         .chain(c.iter())
@@ -294,14 +306,13 @@ pub fn hinf_norm(
     {
         return Err(CertificateError::NonFinite);
     }
-    let eig = eigenvalues(a);
-    let re = spectral_abscissa(eig.as_slice());
+    let re = spectral_abscissa(eig);
     if re.is_nan() || re >= 0.0 {
         return Err(CertificateError::Unstable(re));
     }
     let response = crate::freq::Response::new(a, e, c);
     let (mut lower, mut omega) = (0.0, 0.0);
-    let candidates = candidates_from_eigenvalues(eig.as_slice());
+    let candidates = candidates_from_eigenvalues(eig);
     let values = crate::par::map(&candidates, |&w| response.sigma_max(w));
     for (&w, &s) in candidates.iter().zip(&values) {
         if s > lower {

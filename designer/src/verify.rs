@@ -64,12 +64,13 @@ impl Verification {
     }
 }
 
-/// H∞ norm and certificate for one output.
+/// H∞ norm and certificate for one output (`eig`: the eigenvalues of `sys.A`).
 pub fn gain(
     sys: &ErrorSystem,
     c: &DMatrix<f64>,
+    eig: &[nalgebra::Complex<f64>],
 ) -> Result<(HinfNorm, GainCertificate), CertificateError> {
-    let h = certificate::hinf_norm(&sys.A, &sys.E, c, HINF_TOL)?;
+    let h = certificate::hinf_norm_with_eigenvalues(&sys.A, &sys.E, c, HINF_TOL, eig)?;
     let cert = certificate::certify_gain(&sys.A, &sys.E, c, h.value());
     Ok((h, cert))
 }
@@ -83,7 +84,8 @@ pub fn verify(
     decay_floor: Option<f64>,
 ) -> Verification {
     let sys = error_system(microgrid, gains);
-    let max_real_eig = certificate::max_real_eig(&sys.A);
+    let eig = certificate::eigenvalues(&sys.A);
+    let max_real_eig = certificate::spectral_abscissa(eig.as_slice());
     let mut v = Verification {
         max_real_eig,
         performance: None,
@@ -97,11 +99,11 @@ pub fn verify(
         ));
         return v;
     }
-    match gain(&sys, &output.matrix(microgrid)) {
+    match gain(&sys, &output.matrix(microgrid), eig.as_slice()) {
         Ok(p) => v.performance = Some(p),
         Err(e) => v.error = Some(e.to_string()),
     }
-    match gain(&sys, &Output::All.matrix(microgrid)) {
+    match gain(&sys, &Output::All.matrix(microgrid), eig.as_slice()) {
         Ok(p) => v.all = Some(p),
         Err(e) => v.error = Some(e.to_string()),
     }
