@@ -4,7 +4,8 @@
 #   - Debian packages: OpenBLAS (Clarabel's SDP support), gfortran's runtime link library,
 #     pkg-config (how openblas-src finds OpenBLAS), binutils (readelf, for the FMU tests).
 #   - A Python venv in .venv with the pinned packages of tests/python/requirements.txt
-#     (fmpy, fmu-manipulation-toolbox, libcosimpy, numpy, scipy, matplotlib, pytest).
+#     (fmpy, fmu-manipulation-toolbox, libcosimpy, numpy, scipy, matplotlib, pytest,
+#     dask[distributed], pyarrow).
 set -euo pipefail
 cd "$(dirname "$0")/.."
 

@@ -9,10 +9,12 @@ import dataclasses
 import json
 import pathlib
 import subprocess
+import sys
 
 import pytest
 
 ROOT = pathlib.Path(__file__).resolve().parents[2]
+sys.path.insert(0, str(ROOT))  # the `campaign` package (its numeric re-checks are shared)
 
 
 @pytest.fixture(scope="session")
