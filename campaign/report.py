@@ -1,0 +1,353 @@
+"""REPORT.md and its figures, from a campaign's dataset alone (campaign.store).
+
+Per design recipe and N: the fraction of microgrids that were designed (`dcmg synthesize`
+wrote a design), certified (the design's `certificate.holds`), confirmed (the independent
+re-check, campaign.recheck, agrees with the file's numbers and every bound holds), robust
+(envelope designs: `robust.holds` and the box re-check confirms), and simulated cleanly
+(every scenario ran, no fmi2Discard). γ (`certificate.gamma`, the certified bound to the
+performance output) and design time (synthesize + secondary wall time on the worker) vs N.
+Per mode and scenario variant: distributions of the worst |V − V_r| and of the settling
+time (EXPERIMENTS.md's definitions, campaign.scenarios). Every failure is listed with its
+seed and a command that reproduces it (`failures`); commands and paths in the report
+are relative to the repository root.
+
+May use: campaign.store, campaign.spec, numpy, matplotlib.
+"""
+
+from __future__ import annotations
+
+import math
+import os
+import pathlib
+from typing import Any
+
+import numpy as np
+
+from . import store
+from .dcmgbin import REPO
+from .spec import Spec
+
+DPI = 80
+
+
+def _f(x: Any) -> float:
+    return math.nan if x is None else float(x)
+
+
+def _fmt(x: float, digits: int = 3) -> str:
+    if x is None or (isinstance(x, float) and math.isnan(x)):
+        return "—"
+    if math.isinf(x):
+        return "not settled" if x > 0 else "-inf"
+    return f"{x:.{digits}g}"
+
+
+def _from_root(path: pathlib.Path | None) -> str:
+    """`path` relative to the repository root (commands in the report run from there)."""
+    return "SPEC" if path is None else os.path.relpath(path, REPO)
+
+
+def one_command(spec: Spec, row: dict[str, Any]) -> str:
+    """`campaign one` for this row's key (reproduces any failure of the row)."""
+    src = _from_root(spec.source)
+    return f".venv/bin/python -m campaign one {src} --dgs {row['n_dgs']} --seed {row['seed']} --mode {row['mode']}"
+
+
+def design_failures(row: dict[str, Any]) -> list[tuple[str, str]]:
+    """(what failed, the dcmg command that reproduces it) for a row's design; [] if none.
+    The commands exit non-zero on the failure they reproduce."""
+    out = []
+    rep = row.get("reproduce") or ""
+    if row.get("status") == "error" and row.get("stage") in ("dcmg", "generate", "synthesize", "recheck", "package"):
+        if "no `synthesize --envelope` option" in (row.get("error") or ""):
+            return [(row["error"], "dcmg synthesize --help | grep -q -- --envelope")]
+        cmd = rep if row["stage"] != "package" else rep + " && dcmg secondary d.json -o d2.json && dcmg package d2.json -o g.fmu"
+        return [(f"{row['stage']}: {row.get('error')}", cmd)]
+    if row.get("cert_holds") is False:
+        out.append(("certificate does not hold (dcmg)", rep))
+    if row.get("cert_holds") and row.get("recheck_confirms") is False:
+        out.append((f"independent re-check does not confirm the certificate: {row.get('recheck_notes')}", ""))
+    elif row.get("recheck_agrees") is False:
+        out.append((f"independent re-check disagrees with the file's numbers: {row.get('recheck_notes')}", ""))
+    if row.get("robust_present") and not row.get("box_confirms"):
+        out.append(("robust certificate not confirmed over its box: "
+                    f"robust.holds = {row.get('robust_holds')}, {row.get('recheck_notes')}", ""))
+    if row.get("secondary_error"):
+        out.append((f"dcmg secondary: {row['secondary_error']}", rep.replace(" -o d.json", " --allow-uncertified -o d.json")
+                    + " && dcmg secondary d.json -o d2.json"))
+    elif row.get("secondary_holds") is False:
+        out.append(("secondary layer's certificate does not hold", ""))
+    return out
+
+
+def run_failures(row: dict[str, Any], variants: list[str]) -> list[str]:
+    """What failed in a row's simulations (errors, discards); [] if nothing."""
+    out = []
+    if row.get("status") == "error" and not (row.get("stage") in ("dcmg", "generate", "synthesize", "recheck", "package")):
+        out.append(f"{row.get('stage')}: {row.get('error')}")
+    bad = [v for v in variants if (row.get(f"{v}_discards") or 0) > 0]
+    if bad:
+        out.append(f"fmi2Discard (diverged step) in {', '.join(bad)}")
+    return out
+
+
+def failures(spec: Spec, row: dict[str, Any]) -> list[str]:
+    """Every failure of one row, as text (used by `campaign one` for its exit code)."""
+    return [w for w, _ in design_failures(row)] + run_failures(row, variants(spec))
+
+
+def variants(spec: Spec) -> list[str]:
+    return [p for sc in spec.scenarios for p, _ in sc.variants()]
+
+
+def _fraction(rows: list[dict[str, Any]], test) -> float:
+    return sum(1 for r in rows if test(r)) / len(rows) if rows else math.nan
+
+
+def _by(rows, *cols):
+    groups: dict[tuple, list] = {}
+    for r in rows:
+        groups.setdefault(tuple(r[c] for c in cols), []).append(r)
+    return groups
+
+
+def _designed(r):
+    return r.get("cert_holds") is not None
+
+
+def _certified(r):
+    return bool(r.get("cert_holds"))
+
+
+def _confirmed(r):
+    return bool(r.get("recheck_confirms"))
+
+
+def _robust(r):
+    return bool(r.get("box_confirms"))
+
+
+def _plot_fractions(design_rows, sizes, path):
+    import matplotlib.pyplot as plt
+
+    fig, ax = plt.subplots(figsize=(7.5, 3.6))
+    for design, rows in sorted(_by(design_rows, "design").items()):
+        by_n = _by(rows, "n_dgs")
+        ns = [n for n in sizes if (n,) in by_n]
+        for label, test, style in (("designed", _designed, ":"), ("certified", _certified, "--"),
+                                   ("confirmed", _confirmed, "-"), ("robust", _robust, "-.")):
+            if label == "robust" and not any(r.get("robust_present") for r in rows):
+                continue
+            ax.plot(ns, [_fraction(by_n[(n,)], test) for n in ns], style, marker="o", label=f"{design[0]}: {label}")
+    ax.set_xlabel("N (DGs)")
+    ax.set_ylabel("fraction of microgrids")
+    ax.set_ylim(-0.05, 1.05)
+    ax.grid(alpha=0.3)
+    ax.legend(fontsize=7)
+    fig.tight_layout()
+    fig.savefig(path, dpi=DPI, metadata={"Software": None})
+    plt.close(fig)
+
+
+def _quartiles(values):
+    v = np.array([x for x in values if x is not None and np.isfinite(x)])
+    if v.size == 0:
+        return math.nan, math.nan, math.nan
+    return tuple(float(q) for q in np.percentile(v, [25, 50, 75]))
+
+
+def _plot_vs_n(design_rows, sizes, path, series, ylabel, log=True):
+    import matplotlib.pyplot as plt
+
+    fig, ax = plt.subplots(figsize=(7.5, 3.4))
+    for design, rows in sorted(_by(design_rows, "design").items()):
+        by_n = _by(rows, "n_dgs")
+        ns = [n for n in sizes if (n,) in by_n]
+        for label, fn in series:
+            q = [_quartiles([fn(r) for r in by_n[(n,)]]) for n in ns]
+            med = [x[1] for x in q]
+            line, = ax.plot(ns, med, marker="o", label=f"{design[0]}: {label} (median, quartiles)")
+            ax.fill_between(ns, [x[0] for x in q], [x[2] for x in q], color=line.get_color(), alpha=0.2)
+    if log:
+        ax.set_yscale("log")
+    ax.set_xlabel("N (DGs)")
+    ax.set_ylabel(ylabel)
+    ax.grid(alpha=0.3, which="both")
+    ax.legend(fontsize=7)
+    fig.tight_layout()
+    fig.savefig(path, dpi=DPI, metadata={"Software": None})
+    plt.close(fig)
+
+
+def _plot_distributions(rows, modes, vnames, metric, ylabel, path, log=False):
+    import matplotlib.pyplot as plt
+
+    fig, axes = plt.subplots(1, len(vnames), figsize=(3.2 * len(vnames), 3.4), squeeze=False)
+    for ax, v in zip(axes[0], vnames):
+        data, labels = [], []
+        for m in modes:
+            vals = [r.get(f"{v}_{metric}") for r in rows if r["mode"] == m]
+            vals = [x for x in vals if x is not None and np.isfinite(x)]
+            if vals:
+                data.append(vals)
+                labels.append(m)
+        if data:
+            ax.boxplot(data, tick_labels=labels, showfliers=True)
+        ax.set_title(v, fontsize=9)
+        if log:
+            ax.set_yscale("log")
+        ax.grid(alpha=0.3)
+    axes[0][0].set_ylabel(ylabel)
+    fig.tight_layout()
+    fig.savefig(path, dpi=DPI, metadata={"Software": None})
+    plt.close(fig)
+
+
+def write(spec: Spec, md_path: pathlib.Path | None = None, figures: pathlib.Path | None = None) -> pathlib.Path:
+    """Write the report of `spec` (default: spec.report, figures in a `figures` folder
+    beside it); returns the Markdown file's path."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    md_path = pathlib.Path(md_path or spec.report or (spec.output / "REPORT.md"))
+    figures = pathlib.Path(figures or md_path.parent / "figures")
+    figures.mkdir(parents=True, exist_ok=True)
+    _, table = store.read_folder(spec.output, spec.fingerprint(), store.schema(spec).names)
+    if table is None:
+        raise store.StoreError(f"{spec.output}: no rows yet; run the campaign first")
+    rows = sorted(table.to_pylist(), key=lambda r: (r["n_dgs"], r["seed"], r["mode"]))
+    modes = [m.name for m in spec.modes if any(r["mode"] == m.name for r in rows)]
+    vnames = variants(spec)
+    sizes = sorted({r["n_dgs"] for r in rows})
+    # one row per (microgrid, design): that of the first mode of the spec using the design
+    order = {m: i for i, m in enumerate(modes)}
+    design_rows = list({(r["seed"], r["n_dgs"], r["design"]): r
+                        for r in sorted(rows, key=lambda r: -order[r["mode"]])}.values())
+    design_rows.sort(key=lambda r: (r["n_dgs"], r["seed"], r["design"]))
+    real_design_rows = [r for r in design_rows if "no `synthesize --envelope` option" not in (r.get("error") or "")]
+    rel = os.path.relpath(figures, md_path.parent)
+    src = _from_root(spec.source)
+    out_rel = _from_root(spec.output)
+    name = spec.name
+    fig = {k: f"{name}-{k}.png" for k in ("fractions", "gamma", "time", "deviation", "settling", "spread")}
+    _plot_fractions(real_design_rows, sizes, figures / fig["fractions"])
+    _plot_vs_n(real_design_rows, sizes, figures / fig["gamma"],
+               [("γ certified", lambda r: _f(r.get("cert_gamma")) if r.get("cert_holds") else math.nan),
+                ("H∞ re-checked", lambda r: _f(r.get("recheck_hinf_performance")))], "γ, ‖G‖∞ to V errors")
+    _plot_vs_n(real_design_rows, sizes, figures / fig["time"],
+               [("synthesize", lambda r: _f(r.get("time_synthesize_s"))),
+                ("secondary", lambda r: _f(r.get("time_secondary_s")))], "wall time on a worker [s]")
+    _plot_distributions(rows, modes, vnames, "worst_dev_v", "worst |V − V_r| [V]", figures / fig["deviation"], log=True)
+    _plot_distributions(rows, modes, vnames, "settling_s", "settling (1 % band) [s], settled runs", figures / fig["settling"])
+    _plot_distributions(rows, modes, vnames, "spread_end", "per-unit spread at phase ends", figures / fig["spread"], log=True)
+
+    versions = sorted({r.get("dcmg_version") or "?" for r in rows})
+    L: list[str] = [f"# dcmg validation campaign `{name}`\n"]
+    if spec.provisional:
+        L.append("> **Provisional.** A small campaign run before the load-envelope designer (issue #11) exists: "
+                 "only the nominal-only certified design and droop are simulated, on small N. The full campaign "
+                 "(`campaign/default.toml`) replaces this report when it is run.\n")
+    L.append(f"Regenerate this file and its figures from the dataset: `.venv/bin/python -m campaign report {src}`; "
+             f"compute missing rows and regenerate: `.venv/bin/python -m campaign run {src}`.\n")
+    L.append(f"Dataset `{out_rel}`: {len(rows)} rows, {len({(r['seed'], r['n_dgs']) for r in rows})} microgrids "
+             f"(`dcmg generate --dgs N --seed S --radius {spec.radius:g} --spread {spec.spread:g}`: random geometric "
+             f"graph, ±{spec.spread * 100:g} % parameters), N ∈ {{{', '.join(map(str, sizes))}}}, modes "
+             f"{', '.join(modes)}; {', '.join(versions)}; fingerprint `{spec.fingerprint()}`.\n")
+    L.append(
+        "Definitions. *designed*: `dcmg synthesize` wrote a design (run with `--allow-uncertified`, so an "
+        "uncertified design is still simulated); *certified*: its `certificate.holds`; *confirmed*: the independent "
+        "numpy re-check (campaign/recheck.py: spectral abscissa and H∞ norms by the Hamiltonian level-set "
+        "iteration, rebuilt from the design file) agrees with the file to 1e-6 (α) / 1e-5 (H∞) and every bound "
+        "γ ≥ ‖G‖∞ holds; *robust*: `robust.holds` and α < 0, ‖G‖∞ ≤ robust.gamma at the box points. Scenario "
+        "metrics after the first event, as in EXPERIMENTS.md: worst |V_i − V_ri| over DGs and phases, settling = "
+        "last time any DG is outside the 1 % band of V_ri after an event (the longest over events; *not settled* "
+        "if still outside at the next event), spread = max − min of I_ti/I_rated,i at phase ends. Modes: "
+        + "; ".join(f"`{m.name}` = design `{m.design}`, control.mode {m.control}"
+                    + ("" if m.secondary_applies else " (layers.secondary does not apply)") for m in spec.modes)
+        + ". Scenarios: " + "; ".join(_describe(sc) for sc in spec.scenarios) + ".\n")
+
+    L.append("## Synthesis and certificates vs N\n")
+    L.append("| design | N | microgrids | designed | certified | confirmed | robust | median γ | median synthesize [s] | median secondary [s] |")
+    L.append("|---|---|---|---|---|---|---|---|---|---|")
+    for (design, n), rs in sorted(_by(real_design_rows, "design", "n_dgs").items(), key=lambda kv: (kv[0][0], kv[0][1])):
+        robust = _fraction(rs, _robust) if any(r.get("robust_present") for r in rs) else math.nan
+        L.append(f"| {design} | {n} | {len(rs)} | {_fraction(rs, _designed):.0%} | {_fraction(rs, _certified):.0%} | "
+                 f"{_fraction(rs, _confirmed):.0%} | {_fmt(robust) if math.isnan(robust) else f'{robust:.0%}'} | "
+                 f"{_fmt(_quartiles([_f(r.get('cert_gamma')) for r in rs if r.get('cert_holds')])[1])} | "
+                 f"{_fmt(_quartiles([_f(r.get('time_synthesize_s')) for r in rs])[1])} | "
+                 f"{_fmt(_quartiles([_f(r.get('time_secondary_s')) for r in rs])[1])} |")
+    L.append("")
+    for key, caption in (("fractions", "Designed, certified, confirmed (and robust) fractions vs N"),
+                         ("gamma", "Certified γ and re-checked H∞ norm to the voltage errors vs N"),
+                         ("time", "Design time vs N (wall time of `dcmg synthesize` and `dcmg secondary` on a worker)")):
+        L.append(f"![{caption}]({rel}/{fig[key]})\n\n*{caption}.*\n")
+
+    L.append("## Simulations through the FMU\n")
+    L.append("| mode | run | runs | worst abs(V − V_r) median / 90 % / max [V] | settling median [s] | not settled | spread at phase ends median / max [pu] | discards |")
+    L.append("|---|---|---|---|---|---|---|---|")
+    for m in modes:
+        mrows = [r for r in rows if r["mode"] == m]
+        for v in vnames:
+            dev = [r.get(f"{v}_worst_dev_v") for r in mrows if r.get(f"{v}_worst_dev_v") is not None]
+            dev = [x for x in dev if np.isfinite(x)]
+            if not dev:
+                continue
+            st = [r.get(f"{v}_settling_s") for r in mrows if r.get(f"{v}_settling_s") is not None]
+            st = [x for x in st if not math.isnan(x)]
+            sp = [x for x in (r.get(f"{v}_spread_end") for r in mrows) if x is not None and np.isfinite(x)]
+            dis = sum(int(r.get(f"{v}_discards") or 0) for r in mrows)
+            finite_st = [x for x in st if np.isfinite(x)]
+            L.append(f"| {m} | {v} | {len(dev)} | {_fmt(float(np.median(dev)))} / {_fmt(float(np.percentile(dev, 90)))} / "
+                     f"{_fmt(max(dev))} | {_fmt(float(np.median(finite_st))) if finite_st else '—'} | "
+                     f"{sum(1 for x in st if math.isinf(x))} of {len(st)} | "
+                     f"{_fmt(float(np.median(sp))) if sp else '—'} / {_fmt(max(sp)) if sp else '—'} | {dis} |")
+    L.append("")
+    for key, caption in (("deviation", "Worst voltage deviation per mode and run (log scale)"),
+                         ("settling", "Settling time per mode and run (runs that settled)"),
+                         ("spread", "Per-unit current spread at phase ends per mode and run (log scale)")):
+        L.append(f"![{caption}]({rel}/{fig[key]})\n\n*{caption}.*\n")
+
+    L.append("## Failures\n")
+    unsupported = [r for r in design_rows if "no `synthesize --envelope` option" in (r.get("error") or "")]
+    listed = 0
+    lines = []
+    for r in real_design_rows:
+        for what, cmd in design_failures(r):
+            listed += 1
+            cmd = cmd or one_command(spec, r)
+            lines.append(f"| {r['seed']} | {r['n_dgs']} | design `{r['design']}` | {_cell(what)} | `{cmd}` |")
+    for r in rows:
+        for what in run_failures(r, vnames):
+            listed += 1
+            lines.append(f"| {r['seed']} | {r['n_dgs']} | mode `{r['mode']}` | {_cell(what)} | `{one_command(spec, r)}` |")
+    if unsupported:
+        L.append(f"Not run: {len(unsupported)} envelope designs — {unsupported[0]['error']} "
+                 "(reproduce: `dcmg synthesize --help | grep -q -- --envelope` exits 1).\n")
+    if lines:
+        L.append(f"{listed} failures. Each command reproduces its failure (it exits non-zero); `dcmg` is the "
+                 "binary the campaign used (`DCMG`, or target/release/dcmg). Design failures are listed once "
+                 "per microgrid and design, whichever modes use it.\n")
+        L.append("| seed | N | where | what failed | reproduce |")
+        L.append("|---|---|---|---|---|")
+        L.extend(lines)
+    else:
+        L.append("None.")
+    L.append("")
+    md_path.write_text("\n".join(L) + "\n")
+    return md_path
+
+
+def _cell(text: str) -> str:
+    return text.replace("|", "\\|").replace("\n", " ")
+
+
+def _describe(sc) -> str:
+    on = "with and without" if len(sc.secondary) == 2 else ("with" if sc.secondary[0] else "without")
+    if sc.kind == "load_steps":
+        t1, t2, t3 = sc.times
+        return (f"`{sc.name}` — +{sc.added_current:g} A per DG at {t1:g} s, Y_L × {sc.y_factor:.4g} at {t2:g} s, "
+                f"restored at {t3:g} s, until {sc.t_end:g} s, {on} the secondary layer (`{sc.name}_sec`)")
+    return (f"`{sc.name}` — every DG's Y_L and P_L walk inside its envelope (FORMAT.md's default: Y_L from 0 to "
+            f"I_rated/v_min, P_L from 0 to p_rated), a move of σ = {sc.step_fraction:g} × width every {sc.hold:g} s "
+            f"from {sc.first:g} s to {sc.t_end:g} s, {on} the secondary layer (a nominal-only design assumes "
+            "P_L = 0, paper Eq. (6); an envelope design is certified for the whole box)")

@@ -1,0 +1,166 @@
+"""Run a campaign on Dask distributed: a LocalCluster by default, or an existing cluster.
+
+For every key (seed, N, mode) not yet in the output folder, the client submits the
+design task of (N, seed, the mode's design recipe) — once, shared by the modes that use
+the same recipe — and the mode's row task depending on it (campaign.tasks). Dask moves
+the design's bytes to the row task; a worker that dies loses its tasks and results, and
+the scheduler re-runs them elsewhere (a design whose result was lost is recomputed from
+its lineage). The client is the only writer of rows (campaign.store): it writes each
+row when its future completes, once. A row task that raises (a bug, or Dask's
+KilledWorker after a task has killed `distributed.scheduler.allowed-failures` workers)
+is recorded as an error row with stage `dask`; a worker without the `dcmg` binary or
+the Python packages is a set-up problem: checked on every worker before submitting,
+and never recorded as a row.
+
+Task priorities: larger N first (the longest tasks start first), row tasks before
+design tasks, so that finished designs are simulated and released early.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import dataclasses
+import logging
+import os
+import secrets
+import sys
+import time
+from typing import Any, Iterator, TextIO
+
+from . import dcmgbin, tasks
+from .progress import Progress
+from .spec import Spec
+from .store import Store
+
+
+class SetupError(RuntimeError):
+    """A worker cannot run campaign tasks (no dcmg binary, missing packages)."""
+
+
+@dataclasses.dataclass
+class RunSummary:
+    """What a run did: rows written now, rows skipped as already done, error rows, wall time (s)."""
+
+    total: int
+    skipped: int
+    written: int
+    errors: int
+    seconds: float
+    workers: int
+
+
+def preflight() -> dict[str, str]:
+    """Run on every worker: the dcmg binary and version, and the simulation imports."""
+    from . import scenarios  # noqa: F401 - fmpy and experiments/ must import
+
+    return {"dcmg": str(dcmgbin.locate()), "version": dcmgbin.version(), "python": sys.executable}
+
+
+@contextlib.contextmanager
+def client_for(scheduler: str | None, workers: int | None) -> Iterator[Any]:
+    """A distributed Client: of the cluster at `scheduler`, or of a new LocalCluster of
+    `workers` single-threaded worker processes on 127.0.0.1 (default: one per core). Every
+    server binds 127.0.0.1 on a free port, the scheduler's HTTP endpoint (health checks;
+    the dashboard itself needs bokeh, which is not installed) included."""
+    from distributed import Client, LocalCluster
+
+    if scheduler:
+        with Client(scheduler, timeout=30) as client:
+            yield client
+        return
+    os.environ.setdefault("OPENBLAS_NUM_THREADS", "1")
+    n = workers or os.cpu_count() or 1
+    with LocalCluster(n_workers=n, threads_per_worker=1, processes=True, host="127.0.0.1",
+                      dashboard_address="127.0.0.1:0", scheduler_port=0, silence_logs=logging.ERROR) as cluster:
+        with Client(cluster) as client:
+            yield client
+
+
+def _error_row(key: tuple[int, int, str], design: str, exc: BaseException) -> dict[str, Any]:
+    seed, n, mode = key
+    return {"seed": seed, "n_dgs": n, "mode": mode, "design": design, "status": "error", "stage": "dask",
+            "error": f"{type(exc).__name__}: {exc}"[:2000]}
+
+
+def run(spec: Spec, scheduler: str | None = None, workers: int | None = None,
+        stream: TextIO | None = None, progress_every_s: float = 2.0) -> RunSummary:
+    """Compute every missing row of `spec` and append it to `spec.output` (module doc)."""
+    stream = stream or sys.stderr
+    started = time.monotonic()
+    with Store(spec) as store:
+        keys = spec.keys()
+        todo = [k for k in keys if k not in store.done]
+        if not todo:
+            stream.write(f"campaign: all {len(keys)} rows of {spec.output} are done; nothing to do\n")
+            return RunSummary(len(keys), len(keys), 0, 0, time.monotonic() - started, 0)
+        if len(todo) < len(keys):
+            stream.write(f"campaign: {len(keys) - len(todo)} of {len(keys)} rows already done, skipping them\n")
+        with client_for(scheduler, workers) as client:
+            client.wait_for_workers(1, timeout=120)
+            checks = client.run(preflight, on_error="return")
+            bad = {w: r for w, r in checks.items() if isinstance(r, BaseException)}
+            if bad:
+                raise SetupError("workers cannot run campaign tasks: " + "; ".join(f"{w}: {r}" for w, r in bad.items()))
+            stream.write(f"campaign: {len(todo)} rows on {len(checks)} workers "
+                         f"({', '.join(sorted({r['version'] for r in checks.values()}))})\n")
+            summary = _submit_and_collect(client, spec, todo, store, stream, progress_every_s)
+            summary.workers = len(checks)
+        summary.skipped = len(keys) - len(todo)
+        summary.total = len(keys)
+    summary.seconds = time.monotonic() - started
+    return summary
+
+
+def _submit_and_collect(client: Any, spec: Spec, todo: list[tuple[int, int, str]], store: Store,
+                        stream: TextIO, progress_every_s: float) -> RunSummary:
+    from distributed import as_completed
+
+    token = secrets.token_hex(3)
+    designs: dict[tuple[int, int, str], Any] = {}
+    rows: dict[Any, tuple[tuple[int, int, str], str]] = {}
+    for key in todo:
+        seed, n, mode_name = key
+        mode = spec.mode(mode_name)
+        recipe = spec.designs[mode.design]
+        dkey = (n, seed, recipe.name)
+        if dkey not in designs:
+            designs[dkey] = client.submit(
+                tasks.design_task, n, seed, recipe, spec.radius, spread=spec.spread, check=dict(spec.check),
+                timeout=spec.synthesize_timeout, key=f"design-{recipe.name}-n{n}-s{seed}-{token}", priority=n)
+        fut = client.submit(tasks.row_task, designs[dkey], n, seed, mode, list(spec.scenarios), spec.step,
+                            key=f"row-{mode.name}-n{n}-s{seed}-{token}", priority=1000 + n)
+        rows[fut] = (key, recipe.name)
+    designs.clear()  # the scheduler keeps each design until its row tasks have it
+    progress = Progress(len(todo), len(spec.modes), stream, every_s=progress_every_s)
+    progress.show(force=True)
+    errors = 0
+    ac = as_completed(list(rows))
+    while not ac.is_empty():
+        if not ac.has_ready():
+            store.tick()
+            time.sleep(0.1)
+            continue
+        for fut in ac.next_batch(block=False):
+            key, design = rows.pop(fut)
+            try:
+                row = fut.result()
+            except Exception as exc:  # noqa: BLE001 - Dask failures become error rows
+                row = _error_row(key, design, exc)
+            fut.release()
+            if store.add(row):
+                is_error = row.get("status") == "error"
+                errors += int(is_error)
+                progress.update(error=is_error)
+    store.flush()
+    progress.finish()
+    return RunSummary(total=0, skipped=0, written=store.written, errors=errors, seconds=0.0, workers=0)
+
+
+def run_one(spec: Spec, n: int, seed: int, mode_name: str) -> dict[str, Any]:
+    """The row of one key, computed in this process without Dask and without writing it
+    (to reproduce a failure)."""
+    mode = spec.mode(mode_name)
+    recipe = spec.designs[mode.design]
+    design = tasks.design_task(n, seed, recipe, spec.radius, spread=spec.spread, check=dict(spec.check),
+                               timeout=spec.synthesize_timeout)
+    return tasks.row_task(design, n, seed, mode, list(spec.scenarios), spec.step)

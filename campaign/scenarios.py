@@ -1,0 +1,145 @@
+"""The campaign's FMU experiments and their metrics, on experiments/ (fmusim, run.py).
+
+The FMU is driven call by call with fmpy (`experiments/fmusim.py`), starting at the
+design's equilibrium (`experiments/run.py: equilibrium_start`), inputs held over each
+communication step. Two kinds of scenario (campaign.spec.Scenario):
+
+* `load_steps` — the paper's load-change sequence (EXPERIMENTS.md): +Ī A per DG at t₁,
+  Y_L × y_factor at t₂, Y_L restored at t₃ (`run.py: load_step_events`).
+* `walk` — a random walk of every DG's load inside its envelope: from `first` on, every
+  `hold` seconds each Y_Li and P_Li moves by a normal step of standard deviation
+  `step_fraction` × (envelope width), reflected at the envelope's edges. The envelope is
+  the DG's `envelope` (FORMAT.md: y = [lo, hi] S, p = [lo, hi] W) or, without one, its
+  default "from no load to rated loading": y ∈ [0, max(Y_L, I_rated/v_min)],
+  p ∈ [0, max(P_L, p_rated)]. The walk is drawn from a generator seeded by (microgrid
+  seed, N, scenario name), so every mode of a microgrid sees the same walk.
+
+Metrics of a run, over the phases after its first event (between consecutive events and
+to t_end), with the definitions of EXPERIMENTS.md (`run.py: phase_metrics`):
+worst_dev_v = max over phases and DGs of |V_i − V_ri| (V); settling_s = the longest
+settling time, i.e. of the last instant any DG is outside the 1 % band of V_ri, measured
+from the phase start (inf if still outside at the phase's end); spread_end = the largest
+per-unit spread max_i I_ti/I_rated,i − min_i I_ti/I_rated,i at a phase end; discards = 1
+when the FMU answered fmi2Discard (a diverged step), which ends the run (its other
+metrics are then NaN).
+
+May use: experiments/fmusim.py and experiments/run.py (imported, not copied), numpy.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+import pathlib
+import zlib
+from typing import Any, Mapping
+
+import numpy as np
+from fmpy.fmi1 import FMICallException
+
+from experiments import run as xp
+
+from .spec import Scenario
+
+FMI2_DISCARD = 2
+
+
+@dataclasses.dataclass(frozen=True)
+class Metrics:
+    """The metrics of one run (see the module doc; units V, s, pu, count)."""
+
+    worst_dev_v: float = math.nan
+    settling_s: float = math.nan
+    spread_end: float = math.nan
+    discards: int = 0
+
+
+def envelope(design: Mapping[str, Any]) -> list[tuple[float, float, float, float]]:
+    """(y_lo, y_hi, p_lo, p_hi) per DG in S and W (see the module doc)."""
+    mg = design["microgrid"]
+    out = []
+    for d in mg["dgs"]:
+        load = d["load"]
+        y = 0.0 if load.get("r") is None else 1.0 / load["r"]
+        p = float(load.get("p") or 0.0)
+        env = d.get("envelope")
+        if env is not None:
+            (y_lo, y_hi), (p_lo, p_hi) = env["y"], env["p"]
+        else:
+            i_rated = d["p_rated"] / mg["v_nominal"]
+            y_lo, y_hi, p_lo, p_hi = 0.0, max(y, i_rated / mg["v_min"]), 0.0, max(p, d["p_rated"])
+        out.append((float(y_lo), float(y_hi), float(p_lo), float(p_hi)))
+    return out
+
+
+def _reflect(x: float, lo: float, hi: float) -> float:
+    """x folded into [lo, hi] by reflection at the edges."""
+    width = hi - lo
+    if width <= 0.0:
+        return lo
+    r = (x - lo) % (2.0 * width)
+    return lo + (r if r <= width else 2.0 * width - r)
+
+
+def walk_events(design: Mapping[str, Any], sc: Scenario, seed: int) -> list[xp.Event]:
+    """The random load walk of scenario `sc` for the microgrid of `seed` (module doc)."""
+    ids = [d["id"] for d in design["microgrid"]["dgs"]]
+    rng = np.random.default_rng([seed, len(ids), zlib.crc32(sc.name.encode())])
+    env = envelope(design)
+    base = xp.base_loads(design)
+    y = np.array([base[f"{i}.load.Y"] for i in ids])
+    p = np.array([float(d["load"].get("p") or 0.0) for d in design["microgrid"]["dgs"]])
+    events = []
+    n_moves = int(math.floor((sc.t_end - sc.first) / sc.hold - 1e-9)) + 1
+    for k in range(n_moves):
+        t = sc.first + k * sc.hold
+        values = {}
+        for i, (y_lo, y_hi, p_lo, p_hi) in enumerate(env):
+            y[i] = _reflect(y[i] + sc.step_fraction * (y_hi - y_lo) * rng.normal(), y_lo, y_hi)
+            p[i] = _reflect(p[i] + sc.step_fraction * (p_hi - p_lo) * rng.normal(), p_lo, p_hi)
+            values[f"{ids[i]}.load.Y"] = float(y[i])
+            values[f"{ids[i]}.load.P"] = float(p[i])
+        events.append(xp.Event(round(t, 9), values, f"move {k + 1}"))
+    return events
+
+
+def events_of(design: Mapping[str, Any], sc: Scenario, seed: int) -> list[xp.Event]:
+    """The input events of scenario `sc`."""
+    if sc.kind == "load_steps":
+        t1, t2, t3 = sc.times
+        ev = xp.load_step_events(design, added_current=sc.added_current, y_factor=sc.y_factor)
+        return [dataclasses.replace(e, t=t) for e, t in zip(ev, (t1, t2, t3))]
+    return walk_events(design, sc, seed)
+
+
+def metrics_of(res: Mapping[str, np.ndarray], design: Mapping[str, Any], events: list[xp.Event], t_end: float) -> Metrics:
+    """Metrics over the phases after the first event (module doc)."""
+    rows = xp.phase_metrics(res, design, events, t_end)[1:]
+    return Metrics(
+        worst_dev_v=max(r["peak_dev"] for r in rows),
+        settling_s=max(r["settle"] for r in rows),
+        spread_end=max(r["spread_end"] for r in rows),
+    )
+
+
+def run(fmu: xp.Fmu, design: Mapping[str, Any], sc: Scenario, seed: int, control: int, secondary: bool,
+        step: float) -> Metrics:
+    """One run of scenario `sc` with `control.mode` = `control` and `layers.secondary`."""
+    ids = [d["id"] for d in design["microgrid"]["dgs"]]
+    start = xp.equilibrium_start(design)
+    start["layers.secondary"] = bool(secondary)
+    start["control.mode"] = int(control)  # set with setInteger (Enumeration or Integer)
+    events = events_of(design, sc, seed)
+    record = [f"{i}.V" for i in ids] + [f"{i}.I_pu" for i in ids] + ["I_pu_spread"]
+    try:
+        res = xp.simulate(fmu, sc.t_end, step, record, start=start, events=events)
+    except FMICallException as exc:
+        if getattr(exc, "status", None) == FMI2_DISCARD:
+            return Metrics(discards=1)
+        raise
+    return metrics_of(res, design, events, sc.t_end)
+
+
+def open_fmu(path: pathlib.Path) -> xp.Fmu:
+    """The FMU archive at `path`, extracted (close it with `.close()`)."""
+    return xp.Fmu(path)
