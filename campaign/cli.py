@@ -83,8 +83,13 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--tasks", type=int, default=2000, help="no-op tasks for the overhead measurement")
     p.set_defaults(func=_bench)
     args = parser.parse_args(argv)
+    from .runner import SetupError
+
     try:
         return args.func(args)
-    except (spec_mod.SpecError, StoreError) as exc:
+    except (spec_mod.SpecError, StoreError, SetupError) as exc:
         print(f"campaign: error: {exc}", file=sys.stderr)
+        return 2
+    except (OSError, TimeoutError) as exc:  # e.g. no scheduler at --scheduler
+        print(f"campaign: error: {type(exc).__name__}: {exc}", file=sys.stderr)
         return 2
