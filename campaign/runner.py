@@ -14,6 +14,8 @@ and never recorded as a row.
 
 Task priorities: larger N first (the longest tasks start first), row tasks before
 design tasks, so that finished designs are simulated and released early.
+
+May use: campaign.tasks, campaign.store, campaign.progress, distributed.
 """
 
 from __future__ import annotations

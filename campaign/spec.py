@@ -51,6 +51,8 @@ envelope = "none"
 design = "soft"
 control = 1
 ```
+
+May use: tomllib (and campaign.recheck for the names of the check settings).
 """
 
 from __future__ import annotations

@@ -12,6 +12,9 @@ row_task (DesignResult, mode, scenarios):
     Every error becomes the row's `status = "error"`, `stage`, `error`.
 
 Timing columns (`time_*_s`) are wall-clock seconds on the worker.
+
+May use: campaign.dcmgbin, campaign.recheck, campaign.scenarios (row tasks only), the
+`dcmg` binary.
 """
 
 from __future__ import annotations
@@ -67,12 +70,15 @@ def reproduce_command(n: int, seed: int, radius: float, spread: float, synth: li
 
 
 def _worker() -> str:
+    """The Dask worker's name if it has a string one (`dask worker --name`), else its address;
+    host:pid outside Dask."""
     try:
         from distributed import get_worker
 
-        return get_worker().name if isinstance(get_worker().name, str) else str(get_worker().address)
+        worker = get_worker()
     except (ImportError, ValueError):
         return f"{socket.gethostname()}:{os.getpid()}"
+    return worker.name if isinstance(worker.name, str) else str(worker.address)
 
 
 def _fail(fields: dict[str, Any], stage: str, exc: BaseException) -> DesignResult:
