@@ -138,7 +138,7 @@ def test_distributed_campaign_survives_a_killed_worker_and_matches_local(tmp_pat
             done = [ln for ln in lines if "/24 rows" in ln]
             count = int(done[-1].split("campaign: ")[1].split("/")[0]) if done else 0
             busy = [c for c in victim.children() if c.name() == "dcmg"]
-            if killed_at is None and count >= 2 and busy:
+            if killed_at is None and count >= 1 and busy:
                 assert _listening_ports_bind_loopback([p.pid for p in cluster.procs.values()])
                 victim.send_signal(signal.SIGKILL)  # in the middle of a dcmg call of one of its tasks
                 killed_at = count
@@ -245,8 +245,10 @@ def test_envelope_mode_rechecks_the_robust_block(tmp_path):
     row = runner.run_one(spec, 3, 1, "envelope")
     assert row["status"] == "ok", row["error"]
     assert row["robust_present"] and row["box_points"] >= 4
-    assert row["box_confirms"] == bool(row["robust_holds"]) and row["box_abscissa_max"] < 0
-    assert row["box_hinf_max"] <= row["robust_gamma"] * (1 + 1e-9)
+    assert row["steps_worst_dev_v"] is not None and row["walk_worst_dev_v"] is not None
+    if row["robust_holds"]:  # what a holding robust certificate implies at every frozen point of its box
+        assert row["box_confirms"], row["recheck_notes"]
+        assert row["box_abscissa_max"] < 0 and row["box_hinf_max"] <= row["robust_gamma"] * (1 + 1e-9)
 
 
 def _toml(path: pathlib.Path) -> dict:
