@@ -4,7 +4,7 @@ inputs through the library API).
 
 Each run must end within a time limit, never by a signal or a Rust panic, and either
 * exit 0 with a design whose certificate holds — and then the closed loop rebuilt here with
-  numpy from the design file alone (test_designer_hinf.error_system) is Hurwitz, its
+  numpy from the design file alone (campaign/errsys.py) is Hurwitz, its
   spectral abscissa is the reported `max_real_eig`, and a frequency sweep gives the
   reported H-inf norm of the voltage output, below the certified gamma; or
 * exit non-zero with exactly one `error: ...` line naming the stage (or, for a microgrid
@@ -19,7 +19,8 @@ import subprocess
 import numpy as np
 import pytest
 
-from test_designer_hinf import error_system, hinf_sweep
+from campaign.errsys import error_system
+from campaign.hinf import hinf_sweep
 
 ROOT = pathlib.Path(__file__).resolve().parents[2]
 FIXTURES = sorted((ROOT / "tests" / "fixtures" / "degenerate").glob("*.json"))
@@ -67,7 +68,7 @@ def test_synthesize_answers_clearly(dcmg_bin, tmp_path, grid, mode):
         design = json.loads(out.read_text())
         holds = design["certificate"]["holds"]
         assert holds == (proc.returncode == 0), (holds, proc.stderr)
-        A = error_system(design)[0]
+        A = error_system(design).A
         abscissa = np.linalg.eigvals(A).real.max()
         reported = design["certificate"]["max_real_eig"]
         assert abs(abscissa - reported) <= 1e-6 * max(abs(reported), 1e-9 * np.abs(A).max()), \
@@ -75,7 +76,8 @@ def test_synthesize_answers_clearly(dcmg_bin, tmp_path, grid, mode):
         if holds:
             assert abscissa < 0, abscissa
             # The claimed H-inf norm of the voltage output, recomputed by a frequency sweep.
-            A, E, Cv, _ = error_system(design)
+            system = error_system(design)
+            A, E, Cv = system.A, system.E, system.C_voltage
             cert = design["certificate"]
             h = hinf_sweep(A, E, Cv)
             assert abs(h - cert["hinf_performance"]) <= 1e-3 * h, (h, cert["hinf_performance"])
