@@ -71,7 +71,7 @@
 
 use crate::lmi::{Lmi, MatExpr};
 use crate::DesignError;
-use dcmg_fmu::design::Design;
+use dcmg_fmu::design::{Design, ScaleBox, ScaleBoxCertificate, Secondary, SecondaryCertificate};
 use dcmg_fmu::microgrid::Microgrid;
 use dcmg_fmu::model::equations::{
     error_system_with_loads, it_index, secondary_error_system, Gains,
@@ -79,7 +79,6 @@ use dcmg_fmu::model::equations::{
 use dcmg_fmu::model::expm::expm;
 use dcmg_fmu::model::SecondaryGains;
 use nalgebra::{DMatrix, DVector};
-use serde_json::json;
 
 /// Load-scale × gain-scale boxes tried by the certificate, widest first:
 /// `((s₋, s₊), (g₋, g₊))`.
@@ -510,7 +509,7 @@ pub fn primary_abscissa(d: &Design) -> f64 {
 
 /// Choose the secondary gains for a design and certify them: the design's `secondary`
 /// block (DESIGN-FORMAT.md), `{ "k", "k_p", "links", "settling_s", "certificate": {…} }`.
-pub fn design(d: &Design) -> Result<serde_json::Value, DesignError> {
+pub fn design(d: &Design) -> Result<Secondary, DesignError> {
     let m = &d.microgrid;
     let n = m.n_dgs();
     if n < 2 {
@@ -537,47 +536,49 @@ pub fn design(d: &Design) -> Result<serde_json::Value, DesignError> {
     }
     let (grid_max, grid_points) = eigenvalue_grid(d, &a, chosen.k, chosen.k_p);
     let nominal = abscissa(&closed_loop(d, &a, 1.0, chosen.k, chosen.k_p).0);
-    let box_json = |c: &BoxCertificate| {
-        json!({
-            "load_scale": [c.load_scale.0, c.load_scale.1],
-            "gain_scale": [c.gain_scale.0, c.gain_scale.1],
-            "holds": c.holds,
-            "p_min_eig": finite(c.p_min_eig),
-            "lmi_min_eig": finite(c.lmi_min_eig),
-            "decay_rate": finite(c.decay_rate),
-            "solver_seconds": c.solver_seconds,
-            "status": c.status,
-        })
+    let box_block = |c: &BoxCertificate| ScaleBoxCertificate {
+        load_scale: [c.load_scale.0, c.load_scale.1],
+        gain_scale: [c.gain_scale.0, c.gain_scale.1],
+        holds: c.holds,
+        p_min_eig: finite(c.p_min_eig),
+        lmi_min_eig: finite(c.lmi_min_eig),
+        decay_rate: finite(c.decay_rate),
+        solver_seconds: c.solver_seconds,
+        status: c.status.clone(),
+        extra: Default::default(),
     };
     let links: Vec<[String; 2]> = pairs
         .iter()
         .map(|&(i, j)| [m.dgs[i].id.clone(), m.dgs[j].id.clone()])
         .collect();
-    Ok(json!({
-        "k": chosen.k,
-        "k_p": chosen.k_p,
-        "links": links,
-        "settling_s": chosen.settling,
-        "certificate": {
-            "method": "common quadratic Lyapunov matrix over the 4 vertices of a load-scale x gain-scale box (Clarabel LMI, Cholesky re-check), reduced by the conserved sum of z",
-            "holds": certified.is_some(),
-            "box": certified.as_ref().map(box_json),
-            "tried": boxes.iter().map(box_json).collect::<Vec<_>>(),
-            "max_real_eig": nominal,
-            "grid_max_real_eig": grid_max,
-            "grid_points": grid_points,
-            "grid_box": {"load_scale": [BOXES[0].0 .0, BOXES[0].0 .1], "gain_scale": [BOXES[0].1 .0, BOXES[0].1 .1]},
-            "primary_max_real_eig": primary_abscissa(d),
-        }
-    }))
+    Ok(Secondary {
+        k: chosen.k,
+        k_p: chosen.k_p,
+        links,
+        settling_s: Some(chosen.settling),
+        certificate: SecondaryCertificate {
+            method: Some("common quadratic Lyapunov matrix over the 4 vertices of a load-scale x gain-scale box (Clarabel LMI, Cholesky re-check), reduced by the conserved sum of z".into()),
+            holds: certified.is_some(),
+            certified_box: certified.as_ref().map(box_block),
+            tried: boxes.iter().map(box_block).collect(),
+            max_real_eig: Some(nominal),
+            grid_max_real_eig: Some(grid_max),
+            grid_points: Some(grid_points as u64),
+            grid_box: Some(ScaleBox {
+                load_scale: [BOXES[0].0 .0, BOXES[0].0 .1],
+                gain_scale: [BOXES[0].1 .0, BOXES[0].1 .1],
+                extra: Default::default(),
+            }),
+            primary_max_real_eig: Some(primary_abscissa(d)),
+            extra: Default::default(),
+        },
+        extra: Default::default(),
+    })
 }
 
-fn finite(x: f64) -> serde_json::Value {
-    if x.is_finite() {
-        json!(x)
-    } else {
-        serde_json::Value::Null
-    }
+/// A figure that may be undefined (NaN when no Lyapunov matrix was found): `null` then.
+fn finite(x: f64) -> Option<f64> {
+    x.is_finite().then_some(x)
 }
 
 #[cfg(test)]
@@ -617,25 +618,17 @@ mod tests {
     fn chosen_gains_are_certified_and_interior_points_are_stable() {
         let d = local_design();
         let block = design(&d).unwrap();
-        let k = block["k"].as_f64().unwrap();
-        let kp = block["k_p"].as_f64().unwrap();
-        let cert = &block["certificate"];
-        assert!(cert["holds"].as_bool().unwrap(), "{cert}");
-        let b = &cert["box"];
-        let s = [
-            b["load_scale"][0].as_f64().unwrap(),
-            b["load_scale"][1].as_f64().unwrap(),
-        ];
-        let g = [
-            b["gain_scale"][0].as_f64().unwrap(),
-            b["gain_scale"][1].as_f64().unwrap(),
-        ];
+        let (k, kp) = (block.k, block.k_p);
+        let cert = &block.certificate;
+        assert!(cert.holds, "{cert:?}");
+        let b = cert.certified_box.as_ref().unwrap();
+        let (s, g) = (b.load_scale, b.gain_scale);
         let a = adjacency(d.microgrid.n_dgs(), &graph(&d));
         for t in [0.13, 0.5, 0.91] {
             let ss = s[0] + t * (s[1] - s[0]);
             let gg = g[0] + (1.0 - t) * (g[1] - g[0]);
             assert!(abscissa(&closed_loop(&d, &a, ss, gg * k, gg * kp).0) < 0.0);
         }
-        assert!(block["settling_s"].as_f64().unwrap() < 30.0);
+        assert!(block.settling_s.unwrap() < 30.0);
     }
 }

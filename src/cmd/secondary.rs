@@ -19,7 +19,10 @@ pub fn run(args: Args) -> Result<()> {
     let block = dcmg_designer::secondary::design(&design)?;
     eprintln!(
         "secondary layer: k = {}, k_p = {}, sharing settles in {} s (step model), certificate holds: {}",
-        block["k"], block["k_p"], block["settling_s"], block["certificate"]["holds"]
+        block.k,
+        block.k_p,
+        block.settling_s.unwrap_or(f64::NAN),
+        block.certificate.holds
     );
     design.secondary = Some(block);
     super::write_output(&args.output, &(design.to_json_pretty() + "\n"))

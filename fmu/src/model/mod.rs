@@ -207,56 +207,25 @@ impl SecondaryGains {
     /// Default proportional gain k_p (V/pu).
     pub const DEFAULT_K_P: f64 = 0.5;
 
-    /// The defaults of issue 5 from a design: a `secondary` block's `k`, `k_p`, `links` when
-    /// present, else k = 1, k_p = 0.5 and a_ij = 1 wherever the design has a consensus link
-    /// in either direction, or every pair of physical neighbours if it has none.
+    /// The gains and graph of a design's `secondary` block (checked by [`Design`]'s
+    /// parser); without one the defaults: k = 1, k_p = 0.5 and a_ij = 1 wherever the design
+    /// has a consensus link in either direction, or every pair of physical neighbours if it
+    /// has none.
     pub fn from_design(d: &Design) -> SecondaryGains {
         let m = &d.microgrid;
         let n = m.n_dgs();
-        let block = d.secondary.as_ref();
-        let number = |key: &str, default: f64| {
-            block
-                .and_then(|b| b.get(key))
-                .and_then(|v| v.as_f64())
-                .unwrap_or(default)
+        let (k, k_p, links) = match &d.secondary {
+            Some(block) => (
+                block.k,
+                block.k_p,
+                block
+                    .links
+                    .iter()
+                    .filter_map(|[from, to]| Some((m.dg_index(from)?, m.dg_index(to)?)))
+                    .collect(),
+            ),
+            None => (Self::DEFAULT_K, Self::DEFAULT_K_P, Self::default_links(d)),
         };
-        let mut links: Vec<(usize, usize)> = Vec::new();
-        let parse_links = |value: &serde_json::Value| -> Vec<(usize, usize)> {
-            value
-                .as_array()
-                .map(|pairs| {
-                    pairs
-                        .iter()
-                        .filter_map(|p| {
-                            let from = m.dg_index(p.get(0)?.as_str()?)?;
-                            let to = m.dg_index(p.get(1)?.as_str()?)?;
-                            Some((from, to))
-                        })
-                        .collect()
-                })
-                .unwrap_or_default()
-        };
-        if let Some(v) = block.and_then(|b| b.get("links")) {
-            links = parse_links(v);
-        }
-        if links.is_empty() {
-            links = d
-                .distributed
-                .links
-                .iter()
-                .filter_map(|[from, to]| Some((m.dg_index(from)?, m.dg_index(to)?)))
-                .collect();
-            for i in 0..n {
-                for j in 0..n {
-                    if i != j && d.distributed.k[i][j] != 0.0 {
-                        links.push((i, j));
-                    }
-                }
-            }
-        }
-        if links.is_empty() {
-            links = m.physical_neighbours();
-        }
         let mut a = DMatrix::zeros(n, n);
         for (i, j) in links {
             if i != j {
@@ -264,11 +233,31 @@ impl SecondaryGains {
                 a[(j, i)] = 1.0;
             }
         }
-        SecondaryGains {
-            k: number("k", Self::DEFAULT_K),
-            k_p: number("k_p", Self::DEFAULT_K_P),
-            a,
+        SecondaryGains { k, k_p, a }
+    }
+
+    /// The default graph's `(i, j)` pairs: the design's consensus links and non-zero k_ij,
+    /// or every pair of physical neighbours if there are none.
+    fn default_links(d: &Design) -> Vec<(usize, usize)> {
+        let m = &d.microgrid;
+        let n = m.n_dgs();
+        let mut links: Vec<(usize, usize)> = d
+            .distributed
+            .links
+            .iter()
+            .filter_map(|[from, to]| Some((m.dg_index(from)?, m.dg_index(to)?)))
+            .collect();
+        for i in 0..n {
+            for j in 0..n {
+                if i != j && d.distributed.k[i][j] != 0.0 {
+                    links.push((i, j));
+                }
+            }
         }
+        if links.is_empty() {
+            links = m.physical_neighbours();
+        }
+        links
     }
 }
 
@@ -461,4 +450,4 @@ pub enum ModelError {
 }
 
 #[cfg(test)]
-mod tests;
+pub(crate) mod tests;

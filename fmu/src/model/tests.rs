@@ -8,7 +8,7 @@ use super::*;
 use crate::microgrid::Microgrid;
 use nalgebra::{DMatrix, DVector};
 
-fn grid(name: &str) -> Microgrid {
+pub(crate) fn grid(name: &str) -> Microgrid {
     let path = std::path::Path::new(env!("CARGO_MANIFEST_DIR"))
         .join("../examples")
         .join(name);
@@ -18,7 +18,7 @@ fn grid(name: &str) -> Microgrid {
 /// A design built here from first principles: Theorem 1's equilibrium conditions solved
 /// directly (V_r from the load balance with the mean of V_r at v_nominal), triple-pole PI
 /// gains, and consensus gains `k_consensus` on every physical neighbour pair.
-fn design(m: &Microgrid, k_consensus: f64) -> Design {
+pub(crate) fn design(m: &Microgrid, k_consensus: f64) -> Design {
     let n = m.n_dgs();
     let y = m.load_conductance();
     let lap = m.line_laplacian();
@@ -919,7 +919,14 @@ fn secondary_graph_defaults_follow_the_design() {
     want[(3, 0)] = 1.0;
     assert_eq!(g.a, want);
     // a `secondary` block overrides gains and links
-    d.secondary = Some(serde_json::json!({"k": 3.0, "k_p": 0.25, "links": [["DG1", "DG2"]]}));
+    d.secondary = Some(
+        crate::design::Secondary::from_value(
+            serde_json::json!({"k": 3.0, "k_p": 0.25, "links": [["DG1", "DG2"]],
+                               "certificate": {"holds": false, "box": null}}),
+            "secondary",
+        )
+        .unwrap(),
+    );
     let g = SecondaryGains::from_design(&d);
     assert_eq!((g.k, g.k_p), (3.0, 0.25));
     assert_eq!(g.a[(0, 1)], 1.0);
