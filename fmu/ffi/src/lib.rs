@@ -30,7 +30,7 @@
 
 pub mod uri;
 
-use dcmg_fmu::instance::{Function, Instance, LogRecord, Phase, Status};
+use dcmg_fmu::instance::{Boolean, Function, Instance, Integer, LogRecord, Phase, Real, Status};
 use std::cell::RefCell;
 use std::ffi::{c_char, c_int, c_uint, c_void, CStr, CString};
 use std::panic::{catch_unwind, AssertUnwindSafe};
@@ -691,7 +691,7 @@ pub unsafe extern "C" fn fmi2GetReal(
         let f = Function::GetReal;
         // SAFETY: by the caller's contract.
         let (vr, value) = unsafe { (slice(f, "vr", vr, nvr)?, slice_mut(f, "value", value, nvr)?) };
-        inst.get_real(vr, value)
+        inst.get::<Real>(vr, value)
     })
 }
 
@@ -710,7 +710,7 @@ pub unsafe extern "C" fn fmi2GetInteger(
         let f = Function::GetInteger;
         // SAFETY: by the caller's contract.
         let (vr, value) = unsafe { (slice(f, "vr", vr, nvr)?, slice_mut(f, "value", value, nvr)?) };
-        inst.get_integer(vr, value)
+        inst.get::<Integer>(vr, value)
     })
 }
 
@@ -729,7 +729,7 @@ pub unsafe extern "C" fn fmi2GetBoolean(
         let f = Function::GetBoolean;
         // SAFETY: by the caller's contract.
         let (vr, value) = unsafe { (slice(f, "vr", vr, nvr)?, slice_mut(f, "value", value, nvr)?) };
-        inst.get_boolean(vr, value)
+        inst.get::<Boolean>(vr, value)
     })
 }
 
@@ -769,7 +769,7 @@ pub unsafe extern "C" fn fmi2SetReal(
         // SAFETY: by the caller's contract.
         let (vr, value) = unsafe { (slice(f, "vr", vr, nvr)?, slice(f, "value", value, nvr)?) };
         inst.log_call(|| format!("fmi2SetReal({vr:?}, {value:?})"));
-        inst.set_real(vr, value)
+        inst.set::<Real>(vr, value)
     })
 }
 
@@ -789,7 +789,7 @@ pub unsafe extern "C" fn fmi2SetInteger(
         // SAFETY: by the caller's contract.
         let (vr, value) = unsafe { (slice(f, "vr", vr, nvr)?, slice(f, "value", value, nvr)?) };
         inst.log_call(|| format!("fmi2SetInteger({vr:?}, {value:?})"));
-        inst.set_integer(vr, value)
+        inst.set::<Integer>(vr, value)
     })
 }
 
@@ -809,7 +809,7 @@ pub unsafe extern "C" fn fmi2SetBoolean(
         // SAFETY: by the caller's contract.
         let (vr, value) = unsafe { (slice(f, "vr", vr, nvr)?, slice(f, "value", value, nvr)?) };
         inst.log_call(|| format!("fmi2SetBoolean({vr:?}, {value:?})"));
-        inst.set_boolean(vr, value)
+        inst.set::<Boolean>(vr, value)
     })
 }
 

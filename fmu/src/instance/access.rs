@@ -1,0 +1,357 @@
+//! Reading and writing the model's variables by value reference: the one place where an FMI
+//! get/set meets the model's fields.
+//!
+//! The value reference selects a [`Variable`] of the [`VariableTable`], the variable's
+//! [`Slot`] selects the field. [`Kind`] is one FMI variable type (`Real`, `Integer`,
+//! `Boolean`) as get/set transfer it, so that one generic `get` and one generic `set` serve
+//! all three. A set call is checked completely (type, causality and variability for the
+//! phase, finiteness, declared `min`) before any value changes, so a refused call leaves the
+//! instance as it was.
+//!
+//! May use: the instance's [`Data`] and [`Instance`], [`super::phase`], [`super::error`],
+//! `crate::model` (inputs, parameters, outputs), `crate::variables` (the table and slots).
+
+use super::error::FmiError;
+use super::phase::{Function, Phase};
+use super::{Data, Instance};
+use crate::model::{ControlMode, Layers, Outputs};
+use crate::variables::{
+    Causality, Layer, Slot, VarType, Variability, Variable, CONTROL_MODE_ITEMS,
+};
+use std::fmt;
+
+/// A value of `fmi2GetBoolean`/`fmi2SetBoolean` (C `int`).
+pub type CBool = i32;
+
+/// A value to store, checked against its variable before anything changes.
+pub enum NewValue {
+    Real(f64),
+    Int(i32),
+    Bool(bool),
+}
+
+/// One FMI variable type as `fmi2Get*`/`fmi2Set*` transfer it.
+pub trait Kind {
+    /// The value as the C API passes it.
+    type Value: Copy + fmt::Debug;
+    /// The declared type of the variables it reaches.
+    const TYPE: VarType;
+    /// The getter and the setter.
+    const GET: Function;
+    const SET: Function;
+    /// The value of the variable in `slot` (`outputs`: computed for output slots).
+    fn read(instance: &Instance, slot: Slot, outputs: &Option<Outputs>) -> Self::Value;
+    /// The value to check and store.
+    fn new_value(value: Self::Value) -> NewValue;
+}
+
+/// `fmi2Real` variables.
+#[derive(Debug)]
+pub enum Real {}
+/// `fmi2Integer` variables (and the Enumeration `control.mode`).
+#[derive(Debug)]
+pub enum Integer {}
+/// `fmi2Boolean` variables (the layer switches; any non-zero value sets true).
+#[derive(Debug)]
+pub enum Boolean {}
+
+impl Kind for Real {
+    type Value = f64;
+    const TYPE: VarType = VarType::Real;
+    const GET: Function = Function::GetReal;
+    const SET: Function = Function::SetReal;
+    fn read(instance: &Instance, slot: Slot, outputs: &Option<Outputs>) -> f64 {
+        instance.read_real(slot, outputs)
+    }
+    fn new_value(value: f64) -> NewValue {
+        NewValue::Real(value)
+    }
+}
+
+impl Kind for Integer {
+    type Value = i32;
+    const TYPE: VarType = VarType::Integer;
+    const GET: Function = Function::GetInteger;
+    const SET: Function = Function::SetInteger;
+    fn read(instance: &Instance, slot: Slot, _: &Option<Outputs>) -> i32 {
+        match slot {
+            Slot::Mode => mode_value(instance.data.params.mode),
+            _ => 0,
+        }
+    }
+    fn new_value(value: i32) -> NewValue {
+        NewValue::Int(value)
+    }
+}
+
+impl Kind for Boolean {
+    type Value = CBool;
+    const TYPE: VarType = VarType::Boolean;
+    const GET: Function = Function::GetBoolean;
+    const SET: Function = Function::SetBoolean;
+    fn read(instance: &Instance, slot: Slot, _: &Option<Outputs>) -> CBool {
+        let layers = instance.data.inputs.layers;
+        CBool::from(match slot {
+            Slot::Layer(Layer::SteadyState) => layers.steady_state,
+            Slot::Layer(Layer::Local) => layers.local,
+            Slot::Layer(Layer::Distributed) => layers.distributed,
+            Slot::Layer(Layer::Secondary) => layers.secondary,
+            _ => false,
+        })
+    }
+    fn new_value(value: CBool) -> NewValue {
+        NewValue::Bool(value != 0)
+    }
+}
+
+/// The value of `control.mode` for a mode.
+pub(super) fn mode_value(mode: ControlMode) -> i32 {
+    match mode {
+        ControlMode::Dissipativity => CONTROL_MODE_ITEMS[0].1,
+        ControlMode::Droop => CONTROL_MODE_ITEMS[1].1,
+    }
+}
+
+/// The mode of a `control.mode` value (checked against the items before).
+pub(super) fn mode_from_value(v: i32) -> ControlMode {
+    if v == CONTROL_MODE_ITEMS[1].1 {
+        ControlMode::Droop
+    } else {
+        ControlMode::Dissipativity
+    }
+}
+
+impl Instance {
+    /// `fmi2GetReal`, `fmi2GetInteger`, `fmi2GetBoolean`: `values[k]` = the variable of
+    /// `vrs[k]`.
+    pub fn get<K: Kind>(&mut self, vrs: &[u32], values: &mut [K::Value]) -> Result<(), FmiError> {
+        self.check_phase(K::GET)?;
+        let wants_outputs = vrs.iter().any(|vr| {
+            self.table
+                .get(*vr)
+                .is_some_and(|v| v.causality == Causality::Output)
+        });
+        let outputs = wants_outputs.then(|| self.outputs());
+        for (vr, value) in vrs.iter().zip(values.iter_mut()) {
+            let slot = self.lookup(K::GET, *vr, K::TYPE)?.slot;
+            *value = K::read(self, slot, &outputs);
+        }
+        Ok(())
+    }
+
+    /// `fmi2SetReal`, `fmi2SetInteger`, `fmi2SetBoolean`: every value is checked, then they
+    /// are all stored (all or nothing).
+    pub fn set<K: Kind>(&mut self, vrs: &[u32], values: &[K::Value]) -> Result<(), FmiError> {
+        self.check_phase(K::SET)?;
+        let mut checked = Vec::with_capacity(vrs.len());
+        for (vr, value) in vrs.iter().zip(values) {
+            let var = self.lookup(K::SET, *vr, K::TYPE)?;
+            let value = K::new_value(*value);
+            self.check_settable(K::SET, var)?;
+            check_value(var, &value)?;
+            checked.push((var.slot, value));
+        }
+        for (slot, value) in checked {
+            self.held = false;
+            store(&mut self.data, slot, value);
+        }
+        Ok(())
+    }
+
+    /// `fmi2GetString`: there are no String variables, so any reference is unknown.
+    pub fn get_string(&mut self, vrs: &[u32]) -> Result<Vec<&'static str>, FmiError> {
+        self.check_phase(Function::GetString)?;
+        for vr in vrs {
+            self.lookup(Function::GetString, *vr, VarType::String)?;
+        }
+        Ok(Vec::new())
+    }
+
+    /// `fmi2SetString`: there are no String variables.
+    pub fn set_string(&mut self, vrs: &[u32]) -> Result<(), FmiError> {
+        self.check_phase(Function::SetString)?;
+        for vr in vrs {
+            self.lookup(Function::SetString, *vr, VarType::String)?;
+        }
+        Ok(())
+    }
+
+    /// The variable of `vr`, if its type is `requested` (an Enumeration is read and written
+    /// as an Integer).
+    fn lookup(
+        &self,
+        function: Function,
+        vr: u32,
+        requested: VarType,
+    ) -> Result<&Variable, FmiError> {
+        let var = self.table.get(vr).ok_or(FmiError::UnknownValueReference {
+            function: function.name(),
+            vr,
+        })?;
+        let compatible = var.var_type == requested
+            || (requested == VarType::Integer && var.var_type == VarType::Enumeration);
+        if !compatible {
+            return Err(FmiError::WrongType {
+                function: function.name(),
+                vr,
+                name: var.name.clone(),
+                declared: var.var_type.as_str(),
+                requested: requested.as_str(),
+            });
+        }
+        Ok(var)
+    }
+
+    fn read_real(&self, slot: Slot, out: &Option<Outputs>) -> f64 {
+        let d = &self.data;
+        let is_output = matches!(
+            slot,
+            Slot::V(_)
+                | Slot::It(_)
+                | Slot::Ipu(_)
+                | Slot::U(_)
+                | Slot::ILine(_)
+                | Slot::VAvg
+                | Slot::IpuSpread
+        );
+        if is_output && out.is_none() {
+            return self.read_real(slot, &Some(self.outputs()));
+        }
+        let o = || out.as_ref().expect("computed above for output slots");
+        match slot {
+            Slot::LoadY(i) => d.inputs.load_y[i],
+            Slot::LoadI(i) => d.inputs.load_i[i],
+            Slot::LoadP(i) => d.inputs.load_p[i],
+            Slot::Wv(i) => d.inputs.w_v[i],
+            Slot::Wc(i) => d.inputs.w_c[i],
+            Slot::WLine(l) => d.inputs.w_line[l],
+            Slot::V(i) => o().v[i],
+            Slot::It(i) => o().i_t[i],
+            Slot::Ipu(i) => o().i_pu[i],
+            Slot::U(i) => o().u[i],
+            Slot::ILine(l) => o().i_line[l],
+            Slot::VAvg => o().v_avg,
+            Slot::IpuSpread => o().i_pu_spread,
+            Slot::VRef(i) => d.params.v_ref[i],
+            Slot::Kp(i) => d.params.kp[i],
+            Slot::Ki(i) => d.params.ki[i],
+            Slot::K(i, j) => d.params.k[(i, j)],
+            Slot::Is => d.params.i_s,
+            Slot::CplVth => d.params.cpl_v_th,
+            Slot::V0(i) => d.init.v0[i],
+            Slot::It0(i) => d.init.it0[i],
+            Slot::I0(l) => d.init.i0[l],
+            Slot::US(i) => {
+                let dg = &self.design.microgrid.dgs[i];
+                let i_rated = dg.p_rated / self.design.microgrid.v_nominal;
+                d.params.v_ref[i] + dg.r_t * i_rated * d.params.i_s
+            }
+            Slot::Integrator(i) => self.current_state().v_int[i],
+            Slot::SecondaryShift(i) => self.current_state().z[i],
+            Slot::DroopShift => self.current_state().delta,
+            Slot::Layer(_) | Slot::Mode => f64::NAN,
+        }
+    }
+
+    /// May `var` be set in the current phase (FMI 2.0.4 Table 3/§4.2.4)?
+    fn check_settable(&self, function: Function, var: &Variable) -> Result<(), FmiError> {
+        let refuse = |reason: String| FmiError::NotSettable {
+            function: function.name(),
+            name: var.name.clone(),
+            reason,
+        };
+        if !var.is_settable() {
+            return Err(refuse(format!(
+                "(causality {}: only inputs and parameters can be set)",
+                var.causality.as_str()
+            )));
+        }
+        if self.data.phase == Phase::StepComplete
+            && var.causality == Causality::Parameter
+            && var.variability == Variability::Fixed
+        {
+            return Err(refuse(
+                "after fmi2ExitInitializationMode (variability fixed)".to_string(),
+            ));
+        }
+        Ok(())
+    }
+}
+
+/// Is `value` acceptable for `var` (finite, not below its `min`, a declared item)?
+fn check_value(var: &Variable, value: &NewValue) -> Result<(), FmiError> {
+    match *value {
+        NewValue::Real(x) => {
+            if !x.is_finite() {
+                return Err(FmiError::NonFinite {
+                    name: var.name.clone(),
+                    value: x,
+                });
+            }
+            if let Some(min) = var.min {
+                if x < min {
+                    return Err(FmiError::BelowMin {
+                        name: var.name.clone(),
+                        min,
+                        value: x,
+                    });
+                }
+            }
+            if matches!(var.slot, Slot::VRef(_) | Slot::CplVth) && x <= 0.0 {
+                return Err(FmiError::BelowMin {
+                    name: format!("{} (strictly)", var.name),
+                    min: 0.0,
+                    value: x,
+                });
+            }
+        }
+        NewValue::Int(v) => {
+            if var.slot == Slot::Mode && !CONTROL_MODE_ITEMS.iter().any(|it| it.1 == v) {
+                return Err(FmiError::BadEnum {
+                    name: var.name.clone(),
+                    allowed: CONTROL_MODE_ITEMS
+                        .iter()
+                        .map(|(n, v, _)| format!("{v} ({n})"))
+                        .collect::<Vec<_>>()
+                        .join(", "),
+                    value: v,
+                });
+            }
+        }
+        NewValue::Bool(_) => {}
+    }
+    Ok(())
+}
+
+/// Store a checked value in its slot.
+fn store(d: &mut Data, slot: Slot, value: NewValue) {
+    match (slot, value) {
+        (Slot::LoadY(i), NewValue::Real(x)) => d.inputs.load_y[i] = x,
+        (Slot::LoadI(i), NewValue::Real(x)) => d.inputs.load_i[i] = x,
+        (Slot::LoadP(i), NewValue::Real(x)) => d.inputs.load_p[i] = x,
+        (Slot::Wv(i), NewValue::Real(x)) => d.inputs.w_v[i] = x,
+        (Slot::Wc(i), NewValue::Real(x)) => d.inputs.w_c[i] = x,
+        (Slot::WLine(l), NewValue::Real(x)) => d.inputs.w_line[l] = x,
+        (Slot::VRef(i), NewValue::Real(x)) => d.params.v_ref[i] = x,
+        (Slot::Kp(i), NewValue::Real(x)) => d.params.kp[i] = x,
+        (Slot::Ki(i), NewValue::Real(x)) => d.params.ki[i] = x,
+        (Slot::K(i, j), NewValue::Real(x)) => d.params.k[(i, j)] = x,
+        (Slot::Is, NewValue::Real(x)) => d.params.i_s = x,
+        (Slot::CplVth, NewValue::Real(x)) => d.params.cpl_v_th = x,
+        (Slot::V0(i), NewValue::Real(x)) => d.init.v0[i] = x,
+        (Slot::It0(i), NewValue::Real(x)) => d.init.it0[i] = x,
+        (Slot::I0(l), NewValue::Real(x)) => d.init.i0[l] = x,
+        (Slot::Mode, NewValue::Int(v)) => d.params.mode = mode_from_value(v),
+        (Slot::Layer(layer), NewValue::Bool(b)) => {
+            let layers: &mut Layers = &mut d.inputs.layers;
+            match layer {
+                Layer::SteadyState => layers.steady_state = b,
+                Layer::Local => layers.local = b,
+                Layer::Distributed => layers.distributed = b,
+                Layer::Secondary => layers.secondary = b,
+            }
+        }
+        // Unreachable: `check_settable` refuses every other slot and `lookup` the types.
+        _ => {}
+    }
+}

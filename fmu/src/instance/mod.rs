@@ -1,0 +1,751 @@
+//! One FMI 2.0 co-simulation instance, in safe Rust and without any `fmi2*` C type.
+//!
+//! The C shell (`dcmg-fmi`) turns every exported call into one method here and reports the
+//! [`Status`] that [`Instance::conclude`] returns — the ONE place where a
+//! `Result<_, FmiError>` becomes an FMI status and where an error moves the instance into
+//! the `error` (or `fatal`) state. As in the Reference FMUs, the generic FMI logic stands
+//! apart from the model's part:
+//!
+//! * [`phase`] — the state machine: phases, functions and the mask of phases each function
+//!   may be called in (any other call is `IllegalCall`, fmi2Error, with a log line naming
+//!   function and phase);
+//! * [`error`] — statuses, log categories and records, [`FmiError`];
+//! * [`access`] — get/set of the model's variables by value reference ([`Kind`]);
+//! * [`snapshot`] — the byte encoding of FMU states;
+//! * this module — the instance: lifecycle, time and stepping, logging, FMU-state handles.
+//!
+//! # Time and stepping
+//!
+//! `doStep(t, h)` requires `h > 0` finite, `t` equal to the instance's time (to
+//! 1e-9 relative), and `t + h` not past a declared stop time (1e-12 relative slack). It
+//! steps the model's [`Simulator`] with the inputs held over the step (zero-order hold).
+//! A model failure restores the state before the step and answers fmi2Discard
+//! (`StepFailed`, `fmi2LastSuccessfulTime` = t).
+//!
+//! # FMU states
+//!
+//! A snapshot is a copy of every mutable datum (phase, time, inputs, parameters, initial
+//! values, continuous state). Handles are process-wide unique numbers, never pointers:
+//! a handle that is unknown, freed or from another instance is refused. Serialization is
+//! [`snapshot`]'s pointer-free byte string (magic, format version, the GUID of the design,
+//! the data, a checksum).
+//!
+//! May use: its submodules, `crate::design`, `crate::model`, `crate::variables`.
+
+pub mod access;
+pub mod error;
+pub mod phase;
+pub mod snapshot;
+
+pub use access::{Boolean, CBool, Integer, Kind, Real};
+pub use error::{FmiError, LogCategory, LogRecord, Status};
+pub use phase::{Function, Phase};
+pub use snapshot::{SERIAL_MAGIC, SERIAL_VERSION};
+
+use crate::design::Design;
+use crate::model::{Inputs, ModelError, Outputs, Parameters, Simulator, State};
+use crate::variables::{guid, VariableTable};
+use std::collections::HashMap;
+use std::fmt;
+use std::sync::atomic::{AtomicU64, Ordering};
+
+/// The initial values of the continuous states (parameters `V0`, `I_t0`, `I0`).
+#[derive(Debug, Clone, PartialEq)]
+pub(crate) struct InitialValues {
+    v0: Vec<f64>,
+    it0: Vec<f64>,
+    i0: Vec<f64>,
+}
+
+/// Everything an FMU state captures.
+#[derive(Debug, Clone, PartialEq)]
+pub(crate) struct Data {
+    phase: Phase,
+    time: f64,
+    stop_time: Option<f64>,
+    inputs: Inputs,
+    params: Parameters,
+    init: InitialValues,
+    state: State,
+}
+
+/// Handles of FMU states, unique in the process (never 0).
+static NEXT_HANDLE: AtomicU64 = AtomicU64::new(1);
+
+/// One co-simulation instance.
+pub struct Instance {
+    name: String,
+    design: Design,
+    table: VariableTable,
+    guid: String,
+    sim: Simulator,
+    data: Data,
+    /// True while the parameters and inputs are those of the last successful `fmi2DoStep`
+    /// (cleared by every store, `fmi2Reset` and `fmi2SetFMUstate`): the next step may then
+    /// reuse that step's validated matrices ([`Simulator::step_again`]).
+    held: bool,
+    snapshots: HashMap<u64, Data>,
+    logging_on: bool,
+    categories: [bool; 5],
+    log: Vec<LogRecord>,
+}
+
+impl fmt::Debug for Instance {
+    fn fmt(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
+        f.debug_struct("Instance")
+            .field("name", &self.name)
+            .field("guid", &self.guid)
+            .field("phase", &self.data.phase)
+            .field("time", &self.data.time)
+            .finish_non_exhaustive()
+    }
+}
+
+impl Data {
+    fn from_design(design: &Design) -> Data {
+        let m = &design.microgrid;
+        let (n, l) = (m.n_dgs(), m.n_lines());
+        Data {
+            phase: Phase::Instantiated,
+            time: 0.0,
+            stop_time: None,
+            inputs: Inputs::from_microgrid(m),
+            params: Parameters::from_design(design),
+            init: InitialValues {
+                v0: vec![0.0; n],
+                it0: vec![0.0; n],
+                i0: vec![0.0; l],
+            },
+            state: State::zeros(n, l),
+        }
+    }
+
+    /// The state at the start: the initial values, integrators and shifts at zero.
+    fn initial_state(&self) -> State {
+        let mut s = State::zeros(self.init.v0.len(), self.init.i0.len());
+        s.v.clone_from(&self.init.v0);
+        s.i_t.clone_from(&self.init.it0);
+        s.i_line.clone_from(&self.init.i0);
+        s
+    }
+}
+
+impl Instance {
+    /// An instance of the FMU built from the design file text `design_json` (`file` names
+    /// it in messages). `expected_guid` is the importer's GUID from modelDescription.xml.
+    pub fn new(
+        name: &str,
+        design_json: &str,
+        file: &str,
+        expected_guid: &str,
+    ) -> Result<Instance, FmiError> {
+        let design = Design::from_json_str(design_json, file).map_err(|e| FmiError::Design {
+            message: e.to_string(),
+        })?;
+        let table = VariableTable::from_design(&design)?;
+        let guid = guid(&table, &design);
+        if guid != expected_guid {
+            return Err(FmiError::GuidMismatch {
+                expected: guid,
+                got: expected_guid.to_string(),
+            });
+        }
+        let sim = Simulator::new(&design.microgrid);
+        let data = Data::from_design(&design);
+        Ok(Instance {
+            name: name.to_string(),
+            design,
+            table,
+            guid,
+            sim,
+            data,
+            held: false,
+            snapshots: HashMap::new(),
+            logging_on: false,
+            categories: [true; 5],
+            log: Vec::new(),
+        })
+    }
+
+    /// The GUID an FMU built from `design_json` carries (what `dcmg package` writes).
+    pub fn guid_of(design_json: &str, file: &str) -> Result<String, FmiError> {
+        let design = Design::from_json_str(design_json, file).map_err(|e| FmiError::Design {
+            message: e.to_string(),
+        })?;
+        let table = VariableTable::from_design(&design)?;
+        Ok(guid(&table, &design))
+    }
+
+    pub fn name(&self) -> &str {
+        &self.name
+    }
+
+    pub fn guid(&self) -> &str {
+        &self.guid
+    }
+
+    pub fn phase(&self) -> Phase {
+        self.data.phase
+    }
+
+    pub fn time(&self) -> f64 {
+        self.data.time
+    }
+
+    pub fn table(&self) -> &VariableTable {
+        &self.table
+    }
+
+    /// Messages for the importer's logger since the last call (the C shell forwards them).
+    pub fn take_log(&mut self) -> Vec<LogRecord> {
+        std::mem::take(&mut self.log)
+    }
+
+    fn emit(&mut self, status: Status, category: LogCategory, message: String) {
+        let wanted = category.always() || (self.logging_on && self.categories[category.index()]);
+        if wanted {
+            self.log.push(LogRecord {
+                status,
+                category,
+                message,
+            });
+        }
+    }
+
+    /// Log a call with its arguments (category `logCalls`, debug logging only). The text is
+    /// built only when it will be sent.
+    pub fn log_call(&mut self, message: impl FnOnce() -> String) {
+        if self.logging_on && self.categories[LogCategory::Calls.index()] {
+            let text = message();
+            self.emit(Status::Ok, LogCategory::Calls, text);
+        }
+    }
+
+    /// Guard: is `function` allowed now? Call first in every method.
+    pub fn check_phase(&self, function: Function) -> Result<(), FmiError> {
+        if function.allowed_in(self.data.phase) {
+            Ok(())
+        } else {
+            Err(FmiError::IllegalCall {
+                function: function.name(),
+                phase: self.data.phase,
+            })
+        }
+    }
+
+    /// THE conversion of a call's result into its FMI status: an error is logged in its
+    /// category and moves the instance into `error` (fmi2Error) or `fatal` (fmi2Fatal);
+    /// fmi2Discard from `fmi2DoStep` leaves it in `stepFailed` (set by [`Instance::do_step`]).
+    pub fn conclude<T>(&mut self, result: Result<T, FmiError>) -> (Status, Option<T>) {
+        match result {
+            Ok(value) => (Status::Ok, Some(value)),
+            Err(e) => {
+                let status = e.status();
+                let category = match status {
+                    Status::Discard => LogCategory::Discard,
+                    Status::Fatal => LogCategory::Fatal,
+                    _ => LogCategory::Error,
+                };
+                match status {
+                    // fatal is final: nothing but fmi2FreeInstance may follow it.
+                    Status::Error if self.data.phase != Phase::Fatal => {
+                        self.data.phase = Phase::Error
+                    }
+                    Status::Fatal => self.data.phase = Phase::Fatal,
+                    _ => {}
+                }
+                self.emit(status, category, e.to_string());
+                (status, None)
+            }
+        }
+    }
+
+    /// Mark the instance as irreparably broken after a caught panic.
+    pub fn set_fatal(&mut self, message: String) {
+        let _ = self.conclude::<()>(Err(FmiError::Internal {
+            function: "FMU",
+            message,
+        }));
+    }
+
+    /// `fmi2SetDebugLogging`: `categories` empty means all of them.
+    pub fn set_debug_logging(&mut self, on: bool, categories: &[&str]) -> Result<(), FmiError> {
+        self.check_phase(Function::SetDebugLogging)?;
+        let mut selected = [categories.is_empty(); 5];
+        for name in categories {
+            let category = LogCategory::ALL
+                .iter()
+                .find(|c| c.name() == *name)
+                .ok_or_else(|| FmiError::BadArgument {
+                    function: Function::SetDebugLogging.name(),
+                    message: format!(
+                        "unknown log category {name:?} (declared: {})",
+                        LogCategory::ALL.map(LogCategory::name).join(", ")
+                    ),
+                })?;
+            selected[category.index()] = true;
+        }
+        self.logging_on = on;
+        if on {
+            self.categories = selected;
+        } else if !categories.is_empty() {
+            for (i, s) in selected.iter().enumerate() {
+                if *s {
+                    self.categories[i] = false;
+                }
+            }
+            self.logging_on = self.categories.iter().any(|c| *c);
+        }
+        Ok(())
+    }
+
+    /// Start debug logging at instantiation (`loggingOn`).
+    pub fn set_logging_on(&mut self, on: bool) {
+        self.logging_on = on;
+    }
+
+    /// `fmi2SetupExperiment`.
+    pub fn setup_experiment(
+        &mut self,
+        _tolerance: Option<f64>,
+        start_time: f64,
+        stop_time: Option<f64>,
+    ) -> Result<(), FmiError> {
+        let function = Function::SetupExperiment.name();
+        self.check_phase(Function::SetupExperiment)?;
+        if !start_time.is_finite() {
+            return Err(FmiError::BadArgument {
+                function,
+                message: format!("startTime must be finite, got {start_time}"),
+            });
+        }
+        if let Some(stop) = stop_time {
+            if stop.is_nan() || stop < start_time {
+                return Err(FmiError::BadArgument {
+                    function,
+                    message: format!("stopTime {stop} must be >= startTime {start_time}"),
+                });
+            }
+        }
+        self.data.time = start_time;
+        self.data.stop_time = stop_time;
+        Ok(())
+    }
+
+    /// `fmi2EnterInitializationMode`.
+    pub fn enter_initialization_mode(&mut self) -> Result<(), FmiError> {
+        self.check_phase(Function::EnterInitializationMode)?;
+        self.data.phase = Phase::InitializationMode;
+        Ok(())
+    }
+
+    /// `fmi2ExitInitializationMode`: the continuous state starts from the initial values.
+    pub fn exit_initialization_mode(&mut self) -> Result<(), FmiError> {
+        self.check_phase(Function::ExitInitializationMode)?;
+        let state = self.data.initial_state();
+        self.sim
+            .check(&state, &self.data.params, &self.data.inputs)
+            .map_err(|e| model_error(Function::ExitInitializationMode, &e))?;
+        self.data.state = state;
+        self.data.phase = Phase::StepComplete;
+        Ok(())
+    }
+
+    /// `fmi2Terminate`.
+    pub fn terminate(&mut self) -> Result<(), FmiError> {
+        self.check_phase(Function::Terminate)?;
+        self.data.phase = Phase::Terminated;
+        Ok(())
+    }
+
+    /// `fmi2Reset`: back to `instantiated` with every start value (FMU states the importer
+    /// holds stay valid).
+    pub fn reset(&mut self) -> Result<(), FmiError> {
+        self.check_phase(Function::Reset)?;
+        self.data = Data::from_design(&self.design);
+        self.held = false;
+        Ok(())
+    }
+
+    /// The continuous state as the outputs see it now: before `exitInitializationMode` it is
+    /// the one the initial values give.
+    fn current_state(&self) -> State {
+        match self.data.phase {
+            Phase::Instantiated | Phase::InitializationMode => self.data.initial_state(),
+            _ => self.data.state.clone(),
+        }
+    }
+
+    fn outputs(&self) -> Outputs {
+        self.sim
+            .outputs(&self.current_state(), &self.data.params, &self.data.inputs)
+    }
+
+    /// `fmi2DoStep` (synchronous).
+    pub fn do_step(&mut self, t: f64, h: f64) -> Result<(), FmiError> {
+        self.check_phase(Function::DoStep)?;
+        if !(h.is_finite() && h > 0.0) {
+            return Err(FmiError::BadStep { h });
+        }
+        let now = self.data.time;
+        if !t.is_finite() || (t - now).abs() > 1e-9 * now.abs().max(1.0) {
+            return Err(FmiError::TimeMismatch {
+                expected: now,
+                got: t,
+            });
+        }
+        if let Some(stop) = self.data.stop_time {
+            if t + h > stop + 1e-12 * stop.abs().max(1.0) {
+                return Err(FmiError::PastStopTime { t, h, stop });
+            }
+        }
+        // the state is left alone on error (Simulator::step's contract)
+        let d = &mut self.data;
+        let again = if self.held {
+            self.sim.step_again(&mut d.state, h)
+        } else {
+            None
+        };
+        let result = again.unwrap_or_else(|| self.sim.step(&mut d.state, &d.params, &d.inputs, h));
+        self.held = result.is_ok();
+        match result {
+            Ok(stats) => {
+                self.data.time = t + h;
+                if self.logging_on && self.categories[LogCategory::Step.index()] {
+                    self.emit(
+                        Status::Ok,
+                        LogCategory::Step,
+                        format!("step {t} -> {}: {stats:?}", t + h),
+                    );
+                }
+                Ok(())
+            }
+            Err(e @ ModelError::Diverged { .. }) => {
+                self.data.phase = Phase::StepFailed;
+                Err(FmiError::StepDiscarded {
+                    t,
+                    h,
+                    reason: e.to_string(),
+                })
+            }
+            Err(e) => Err(model_error(Function::DoStep, &e)),
+        }
+    }
+
+    /// `fmi2CancelStep`: `fmi2DoStep` never returns fmi2Pending, so this is never legal.
+    pub fn cancel_step(&mut self) -> Result<(), FmiError> {
+        self.check_phase(Function::CancelStep)
+    }
+
+    /// `fmi2GetRealStatus(fmi2LastSuccessfulTime)`.
+    pub fn last_successful_time(&mut self) -> Result<f64, FmiError> {
+        self.check_phase(Function::GetRealStatus)?;
+        Ok(self.data.time)
+    }
+
+    /// `fmi2GetBooleanStatus(fmi2Terminated)`: the FMU never asks to stop early.
+    pub fn terminated_status(&mut self) -> Result<bool, FmiError> {
+        self.check_phase(Function::GetBooleanStatus)?;
+        Ok(false)
+    }
+
+    /// A function (or a status kind) this FMU does not provide: checks the phase first,
+    /// then refuses with the reason.
+    pub fn unsupported(
+        &mut self,
+        function: Function,
+        reason: &'static str,
+    ) -> Result<(), FmiError> {
+        if !function.is_model_exchange() {
+            self.check_phase(function)?;
+        }
+        Err(FmiError::Unsupported {
+            function: function.name(),
+            reason,
+        })
+    }
+
+    /// `fmi2GetFMUstate`: a new handle, or overwrite `existing`.
+    pub fn get_fmu_state(&mut self, existing: Option<u64>) -> Result<u64, FmiError> {
+        self.check_phase(Function::GetFmuState)?;
+        let handle = match existing {
+            Some(h) if self.snapshots.contains_key(&h) => h,
+            Some(h) => {
+                return Err(FmiError::UnknownFmuState {
+                    function: Function::GetFmuState.name(),
+                    handle: h,
+                })
+            }
+            None => NEXT_HANDLE.fetch_add(1, Ordering::Relaxed),
+        };
+        self.snapshots.insert(handle, self.data.clone());
+        Ok(handle)
+    }
+
+    fn snapshot(&self, function: Function, handle: u64) -> Result<&Data, FmiError> {
+        self.snapshots
+            .get(&handle)
+            .ok_or(FmiError::UnknownFmuState {
+                function: function.name(),
+                handle,
+            })
+    }
+
+    /// `fmi2SetFMUstate`.
+    pub fn set_fmu_state(&mut self, handle: u64) -> Result<(), FmiError> {
+        self.check_phase(Function::SetFmuState)?;
+        self.data = self.snapshot(Function::SetFmuState, handle)?.clone();
+        self.held = false;
+        Ok(())
+    }
+
+    /// `fmi2FreeFMUstate`.
+    pub fn free_fmu_state(&mut self, handle: u64) -> Result<(), FmiError> {
+        self.check_phase(Function::FreeFmuState)?;
+        self.snapshots
+            .remove(&handle)
+            .map(|_| ())
+            .ok_or(FmiError::UnknownFmuState {
+                function: Function::FreeFmuState.name(),
+                handle,
+            })
+    }
+
+    /// `fmi2SerializeFMUstate` / `fmi2SerializedFMUstateSize`: the bytes of a snapshot.
+    pub fn serialize_fmu_state(
+        &mut self,
+        function: Function,
+        handle: u64,
+    ) -> Result<Vec<u8>, FmiError> {
+        self.check_phase(function)?;
+        let data = self.snapshot(function, handle)?;
+        Ok(snapshot::encode(&self.guid, data))
+    }
+
+    /// `fmi2DeSerializeFMUstate`: a new handle holding the decoded snapshot.
+    pub fn deserialize_fmu_state(&mut self, bytes: &[u8]) -> Result<u64, FmiError> {
+        self.check_phase(Function::DeserializeFmuState)?;
+        let data = snapshot::decode(bytes, &self.guid, &self.design)
+            .map_err(|reason| FmiError::CorruptState { reason })?;
+        let handle = NEXT_HANDLE.fetch_add(1, Ordering::Relaxed);
+        self.snapshots.insert(handle, data);
+        Ok(handle)
+    }
+
+    /// Number of FMU states this instance holds (for leak tests).
+    pub fn n_fmu_states(&self) -> usize {
+        self.snapshots.len()
+    }
+}
+
+fn model_error(function: Function, e: &ModelError) -> FmiError {
+    FmiError::Model {
+        function: function.name(),
+        message: e.to_string(),
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::model::tests::{design, grid};
+
+    fn instance() -> Instance {
+        let text = design(&grid("paper-4dg.json"), 2.0).to_json_pretty();
+        let guid = Instance::guid_of(&text, "d.json").unwrap();
+        Instance::new("test", &text, "d.json", &guid).unwrap()
+    }
+
+    /// Drive a new instance into `phase` through legal calls (None: not reachable).
+    fn in_phase(phase: Phase) -> Option<Instance> {
+        let mut inst = instance();
+        let run = |f: &mut Instance| -> Result<(), FmiError> {
+            match phase {
+                Phase::Instantiated => Ok(()),
+                Phase::InitializationMode => f.enter_initialization_mode(),
+                Phase::StepComplete | Phase::StepFailed | Phase::Terminated | Phase::Error => {
+                    f.enter_initialization_mode()?;
+                    f.exit_initialization_mode()?;
+                    match phase {
+                        Phase::StepFailed => {
+                            // a load the model cannot integrate: the step is discarded
+                            let vr = f.table().by_name("DG1.load.P").unwrap().value_reference;
+                            f.set::<Real>(&[vr], &[1e300])?;
+                            assert!(f.do_step(0.0, 1e-3).is_err());
+                            Ok(())
+                        }
+                        Phase::Terminated => f.terminate(),
+                        Phase::Error => {
+                            let result = f.do_step(5.0, 1e-3);
+                            let (status, _) = f.conclude(result);
+                            assert_eq!(status, Status::Error);
+                            Ok(())
+                        }
+                        _ => Ok(()),
+                    }
+                }
+                Phase::StepCanceled | Phase::Fatal => Err(FmiError::BadStep { h: 0.0 }),
+            }
+        };
+        run(&mut inst).ok()?;
+        assert_eq!(inst.phase(), phase);
+        inst.take_log();
+        Some(inst)
+    }
+
+    type Call = fn(&mut Instance) -> Result<(), FmiError>;
+
+    /// One call of each guarded method, with arguments that are valid in a phase that
+    /// allows it.
+    fn calls() -> Vec<(Function, Call)> {
+        vec![
+            (Function::SetDebugLogging, |i| {
+                i.set_debug_logging(true, &[])
+            }),
+            (Function::SetupExperiment, |i| {
+                i.setup_experiment(None, 0.0, None)
+            }),
+            (Function::EnterInitializationMode, |i| {
+                i.enter_initialization_mode()
+            }),
+            (Function::ExitInitializationMode, |i| {
+                i.exit_initialization_mode()
+            }),
+            (Function::Terminate, |i| i.terminate()),
+            (Function::Reset, |i| i.reset()),
+            (Function::GetReal, |i| i.get::<Real>(&[0], &mut [0.0])),
+            (Function::GetInteger, |i| i.get::<Integer>(&[], &mut [])),
+            (Function::GetBoolean, |i| i.get::<Boolean>(&[], &mut [])),
+            (Function::GetString, |i| i.get_string(&[]).map(|_| ())),
+            (Function::SetReal, |i| i.set::<Real>(&[0], &[1.0])),
+            (Function::SetInteger, |i| i.set::<Integer>(&[], &[])),
+            (Function::SetBoolean, |i| i.set::<Boolean>(&[], &[])),
+            (Function::SetString, |i| i.set_string(&[])),
+            (Function::GetFmuState, |i| i.get_fmu_state(None).map(|_| ())),
+            (Function::DoStep, |i| {
+                let t = i.time();
+                i.do_step(t, 1e-4)
+            }),
+            (Function::CancelStep, |i| i.cancel_step()),
+            (Function::GetRealStatus, |i| {
+                i.last_successful_time().map(|_| ())
+            }),
+            (Function::GetBooleanStatus, |i| {
+                i.terminated_status().map(|_| ())
+            }),
+        ]
+    }
+
+    /// Every guarded method in every reachable phase, without the C shell: a call the mask
+    /// forbids is `IllegalCall` naming function and phase and moves the instance to
+    /// `error`; an allowed one succeeds.
+    #[test]
+    fn every_method_obeys_its_mask_in_every_phase() {
+        let mut cells = 0;
+        for phase in Phase::ALL {
+            for (function, call) in calls() {
+                let Some(mut inst) = in_phase(phase) else {
+                    continue;
+                };
+                let result = call(&mut inst);
+                if function.allowed_in(phase) {
+                    assert!(result.is_ok(), "{} in {phase}: {result:?}", function.name());
+                } else {
+                    let e = result.unwrap_err();
+                    assert_eq!(
+                        e,
+                        FmiError::IllegalCall {
+                            function: function.name(),
+                            phase
+                        },
+                        "{} in {phase}",
+                        function.name()
+                    );
+                    let (status, _) = inst.conclude::<()>(Err(e));
+                    assert_eq!((status, inst.phase()), (Status::Error, Phase::Error));
+                    let log = inst.take_log();
+                    assert_eq!(log.len(), 1);
+                    assert_eq!(
+                        log[0].message,
+                        format!(
+                            "{}: illegal call sequence: not allowed in state {phase}",
+                            function.name()
+                        )
+                    );
+                }
+                cells += 1;
+            }
+        }
+        assert_eq!(cells, 6 * calls().len());
+    }
+
+    #[test]
+    fn unsupported_functions_check_the_phase_first() {
+        let mut inst = instance();
+        let e = inst
+            .unsupported(Function::GetStatus, "never pending")
+            .unwrap_err();
+        assert!(matches!(e, FmiError::IllegalCall { .. }), "{e}");
+        let mut inst = in_phase(Phase::StepComplete).unwrap();
+        let e = inst
+            .unsupported(Function::GetStatus, "never pending")
+            .unwrap_err();
+        assert_eq!(e.to_string(), "fmi2GetStatus: not supported: never pending");
+        let e = inst
+            .unsupported(Function::SetTime, "co-simulation only")
+            .unwrap_err();
+        assert!(matches!(e, FmiError::Unsupported { .. }), "{e}");
+    }
+
+    #[test]
+    fn a_refused_set_changes_nothing_and_fatal_is_final() {
+        let mut inst = in_phase(Phase::StepComplete).unwrap();
+        let (y, v_ref) = (
+            inst.table().by_name("DG1.load.Y").unwrap().value_reference,
+            inst.table().by_name("DG1.V_ref").unwrap().value_reference,
+        );
+        let mut before = [0.0; 2];
+        inst.get::<Real>(&[y, v_ref], &mut before).unwrap();
+        let e = inst.set::<Real>(&[y, v_ref], &[0.5, f64::NAN]).unwrap_err();
+        assert_eq!(e.to_string(), "DG1.V_ref must be finite, got NaN");
+        let mut after = [0.0; 2];
+        inst.get::<Real>(&[y, v_ref], &mut after).unwrap();
+        assert_eq!(before, after);
+        inst.set_fatal("test".into());
+        assert_eq!(inst.phase(), Phase::Fatal);
+        let result = inst.reset();
+        let (status, _) = inst.conclude(result);
+        assert_eq!((status, inst.phase()), (Status::Error, Phase::Fatal));
+    }
+
+    #[test]
+    fn fmu_states_restore_the_instance_and_foreign_handles_are_refused() {
+        let mut inst = in_phase(Phase::StepComplete).unwrap();
+        let h = inst.get_fmu_state(None).unwrap();
+        let bytes = inst
+            .serialize_fmu_state(Function::SerializeFmuState, h)
+            .unwrap();
+        let outputs = |i: &mut Instance| {
+            let mut v = [0.0];
+            let vr = i.table().by_name("DG1.V").unwrap().value_reference;
+            i.get::<Real>(&[vr], &mut v).unwrap();
+            v[0]
+        };
+        inst.do_step(0.0, 1e-3).unwrap();
+        let stepped = outputs(&mut inst);
+        inst.set_fmu_state(h).unwrap();
+        assert_eq!(inst.time(), 0.0);
+        inst.do_step(0.0, 1e-3).unwrap();
+        assert_eq!(outputs(&mut inst).to_bits(), stepped.to_bits());
+        let restored = inst.deserialize_fmu_state(&bytes).unwrap();
+        inst.set_fmu_state(restored).unwrap();
+        assert_eq!(inst.time(), 0.0);
+        assert_eq!(inst.n_fmu_states(), 2);
+        inst.free_fmu_state(h).unwrap();
+        let e = inst.set_fmu_state(h).unwrap_err();
+        assert!(matches!(e, FmiError::UnknownFmuState { .. }), "{e}");
+        let mut other = instance();
+        let e = other.set_fmu_state(restored).unwrap_err();
+        assert!(matches!(e, FmiError::UnknownFmuState { .. }), "{e}");
+    }
+}

@@ -1,0 +1,395 @@
+//! FMU-state serialization: a pointer-free little-endian byte string,
+//!
+//! ```text
+//!   magic[8] version:u32 guid_len:u32 guid[guid_len] phase:u8 time:f64
+//!   stop_defined:u8 stop:f64 n_dgs:u32 n_lines:u32
+//!   load_y[N] load_i[N] load_p[N] w_v[N] w_c[N] w_line[L] layers:u8
+//!   v_ref[N] kp[N] ki[N] k[N*N] (row-major) i_s:f64 mode:u8 cpl_v_th:f64
+//!   v0[N] it0[N] i0[L] state_len:u32 state[state_len]
+//!   checksum:u64 = FNV-1a-64 of every byte before it
+//! ```
+//!
+//! A buffer that is truncated, corrupted, of another version or of another design is
+//! refused with the reason. Parameters that are not tunable (the secondary and droop gains)
+//! come from the design, not from the buffer.
+//!
+//! May use: the instance's [`Data`], [`super::phase`], `crate::design`, `crate::model`
+//! (its state and parameter types), `crate::variables` (the checksum, the mode's items).
+
+use super::access::{mode_from_value, mode_value};
+use super::phase::Phase;
+use super::{Data, InitialValues};
+use crate::design::Design;
+use crate::model::{Inputs, Layers, Parameters, State};
+use crate::variables::{fnv1a_64, CONTROL_MODE_ITEMS};
+
+/// Serialized FMU states start with these bytes.
+pub const SERIAL_MAGIC: &[u8; 8] = b"DCMGFMU\x01";
+/// The serialization format this binary writes and reads.
+pub const SERIAL_VERSION: u32 = 1;
+
+/// The bytes of a snapshot of the FMU with this GUID.
+pub(super) fn encode(guid: &str, d: &Data) -> Vec<u8> {
+    let n = d.init.v0.len();
+    let l = d.init.i0.len();
+    let mut b = Vec::with_capacity(256 + 8 * (16 * n + n * n + 4 * l));
+    let u32_of = |x: usize| u32::try_from(x).expect("sizes fit in u32");
+    b.extend_from_slice(SERIAL_MAGIC);
+    b.extend_from_slice(&SERIAL_VERSION.to_le_bytes());
+    b.extend_from_slice(&u32_of(guid.len()).to_le_bytes());
+    b.extend_from_slice(guid.as_bytes());
+    b.push(d.phase.to_u8());
+    let f = |b: &mut Vec<u8>, xs: &[f64]| {
+        for x in xs {
+            b.extend_from_slice(&x.to_bits().to_le_bytes());
+        }
+    };
+    f(&mut b, &[d.time]);
+    b.push(u8::from(d.stop_time.is_some()));
+    f(&mut b, &[d.stop_time.unwrap_or(0.0)]);
+    b.extend_from_slice(&u32_of(n).to_le_bytes());
+    b.extend_from_slice(&u32_of(l).to_le_bytes());
+    let u = &d.inputs;
+    for xs in [&u.load_y, &u.load_i, &u.load_p, &u.w_v, &u.w_c, &u.w_line] {
+        f(&mut b, xs);
+    }
+    let ly = u.layers;
+    b.push(
+        u8::from(ly.steady_state)
+            | u8::from(ly.local) << 1
+            | u8::from(ly.distributed) << 2
+            | u8::from(ly.secondary) << 3,
+    );
+    let p = &d.params;
+    f(&mut b, &p.v_ref);
+    f(&mut b, &p.kp);
+    f(&mut b, &p.ki);
+    for i in 0..n {
+        for j in 0..n {
+            f(&mut b, &[p.k[(i, j)]]);
+        }
+    }
+    f(&mut b, &[p.i_s]);
+    b.push(mode_value(p.mode) as u8);
+    f(&mut b, &[p.cpl_v_th]);
+    f(&mut b, &d.init.v0);
+    f(&mut b, &d.init.it0);
+    f(&mut b, &d.init.i0);
+    let x = d.state.to_vec();
+    b.extend_from_slice(&u32_of(x.len()).to_le_bytes());
+    f(&mut b, &x);
+    let sum = fnv1a_64(&b);
+    b.extend_from_slice(&sum.to_le_bytes());
+    b
+}
+
+/// A bounds-checked reader over a serialized state.
+struct Reader<'a> {
+    bytes: &'a [u8],
+    at: usize,
+}
+
+impl<'a> Reader<'a> {
+    fn take(&mut self, n: usize, what: &str) -> Result<&'a [u8], String> {
+        let end = self
+            .at
+            .checked_add(n)
+            .filter(|e| *e <= self.bytes.len())
+            .ok_or_else(|| format!("truncated buffer (while reading {what})"))?;
+        let s = &self.bytes[self.at..end];
+        self.at = end;
+        Ok(s)
+    }
+    fn u8(&mut self, what: &str) -> Result<u8, String> {
+        Ok(self.take(1, what)?[0])
+    }
+    fn u32(&mut self, what: &str) -> Result<u32, String> {
+        let s = self.take(4, what)?;
+        Ok(u32::from_le_bytes([s[0], s[1], s[2], s[3]]))
+    }
+    fn f64(&mut self, what: &str) -> Result<f64, String> {
+        let s = self.take(8, what)?;
+        let mut a = [0u8; 8];
+        a.copy_from_slice(s);
+        Ok(f64::from_bits(u64::from_le_bytes(a)))
+    }
+    fn finite(&mut self, what: &str) -> Result<f64, String> {
+        let x = self.f64(what)?;
+        if x.is_finite() {
+            Ok(x)
+        } else {
+            Err(format!("{what} is not finite ({x})"))
+        }
+    }
+    fn vec(&mut self, n: usize, what: &str) -> Result<Vec<f64>, String> {
+        (0..n).map(|_| self.finite(what)).collect()
+    }
+}
+
+/// The snapshot in `bytes`, if they are a complete, undamaged state of this FMU (GUID and
+/// design); else why not.
+pub(super) fn decode(bytes: &[u8], guid: &str, design: &Design) -> Result<Data, String> {
+    if bytes.len() < SERIAL_MAGIC.len() + 4 + 8 {
+        return Err(format!("buffer of {} bytes is too short", bytes.len()));
+    }
+    if &bytes[..SERIAL_MAGIC.len()] != SERIAL_MAGIC {
+        return Err("not a dcmg FMU state (bad magic bytes)".to_string());
+    }
+    let version = u32::from_le_bytes([bytes[8], bytes[9], bytes[10], bytes[11]]);
+    if version != SERIAL_VERSION {
+        return Err(format!(
+            "format version {version}, this binary reads version {SERIAL_VERSION}"
+        ));
+    }
+    let (body, tail) = bytes.split_at(bytes.len() - 8);
+    let mut sum = [0u8; 8];
+    sum.copy_from_slice(tail);
+    let stored = u64::from_le_bytes(sum);
+    let computed = fnv1a_64(body);
+    if stored != computed {
+        return Err(format!(
+            "checksum mismatch (stored {stored:016x}, computed {computed:016x}): corrupted or truncated"
+        ));
+    }
+    let mut r = Reader {
+        bytes: body,
+        at: SERIAL_MAGIC.len() + 4,
+    };
+    let glen = r.u32("GUID length")? as usize;
+    let g = r.take(glen, "GUID")?;
+    if g != guid.as_bytes() {
+        return Err(format!(
+            "state of another FMU (GUID {}), this one is {guid}",
+            String::from_utf8_lossy(g)
+        ));
+    }
+    let phase_byte = r.u8("phase")?;
+    let phase = Phase::from_u8(phase_byte).ok_or_else(|| format!("bad phase {phase_byte}"))?;
+    let time = r.finite("time")?;
+    let stop_defined = r.u8("stop flag")?;
+    let stop = r.f64("stop time")?;
+    let stop_time = match stop_defined {
+        0 => None,
+        1 if !stop.is_nan() => Some(stop),
+        _ => return Err("bad stop time".to_string()),
+    };
+    let n = r.u32("number of DGs")? as usize;
+    let l = r.u32("number of lines")? as usize;
+    let m = &design.microgrid;
+    if n != m.n_dgs() || l != m.n_lines() {
+        return Err(format!(
+            "{n} DGs and {l} lines, this FMU has {} and {}",
+            m.n_dgs(),
+            m.n_lines()
+        ));
+    }
+    let load_y = r.vec(n, "load.Y")?;
+    let load_i = r.vec(n, "load.I")?;
+    let load_p = r.vec(n, "load.P")?;
+    let w_v = r.vec(n, "w_v")?;
+    let w_c = r.vec(n, "w_c")?;
+    let w_line = r.vec(l, "line w")?;
+    let bits = r.u8("layers")?;
+    if bits > 0xf {
+        return Err(format!("bad layer bits {bits:#x}"));
+    }
+    let layers = Layers {
+        steady_state: bits & 1 != 0,
+        local: bits & 2 != 0,
+        distributed: bits & 4 != 0,
+        secondary: bits & 8 != 0,
+    };
+    if load_y
+        .iter()
+        .chain(&load_i)
+        .chain(&load_p)
+        .any(|x| *x < 0.0)
+    {
+        return Err("negative load".to_string());
+    }
+    let mut params = Parameters::from_design(design);
+    params.v_ref = r.vec(n, "V_ref")?;
+    params.kp = r.vec(n, "kP")?;
+    params.ki = r.vec(n, "kI")?;
+    for i in 0..n {
+        for j in 0..n {
+            params.k[(i, j)] = r.finite("k")?;
+        }
+    }
+    params.i_s = r.finite("I_s")?;
+    let mode = i32::from(r.u8("control.mode")?);
+    if !CONTROL_MODE_ITEMS.iter().any(|it| it.1 == mode) {
+        return Err(format!("bad control.mode {mode}"));
+    }
+    params.mode = mode_from_value(mode);
+    params.cpl_v_th = r.finite("cpl.V_th")?;
+    let init = InitialValues {
+        v0: r.vec(n, "V0")?,
+        it0: r.vec(n, "I_t0")?,
+        i0: r.vec(l, "I0")?,
+    };
+    let len = r.u32("state length")? as usize;
+    let x = r.vec(len, "state")?;
+    let state = State::from_slice(n, l, &x).map_err(|e| e.to_string())?;
+    if r.at != body.len() {
+        return Err(format!("{} unexpected trailing bytes", body.len() - r.at));
+    }
+    Ok(Data {
+        phase,
+        time,
+        stop_time,
+        inputs: Inputs {
+            load_y,
+            load_i,
+            load_p,
+            w_v,
+            w_c,
+            w_line,
+            layers,
+        },
+        params,
+        init,
+        state,
+    })
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::model::tests::{design, grid};
+
+    const GUID: &str = "{00000000-0000-4000-8000-000000000000}";
+
+    /// A snapshot in which every field differs from its start value.
+    fn busy() -> (Design, Data) {
+        let d = design(&grid("paper-4dg.json"), 2.0);
+        let mut data = Data::from_design(&d);
+        data.phase = Phase::StepFailed;
+        data.time = 0.125;
+        data.stop_time = Some(3.5);
+        data.inputs.load_y[1] = 0.3;
+        data.inputs.load_i[2] = 4.5;
+        data.inputs.load_p[3] = 20.0;
+        data.inputs.w_v[0] = -0.25;
+        data.inputs.w_c[1] = 1e-3;
+        data.inputs.w_line[0] = -2.0;
+        data.inputs.layers.secondary = true;
+        data.inputs.layers.local = false;
+        data.params.v_ref[0] = 47.5;
+        data.params.kp[1] = -0.75;
+        data.params.ki[2] = 11.0;
+        data.params.k[(0, 1)] = 3.25;
+        data.params.i_s = 0.625;
+        data.params.mode = crate::model::ControlMode::Droop;
+        data.params.cpl_v_th = 30.0;
+        data.init.v0[3] = 48.0;
+        data.init.it0[2] = 1.5;
+        data.init.i0[1] = -0.5;
+        let x: Vec<f64> = (0..data.state.to_vec().len())
+            .map(|i| (i as f64 + 0.1).sin() * 1e3)
+            .collect();
+        data.state = State::from_slice(4, d.microgrid.n_lines(), &x).unwrap();
+        (d, data)
+    }
+
+    /// `bytes` with its checksum recomputed (to reach the checks behind it).
+    fn resealed(mut bytes: Vec<u8>) -> Vec<u8> {
+        let body = bytes.len() - 8;
+        let sum = fnv1a_64(&bytes[..body]);
+        bytes[body..].copy_from_slice(&sum.to_le_bytes());
+        bytes
+    }
+
+    #[test]
+    fn a_snapshot_round_trips_bit_for_bit() {
+        let (d, data) = busy();
+        let bytes = encode(GUID, &data);
+        let back = decode(&bytes, GUID, &d).unwrap();
+        assert_eq!(back, data);
+        assert_eq!(
+            back.state
+                .to_vec()
+                .iter()
+                .map(|x| x.to_bits())
+                .collect::<Vec<_>>(),
+            data.state
+                .to_vec()
+                .iter()
+                .map(|x| x.to_bits())
+                .collect::<Vec<_>>()
+        );
+        assert_eq!(encode(GUID, &back), bytes);
+        // the start state too, without a stop time
+        let start = Data::from_design(&d);
+        assert_eq!(decode(&encode(GUID, &start), GUID, &d).unwrap(), start);
+    }
+
+    #[test]
+    fn every_damaged_byte_and_every_truncation_is_refused() {
+        let (d, data) = busy();
+        let bytes = encode(GUID, &data);
+        for at in 0..bytes.len() {
+            for flip in [0x01u8, 0x80] {
+                let mut bad = bytes.clone();
+                bad[at] ^= flip;
+                assert!(
+                    decode(&bad, GUID, &d).is_err(),
+                    "byte {at} ^ {flip:#x} accepted"
+                );
+            }
+        }
+        for len in 0..bytes.len() {
+            let e = decode(&bytes[..len], GUID, &d).unwrap_err();
+            assert!(!e.is_empty());
+        }
+        let mut longer = bytes.clone();
+        longer.insert(bytes.len() - 8, 0);
+        let e = decode(&resealed(longer), GUID, &d).unwrap_err();
+        assert!(e.contains("trailing"), "{e}");
+    }
+
+    #[test]
+    fn states_of_another_version_design_or_size_are_refused_with_the_reason() {
+        let (d, data) = busy();
+        let bytes = encode(GUID, &data);
+        let mut v2 = bytes.clone();
+        v2[8..12].copy_from_slice(&2u32.to_le_bytes());
+        let e = decode(&resealed(v2), GUID, &d).unwrap_err();
+        assert!(e.contains("format version 2"), "{e}");
+        let other = "{00000000-0000-4000-8000-000000000001}";
+        let e = decode(&bytes, other, &d).unwrap_err();
+        assert!(e.contains("another FMU"), "{e}");
+        let ten = design(&grid("paper-10dg.json"), 0.0);
+        let e = decode(&bytes, GUID, &ten).unwrap_err();
+        assert!(e.contains("4 DGs"), "{e}");
+        let e = decode(b"DCMGFMU", GUID, &d).unwrap_err();
+        assert!(e.contains("too short"), "{e}");
+        let mut magic = bytes.clone();
+        magic[0] = b'X';
+        assert!(decode(&magic, GUID, &d).unwrap_err().contains("magic"));
+    }
+
+    #[test]
+    fn sealed_buffers_with_impossible_values_are_refused() {
+        let (d, data) = busy();
+        let bytes = encode(GUID, &data);
+        // the phase byte follows magic, version, GUID length and GUID
+        let phase_at = 8 + 4 + 4 + GUID.len();
+        let mut bad = bytes.clone();
+        bad[phase_at] = 8;
+        assert!(decode(&resealed(bad), GUID, &d)
+            .unwrap_err()
+            .contains("bad phase"));
+        // time: the next 8 bytes
+        let mut bad = bytes.clone();
+        bad[phase_at + 1..phase_at + 9].copy_from_slice(&f64::NAN.to_bits().to_le_bytes());
+        assert!(decode(&resealed(bad), GUID, &d)
+            .unwrap_err()
+            .contains("time is not finite"));
+        // a negative load
+        let mut neg = data.clone();
+        neg.inputs.load_i[0] = -1.0;
+        let e = decode(&encode(GUID, &neg), GUID, &d).unwrap_err();
+        assert!(e.contains("negative load"), "{e}");
+    }
+}
