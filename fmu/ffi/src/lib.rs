@@ -27,10 +27,15 @@
 //! `fmi2StatusKind` are C enums (`c_int`).
 
 #![allow(non_camel_case_types, non_snake_case, non_upper_case_globals)]
+#![deny(unsafe_op_in_unsafe_fn)]
+#![deny(clippy::undocumented_unsafe_blocks)]
+#![deny(clippy::missing_safety_doc)]
 
 pub mod uri;
 
-use dcmg_fmu::instance::{Boolean, Function, Instance, Integer, LogRecord, Phase, Real, Status};
+use dcmg_fmu::instance::{
+    Boolean, FmiError, Function, Instance, Integer, Kind, LogRecord, Phase, Real, Status,
+};
 use std::cell::RefCell;
 use std::ffi::{c_char, c_int, c_uint, c_void, CStr, CString};
 use std::panic::{catch_unwind, AssertUnwindSafe};
@@ -222,7 +227,7 @@ fn panic_text(payload: &(dyn std::any::Any + Send)) -> String {
 /// log forwarding. An unknown component has no logger, so it only gets fmi2Error.
 fn with_instance(
     c: fmi2Component,
-    f: impl FnOnce(&mut Instance) -> Result<(), dcmg_fmu::instance::FmiError>,
+    f: impl FnOnce(&mut Instance) -> Result<(), FmiError>,
 ) -> fmi2Status {
     let Some(component) = find(c) else {
         return fmi2Error;
@@ -257,10 +262,31 @@ fn with_instance(
     }
 }
 
-fn bad_argument(function: Function, message: String) -> dcmg_fmu::instance::FmiError {
-    dcmg_fmu::instance::FmiError::BadArgument {
+fn bad_argument(function: Function, message: String) -> FmiError {
+    FmiError::BadArgument {
         function: function.name(),
         message,
+    }
+}
+
+/// May a C array of `n` elements be formed: `Ok(false)` when it is empty (n = 0, whatever
+/// the pointer), `Ok(true)` when the pointer is not NULL and the count plausible; else the
+/// refusal naming `what`.
+fn array_needed(function: Function, what: &str, is_null: bool, n: usize) -> Result<bool, FmiError> {
+    if n == 0 {
+        Ok(false)
+    } else if is_null {
+        Err(bad_argument(
+            function,
+            format!("{what} is NULL but its count is {n}"),
+        ))
+    } else if n > MAX_COUNT {
+        Err(bad_argument(
+            function,
+            format!("count {n} of {what} is implausible"),
+        ))
+    } else {
+        Ok(true)
     }
 }
 
@@ -273,21 +299,9 @@ unsafe fn slice<'a, T>(
     what: &str,
     ptr: *const T,
     n: usize,
-) -> Result<&'a [T], dcmg_fmu::instance::FmiError> {
-    if n == 0 {
+) -> Result<&'a [T], FmiError> {
+    if !array_needed(function, what, ptr.is_null(), n)? {
         return Ok(&[]);
-    }
-    if ptr.is_null() {
-        return Err(bad_argument(
-            function,
-            format!("{what} is NULL but its count is {n}"),
-        ));
-    }
-    if n > MAX_COUNT {
-        return Err(bad_argument(
-            function,
-            format!("count {n} of {what} is implausible"),
-        ));
     }
     // SAFETY: non-NULL and, by the caller's contract, valid for n elements.
     Ok(unsafe { std::slice::from_raw_parts(ptr, n) })
@@ -302,21 +316,9 @@ unsafe fn slice_mut<'a, T>(
     what: &str,
     ptr: *mut T,
     n: usize,
-) -> Result<&'a mut [T], dcmg_fmu::instance::FmiError> {
-    if n == 0 {
+) -> Result<&'a mut [T], FmiError> {
+    if !array_needed(function, what, ptr.is_null(), n)? {
         return Ok(&mut []);
-    }
-    if ptr.is_null() {
-        return Err(bad_argument(
-            function,
-            format!("{what} is NULL but its count is {n}"),
-        ));
-    }
-    if n > MAX_COUNT {
-        return Err(bad_argument(
-            function,
-            format!("count {n} of {what} is implausible"),
-        ));
     }
     // SAFETY: non-NULL and, by the caller's contract, valid and unaliased for n elements.
     Ok(unsafe { std::slice::from_raw_parts_mut(ptr, n) })
@@ -339,12 +341,7 @@ unsafe fn text(p: *const c_char) -> Option<String> {
 ///
 /// # Safety
 /// If `p` is not NULL it must be valid for a write of `T`.
-unsafe fn put<T>(
-    function: Function,
-    what: &str,
-    p: *mut T,
-    value: T,
-) -> Result<(), dcmg_fmu::instance::FmiError> {
+unsafe fn put<T>(function: Function, what: &str, p: *mut T, value: T) -> Result<(), FmiError> {
     if p.is_null() {
         return Err(bad_argument(function, format!("{what} is NULL")));
     }
@@ -548,9 +545,10 @@ pub unsafe extern "C" fn fmi2Instantiate(
 /// `fmi2FreeInstance`. NULL and unknown components are ignored.
 ///
 /// # Safety
-/// `c` must be NULL or a component returned by `fmi2Instantiate` (anything else is ignored).
+/// None: `c` is only a key into the registry of live instances (never dereferenced); NULL,
+/// freed or foreign components are ignored.
 #[no_mangle]
-pub unsafe extern "C" fn fmi2FreeInstance(c: fmi2Component) {
+pub extern "C" fn fmi2FreeInstance(c: fmi2Component) {
     let _ = catch_unwind(|| {
         let removed = {
             let mut live = live();
@@ -606,9 +604,10 @@ pub unsafe extern "C" fn fmi2SetDebugLogging(
 /// `fmi2SetupExperiment`.
 ///
 /// # Safety
-/// `c` must be NULL or a component from `fmi2Instantiate` (others are refused).
+/// None: `c` is only a key into the registry of live instances (never dereferenced); NULL,
+/// freed or foreign components are refused.
 #[no_mangle]
-pub unsafe extern "C" fn fmi2SetupExperiment(
+pub extern "C" fn fmi2SetupExperiment(
     c: fmi2Component,
     toleranceDefined: fmi2Boolean,
     tolerance: fmi2Real,
@@ -628,208 +627,154 @@ pub unsafe extern "C" fn fmi2SetupExperiment(
     })
 }
 
-/// `fmi2EnterInitializationMode`.
-///
-/// # Safety
-/// `c` must be NULL or a component from `fmi2Instantiate` (others are refused).
-#[no_mangle]
-pub unsafe extern "C" fn fmi2EnterInitializationMode(c: fmi2Component) -> fmi2Status {
-    with_instance(c, |inst| {
-        inst.log_call(|| "fmi2EnterInitializationMode".into());
-        inst.enter_initialization_mode()
-    })
+/// The exports that take only the component and change its phase: log the call, run the
+/// instance's method.
+macro_rules! phase_exports {
+    ($($name:ident => $method:ident;)*) => {$(
+        #[doc = concat!("`", stringify!($name), "`.")]
+        ///
+        /// # Safety
+        /// None: `c` is only a key into the registry of live instances (never dereferenced);
+        /// NULL, freed or foreign components are refused.
+        #[no_mangle]
+        pub extern "C" fn $name(c: fmi2Component) -> fmi2Status {
+            with_instance(c, |inst| {
+                inst.log_call(|| stringify!($name).into());
+                inst.$method()
+            })
+        }
+    )*};
 }
 
-/// `fmi2ExitInitializationMode`.
-///
-/// # Safety
-/// `c` must be NULL or a component from `fmi2Instantiate` (others are refused).
-#[no_mangle]
-pub unsafe extern "C" fn fmi2ExitInitializationMode(c: fmi2Component) -> fmi2Status {
-    with_instance(c, |inst| {
-        inst.log_call(|| "fmi2ExitInitializationMode".into());
-        inst.exit_initialization_mode()
-    })
+phase_exports! {
+    fmi2EnterInitializationMode => enter_initialization_mode;
+    fmi2ExitInitializationMode => exit_initialization_mode;
+    fmi2Terminate => terminate;
+    fmi2Reset => reset;
 }
 
-/// `fmi2Terminate`.
-///
-/// # Safety
-/// `c` must be NULL or a component from `fmi2Instantiate` (others are refused).
-#[no_mangle]
-pub unsafe extern "C" fn fmi2Terminate(c: fmi2Component) -> fmi2Status {
-    with_instance(c, |inst| {
-        inst.log_call(|| "fmi2Terminate".into());
-        inst.terminate()
-    })
+/// One FMI variable type as the shell transfers it: its C value and the safe method.
+trait Transfer {
+    type C: Copy;
+    const GET: Function;
+    const SET: Function;
+    fn get(inst: &mut Instance, vrs: &[u32], values: &mut [Self::C]) -> Result<(), FmiError>;
+    fn set(inst: &mut Instance, vrs: &[u32], values: &[Self::C]) -> Result<(), FmiError>;
 }
 
-/// `fmi2Reset`.
-///
-/// # Safety
-/// `c` must be NULL or a component from `fmi2Instantiate` (others are refused).
-#[no_mangle]
-pub unsafe extern "C" fn fmi2Reset(c: fmi2Component) -> fmi2Status {
-    with_instance(c, |inst| {
-        inst.log_call(|| "fmi2Reset".into());
-        inst.reset()
-    })
+macro_rules! numeric_transfer {
+    ($($kind:ident),*) => {$(
+        impl Transfer for $kind {
+            type C = <$kind as Kind>::Value;
+            const GET: Function = <$kind as Kind>::GET;
+            const SET: Function = <$kind as Kind>::SET;
+            fn get(inst: &mut Instance, vrs: &[u32], values: &mut [Self::C]) -> Result<(), FmiError> {
+                inst.get::<$kind>(vrs, values)
+            }
+            fn set(inst: &mut Instance, vrs: &[u32], values: &[Self::C]) -> Result<(), FmiError> {
+                inst.log_call(|| format!("{}({vrs:?}, {values:?})", <Self as Transfer>::SET.name()));
+                inst.set::<$kind>(vrs, values)
+            }
+        }
+    )*};
 }
 
-/// `fmi2GetReal`.
+numeric_transfer!(Real, Integer, Boolean);
+
+/// `fmi2String` values: the FMU has no String variables, so only empty calls succeed.
+enum Str {}
+
+impl Transfer for Str {
+    type C = fmi2String;
+    const GET: Function = Function::GetString;
+    const SET: Function = Function::SetString;
+    fn get(inst: &mut Instance, vrs: &[u32], _: &mut [fmi2String]) -> Result<(), FmiError> {
+        inst.get_string(vrs).map(|_| ())
+    }
+    fn set(inst: &mut Instance, vrs: &[u32], _: &[fmi2String]) -> Result<(), FmiError> {
+        inst.set_string(vrs)
+    }
+}
+
+/// The value array of a get (written) or a set (read).
+enum Values<C> {
+    Out(*mut C),
+    In(*const C),
+}
+
+/// `fmi2Get<T>` and `fmi2Set<T>`: the C arrays as slices, then the safe getter or setter.
 ///
 /// # Safety
-/// `vr` and `value` must be NULL (with `nvr = 0`) or point to `nvr` elements.
-#[no_mangle]
-pub unsafe extern "C" fn fmi2GetReal(
+/// `vr` and the value array must be NULL (with `nvr = 0`) or point to `nvr` elements (the
+/// values writable for a get).
+unsafe fn transfer<T: Transfer>(
     c: fmi2Component,
     vr: *const fmi2ValueReference,
     nvr: usize,
-    value: *mut fmi2Real,
+    values: Values<T::C>,
 ) -> fmi2Status {
     with_instance(c, |inst| {
-        let f = Function::GetReal;
+        let function = match values {
+            Values::Out(_) => T::GET,
+            Values::In(_) => T::SET,
+        };
         // SAFETY: by the caller's contract.
-        let (vr, value) = unsafe { (slice(f, "vr", vr, nvr)?, slice_mut(f, "value", value, nvr)?) };
-        inst.get::<Real>(vr, value)
+        let vrs = unsafe { slice(function, "vr", vr, nvr)? };
+        match values {
+            Values::Out(p) => {
+                // SAFETY: by the caller's contract, writable.
+                let out = unsafe { slice_mut(function, "value", p, nvr)? };
+                T::get(inst, vrs, out)
+            }
+            Values::In(p) => {
+                // SAFETY: by the caller's contract.
+                let given = unsafe { slice(function, "value", p, nvr)? };
+                T::set(inst, vrs, given)
+            }
+        }
     })
 }
 
-/// `fmi2GetInteger` (the Enumeration `control.mode`).
-///
-/// # Safety
-/// `vr` and `value` must be NULL (with `nvr = 0`) or point to `nvr` elements.
-#[no_mangle]
-pub unsafe extern "C" fn fmi2GetInteger(
-    c: fmi2Component,
-    vr: *const fmi2ValueReference,
-    nvr: usize,
-    value: *mut fmi2Integer,
-) -> fmi2Status {
-    with_instance(c, |inst| {
-        let f = Function::GetInteger;
-        // SAFETY: by the caller's contract.
-        let (vr, value) = unsafe { (slice(f, "vr", vr, nvr)?, slice_mut(f, "value", value, nvr)?) };
-        inst.get::<Integer>(vr, value)
-    })
+/// The eight `fmi2Get*`/`fmi2Set*` exports, each with its C name and `# Safety` section.
+macro_rules! transfer_exports {
+    ($($get:ident, $set:ident: $kind:ident, $c:ty, $what:literal;)*) => {$(
+        #[doc = concat!("`", stringify!($get), "`", $what, ".")]
+        ///
+        /// # Safety
+        /// `vr` and `value` must be NULL (with `nvr = 0`) or point to `nvr` elements.
+        #[no_mangle]
+        pub unsafe extern "C" fn $get(
+            c: fmi2Component,
+            vr: *const fmi2ValueReference,
+            nvr: usize,
+            value: *mut $c,
+        ) -> fmi2Status {
+            // SAFETY: the caller's contract is the one `transfer` needs.
+            unsafe { transfer::<$kind>(c, vr, nvr, Values::Out(value)) }
+        }
+
+        #[doc = concat!("`", stringify!($set), "`", $what, "; all values are checked before any is stored.")]
+        ///
+        /// # Safety
+        /// `vr` and `value` must be NULL (with `nvr = 0`) or point to `nvr` elements.
+        #[no_mangle]
+        pub unsafe extern "C" fn $set(
+            c: fmi2Component,
+            vr: *const fmi2ValueReference,
+            nvr: usize,
+            value: *const $c,
+        ) -> fmi2Status {
+            // SAFETY: the caller's contract is the one `transfer` needs.
+            unsafe { transfer::<$kind>(c, vr, nvr, Values::In(value)) }
+        }
+    )*};
 }
 
-/// `fmi2GetBoolean`.
-///
-/// # Safety
-/// `vr` and `value` must be NULL (with `nvr = 0`) or point to `nvr` elements.
-#[no_mangle]
-pub unsafe extern "C" fn fmi2GetBoolean(
-    c: fmi2Component,
-    vr: *const fmi2ValueReference,
-    nvr: usize,
-    value: *mut fmi2Boolean,
-) -> fmi2Status {
-    with_instance(c, |inst| {
-        let f = Function::GetBoolean;
-        // SAFETY: by the caller's contract.
-        let (vr, value) = unsafe { (slice(f, "vr", vr, nvr)?, slice_mut(f, "value", value, nvr)?) };
-        inst.get::<Boolean>(vr, value)
-    })
-}
-
-/// `fmi2GetString`: the FMU has no String variables, so only `nvr = 0` succeeds.
-///
-/// # Safety
-/// `vr` and `value` must be NULL (with `nvr = 0`) or point to `nvr` elements.
-#[no_mangle]
-pub unsafe extern "C" fn fmi2GetString(
-    c: fmi2Component,
-    vr: *const fmi2ValueReference,
-    nvr: usize,
-    value: *mut fmi2String,
-) -> fmi2Status {
-    with_instance(c, |inst| {
-        let f = Function::GetString;
-        // SAFETY: by the caller's contract.
-        let (vr, _value) =
-            unsafe { (slice(f, "vr", vr, nvr)?, slice_mut(f, "value", value, nvr)?) };
-        inst.get_string(vr).map(|_| ())
-    })
-}
-
-/// `fmi2SetReal`. All values are checked before any is stored.
-///
-/// # Safety
-/// `vr` and `value` must be NULL (with `nvr = 0`) or point to `nvr` elements.
-#[no_mangle]
-pub unsafe extern "C" fn fmi2SetReal(
-    c: fmi2Component,
-    vr: *const fmi2ValueReference,
-    nvr: usize,
-    value: *const fmi2Real,
-) -> fmi2Status {
-    with_instance(c, |inst| {
-        let f = Function::SetReal;
-        // SAFETY: by the caller's contract.
-        let (vr, value) = unsafe { (slice(f, "vr", vr, nvr)?, slice(f, "value", value, nvr)?) };
-        inst.log_call(|| format!("fmi2SetReal({vr:?}, {value:?})"));
-        inst.set::<Real>(vr, value)
-    })
-}
-
-/// `fmi2SetInteger` (the Enumeration `control.mode`).
-///
-/// # Safety
-/// `vr` and `value` must be NULL (with `nvr = 0`) or point to `nvr` elements.
-#[no_mangle]
-pub unsafe extern "C" fn fmi2SetInteger(
-    c: fmi2Component,
-    vr: *const fmi2ValueReference,
-    nvr: usize,
-    value: *const fmi2Integer,
-) -> fmi2Status {
-    with_instance(c, |inst| {
-        let f = Function::SetInteger;
-        // SAFETY: by the caller's contract.
-        let (vr, value) = unsafe { (slice(f, "vr", vr, nvr)?, slice(f, "value", value, nvr)?) };
-        inst.log_call(|| format!("fmi2SetInteger({vr:?}, {value:?})"));
-        inst.set::<Integer>(vr, value)
-    })
-}
-
-/// `fmi2SetBoolean`.
-///
-/// # Safety
-/// `vr` and `value` must be NULL (with `nvr = 0`) or point to `nvr` elements.
-#[no_mangle]
-pub unsafe extern "C" fn fmi2SetBoolean(
-    c: fmi2Component,
-    vr: *const fmi2ValueReference,
-    nvr: usize,
-    value: *const fmi2Boolean,
-) -> fmi2Status {
-    with_instance(c, |inst| {
-        let f = Function::SetBoolean;
-        // SAFETY: by the caller's contract.
-        let (vr, value) = unsafe { (slice(f, "vr", vr, nvr)?, slice(f, "value", value, nvr)?) };
-        inst.log_call(|| format!("fmi2SetBoolean({vr:?}, {value:?})"));
-        inst.set::<Boolean>(vr, value)
-    })
-}
-
-/// `fmi2SetString`: the FMU has no String variables, so only `nvr = 0` succeeds.
-///
-/// # Safety
-/// `vr` and `value` must be NULL (with `nvr = 0`) or point to `nvr` elements.
-#[no_mangle]
-pub unsafe extern "C" fn fmi2SetString(
-    c: fmi2Component,
-    vr: *const fmi2ValueReference,
-    nvr: usize,
-    value: *const fmi2String,
-) -> fmi2Status {
-    with_instance(c, |inst| {
-        let f = Function::SetString;
-        // SAFETY: by the caller's contract.
-        let (vr, _value) = unsafe { (slice(f, "vr", vr, nvr)?, slice(f, "value", value, nvr)?) };
-        inst.set_string(vr)
-    })
+transfer_exports! {
+    fmi2GetReal, fmi2SetReal: Real, fmi2Real, "";
+    fmi2GetInteger, fmi2SetInteger: Integer, fmi2Integer, " (the Enumeration `control.mode`)";
+    fmi2GetBoolean, fmi2SetBoolean: Boolean, fmi2Boolean, " (the layer switches)";
+    fmi2GetString, fmi2SetString: Str, fmi2String, " (no String variables: only `nvr = 0` succeeds)";
 }
 
 /// `fmi2GetFMUstate`: `*FMUstate` NULL allocates a new state, else it is overwritten.
@@ -858,9 +803,10 @@ pub unsafe extern "C" fn fmi2GetFMUstate(
 /// `fmi2SetFMUstate`.
 ///
 /// # Safety
-/// `FMUstate` is only compared with the handles this instance issued (never dereferenced).
+/// None: `c` is a registry key and `FMUstate` is only compared with the handles this
+/// instance issued; neither is dereferenced.
 #[no_mangle]
-pub unsafe extern "C" fn fmi2SetFMUstate(c: fmi2Component, FMUstate: fmi2FMUstate) -> fmi2Status {
+pub extern "C" fn fmi2SetFMUstate(c: fmi2Component, FMUstate: fmi2FMUstate) -> fmi2Status {
     with_instance(c, |inst| inst.set_fmu_state(handle_of(FMUstate)))
 }
 
@@ -971,9 +917,9 @@ pub unsafe extern "C" fn fmi2DeSerializeFMUstate(
 /// `fmi2GetDirectionalDerivative`: not provided (`providesDirectionalDerivative="false"`).
 ///
 /// # Safety
-/// No pointer argument is read.
+/// None: `c` is a registry key and no other pointer argument is read or written.
 #[no_mangle]
-pub unsafe extern "C" fn fmi2GetDirectionalDerivative(
+pub extern "C" fn fmi2GetDirectionalDerivative(
     c: fmi2Component,
     _vUnknown_ref: *const fmi2ValueReference,
     _nUnknown: usize,
@@ -994,9 +940,9 @@ pub unsafe extern "C" fn fmi2GetDirectionalDerivative(
 /// held constant over a step).
 ///
 /// # Safety
-/// No pointer argument is read.
+/// None: `c` is a registry key and no other pointer argument is read or written.
 #[no_mangle]
-pub unsafe extern "C" fn fmi2SetRealInputDerivatives(
+pub extern "C" fn fmi2SetRealInputDerivatives(
     c: fmi2Component,
     _vr: *const fmi2ValueReference,
     _nvr: usize,
@@ -1014,9 +960,9 @@ pub unsafe extern "C" fn fmi2SetRealInputDerivatives(
 /// `fmi2GetRealOutputDerivatives`: not provided (`maxOutputDerivativeOrder="0"`).
 ///
 /// # Safety
-/// No pointer argument is read.
+/// None: `c` is a registry key and no other pointer argument is read or written.
 #[no_mangle]
-pub unsafe extern "C" fn fmi2GetRealOutputDerivatives(
+pub extern "C" fn fmi2GetRealOutputDerivatives(
     c: fmi2Component,
     _vr: *const fmi2ValueReference,
     _nvr: usize,
@@ -1034,9 +980,10 @@ pub unsafe extern "C" fn fmi2GetRealOutputDerivatives(
 /// `fmi2DoStep` (synchronous: never returns fmi2Pending).
 ///
 /// # Safety
-/// `c` must be NULL or a component from `fmi2Instantiate` (others are refused).
+/// None: `c` is only a key into the registry of live instances (never dereferenced); NULL,
+/// freed or foreign components are refused.
 #[no_mangle]
-pub unsafe extern "C" fn fmi2DoStep(
+pub extern "C" fn fmi2DoStep(
     c: fmi2Component,
     currentCommunicationPoint: fmi2Real,
     communicationStepSize: fmi2Real,
@@ -1059,18 +1006,19 @@ pub unsafe extern "C" fn fmi2DoStep(
 /// `fmi2CancelStep`: never legal (no step is ever pending).
 ///
 /// # Safety
-/// `c` must be NULL or a component from `fmi2Instantiate` (others are refused).
+/// None: `c` is only a key into the registry of live instances (never dereferenced); NULL,
+/// freed or foreign components are refused.
 #[no_mangle]
-pub unsafe extern "C" fn fmi2CancelStep(c: fmi2Component) -> fmi2Status {
+pub extern "C" fn fmi2CancelStep(c: fmi2Component) -> fmi2Status {
     with_instance(c, |inst| inst.cancel_step())
 }
 
 /// `fmi2GetStatus`: not provided (`fmi2DoStep` never returns fmi2Pending).
 ///
 /// # Safety
-/// `value` is not written.
+/// None: `c` is a registry key and no other pointer argument is read or written.
 #[no_mangle]
-pub unsafe extern "C" fn fmi2GetStatus(
+pub extern "C" fn fmi2GetStatus(
     c: fmi2Component,
     _s: fmi2StatusKind,
     _value: *mut fmi2Status,
@@ -1107,9 +1055,9 @@ pub unsafe extern "C" fn fmi2GetRealStatus(
 /// `fmi2GetIntegerStatus`: no Integer status kind exists in FMI 2.0.
 ///
 /// # Safety
-/// `value` is not written.
+/// None: `c` is a registry key and no other pointer argument is read or written.
 #[no_mangle]
-pub unsafe extern "C" fn fmi2GetIntegerStatus(
+pub extern "C" fn fmi2GetIntegerStatus(
     c: fmi2Component,
     _s: fmi2StatusKind,
     _value: *mut fmi2Integer,
@@ -1146,9 +1094,9 @@ pub unsafe extern "C" fn fmi2GetBooleanStatus(
 /// `fmi2GetStringStatus`: not provided (`fmi2PendingStatus` needs an asynchronous step).
 ///
 /// # Safety
-/// `value` is not written.
+/// None: `c` is a registry key and no other pointer argument is read or written.
 #[no_mangle]
-pub unsafe extern "C" fn fmi2GetStringStatus(
+pub extern "C" fn fmi2GetStringStatus(
     c: fmi2Component,
     _s: fmi2StatusKind,
     _value: *mut fmi2String,
@@ -1167,9 +1115,9 @@ macro_rules! model_exchange_only {
         /// Model exchange only: always fmi2Error with a log line (this FMU is co-simulation only).
         ///
         /// # Safety
-        /// No pointer argument is read or written.
+        /// None: `c` is a registry key and no other pointer argument is read or written.
         #[no_mangle]
-        pub unsafe extern "C" fn $name(c: fmi2Component, $($arg: $ty),*) -> fmi2Status {
+        pub extern "C" fn $name(c: fmi2Component, $($arg: $ty),*) -> fmi2Status {
             $( let _ = $arg; )*
             with_instance(c, |inst| {
                 inst.unsupported(Function::$function, "this FMU supports co-simulation only")

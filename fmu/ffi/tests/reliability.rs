@@ -426,10 +426,8 @@ fn continue_from(c: C, t0: f64) -> Vec<u64> {
             assert_eq!(set_real(c, "DG3.load.I", 6.5), OK);
         }
         // SAFETY: live instance.
-        assert_eq!(
-            unsafe { (a.fmi2DoStep)(c, t0 + k as f64 * 1e-3, 1e-3, 1) },
-            OK
-        );
+        let status = unsafe { (a.fmi2DoStep)(c, t0 + k as f64 * 1e-3, 1e-3, 1) };
+        assert_eq!(status, OK);
         bits.extend(outputs(c).iter().map(|x| x.to_bits()));
     }
     bits

@@ -60,13 +60,9 @@ fn a_legal_run_reaches_a_finite_state() {
         "{:?}",
         messages(tag)
     );
-    // SAFETY: static string.
-    assert_eq!(
-        unsafe { CStr::from_ptr((a.fmi2GetVersion)()) }
-            .to_str()
-            .unwrap(),
-        "2.0"
-    );
+    // SAFETY: a static string.
+    let version = unsafe { CStr::from_ptr((a.fmi2GetVersion)()) };
+    assert_eq!(version.to_str().unwrap(), "2.0");
 }
 
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
@@ -349,21 +345,25 @@ fn bad_values_are_refused_with_a_named_reason_and_the_instance_recovers() {
         ),
         (
             "zero step",
+            // SAFETY: a live instance; no pointer argument.
             Box::new(|c| unsafe { (fixture().api.fmi2DoStep)(c, 0.0, 0.0, 1) }),
             "communicationStepSize must be finite and > 0",
         ),
         (
             "negative step",
+            // SAFETY: a live instance; no pointer argument.
             Box::new(|c| unsafe { (fixture().api.fmi2DoStep)(c, 0.0, -1e-3, 1) }),
             "communicationStepSize",
         ),
         (
             "past stop time",
+            // SAFETY: a live instance; no pointer argument.
             Box::new(|c| unsafe { (fixture().api.fmi2DoStep)(c, 0.0, 2.0, 1) }),
             "past the declared stop time",
         ),
         (
             "NULL array with a count",
+            // SAFETY: NULL arrays, which the FMU must refuse before reading them.
             Box::new(|c| unsafe {
                 (fixture().api.fmi2GetReal)(c, std::ptr::null(), 3, std::ptr::null_mut())
             }),
@@ -570,10 +570,8 @@ fn fmu_state_round_trips_bit_for_bit_and_corrupt_buffers_are_refused() {
                 assert_eq!(set_real(c, "DG1.load.I", 7.0), OK);
             }
             // SAFETY: live instance.
-            assert_eq!(
-                unsafe { (a.fmi2DoStep)(c, t0 + k as f64 * 1e-3, 1e-3, 1) },
-                OK
-            );
+            let status = unsafe { (a.fmi2DoStep)(c, t0 + k as f64 * 1e-3, 1e-3, 1) };
+            assert_eq!(status, OK);
             out.extend(outputs(c).iter().map(|x| x.to_bits()));
         }
         out
@@ -647,10 +645,8 @@ fn percent_in_messages_is_escaped() {
     let cat = CString::new("no%such%category").unwrap();
     let cats = [cat.as_ptr()];
     // SAFETY: one valid string.
-    assert_eq!(
-        unsafe { (a.fmi2SetDebugLogging)(c, 1, 1, cats.as_ptr()) },
-        ERROR
-    );
+    let status = unsafe { (a.fmi2SetDebugLogging)(c, 1, 1, cats.as_ptr()) };
+    assert_eq!(status, ERROR);
     assert!(
         messages(tag)
             .iter()

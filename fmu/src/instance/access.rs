@@ -45,63 +45,38 @@ pub trait Kind {
     fn new_value(value: Self::Value) -> NewValue;
 }
 
-/// `fmi2Real` variables.
-#[derive(Debug)]
-pub enum Real {}
-/// `fmi2Integer` variables (and the Enumeration `control.mode`).
-#[derive(Debug)]
-pub enum Integer {}
-/// `fmi2Boolean` variables (the layer switches; any non-zero value sets true).
-#[derive(Debug)]
-pub enum Boolean {}
+/// The three kinds: `name: value type, declared type, getter, setter, read, store`.
+macro_rules! kinds {
+    ($($(#[$doc:meta])* $name:ident: $value:ty, $ty:ident, $get:ident, $set:ident,
+       |$i:ident, $slot:ident, $out:ident| $read:expr, |$v:ident| $new:expr;)*) => {$(
+        $(#[$doc])*
+        #[derive(Debug)]
+        pub enum $name {}
 
-impl Kind for Real {
-    type Value = f64;
-    const TYPE: VarType = VarType::Real;
-    const GET: Function = Function::GetReal;
-    const SET: Function = Function::SetReal;
-    fn read(instance: &Instance, slot: Slot, outputs: &Option<Outputs>) -> f64 {
-        instance.read_real(slot, outputs)
-    }
-    fn new_value(value: f64) -> NewValue {
-        NewValue::Real(value)
-    }
-}
-
-impl Kind for Integer {
-    type Value = i32;
-    const TYPE: VarType = VarType::Integer;
-    const GET: Function = Function::GetInteger;
-    const SET: Function = Function::SetInteger;
-    fn read(instance: &Instance, slot: Slot, _: &Option<Outputs>) -> i32 {
-        match slot {
-            Slot::Mode => mode_value(instance.data.params.mode),
-            _ => 0,
+        impl Kind for $name {
+            type Value = $value;
+            const TYPE: VarType = VarType::$ty;
+            const GET: Function = Function::$get;
+            const SET: Function = Function::$set;
+            fn read($i: &Instance, $slot: Slot, $out: &Option<Outputs>) -> $value {
+                $read
+            }
+            fn new_value($v: $value) -> NewValue {
+                $new
+            }
         }
-    }
-    fn new_value(value: i32) -> NewValue {
-        NewValue::Int(value)
-    }
+    )*};
 }
 
-impl Kind for Boolean {
-    type Value = CBool;
-    const TYPE: VarType = VarType::Boolean;
-    const GET: Function = Function::GetBoolean;
-    const SET: Function = Function::SetBoolean;
-    fn read(instance: &Instance, slot: Slot, _: &Option<Outputs>) -> CBool {
-        let layers = instance.data.inputs.layers;
-        CBool::from(match slot {
-            Slot::Layer(Layer::SteadyState) => layers.steady_state,
-            Slot::Layer(Layer::Local) => layers.local,
-            Slot::Layer(Layer::Distributed) => layers.distributed,
-            Slot::Layer(Layer::Secondary) => layers.secondary,
-            _ => false,
-        })
-    }
-    fn new_value(value: CBool) -> NewValue {
-        NewValue::Bool(value != 0)
-    }
+kinds! {
+    /// `fmi2Real` variables.
+    Real: f64, Real, GetReal, SetReal, |i, slot, out| i.read_real(slot, out), |v| NewValue::Real(v);
+    /// `fmi2Integer` variables (and the Enumeration `control.mode`).
+    Integer: i32, Integer, GetInteger, SetInteger, |i, slot, _out| i.read_integer(slot),
+        |v| NewValue::Int(v);
+    /// `fmi2Boolean` variables (the layer switches; any non-zero value sets true).
+    Boolean: CBool, Boolean, GetBoolean, SetBoolean, |i, slot, _out| i.read_boolean(slot),
+        |v| NewValue::Bool(v != 0);
 }
 
 /// The value of `control.mode` for a mode.
@@ -251,6 +226,24 @@ impl Instance {
             Slot::DroopShift => self.current_state().delta,
             Slot::Layer(_) | Slot::Mode => f64::NAN,
         }
+    }
+
+    fn read_integer(&self, slot: Slot) -> i32 {
+        match slot {
+            Slot::Mode => mode_value(self.data.params.mode),
+            _ => 0,
+        }
+    }
+
+    fn read_boolean(&self, slot: Slot) -> CBool {
+        let layers = self.data.inputs.layers;
+        CBool::from(match slot {
+            Slot::Layer(Layer::SteadyState) => layers.steady_state,
+            Slot::Layer(Layer::Local) => layers.local,
+            Slot::Layer(Layer::Distributed) => layers.distributed,
+            Slot::Layer(Layer::Secondary) => layers.secondary,
+            _ => false,
+        })
     }
 
     /// May `var` be set in the current phase (FMI 2.0.4 Table 3/§4.2.4)?

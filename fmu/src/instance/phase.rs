@@ -276,22 +276,10 @@ impl Function {
         self.allowed() & phase.bit() != 0
     }
 
-    /// A model-exchange function (never provided by this co-simulation FMU).
+    /// A model-exchange function (never provided by this co-simulation FMU): the enum lists
+    /// them last, from `EnterEventMode` on.
     pub fn is_model_exchange(self) -> bool {
-        use Function::*;
-        matches!(
-            self,
-            EnterEventMode
-                | NewDiscreteStates
-                | EnterContinuousTimeMode
-                | CompletedIntegratorStep
-                | SetTime
-                | SetContinuousStates
-                | GetDerivatives
-                | GetEventIndicators
-                | GetContinuousStates
-                | GetNominalsOfContinuousStates
-        )
+        self as usize >= Function::EnterEventMode as usize
     }
 }
 
