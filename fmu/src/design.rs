@@ -1,10 +1,13 @@
-//! The design file (`dcmg-design/1`, see `DESIGN-FORMAT.md` of the shared contracts).
+//! The design file (`dcmg-design/1`, the shared design format): a microgrid and the
+//! controller synthesised for it.
 //!
 //! The designer writes one per synthesised controller and the FMU build reads it. It holds
 //! everything needed to rebuild the closed loop without re-solving anything: the microgrid,
 //! Theorem 1's equilibrium, the local PI gains, the consensus gains and the certificate.
 //! Producers may add fields, so every struct here keeps what it does not know in `extra`
 //! and writes it back unchanged.
+//!
+//! May use: [`crate::microgrid`].
 
 use crate::microgrid::{Microgrid, MicrogridError};
 use nalgebra::DMatrix;
@@ -126,9 +129,8 @@ pub struct Design {
     pub extra: Extra,
 }
 
-/// The secondary sharing layer's block (`secondary`, the last paragraph of DESIGN-FORMAT.md;
-/// the fields beyond the contract's `k`, `k_p`, `links`, `certificate` are listed in
-/// docs/contract-extensions.md). Written by `dcmg secondary`, read by the FMU's
+/// The secondary sharing layer's block (`secondary`: the format names `k`, `k_p`, `links`
+/// and `certificate`; the rest is listed in docs/contract-extensions.md). Written by `dcmg secondary`, read by the FMU's
 /// `layers.secondary`.
 ///
 /// It is read field by field ([`Secondary::from_value`]), so that a malformed block is

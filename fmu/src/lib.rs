@@ -10,6 +10,9 @@
 //!   FMU states; safe Rust, no FMI C type.
 //!
 //! The FMI C shell lives in the `dcmg-fmi` crate (`fmu/ffi`), the only unsafe code.
+//!
+//! Dependencies point one way: `instance` → `variables` → `design` → `microgrid`, and
+//! `instance` → `model` → `design`/`microgrid`; nalgebra, pulp, serde and thiserror outside.
 
 pub mod design;
 pub mod instance;

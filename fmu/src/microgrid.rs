@@ -1,10 +1,10 @@
-//! The microgrid description (`dcmg/1`, see `microgrids/FORMAT.md` of the shared contracts).
+//! The microgrid description (`dcmg/1`, the shared microgrid format).
 //!
 //! A microgrid is N distributed generators (DGs) — buck converters with an RLC output filter
 //! and a ZIP load at their point of common coupling (PCC) — and L RL power lines between them
 //! (paper, Sec. III, Eqs. (1)–(5)).
 //!
-//! Conventions (FORMAT.md):
+//! Conventions of the format:
 //! * **Incidence** `B ∈ ℝ^{N×L}`: `B[i][l] = +1` if line `l` leaves DG `i` (`from`), `−1` if it
 //!   enters (`to`), else 0. The line current is positive from `from` to `to`, so the net current
 //!   a DG injects into the network is `I_i = Σ_l B_il I_l` (paper Eq. (2)) and the voltage that
@@ -12,8 +12,10 @@
 //! * **Per-unit current**: `I_rated,i = p_rated,i / v_nominal`, per-unit `I_ti / I_rated,i`.
 //!   This is the paper's `P_n` expressed in amperes.
 //!
-//! Parsing rejects unknown fields; [`Microgrid::validate`] checks every rule of FORMAT.md and
+//! Parsing rejects unknown fields; [`Microgrid::validate`] checks every rule of the format and
 //! reports the first violation as `file: element.field must be …, got …`.
+//!
+//! May use: nalgebra, serde (no other module of the crate).
 
 use nalgebra::{DMatrix, DVector};
 use serde::{Deserialize, Serialize};
@@ -169,7 +171,7 @@ fn parse_elements<T: for<'de> Deserialize<'de>>(
         .collect()
 }
 
-/// A check `value > 0` (or `≥ 0`) on one field, with the message FORMAT.md's rule gives.
+/// A check `value > 0` (or `≥ 0`) on one field, with the rule in its message.
 struct Check<'a> {
     file: &'a str,
 }
@@ -255,7 +257,7 @@ impl Microgrid {
         Self::from_json_str(&text, &file)
     }
 
-    /// Check every rule of FORMAT.md; the first violation is returned.
+    /// Check every rule of the `dcmg/1` format; the first violation is returned.
     pub fn validate(&self, file: &str) -> Result<(), MicrogridError> {
         let check = Check { file };
         let grid = "microgrid";

@@ -2,7 +2,9 @@
 //! ([`crate::instance`]), `modelDescription.xml` (crate `dcmg-modeldesc`) and the HTML
 //! documentation of the packaged FMU.
 //!
-//! The names, units and causalities are those of the shared contract `FMU-INTERFACE.md`.
+//! The names, units and causalities are those of the shared FMU interface contract.
+//!
+//! May use: [`crate::design`] (and, through it, the microgrid).
 //! Ids come from the microgrid file; an id that is not an FMI identifier
 //! (`[A-Za-z_][A-Za-z0-9_]*`) is quoted as an FMI 2.0 structured-name `Q-name`
 //! (FMI 2.0.4 §2.2.9, `variableNamingConvention="structured"`), e.g. `'DG-1'.V`.
@@ -429,7 +431,7 @@ impl Builder {
 }
 
 impl VariableTable {
-    /// Every variable of FMU-INTERFACE.md for this design, plus the calculated parameters
+    /// Every variable of the FMU interface for this design, plus the calculated parameters
     /// `<DG>.u_S` and, as locals, the integrator states `<DG>.v`, the secondary layer's
     /// reference shifts `<DG>.z` and the droop baseline's shift `droop.delta`.
     pub fn from_design(design: &Design) -> Result<Self, VariablesError> {

@@ -25,6 +25,8 @@
 //! (no bindgen): `fmi2Real = f64`, `fmi2Integer = fmi2Boolean = c_int`,
 //! `fmi2ValueReference = c_uint`, `fmi2Byte = c_char`, `fmi2Status`/`fmi2Type`/
 //! `fmi2StatusKind` are C enums (`c_int`).
+//!
+//! May use: [`uri`], `dcmg_fmu::instance` (never the model or the variables directly).
 
 #![allow(non_camel_case_types, non_snake_case, non_upper_case_globals)]
 #![deny(unsafe_op_in_unsafe_fn)]

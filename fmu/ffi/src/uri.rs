@@ -6,6 +6,8 @@
 //! `file://localhost/abs/path`, percent-encoded or not, with or without a trailing `/`, and
 //! occasionally a bare absolute path. Anything else (another host, another scheme) gives
 //! `None`, and the caller falls back to `<dir of dcmg.so>/../../resources`.
+//!
+//! May use: std only.
 
 use std::ffi::OsString;
 use std::os::unix::ffi::OsStringExt;

@@ -1,4 +1,4 @@
-//! Random FMI call sequences against the built `libdcmg.so` (issue 7): random order of
+//! Random FMI call sequences against the built `libdcmg.so`: random order of
 //! every function, random arguments — NULL arrays with non-zero counts, huge counts,
 //! unknown value references, NaN/Inf/negative values, h ≤ 0, times past the stop time,
 //! stale and foreign FMU-state handles, damaged serialized states. Nothing may crash or

@@ -1,5 +1,4 @@
-//! Reliability tests of the built `libdcmg.so` that `random.rs` and `shell.rs` leave open
-//! (issue 7):
+//! Reliability tests of the built `libdcmg.so` that `random.rs` and `shell.rs` leave open:
 //!
 //! * **Random sequences against an oracle.** `random.rs` checks that random calls never
 //!   crash; here every call of a random sequence has its status *predicted* by a small

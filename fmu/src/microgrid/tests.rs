@@ -1,4 +1,4 @@
-//! Every rule of FORMAT.md has a failing example here; each error must name the element
+//! Every rule of the `dcmg/1` format has a failing example here; each error must name the element
 //! and the field and show the offending value.
 
 use super::*;

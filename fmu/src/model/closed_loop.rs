@@ -5,7 +5,10 @@
 //! * [`Plant::affine`] assembles the same equations as `x' = A x + c`, everything except the
 //!   constant-power current (which the adaptive stepper adds on frozen branches); both
 //!   steppers use it.
+//!
+//! May use: [`super::equations`] (state indices), the parent's types, [`crate::microgrid`].
 
+use super::equations::{int_index, it_index, line_index, v_index};
 use super::{ControlMode, Inputs, ModelError, Parameters, State};
 use crate::microgrid::Microgrid;
 use nalgebra::{DMatrix, DVector};
@@ -25,19 +28,6 @@ pub(crate) struct Plant {
     pub line_l: Vec<f64>,
     /// `(from, to)` DG indices per line: B[from][l] = +1, B[to][l] = −1.
     pub ends: Vec<(usize, usize)>,
-}
-
-/// Index of V_i in the state vector.
-pub(crate) fn iv(i: usize) -> usize {
-    3 * i
-}
-/// Index of I_ti.
-pub(crate) fn ii(i: usize) -> usize {
-    3 * i + 1
-}
-/// Index of the integrator v_i.
-pub(crate) fn iint(i: usize) -> usize {
-    3 * i + 2
 }
 
 fn s(on: bool) -> f64 {
@@ -69,8 +59,9 @@ impl Plant {
         State::len_for(self.n, self.nl)
     }
 
+    /// Index of line l's current I_l in the state vector.
     pub fn iline(&self, l: usize) -> usize {
-        3 * self.n + l
+        line_index(self.n, l)
     }
 
     pub fn iz(&self, i: usize) -> usize {
@@ -83,7 +74,9 @@ impl Plant {
 
     /// Per-unit currents y_i = I_ti / I_rated,i of a state vector.
     fn per_unit(&self, x: &[f64]) -> Vec<f64> {
-        (0..self.n).map(|i| x[ii(i)] / self.i_rated[i]).collect()
+        (0..self.n)
+            .map(|i| x[it_index(i)] / self.i_rated[i])
+            .collect()
     }
 
     /// The secondary layer's consensus error e_i = Σ_j a_ij (y_i − y_j).
@@ -109,7 +102,7 @@ impl Plant {
                     .collect()
             }
             ControlMode::Droop => (0..self.n)
-                .map(|i| p.droop.v_nom - p.droop.d[i] * x[ii(i)] + x[self.idelta()])
+                .map(|i| p.droop.v_nom - p.droop.d[i] * x[it_index(i)] + x[self.idelta()])
                 .collect(),
         }
     }
@@ -121,8 +114,8 @@ impl Plant {
         let y = self.per_unit(x);
         (0..self.n)
             .map(|i| {
-                let v = x[iv(i)];
-                let local = p.kp[i] * (v - r[i]) + p.ki[i] * x[iint(i)];
+                let v = x[v_index(i)];
+                let local = p.kp[i] * (v - r[i]) + p.ki[i] * x[int_index(i)];
                 match p.mode {
                     ControlMode::Dissipativity => {
                         let u_s = r[i] + self.r_t[i] * self.i_rated[i] * p.i_s;
@@ -163,15 +156,16 @@ impl Plant {
             network[to] -= x[self.iline(l)];
         }
         for i in 0..n {
-            let v = x[iv(i)];
+            let v = x[v_index(i)];
             let load =
                 u.load_y[i] * v + u.load_i[i] + Self::cpl_current(u.load_p[i], v, p.cpl_v_th);
-            dx[iv(i)] = (x[ii(i)] - load - network[i] + u.w_v[i]) / self.c_t[i];
-            dx[ii(i)] = (-v - self.r_t[i] * x[ii(i)] + ctrl[i] + u.w_c[i]) / self.l_t[i];
-            dx[iint(i)] = s(u.layers.local) * (v - r[i]);
+            dx[v_index(i)] = (x[it_index(i)] - load - network[i] + u.w_v[i]) / self.c_t[i];
+            dx[it_index(i)] =
+                (-v - self.r_t[i] * x[it_index(i)] + ctrl[i] + u.w_c[i]) / self.l_t[i];
+            dx[int_index(i)] = s(u.layers.local) * (v - r[i]);
         }
         for (l, &(from, to)) in self.ends.iter().enumerate() {
-            let drive = x[iv(from)] - x[iv(to)];
+            let drive = x[v_index(from)] - x[v_index(to)];
             dx[self.iline(l)] =
                 (-self.line_r[l] * x[self.iline(l)] + drive + u.w_line[l]) / self.line_l[l];
         }
@@ -184,7 +178,7 @@ impl Plant {
                 }
             }
             ControlMode::Droop => {
-                let v_avg = (0..n).map(|i| x[iv(i)]).sum::<f64>() / n as f64;
+                let v_avg = (0..n).map(|i| x[v_index(i)]).sum::<f64>() / n as f64;
                 dx[self.idelta()] =
                     s(u.layers.distributed) * p.droop.k_avg * (p.droop.v_nom - v_avg);
             }
@@ -214,16 +208,16 @@ impl Plant {
             s(layers.secondary),
         );
         for i in 0..n {
-            A[(iv(i), iv(i))] = -u.load_y[i] / self.c_t[i];
-            A[(iv(i), ii(i))] = 1.0 / self.c_t[i];
+            A[(v_index(i), v_index(i))] = -u.load_y[i] / self.c_t[i];
+            A[(v_index(i), it_index(i))] = 1.0 / self.c_t[i];
         }
         for (l, &(from, to)) in self.ends.iter().enumerate() {
             let row = self.iline(l);
-            A[(iv(from), row)] -= 1.0 / self.c_t[from];
-            A[(iv(to), row)] += 1.0 / self.c_t[to];
+            A[(v_index(from), row)] -= 1.0 / self.c_t[from];
+            A[(v_index(to), row)] += 1.0 / self.c_t[to];
             A[(row, row)] = -self.line_r[l] / self.line_l[l];
-            A[(row, iv(from))] += 1.0 / self.line_l[l];
-            A[(row, iv(to))] -= 1.0 / self.line_l[l];
+            A[(row, v_index(from))] += 1.0 / self.line_l[l];
+            A[(row, v_index(to))] -= 1.0 / self.line_l[l];
         }
         match p.mode {
             ControlMode::Dissipativity => {
@@ -242,23 +236,23 @@ impl Plant {
                     let lt = self.l_t[i];
                     // u_i = α_i V*_ri + s_S R I_r I_s + s_L kP V_i + s_L kI v_i + s_G (M I_t)_i
                     let alpha = s_s - s_l * p.kp[i];
-                    A[(ii(i), iv(i))] = (s_l * p.kp[i] - 1.0) / lt;
-                    A[(ii(i), ii(i))] -= self.r_t[i] / lt;
-                    A[(ii(i), iint(i))] = s_l * p.ki[i] / lt;
+                    A[(it_index(i), v_index(i))] = (s_l * p.kp[i] - 1.0) / lt;
+                    A[(it_index(i), it_index(i))] -= self.r_t[i] / lt;
+                    A[(it_index(i), int_index(i))] = s_l * p.ki[i] / lt;
                     for j in 0..n {
                         if j != i {
                             let kij = s_g * p.k[(i, j)];
-                            A[(ii(i), ii(j))] += kij / self.i_rated[j] / lt;
-                            A[(ii(i), ii(i))] -= kij / self.i_rated[i] / lt;
+                            A[(it_index(i), it_index(j))] += kij / self.i_rated[j] / lt;
+                            A[(it_index(i), it_index(i))] -= kij / self.i_rated[i] / lt;
                         }
                         let shift = s_2 * p.secondary.k_p * e[(i, j)];
-                        A[(ii(i), ii(j))] -= alpha * shift / lt;
-                        A[(iint(i), ii(j))] += s_l * shift;
-                        A[(self.iz(i), ii(j))] = -s_2 * p.secondary.k * e[(i, j)];
+                        A[(it_index(i), it_index(j))] -= alpha * shift / lt;
+                        A[(int_index(i), it_index(j))] += s_l * shift;
+                        A[(self.iz(i), it_index(j))] = -s_2 * p.secondary.k * e[(i, j)];
                     }
-                    A[(ii(i), self.iz(i))] = alpha * s_2 / lt;
-                    A[(iint(i), iv(i))] = s_l;
-                    A[(iint(i), self.iz(i))] = -s_l * s_2;
+                    A[(it_index(i), self.iz(i))] = alpha * s_2 / lt;
+                    A[(int_index(i), v_index(i))] = s_l;
+                    A[(int_index(i), self.iz(i))] = -s_l * s_2;
                 }
             }
             ControlMode::Droop => {
@@ -267,14 +261,14 @@ impl Plant {
                     let lt = self.l_t[i];
                     // u_i = α_i V*_i + s_L kP V_i + s_L kI v_i, V*_i = V_nom − d_i I_ti + δ
                     let alpha = s_s - s_l * p.kp[i];
-                    A[(ii(i), iv(i))] = (s_l * p.kp[i] - 1.0) / lt;
-                    A[(ii(i), ii(i))] = (-self.r_t[i] - alpha * d.d[i]) / lt;
-                    A[(ii(i), iint(i))] = s_l * p.ki[i] / lt;
-                    A[(ii(i), self.idelta())] = alpha / lt;
-                    A[(iint(i), iv(i))] = s_l;
-                    A[(iint(i), ii(i))] = s_l * d.d[i];
-                    A[(iint(i), self.idelta())] = -s_l;
-                    A[(self.idelta(), iv(i))] = -s_g * d.k_avg / n as f64;
+                    A[(it_index(i), v_index(i))] = (s_l * p.kp[i] - 1.0) / lt;
+                    A[(it_index(i), it_index(i))] = (-self.r_t[i] - alpha * d.d[i]) / lt;
+                    A[(it_index(i), int_index(i))] = s_l * p.ki[i] / lt;
+                    A[(it_index(i), self.idelta())] = alpha / lt;
+                    A[(int_index(i), v_index(i))] = s_l;
+                    A[(int_index(i), it_index(i))] = s_l * d.d[i];
+                    A[(int_index(i), self.idelta())] = -s_l;
+                    A[(self.idelta(), v_index(i))] = -s_g * d.k_avg / n as f64;
                 }
             }
         }
@@ -292,7 +286,7 @@ impl Plant {
             s(layers.distributed),
         );
         for i in 0..n {
-            c[iv(i)] = (-u.load_i[i] + u.w_v[i]) / self.c_t[i];
+            c[v_index(i)] = (-u.load_i[i] + u.w_v[i]) / self.c_t[i];
             let alpha = s_s - s_l * p.kp[i];
             let (reference, feedforward) = match p.mode {
                 ControlMode::Dissipativity => {
@@ -300,8 +294,8 @@ impl Plant {
                 }
                 ControlMode::Droop => (p.droop.v_nom, 0.0),
             };
-            c[ii(i)] = (alpha * reference + feedforward + u.w_c[i]) / self.l_t[i];
-            c[iint(i)] = -s_l * reference;
+            c[it_index(i)] = (alpha * reference + feedforward + u.w_c[i]) / self.l_t[i];
+            c[int_index(i)] = -s_l * reference;
         }
         for l in 0..self.nl {
             c[self.iline(l)] = u.w_line[l] / self.line_l[l];

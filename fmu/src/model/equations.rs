@@ -5,7 +5,7 @@
 //!                           w = [w_v1, w_c1, …, w_vN, w_cN, w̄_1, …, w̄_L]
 //! ```
 //!
-//! Per DG i (with `P_nj = I_rated,j`, the per-unit base of FORMAT.md):
+//! Per DG i (with `P_nj = I_rated,j`, the microgrid format's per-unit base):
 //!
 //! ```text
 //!   C_ti Ṽ_i'  = −Y_Li Ṽ_i + Ĩ_ti − Σ_l B_il Ĩ_l                                  + w_vi
@@ -13,7 +13,7 @@
 //!        ṽ_i'  =  Ṽ_i
 //! ```
 //!
-//! and per line l (the line disturbance enters as a voltage, as DESIGN-FORMAT.md fixes):
+//! and per line l (the line disturbance enters as a voltage in series with the line):
 //!
 //! ```text
 //!   L_l Ĩ_l' = −R_l Ĩ_l + Σ_i B_il Ṽ_i + w̄_l
@@ -21,27 +21,31 @@
 //!
 //! The constant-power part of the load is not in this linear model (the synthesis assumes
 //! P_L = 0, paper Eq. (6)). The matrix `A` is also the Jacobian of the FMU's right-hand side
-//! with every layer on and no constant-power load, which the FMU's tests check.
+//! with every layer on and no constant-power load, which the FMU's tests check. The state
+//! index helpers ([`v_index`], …) serve the FMU's absolute state vector too.
+//!
+//! May use: [`crate::microgrid`], the parent's [`super::SecondaryGains`].
 
 use crate::microgrid::Microgrid;
 use nalgebra::{DMatrix, DVector};
 
-/// Index of DG i's voltage error Ṽ_i in the error state.
+/// Index of DG i's voltage error Ṽ_i in the error state (and of V_i in the FMU's state
+/// vector, whose first 3N + L entries follow the same order).
 pub fn v_index(i: usize) -> usize {
     3 * i
 }
 
-/// Index of DG i's converter-current error Ĩ_ti.
+/// Index of DG i's converter-current error Ĩ_ti (I_ti in the FMU's state).
 pub fn it_index(i: usize) -> usize {
     3 * i + 1
 }
 
-/// Index of DG i's integrator error ṽ_i.
+/// Index of DG i's integrator error ṽ_i (v_i in the FMU's state).
 pub fn int_index(i: usize) -> usize {
     3 * i + 2
 }
 
-/// Index of line l's current error Ĩ_l in a microgrid of `n` DGs.
+/// Index of line l's current error Ĩ_l in a microgrid of `n` DGs (I_l in the FMU's state).
 pub fn line_index(n: usize, l: usize) -> usize {
     3 * n + l
 }
@@ -155,7 +159,7 @@ pub fn error_system(microgrid: &Microgrid, gains: &Gains) -> ErrorSystem {
     error_system_with_loads(microgrid, &microgrid.load_conductance(), gains)
 }
 
-/// The error system with the secondary sharing layer on (issue 5; see the `model` module
+/// The error system with the secondary sharing layer on (see the `model` module
 /// documentation), every other layer on and P_L = 0, restricted to its invariant subspace
 /// Σ z_i = 0.
 ///

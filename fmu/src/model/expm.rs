@@ -11,6 +11,8 @@
 //! `x(h) = Φ x(0) + Γ c` with `Φ = e^{Ah}`, `Γ = ∫₀ʰ e^{As} ds`, both read off
 //! `exp([[A h, I h], [0, 0]]) = [[Φ, Γ], [0, I]]` (Van Loan, IEEE TAC 23(3), 1978), which
 //! needs no inverse of A (A is singular whenever an integrator is held).
+//!
+//! May use: nalgebra only.
 
 use nalgebra::DMatrix;
 

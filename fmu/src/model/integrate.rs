@@ -8,11 +8,13 @@
 //! (Hairer I, Sec. II.4). The last substep is shortened to land exactly on t + h, and the
 //! initial substep is chosen from the state alone (Hairer I, Sec. II.4 "starting step
 //! size"), so a step's result depends only on (x, inputs, h): save/restore is bit-exact.
+//!
+//! May use: std only (the right-hand side comes in as a closure).
 
 /// Relative tolerance of the adaptive integrator (the absolute tolerances are this times
 /// V_nominal for voltages, the largest I_rated for currents). Four decades below the 1e-8
 /// the FMU promises, so that even the per-component relative error stays below it (the
-/// tests measure ≤ 6e-10); near equilibrium a 1 ms step still takes only ~2 substeps.
+/// tests' figures are in BENCHMARKS.md).
 pub const CPL_RTOL: f64 = 1e-12;
 
 /// At most this many substeps per communication step before giving up.

@@ -6,6 +6,8 @@
 //!   the secondary sharing layer, the droop baseline, the tunable parameters, and exact
 //!   stepping over a communication step ([`Simulator`]).
 //!
+//! May use: [`crate::design`], [`crate::microgrid`], its submodules.
+//!
 //! # The paper's controller (`ControlMode::Dissipativity`)
 //!
 //! Absolute-coordinate equations (paper Eqs. (1)–(5), (7), (9), (12)), per DG i:
@@ -20,9 +22,9 @@
 //! ```
 //!
 //! and per line l: `L_l I_l' = −R_l I_l + Σ_i B_il V_i + w̄_l`. The switches s_S, s_L, s_G
-//! ∈ {0, 1} are the `layers.*` inputs; g is continuous at V_th (FMU-INTERFACE.md `cpl.V_th`).
+//! ∈ {0, 1} are the `layers.*` inputs; g is continuous at V_th (the parameter `cpl.V_th`).
 //!
-//! **Secondary sharing layer** (`layers.secondary`, switch s_2; issue 5). A PI consensus on
+//! **Secondary sharing layer** (`layers.secondary`, switch s_2). A PI consensus on
 //! the per-unit currents over the communication graph `a_ij` (symmetric, 0/1):
 //!
 //! ```text
@@ -36,7 +38,7 @@
 //! i.e. y_i = y_j on every connected component of `a`: exact proportional sharing.
 //! With s_2 = 1 and every other layer on, at P = 0, this is still an LTI system.
 //!
-//! # The droop baseline (`ControlMode::Droop`; issue 5)
+//! # The droop baseline (`ControlMode::Droop`)
 //!
 //! Standard primary I–V droop with a centralised secondary average-voltage restoration, the
 //! hierarchical scheme reviewed by Dragičević et al., "DC Microgrids—Part I: A Review of
@@ -84,14 +86,9 @@
 //! to the crossing, so the kink of g costs no accuracy. The first substep size depends on
 //! (x, inputs, h) only, so a restored state reproduces a run bit for bit.
 //!
-//! Accuracy measured by the tests (relative to the largest state entry): exact steps vs an
-//! independent RK4 run of the term-by-term equations 5e-15 … 1e-14 (every mode; ≈ 4e-15
-//! on designer-written designs; ≈ 1e-14 against scipy's expm built from the design file
-//! alone over 200 steps); 10 × 1e-4 vs 1 × 1e-3: 4e-15; a 0.2 s input schedule at 1e-4 and
-//! 3.7e-4 vs 1e-3: ≤ 3e-14; constant-power steps vs a fine RK4 reference
-//! 3e-13 … 4e-12 (each component relative to itself: ≤ 6e-10; start-up from 0 V through
-//! V_th included); CPL trajectories at h = 1e-4, 3.7e-4 and one 50 ms step agree with
-//! h = 1e-3 to ≤ 3e-12.
+//! The tests (`tests.rs`) hold every stepping path against an independent RK4 run of the
+//! term-by-term equations, against other step sizes and against scipy (Python tests); the
+//! accuracy they measure is listed in BENCHMARKS.md.
 //!
 //! # Not modelled
 //!
@@ -119,7 +116,7 @@ pub enum ControlMode {
     /// The paper's controller: u = u_S + u_L + u_G.
     #[default]
     Dissipativity,
-    /// The droop baseline (issue 5).
+    /// The droop baseline.
     Droop,
 }
 
@@ -163,7 +160,7 @@ pub struct Inputs {
 }
 
 impl Inputs {
-    /// The start values of FMU-INTERFACE.md: the microgrid file's loads (Y = 1/load.r or 0,
+    /// The inputs' start values: the microgrid file's loads (Y = 1/load.r or 0,
     /// I = load.i, P = load.p), no disturbance, default layers.
     pub fn from_microgrid(m: &Microgrid) -> Inputs {
         Inputs {
@@ -185,12 +182,8 @@ impl Inputs {
 
 /// Gains of the secondary sharing layer (`layers.secondary`).
 ///
-/// Measured with the defaults (tests of this module): on the designer's local-only designs
-/// (K = 0) sharing after +3 A per DG is restored to a spread < 1e-3 in 6.4 s (paper-4dg)
-/// and 10.6 s (paper-10dg), limited by the slow local PI loop (slowest mode −0.07 and
-/// −0.02 1/s), not by the layer. With consensus gains K > 0 the consensus already shrinks
-/// e and the defaults become slow (slowest mode −5e-3 1/s with K = 40 V/pu on paper-4dg);
-/// k and k_p must then grow roughly with K (k = 1000, k_p = 50 settle in seconds there).
+/// The defaults suit designs without consensus gains (K = 0); with K > 0, k and k_p must
+/// grow roughly with K (settling times in BENCHMARKS.md).
 #[derive(Debug, Clone, PartialEq)]
 pub struct SecondaryGains {
     /// Integral consensus gain k in V/(pu·s): z_i' = −k e_i.
@@ -424,7 +417,7 @@ pub struct Outputs {
     pub i_pu_spread: f64,
 }
 
-/// Why the model refused a call. Variable names follow FMU-INTERFACE.md (`DG1.load.Y`, …).
+/// Why the model refused a call, naming the FMU variable (`DG1.load.Y`, …).
 #[derive(Debug, Clone, PartialEq, thiserror::Error)]
 pub enum ModelError {
     #[error("{name} must be finite, got {value}")]

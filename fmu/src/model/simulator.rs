@@ -1,6 +1,10 @@
 //! [`Simulator`]: the plant data, the step-matrix cache, and the stepping entry points.
+//!
+//! May use: its siblings [`super::closed_loop`], [`super::equations`] (state indices),
+//! [`super::expm`], [`super::integrate`], the parent's types, [`crate::microgrid`].
 
-use super::closed_loop::{ii, iv, Plant};
+use super::closed_loop::Plant;
+use super::equations::{int_index, it_index, v_index};
 use super::expm::zoh_step_matrix;
 use super::integrate::{dopri5, Switch, CPL_RTOL};
 use super::{ControlMode, Inputs, ModelError, Outputs, Parameters, State};
@@ -349,10 +353,10 @@ impl Simulator {
         let v_scale = microgrid.v_nominal;
         let mut atol = vec![0.0; plant.n_states()];
         for i in 0..plant.n {
-            atol[iv(i)] = v_scale;
-            atol[ii(i)] = i_scale;
+            atol[v_index(i)] = v_scale;
+            atol[it_index(i)] = i_scale;
             // integrator in V·s: the voltage scale over 10 ms
-            atol[super::closed_loop::iint(i)] = 0.01 * v_scale;
+            atol[int_index(i)] = 0.01 * v_scale;
             atol[plant.iz(i)] = v_scale;
         }
         for l in 0..plant.nl {
@@ -548,7 +552,7 @@ impl Simulator {
             let switches: Vec<Switch> = cpl
                 .iter()
                 .map(|&i| Switch {
-                    index: iv(i),
+                    index: v_index(i),
                     threshold: p.cpl_v_th,
                 })
                 .collect();
@@ -560,10 +564,10 @@ impl Simulator {
                 d.copy_from(&c);
                 d.gemv(1.0, a.as_ref(), &xv, 1.0);
                 for (k, &i) in cpl.iter().enumerate() {
-                    let v = x[iv(i)];
+                    let v = x[v_index(i)];
                     // g(V) on the substep's branch, continued across V_th
                     let g = if branches[k] { 1.0 / v } else { v / v_th2 };
-                    dx[iv(i)] -= u.load_p[i] * g / plant.c_t[i];
+                    dx[v_index(i)] -= u.load_p[i] * g / plant.c_t[i];
                 }
             };
             let counts = dopri5(f, &mut x, h, CPL_RTOL, &self.atol, &switches).map_err(|e| {

@@ -2,8 +2,7 @@
 //! [`equations`], a term-by-term right-hand side integrated by classical RK4 with a tiny
 //! fixed step, and properties that must hold (fixed points, invariants, h-independence).
 
-use super::closed_loop::{ii, iint, iv};
-use super::equations::{self, Gains};
+use super::equations::{self, int_index, it_index, v_index, Gains};
 use super::*;
 use crate::microgrid::Microgrid;
 use nalgebra::{DMatrix, DVector};
@@ -464,10 +463,14 @@ fn switched_off_layers_hold_their_states_and_drop_their_terms() {
         let x0v = x0.to_vec();
         if !layers.local {
             for i in 0..n {
-                assert_eq!(x[iint(i)], x0v[iint(i)], "{layers:?}: integrator {i} moved");
+                assert_eq!(
+                    x[int_index(i)],
+                    x0v[int_index(i)],
+                    "{layers:?}: integrator {i} moved"
+                );
             }
         } else {
-            assert!((0..n).any(|i| x[iint(i)] != x0v[iint(i)]));
+            assert!((0..n).any(|i| x[int_index(i)] != x0v[int_index(i)]));
         }
         if !layers.secondary {
             assert_eq!(s.z, x0.z, "{layers:?}: z moved");
@@ -479,7 +482,7 @@ fn switched_off_layers_hold_their_states_and_drop_their_terms() {
         assert_eq!(s.delta, x0.delta, "δ is unused in the paper's mode");
         // u term by term
         let out = sim.outputs(&x0, &p, &u);
-        let y: Vec<f64> = (0..n).map(|i| x0v[ii(i)] / m.i_rated()[i]).collect();
+        let y: Vec<f64> = (0..n).map(|i| x0v[it_index(i)] / m.i_rated()[i]).collect();
         for i in 0..n {
             let shift = if layers.secondary {
                 let e: f64 = (0..n).map(|j| p.secondary.a[(i, j)] * (y[i] - y[j])).sum();
@@ -493,7 +496,7 @@ fn switched_off_layers_hold_their_states_and_drop_their_terms() {
                 want += vr + m.dgs[i].r_t * m.i_rated()[i] * p.i_s;
             }
             if layers.local {
-                want += p.kp[i] * (x0v[iv(i)] - vr) + p.ki[i] * x0.v_int[i];
+                want += p.kp[i] * (x0v[v_index(i)] - vr) + p.ki[i] * x0.v_int[i];
             }
             if layers.distributed {
                 want += (0..n).map(|j| p.k[(i, j)] * (y[j] - y[i])).sum::<f64>();
@@ -702,7 +705,7 @@ fn settle(sim: &mut Simulator, s: &mut State, p: &Parameters, u: &Inputs, second
 #[test]
 fn the_secondary_layer_restores_sharing_after_load_changes_and_keeps_the_mean_voltage() {
     // (grid, consensus gain K of the test design, secondary k, k_p): the defaults with
-    // K = 0 (issue 5's setting); with K > 0 the consensus already shrinks e, so the
+    // K = 0; with K > 0 the consensus already shrinks e, so the
     // secondary gains must grow with K (the defaults then settle only over minutes)
     for (name, k_cons, k, k_p) in [
         ("paper-4dg.json", 0.0, 1.0, 0.5),
@@ -1076,7 +1079,7 @@ fn the_secondary_error_system_is_the_simulated_loop_on_the_zero_sum_subspace() {
     }
 }
 
-/// Issue 5's load-change figures on a designer-written design (printed, loosely asserted):
+/// Load-change figures on a designer-written design (printed, loosely asserted):
 /// `DCMG_TEST_DESIGN=d.json cargo test --release -p dcmg-fmu load_change -- --ignored --nocapture`.
 #[test]
 #[ignore = "needs DCMG_TEST_DESIGN=<design file written by the designer>"]
