@@ -1,5 +1,4 @@
-//! Reliability tests of the built `libdcmg.so` that `random.rs` and `shell.rs` leave open
-//! (issue 7):
+//! Reliability tests of the built `libdcmg.so` that `random.rs` and `shell.rs` leave open:
 //!
 //! * **Random sequences against an oracle.** `random.rs` checks that random calls never
 //!   crash; here every call of a random sequence has its status *predicted* by a small
@@ -426,10 +425,8 @@ fn continue_from(c: C, t0: f64) -> Vec<u64> {
             assert_eq!(set_real(c, "DG3.load.I", 6.5), OK);
         }
         // SAFETY: live instance.
-        assert_eq!(
-            unsafe { (a.fmi2DoStep)(c, t0 + k as f64 * 1e-3, 1e-3, 1) },
-            OK
-        );
+        let status = unsafe { (a.fmi2DoStep)(c, t0 + k as f64 * 1e-3, 1e-3, 1) };
+        assert_eq!(status, OK);
         bits.extend(outputs(c).iter().map(|x| x.to_bits()));
     }
     bits
