@@ -1,4 +1,5 @@
-//! Adaptive integration of the nonlinear closed loop (constant-power loads).
+//! Adaptive integration of the nonlinear or switched closed loop (constant-power loads,
+//! converter limits).
 //!
 //! The embedded Dormand–Prince 5(4) pair (Dormand & Prince, J. Comput. Appl. Math. 6(1),
 //! 1980; coefficients as in Hairer, Nørsett & Wanner, *Solving ODEs I*, Table 5.2), with
@@ -7,9 +8,18 @@
 //! step-size controller `h_new = h · min(5, max(0.2, 0.9 err^{−1/5}))`
 //! (Hairer I, Sec. II.4). The last substep is shortened to land exactly on t + h, and the
 //! initial substep is chosen from the state alone (Hairer I, Sec. II.4 "starting step
-//! size"), so a step's result depends only on (x, inputs, h): save/restore is bit-exact.
+//! size"), so a step's result depends only on (x, mode, inputs, h): save/restore is
+//! bit-exact.
 //!
-//! May use: std only (the right-hand side comes in as a closure).
+//! The field may be piecewise smooth ([`Hybrid`]): a discrete mode selects one smooth
+//! branch, and the mode's region is bounded by switching surfaces that are linear functions
+//! of the state, `g(x) = aᵀx + b = 0` ([`Surface`]). Every substep integrates one frozen
+//! branch, continued analytically; a substep that leaves the region is redone, shortened
+//! to the crossing located on the cubic Hermite interpolant of g (exact for a cubic, error
+//! O(h⁴) otherwise, well inside the substep's own error), so a kink or a jump of the
+//! field at a surface costs no accuracy (Hairer I, Sec. II.6, "discontinuous equations").
+//!
+//! May use: std only (the right-hand side comes in as a closure or a [`Hybrid`]).
 
 /// Relative tolerance of the adaptive integrator (the absolute tolerances are this times
 /// V_nominal for voltages, the largest I_rated for currents). Four decades below the 1e-8
@@ -66,12 +76,68 @@ pub struct Failure {
     pub reason: String,
 }
 
-/// A switching surface `x[index] = threshold` where the right-hand side changes branch
-/// (continuously, with a jump in its derivative: the constant-power load at V_th).
+/// A switching surface on one coordinate, `x[index] = threshold`, for [`dopri5`]: the
+/// right-hand side changes branch there (continuously, with a jump in its derivative: the
+/// constant-power load at V_th).
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub struct Switch {
     pub index: usize,
     pub threshold: f64,
+}
+
+/// A switching surface of a [`Hybrid`] system, a linear function of the state:
+/// `g(x) = Σ_k a_k x[j_k] + offset`, with the current mode valid on the side `g ≥ 0`.
+#[derive(Debug, Clone, PartialEq)]
+pub struct Surface {
+    /// Which surface this is (stable across modes: the grazing guard and
+    /// [`Hybrid::cross`] refer to it).
+    pub id: usize,
+    /// The non-zero coefficients `(j, a_j)`.
+    pub terms: Vec<(usize, f64)>,
+    pub offset: f64,
+    /// A state with `|g| ≤ tol` is on the surface (the event tolerance, in g's unit).
+    pub tol: f64,
+}
+
+impl Surface {
+    /// The surface `x[index] = threshold` of a [`Switch`], seen from its side `upper`
+    /// (`x[index] ≥ threshold`) or the other; event tolerance `1e-9 · |threshold|`.
+    pub fn coordinate(id: usize, sw: Switch, upper: bool) -> Surface {
+        let sign = if upper { 1.0 } else { -1.0 };
+        Surface {
+            id,
+            terms: vec![(sw.index, sign)],
+            offset: -sign * sw.threshold,
+            tol: 1e-9 * sw.threshold.abs().max(1e-300),
+        }
+    }
+
+    /// `g(x)`.
+    pub fn value(&self, x: &[f64]) -> f64 {
+        self.rate(x) + self.offset
+    }
+
+    /// `dg/dt = Σ a_j x'_j` for a derivative `dx`.
+    pub fn rate(&self, dx: &[f64]) -> f64 {
+        let mut s = 0.0;
+        for &(j, a) in &self.terms {
+            s += a * dx[j];
+        }
+        s
+    }
+}
+
+/// A piecewise-smooth autonomous system: in each discrete mode a smooth field, bounded by
+/// switching surfaces that are linear functions of the state (the inputs are held).
+pub trait Hybrid {
+    /// The discrete mode (which branch of every switching nonlinearity is active).
+    type Mode: Clone;
+    /// The derivative in `mode`, continued analytically beyond the mode's surfaces.
+    fn rhs(&mut self, x: &[f64], mode: &Self::Mode, dx: &mut [f64]);
+    /// The surfaces that bound `mode` (`out` is cleared first).
+    fn surfaces(&self, mode: &Self::Mode, out: &mut Vec<Surface>);
+    /// Leave `mode` across surface `id` at the state `x` (on the surface).
+    fn cross(&self, mode: &mut Self::Mode, id: usize, x: &[f64]);
 }
 
 fn rms_scaled(e: &[f64], x0: &[f64], x1: &[f64], atol: &[f64], rtol: f64) -> f64 {
@@ -117,22 +183,66 @@ fn hermite_root(q0: f64, q1: f64, d0: f64, d1: f64) -> f64 {
     hi
 }
 
-/// Integrate `x' = f(x)` (autonomous: the inputs are held) from 0 to `t_end` in place.
-///
-/// `f(x, branches, dx)` writes the derivative using, for each [`Switch`] k, the branch
-/// `branches[k]` (true: the side `x[index] ≥ threshold`), continued analytically across the
-/// surface, so every substep integrates a smooth field. When an accepted substep ends on
-/// the other side of a surface, it is redone, shortened to the crossing (root of the cubic
-/// Hermite interpolant of the switching function); once a substep ends within `1e-9 ·
-/// threshold` of the surface and moving across it, that branch flips. `atol` per
-/// component, `rtol` common.
+/// [`dopri5_hybrid`] for a field with switches on single coordinates: `f(x, branches, dx)`
+/// writes the derivative using, for each [`Switch`] k, the branch `branches[k]` (true: the
+/// side `x[index] ≥ threshold`), continued analytically across the surface; the event
+/// tolerance of switch k is `1e-9 · |threshold|`.
 pub fn dopri5(
-    mut f: impl FnMut(&[f64], &[bool], &mut [f64]),
+    f: impl FnMut(&[f64], &[bool], &mut [f64]),
     x: &mut [f64],
     t_end: f64,
     rtol: f64,
     atol: &[f64],
     switches: &[Switch],
+) -> Result<Counts, Failure> {
+    struct Switched<'a, F> {
+        f: F,
+        switches: &'a [Switch],
+    }
+    impl<F: FnMut(&[f64], &[bool], &mut [f64])> Hybrid for Switched<'_, F> {
+        type Mode = Vec<bool>;
+        fn rhs(&mut self, x: &[f64], branches: &Vec<bool>, dx: &mut [f64]) {
+            (self.f)(x, branches, dx)
+        }
+        fn surfaces(&self, branches: &Vec<bool>, out: &mut Vec<Surface>) {
+            out.clear();
+            for (k, (&sw, &upper)) in self.switches.iter().zip(branches).enumerate() {
+                out.push(Surface::coordinate(k, sw, upper));
+            }
+        }
+        fn cross(&self, branches: &mut Vec<bool>, id: usize, _x: &[f64]) {
+            branches[id] = !branches[id];
+        }
+    }
+    let mut branches: Vec<bool> = switches.iter().map(|s| x[s.index] >= s.threshold).collect();
+    dopri5_hybrid(
+        &mut Switched { f, switches },
+        &mut branches,
+        x,
+        t_end,
+        rtol,
+        atol,
+    )
+}
+
+/// Integrate the [`Hybrid`] system from 0 to `t_end` in place, starting in `mode` (which
+/// holds the final mode on return).
+///
+/// Every substep integrates the smooth field of a frozen mode. When an accepted substep
+/// ends on the other side of one of the mode's surfaces, it is redone, shortened to the
+/// crossing (root of the cubic Hermite interpolant of the switching function `g`, from
+/// its values and rates at both ends); once a substep ends within `tol` of a surface and
+/// moving across it, the mode crosses it ([`Hybrid::cross`]). A substep that starts on a
+/// surface and leaves it crosses at once and is redone; if it crossed that surface at this
+/// point already (both modes leave their side: grazing), it is halved instead. `atol` per
+/// component, `rtol` common.
+pub fn dopri5_hybrid<S: Hybrid>(
+    sys: &mut S,
+    mode: &mut S::Mode,
+    x: &mut [f64],
+    t_end: f64,
+    rtol: f64,
+    atol: &[f64],
 ) -> Result<Counts, Failure> {
     let n = x.len();
     let mut counts = Counts::default();
@@ -146,21 +256,13 @@ pub fn dopri5(
     let mut y = vec![0.0; n];
     let mut x_new = vec![0.0; n];
     let mut err = vec![0.0; n];
-    let mut branches: Vec<bool> = switches.iter().map(|s| x[s.index] >= s.threshold).collect();
-    // whether switch k was flipped at the start of the current substep already
-    let mut flipped_here = vec![false; switches.len()];
-    // signed distance to surface k on the current branch's side (> 0: inside the branch)
-    let side = |k: usize, branch: bool, v: f64| {
-        let d = v - switches[k].threshold;
-        if branch {
-            d
-        } else {
-            -d
-        }
-    };
-    let tol_event = |k: usize| 1e-9 * switches[k].threshold.abs().max(1e-300);
+    let mut surfaces = Vec::new();
+    sys.surfaces(mode, &mut surfaces);
+    // the surfaces crossed at the start of the current substep already
+    let mut flipped_here: Vec<usize> = Vec::new();
+    let mut crossing: Vec<usize> = Vec::new();
 
-    f(x, &branches, &mut k1);
+    sys.rhs(x, mode, &mut k1);
     counts.evaluations += 1;
 
     // starting step size (Hairer I, II.4): h0 from ‖x‖/‖f‖, refined by one Euler step
@@ -176,7 +278,7 @@ pub fn dopri5(
     for i in 0..n {
         y[i] = x[i] + h0 * k1[i];
     }
-    f(&y, &branches, &mut k2);
+    sys.rhs(&y, mode, &mut k2);
     counts.evaluations += 1;
     for i in 0..n {
         err[i] = (k2[i] - k1[i]) / h0;
@@ -215,27 +317,27 @@ pub fn dopri5(
         for i in 0..n {
             y[i] = x[i] + h * A21 * k1[i];
         }
-        f(&y, &branches, &mut k2);
+        sys.rhs(&y, mode, &mut k2);
         for i in 0..n {
             y[i] = x[i] + h * (A31 * k1[i] + A32 * k2[i]);
         }
-        f(&y, &branches, &mut k3);
+        sys.rhs(&y, mode, &mut k3);
         for i in 0..n {
             y[i] = x[i] + h * (A41 * k1[i] + A42 * k2[i] + A43 * k3[i]);
         }
-        f(&y, &branches, &mut k4);
+        sys.rhs(&y, mode, &mut k4);
         for i in 0..n {
             y[i] = x[i] + h * (A51 * k1[i] + A52 * k2[i] + A53 * k3[i] + A54 * k4[i]);
         }
-        f(&y, &branches, &mut k5);
+        sys.rhs(&y, mode, &mut k5);
         for i in 0..n {
             y[i] = x[i] + h * (A61 * k1[i] + A62 * k2[i] + A63 * k3[i] + A64 * k4[i] + A65 * k5[i]);
         }
-        f(&y, &branches, &mut k6);
+        sys.rhs(&y, mode, &mut k6);
         for i in 0..n {
             x_new[i] = x[i] + h * (B1 * k1[i] + B3 * k3[i] + B4 * k4[i] + B5 * k5[i] + B6 * k6[i]);
         }
-        f(&x_new, &branches, &mut k7);
+        sys.rhs(&x_new, mode, &mut k7);
         counts.evaluations += 6;
         for i in 0..n {
             err[i] =
@@ -254,33 +356,35 @@ pub fn dopri5(
             h *= (0.9 * e.powf(-0.2)).clamp(0.2, 1.0);
             continue;
         }
-        // accurate on the frozen branches: did it leave one of them?
+        // accurate in the frozen mode: did it leave the mode's region?
         let mut theta: f64 = 1.0;
-        let mut flipped_at_start = false;
-        for (k, sw) in switches.iter().enumerate() {
-            let q1 = side(k, branches[k], x_new[sw.index]);
-            if q1 >= -tol_event(k) {
+        crossing.clear();
+        for s in &surfaces {
+            let q1 = s.value(&x_new);
+            if q1 >= -s.tol {
                 continue;
             }
-            let q0 = side(k, branches[k], x[sw.index]);
-            if q0 <= tol_event(k) {
-                if !flipped_here[k] {
-                    // already on the surface and leaving it: switch now, redo the substep
-                    branches[k] = !branches[k];
-                    flipped_here[k] = true;
-                    flipped_at_start = true;
+            let q0 = s.value(x);
+            if q0 <= s.tol {
+                if !flipped_here.contains(&s.id) {
+                    // already on the surface and leaving it: cross now, redo the substep
+                    crossing.push(s.id);
+                    flipped_here.push(s.id);
                 } else {
-                    // grazing (both branches leave their side): shorten until it does not
+                    // grazing (both sides leave their region): shorten until it does not
                     theta = theta.min(0.5);
                 }
                 continue;
             }
-            let sign = if branches[k] { 1.0 } else { -1.0 };
-            let (d0, d1) = (sign * h * k1[sw.index], sign * h * k7[sw.index]);
+            let (d0, d1) = (h * s.rate(&k1), h * s.rate(&k7));
             theta = theta.min(hermite_root(q0, q1, d0, d1));
         }
-        if flipped_at_start {
-            f(x, &branches, &mut k1);
+        if !crossing.is_empty() {
+            for &id in &crossing {
+                sys.cross(mode, id, x);
+            }
+            sys.surfaces(mode, &mut surfaces);
+            sys.rhs(x, mode, &mut k1);
             counts.evaluations += 1;
             counts.events += 1;
             counts.rejected += 1;
@@ -294,22 +398,22 @@ pub fn dopri5(
             continue;
         }
         counts.accepted += 1;
-        flipped_here.iter_mut().for_each(|f| *f = false);
+        flipped_here.clear();
         t = if last { t_end } else { t + h };
         x.copy_from_slice(&x_new);
         std::mem::swap(&mut k1, &mut k7);
-        // a substep that ends on a surface, moving across it, switches the branch
-        let mut flipped = false;
-        for (k, sw) in switches.iter().enumerate() {
-            let q = side(k, branches[k], x[sw.index]);
-            let sign = if branches[k] { 1.0 } else { -1.0 };
-            if q <= tol_event(k) && sign * k1[sw.index] < 0.0 {
-                branches[k] = !branches[k];
-                flipped = true;
+        // a substep that ends on a surface, moving across it, crosses it
+        for s in &surfaces {
+            if s.value(x) <= s.tol && s.rate(&k1) < 0.0 {
+                crossing.push(s.id);
             }
         }
-        if flipped {
-            f(x, &branches, &mut k1);
+        if !crossing.is_empty() {
+            for &id in &crossing {
+                sys.cross(mode, id, x);
+            }
+            sys.surfaces(mode, &mut surfaces);
+            sys.rhs(x, mode, &mut k1);
             counts.evaluations += 1;
         }
         let mut factor = (0.9 * e.powf(-0.2)).clamp(0.2, 5.0);
