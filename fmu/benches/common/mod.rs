@@ -1,8 +1,8 @@
 //! Shared by the model benches: the parameters both `step` and `hot` use.
 //! Triple-pole local PI gains and consensus gains of 40 V/pu on every physical
-//! neighbour pair.
+//! neighbour pair; the microgrid's converter limits, on (the FMU's default).
 
-use dcmg_fmu::model::{ControlMode, DroopGains, Parameters, SecondaryGains};
+use dcmg_fmu::model::{ControlMode, ConverterLimits, DroopGains, Parameters, SecondaryGains};
 use dcmg_fmu::Microgrid;
 use nalgebra::DMatrix;
 
@@ -42,5 +42,6 @@ pub fn parameters(m: &Microgrid) -> Parameters {
             a,
         },
         droop: DroopGains::from_microgrid(m),
+        limits: ConverterLimits::from_microgrid(m),
     }
 }

@@ -107,7 +107,8 @@ impl Plant {
         }
     }
 
-    /// The converter voltage commands u_i, term by term.
+    /// The converter voltage commands u_i, term by term (unlimited: the command c_i of
+    /// [`super::limits`]).
     pub fn control(&self, p: &Parameters, u: &Inputs, x: &[f64]) -> Vec<f64> {
         let layers = u.layers;
         let r = self.references(p, u, x);
@@ -363,7 +364,9 @@ impl Plant {
         self.check_len("k (columns)", p.k.ncols(), n)?;
         self.check_len("secondary.a (rows)", p.secondary.a.nrows(), n)?;
         self.check_len("secondary.a (columns)", p.secondary.a.ncols(), n)?;
-        self.check_len("droop.d", p.droop.d.len(), n)
+        self.check_len("droop.d", p.droop.d.len(), n)?;
+        self.check_len("v_in", p.limits.v_in.len(), n)?;
+        self.check_len("i_max", p.limits.i_max.len(), n)
     }
 
     /// Refuse a state of the wrong shape.
@@ -425,7 +428,7 @@ impl Plant {
                 value: p.cpl_v_th,
             });
         }
-        Ok(())
+        p.limits.check(&self.dg_ids)
     }
 
     /// Refuse a state of the wrong shape or with non-finite entries.

@@ -186,7 +186,8 @@ fn hermite_root(q0: f64, q1: f64, d0: f64, d1: f64) -> f64 {
 /// [`dopri5_hybrid`] for a field with switches on single coordinates: `f(x, branches, dx)`
 /// writes the derivative using, for each [`Switch`] k, the branch `branches[k]` (true: the
 /// side `x[index] ≥ threshold`), continued analytically across the surface; the event
-/// tolerance of switch k is `1e-9 · |threshold|`.
+/// tolerance of switch k is `1e-9 · |threshold|` (the tests' form of the integrator).
+#[cfg(test)]
 pub fn dopri5(
     f: impl FnMut(&[f64], &[bool], &mut [f64]),
     x: &mut [f64],

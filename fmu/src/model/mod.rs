@@ -4,7 +4,9 @@
 //! * this module — the same closed loop in absolute coordinates, as the FMU simulates it:
 //!   ZIP loads and disturbances from the inputs, the three control layers with their switches,
 //!   the secondary sharing layer, the droop baseline, the tunable parameters, and exact
-//!   stepping over a communication step ([`Simulator`]).
+//!   stepping over a communication step ([`Simulator`]);
+//! * `limits` — the converters' voltage and current limits and the anti-windup;
+//! * `margin` — the certificate that no limit binds within an exact step.
 //!
 //! May use: [`crate::design`], [`crate::microgrid`], its submodules.
 //!
@@ -90,20 +92,29 @@
 //! term-by-term equations, against other step sizes and against scipy (Python tests); the
 //! accuracy they measure is listed in BENCHMARKS.md.
 //!
-//! # Not modelled
+//! # Converter limits
 //!
-//! Converter current and voltage limits: u_i and I_ti are unbounded, the integrators have
-//! no anti-windup. Loading beyond rating simply asks the converters for more than rated
-//! current.
+//! With `limits.enabled` (the default) the converters apply `u_i ∈ [0, v_in,i]` and keep
+//! `|I_ti| ≤ i_max,i`: the unlimited command u_i above is saturated, a DG at its current
+//! limit becomes a current source, and the integrators are protected against windup
+//! (`limits.rs`, where the mechanism is derived). The exact ZOH step (and the held step) is
+//! taken whenever `margin.rs` certifies that no limit binds anywhere within it; other steps
+//! run the adaptive integrator with the limits' switching surfaces. `limits.enabled =
+//! false` is the ideal converter of the paper, bit for bit today's model.
 
 pub mod equations;
 pub mod expm;
 
 mod closed_loop;
 mod integrate;
+mod limits;
+mod margin;
 mod simulator;
 
 pub use integrate::CPL_RTOL;
+pub use limits::{
+    ConverterLimits, CURRENT_LOOP_TAU, HEADROOM_BAND, TRACKING_TAU_MAX, TRACKING_TAU_MIN,
+};
 pub use simulator::{Simulator, StepStats};
 
 use crate::design::Design;
@@ -300,11 +311,13 @@ pub struct Parameters {
     pub secondary: SecondaryGains,
     /// The droop baseline's parameters.
     pub droop: DroopGains,
+    /// The converters' voltage and current limits (`limits.rs`).
+    pub limits: ConverterLimits,
 }
 
 impl Parameters {
     /// The design's references and gains, the paper's mode, `cpl.V_th = 0.7 v_nominal`,
-    /// and the default secondary and droop gains.
+    /// the default secondary and droop gains, and the microgrid's converter limits (on).
     pub fn from_design(d: &Design) -> Parameters {
         Parameters {
             v_ref: d.equilibrium.v_ref.clone(),
@@ -316,6 +329,7 @@ impl Parameters {
             cpl_v_th: 0.7 * d.microgrid.v_nominal,
             secondary: SecondaryGains::from_design(d),
             droop: DroopGains::from_microgrid(&d.microgrid),
+            limits: ConverterLimits::from_microgrid(&d.microgrid),
         }
     }
 }
@@ -410,8 +424,11 @@ pub struct Outputs {
     pub i_t: Vec<f64>,
     /// I_t / I_rated.
     pub i_pu: Vec<f64>,
-    /// Converter voltage command u_i (V).
+    /// Converter voltage u_i (V), after the limits.
     pub u: Vec<f64>,
+    /// Which limit binds (`<DG>.limit`): 0 free, 1 voltage command saturated, 2
+    /// current-limited.
+    pub limit: Vec<i32>,
     pub i_line: Vec<f64>,
     pub v_avg: f64,
     pub i_pu_spread: f64,
@@ -444,3 +461,5 @@ pub enum ModelError {
 
 #[cfg(test)]
 pub(crate) mod tests;
+#[cfg(test)]
+mod tests_limits;

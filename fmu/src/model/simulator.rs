@@ -1,16 +1,24 @@
 //! [`Simulator`]: the plant data, the step-matrix cache, and the stepping entry points.
 //!
+//! A step with linear loads is the exact ZOH product when the converter limits are off, or
+//! when [`super::margin`] certifies that no limit binds within it; otherwise (constant-power
+//! loads, or a limit that may bind) the adaptive integrator runs the closed loop with its
+//! switching surfaces: V_th of the constant-power loads and the limits' ([`super::limits`]).
+//!
 //! May use: its siblings [`super::closed_loop`], [`super::equations`] (state indices),
-//! [`super::expm`], [`super::integrate`], the parent's types, [`crate::microgrid`].
+//! [`super::expm`], [`super::integrate`], [`super::limits`], [`super::margin`], the parent's
+//! types, [`crate::microgrid`].
 
 use super::closed_loop::Plant;
 use super::equations::{int_index, it_index, v_index};
 use super::expm::zoh_step_matrix;
-use super::integrate::{dopri5, Switch, CPL_RTOL};
+use super::integrate::{dopri5_hybrid, Hybrid, Surface, Switch, CPL_RTOL};
+use super::limits::{command_rows, free_offsets, Converters, LimitMode, LimitModel};
+use super::margin::FreeBounds;
 use super::{ControlMode, Inputs, ModelError, Outputs, Parameters, State};
 use crate::microgrid::Microgrid;
 use nalgebra::{DMatrix, DVector};
-use std::sync::Arc;
+use std::sync::{Arc, OnceLock};
 
 /// What one communication step did.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
@@ -125,6 +133,9 @@ struct StepMatrix {
     panels: Vec<[f64; PANEL]>,
     /// The instruction set [`StepMatrix::apply`] runs on, detected once when built.
     arch: pulp::Arch,
+    /// The no-limit certificate's coefficients ([`super::margin`]), built on the first step
+    /// with the limits on (`None` inside: no step is certified).
+    free: OnceLock<Option<FreeBounds>>,
 }
 
 impl StepMatrix {
@@ -158,6 +169,7 @@ impl StepMatrix {
             k,
             panels,
             arch: pulp::Arch::new(),
+            free: OnceLock::new(),
         }
     }
 
@@ -274,13 +286,23 @@ impl pulp::WithSimd for PanelProduct<'_> {
 }
 
 /// The last successful exact step: its h, step matrix, c and forced response Γ c. While
-/// (p, u, h) are held it is the whole of the next step but the product with Φ.
+/// (p, u, h) are held it is the whole of the next step but the product with Φ (and, with
+/// the limits on, the certificate's check).
 #[derive(Debug, Clone)]
 struct Prepared {
     h_bits: u64,
     m: Arc<StepMatrix>,
     c: DVector<f64>,
     gc: Vec<f64>,
+    /// With the limits on: the free region's offsets and the budget at the step's end.
+    free: Option<FreeState>,
+}
+
+/// The no-limit certificate carried from one exact step to the next ([`super::margin`]).
+#[derive(Debug, Clone)]
+struct FreeState {
+    offsets: Vec<f64>,
+    budget: f64,
 }
 
 #[derive(Debug, Clone)]
@@ -290,8 +312,10 @@ pub struct Simulator {
     steps: Vec<(Vec<u64>, Arc<StepMatrix>)>,
     /// (key, A) for the adaptive path.
     matrices: Vec<(Vec<u64>, Arc<DMatrix<f64>>)>,
-    /// Per-component absolute tolerance scales (V for voltages, A for currents).
+    /// Per-component absolute tolerances of the adaptive integrator.
     atol: Vec<f64>,
+    /// Per-component natural scales (V for voltages, A for currents, V·s for integrators).
+    scale: Vec<f64>,
     /// The last step, if it was a successful exact one ([`Simulator::step_again`]).
     prepared: Option<Prepared>,
     /// Scratch state vectors (before, after) of a step: no allocation per step.
@@ -363,6 +387,7 @@ impl Simulator {
             atol[plant.iline(l)] = i_scale;
         }
         atol[plant.idelta()] = v_scale;
+        let scale = atol.clone();
         for a in &mut atol {
             *a *= CPL_RTOL;
         }
@@ -371,6 +396,7 @@ impl Simulator {
             steps: Vec::new(),
             matrices: Vec::new(),
             atol,
+            scale,
             prepared: None,
             x0: Vec::new(),
             x1: Vec::new(),
@@ -404,12 +430,23 @@ impl Simulator {
                 i_t: nan.clone(),
                 i_pu: nan.clone(),
                 u: nan,
+                limit: vec![0; n],
                 i_line: vec![f64::NAN; self.plant.nl],
                 v_avg: f64::NAN,
                 i_pu_spread: f64::NAN,
             };
         }
         let x = state.to_vec();
+        let mut u_out = self.plant.control(p, u, &x);
+        let mut limit = vec![0; n];
+        if p.limits.enabled {
+            let conv = Converters::new(&self.plant, p, &u.w_c);
+            for (i, ui) in u_out.iter_mut().enumerate() {
+                let mode = conv.mode_of(i, *ui, &x);
+                *ui = conv.applied(i, mode, *ui, &x);
+                limit[i] = mode.code();
+            }
+        }
         let i_pu: Vec<f64> = (0..n)
             .map(|i| state.i_t[i] / self.plant.i_rated[i])
             .collect();
@@ -421,7 +458,8 @@ impl Simulator {
         Outputs {
             v: state.v.clone(),
             i_t: state.i_t.clone(),
-            u: self.plant.control(p, u, &x),
+            u: u_out,
+            limit,
             i_line: state.i_line.clone(),
             v_avg: state.v.iter().sum::<f64>() / n as f64,
             i_pu_spread: hi - lo,
@@ -499,6 +537,13 @@ impl Simulator {
         }
         self.check(state, p, u)?;
         gather(state, &mut self.x0);
+        if p.limits.enabled {
+            let conv = Converters::new(&self.plant, p, &u.w_c);
+            if conv.beyond(&self.x0) {
+                let commands = self.plant.control(p, u, &self.x0);
+                conv.project(&commands, &mut self.x0);
+            }
+        }
         let c = self.plant.constant(p, u);
         if u.is_linear() {
             let hit = position(&self.steps, Some(h), p, u);
@@ -528,69 +573,110 @@ impl Simulator {
             };
             self.x1.resize(m.padded_len(), 0.0);
             m.apply(&self.x0, &gc, &mut self.x1);
+            let free = if p.limits.enabled {
+                let bounds = m.free.get_or_init(|| {
+                    let a = self.plant.matrix(p, u);
+                    let currents = (0..self.plant.n).map(it_index).collect();
+                    let rows = command_rows(&self.plant, &a);
+                    FreeBounds::new(&a, &m.gamma, h, rows, currents, &self.scale)
+                });
+                let gate = p.mode == ControlMode::Droop && u.layers.distributed;
+                let offsets = free_offsets(&self.plant, p, &u.w_c, &c, gate);
+                let n = self.x0.len();
+                let certified = bounds
+                    .as_ref()
+                    .and_then(|b| b.certify(&self.x0, &self.x1[..n], &offsets, None));
+                match certified {
+                    Some(budget) => Some(FreeState { offsets, budget }),
+                    // a limit may bind within the step: integrate it with the limits
+                    None => return self.adaptive(state, p, u, h, &c),
+                }
+            } else {
+                None
+            };
             let stats = self.commit(state, h)?;
             self.prepared = Some(Prepared {
                 h_bits: h.to_bits(),
                 m,
                 c,
                 gc,
+                free,
             });
             Ok(stats)
         } else {
-            let key = matrix_key(None, p, u);
-            let a = match lookup(&mut self.matrices, &key) {
-                Some(a) => a,
-                None => {
-                    let a = Arc::new(self.plant.matrix(p, u));
-                    store(&mut self.matrices, key, a.clone());
-                    a
-                }
-            };
-            let plant = &self.plant;
-            // the constant-power loads: one switching surface V_i = V_th each
-            let cpl: Vec<usize> = (0..plant.n).filter(|&i| u.load_p[i] != 0.0).collect();
-            let switches: Vec<Switch> = cpl
-                .iter()
-                .map(|&i| Switch {
-                    index: v_index(i),
-                    threshold: p.cpl_v_th,
-                })
-                .collect();
-            let v_th2 = p.cpl_v_th * p.cpl_v_th;
-            let mut x = self.x0.clone();
-            let f = |x: &[f64], branches: &[bool], dx: &mut [f64]| {
-                let xv = nalgebra::DVectorView::from_slice(x, x.len());
-                let mut d = nalgebra::DVectorViewMut::from_slice(dx, x.len());
-                d.copy_from(&c);
-                d.gemv(1.0, a.as_ref(), &xv, 1.0);
-                for (k, &i) in cpl.iter().enumerate() {
-                    let v = x[v_index(i)];
-                    // g(V) on the substep's branch, continued across V_th
-                    let g = if branches[k] { 1.0 / v } else { v / v_th2 };
-                    dx[v_index(i)] -= u.load_p[i] * g / plant.c_t[i];
-                }
-            };
-            let counts = dopri5(f, &mut x, h, CPL_RTOL, &self.atol, &switches).map_err(|e| {
-                ModelError::Diverged {
-                    t: e.t,
-                    h,
-                    reason: e.reason,
-                }
-            })?;
-            self.x1 = x;
-            self.commit(state, h).map(|_| StepStats {
-                substeps: counts.accepted,
-                rejected: counts.rejected,
-                exact: false,
-            })
+            self.adaptive(state, p, u, h, &c)
         }
+    }
+
+    /// The adaptive step from `self.x0` (constant-power loads, or limits that may bind):
+    /// the closed loop as a [`Hybrid`] system.
+    fn adaptive(
+        &mut self,
+        state: &mut State,
+        p: &Parameters,
+        u: &Inputs,
+        h: f64,
+        c: &DVector<f64>,
+    ) -> Result<StepStats, ModelError> {
+        let key = matrix_key(None, p, u);
+        let a = match lookup(&mut self.matrices, &key) {
+            Some(a) => a,
+            None => {
+                let a = Arc::new(self.plant.matrix(p, u));
+                store(&mut self.matrices, key, a.clone());
+                a
+            }
+        };
+        let plant = &self.plant;
+        let limits = p
+            .limits
+            .enabled
+            .then(|| LimitModel::new(plant, p, &u.w_c, &a, c));
+        let mut x = self.x0.clone();
+        let mut mode = LoopMode {
+            limits: limits.as_ref().map_or(
+                LimitMode {
+                    dg: Vec::new(),
+                    band: Vec::new(),
+                },
+                |l| l.modes(&x),
+            ),
+            // the constant-power loads: one switching surface V_i = V_th each
+            cpl: (0..plant.n)
+                .filter(|&i| u.load_p[i] != 0.0)
+                .map(|i| x[v_index(i)] >= p.cpl_v_th)
+                .collect(),
+        };
+        let mut system = ClosedLoop {
+            a: &a,
+            c,
+            plant,
+            load_p: &u.load_p,
+            cpl: (0..plant.n).filter(|&i| u.load_p[i] != 0.0).collect(),
+            v_th: p.cpl_v_th,
+            limits: limits.as_ref(),
+            scratch: vec![0.0; plant.n],
+        };
+        let counts = dopri5_hybrid(&mut system, &mut mode, &mut x, h, CPL_RTOL, &self.atol)
+            .map_err(|e| ModelError::Diverged {
+                t: e.t,
+                h,
+                reason: e.reason,
+            })?;
+        self.x1 = x;
+        self.commit(state, h).map(|_| StepStats {
+            substeps: counts.accepted,
+            rejected: counts.rejected,
+            exact: false,
+        })
     }
 
     /// The next step of a caller that holds the parameters and inputs: `Some` only when the
     /// last call to [`Simulator::step`] (or to this) was a successful exact step with the
-    /// same `h` and `state` has the simulator's shape and finite entries; then it is that
-    /// step's `[Φ | Γ]` applied again — no validation of (p, u), no cache lookup, no forced
-    /// response, no allocation, one `k × k` mat-vec. The result is the one
+    /// same `h`, `state` has the simulator's shape and finite entries, and (limits on) the
+    /// certificate holds for this step too; then it is that step's `[Φ | Γ]` applied again
+    /// — no validation of (p, u), no cache lookup, no forced response, no allocation, one
+    /// `k × k` mat-vec and (limits on) one pass over the increment. The result is the one
     /// `step(state, p, u, h)` gives with those (p, u). `None`: call `step`.
     ///
     /// The caller guarantees that (p, u) did not change since that last step (the FMU knows
@@ -601,7 +687,7 @@ impl Simulator {
         state: &mut State,
         h: f64,
     ) -> Option<Result<StepStats, ModelError>> {
-        let prepared = self.prepared.as_ref()?;
+        let prepared = self.prepared.as_mut()?;
         if prepared.h_bits != h.to_bits() || self.plant.state_shapes(state).is_err() {
             return None;
         }
@@ -611,6 +697,12 @@ impl Simulator {
         }
         self.x1.resize(prepared.m.padded_len(), 0.0);
         prepared.m.apply(&self.x0, &prepared.gc, &mut self.x1);
+        if let Some(free) = &mut prepared.free {
+            let bounds = prepared.m.free.get()?.as_ref()?;
+            let n = self.x0.len();
+            free.budget =
+                bounds.certify(&self.x0, &self.x1[..n], &free.offsets, Some(free.budget))?;
+        }
         Some(self.commit(state, h))
     }
 
@@ -631,6 +723,75 @@ impl Simulator {
             rejected: 0,
             exact: true,
         })
+    }
+}
+
+/// The mode of the adaptive integration: the limit modes (empty with the limits off) and
+/// the branch of every constant-power load (true: V ≥ V_th).
+#[derive(Debug, Clone)]
+struct LoopMode {
+    limits: LimitMode,
+    cpl: Vec<bool>,
+}
+
+/// The closed loop as the adaptive integrator sees it: `x' = A x + c`, the constant-power
+/// currents on their frozen branches of g(V) (analytically continued across V_th), and the
+/// limits' field in the frozen modes. Surface ids: the loads' first, then the limits'.
+struct ClosedLoop<'a> {
+    a: &'a DMatrix<f64>,
+    c: &'a DVector<f64>,
+    plant: &'a Plant,
+    load_p: &'a [f64],
+    /// The DGs with a constant-power load.
+    cpl: Vec<usize>,
+    v_th: f64,
+    limits: Option<&'a LimitModel>,
+    scratch: Vec<f64>,
+}
+
+impl Hybrid for ClosedLoop<'_> {
+    type Mode = LoopMode;
+
+    fn rhs(&mut self, x: &[f64], mode: &LoopMode, dx: &mut [f64]) {
+        let xv = nalgebra::DVectorView::from_slice(x, x.len());
+        let mut d = nalgebra::DVectorViewMut::from_slice(dx, x.len());
+        d.copy_from(self.c);
+        d.gemv(1.0, self.a, &xv, 1.0);
+        let v_th2 = self.v_th * self.v_th;
+        for (k, &i) in self.cpl.iter().enumerate() {
+            let v = x[v_index(i)];
+            // g(V) on the substep's branch, continued across V_th
+            let g = if mode.cpl[k] { 1.0 / v } else { v / v_th2 };
+            dx[v_index(i)] -= self.load_p[i] * g / self.plant.c_t[i];
+        }
+        if let Some(limits) = self.limits {
+            limits.limit_field(x, &mode.limits, &mut self.scratch, dx);
+        }
+    }
+
+    fn surfaces(&self, mode: &LoopMode, out: &mut Vec<Surface>) {
+        out.clear();
+        for (k, (&i, &upper)) in self.cpl.iter().zip(&mode.cpl).enumerate() {
+            let sw = Switch {
+                index: v_index(i),
+                threshold: self.v_th,
+            };
+            out.push(Surface::coordinate(k, sw, upper));
+        }
+        if let Some(limits) = self.limits {
+            limits.surfaces(&mode.limits, self.cpl.len(), out);
+        }
+    }
+
+    fn cross(&self, mode: &mut LoopMode, id: usize, x: &[f64]) {
+        match id.checked_sub(self.cpl.len()) {
+            None => mode.cpl[id] = !mode.cpl[id],
+            Some(rel) => {
+                if let Some(limits) = self.limits {
+                    limits.cross(&mut mode.limits, rel, x);
+                }
+            }
+        }
     }
 }
 

@@ -76,6 +76,14 @@ pub(crate) fn design(m: &Microgrid, k_consensus: f64) -> Design {
     Design::from_json_str(&doc.to_string(), "test design").unwrap()
 }
 
+/// The design's parameters with ideal converters (limits off): the model the RK4 and
+/// matrix-exponential references of the tests below are written for.
+pub(crate) fn ideal(d: &Design) -> Parameters {
+    let mut p = Parameters::from_design(d);
+    p.limits.enabled = false;
+    p
+}
+
 /// The design's equilibrium as a state (z = 0, δ = 0, integrators at the value that
 /// cancels the steady-state offset: at V = V_r, I_t = I_E, u must equal u_S, so kI v = 0).
 fn equilibrium_state(d: &Design) -> State {
@@ -452,7 +460,7 @@ fn switched_off_layers_hold_their_states_and_drop_their_terms() {
     let n = m.n_dgs();
     let d = design(&m, 40.0);
     let mut sim = Simulator::new(&m);
-    let p = Parameters::from_design(&d);
+    let p = ideal(&d);
     let x0 = perturbed(&d);
     for layers in all_layer_combinations() {
         let mut u = busy_inputs(&m);
@@ -596,7 +604,7 @@ fn stiff_consensus_gains_are_handled_with_counted_rejections() {
     let m = grid("paper-4dg.json");
     let d = design(&m, 1000.0);
     let mut sim = Simulator::new(&m);
-    let p = Parameters::from_design(&d);
+    let p = ideal(&d);
     let (a, _) = sim.linear_part(&p, &Inputs::from_microgrid(&m)).unwrap();
     let fastest = a
         .complex_eigenvalues()
@@ -1140,7 +1148,7 @@ fn the_exact_step_is_the_zoh_product_and_step_again_repeats_it() {
             (ControlMode::Dissipativity, true),
             (ControlMode::Droop, false),
         ] {
-            let mut p = Parameters::from_design(&d);
+            let mut p = ideal(&d);
             p.mode = mode;
             let mut u = Inputs::from_microgrid(&m);
             u.layers.secondary = secondary;
