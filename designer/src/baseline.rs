@@ -52,7 +52,7 @@ pub fn local_only(
             k: k.clone(),
         },
     );
-    let max_real_eig = crate::certificate::max_real_eig(&sys.A);
+    let max_real_eig = crate::linalg::max_real_eig(&sys.A);
     let mut settings_map = serde_json::Map::new();
     settings_map.insert("mode".into(), "local".into());
     settings_map.insert("graph".into(), "none".into());

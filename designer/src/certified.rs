@@ -27,10 +27,8 @@
 //! pruned. Then [`crate::verify`] computes the exact norms (Hamiltonian iteration) and the
 //! Riccati bounded-real certificates; the reported γ is the certified bound.
 
-use crate::certificate::{
-    eigenvalues, frequency_points, modulus_grid, resonance_frequencies, spectral_abscissa,
-};
-use crate::freq::Response;
+use crate::freq::{frequency_points, modulus_grid, resonance_frequencies, Response};
+use crate::linalg::{eigenvalues, spectral_abscissa};
 use crate::verify::{self, Output, Verification};
 use dcmg_fmu::model::equations::{
     error_system, int_index, it_index, v_index, voltage_output, Gains,
@@ -614,10 +612,10 @@ mod tests {
         assert!(h.value() <= cert.gamma && cert.lmi_min_eig > 0.0 && cert.p_min_eig > 0.0);
         let sys = error_system(m, &r.gains);
         let c = voltage_output(m);
-        let sweep = crate::certificate::log_grid(1e-3, 1e5, 400)
+        let sweep = crate::freq::log_grid(1e-3, 1e5, 400)
             .into_iter()
             .chain([0.0])
-            .map(|w| crate::certificate::sigma_max(&sys.A, &sys.E, &c, w))
+            .map(|w| crate::freq::sigma_max_full(&sys.A, &sys.E, &c, w))
             .fold(0.0, f64::max);
         assert!(
             sweep <= cert.gamma,

@@ -1,9 +1,13 @@
-//! Frequency response `G(jω) = C (jωI − A)⁻¹ E` by block elimination of the states that
-//! do not couple to each other.
+//! Frequency responses `G(jω) = C (jωI − A)⁻¹ E` of an error system: σ_max(G(jω)), the
+//! gradient vectors of σ_max, and the frequency sets the H∞ computations sample.
 //!
-//! In the error system (`dcmg_fmu::model::equations`) no line current couples directly to
-//! another line current or to an integrator, and no integrator couples to another
-//! integrator: with S the set of such states (found from A's sparsity, greedily, so that
+//! Uses: `linalg`. Used by: `certificate`, `synthesis::certified` (its tests also use
+//! `tuning`, for a stable closed loop).
+//!
+//! **Reduced evaluation** ([`Response`]) by block elimination of the states that do not
+//! couple to each other. In the error system (`dcmg_fmu::model::equations`) no line
+//! current couples directly to another line current or to an integrator, and no integrator
+//! couples to another integrator: with S the set of such states (found from A's sparsity, greedily, so that
 //! `A_SS` is diagonal) and T the rest, `Z = jωI − A` splits as
 //!
 //! ```text
@@ -24,16 +28,21 @@
 //! columns the transposed system `Eᵀ (jωI − Aᵀ)⁻¹ Cᵀ = G(jω)ᵀ` is evaluated instead (fewer
 //! right-hand sides; same singular values).
 //!
-//! σ_max is taken from the Hermitian Gram matrix of G's smaller side when that side has at
-//! most [`GRAM_MAX`] entries, otherwise by Lanczos on `GᴴG` with full reorthogonalisation
-//! (a lower bound that converges to σ_max from below; it stops when the top Ritz value
-//! changes by less than 10⁻¹³ relative).
+//! σ_max of the evaluated matrix is [`crate::linalg::sigma_max`]. [`sigma_max_full`] is the
+//! same quantity by the plain dense solve of the full system (the reference the reduced
+//! evaluation is tested against).
+//!
+//! **Gradient.** For the top singular triplet (σ, u, v) of G(jω) and a perturbation dA of
+//! A, `dσ = Re(bᴴ dA a)` with `a = (jωI − A)⁻¹ E v` and `b = (jωI − A)⁻ᴴ Cᵀ u`
+//! ([`frequency_points`], on the full system; every triplet within a relative `rel` of
+//! σ_max is returned, so a descent method sees each active branch of the non-smooth σ_max).
+//!
+//! **Frequency sets** (rad/s): [`log_grid`] (log-spaced), [`modulus_grid`] (a log grid over
+//! the moduli of A's eigenvalues) and [`resonance_frequencies`] (the imaginary parts of the
+//! least damped oscillatory eigenvalues, near which resonance peaks sit).
 
-use crate::dense::{self, ComplexLu};
-use nalgebra::{Complex, DMatrix};
-
-/// Largest side of G for which σ_max is taken from the Gram matrix.
-pub const GRAM_MAX: usize = 128;
+use crate::linalg::{self, ComplexLu};
+use nalgebra::{Complex, DMatrix, DVector};
 
 type C64 = Complex<f64>;
 
@@ -212,7 +221,7 @@ impl Response {
     /// σ_max(G(jω)); +∞ if jωI − A is singular.
     pub fn sigma_max(&self, omega: f64) -> f64 {
         match self.evaluate(omega) {
-            Some(g) => sigma_max(&g),
+            Some(g) => linalg::sigma_max(&g),
             None => f64::INFINITY,
         }
     }
@@ -224,88 +233,137 @@ impl Response {
     }
 }
 
-/// σ_max of a complex matrix (Gram matrix when small, Lanczos otherwise).
-pub fn sigma_max(g: &DMatrix<C64>) -> f64 {
-    if g.nrows().min(g.ncols()) <= GRAM_MAX {
-        dense::sigma_max(g)
-    } else {
-        lanczos_sigma_max(g)
-    }
+/// σ_max(G(jω)) with its left/right singular vectors, and the vectors needed for the
+/// gradient: `a = (jωI − A)⁻¹ E v`, `b = (jωI − A)⁻ᴴ Cᵀ u`, so that
+/// `dσ = Re(bᴴ dA a)` for a perturbation dA of A.
+pub struct FrequencyPoint {
+    pub omega: f64,
+    pub sigma: f64,
+    pub a: DVector<Complex<f64>>,
+    pub b: DVector<Complex<f64>>,
 }
 
-/// σ_max by Lanczos on `GᴴG` (full reorthogonalisation, faer products), from a fixed
-/// start vector. The top Ritz value is checked every few steps.
-fn lanczos_sigma_max(g: &DMatrix<C64>) -> f64 {
-    use faer::Mat;
-    let (p, m) = (g.nrows(), g.ncols());
-    let gf = Mat::<C64>::from_fn(p, m, |i, j| g[(i, j)]);
-    let steps = m.min(150);
-    let mut seed = 0x9E37_79B9_7F4A_7C15_u64;
-    let mut q: Vec<Mat<C64>> = Vec::with_capacity(steps + 1);
-    let v0 = Mat::<C64>::from_fn(m, 1, |_, _| {
-        seed = seed
-            .wrapping_mul(6_364_136_223_846_793_005)
-            .wrapping_add(1_442_695_040_888_963_407);
-        C64::new(1.0 + ((seed >> 11) as f64 / (1u64 << 53) as f64), 0.0)
-    });
-    let norm = v0.norm_l2();
-    if norm == 0.0 {
-        return 0.0;
-    }
-    q.push(v0 * faer::Scale(C64::new(1.0 / norm, 0.0)));
-    let (mut alpha, mut beta) = (Vec::<f64>::new(), Vec::<f64>::new());
-    let mut last = 0.0f64;
-    let dot = |x: &Mat<C64>, y: &Mat<C64>| -> C64 {
-        (0..x.nrows()).map(|i| x[(i, 0)].conj() * y[(i, 0)]).sum()
+fn to_complex(m: &DMatrix<f64>) -> DMatrix<Complex<f64>> {
+    m.map(|x| Complex::new(x, 0.0))
+}
+
+/// σ_max(G(jω)) by a dense LU of the full `jωI − A` (+∞ if it is singular). With fewer
+/// outputs than inputs the adjoint `Gᴴ = Eᵀ (−jωI − Aᵀ)⁻¹ Cᵀ` is formed instead (fewer
+/// right-hand sides).
+pub fn sigma_max_full(a: &DMatrix<f64>, e: &DMatrix<f64>, c: &DMatrix<f64>, omega: f64) -> f64 {
+    let n = a.nrows();
+    let adjoint = c.nrows() < e.ncols();
+    let mut m = if adjoint {
+        to_complex(&(-a.transpose()))
+    } else {
+        to_complex(&(-a))
     };
-    let ritz = |alpha: &[f64], beta: &[f64]| -> f64 {
-        let kk = alpha.len();
-        let t = DMatrix::<f64>::from_fn(kk, kk, |i, j| {
-            if i == j {
-                alpha[i]
-            } else if i + 1 == j {
-                beta[i]
-            } else if j + 1 == i {
-                beta[j]
-            } else {
-                0.0
-            }
+    let jw = Complex::new(0.0, if adjoint { -omega } else { omega });
+    for i in 0..n {
+        m[(i, i)] += jw;
+    }
+    let rhs = if adjoint {
+        to_complex(&c.transpose())
+    } else {
+        to_complex(e)
+    };
+    let Some(x) = ComplexLu::new(m).and_then(|lu| lu.solve(&rhs)) else {
+        return f64::INFINITY;
+    };
+    let g = if adjoint {
+        to_complex(&e.transpose()) * x
+    } else {
+        to_complex(c) * x
+    };
+    linalg::sigma_max(&g)
+}
+
+/// σ_max(G(jω)) with the gradient vectors (see [`FrequencyPoint`]).
+pub fn frequency_point(
+    a: &DMatrix<f64>,
+    e: &DMatrix<f64>,
+    c: &DMatrix<f64>,
+    omega: f64,
+) -> Option<FrequencyPoint> {
+    frequency_points(a, e, c, omega, 0.0).into_iter().next()
+}
+
+/// Every singular value of G(jω) within `rel` of σ_max, with its gradient vectors (the
+/// largest first). Several are returned where the top singular value is (nearly) repeated,
+/// so that a descent method sees every active branch of the non-smooth σ_max.
+pub fn frequency_points(
+    a: &DMatrix<f64>,
+    e: &DMatrix<f64>,
+    c: &DMatrix<f64>,
+    omega: f64,
+    rel: f64,
+) -> Vec<FrequencyPoint> {
+    let n = a.nrows();
+    let mut m = to_complex(&(-a));
+    for i in 0..n {
+        m[(i, i)] += Complex::new(0.0, omega);
+    }
+    let ec = to_complex(e);
+    let cc = to_complex(c);
+    let Some(lu) = ComplexLu::new(m) else {
+        return vec![];
+    };
+    let Some(x) = lu.solve(&ec) else {
+        return vec![];
+    };
+    let g = linalg::mul_c(&cc, &x);
+    let mut out = Vec::new();
+    for (sigma, uk, vk) in linalg::top_singular_triplets(&g, rel) {
+        let Some(b) = lu.solve_adjoint_vector(&(cc.adjoint() * uk)) else {
+            continue;
+        };
+        out.push(FrequencyPoint {
+            omega,
+            sigma,
+            a: &x * vk,
+            b,
         });
-        t.symmetric_eigenvalues().max()
-    };
-    for k in 0..steps {
-        let gv = &gf * &q[k];
-        let mut w = gf.adjoint() * &gv;
-        alpha.push(dot(&q[k], &w).re);
-        for _pass in 0..2 {
-            for qj in &q {
-                let h = dot(qj, &w);
-                w -= qj * faer::Scale(h);
-            }
-        }
-        let b = w.norm_l2();
-        let done = k + 1 == steps || b <= 1e-14 * last.abs().max(1e-300);
-        if done || k % 4 == 3 {
-            let top = ritz(&alpha, &beta);
-            if !top.is_finite() {
-                return f64::INFINITY;
-            }
-            let converged = (top - last).abs() <= 1e-13 * top.abs();
-            last = top;
-            if converged || done {
-                break;
-            }
-        }
-        beta.push(b);
-        q.push(w * faer::Scale(C64::new(1.0 / b, 0.0)));
     }
-    last.max(0.0).sqrt()
+    out
+}
+
+/// How many of the least damped oscillatory modes [`resonance_frequencies`] returns.
+pub const RESONANCE_CANDIDATES: usize = 24;
+
+/// The imaginary parts of the [`RESONANCE_CANDIDATES`] least damped oscillatory
+/// eigenvalues (damping ratio ζ = −Re λ / |λ|, smallest first).
+pub fn resonance_frequencies(eig: &[Complex<f64>]) -> Vec<f64> {
+    let mut osc: Vec<&Complex<f64>> = eig.iter().filter(|z| z.im > 0.0).collect();
+    osc.sort_by(|x, y| (-x.re / x.norm()).total_cmp(&(-y.re / y.norm())));
+    osc.iter()
+        .take(RESONANCE_CANDIDATES)
+        .map(|z| z.im)
+        .collect()
+}
+
+/// `m` log-spaced frequencies from `lo` to `hi` (both included).
+pub fn log_grid(lo: f64, hi: f64, m: usize) -> Vec<f64> {
+    (0..m)
+        .map(|k| (lo.ln() + (hi.ln() - lo.ln()) * k as f64 / (m - 1) as f64).exp())
+        .collect()
+}
+
+/// A log grid of `m` frequencies from min|λ|/`widen` to `widen`·max|λ| over the finite,
+/// nonzero eigenvalue moduli; empty if there are none.
+pub fn modulus_grid(eig: &[Complex<f64>], widen: f64, m: usize) -> Vec<f64> {
+    let mods = eig
+        .iter()
+        .map(|z| z.norm())
+        .filter(|m| *m > 0.0 && m.is_finite());
+    match (mods.clone().reduce(f64::min), mods.reduce(f64::max)) {
+        (Some(lo), Some(hi)) => log_grid(lo * (1.0 / widen), hi * widen, m),
+        _ => vec![],
+    }
 }
 
 #[cfg(test)]
 mod tests {
     use super::*;
-    use crate::certificate;
     use dcmg_fmu::model::equations::{error_system, voltage_output, Gains};
 
     fn networked(name: &str) -> (DMatrix<f64>, DMatrix<f64>, DMatrix<f64>) {
@@ -338,7 +396,7 @@ mod tests {
             for c in [cv.clone(), DMatrix::identity(n, n)] {
                 let r = Response::new(&a, &e, &c);
                 for w in [0.0, 1e-6, 1e-3, 0.7, 31.0, 2e3, 1e6] {
-                    let full = certificate::sigma_max(&a, &e, &c, w);
+                    let full = sigma_max_full(&a, &e, &c, w);
                     let red = r.sigma_max(w);
                     assert!(
                         (full - red).abs() <= 1e-9 * full + 1e-12,
@@ -361,17 +419,19 @@ mod tests {
     }
 
     #[test]
-    fn lanczos_agrees_with_the_svd() {
-        let mut s = 7u64;
-        let mut rnd = || {
-            s = s
-                .wrapping_mul(6364136223846793005)
-                .wrapping_add(1442695040888963407);
-            ((s >> 11) as f64 / (1u64 << 53) as f64) - 0.5
-        };
-        let g = DMatrix::<C64>::from_fn(150, 140, |_, _| C64::new(rnd(), rnd()));
-        let svd = g.singular_values().max();
-        let l = lanczos_sigma_max(&g);
-        assert!((l - svd).abs() <= 1e-10 * svd, "{l} vs {svd}");
+    fn gradient_matches_finite_difference() {
+        // the second-order resonance 1/(s² + 2ζs + 1) at ζ = 0.2
+        let a = DMatrix::from_row_slice(2, 2, &[0.0, 1.0, -1.0, -2.0 * 0.2]);
+        let e = DMatrix::from_row_slice(2, 1, &[0.0, 1.0]);
+        let c = DMatrix::from_row_slice(1, 2, &[1.0, 0.0]);
+        let w = 0.7;
+        let fp = frequency_point(&a, &e, &c, w).unwrap();
+        let (i, j) = (1, 0);
+        let g = (fp.b[i].conj() * fp.a[j]).re;
+        let h = 1e-6;
+        let mut ap = a.clone();
+        ap[(i, j)] += h;
+        let fd = (sigma_max_full(&ap, &e, &c, w) - fp.sigma) / h;
+        assert!((g - fd).abs() < 1e-4 * fd.abs().max(1.0), "{g} vs {fd}");
     }
 }

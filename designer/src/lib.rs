@@ -11,9 +11,9 @@
 //! 4. [`certificate`] / [`verify`] — eigenvalues, H∞ norms (Hamiltonian iteration), Riccati
 //!    bounded-real and Lyapunov decay certificates for every design.
 //!
-//! [`dense`] wraps the faer kernels (eigenvalues, complex LU) of the verification and
-//! the search; [`freq`] evaluates frequency responses on the Schur complement of the lines
-//! and integrators. [`lmi`] is the LMI modelling layer over Clarabel; [`baseline`] the local-only design;
+//! [`linalg`] holds the dense kernels on faer (balancing, eigenvalues, definiteness, σ_max,
+//! complex LU, the Riccati solver); [`freq`] evaluates frequency responses on the Schur
+//! complement of the lines and integrators. [`lmi`] is the LMI modelling layer over Clarabel; [`baseline`] the local-only design;
 //! [`generate`] the generator of random test microgrids. The derivations are in
 //! `docs/derivation.md`.
 
@@ -23,10 +23,10 @@ extern crate openblas_src;
 pub mod baseline;
 pub mod certificate;
 pub mod certified;
-pub mod dense;
 pub mod equilibrium;
 pub mod freq;
 pub mod generate;
+pub mod linalg;
 pub mod lmi;
 pub mod paper;
 pub mod par;

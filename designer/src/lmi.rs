@@ -617,8 +617,7 @@ mod tests {
         assert!(s.ok());
         let pv = p.eval(&s.x);
         let exact =
-            crate::certificate::riccati(&a, &DMatrix::zeros(2, 2), &DMatrix::identity(2, 2))
-                .unwrap();
+            crate::linalg::riccati(&a, &DMatrix::zeros(2, 2), &DMatrix::identity(2, 2)).unwrap();
         assert!((pv - &exact).amax() < 1e-5, "{exact}");
     }
 

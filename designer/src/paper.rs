@@ -681,11 +681,11 @@ fn solve_reduced(
     });
     let m = var_rows.len();
     let wts = DMatrix::from_fn(m, srows.len(), |a, b| w.get(var_rows[a], srows[b]).constant);
-    let lmin = crate::certificate::min_eig(&wss);
+    let lmin = crate::linalg::min_eig(&wss);
     let solve_at = |sv: f64| -> Result<Option<crate::lmi::Solution>, DesignError> {
         let shift = sv - s.epsilon;
         let shifted = &wss + DMatrix::identity(srows.len(), srows.len()) * shift;
-        if crate::certificate::min_eig(&shifted) <= 0.0 {
+        if crate::linalg::min_eig(&shifted) <= 0.0 {
             return Ok(None);
         }
         let Some(inv) = shifted.try_inverse() else {
@@ -870,7 +870,7 @@ pub fn global_design(
     };
     let x = &sol.x;
     let wv = w.eval(x);
-    let w_min_eig = crate::certificate::min_eig(&wv);
+    let w_min_eig = crate::linalg::min_eig(&wv);
     // K = X_p⁻¹ Q → k_ij = Q_I[i,j] L_ti P_nj / (−p_i ν_i)
     let mut k = DMatrix::zeros(n, n);
     for i in 0..n {
@@ -1052,7 +1052,7 @@ mod tests {
                 let mut acl = a.clone();
                 acl[(1, 0)] += l.kp / dg.l_t;
                 acl[(1, 2)] += l.ki / dg.l_t;
-                assert!(crate::certificate::max_real_eig(&acl) < 0.0);
+                assert!(crate::linalg::max_real_eig(&acl) < 0.0);
                 assert!(l.nu < 0.0 && l.rho > 0.0, "{l:?}");
                 // X-EID at the reported (ν, ρ) (Prop. 1): solve for P with ν, ρ fixed
                 let mut lmi = Lmi::new();

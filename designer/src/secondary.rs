@@ -37,7 +37,7 @@
 //! ```
 //!
 //! The first candidate is the Lyapunov matrix of the box's centre (AcᵀP + PAc = −I, by
-//! [`crate::certificate::riccati`] with R = 0), which often already satisfies the vertex
+//! [`crate::linalg::riccati`] with R = 0), which often already satisfies the vertex
 //! inequalities; otherwise, for at most 30 states, the LMI is solved on Clarabel
 //! ([`crate::lmi`], ε = 10⁻⁶ · scale, minimising tr P). By convexity,
 //! `A(s,g)ᵀ P + P A(s,g) ≺ 0` on the whole box, so V = xᵀPx proves exponential stability
@@ -189,7 +189,7 @@ pub fn closed_loop(
 
 /// Largest real part of the eigenvalues (1/s).
 pub fn abscissa(a: &DMatrix<f64>) -> f64 {
-    crate::certificate::max_real_eig(a)
+    crate::linalg::max_real_eig(a)
 }
 
 /// Settling time (s) of the per-unit sharing spread after a uniform constant-current step
@@ -399,8 +399,8 @@ pub fn certify_box(
         let m = closed_loop(d, a, s, g * k, g * k_p).0;
         DMatrix::from_fn(n, n, |i, j| m[(i, j)] * dscale[j] / dscale[i])
     };
-    if let Ok(p0) =
-        crate::certificate::riccati(&centre, &DMatrix::zeros(n, n), &DMatrix::identity(n, n))
+    if let Some(p0) =
+        crate::linalg::riccati(&centre, &DMatrix::zeros(n, n), &DMatrix::identity(n, n))
     {
         let c = check(
             &vertices,
@@ -465,14 +465,14 @@ fn check(
     status: String,
 ) -> BoxCertificate {
     let pv = (pv + pv.transpose()) * 0.5;
-    let p_min = crate::certificate::min_eig(&pv);
+    let p_min = crate::linalg::min_eig(&pv);
     let p_max = pv.symmetric_eigenvalues().max();
     let mut lmi_min = f64::INFINITY;
-    let mut holds = crate::certificate::is_positive_definite(&pv);
+    let mut holds = crate::linalg::is_positive_definite(&pv);
     for v in vertices {
         let neg = -(v.transpose() * &pv + &pv * v);
-        lmi_min = lmi_min.min(crate::certificate::min_eig(&neg));
-        holds &= crate::certificate::is_positive_definite(&neg);
+        lmi_min = lmi_min.min(crate::linalg::min_eig(&neg));
+        holds &= crate::linalg::is_positive_definite(&neg);
     }
     holds &= lmi_min > 0.0 && p_min > 0.0;
     BoxCertificate {

@@ -16,7 +16,7 @@
 //! `α_r ≥ (1 − slack) · max α_r` the one with the least effort `|kP| + |kI| / max α_r` (both
 //! in V/V) is chosen.
 
-use crate::certificate::max_real_eig;
+use crate::linalg::max_real_eig;
 use dcmg_fmu::model::equations::{error_system, Gains};
 use dcmg_fmu::Microgrid;
 use nalgebra::DMatrix;

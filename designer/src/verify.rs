@@ -8,6 +8,7 @@
 //! bounds (Cholesky-checked, no slack).
 
 use crate::certificate::{self, CertificateError, DecayCertificate, GainCertificate, HinfNorm};
+use crate::linalg;
 use dcmg_fmu::model::equations::{error_system, voltage_output, ErrorSystem, Gains};
 use dcmg_fmu::Microgrid;
 use nalgebra::DMatrix;
@@ -84,8 +85,8 @@ pub fn verify(
     decay_floor: Option<f64>,
 ) -> Verification {
     let sys = error_system(microgrid, gains);
-    let eig = certificate::eigenvalues(&sys.A);
-    let max_real_eig = certificate::spectral_abscissa(eig.as_slice());
+    let eig = linalg::eigenvalues(&sys.A);
+    let max_real_eig = linalg::spectral_abscissa(eig.as_slice());
     let mut v = Verification {
         max_real_eig,
         performance: None,
