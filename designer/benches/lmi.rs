@@ -12,7 +12,7 @@
 
 use criterion::{criterion_group, criterion_main, Criterion};
 use dcmg_designer::lmi::{Affine, Lmi, MatExpr};
-use dcmg_designer::paper::{self, PaperSettings};
+use dcmg_designer::synthesis::paper::{self, PaperSettings};
 use dcmg_fmu::Microgrid;
 use nalgebra::DMatrix;
 use std::hint::black_box;

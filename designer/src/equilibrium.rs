@@ -26,7 +26,7 @@
 //! When the QP is infeasible, relaxed problems tell which limit binds: the rating
 //! (`I_s ≤ 1`) or the voltage band.
 
-use crate::DesignError;
+use crate::error::DesignError;
 use clarabel::algebra::CscMatrix;
 use clarabel::solver::{
     DefaultSettingsBuilder, DefaultSolver, IPSolver, NonnegativeConeT, SolverStatus,

@@ -3,51 +3,51 @@
 //! Stages (each reports its own errors with [`DesignError`]; [`synthesis`] runs them with
 //! timings):
 //! 1. [`equilibrium`] — Theorem 1's QP for the references `V_r` and the sharing index `I_s`.
-//! 2. `paper` mode ([`paper`]): line indices (line lemma, ν̄ < 0), local PI synthesis
-//!    (Theorem 4 with the PI pattern forced), global consensus/topology co-design
+//! 2. `paper` mode ([`synthesis::paper`]): line indices (line lemma, ν̄ < 0), local PI
+//!    synthesis (Theorem 4 with the PI pattern forced), global consensus/topology co-design
 //!    (Theorem 3, W with slack, Schur-reduced when large).
-//! 3. `certified` mode ([`certified`]): structured H∞ search over PI and consensus gains
-//!    with an L1 link penalty, pruning, then the certificate.
-//! 4. [`certificate`] / [`verify`] — eigenvalues, H∞ norms (Hamiltonian iteration), Riccati
+//! 3. `certified` mode ([`synthesis::certified`]): structured H∞ search over PI and
+//!    consensus gains with an L1 link penalty, pruning, then the certificate.
+//! 4. [`certificate`] / [`verify`] — H∞ norms (Hamiltonian iteration), Riccati
 //!    bounded-real and Lyapunov decay certificates for every design.
 //!
-//! [`linalg`] holds the dense kernels on faer (balancing, eigenvalues, definiteness, σ_max,
-//! complex LU, the Riccati solver); [`freq`] evaluates frequency responses on the Schur
-//! complement of the lines and integrators. [`lmi`] is the LMI modelling layer over Clarabel; [`baseline`] the local-only design;
-//! [`generate`] the generator of random test microgrids. The derivations are in
-//! `docs/derivation.md`.
+//! The numerics in dependency order (each module uses only those before it):
+//! [`linalg`] (dense kernels on faer: balancing, eigenvalues, definiteness, σ_max, complex
+//! LU, the Riccati solver) ← [`freq`] (frequency responses on the Schur complement of the
+//! lines and integrators, gradients, frequency sets) ← [`certificate`] ← [`verify`] (the
+//! certificates of a closed loop). [`par`] maps independent evaluations over the cores;
+//! [`lmi`] is the LMI modelling layer over Clarabel; [`tuning`] the networked PI rule;
+//! [`synthesis`] the three modes ([`synthesis::local`] is also reachable as [`baseline`]);
+//! [`secondary`] the secondary sharing layer; [`generate`] the generator of random test
+//! microgrids. The derivations are in `docs/derivation.md`.
 
 // Links the system OpenBLAS that Clarabel's SDP support calls.
 extern crate openblas_src;
 
-pub mod baseline;
-pub mod certificate;
-pub mod certified;
-pub mod equilibrium;
-pub mod freq;
-pub mod generate;
-pub mod linalg;
-pub mod lmi;
-pub mod paper;
+// In dependency order: a module uses only modules declared above it.
+pub mod error;
 pub mod par;
-pub mod secondary;
-pub mod synthesis;
-pub mod tuning;
+
+pub mod linalg;
+
+pub mod freq;
+
+pub mod certificate;
+
 pub mod verify;
 
-/// Why a design stage failed. Solver outcomes become errors only here, at the API edge.
-#[derive(Debug, Clone, PartialEq, thiserror::Error)]
-pub enum DesignError {
-    #[error("{stage}: infeasible: {reason}")]
-    Infeasible { stage: &'static str, reason: String },
-    #[error("{stage}: the solver failed: {message}")]
-    Solver {
-        stage: &'static str,
-        message: String,
-    },
-    #[error("settings: {0}")]
-    Settings(String),
-}
+pub mod equilibrium;
+pub mod lmi;
+pub mod tuning;
+
+pub mod synthesis;
+
+pub mod generate;
+pub mod secondary;
+
+pub use error::DesignError;
+/// The `local` mode under the name the FMU crates' tests use.
+pub use synthesis::local as baseline;
 
 /// A shipped example microgrid (`examples/<name>.json`), for the unit tests.
 #[cfg(test)]

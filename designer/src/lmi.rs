@@ -22,7 +22,7 @@
 //! (`t − a ≥ 0`, `t + a ≥ 0`), see [`Lmi::abs`]. A strict LMI `M ≻ 0` is modelled as
 //! `M − εI ⪰ 0` by the caller.
 
-use crate::DesignError;
+use crate::error::DesignError;
 use clarabel::algebra::CscMatrix;
 use clarabel::solver::{
     DefaultSettingsBuilder, DefaultSolver, IPSolver, NonnegativeConeT, PSDTriangleConeT,

@@ -1,10 +1,10 @@
 //! Common local PI gains that make the *networked* loop decay fast and robustly.
 //!
 //! Tuning each DG in isolation ignores what dominates the closed loop here: the stiff line
-//! network. With K = 0 the error system of equations.rs has, besides the fast converter
-//! modes, "differential" integrator modes whose rate is roughly
+//! network. With K = 0 the error system (`dcmg_fmu::model::equations`) has, besides the
+//! fast converter modes, "differential" integrator modes whose rate is roughly
 //! `kI / (1 − kP + R_t λ(B R⁻¹ Bᵀ))`: with the line Laplacian's eigenvalues in the hundreds
-//! of siemens, an isolated-DG design (such as the triple pole of `baseline`) leaves modes at
+//! of siemens, an isolated-DG design (such as [`triple_pole_pi`] below) leaves modes at
 //! a few hundredths of 1/s — a loop that takes a minute to settle. No PI gain can beat the
 //! line-loop modes `−R_l/L_l` (circulating currents), so the reachable decay rate saturates
 //! near `min_l R_l/L_l`.
@@ -15,6 +15,22 @@
 //! choice keeps its rate under a factor-2 error in either gain. Among the points with
 //! `α_r ≥ (1 − slack) · max α_r` the one with the least effort `|kP| + |kI| / max α_r` (both
 //! in V/V) is chosen.
+//!
+//! For comparison, [`triple_pole_pi`] is the classic isolated-DG tuning. Each DG with its
+//! own load and no lines is the third-order loop (paper Eq. (27) with K = 0, lines removed)
+//!
+//! ```text
+//!   C Ṽ' = −Y Ṽ + Ĩ,   L Ĩ' = (kP − 1) Ṽ − R Ĩ + kI ṽ,   ṽ' = Ṽ
+//!   ⇒  L C s³ + (L Y + R C) s² + (1 + R Y − kP) s − kI = 0.
+//! ```
+//!
+//! The s² coefficient does not depend on the gains, so the pole sum is fixed at
+//! −(L Y + R C)/(L C); the two gains place a triple real pole at p = −(L Y + R C)/(3 L C):
+//! `kP = 1 + R Y − 3 p² L C`, `kI = p³ L C` (p < 0, so kI < 0). On the line network these
+//! gains leave integrator modes near −0.06 1/s, which is why they are not used.
+//!
+//! Uses: `linalg`, `par`. Used by: `synthesis::local`, `synthesis::certified` (and `freq`'s
+//! tests, for a stable closed loop).
 
 use crate::linalg::max_real_eig;
 use dcmg_fmu::model::equations::{error_system, Gains};
@@ -67,6 +83,14 @@ pub fn decay_rate(microgrid: &Microgrid, kp: f64, ki: f64) -> f64 {
     } else {
         f64::NEG_INFINITY
     }
+}
+
+/// The triple-pole PI gains `(kP, kI)` of one DG.
+pub fn triple_pole_pi(r: f64, l: f64, c: f64, y: f64) -> (f64, f64) {
+    let p = -(l * y + r * c) / (3.0 * l * c);
+    let kp = 1.0 + r * y - 3.0 * p * p * l * c;
+    let ki = p * p * p * l * c;
+    (kp, ki)
 }
 
 /// Choose common PI gains by the rule of the module documentation.
@@ -163,10 +187,22 @@ mod tests {
     }
 
     #[test]
+    fn triple_pole_places_the_isolated_poles() {
+        let (r, l, c, y) = (0.05, 0.01, 0.0022, 0.2);
+        let (kp, ki) = triple_pole_pi(r, l, c, y);
+        let p = -(l * y + r * c) / (3.0 * l * c);
+        // the characteristic polynomial vanishes at p with multiplicity 3
+        let poly =
+            |s: f64| l * c * s.powi(3) + (l * y + r * c) * s * s + (1.0 + r * y - kp) * s - ki;
+        let d1 = |s: f64| 3.0 * l * c * s * s + 2.0 * (l * y + r * c) * s + (1.0 + r * y - kp);
+        assert!(poly(p).abs() < 1e-12 && d1(p).abs() < 1e-12);
+    }
+
+    #[test]
     fn isolated_tuning_is_much_slower_on_the_network() {
         let m = example("paper-4dg");
         let d = &m.dgs[0];
-        let (kp, ki) = crate::baseline::triple_pole_pi(d.r_t, d.l_t, d.c_t, d.load.conductance());
+        let (kp, ki) = triple_pole_pi(d.r_t, d.l_t, d.c_t, d.load.conductance());
         let c = robust_common_pi(&m, 0.1);
         assert!(decay_rate(&m, kp, ki) < 0.1 * c.decay);
     }

@@ -21,10 +21,11 @@
 //! 2 µV width while sharing needs about 13 mV across the lines) must fail at the
 //! `equilibrium` stage.
 
-use dcmg_designer::certified::CertifiedSettings;
 use dcmg_designer::equilibrium::EquilibriumSettings;
-use dcmg_designer::paper::PaperSettings;
-use dcmg_designer::{baseline, synthesis, DesignError};
+use dcmg_designer::synthesis::certified::CertifiedSettings;
+use dcmg_designer::synthesis::paper::PaperSettings;
+use dcmg_designer::synthesis::{self, Settings};
+use dcmg_designer::DesignError;
 use dcmg_fmu::design::Design;
 use dcmg_fmu::model::equations::{error_system, Gains};
 use dcmg_fmu::Microgrid;
@@ -55,20 +56,17 @@ enum Mode {
 }
 
 fn synthesize(microgrid: &Microgrid, mode: Mode) -> Result<Design, DesignError> {
-    let eq = EquilibriumSettings::default();
     let mut quiet = |_: &str, _: f64, _: &str| {};
-    match mode {
-        Mode::Local => baseline::local_only(microgrid, &eq),
-        Mode::Paper => dcmg_designer::paper::paper_design(
-            microgrid,
-            &eq,
-            &PaperSettings::default(),
-            &mut quiet,
-        ),
-        Mode::Certified => {
-            synthesis::certified_design(microgrid, &eq, &CertifiedSettings::default(), &mut quiet)
-        }
-    }
+    let mode = match mode {
+        Mode::Local => synthesis::Mode::Local,
+        Mode::Paper => synthesis::Mode::Paper(PaperSettings::default()),
+        Mode::Certified => synthesis::Mode::Certified(CertifiedSettings::default()),
+    };
+    let settings = Settings {
+        equilibrium: EquilibriumSettings::default(),
+        mode,
+    };
+    synthesis::design(microgrid, &settings, &mut quiet)
 }
 
 /// The outcome of one mode: a design, a design error, or a panic / time-out (as text).

@@ -1,11 +1,10 @@
 //! `dcmg synthesize`: from a microgrid to a design file.
 
 use anyhow::{bail, Result};
-use dcmg_designer::baseline;
-use dcmg_designer::certified::{CertifiedSettings, Graph};
 use dcmg_designer::equilibrium::EquilibriumSettings;
-use dcmg_designer::paper::PaperSettings;
-use dcmg_designer::synthesis;
+use dcmg_designer::synthesis::certified::CertifiedSettings;
+use dcmg_designer::synthesis::paper::PaperSettings;
+use dcmg_designer::synthesis::{self, Graph};
 use dcmg_fmu::design::Design;
 use std::path::PathBuf;
 
@@ -170,40 +169,39 @@ pub fn run(args: Args) -> Result<()> {
     let mut progress = |stage: &str, seconds: f64, detail: &str| {
         eprintln!("[{stage:>12}] {seconds:8.3} s  {detail}");
     };
-    let design = match args.mode {
-        Mode::Local => baseline::local_only(&microgrid, &settings)?,
-        Mode::Certified => {
-            let cs = CertifiedSettings {
-                graph,
-                link_weight: args.link_weight,
-                soft_factor: args.soft_factor,
-                decay_fraction: args.decay_fraction,
-                all_gain_tolerance: args.all_gain_tolerance,
-                retune_local: !args.fixed_local,
-                iterations: args.iterations,
-                restarts: args.restarts,
-                seed: args.seed,
-                ..CertifiedSettings::default()
-            };
-            synthesis::certified_design(&microgrid, &settings, &cs, &mut progress)?
-        }
-        Mode::Paper => {
-            let ps = PaperSettings {
-                graph,
-                p_dg: args.p_dg,
-                p_line: args.p_line,
-                nu_line: args.nu_line,
-                c1: args.c1,
-                c_link: args.c_link,
-                soft_factor: args.soft_factor,
-                alpha: args.alpha,
-                eta: args.eta,
-                gamma_bar: args.gamma_bar,
-                ..PaperSettings::default()
-            };
-            dcmg_designer::paper::paper_design(&microgrid, &settings, &ps, &mut progress)?
-        }
+    let mode = match args.mode {
+        Mode::Local => synthesis::Mode::Local,
+        Mode::Certified => synthesis::Mode::Certified(CertifiedSettings {
+            graph,
+            link_weight: args.link_weight,
+            soft_factor: args.soft_factor,
+            decay_fraction: args.decay_fraction,
+            all_gain_tolerance: args.all_gain_tolerance,
+            retune_local: !args.fixed_local,
+            iterations: args.iterations,
+            restarts: args.restarts,
+            seed: args.seed,
+            ..CertifiedSettings::default()
+        }),
+        Mode::Paper => synthesis::Mode::Paper(PaperSettings {
+            graph,
+            p_dg: args.p_dg,
+            p_line: args.p_line,
+            nu_line: args.nu_line,
+            c1: args.c1,
+            c_link: args.c_link,
+            soft_factor: args.soft_factor,
+            alpha: args.alpha,
+            eta: args.eta,
+            gamma_bar: args.gamma_bar,
+            ..PaperSettings::default()
+        }),
     };
+    let settings = synthesis::Settings {
+        equilibrium: settings,
+        mode,
+    };
+    let design = synthesis::design(&microgrid, &settings, &mut progress)?;
     super::write_output(&args.output, &(design.to_json_pretty() + "\n"))?;
     eprint!("{}", summary(&design));
     eprintln!(

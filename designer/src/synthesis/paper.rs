@@ -43,12 +43,12 @@
 
 #![allow(clippy::needless_range_loop)] // index loops mirror the paper's subscripts
 
-use crate::certified::Graph;
+use super::graph::{is_physical, Graph};
+use super::shared::{self, Progress};
 use crate::equilibrium::{self, EquilibriumSettings};
+use crate::error::DesignError;
 use crate::lmi::{Affine, Lmi, MatExpr, SolveOptions};
-use crate::synthesis::{self, Progress};
 use crate::verify::{self, Output};
-use crate::DesignError;
 use dcmg_fmu::design::{Design, Extra, SolverInfo};
 use dcmg_fmu::model::equations::{it_index, v_index, Gains};
 use dcmg_fmu::Microgrid;
@@ -790,20 +790,17 @@ pub fn global_design(
     let mut qvars = vec![vec![None; n]; n];
     for i in 0..n {
         for j in 0..n {
-            let phys = physical.contains(&(i.min(j), i.max(j)));
-            let allowed = i == j || phys || s.graph == Graph::Soft;
-            if allowed {
+            // Q_ii is always a variable; a link i ≠ j costs c_link times its graph factor
+            let factor = s
+                .graph
+                .link_factor(is_physical(&physical, i, j), s.soft_factor);
+            if i == j || factor.is_some() {
                 let v = lmi.scalar();
                 qvars[i][j] = Some(v);
                 *q.get_mut(it_index(i), it_index(j)) = Affine::var(v);
-                if i != j {
-                    let c = if phys {
-                        s.c_link
-                    } else {
-                        s.c_link * s.soft_factor
-                    };
+                if let (true, Some(f)) = (i != j, factor) {
                     let tv = lmi.abs(&Affine::var(v));
-                    lmi.minimize(&Affine::var(tv), c);
+                    lmi.minimize(&Affine::var(tv), s.c_link * f);
                 }
             }
         }
@@ -1004,7 +1001,7 @@ pub fn paper_design(
             .map(|l| [l.synthesis_indices.0, l.synthesis_indices.1])
             .collect::<Vec<_>>()),
     );
-    let mut cert = synthesis::certificate_block(
+    let mut cert = shared::certificate_block(
         &v,
         Output::All,
         holds,
@@ -1021,7 +1018,7 @@ pub fn paper_design(
         status: global.status.clone(),
         extra: Default::default(),
     };
-    Ok(synthesis::assemble(
+    Ok(shared::assemble(
         microgrid,
         sm,
         &eq,

@@ -27,34 +27,22 @@
 //! pruned. Then [`crate::verify`] computes the exact norms (Hamiltonian iteration) and the
 //! Riccati bounded-real certificates; the reported γ is the certified bound.
 
+use super::graph::{is_physical, Graph};
+use super::shared::{self, num, Progress};
+use crate::equilibrium::{self, EquilibriumSettings};
+use crate::error::DesignError;
 use crate::freq::{frequency_points, modulus_grid, resonance_frequencies, Response};
 use crate::linalg::{eigenvalues, spectral_abscissa};
 use crate::verify::{self, Output, Verification};
+use dcmg_fmu::design::{self, Design, Extra, SolverInfo};
 use dcmg_fmu::model::equations::{
     error_system, int_index, it_index, v_index, voltage_output, Gains,
 };
 use dcmg_fmu::Microgrid;
 use nalgebra::DMatrix;
 use serde::{Deserialize, Serialize};
-
-/// Which communication links may be used.
-#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
-#[serde(rename_all = "lowercase")]
-pub enum Graph {
-    /// Only DGs joined by a line talk.
-    Hard,
-    /// Any pair may talk; non-physical pairs are penalised more.
-    Soft,
-}
-
-impl Graph {
-    pub fn name(self) -> &'static str {
-        match self {
-            Graph::Hard => "hard",
-            Graph::Soft => "soft",
-        }
-    }
-}
+use serde_json::{json, Value};
+use std::time::Instant;
 
 /// Knobs of the certified synthesis.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
@@ -409,7 +397,7 @@ impl SplitMix {
 pub fn synthesize(
     microgrid: &Microgrid,
     settings: &CertifiedSettings,
-) -> Result<CertifiedResult, crate::DesignError> {
+) -> Result<CertifiedResult, DesignError> {
     let clock = std::time::Instant::now();
     let n = microgrid.n_dgs();
     // start from common PI gains tuned on the networked loop (see `tuning`): an isolated-DG
@@ -424,11 +412,9 @@ pub fn synthesize(
             if i == j {
                 continue;
             }
-            let is_phys = physical.contains(&(i.min(j), i.max(j)));
-            match (settings.graph, is_phys) {
-                (_, true) => pairs.push((i, j, 1.0)),
-                (Graph::Soft, false) => pairs.push((i, j, settings.soft_factor)),
-                (Graph::Hard, false) => {}
+            let phys = is_physical(&physical, i, j);
+            if let Some(factor) = settings.graph.link_factor(phys, settings.soft_factor) {
+                pairs.push((i, j, factor));
             }
         }
     }
@@ -466,7 +452,7 @@ pub fn synthesize(
     let start = match evaluate(microgrid, &structure, &theta0, &c) {
         Some(e) if e.sigma.is_finite() => e,
         other => {
-            return Err(crate::DesignError::Infeasible {
+            return Err(DesignError::Infeasible {
                 stage: "local",
                 reason: format!(
                     "the networked PI start (see tuning.rs) is not a stable loop (max Re λ = {:.4e} 1/s)",
@@ -592,6 +578,98 @@ pub fn synthesize(
         search_seconds,
         verify_seconds: clock.elapsed().as_secs_f64() - search_seconds,
     })
+}
+
+/// `certified` mode: equilibrium, structured H∞ search, certificate.
+pub fn certified_design(
+    microgrid: &Microgrid,
+    eq_settings: &EquilibriumSettings,
+    settings: &CertifiedSettings,
+    progress: Progress,
+) -> Result<Design, DesignError> {
+    settings.validate().map_err(DesignError::Settings)?;
+    let t = Instant::now();
+    let eq = equilibrium::solve(microgrid, eq_settings)?;
+    progress(
+        "equilibrium",
+        t.elapsed().as_secs_f64(),
+        &format!("Theorem 1 QP {} (I_s = {:.4})", eq.status, eq.i_s),
+    );
+    progress(
+        "lines",
+        0.0,
+        "not used (certified mode needs no line indices)",
+    );
+    let r = synthesize(microgrid, settings)?;
+    progress(
+        "local",
+        0.0,
+        &format!(
+            "start: common networked PI gains with K = 0 (gamma_v = {:.4}, decay rate {:.4} 1/s); {}",
+            r.gamma_start,
+            r.decay_start,
+            if settings.retune_local {
+                "re-tuned jointly in the global search"
+            } else {
+                "kept fixed"
+            }
+        ),
+    );
+    progress(
+        "global",
+        r.search_seconds,
+        &format!(
+            "structured H-inf search: {} iterations, gamma_v {:.4} (K = 0 start) -> {:.4}, {} links kept of {}",
+            r.iterations,
+            r.gamma_start,
+            r.verification
+                .performance
+                .as_ref()
+                .map(|p| p.0.value())
+                .unwrap_or(f64::NAN),
+            design::links_of(microgrid, &r.gains.k).len(),
+            r.links_before_pruning
+        ),
+    );
+    let holds = r.holds();
+    progress(
+        "verification",
+        r.verify_seconds,
+        &format!(
+            "Hamiltonian H-inf, Riccati + Cholesky certificates: {}",
+            if holds { "hold" } else { "DO NOT hold" }
+        ),
+    );
+    let mut s = serde_json::Map::new();
+    s.insert("mode".into(), json!("certified"));
+    s.insert("alpha_v".into(), json!(eq_settings.alpha_v));
+    s.insert("alpha_i".into(), json!(eq_settings.alpha_i));
+    if let Value::Object(m) = serde_json::to_value(settings).expect("settings serialise") {
+        s.extend(m);
+    }
+    s.insert("hinf_tol".into(), json!(verify::HINF_TOL));
+    s.insert("performance_output".into(), json!("voltage"));
+    let mut extra = Extra::new();
+    extra.insert("gamma_start".into(), num(r.gamma_start));
+    extra.insert("all_states_reference_k0".into(), num(r.all_reference));
+    extra.insert(
+        "all_states_within_reference".into(),
+        json!(r.all_within_reference),
+    );
+    extra.insert("decay_rate_floor".into(), num(r.decay_floor));
+    extra.insert("decay_rate_start".into(), num(r.decay_start));
+    let lmi = r.verification.performance.as_ref().map(|p| p.1.lmi_min_eig);
+    let cert = shared::certificate_block(&r.verification, Output::Voltage, holds, lmi, 0.0, extra);
+    let gamma = cert.gamma;
+    let solver = SolverInfo {
+        name: "clarabel (equilibrium) + structured H-inf search + Riccati certificate".into(),
+        seconds: t.elapsed().as_secs_f64(),
+        status: if holds { "Certified" } else { "NotCertified" }.into(),
+        extra: Default::default(),
+    };
+    Ok(shared::assemble(
+        microgrid, s, &eq, &r.gains, None, None, gamma, cert, solver,
+    ))
 }
 
 #[cfg(test)]
