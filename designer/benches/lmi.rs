@@ -12,6 +12,7 @@
 
 use criterion::{criterion_group, criterion_main, Criterion};
 use dcmg_designer::lmi::{Affine, Lmi, MatExpr};
+use dcmg_designer::settings::Validated;
 use dcmg_designer::synthesis::paper::{self, PaperSettings};
 use dcmg_fmu::Microgrid;
 use nalgebra::DMatrix;
@@ -23,7 +24,7 @@ fn grid(name: &str) -> Microgrid {
 }
 
 fn lmi_stages(c: &mut Criterion) {
-    let s = PaperSettings::default();
+    let s = Validated::<PaperSettings>::default();
     let m10 = grid("paper-10dg");
     c.bench_function("line_indices/paper-10dg", |b| {
         b.iter(|| black_box(paper::line_indices(&m10, s.nu_line).expect("lines")))

@@ -9,8 +9,9 @@
 //! ```
 //!
 //! Proportional sharing (Remark 2) asks `I_tE = P_n 1 I_s`, with `P_n = diag(I_rated,i)` in
-//! amperes (FORMAT.md's per-unit base), hence the steady-state input
-//! `u_iS = V_ri + R_ti I_rated,i I_s`. Theorem 1 picks `V_r` and `I_s` by the convex QP
+//! amperes (the per-unit base of the microgrid format, `I_rated,i = p_rated,i / v_nominal`),
+//! hence the steady-state input `u_iS = V_ri + R_ti I_rated,i I_s`. Theorem 1 picks `V_r`
+//! and `I_s` by the convex QP
 //!
 //! ```text
 //!   min  α_V ‖V_r − V̄_r 1‖² + α_I I_s
@@ -25,8 +26,11 @@
 //! correction of the variables that are not at a bound makes Lemma 1 hold to rounding.
 //! When the QP is infeasible, relaxed problems tell which limit binds: the rating
 //! (`I_s ≤ 1`) or the voltage band.
+//!
+//! Uses: `error`, `settings`. Used by: `synthesis` (every mode) and `dcmg equilibrium`.
 
 use crate::error::DesignError;
+use crate::settings::{Validate, Validated};
 use clarabel::algebra::CscMatrix;
 use clarabel::solver::{
     DefaultSettingsBuilder, DefaultSolver, IPSolver, NonnegativeConeT, SolverStatus,
@@ -53,6 +57,22 @@ impl Default for EquilibriumSettings {
             alpha_v: 1.0,
             alpha_i: 0.1,
         }
+    }
+}
+
+impl Validate for EquilibriumSettings {
+    fn validate(&self) -> Result<(), String> {
+        if !(self.alpha_v.is_finite()
+            && self.alpha_v > 0.0
+            && self.alpha_i.is_finite()
+            && self.alpha_i > 0.0)
+        {
+            return Err(format!(
+                "alpha_v and alpha_i must be finite and > 0, got alpha_v = {}, alpha_i = {}",
+                self.alpha_v, self.alpha_i
+            ));
+        }
+        Ok(())
     }
 }
 
@@ -286,18 +306,8 @@ fn polish(microgrid: &Microgrid, x: &mut DVector<f64>) {
 /// Solve Theorem 1 and derive the equilibrium. Infeasible problems are diagnosed.
 pub fn solve(
     microgrid: &Microgrid,
-    settings: &EquilibriumSettings,
+    settings: &Validated<EquilibriumSettings>,
 ) -> Result<EquilibriumSolution, DesignError> {
-    if !(settings.alpha_v.is_finite()
-        && settings.alpha_v > 0.0
-        && settings.alpha_i.is_finite()
-        && settings.alpha_i > 0.0)
-    {
-        return Err(DesignError::Settings(format!(
-            "alpha_v and alpha_i must be finite and > 0, got alpha_v = {}, alpha_i = {}",
-            settings.alpha_v, settings.alpha_i
-        )));
-    }
     let n = microgrid.n_dgs();
     let full = solve_qp(
         microgrid,
@@ -418,7 +428,7 @@ mod tests {
     fn shipped_examples_satisfy_lemma_1() {
         for name in ["paper-4dg", "paper-4dg-varied", "paper-10dg"] {
             let m = example(name);
-            let s = solve(&m, &EquilibriumSettings::default()).unwrap();
+            let s = solve(&m, &Validated::default()).unwrap();
             assert!(
                 s.lemma1_residual(&m) < 1e-9,
                 "{name}: residual {}",
@@ -437,7 +447,7 @@ mod tests {
     #[test]
     fn optimum_is_stationary_along_the_feasible_line() {
         let m = example("paper-4dg");
-        let st = EquilibriumSettings::default();
+        let st = Validated::<EquilibriumSettings>::default();
         let s = solve(&m, &st).unwrap();
         let mm = m.line_laplacian() + DMatrix::from_diagonal(&m.load_conductance());
         let dir = mm.clone().lu().solve(&m.i_rated()).unwrap();
@@ -451,9 +461,7 @@ mod tests {
         for dg in &mut m.dgs {
             dg.load.i = 40.0;
         }
-        let e = solve(&m, &EquilibriumSettings::default())
-            .unwrap_err()
-            .to_string();
+        let e = solve(&m, &Validated::default()).unwrap_err().to_string();
         assert!(e.contains("exceed the DGs' capacity"), "{e}");
         assert!(e.starts_with("equilibrium: infeasible:"), "{e}");
     }
@@ -466,9 +474,7 @@ mod tests {
         m.v_max = m.v_nominal + 1e-4;
         m.dgs[0].load.i = 0.0;
         m.dgs[3].load.i = 9.0;
-        let e = solve(&m, &EquilibriumSettings::default())
-            .unwrap_err()
-            .to_string();
+        let e = solve(&m, &Validated::default()).unwrap_err().to_string();
         assert!(e.contains("too narrow"), "{e}");
     }
 
@@ -478,7 +484,7 @@ mod tests {
         for dg in &mut m.dgs {
             dg.load.r = None;
         }
-        let s = solve(&m, &EquilibriumSettings::default()).unwrap();
+        let s = solve(&m, &Validated::default()).unwrap();
         assert!(s.lemma1_residual(&m) < 1e-9);
         let demand: f64 = m.load_current().sum();
         assert!((s.i_s - demand / m.i_rated().sum()).abs() < 1e-9);
@@ -486,14 +492,10 @@ mod tests {
 
     #[test]
     fn bad_weights_are_refused() {
-        let m = example("paper-4dg");
-        let e = solve(
-            &m,
-            &EquilibriumSettings {
-                alpha_v: 0.0,
-                alpha_i: 0.1,
-            },
-        )
+        let e = Validated::new(EquilibriumSettings {
+            alpha_v: 0.0,
+            alpha_i: 0.1,
+        })
         .unwrap_err();
         assert!(e.to_string().contains("alpha_v"));
     }

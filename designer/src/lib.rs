@@ -19,7 +19,8 @@
 //! [`lmi`] is the LMI modelling layer over Clarabel; [`tuning`] the networked PI rule;
 //! [`synthesis`] the three modes ([`synthesis::local`] is also reachable as [`baseline`]);
 //! [`secondary`] the secondary sharing layer; [`generate`] the generator of random test
-//! microgrids. The derivations are in `docs/derivation.md`.
+//! microgrids. Settings reach every entry point as [`settings::Validated`]. The derivations
+//! are in `docs/derivation.md`.
 
 // Links the system OpenBLAS that Clarabel's SDP support calls.
 extern crate openblas_src;
@@ -27,6 +28,7 @@ extern crate openblas_src;
 // In dependency order: a module uses only modules declared above it.
 pub mod error;
 pub mod par;
+pub mod settings;
 
 pub mod linalg;
 

@@ -589,8 +589,7 @@ mod tests {
         let path =
             std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("../examples/paper-4dg.json");
         let m = Microgrid::from_path(&path).unwrap();
-        crate::baseline::local_only(&m, &crate::equilibrium::EquilibriumSettings::default())
-            .unwrap()
+        crate::baseline::local_only(&m, &Default::default()).unwrap()
     }
 
     /// A(s, g) is affine in (s, g): the midpoint matrix is the mean of the vertices, which is

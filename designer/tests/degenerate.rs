@@ -21,9 +21,7 @@
 //! 2 µV width while sharing needs about 13 mV across the lines) must fail at the
 //! `equilibrium` stage.
 
-use dcmg_designer::equilibrium::EquilibriumSettings;
-use dcmg_designer::synthesis::certified::CertifiedSettings;
-use dcmg_designer::synthesis::paper::PaperSettings;
+use dcmg_designer::settings::Validated;
 use dcmg_designer::synthesis::{self, Settings};
 use dcmg_designer::DesignError;
 use dcmg_fmu::design::Design;
@@ -59,11 +57,11 @@ fn synthesize(microgrid: &Microgrid, mode: Mode) -> Result<Design, DesignError> 
     let mut quiet = |_: &str, _: f64, _: &str| {};
     let mode = match mode {
         Mode::Local => synthesis::Mode::Local,
-        Mode::Paper => synthesis::Mode::Paper(PaperSettings::default()),
-        Mode::Certified => synthesis::Mode::Certified(CertifiedSettings::default()),
+        Mode::Paper => synthesis::Mode::Paper(Validated::default()),
+        Mode::Certified => synthesis::Mode::Certified(Validated::default()),
     };
     let settings = Settings {
-        equilibrium: EquilibriumSettings::default(),
+        equilibrium: Validated::default(),
         mode,
     };
     synthesis::design(microgrid, &settings, &mut quiet)

@@ -2,6 +2,7 @@
 
 use anyhow::Result;
 use dcmg_designer::equilibrium::{solve, EquilibriumSettings};
+use dcmg_designer::settings::Validated;
 use std::fmt::Write;
 use std::path::PathBuf;
 
@@ -15,17 +16,18 @@ pub struct Args {
     /// Weight α_I on the sharing index I_s.
     #[arg(long, default_value_t = 0.1)]
     alpha_i: f64,
-    /// Print the `equilibrium` block of a design file (DESIGN-FORMAT.md) instead of a table.
+    /// Print the design file's `equilibrium` block (V_r, I_s, I_t, line currents, u_S) as
+    /// JSON instead of a table.
     #[arg(long)]
     json: bool,
 }
 
 pub fn run(args: Args) -> Result<()> {
     let microgrid = super::load_microgrid(&args.microgrid)?;
-    let settings = EquilibriumSettings {
+    let settings = Validated::new(EquilibriumSettings {
         alpha_v: args.alpha_v,
         alpha_i: args.alpha_i,
-    };
+    })?;
     let solution = solve(&microgrid, &settings)?;
     if args.json {
         println!("{}", serde_json::to_string_pretty(&solution.to_block())?);

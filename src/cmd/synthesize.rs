@@ -2,6 +2,7 @@
 
 use anyhow::{bail, Result};
 use dcmg_designer::equilibrium::EquilibriumSettings;
+use dcmg_designer::settings::Validated;
 use dcmg_designer::synthesis::certified::CertifiedSettings;
 use dcmg_designer::synthesis::paper::PaperSettings;
 use dcmg_designer::synthesis::{self, Graph};
@@ -171,7 +172,7 @@ pub fn run(args: Args) -> Result<()> {
     };
     let mode = match args.mode {
         Mode::Local => synthesis::Mode::Local,
-        Mode::Certified => synthesis::Mode::Certified(CertifiedSettings {
+        Mode::Certified => synthesis::Mode::Certified(Validated::new(CertifiedSettings {
             graph,
             link_weight: args.link_weight,
             soft_factor: args.soft_factor,
@@ -182,8 +183,8 @@ pub fn run(args: Args) -> Result<()> {
             restarts: args.restarts,
             seed: args.seed,
             ..CertifiedSettings::default()
-        }),
-        Mode::Paper => synthesis::Mode::Paper(PaperSettings {
+        })?),
+        Mode::Paper => synthesis::Mode::Paper(Validated::new(PaperSettings {
             graph,
             p_dg: args.p_dg,
             p_line: args.p_line,
@@ -195,10 +196,10 @@ pub fn run(args: Args) -> Result<()> {
             eta: args.eta,
             gamma_bar: args.gamma_bar,
             ..PaperSettings::default()
-        }),
+        })?),
     };
     let settings = synthesis::Settings {
-        equilibrium: settings,
+        equilibrium: Validated::new(settings)?,
         mode,
     };
     let design = synthesis::design(&microgrid, &settings, &mut progress)?;

@@ -33,6 +33,7 @@ use crate::equilibrium::{self, EquilibriumSettings};
 use crate::error::DesignError;
 use crate::freq::{frequency_points, modulus_grid, resonance_frequencies, Response};
 use crate::linalg::{eigenvalues, spectral_abscissa};
+use crate::settings::{Validate, Validated};
 use crate::verify::{self, Output, Verification};
 use dcmg_fmu::design::{self, Design, Extra, SolverInfo};
 use dcmg_fmu::model::equations::{
@@ -85,8 +86,8 @@ impl Default for CertifiedSettings {
     }
 }
 
-impl CertifiedSettings {
-    pub fn validate(&self) -> Result<(), String> {
+impl Validate for CertifiedSettings {
+    fn validate(&self) -> Result<(), String> {
         let pos = |v: f64, name: &str| {
             if v.is_finite() && v >= 0.0 {
                 Ok(())
@@ -396,7 +397,7 @@ impl SplitMix {
 /// Run the structured H∞ search and verify the result.
 pub fn synthesize(
     microgrid: &Microgrid,
-    settings: &CertifiedSettings,
+    settings: &Validated<CertifiedSettings>,
 ) -> Result<CertifiedResult, DesignError> {
     let clock = std::time::Instant::now();
     let n = microgrid.n_dgs();
@@ -583,11 +584,10 @@ pub fn synthesize(
 /// `certified` mode: equilibrium, structured H∞ search, certificate.
 pub fn certified_design(
     microgrid: &Microgrid,
-    eq_settings: &EquilibriumSettings,
-    settings: &CertifiedSettings,
+    eq_settings: &Validated<EquilibriumSettings>,
+    settings: &Validated<CertifiedSettings>,
     progress: Progress,
 ) -> Result<Design, DesignError> {
-    settings.validate().map_err(DesignError::Settings)?;
     let t = Instant::now();
     let eq = equilibrium::solve(microgrid, eq_settings)?;
     progress(
@@ -729,14 +729,11 @@ mod tests {
         for name in ["paper-4dg", "paper-4dg-varied"] {
             for graph in [Graph::Hard, Graph::Soft] {
                 let m = example(name);
-                let r = synthesize(
-                    &m,
-                    &CertifiedSettings {
-                        graph,
-                        ..Default::default()
-                    },
-                )
-                .unwrap();
+                let settings = CertifiedSettings {
+                    graph,
+                    ..Default::default()
+                };
+                let r = synthesize(&m, &Validated::new(settings).unwrap()).unwrap();
                 check(&m, &r, graph);
                 // and it improves on the K = 0 start
                 assert!(r.verification.performance.as_ref().unwrap().0.value() < r.gamma_start);
@@ -758,16 +755,13 @@ mod tests {
             } else {
                 Graph::Hard
             };
-            let r = synthesize(
-                &m,
-                &CertifiedSettings {
-                    graph,
-                    iterations: if dgs > 8 { 6 } else { 25 },
-                    restarts: 0,
-                    ..Default::default()
-                },
-            )
-            .unwrap();
+            let settings = CertifiedSettings {
+                graph,
+                iterations: if dgs > 8 { 6 } else { 25 },
+                restarts: 0,
+                ..Default::default()
+            };
+            let r = synthesize(&m, &Validated::new(settings).unwrap()).unwrap();
             check(&m, &r, graph);
         }
     }

@@ -9,6 +9,7 @@
 use crate::equilibrium::{self, EquilibriumSettings};
 use crate::error::DesignError;
 use crate::linalg::max_real_eig;
+use crate::settings::Validated;
 use crate::tuning::robust_common_pi;
 use dcmg_fmu::design::{
     self, Certificate, Design, Distributed, LineIndices, LocalGains, SolverInfo,
@@ -21,7 +22,7 @@ use std::time::Instant;
 /// Build the local-only design.
 pub fn local_only(
     microgrid: &Microgrid,
-    settings: &EquilibriumSettings,
+    settings: &Validated<EquilibriumSettings>,
 ) -> Result<Design, DesignError> {
     let start = Instant::now();
     let eq = equilibrium::solve(microgrid, settings)?;
@@ -109,7 +110,7 @@ mod tests {
             let path = std::path::Path::new(env!("CARGO_MANIFEST_DIR"))
                 .join(format!("../examples/{name}.json"));
             let m = Microgrid::from_path(&path).unwrap();
-            let d = local_only(&m, &EquilibriumSettings::default()).unwrap();
+            let d = local_only(&m, &Validated::default()).unwrap();
             assert!(
                 d.certificate.max_real_eig < 0.0,
                 "{name}: {}",

@@ -28,6 +28,7 @@ pub use shared::Progress;
 
 use crate::equilibrium::EquilibriumSettings;
 use crate::error::DesignError;
+use crate::settings::Validated;
 use certified::CertifiedSettings;
 use dcmg_fmu::design::Design;
 use dcmg_fmu::Microgrid;
@@ -39,9 +40,9 @@ pub enum Mode {
     /// Common PI gains tuned on the networked loop, no consensus; not certified.
     Local,
     /// The paper's pipeline (Sec. V–VI).
-    Paper(PaperSettings),
+    Paper(Validated<PaperSettings>),
     /// Structured H∞ search, then a Riccati bounded-real certificate.
-    Certified(CertifiedSettings),
+    Certified(Validated<CertifiedSettings>),
 }
 
 impl Mode {
@@ -55,11 +56,12 @@ impl Mode {
     }
 }
 
-/// Everything a synthesis needs besides the microgrid.
+/// Everything a synthesis needs besides the microgrid; valid by construction, since each
+/// part is [`Validated`].
 #[derive(Debug, Clone, PartialEq)]
 pub struct Settings {
     /// Theorem 1's weights (every mode starts from the equilibrium).
-    pub equilibrium: EquilibriumSettings,
+    pub equilibrium: Validated<EquilibriumSettings>,
     pub mode: Mode,
 }
 
@@ -82,6 +84,7 @@ pub fn design(
 #[cfg(test)]
 mod tests {
     use super::*;
+    use crate::settings::Validate;
 
     /// Designs written by both modes parse back through the FMU's own reader.
     #[test]
@@ -93,13 +96,13 @@ mod tests {
         let mut log = |s: &str, _: f64, _: &str| stages.push(s.to_string());
         let run = |mode: Mode, log: Progress| {
             let settings = Settings {
-                equilibrium: EquilibriumSettings::default(),
+                equilibrium: Validated::default(),
                 mode,
             };
             design(&m, &settings, log).unwrap()
         };
-        let c = run(Mode::Certified(CertifiedSettings::default()), &mut log);
-        let p = run(Mode::Paper(PaperSettings::default()), &mut log);
+        let c = run(Mode::Certified(Validated::default()), &mut log);
+        let p = run(Mode::Paper(Validated::default()), &mut log);
         for d in [c, p] {
             let again = Design::from_json_str(&d.to_json_pretty(), "test").unwrap();
             assert_eq!(again, d);
@@ -108,5 +111,20 @@ mod tests {
         for s in ["equilibrium", "lines", "local", "global", "verification"] {
             assert!(stages.iter().any(|x| x.contains(s)), "{s}: {stages:?}");
         }
+    }
+
+    /// Every default is valid (what `Validated::default` relies on), and a bad knob is
+    /// refused with its name.
+    #[test]
+    fn default_settings_are_valid() {
+        assert!(EquilibriumSettings::default().validate().is_ok());
+        assert!(PaperSettings::default().validate().is_ok());
+        assert!(CertifiedSettings::default().validate().is_ok());
+        let bad = CertifiedSettings {
+            decay_fraction: 1.0,
+            ..Default::default()
+        };
+        let e = Validated::new(bad).unwrap_err().to_string();
+        assert!(e.starts_with("settings: decay_fraction"), "{e}");
     }
 }

@@ -48,6 +48,7 @@ use super::shared::{self, Progress};
 use crate::equilibrium::{self, EquilibriumSettings};
 use crate::error::DesignError;
 use crate::lmi::{Affine, Lmi, MatExpr, SolveOptions};
+use crate::settings::{Validate, Validated};
 use crate::verify::{self, Output};
 use dcmg_fmu::design::{Design, Extra, SolverInfo};
 use dcmg_fmu::model::equations::{it_index, v_index, Gains};
@@ -118,8 +119,8 @@ impl Default for PaperSettings {
     }
 }
 
-impl PaperSettings {
-    pub fn validate(&self) -> Result<(), String> {
+impl Validate for PaperSettings {
+    fn validate(&self) -> Result<(), String> {
         if !(self.nu_line < 0.0 && self.nu_line.is_finite()) {
             return Err(format!(
                 "nu_line must be < 0 (ν̄ = 0 makes X̄¹¹ = −p̄ν̄ = 0 and W singular), got {}",
@@ -778,7 +779,7 @@ pub fn global_design(
     microgrid: &Microgrid,
     local: &[(f64, f64)],
     lines: &[(f64, f64)],
-    s: &PaperSettings,
+    s: &Validated<PaperSettings>,
 ) -> Result<GlobalDesign, DesignError> {
     let t = Instant::now();
     let n = microgrid.n_dgs();
@@ -902,11 +903,10 @@ pub fn global_design(
 /// The whole paper pipeline and its design file.
 pub fn paper_design(
     microgrid: &Microgrid,
-    eq_settings: &EquilibriumSettings,
-    settings: &PaperSettings,
+    eq_settings: &Validated<EquilibriumSettings>,
+    settings: &Validated<PaperSettings>,
     progress: Progress,
 ) -> Result<Design, DesignError> {
-    settings.validate().map_err(DesignError::Settings)?;
     let t0 = Instant::now();
     let eq = equilibrium::solve(microgrid, eq_settings)?;
     progress(
@@ -1098,13 +1098,7 @@ mod tests {
     fn paper_mode_reports_its_certificate_truthfully() {
         let m = example("paper-4dg");
         let mut log = |_: &str, _: f64, _: &str| {};
-        let d = paper_design(
-            &m,
-            &EquilibriumSettings::default(),
-            &PaperSettings::default(),
-            &mut log,
-        )
-        .unwrap();
+        let d = paper_design(&m, &Validated::default(), &Validated::default(), &mut log).unwrap();
         let c = &d.certificate;
         let w_min = c.lmi_min_eig.unwrap();
         // holds iff every condition holds; with the printed structure W is indefinite
@@ -1141,7 +1135,13 @@ mod tests {
             slack: false,
             ..Default::default()
         };
-        let e = paper_design(&m, &EquilibriumSettings::default(), &s, &mut log).unwrap_err();
+        let e = paper_design(
+            &m,
+            &Validated::default(),
+            &Validated::new(s).unwrap(),
+            &mut log,
+        )
+        .unwrap_err();
         let text = e.to_string();
         assert!(
             text.starts_with("global: infeasible") && text.contains("minor"),
@@ -1153,9 +1153,14 @@ mod tests {
             max_sdp_dim: Some(10),
             ..Default::default()
         };
-        let text = paper_design(&m, &EquilibriumSettings::default(), &s, &mut log)
-            .unwrap_err()
-            .to_string();
+        let text = paper_design(
+            &m,
+            &Validated::default(),
+            &Validated::new(s).unwrap(),
+            &mut log,
+        )
+        .unwrap_err()
+        .to_string();
         assert!(text.contains("W_SS") && text.contains("minor"), "{text}");
     }
 
@@ -1169,23 +1174,30 @@ mod tests {
             c1: 1e-9,
             ..Default::default()
         };
-        let full = paper_design(&m, &EquilibriumSettings::default(), &s, &mut log).unwrap();
+        let full = paper_design(
+            &m,
+            &Validated::default(),
+            &Validated::new(s).unwrap(),
+            &mut log,
+        )
+        .unwrap();
         let s = PaperSettings {
             c1: 1e-9,
             max_sdp_dim: Some(10),
             ..Default::default()
         };
-        let red = paper_design(&m, &EquilibriumSettings::default(), &s, &mut log).unwrap();
-        let (a, b) = (full.certificate.slack_trace, red.certificate.slack_trace);
-        assert!((a - b).abs() <= 1e-3 * a, "{a} vs {b}");
-        // and the bisection's slack is never above the joint optimum's
-        let full = paper_design(
+        let red = paper_design(
             &m,
-            &EquilibriumSettings::default(),
-            &PaperSettings::default(),
+            &Validated::default(),
+            &Validated::new(s).unwrap(),
             &mut log,
         )
         .unwrap();
+        let (a, b) = (full.certificate.slack_trace, red.certificate.slack_trace);
+        assert!((a - b).abs() <= 1e-3 * a, "{a} vs {b}");
+        // and the bisection's slack is never above the joint optimum's
+        let full =
+            paper_design(&m, &Validated::default(), &Validated::default(), &mut log).unwrap();
         assert!(b <= full.certificate.slack_trace * (1.0 + 1e-6));
     }
 
