@@ -1,5 +1,8 @@
 //! `certified` mode: structured H∞ synthesis of the paper's controller, then a certificate.
 //!
+//! Uses: `equilibrium`, `tuning`, `linalg`, `freq`, `verify`, `settings`,
+//! `synthesis::graph`, `synthesis::shared`. Used by: `synthesis`.
+//!
 //! The controller keeps the paper's structure: PI loops `u_iL = kP_i Ṽ_i + kI_i ṽ_i`
 //! (paper Eq. (10)) and consensus on per-unit currents
 //! `u_iG = Σ_j k_ij (Ĩ_tj/P_nj − Ĩ_ti/P_ni)` (Eq. (12)), which is a weighted Laplacian row
@@ -12,7 +15,7 @@
 //! `λ = link_weight · γ_0` (γ_0 the K = 0 value). The H∞ norm is the peak of
 //! `σ_max(G(jω))` over a frequency set (0, the imaginary parts of A's 24 least damped
 //! oscillatory eigenvalues, a 32-point log grid, evaluated on the reduced system of
-//! [`crate::freq`] on both cores, then a golden-section refinement around the up to three
+//! [`crate::freq`] in parallel, then a golden-section refinement around the up to three
 //! best sampled maxima within 5 % of the best); its gradient at the peak is
 //! `∂σ/∂A_pq = Re(conj(b_p) a_q)` with `a = (jωI − A)⁻¹ E v`, `b = (jωI − A)⁻ᴴ Cᵀ u`
 //! (u, v the top singular vectors), and A is affine in θ. The L1 term is handled by a
@@ -23,9 +26,14 @@
 //! rate of the start), and the all-states norm at its sampled frequencies not above the
 //! K = 0 value of the start (it peaks at ω = 0 and its DC value does not depend on k).
 //!
-//! Restarts from a few random consensus gains; links below `prune_relative · max|k|` are
-//! pruned. Then [`crate::verify`] computes the exact norms (Hamiltonian iteration) and the
-//! Riccati bounded-real certificates; the reported γ is the certified bound.
+//! **Steps** of [`synthesize`]: the parametrisation θ ↦ gains (`Structure::new`), the start
+//! point and what it fixes (γ_0, σ_floor, the all-states cap, λ: `Search::start`), one
+//! proximal-gradient run from θ_0 and one from each of a few random consensus gains
+//! (`Search::descend`, `Search::restarts`), pruning of links below
+//! `prune_relative · max|k|` (`prune`); then [`crate::verify`] computes the exact norms
+//! (Hamiltonian iteration) and the Riccati bounded-real certificates of the final gains,
+//! and the reported γ is the certified bound. [`certified_design`] wraps it with the
+//! equilibrium into a design file.
 
 use super::graph::{is_physical, Graph};
 use super::shared::{self, num, Progress};
@@ -125,6 +133,72 @@ struct Structure {
 }
 
 impl Structure {
+    /// The parametrisation around the start gains `(kp0, ki0)`: θ holds kP_i/kP_scale,i and
+    /// kI_i/kI_scale,i (if the local gains are re-tuned) and k_ij/k_scale for the links the
+    /// graph allows, in the order of `pairs`.
+    fn new(
+        microgrid: &Microgrid,
+        settings: &CertifiedSettings,
+        kp0: Vec<f64>,
+        ki0: Vec<f64>,
+    ) -> Self {
+        let n = microgrid.n_dgs();
+        let rated: Vec<f64> = microgrid.i_rated().iter().copied().collect();
+        let physical = microgrid.physical_neighbours();
+        let mut pairs = Vec::new();
+        for i in 0..n {
+            for j in 0..n {
+                if i == j {
+                    continue;
+                }
+                let phys = is_physical(&physical, i, j);
+                if let Some(factor) = settings.graph.link_factor(phys, settings.soft_factor) {
+                    pairs.push((i, j, factor));
+                }
+            }
+        }
+        // k_ij / (P_nj L_ti) comparable with R_ti / L_ti when k ≈ R_t P_n: scale k by
+        // the mean of R_t · I_rated · 10 (one unit of θ is a strong link).
+        let k_scale = 10.0
+            * microgrid
+                .dgs
+                .iter()
+                .zip(&rated)
+                .map(|(d, r)| d.r_t * r)
+                .sum::<f64>()
+            / n as f64;
+        Self {
+            n,
+            pairs,
+            kp_scale: kp0.iter().map(|k| k.abs().max(0.1)).collect(),
+            ki_scale: ki0.iter().map(|k| k.abs().max(0.1)).collect(),
+            k_scale,
+            retune_local: settings.retune_local,
+            kp0,
+            ki0,
+            l_t: microgrid.dgs.iter().map(|d| d.l_t).collect(),
+            rated,
+        }
+    }
+
+    /// θ of the start gains with K = 0.
+    fn start_theta(&self) -> Vec<f64> {
+        let n = self.n;
+        let mut theta0 = vec![0.0; self.n_local() + self.pairs.len()];
+        if self.retune_local {
+            for i in 0..n {
+                theta0[i] = self.kp0[i] / self.kp_scale[i];
+                theta0[n + i] = self.ki0[i] / self.ki_scale[i];
+            }
+        }
+        theta0
+    }
+
+    /// The indices of θ's link entries (those the L1 term and the pruning act on).
+    fn links(&self) -> std::ops::Range<usize> {
+        self.n_local()..self.n_local() + self.pairs.len()
+    }
+
     fn n_local(&self) -> usize {
         if self.retune_local {
             2 * self.n
@@ -189,8 +263,8 @@ const GOLDEN_STEPS: usize = 18;
 
 /// Refined local maxima `(ω, σ)` of σ_max(G(jω)), largest first (at most `keep`).
 /// The frequency set: 0, the imaginary parts of the least damped oscillatory eigenvalues
-/// ([`resonance_frequencies`]; all of them were tried before, ≈ n/2 at 100 DGs), and a log
-/// grid of `grid` points over A's eigenvalue moduli (×0.1 … ×10).
+/// ([`resonance_frequencies`]), and a log grid of `grid` points over A's eigenvalue moduli
+/// (×0.1 … ×10).
 fn peaks(
     response: &Response,
     eig: &[nalgebra::Complex<f64>],
@@ -330,7 +404,6 @@ fn evaluate(
     })
 }
 
-/// The all-states peak estimate (same sampling and refinement).
 /// The all-states peak estimate of an evaluated point (its error system and eigenvalues).
 fn all_states_estimate(microgrid: &Microgrid, e: &Eval) -> f64 {
     let (sys, eig) = (&e.sys, &e.eig);
@@ -394,113 +467,128 @@ impl SplitMix {
     }
 }
 
-/// Run the structured H∞ search and verify the result.
-pub fn synthesize(
-    microgrid: &Microgrid,
-    settings: &Validated<CertifiedSettings>,
-) -> Result<CertifiedResult, DesignError> {
-    let clock = std::time::Instant::now();
-    let n = microgrid.n_dgs();
-    // start from common PI gains tuned on the networked loop (see `tuning`): an isolated-DG
-    // tuning leaves modes near -0.06 1/s that the decay floor would then protect
-    let start_pi = crate::tuning::robust_common_pi(microgrid, 0.1);
-    let (kp0, ki0) = (vec![start_pi.kp; n], vec![start_pi.ki; n]);
-    let rated: Vec<f64> = microgrid.i_rated().iter().copied().collect();
-    let physical = microgrid.physical_neighbours();
-    let mut pairs = Vec::new();
-    for i in 0..n {
-        for j in 0..n {
-            if i == j {
-                continue;
+/// The search problem: the parametrisation, its start point θ₀ and the constraints and
+/// weights derived from the start.
+struct Search<'a> {
+    microgrid: &'a Microgrid,
+    structure: Structure,
+    /// The output matrix of the objective's z = Ṽ.
+    c: DMatrix<f64>,
+    /// θ of the start: the start PI gains, K = 0.
+    theta0: Vec<f64>,
+    /// γ₀, the voltage-output peak of the start.
+    gamma_start: f64,
+    /// Decay rate σ₀ of the start (1/s).
+    decay_start: f64,
+    /// The decay-rate floor σ_floor (1/s).
+    decay_floor: f64,
+    /// The all-states norm of the start's PI gains with K = 0.
+    all_reference: f64,
+    /// The cap on the all-states estimate along the search.
+    all_cap: f64,
+    /// The L1 weight λ.
+    lambda: f64,
+}
+
+impl<'a> Search<'a> {
+    /// The start point: common PI gains tuned on the networked loop (see `tuning`; an
+    /// isolated-DG tuning leaves modes near −0.06 1/s that the decay floor would then
+    /// protect), no consensus; and what follows from it: γ₀, σ₀, σ_floor, the all-states
+    /// reference and cap, λ.
+    fn start(microgrid: &'a Microgrid, settings: &CertifiedSettings) -> Result<Self, DesignError> {
+        let n = microgrid.n_dgs();
+        let start_pi = crate::tuning::robust_common_pi(microgrid, 0.1);
+        let (kp0, ki0) = (vec![start_pi.kp; n], vec![start_pi.ki; n]);
+        let structure = Structure::new(microgrid, settings, kp0, ki0);
+        let c = voltage_output(microgrid);
+        let theta0 = structure.start_theta();
+        let start = match evaluate(microgrid, &structure, &theta0, &c) {
+            Some(e) if e.sigma.is_finite() => e,
+            other => {
+                return Err(DesignError::Infeasible {
+                    stage: "local",
+                    reason: format!(
+                        "the networked PI start (see tuning.rs) is not a stable loop (max Re λ = {:.4e} 1/s)",
+                        other.map_or(f64::NAN, |e| e.max_re)
+                    ),
+                })
             }
-            let phys = is_physical(&physical, i, j);
-            if let Some(factor) = settings.graph.link_factor(phys, settings.soft_factor) {
-                pairs.push((i, j, factor));
-            }
-        }
+        };
+        let gamma_start = start.sigma;
+        let decay_start = -start.max_re;
+        let decay_floor = settings.decay_fraction * decay_start;
+        let all_reference =
+            verify::all_states_norm_without_consensus(microgrid, &structure.kp0, &structure.ki0);
+        // the cap: the K = 0 value of the start, with half the tolerance kept for the certificate
+        let all_cap = all_reference * (1.0 + 0.3 * settings.all_gain_tolerance);
+        let lambda = settings.link_weight * gamma_start;
+        Ok(Self {
+            microgrid,
+            structure,
+            c,
+            theta0,
+            gamma_start,
+            decay_start,
+            decay_floor,
+            all_reference,
+            all_cap,
+            lambda,
+        })
     }
-    // k_ij / (P_nj L_ti) comparable with R_ti / L_ti when k ≈ R_t P_n: scale k by
-    // the mean of R_t · I_rated · 10 (one unit of θ is a strong link).
-    let k_scale = 10.0
-        * microgrid
-            .dgs
-            .iter()
-            .zip(&rated)
-            .map(|(d, r)| d.r_t * r)
-            .sum::<f64>()
-        / n as f64;
-    let structure = Structure {
-        n,
-        pairs,
-        kp_scale: kp0.iter().map(|k| k.abs().max(0.1)).collect(),
-        ki_scale: ki0.iter().map(|k| k.abs().max(0.1)).collect(),
-        k_scale,
-        retune_local: settings.retune_local,
-        kp0: kp0.clone(),
-        ki0: ki0.clone(),
-        l_t: microgrid.dgs.iter().map(|d| d.l_t).collect(),
-        rated,
-    };
-    let c = voltage_output(microgrid);
-    let n_local = structure.n_local();
-    let mut theta0 = vec![0.0; n_local + structure.pairs.len()];
-    if settings.retune_local {
-        for i in 0..n {
-            theta0[i] = kp0[i] / structure.kp_scale[i];
-            theta0[n + i] = ki0[i] / structure.ki_scale[i];
-        }
+
+    fn evaluate(&self, theta: &[f64]) -> Option<Eval> {
+        evaluate(self.microgrid, &self.structure, theta, &self.c)
     }
-    let start = match evaluate(microgrid, &structure, &theta0, &c) {
-        Some(e) if e.sigma.is_finite() => e,
-        other => {
-            return Err(DesignError::Infeasible {
-                stage: "local",
-                reason: format!(
-                    "the networked PI start (see tuning.rs) is not a stable loop (max Re λ = {:.4e} 1/s)",
-                    other.map_or(f64::NAN, |e| e.max_re)
-                ),
-            })
-        }
-    };
-    let gamma0 = start.sigma;
-    let decay_start = -start.max_re;
-    let decay_floor = settings.decay_fraction * decay_start;
-    let all_reference = verify::all_states_norm_without_consensus(microgrid, &kp0, &ki0);
-    // the cap: the K = 0 value of the start, with half the tolerance kept for the certificate
-    let all_cap = all_reference * (1.0 + 0.3 * settings.all_gain_tolerance);
-    let lambda = settings.link_weight * gamma0;
-    let l1 = |theta: &[f64]| -> f64 {
-        structure
+
+    /// The L1 term `λ Σ c_ij |θ_ij|`.
+    fn l1(&self, theta: &[f64]) -> f64 {
+        let off = self.structure.n_local();
+        self.structure
             .pairs
             .iter()
             .enumerate()
-            .map(|(p, &(_, _, w))| w * theta[n_local + p].abs())
+            .map(|(p, &(_, _, w))| w * theta[off + p].abs())
             .sum::<f64>()
-            * lambda
-    };
-    let feasible = |e: &Eval| -> bool {
-        e.sigma.is_finite()
-            && e.max_re <= -(1.0 + 1e-2) * decay_floor
-            && all_states_estimate(microgrid, e) <= all_cap
-    };
+            * self.lambda
+    }
 
-    let mut rng = SplitMix(settings.seed);
-    let mut best: Option<(f64, Vec<f64>)> = None;
-    let mut iterations = 0;
-    for restart in 0..=settings.restarts {
-        let mut theta = theta0.clone();
-        if restart > 0 {
-            for p in 0..structure.pairs.len() {
-                theta[n_local + p] = 0.3 * (rng.next() - 0.5);
-            }
+    /// The constraints: a finite peak, the decay floor (with a 1 % margin) and the
+    /// all-states cap.
+    fn feasible(&self, e: &Eval) -> bool {
+        e.sigma.is_finite()
+            && e.max_re <= -(1.0 + 1e-2) * self.decay_floor
+            && all_states_estimate(self.microgrid, e) <= self.all_cap
+    }
+
+    /// The proximal-gradient step of length t: a gradient step on σ, then soft thresholding
+    /// of the link entries by `t λ c_ij`.
+    fn proximal_step(&self, theta: &[f64], grad: &[f64], t: f64) -> Vec<f64> {
+        let off = self.structure.n_local();
+        let mut trial: Vec<f64> = theta.iter().zip(grad).map(|(x, g)| x - t * g).collect();
+        for (p, &(_, _, w)) in self.structure.pairs.iter().enumerate() {
+            let x = trial[off + p];
+            let thr = t * self.lambda * w;
+            trial[off + p] = x.signum() * (x.abs() - thr).max(0.0);
         }
-        let Some(mut cur) = evaluate(microgrid, &structure, &theta, &c) else {
-            continue;
-        };
-        if !feasible(&cur) {
-            continue;
+        trial
+    }
+
+    /// One proximal-gradient run from θ with a backtracking line search (a step is
+    /// accepted only if F decreases and the constraints hold), at most `iterations` steps;
+    /// it stops when no step is accepted or F stalls (relative gain < 10⁻⁵ eight times in a
+    /// row). Returns F and θ at its end, `None` if θ itself is not feasible; `used` counts
+    /// the iterations.
+    fn descend(
+        &self,
+        mut theta: Vec<f64>,
+        iterations: usize,
+        used: &mut usize,
+    ) -> Option<(f64, Vec<f64>)> {
+        let mut cur = self.evaluate(&theta)?;
+        if !self.feasible(&cur) {
+            return None;
         }
-        let mut f_cur = cur.sigma + l1(&theta);
+        let mut f_cur = cur.sigma + self.l1(&theta);
         let gnorm = cur
             .grad
             .iter()
@@ -510,23 +598,14 @@ pub fn synthesize(
             .max(1e-12);
         let mut t = 0.05 / gnorm * cur.sigma.max(1e-9);
         let mut stall = 0;
-        for _ in 0..settings.iterations {
-            iterations += 1;
+        for _ in 0..iterations {
+            *used += 1;
             let mut accepted = false;
             for _ in 0..12 {
-                let mut trial: Vec<f64> = theta
-                    .iter()
-                    .zip(&cur.grad)
-                    .map(|(x, g)| x - t * g)
-                    .collect();
-                for (p, &(_, _, w)) in structure.pairs.iter().enumerate() {
-                    let x = trial[n_local + p];
-                    let thr = t * lambda * w;
-                    trial[n_local + p] = x.signum() * (x.abs() - thr).max(0.0);
-                }
-                if let Some(e) = evaluate(microgrid, &structure, &trial, &c) {
-                    let f = e.sigma + l1(&trial);
-                    if f < f_cur && feasible(&e) {
+                let trial = self.proximal_step(&theta, &cur.grad, t);
+                if let Some(e) = self.evaluate(&trial) {
+                    let f = e.sigma + self.l1(&trial);
+                    if f < f_cur && self.feasible(&e) {
                         let gain = (f_cur - f) / f_cur;
                         stall = if gain < 1e-5 { stall + 1 } else { 0 };
                         theta = trial;
@@ -543,36 +622,75 @@ pub fn synthesize(
                 break;
             }
         }
-        if best.as_ref().is_none_or(|b| f_cur < b.0) {
-            best = Some((f_cur, theta));
-        }
+        Some((f_cur, theta))
     }
-    let mut theta = best.map(|b| b.1).unwrap_or(theta0);
-    let kmax = (0..structure.pairs.len())
-        .map(|p| theta[n_local + p].abs())
+
+    /// The restarts: one run from θ₀, then one from each of `restarts` random consensus
+    /// gains (θ_ij uniform in ±0.15, local gains at the start); the least F wins, θ₀ if no
+    /// run was feasible. Returns θ and the iterations used over all runs.
+    fn restarts(&self, settings: &CertifiedSettings) -> (Vec<f64>, usize) {
+        let mut rng = SplitMix(settings.seed);
+        let mut best: Option<(f64, Vec<f64>)> = None;
+        let mut iterations = 0;
+        for restart in 0..=settings.restarts {
+            let mut theta = self.theta0.clone();
+            if restart > 0 {
+                for k in self.structure.links() {
+                    theta[k] = 0.3 * (rng.next() - 0.5);
+                }
+            }
+            let Some((f, theta)) = self.descend(theta, settings.iterations, &mut iterations) else {
+                continue;
+            };
+            if best.as_ref().is_none_or(|b| f < b.0) {
+                best = Some((f, theta));
+            }
+        }
+        let theta = best.map(|b| b.1).unwrap_or_else(|| self.theta0.clone());
+        (theta, iterations)
+    }
+}
+
+/// Pruning: link entries with |θ_ij| ≤ `prune_relative` · max|θ_ij| become zero. Returns
+/// the number of nonzero links before.
+fn prune(structure: &Structure, theta: &mut [f64], prune_relative: f64) -> usize {
+    let kmax = structure
+        .links()
+        .map(|k| theta[k].abs())
         .fold(0.0, f64::max);
-    let links_before_pruning = (0..structure.pairs.len())
-        .filter(|&p| theta[n_local + p] != 0.0)
-        .count();
-    for p in 0..structure.pairs.len() {
-        if theta[n_local + p].abs() <= settings.prune_relative * kmax {
-            theta[n_local + p] = 0.0;
+    let before = structure.links().filter(|&k| theta[k] != 0.0).count();
+    for k in structure.links() {
+        if theta[k].abs() <= prune_relative * kmax {
+            theta[k] = 0.0;
         }
     }
-    let gains = structure.gains(&theta);
+    before
+}
+
+/// Run the structured H∞ search and verify the result: start point, restarts of the
+/// proximal-gradient descent, pruning, then [`verify::verify`] of the final gains (exact
+/// norms, Riccati and decay certificates) and the all-states bound against its reference.
+pub fn synthesize(
+    microgrid: &Microgrid,
+    settings: &Validated<CertifiedSettings>,
+) -> Result<CertifiedResult, DesignError> {
+    let clock = Instant::now();
+    let search = Search::start(microgrid, settings)?;
+    let (mut theta, iterations) = search.restarts(settings);
+    let links_before_pruning = prune(&search.structure, &mut theta, settings.prune_relative);
+    let gains = search.structure.gains(&theta);
     let search_seconds = clock.elapsed().as_secs_f64();
-    let verification = verify::verify(microgrid, &gains, Output::Voltage, Some(decay_floor));
-    let all_within_reference = verification
-        .all
-        .as_ref()
-        .is_some_and(|(_, cert)| cert.gamma <= (1.0 + settings.all_gain_tolerance) * all_reference);
+    let verification = verify::verify(microgrid, &gains, Output::Voltage, Some(search.decay_floor));
+    let all_within_reference = verification.all.as_ref().is_some_and(|(_, cert)| {
+        cert.gamma <= (1.0 + settings.all_gain_tolerance) * search.all_reference
+    });
     Ok(CertifiedResult {
         gains,
         verification,
-        gamma_start: gamma0,
-        all_reference,
-        decay_floor,
-        decay_start,
+        gamma_start: search.gamma_start,
+        all_reference: search.all_reference,
+        decay_floor: search.decay_floor,
+        decay_start: search.decay_start,
         iterations,
         links_before_pruning,
         all_within_reference,
