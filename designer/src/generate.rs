@@ -13,9 +13,12 @@
 //!   L_l = 10 mH; DG i's rating varies around Table I's rating of DG (i mod 4) + 1
 //!   (800, 700, 700, 900 W). V_nominal = 48 V with a ±5 % band, as the shipped files.
 //!
-//! The random numbers come from SplitMix64, written out here so that the same seed gives the
+//! The random numbers come from [`crate::rng::SplitMix64`], so that the same seed gives the
 //! same file on every machine and with every version of every dependency.
+//!
+//! Uses: `rng`. Used by: `dcmg generate`, the benchmarks and tests.
 
+use crate::rng::SplitMix64;
 use dcmg_fmu::microgrid::{Dg, Line, Load, Microgrid, SCHEMA};
 
 /// Knobs of the generator.
@@ -45,27 +48,9 @@ impl Default for GenerateOptions {
     }
 }
 
-/// SplitMix64 (Steele, Lea, Flood 2014): tiny, fast, and fixed forever.
-struct SplitMix64(u64);
-
-impl SplitMix64 {
-    fn next_u64(&mut self) -> u64 {
-        self.0 = self.0.wrapping_add(0x9E37_79B9_7F4A_7C15);
-        let mut z = self.0;
-        z = (z ^ (z >> 30)).wrapping_mul(0xBF58_476D_1CE4_E5B9);
-        z = (z ^ (z >> 27)).wrapping_mul(0x94D0_49BB_1331_11EB);
-        z ^ (z >> 31)
-    }
-
-    /// Uniform in [0, 1) with 53 random bits.
-    fn unit(&mut self) -> f64 {
-        (self.next_u64() >> 11) as f64 / (1u64 << 53) as f64
-    }
-
-    /// Uniform within ±`spread` of `mean`, rounded to 6 significant digits as the shipped files.
-    fn around(&mut self, mean: f64, spread: f64) -> f64 {
-        round6(mean * (1.0 + spread * (2.0 * self.unit() - 1.0)))
-    }
+/// Uniform within ±`spread` of `mean`, rounded to 6 significant digits as the shipped files.
+fn around(rng: &mut SplitMix64, mean: f64, spread: f64) -> f64 {
+    round6(mean * (1.0 + spread * (2.0 * rng.unit() - 1.0)))
 }
 
 fn round6(x: f64) -> f64 {
@@ -195,7 +180,7 @@ pub fn generate(options: &GenerateOptions) -> Result<Microgrid, GenerateError> {
         }
         _ => {}
     }
-    let mut rng = SplitMix64(options.seed);
+    let mut rng = SplitMix64::new(options.seed);
     let draw_points = |rng: &mut SplitMix64| -> Vec<(f64, f64)> {
         (0..n).map(|_| (rng.unit(), rng.unit())).collect()
     };
@@ -227,13 +212,13 @@ pub fn generate(options: &GenerateOptions) -> Result<Microgrid, GenerateError> {
     let dgs: Vec<Dg> = (0..n)
         .map(|i| Dg {
             id: format!("DG{}", i + 1),
-            p_rated: rng.around(TABLE_I_RATINGS[i % 4], s),
-            r_t: rng.around(0.05, s),
-            l_t: rng.around(0.01, s),
-            c_t: rng.around(0.0022, s),
+            p_rated: around(&mut rng, TABLE_I_RATINGS[i % 4], s),
+            r_t: around(&mut rng, 0.05, s),
+            l_t: around(&mut rng, 0.01, s),
+            c_t: around(&mut rng, 0.0022, s),
             load: Load {
-                r: Some(rng.around(5.0, s)),
-                i: rng.around(3.0, s),
+                r: Some(around(&mut rng, 5.0, s)),
+                i: around(&mut rng, 3.0, s),
                 p: 0.0,
             },
         })
@@ -248,8 +233,8 @@ pub fn generate(options: &GenerateOptions) -> Result<Microgrid, GenerateError> {
             id: format!("L{}", l + 1),
             from: dgs[i].id.clone(),
             to: dgs[j].id.clone(),
-            r: rng.around(0.02, s),
-            l: rng.around(0.01, s),
+            r: around(&mut rng, 0.02, s),
+            l: around(&mut rng, 0.01, s),
         })
         .collect();
     let name = options

@@ -28,6 +28,7 @@ extern crate openblas_src;
 // In dependency order: a module uses only modules declared above it.
 pub mod error;
 pub mod par;
+pub mod rng;
 pub mod settings;
 
 pub mod linalg;

@@ -1,6 +1,6 @@
 //! `certified` mode: structured H∞ synthesis of the paper's controller, then a certificate.
 //!
-//! Uses: `equilibrium`, `tuning`, `linalg`, `freq`, `verify`, `settings`,
+//! Uses: `equilibrium`, `tuning`, `linalg`, `freq`, `verify`, `settings`, `rng`,
 //! `synthesis::graph`, `synthesis::shared`. Used by: `synthesis`.
 //!
 //! The controller keeps the paper's structure: PI loops `u_iL = kP_i Ṽ_i + kI_i ṽ_i`
@@ -41,6 +41,7 @@ use crate::equilibrium::{self, EquilibriumSettings};
 use crate::error::DesignError;
 use crate::freq::{frequency_points, modulus_grid, resonance_frequencies, Response};
 use crate::linalg::{eigenvalues, spectral_abscissa};
+use crate::rng::SplitMix64;
 use crate::settings::{Validate, Validated};
 use crate::verify::{self, Output, Verification};
 use dcmg_fmu::design::{self, Design, Extra, SolverInfo};
@@ -456,17 +457,6 @@ impl CertifiedResult {
     }
 }
 
-struct SplitMix(u64);
-impl SplitMix {
-    fn next(&mut self) -> f64 {
-        self.0 = self.0.wrapping_add(0x9E37_79B9_7F4A_7C15);
-        let mut z = self.0;
-        z = (z ^ (z >> 30)).wrapping_mul(0xBF58_476D_1CE4_E5B9);
-        z = (z ^ (z >> 27)).wrapping_mul(0x94D0_49BB_1331_11EB);
-        ((z ^ (z >> 31)) >> 11) as f64 / (1u64 << 53) as f64
-    }
-}
-
 /// The search problem: the parametrisation, its start point θ₀ and the constraints and
 /// weights derived from the start.
 struct Search<'a> {
@@ -629,14 +619,14 @@ impl<'a> Search<'a> {
     /// gains (θ_ij uniform in ±0.15, local gains at the start); the least F wins, θ₀ if no
     /// run was feasible. Returns θ and the iterations used over all runs.
     fn restarts(&self, settings: &CertifiedSettings) -> (Vec<f64>, usize) {
-        let mut rng = SplitMix(settings.seed);
+        let mut rng = SplitMix64::new(settings.seed);
         let mut best: Option<(f64, Vec<f64>)> = None;
         let mut iterations = 0;
         for restart in 0..=settings.restarts {
             let mut theta = self.theta0.clone();
             if restart > 0 {
                 for k in self.structure.links() {
-                    theta[k] = 0.3 * (rng.next() - 0.5);
+                    theta[k] = 0.3 * (rng.unit() - 0.5);
                 }
             }
             let Some((f, theta)) = self.descend(theta, settings.iterations, &mut iterations) else {
