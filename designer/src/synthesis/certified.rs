@@ -37,21 +37,21 @@
 
 use super::graph::{is_physical, Graph};
 use super::shared::{self, num, Progress};
-use crate::equilibrium::{self, EquilibriumSettings};
+use crate::equilibrium::EquilibriumSettings;
 use crate::error::DesignError;
 use crate::freq::{frequency_points, modulus_grid, resonance_frequencies, Response};
 use crate::linalg::{eigenvalues, spectral_abscissa};
 use crate::rng::SplitMix64;
 use crate::settings::{Validate, Validated};
 use crate::verify::{self, Output, Verification};
-use dcmg_fmu::design::{self, Design, Extra, SolverInfo};
+use dcmg_fmu::design::{self, Design, Extra};
 use dcmg_fmu::model::equations::{
     error_system, int_index, it_index, v_index, voltage_output, Gains,
 };
 use dcmg_fmu::Microgrid;
 use nalgebra::DMatrix;
 use serde::{Deserialize, Serialize};
-use serde_json::{json, Value};
+use serde_json::json;
 use std::time::Instant;
 
 /// Knobs of the certified synthesis.
@@ -697,12 +697,7 @@ pub fn certified_design(
     progress: Progress,
 ) -> Result<Design, DesignError> {
     let t = Instant::now();
-    let eq = equilibrium::solve(microgrid, eq_settings)?;
-    progress(
-        "equilibrium",
-        t.elapsed().as_secs_f64(),
-        &format!("Theorem 1 QP {} (I_s = {:.4})", eq.status, eq.i_s),
-    );
+    let eq = shared::equilibrium_stage(microgrid, eq_settings, progress)?;
     progress(
         "lines",
         0.0,
@@ -748,13 +743,7 @@ pub fn certified_design(
             if holds { "hold" } else { "DO NOT hold" }
         ),
     );
-    let mut s = serde_json::Map::new();
-    s.insert("mode".into(), json!("certified"));
-    s.insert("alpha_v".into(), json!(eq_settings.alpha_v));
-    s.insert("alpha_i".into(), json!(eq_settings.alpha_i));
-    if let Value::Object(m) = serde_json::to_value(settings).expect("settings serialise") {
-        s.extend(m);
-    }
+    let mut s = shared::settings_map("certified", eq_settings, settings);
     s.insert("hinf_tol".into(), json!(verify::HINF_TOL));
     s.insert("performance_output".into(), json!("voltage"));
     let mut extra = Extra::new();
@@ -769,12 +758,11 @@ pub fn certified_design(
     let lmi = r.verification.performance.as_ref().map(|p| p.1.lmi_min_eig);
     let cert = shared::certificate_block(&r.verification, Output::Voltage, holds, lmi, 0.0, extra);
     let gamma = cert.gamma;
-    let solver = SolverInfo {
-        name: "clarabel (equilibrium) + structured H-inf search + Riccati certificate".into(),
-        seconds: t.elapsed().as_secs_f64(),
-        status: if holds { "Certified" } else { "NotCertified" }.into(),
-        extra: Default::default(),
-    };
+    let solver = shared::solver_info(
+        "clarabel (equilibrium) + structured H-inf search + Riccati certificate",
+        t,
+        if holds { "Certified" } else { "NotCertified" },
+    );
     Ok(shared::assemble(
         microgrid, s, &eq, &r.gains, None, None, gamma, cert, solver,
     ))

@@ -45,12 +45,12 @@
 
 use super::graph::{is_physical, Graph};
 use super::shared::{self, Progress};
-use crate::equilibrium::{self, EquilibriumSettings};
+use crate::equilibrium::EquilibriumSettings;
 use crate::error::DesignError;
 use crate::lmi::{Affine, Lmi, MatExpr, SolveOptions};
 use crate::settings::{Validate, Validated};
 use crate::verify::{self, Output};
-use dcmg_fmu::design::{Design, Extra, SolverInfo};
+use dcmg_fmu::design::{Design, Extra};
 use dcmg_fmu::model::equations::{it_index, v_index, Gains};
 use dcmg_fmu::Microgrid;
 use nalgebra::DMatrix;
@@ -908,12 +908,7 @@ pub fn paper_design(
     progress: Progress,
 ) -> Result<Design, DesignError> {
     let t0 = Instant::now();
-    let eq = equilibrium::solve(microgrid, eq_settings)?;
-    progress(
-        "equilibrium",
-        t0.elapsed().as_secs_f64(),
-        &format!("Theorem 1 QP {} (I_s = {:.4})", eq.status, eq.i_s),
-    );
+    let eq = shared::equilibrium_stage(microgrid, eq_settings, progress)?;
     let t = Instant::now();
     let lines = line_indices(microgrid, settings.nu_line)?;
     progress(
@@ -982,13 +977,7 @@ pub fn paper_design(
             if holds { "holds" } else { "does NOT hold" }
         ),
     );
-    let mut sm = serde_json::Map::new();
-    sm.insert("mode".into(), json!("paper"));
-    sm.insert("alpha_v".into(), json!(eq_settings.alpha_v));
-    sm.insert("alpha_i".into(), json!(eq_settings.alpha_i));
-    if let serde_json::Value::Object(m) = serde_json::to_value(settings).expect("serialise") {
-        sm.extend(m);
-    }
+    let mut sm = shared::settings_map("paper", eq_settings, settings);
     sm.insert("performance_output".into(), json!("all"));
     let mut extra = Extra::new();
     extra.insert("paper_gamma".into(), json!(gamma));
@@ -1012,12 +1001,7 @@ pub fn paper_design(
     // the paper's own bound is γ = √γ̃; the Riccati bound stays under its own key
     cert.gamma = Some(gamma);
     cert.gamma_all = Some(gamma);
-    let solver = SolverInfo {
-        name: "clarabel".into(),
-        seconds: t0.elapsed().as_secs_f64(),
-        status: global.status.clone(),
-        extra: Default::default(),
-    };
+    let solver = shared::solver_info("clarabel", t0, &global.status);
     Ok(shared::assemble(
         microgrid,
         sm,

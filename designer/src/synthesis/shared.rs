@@ -1,7 +1,8 @@
-//! What every synthesis mode shares: the progress callback, the design file's
-//! `certificate` block from a verification, and the assembly of the design file.
+//! What every synthesis mode shares: the progress callback, the equilibrium stage, the
+//! design file's `settings` map, its `certificate` block from a verification, and the
+//! assembly of the design file.
 //!
-//! Uses: `equilibrium`, `certificate` (its result types), `verify`. Used by:
+//! Uses: `equilibrium`, `settings`, `certificate` (its result types), `verify`. Used by:
 //! `synthesis::local`, `synthesis::paper`, `synthesis::certified`.
 //!
 //! Stages (each reported to the progress callback with its wall-clock time):
@@ -10,17 +11,54 @@
 //! H∞ norms, Riccati certificates; see [`crate::verify`]).
 
 use crate::certificate::{GainCertificate, HinfNorm};
-use crate::equilibrium;
+use crate::equilibrium::{self, EquilibriumSettings, EquilibriumSolution};
+use crate::error::DesignError;
+use crate::settings::Validated;
 use crate::verify::{Output, Verification};
 use dcmg_fmu::design::{
     self, Certificate, Design, Distributed, Extra, LineIndices, LocalGains, SolverInfo,
 };
 use dcmg_fmu::model::equations::Gains;
 use dcmg_fmu::Microgrid;
-use serde_json::{json, Value};
+use serde::Serialize;
+use serde_json::{json, Map, Value};
+use std::time::Instant;
 
 /// A progress report: stage name, seconds it took, one-line detail.
 pub type Progress<'a> = &'a mut dyn FnMut(&str, f64, &str);
+
+/// The `equilibrium` stage: Theorem 1, reported to `progress`.
+pub fn equilibrium_stage(
+    microgrid: &Microgrid,
+    settings: &Validated<EquilibriumSettings>,
+    progress: Progress,
+) -> Result<EquilibriumSolution, DesignError> {
+    let t = Instant::now();
+    let eq = equilibrium::solve(microgrid, settings)?;
+    progress(
+        "equilibrium",
+        t.elapsed().as_secs_f64(),
+        &format!("Theorem 1 QP {} (I_s = {:.4})", eq.status, eq.i_s),
+    );
+    Ok(eq)
+}
+
+/// The design file's `settings`: the mode, Theorem 1's weights and the mode's knobs (a
+/// struct or a JSON object, whose fields become keys).
+pub fn settings_map(
+    mode: &str,
+    equilibrium: &EquilibriumSettings,
+    knobs: &impl Serialize,
+) -> Map<String, Value> {
+    let mut s = Map::new();
+    s.insert("mode".into(), json!(mode));
+    s.insert("alpha_v".into(), json!(equilibrium.alpha_v));
+    s.insert("alpha_i".into(), json!(equilibrium.alpha_i));
+    if let Value::Object(m) = serde_json::to_value(knobs).expect("settings serialise") {
+        s.extend(m);
+    }
+    s
+}
 
 /// A finite number, or `null`.
 pub(super) fn num(x: f64) -> Value {
@@ -97,11 +135,22 @@ fn gain_json(h: &HinfNorm, c: &GainCertificate) -> Value {
     })
 }
 
+/// The design file's `solver` block: what ran, the wall-clock seconds since `start`, and
+/// the outcome.
+pub fn solver_info(name: &str, start: Instant, status: &str) -> SolverInfo {
+    SolverInfo {
+        name: name.into(),
+        seconds: start.elapsed().as_secs_f64(),
+        status: status.into(),
+        extra: Default::default(),
+    }
+}
+
 /// The parts every design shares.
 #[allow(clippy::too_many_arguments)]
 pub fn assemble(
     microgrid: &Microgrid,
-    settings: serde_json::Map<String, Value>,
+    settings: Map<String, Value>,
     eq: &equilibrium::EquilibriumSolution,
     gains: &Gains,
     local_indices: Option<&[(f64, f64)]>,
