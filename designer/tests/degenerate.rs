@@ -1,4 +1,4 @@
-//! Degenerate microgrids through every design mode (issue 7, item 5).
+//! Degenerate microgrids through every design mode.
 //!
 //! The inputs are the files of `tests/fixtures/degenerate/` (each a variation of
 //! `examples/paper-4dg.json`; their `name` says what is degenerate). A microgrid the format
@@ -8,19 +8,26 @@
 //!
 //! * fail with one single-line [`DesignError`] naming its stage (`equilibrium`, `lines`,
 //!   `local`, `global`), or
-//! * return a design whose claims are true, checked here independently of the designer:
-//!   the design file parses back (the FMU would load it); the equilibrium satisfies the
-//!   steady-state equations (KCL at every DG `I_t = Y V + I_L + B i`, Ohm on every line
-//!   `R i = Bᵀ V`, proportional sharing `I_t = I_s I_rated`, `V` in the band) up to a
-//!   relative 1e-6; the reported `max_real_eig` equals (relative 1e-6) the spectral
-//!   abscissa of the error system rebuilt from the file's gains, computed after balancing
-//!   (as LAPACK does; the designer's own eigenvalues are not balanced); and if `certificate.holds`, that abscissa is
+//! * return a design whose claims are true, checked here from the file: the design file
+//!   parses back (the FMU would load it); the equilibrium satisfies the steady-state
+//!   equations (KCL at every DG `I_t = Y V + I_L + B i`, Ohm on every line `R i = Bᵀ V`,
+//!   proportional sharing `I_t = I_s I_rated`, `V` in the band) up to a relative 1e-6; the
+//!   reported `max_real_eig` equals (relative 1e-6) the spectral abscissa of the error
+//!   system rebuilt from the file's gains; and if `certificate.holds`, that abscissa is
 //!   negative and every reported H∞ value is finite and below its γ.
+//!
+//! The abscissa is computed by nalgebra's QR iteration, not the designer's faer Schur
+//! form, on the matrix balanced by the designer's own `linalg::balance` (without balancing
+//! no QR iteration is accurate on the 1 nH grids). The balancing is thus shared with the
+//! designer; the check that shares nothing with it is numpy's `eigvals` (LAPACK's own
+//! balancing and QR) on the error system rebuilt in Python, in
+//! `tests/python/test_reliability_designer.py`.
 //!
 //! Physically impossible demands (loads above the total rating, a voltage band of zero or
 //! 2 µV width while sharing needs about 13 mV across the lines) must fail at the
 //! `equilibrium` stage.
 
+use dcmg_designer::linalg::balance;
 use dcmg_designer::settings::Validated;
 use dcmg_designer::synthesis::{self, Settings};
 use dcmg_designer::DesignError;
@@ -33,7 +40,7 @@ use std::sync::mpsc;
 use std::time::{Duration, Instant};
 
 const STAGES: [&str; 4] = ["equilibrium", "lines", "local", "global"];
-/// Per mode and microgrid; the shipped 4-DG grid takes well under a second per mode.
+/// Per mode and microgrid: a guard against a hanging stage, far above a normal run.
 const TIME_LIMIT: Duration = Duration::from_secs(60);
 
 fn path(name: &str) -> PathBuf {
@@ -98,38 +105,8 @@ fn run(microgrid: &Microgrid, mode: Mode) -> (Outcome, f64) {
     (outcome, start.elapsed().as_secs_f64())
 }
 
-/// Parlett–Reinsch balancing (what LAPACK's `dgebal` does before `dgeev`): a diagonal
-/// similarity `D⁻¹ A D` with powers of 2 that makes each row and column norm alike. The
-/// eigenvalues do not change, but their computed values do: the error system of a grid
-/// with 1 nH inductances has entries from 1 to 1e19, and an unbalanced Schur form is off
-/// by orders of magnitude there.
-fn balance(a: &DMatrix<f64>) -> DMatrix<f64> {
-    let mut a = a.clone();
-    let n = a.nrows();
-    for _sweep in 0..200 {
-        let mut changed = false;
-        for i in 0..n {
-            let c: f64 = (0..n).filter(|&j| j != i).map(|j| a[(j, i)].abs()).sum();
-            let r: f64 = (0..n).filter(|&j| j != i).map(|j| a[(i, j)].abs()).sum();
-            if c == 0.0 || r == 0.0 {
-                continue;
-            }
-            let f = 2f64.powi((0.5 * (r / c).log2()).round() as i32);
-            if c * f + r / f < 0.95 * (c + r) {
-                changed = true;
-                for j in 0..n {
-                    a[(j, i)] *= f;
-                    a[(i, j)] /= f;
-                }
-            }
-        }
-        if !changed {
-            break;
-        }
-    }
-    a
-}
-
+/// `max Re λ(A)` by nalgebra's eigenvalues of the balanced matrix (see the module
+/// documentation); NaN for a non-finite matrix.
 fn spectral_abscissa(a: &DMatrix<f64>) -> f64 {
     if a.iter().any(|x| !x.is_finite()) {
         return f64::NAN;
@@ -151,7 +128,7 @@ fn truthful(microgrid: &Microgrid, d: &Design) -> Result<(), String> {
     let back = Design::from_json_str(&text, "design.json")
         .map_err(|e| format!("the written design does not parse back: {e}"))?;
     let n = microgrid.n_dgs();
-    // Equilibrium (steady state of the plant of FORMAT.md / DESIGN-FORMAT.md).
+    // Equilibrium: the plant's steady state (KCL, Ohm, sharing, band).
     let e = &back.equilibrium;
     let v = DVector::from_column_slice(&e.v_ref);
     let it = DVector::from_column_slice(&e.i_t);
@@ -324,7 +301,8 @@ fn parallel_lines() {
 }
 
 /// 1 nH inductances put entries of 1e19 next to 1e-2 in A; the designer's eigenvalues are
-/// computed on the balanced matrix, so its max_real_eig agrees with the independent one.
+/// computed on the balanced matrix, so its max_real_eig agrees with nalgebra's (and with
+/// numpy's in the Python test).
 #[test]
 fn tiny_inductances_everywhere() {
     check("tiny-inductances", None);
