@@ -1,6 +1,9 @@
 //! Order-preserving parallel map over independent evaluations (scoped std threads, one
 //! chunk per available core). The designer's sweeps (decay rates over a PI grid, σ_max
-//! over a frequency set) are embarrassingly parallel; the machines have two cores.
+//! over a frequency set) are embarrassingly parallel, and each item's result does not
+//! depend on the number of threads.
+//!
+//! Uses: nothing of this crate. Used by: `certificate`, `tuning`, `synthesis::certified`.
 
 /// `items.iter().map(f).collect()`, computed on up to `available_parallelism()` threads.
 /// Falls back to the sequential map for short inputs or a single core.

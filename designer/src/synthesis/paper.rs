@@ -654,10 +654,9 @@ fn binding_error(w: &MatExpr, net: &Network, s: &PaperSettings, what: &str) -> D
 /// Clarabel options of Theorem 3. W is sparse (its zero pattern is structural: `Lmi`
 /// emits no entries for identically zero positions), so Clarabel's chordal decomposition
 /// splits the one PSD cone into its cliques. They are not merged: Clarabel 0.11.1's default
-/// clique-graph merge panics on the 100-DG pattern, and its parent–child merge returned a
-/// slack 0.7 % below the exact Schur-reduced bisection's minimum on paper-4dg (the test
-/// `schur_reduction_agrees_with_the_full_lmi`), i.e. an inaccurate point; unmerged is as
-/// fast at 10 and 100 DGs.
+/// clique-graph merge panics on the 100-DG pattern, and its parent–child merge returns an
+/// inaccurate point on paper-4dg (`schur_reduction_agrees_with_the_full_lmi` catches it;
+/// BENCHMARKS.md has the figures).
 fn global_options() -> SolveOptions {
     SolveOptions::new(1e-8, 300).merge("none")
 }
