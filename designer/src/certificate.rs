@@ -32,8 +32,8 @@
 //!    equation `AᵀP + PA + PEEᵀP/γ² + CᵀC + εI = 0` (the H∞ norm of `[C; √ε I]` is still
 //!    below γ for small ε). Then `R(P) = −εI` in exact arithmetic; we **recompute** R(P)
 //!    in floating point and prove `−R(P) ≻ 0` and `P ≻ 0` by Cholesky factorisations,
-//!    reporting λmin of both. The Riccati solution is [`crate::linalg::riccati`] (the stable
-//!    invariant subspace `[I; P]` of the Hamiltonian, by the matrix sign function).
+//!    reporting λmin of both. The Riccati solution is [`crate::linalg::riccati`] (the
+//!    stable invariant subspace `[I; P]` of the Hamiltonian, by the matrix sign function).
 //! 4. **Decay-rate floor**: `max Re λ(A) ≤ −σ` is proved by the Lyapunov certificate of
 //!    `A + σI`: the same solver with `E = 0` gives `P` with `(A+σI)ᵀP + P(A+σI) = −I`,
 //!    then Cholesky of P and of `−((A+σI)ᵀP + P(A+σI))`.

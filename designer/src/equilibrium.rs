@@ -9,9 +9,9 @@
 //! ```
 //!
 //! Proportional sharing (Remark 2) asks `I_tE = P_n 1 I_s`, with `P_n = diag(I_rated,i)` in
-//! amperes (the per-unit base of the microgrid format, `I_rated,i = p_rated,i / v_nominal`),
-//! hence the steady-state input `u_iS = V_ri + R_ti I_rated,i I_s`. Theorem 1 picks `V_r`
-//! and `I_s` by the convex QP
+//! amperes (the per-unit base of the microgrid format: `I_rated,i = p_rated,i /
+//! v_nominal`), hence the steady-state input `u_iS = V_ri + R_ti I_rated,i I_s`. Theorem 1
+//! picks `V_r` and `I_s` by the convex QP
 //!
 //! ```text
 //!   min  α_V ‖V_r − V̄_r 1‖² + α_I I_s

@@ -7,8 +7,8 @@
 //! **Reduced evaluation** ([`Response`]) by block elimination of the states that do not
 //! couple to each other. In the error system (`dcmg_fmu::model::equations`) no line
 //! current couples directly to another line current or to an integrator, and no integrator
-//! couples to another integrator: with S the set of such states (found from A's sparsity, greedily, so that
-//! `A_SS` is diagonal) and T the rest, `Z = jωI − A` splits as
+//! couples to another integrator: with S the set of such states (found from A's sparsity,
+//! greedily, so that `A_SS` is diagonal) and T the rest, `Z = jωI − A` splits as
 //!
 //! ```text
 //!   [ Z_TT  Z_TS ] [x_T]   [b_T]        D = Z_SS = diag(jω − a_ss),

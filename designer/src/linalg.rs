@@ -14,8 +14,8 @@
 //!   adjoint. [`inverse_and_log_det`]: from the real LU with partial pivoting.
 //! * [`sigma_max`] of a complex matrix G: `√λ_max` of the Hermitian Gram matrix of G's
 //!   smaller side (`G Gᴴ` or `Gᴴ G`) when that side has at most [`GRAM_MAX`] entries,
-//!   otherwise Lanczos on `GᴴG` with full reorthogonalisation (a lower bound converging from
-//!   below; it stops when the top Ritz value changes by less than 10⁻¹³ relative).
+//!   otherwise Lanczos on `GᴴG` with full reorthogonalisation (a lower bound converging
+//!   from below; it stops when the top Ritz value changes by less than 10⁻¹³ relative).
 //!   [`top_singular_triplets`]: the triplets near σ_max from the same Gram matrix.
 //! * [`symmetric_eigenvalues`], [`min_eig`] (λmin of `(M + Mᵀ)/2`), and
 //!   [`is_positive_definite`] by Cholesky (a proof up to rounding in the pivots).

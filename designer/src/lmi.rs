@@ -1,5 +1,7 @@
 //! A small LMI modelling layer over Clarabel.
 //!
+//! Uses: `error` (its tests also use `linalg`). Used by: `synthesis::paper`, `secondary`.
+//!
 //! Decision variables are scalars `x_k`; an [`Affine`] is `c₀ + Σ_k c_k x_k`; a
 //! [`MatExpr`] is a dense matrix of affine entries. Constraints:
 //!

@@ -1,6 +1,9 @@
 //! The `certificate` block of every design: the checks of [`crate::certificate`] applied
 //! to the closed loop the FMU runs (`dcmg_fmu::model::equations::error_system`).
 //!
+//! Uses: `linalg`, `certificate`. Used by: `synthesis` (the paper and certified modes and
+//! the certificate block).
+//!
 //! Disturbances are always `w = (w_v, w_c per DG, w̄ per line)`; the outputs are
 //! `z = Ṽ` (`"voltage"`, [`voltage_output`]) and `z = x̃` (`"all"`, the paper's z_c with
 //! H = I, H̄ = I). The reported `hinf_*` are lower bounds from the Hamiltonian iteration

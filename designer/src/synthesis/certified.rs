@@ -1,7 +1,7 @@
 //! `certified` mode: structured H∞ synthesis of the paper's controller, then a certificate.
 //!
-//! Uses: `equilibrium`, `tuning`, `linalg`, `freq`, `verify`, `settings`, `rng`,
-//! `synthesis::graph`, `synthesis::shared`. Used by: `synthesis`.
+//! Uses: `error`, `settings`, `rng`, `par`, `linalg`, `freq`, `verify`, `equilibrium`,
+//! `tuning`, `synthesis::graph`, `synthesis::shared`. Used by: `synthesis`.
 //!
 //! The controller keeps the paper's structure: PI loops `u_iL = kP_i Ṽ_i + kI_i ṽ_i`
 //! (paper Eq. (10)) and consensus on per-unit currents

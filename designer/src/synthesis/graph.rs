@@ -1,6 +1,7 @@
 //! Which DGs may talk: the communication graph both co-design modes choose links from.
 //!
-//! Uses: nothing of this crate. Used by: `synthesis::paper`, `synthesis::certified`, the CLI.
+//! Uses: nothing of this crate. Used by: `synthesis::paper`, `synthesis::certified`, the
+//! CLI.
 //!
 //! On the `hard` graph only DGs joined by a line (physical neighbours) may be linked; on
 //! the `soft` graph every ordered pair may, a non-physical link costing `soft_factor` times

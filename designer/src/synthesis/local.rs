@@ -3,8 +3,8 @@
 //! usable, uncertified loop (the `certificate` block says so), and the gains `certified`
 //! mode starts from.
 //!
-//! Uses: `equilibrium`, `tuning`, `linalg`, `settings`, `synthesis::shared`. Used by:
-//! `synthesis` (and, re-exported as `crate::baseline`, the FMU crates' tests).
+//! Uses: `error`, `settings`, `linalg`, `equilibrium`, `tuning`, `synthesis::shared`.
+//! Used by: `synthesis` (and, re-exported as `crate::baseline`, the FMU crates' tests).
 
 use super::shared;
 use crate::equilibrium::{self, EquilibriumSettings};

@@ -1,7 +1,8 @@
 //! From a microgrid to a design file: the three synthesis modes behind one entry,
 //! [`design`].
 //!
-//! Uses: `equilibrium` and the modules below. Used by: the CLI (`dcmg synthesize`).
+//! Uses: `error`, `settings`, `equilibrium` and the submodules below. Used by: the CLI
+//! (`dcmg synthesize`) and the designer's integration tests.
 //!
 //! As a solver library keeps its settings, its solver and its result apart, so does this:
 //! [`Settings`] (Theorem 1's weights and one [`Mode`] with that mode's knobs) goes in, the

@@ -1,6 +1,9 @@
 //! `paper` mode: the paper's pipeline (Sec. V–VI), with its printed errors corrected only
 //! where the printed form cannot be evaluated, and its certificate status reported as it is.
 //!
+//! Uses: `error`, `settings`, `linalg`, `verify`, `equilibrium`, `lmi`, `synthesis::graph`,
+//! `synthesis::shared`. Used by: `synthesis`.
+//!
 //! 1. **Lines** (Lemma "LineDissipativityStep"): each line error subsystem
 //!    `Ĩ_l' = −(R_l/L_l) Ĩ_l + (1/L_l) ū_l` (input ū_l the voltage across it) is
 //!    IF-OFP(ν̄_l, ρ̄_l) iff ∃ P̄_l > 0:

@@ -2,8 +2,8 @@
 //! design file's `settings` map, its `certificate` block from a verification, and the
 //! assembly of the design file.
 //!
-//! Uses: `equilibrium`, `settings`, `certificate` (its result types), `verify`. Used by:
-//! `synthesis::local`, `synthesis::paper`, `synthesis::certified`.
+//! Uses: `error`, `settings`, `certificate` (its result types), `verify`, `equilibrium`.
+//! Used by: `synthesis::local`, `synthesis::paper`, `synthesis::certified`.
 //!
 //! Stages (each reported to the progress callback with its wall-clock time):
 //! `equilibrium` (Theorem 1), `lines` (line passivity indices, paper mode), `local`
