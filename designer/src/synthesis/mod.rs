@@ -16,7 +16,8 @@
 //!   penalty, pruning, then the Riccati and Lyapunov certificates.
 //!
 //! The modes share [`graph`] (which DGs may talk) and [`shared`] (the progress callback,
-//! the `certificate` block and the assembly of the design file); no mode uses another.
+//! the equilibrium stage, the design file's `settings`, `certificate` and `solver` blocks
+//! and its assembly); no mode uses another.
 
 pub mod certified;
 pub mod graph;
@@ -46,17 +47,6 @@ pub enum Mode {
     Certified(Validated<CertifiedSettings>),
 }
 
-impl Mode {
-    /// The mode's name as the design file's `settings.mode` spells it.
-    pub fn name(&self) -> &'static str {
-        match self {
-            Mode::Local => "local",
-            Mode::Paper(_) => "paper",
-            Mode::Certified(_) => "certified",
-        }
-    }
-}
-
 /// Everything a synthesis needs besides the microgrid; valid by construction, since each
 /// part is [`Validated`].
 #[derive(Debug, Clone, PartialEq)]
@@ -67,7 +57,7 @@ pub struct Settings {
 }
 
 /// Synthesise a design in the chosen mode; `progress` hears of each stage (the `local`
-/// mode has a single stage and reports none).
+/// mode reports none).
 pub fn design(
     microgrid: &Microgrid,
     settings: &Settings,

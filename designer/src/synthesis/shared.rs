@@ -1,6 +1,6 @@
 //! What every synthesis mode shares: the progress callback, the equilibrium stage, the
-//! design file's `settings` map, its `certificate` block from a verification, and the
-//! assembly of the design file.
+//! design file's `settings` map, its `certificate` block from a verification, its `solver`
+//! block, and the assembly of the design file.
 //!
 //! Uses: `error`, `settings`, `certificate` (its result types), `verify`, `equilibrium`.
 //! Used by: `synthesis::local`, `synthesis::paper`, `synthesis::certified`.
