@@ -19,7 +19,9 @@
 //! Uses: `rng`. Used by: `dcmg generate`, the benchmarks and tests.
 
 use crate::rng::SplitMix64;
-use dcmg_fmu::microgrid::{Dg, Line, Load, Microgrid, SCHEMA};
+use dcmg_fmu::microgrid::{
+    Dg, Line, Load, Microgrid, DEFAULT_I_MAX_PER_I_RATED, DEFAULT_V_IN_PER_V_NOMINAL, SCHEMA,
+};
 
 /// Knobs of the generator.
 #[derive(Debug, Clone, PartialEq)]
@@ -62,6 +64,8 @@ fn round6(x: f64) -> f64 {
     (x * scale).round() / scale
 }
 
+/// Nominal voltage of every generated microgrid (V), as the shipped files.
+const V_NOMINAL: f64 = 48.0;
 const TABLE_I_RATINGS: [f64; 4] = [800.0, 700.0, 700.0, 900.0];
 const MAX_DRAWS: usize = 10_000;
 
@@ -210,17 +214,25 @@ pub fn generate(options: &GenerateOptions) -> Result<Microgrid, GenerateError> {
 
     let s = options.spread;
     let dgs: Vec<Dg> = (0..n)
-        .map(|i| Dg {
-            id: format!("DG{}", i + 1),
-            p_rated: around(&mut rng, TABLE_I_RATINGS[i % 4], s),
-            r_t: around(&mut rng, 0.05, s),
-            l_t: around(&mut rng, 0.01, s),
-            c_t: around(&mut rng, 0.0022, s),
-            load: Load {
-                r: Some(around(&mut rng, 5.0, s)),
-                i: around(&mut rng, 3.0, s),
-                p: 0.0,
-            },
+        .map(|i| {
+            let p_rated = around(&mut rng, TABLE_I_RATINGS[i % 4], s);
+            Dg {
+                id: format!("DG{}", i + 1),
+                p_rated,
+                r_t: around(&mut rng, 0.05, s),
+                l_t: around(&mut rng, 0.01, s),
+                c_t: around(&mut rng, 0.0022, s),
+                load: Load {
+                    r: Some(around(&mut rng, 5.0, s)),
+                    i: around(&mut rng, 3.0, s),
+                    p: 0.0,
+                },
+                // the converter limits at FORMAT.md's defaults, written out: the paper's 120 V
+                // input at 48 V, and 1.5 times the rated current
+                v_in: Some(round6(DEFAULT_V_IN_PER_V_NOMINAL * V_NOMINAL)),
+                i_max: Some(round6(DEFAULT_I_MAX_PER_I_RATED * p_rated / V_NOMINAL)),
+                envelope: None,
+            }
         })
         .collect();
     // lines in index order of their ends, so files read naturally
@@ -244,7 +256,7 @@ pub fn generate(options: &GenerateOptions) -> Result<Microgrid, GenerateError> {
     let microgrid = Microgrid {
         schema: SCHEMA.to_string(),
         name,
-        v_nominal: 48.0,
+        v_nominal: V_NOMINAL,
         v_min: 45.6,
         v_max: 50.4,
         dgs,

@@ -26,6 +26,14 @@ use std::path::Path;
 /// The schema tag every microgrid file carries.
 pub const SCHEMA: &str = "dcmg/1";
 
+/// Default converter input voltage per volt of `v_nominal` (FORMAT.md: `v_in = 2.5 · v_nominal`,
+/// the paper's 120 V converters at 48 V).
+pub const DEFAULT_V_IN_PER_V_NOMINAL: f64 = 2.5;
+
+/// Default converter current limit per ampere of rated current (FORMAT.md:
+/// `i_max = 1.5 · I_rated`).
+pub const DEFAULT_I_MAX_PER_I_RATED: f64 = 1.5;
+
 /// One ZIP load at a DG's PCC (paper Eq. (4)).
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields)]
@@ -59,6 +67,41 @@ pub struct Dg {
     /// Filter capacitance `C_t` in F.
     pub c_t: f64,
     pub load: Load,
+    /// Converter input voltage `v_in` in V: a buck converter commands `0 ≤ u_i ≤ v_in`
+    /// (absent: [`Microgrid::v_in`]'s default).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub v_in: Option<f64>,
+    /// Converter current limit `i_max` in A, `|I_ti| ≤ i_max` (absent: [`Microgrid::i_max`]'s
+    /// default).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub i_max: Option<f64>,
+    /// The loads the design must hold for (absent: [`Microgrid::load_envelope`]'s default,
+    /// from no load to rated loading).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub envelope: Option<LoadEnvelope>,
+}
+
+/// The range of one DG's loads in operation (FORMAT.md "Load envelope"): the
+/// constant-impedance conductance `y = [lo, hi]` in S and the constant-power load
+/// `p = [lo, hi]` in W. Constant-current loads do not change stability and are not bounded.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct LoadEnvelope {
+    /// Bounds of the load conductance Y_L (S).
+    pub y: [f64; 2],
+    /// Bounds of the constant-power load P_L (W).
+    pub p: [f64; 2],
+}
+
+/// The incremental-conductance box of a microgrid's load envelope: for every DG,
+/// `g_lo ≤ g_i ≤ g_hi` (S) with `g_i = Y_Li − P_Li / V²` and V in `[v_min, v_max]`
+/// (FORMAT.md): `g_lo = y_lo − p_hi / v_min²`, `g_hi = y_hi − p_lo / v_max²`.
+#[derive(Debug, Clone, PartialEq)]
+pub struct ConductanceBox {
+    pub g_lo: Vec<f64>,
+    pub g_hi: Vec<f64>,
+    /// True when every DG's envelope is the default one (no `envelope` in the file).
+    pub default: bool,
 }
 
 /// One RL power line (paper Eq. (3)).
@@ -201,6 +244,46 @@ impl Check<'_> {
         } else {
             Err(self.fail(element, field, "must be >= 0", value.to_string()))
         }
+    }
+}
+
+impl Check<'_> {
+    /// `[lo, hi]` with `0 ≤ lo ≤ hi`, both finite, and the nominal value inside.
+    fn envelope(
+        &self,
+        element: &str,
+        field: &str,
+        bounds: [f64; 2],
+        nominal: f64,
+    ) -> Result<(), MicrogridError> {
+        let [lo, hi] = bounds;
+        for (k, v) in [lo, hi].into_iter().enumerate() {
+            if !(v.is_finite() && v >= 0.0) {
+                return Err(self.fail(
+                    element,
+                    &format!("{field}[{k}]"),
+                    "must be finite and >= 0",
+                    v.to_string(),
+                ));
+            }
+        }
+        if lo > hi {
+            return Err(self.fail(
+                element,
+                field,
+                "must have lo <= hi",
+                format!("[{lo}, {hi}]"),
+            ));
+        }
+        if !(lo..=hi).contains(&nominal) {
+            return Err(self.fail(
+                element,
+                field,
+                &format!("must contain the nominal load ({nominal})"),
+                format!("[{lo}, {hi}]"),
+            ));
+        }
+        Ok(())
     }
 }
 
@@ -350,6 +433,23 @@ impl Microgrid {
             }
             check.non_negative(id, "load.i", dg.load.i)?;
             check.non_negative(id, "load.p", dg.load.p)?;
+            if let Some(v_in) = dg.v_in {
+                if !(v_in.is_finite() && v_in > self.v_max) {
+                    return Err(check.fail(
+                        id,
+                        "v_in",
+                        &format!("must be finite and > v_max ({})", self.v_max),
+                        v_in.to_string(),
+                    ));
+                }
+            }
+            if let Some(i_max) = dg.i_max {
+                check.positive(id, "i_max", i_max)?;
+            }
+            if let Some(env) = &dg.envelope {
+                check.envelope(id, "envelope.y", env.y, dg.load.conductance())?;
+                check.envelope(id, "envelope.p", env.p, dg.load.p)?;
+            }
         }
         let dg_ids: HashMap<&str, usize> = self
             .dgs
@@ -474,6 +574,49 @@ impl Microgrid {
     /// Constant-current loads `Ī_L,i` in A.
     pub fn load_current(&self) -> DVector<f64> {
         DVector::from_iterator(self.n_dgs(), self.dgs.iter().map(|d| d.load.i))
+    }
+
+    /// Converter input voltage of DG `i` in V (FORMAT.md default `2.5 · v_nominal`).
+    pub fn v_in(&self, i: usize) -> f64 {
+        self.dgs[i]
+            .v_in
+            .unwrap_or(DEFAULT_V_IN_PER_V_NOMINAL * self.v_nominal)
+    }
+
+    /// Converter current limit of DG `i` in A (FORMAT.md default `1.5 · I_rated,i`).
+    pub fn i_max(&self, i: usize) -> f64 {
+        let dg = &self.dgs[i];
+        dg.i_max
+            .unwrap_or(DEFAULT_I_MAX_PER_I_RATED * dg.p_rated / self.v_nominal)
+    }
+
+    /// The load envelope of DG `i`: the file's, or the default of FORMAT.md, from no load to
+    /// rated loading: `y = [0, max(Y_L, I_rated / v_min)]`, `p = [0, max(P_L, p_rated)]`.
+    pub fn load_envelope(&self, i: usize) -> LoadEnvelope {
+        let dg = &self.dgs[i];
+        dg.envelope.unwrap_or_else(|| {
+            let i_rated = dg.p_rated / self.v_nominal;
+            LoadEnvelope {
+                y: [0.0, dg.load.conductance().max(i_rated / self.v_min)],
+                p: [0.0, dg.load.p.max(dg.p_rated)],
+            }
+        })
+    }
+
+    /// The incremental-conductance box of the load envelope (see [`ConductanceBox`]).
+    pub fn conductance_box(&self) -> ConductanceBox {
+        let (v_lo2, v_hi2) = (self.v_min * self.v_min, self.v_max * self.v_max);
+        let (g_lo, g_hi) = (0..self.n_dgs())
+            .map(|i| {
+                let e = self.load_envelope(i);
+                (e.y[0] - e.p[1] / v_lo2, e.y[1] - e.p[0] / v_hi2)
+            })
+            .unzip();
+        ConductanceBox {
+            g_lo,
+            g_hi,
+            default: self.dgs.iter().all(|d| d.envelope.is_none()),
+        }
     }
 
     /// The weighted Laplacian of the line network, `B R⁻¹ Bᵀ` in S.

@@ -326,3 +326,73 @@ mod fuzz {
         }
     }
 }
+
+#[test]
+fn converter_limits_are_checked_and_default_as_format_md_says() {
+    let m = parse(base()).unwrap();
+    assert_eq!(m.v_in(0), 120.0);
+    assert!((m.i_max(1) - 1.5 * 700.0 / 48.0).abs() < 1e-12);
+    let m = parse(with(&["dgs", "1", "i_max"], json!(20.0))).unwrap();
+    assert_eq!(m.i_max(1), 20.0);
+    assert_eq!(
+        error_of(with(&["dgs", "0", "v_in"], json!(50.0))),
+        "t.json: DG1.v_in must be finite and > v_max (50.4), got 50"
+    );
+    assert_eq!(
+        error_of(with(&["dgs", "2", "i_max"], json!(0.0))),
+        "t.json: DG3.i_max must be > 0, got 0"
+    );
+    assert!(error_of(with(&["dgs", "2", "i_max"], json!("10"))).contains("DG3"));
+}
+
+#[test]
+fn the_default_envelope_runs_from_no_load_to_rated_loading() {
+    let m = parse(base()).unwrap();
+    // DG1: Y_L = 0.2 S is below I_rated / v_min = 800/48/45.6 ≈ 0.3655 S, which bounds y
+    let rated_y = 800.0 / 48.0 / 45.6;
+    assert_eq!(m.load_envelope(0).y, [0.0, rated_y]);
+    assert_eq!(m.load_envelope(0).p, [0.0, 800.0]);
+    // DG3 has a 10 W constant-power load: the default p range starts at 0, ends at p_rated
+    assert_eq!(m.load_envelope(2).p, [0.0, 700.0]);
+    let b = m.conductance_box();
+    assert!(b.default);
+    assert!((b.g_lo[0] - (0.0 - 800.0 / (45.6 * 45.6))).abs() < 1e-15);
+    assert!((b.g_hi[0] - rated_y).abs() < 1e-15);
+}
+
+#[test]
+fn a_file_envelope_is_used_and_checked() {
+    let env = json!({"y": [0.1, 0.3], "p": [0.0, 50.0]});
+    let m = parse(with(&["dgs", "0", "envelope"], env)).unwrap();
+    assert_eq!(m.load_envelope(0).y, [0.1, 0.3]);
+    let b = m.conductance_box();
+    assert!(!b.default);
+    assert!((b.g_lo[0] - (0.1 - 50.0 / (45.6 * 45.6))).abs() < 1e-15);
+    assert!((b.g_hi[0] - 0.3).abs() < 1e-15);
+    for (env, message) in [
+        (
+            json!({"y": [0.3, 0.1], "p": [0.0, 1.0]}),
+            "t.json: DG1.envelope.y must have lo <= hi, got [0.3, 0.1]",
+        ),
+        (
+            json!({"y": [-0.1, 0.3], "p": [0.0, 1.0]}),
+            "t.json: DG1.envelope.y[0] must be finite and >= 0, got -0.1",
+        ),
+        (
+            json!({"y": [0.0, 0.3], "p": [0.0, -1.0]}),
+            "t.json: DG1.envelope.p[1] must be finite and >= 0, got -1",
+        ),
+        (
+            json!({"y": [0.25, 0.3], "p": [0.0, 1.0]}),
+            "t.json: DG1.envelope.y must contain the nominal load (0.2), got [0.25, 0.3]",
+        ),
+    ] {
+        assert_eq!(error_of(with(&["dgs", "0", "envelope"], env)), message);
+    }
+    assert!(error_of(with(&["dgs", "0", "envelope"], json!({"y": [0, 1]}))).contains("DG1"));
+    assert!(error_of(with(
+        &["dgs", "0", "envelope"],
+        json!({"y": [0, 1], "p": [0, 1], "q": 1})
+    ))
+    .contains("unknown field"));
+}
