@@ -380,6 +380,7 @@ mod tests {
             &Gains {
                 kp: vec![pi.kp; n],
                 ki: vec![pi.ki; n],
+                kc: vec![0.0; n],
                 k,
             },
         );

@@ -107,6 +107,7 @@ fn gains(d: &Design) -> Gains {
     Gains {
         kp: d.kp(),
         ki: d.ki(),
+        kc: d.kc(),
         k: DMatrix::from_fn(n, n, |i, j| k[(i, j)]),
     }
 }

@@ -74,6 +74,7 @@ pub fn decay_rate(microgrid: &Microgrid, kp: f64, ki: f64) -> f64 {
         &Gains {
             kp: vec![kp; n],
             ki: vec![ki; n],
+            kc: vec![0.0; n],
             k: DMatrix::zeros(n, n),
         },
     );

@@ -125,6 +125,7 @@ pub fn all_states_norm_without_consensus(microgrid: &Microgrid, kp: &[f64], ki: 
         &Gains {
             kp: kp.to_vec(),
             ki: ki.to_vec(),
+            kc: vec![0.0; n],
             k: DMatrix::zeros(n, n),
         },
     );

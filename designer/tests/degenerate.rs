@@ -179,6 +179,7 @@ fn truthful(microgrid: &Microgrid, d: &Design) -> Result<(), String> {
     let gains = Gains {
         kp: back.kp(),
         ki: back.ki(),
+        kc: back.kc(),
         k: back.k_matrix(),
     };
     if gains

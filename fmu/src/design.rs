@@ -44,6 +44,10 @@ pub struct LocalGains {
     pub kp: f64,
     /// Integral gain in V/(V·s).
     pub ki: f64,
+    /// Current-feedback gain in Ω (a virtual resistance when negative): u_iL gains
+    /// `kc (I_ti − I_tE,i)`; absent = 0, the paper's PI.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub kc: Option<f64>,
     /// Input-feedforward passivity index ν (IF-OFP(ν, ρ)); `None` where the mode does not use it.
     pub nu: Option<f64>,
     /// Output-feedback passivity index ρ; `None` where the mode does not use it.
@@ -125,8 +129,108 @@ pub struct Design {
     /// The secondary sharing layer (optional; see the FMU's `layers.secondary`).
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub secondary: Option<Secondary>,
+    /// The certificate over the load envelope (present when the design was made for one).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub robust: Option<Robust>,
     #[serde(flatten)]
     pub extra: Extra,
+}
+
+/// The `robust` block (DESIGN-FORMAT.md): what is proved over the load envelope, the box
+/// of incremental load conductances `g_lo ≤ g_i(t) ≤ g_hi` per DG (S).
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(try_from = "serde_json::Value")]
+pub struct Robust {
+    /// True only if one common Lyapunov matrix proves stability for every time-varying g(t)
+    /// in the certified box and `gamma` bounds the voltage output's L2 gain over all of it.
+    pub holds: bool,
+    /// The box the design was asked to hold for.
+    pub envelope: ConductanceEnvelope,
+    /// 1 when the whole requested box is certified; else the largest homothetic shrink of it
+    /// around the nominal point that is.
+    pub fraction: f64,
+    /// The box that is certified when `fraction < 1` (absent: the requested one).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub certified_box: Option<ConductanceEnvelope>,
+    /// How the certificate was obtained (free text).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub method: Option<String>,
+    /// The diagonal scaling of the certificate, one per DG.
+    pub d: Vec<f64>,
+    /// The certified bound on the voltage output over the box (`null` when none holds).
+    pub gamma: Option<f64>,
+    /// Smallest eigenvalue of the certificate's matrix inequality (sign-adjusted: > 0 holds).
+    pub lmi_min_eig: Option<f64>,
+    /// The a-posteriori check at box corners and interior points.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub checked_points: Option<u64>,
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub max_real_eig_checked: Option<f64>,
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub hinf_checked_max: Option<f64>,
+    #[serde(flatten)]
+    pub extra: Extra,
+}
+
+/// A box of incremental load conductances per DG (S), and where it came from
+/// (`default`, `file`; absent in a certified sub-box).
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(try_from = "serde_json::Value")]
+pub struct ConductanceEnvelope {
+    pub g_lo: Vec<f64>,
+    pub g_hi: Vec<f64>,
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub source: Option<String>,
+    #[serde(flatten)]
+    pub extra: Extra,
+}
+
+impl Robust {
+    /// Read a `robust` block; `path` names it in messages (`robust`).
+    pub fn from_value(value: serde_json::Value, path: &str) -> Result<Robust, FieldError> {
+        let mut f = Fields::of(value, path)?;
+        let envelope = f
+            .nested("envelope", ConductanceEnvelope::from_value)?
+            .ok_or_else(|| FieldError {
+                field: f.path("envelope"),
+                message: "is missing".to_string(),
+            })?;
+        Ok(Robust {
+            holds: f.required("holds")?,
+            envelope,
+            fraction: f.required("fraction")?,
+            certified_box: f.nested("certified_box", ConductanceEnvelope::from_value)?,
+            method: f.optional("method")?,
+            d: f.required("d")?,
+            gamma: f.optional("gamma")?,
+            lmi_min_eig: f.optional("lmi_min_eig")?,
+            checked_points: f.optional("checked_points")?,
+            max_real_eig_checked: f.optional("max_real_eig_checked")?,
+            hinf_checked_max: f.optional("hinf_checked_max")?,
+            extra: f.map,
+        })
+    }
+
+    /// The box the certificate covers (`certified_box`, else the requested envelope).
+    pub fn certified(&self) -> &ConductanceEnvelope {
+        self.certified_box.as_ref().unwrap_or(&self.envelope)
+    }
+}
+
+impl ConductanceEnvelope {
+    /// Read a conductance box; `path` names it in messages.
+    pub fn from_value(
+        value: serde_json::Value,
+        path: &str,
+    ) -> Result<ConductanceEnvelope, FieldError> {
+        let mut f = Fields::of(value, path)?;
+        Ok(ConductanceEnvelope {
+            g_lo: f.required("g_lo")?,
+            g_hi: f.required("g_hi")?,
+            source: f.optional("source")?,
+            extra: f.map,
+        })
+    }
 }
 
 /// The secondary sharing layer's block (`secondary`: the format names `k`, `k_p`, `links`
@@ -421,7 +525,9 @@ try_from_value! {
     Secondary => "secondary",
     SecondaryCertificate => "secondary.certificate",
     ScaleBox => "secondary.certificate.grid_box",
-    ScaleBoxCertificate => "secondary.certificate.box"
+    ScaleBoxCertificate => "secondary.certificate.box",
+    Robust => "robust",
+    ConductanceEnvelope => "robust.envelope"
 }
 
 /// Why a design file was refused.
@@ -477,11 +583,36 @@ impl Design {
                 }
             })?),
         };
-        let mut design: Design = serde_json::from_value(value).map_err(|e| DesignError::Json {
-            file: file.to_string(),
-            message: e.to_string(),
+        let robust = match value.as_object_mut().and_then(|o| o.remove("robust")) {
+            None | Some(serde_json::Value::Null) => None,
+            Some(block) => {
+                Some(
+                    Robust::from_value(block, "robust").map_err(|e| DesignError::Invalid {
+                        file: file.to_string(),
+                        field: e.field,
+                        message: e.message,
+                    })?,
+                )
+            }
+        };
+        let mut design: Design = serde_path_to_error::deserialize(value).map_err(|e| {
+            let field = e.path().to_string();
+            let message = e.into_inner().to_string();
+            if field == "." {
+                DesignError::Json {
+                    file: file.to_string(),
+                    message,
+                }
+            } else {
+                DesignError::Invalid {
+                    file: file.to_string(),
+                    field,
+                    message: format!("is malformed: {message}"),
+                }
+            }
         })?;
         design.secondary = secondary;
+        design.robust = robust;
         design.check(file)?;
         Ok(design)
     }
@@ -549,6 +680,9 @@ impl Design {
         finite("equilibrium.i_s".into(), &[self.equilibrium.i_s])?;
         for (i, g) in self.local.iter().enumerate() {
             finite(format!("local[{i}].kp/ki"), &[g.kp, g.ki])?;
+            if let Some(kc) = g.kc {
+                finite(format!("local[{i}].kc"), &[kc])?;
+            }
         }
         for (i, row) in self.distributed.k.iter().enumerate() {
             if row.len() != n {
@@ -580,8 +714,83 @@ impl Design {
                 ));
             }
         }
+        if let Some(robust) = &self.robust {
+            self.check_robust(robust, file)?;
+        }
         if let Some(secondary) = &self.secondary {
             self.check_secondary(secondary, file)?;
+        }
+        Ok(())
+    }
+
+    /// The `robust` block: one entry per DG in every box and in `d`, finite values,
+    /// `g_lo ≤ g_hi`, `0 ≤ fraction ≤ 1`, `d > 0`, and a bound whenever it holds.
+    fn check_robust(&self, r: &Robust, file: &str) -> Result<(), DesignError> {
+        let n = self.microgrid.n_dgs();
+        let invalid = |field: String, message: String| DesignError::Invalid {
+            file: file.to_string(),
+            field,
+            message,
+        };
+        let mut boxes = vec![("robust.envelope", &r.envelope)];
+        if let Some(b) = &r.certified_box {
+            boxes.push(("robust.certified_box", b));
+        }
+        for (name, b) in boxes {
+            for (part, v) in [("g_lo", &b.g_lo), ("g_hi", &b.g_hi)] {
+                if v.len() != n {
+                    return Err(invalid(
+                        format!("{name}.{part}"),
+                        format!("must have {n} entries (one per DG), got {}", v.len()),
+                    ));
+                }
+                if let Some(i) = v.iter().position(|x| !x.is_finite()) {
+                    return Err(invalid(
+                        format!("{name}.{part}[{i}]"),
+                        format!("must be finite, got {}", v[i]),
+                    ));
+                }
+            }
+            if let Some(i) = (0..n).find(|&i| b.g_lo[i] > b.g_hi[i]) {
+                return Err(invalid(
+                    format!("{name}.g_lo[{i}]"),
+                    format!("must be <= g_hi[{i}] ({}), got {}", b.g_hi[i], b.g_lo[i]),
+                ));
+            }
+        }
+        if !(r.fraction.is_finite() && (0.0..=1.0).contains(&r.fraction)) {
+            return Err(invalid(
+                "robust.fraction".into(),
+                format!("must be in [0, 1], got {}", r.fraction),
+            ));
+        }
+        if r.d.len() != n {
+            return Err(invalid(
+                "robust.d".into(),
+                format!("must have {n} entries (one per DG), got {}", r.d.len()),
+            ));
+        }
+        if let Some(i) = r.d.iter().position(|x| !(x.is_finite() && *x > 0.0)) {
+            return Err(invalid(
+                format!("robust.d[{i}]"),
+                format!("must be finite and > 0, got {}", r.d[i]),
+            ));
+        }
+        for (field, value) in [
+            ("robust.gamma", r.gamma),
+            ("robust.lmi_min_eig", r.lmi_min_eig),
+            ("robust.max_real_eig_checked", r.max_real_eig_checked),
+            ("robust.hinf_checked_max", r.hinf_checked_max),
+        ] {
+            if let Some(x) = value.filter(|x| !x.is_finite()) {
+                return Err(invalid(field.into(), format!("must be finite, got {x}")));
+            }
+        }
+        if r.holds && r.gamma.is_none() {
+            return Err(invalid(
+                "robust.gamma".into(),
+                "must be given when robust.holds is true".into(),
+            ));
         }
         Ok(())
     }
@@ -669,6 +878,11 @@ impl Design {
     /// Local integral gains `kI` per DG.
     pub fn ki(&self) -> Vec<f64> {
         self.local.iter().map(|g| g.ki).collect()
+    }
+
+    /// Local current-feedback gains `kC` per DG (Ω; 0 where absent).
+    pub fn kc(&self) -> Vec<f64> {
+        self.local.iter().map(|g| g.kc.unwrap_or(0.0)).collect()
     }
 }
 
@@ -835,5 +1049,84 @@ mod tests {
         assert_eq!(parse(&document(Some(Value::Null))).unwrap().secondary, None);
         let written = parse(&document(None)).unwrap().to_json_pretty();
         assert!(!written.contains("secondary"));
+    }
+
+    /// A `robust` block as DESIGN-FORMAT.md shows it, for the 4 DGs of [`document`].
+    fn robust_block() -> Value {
+        json!({
+            "holds": true,
+            "envelope": {"g_lo": [-0.385, -0.337, -0.337, -0.433],
+                         "g_hi": [0.365, 0.32, 0.32, 0.411], "source": "default"},
+            "fraction": 1.0,
+            "method": "scaled bounded-real inequality, diagonal D, Riccati + Cholesky",
+            "d": [1.0, 1.2, 0.9, 1.1], "gamma": 9.8, "lmi_min_eig": 1e-6,
+            "checked_points": 180, "max_real_eig_checked": -0.9, "hinf_checked_max": 9.1,
+            "future_field": 3
+        })
+    }
+
+    #[test]
+    fn a_robust_block_and_kc_round_trip() {
+        let mut doc = document(None);
+        doc["robust"] = robust_block();
+        doc["local"][2]["kc"] = json!(-5.0);
+        let d = parse(&doc).unwrap();
+        let r = d.robust.as_ref().unwrap();
+        assert!(r.holds && r.fraction == 1.0 && r.gamma == Some(9.8));
+        assert_eq!(r.certified().g_hi[3], 0.411);
+        assert_eq!(r.extra["future_field"], json!(3));
+        assert_eq!(d.kc(), vec![0.0, 0.0, -5.0, 0.0]);
+        assert_eq!(
+            parse(&serde_json::from_str(&d.to_json_pretty()).unwrap()).unwrap(),
+            d
+        );
+        // a design without either writes neither back
+        let plain = parse(&document(None)).unwrap();
+        let text = plain.to_json_pretty();
+        assert!(!text.contains("\"robust\"") && !text.contains("\"kc\""));
+    }
+
+    #[test]
+    fn malformed_robust_blocks_are_refused_with_the_field_name() {
+        type Edit = fn(&mut Value);
+        let cases: [(&str, Edit); 8] = [
+            ("robust.holds is missing", |b| {
+                b.as_object_mut().unwrap().remove("holds");
+            }),
+            ("robust.gamma has the wrong type", |b| {
+                b["gamma"] = json!("9.8")
+            }),
+            ("robust.envelope.g_lo has the wrong type", |b| {
+                b["envelope"]["g_lo"] = json!("low")
+            }),
+            ("robust.envelope.g_hi must have 4 entries", |b| {
+                b["envelope"]["g_hi"] = json!([1.0])
+            }),
+            ("robust.envelope.g_lo[1] must be <= g_hi[1]", |b| {
+                b["envelope"]["g_lo"][1] = json!(1.0)
+            }),
+            ("robust.fraction must be in [0, 1]", |b| {
+                b["fraction"] = json!(1.5)
+            }),
+            ("robust.d[2] must be finite and > 0", |b| {
+                b["d"][2] = json!(0.0)
+            }),
+            (
+                "robust.gamma must be given when robust.holds is true",
+                |b| b["gamma"] = json!(null),
+            ),
+        ];
+        for (want, edit) in cases {
+            let mut doc = document(None);
+            let mut b = robust_block();
+            edit(&mut b);
+            doc["robust"] = b;
+            let e = parse(&doc).expect_err(want).to_string();
+            assert!(e.starts_with(&format!("d.json: {want}")), "{want}: {e}");
+        }
+        let mut doc = document(None);
+        doc["local"][1]["kc"] = json!("-5");
+        let e = parse(&doc).unwrap_err().to_string();
+        assert!(e.starts_with("d.json: local[1].kc is malformed: "), "{e}");
     }
 }

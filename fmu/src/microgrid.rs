@@ -571,6 +571,19 @@ impl Microgrid {
         DVector::from_iterator(self.n_dgs(), self.dgs.iter().map(|d| d.load.conductance()))
     }
 
+    /// Incremental load conductances at the nominal voltage, `Y_L,i − P_L,i / v_nominal²`
+    /// in S: the linearisation of the ZIP load the error system uses (a constant-power load
+    /// P draws `P/V`, whose derivative is `−P/V²`; constant-current loads do not enter).
+    pub fn incremental_conductance(&self) -> DVector<f64> {
+        let v2 = self.v_nominal * self.v_nominal;
+        DVector::from_iterator(
+            self.n_dgs(),
+            self.dgs
+                .iter()
+                .map(|d| d.load.conductance() - d.load.p / v2),
+        )
+    }
+
     /// Constant-current loads `Ī_L,i` in A.
     pub fn load_current(&self) -> DVector<f64> {
         DVector::from_iterator(self.n_dgs(), self.dgs.iter().map(|d| d.load.i))

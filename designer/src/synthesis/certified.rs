@@ -223,7 +223,12 @@ impl Structure {
         for (p, &(i, j, _)) in self.pairs.iter().enumerate() {
             k[(i, j)] = theta[off + p] * self.k_scale;
         }
-        Gains { kp, ki, k }
+        Gains {
+            kp,
+            ki,
+            kc: vec![0.0; n],
+            k,
+        }
     }
 
     /// ∂σ/∂θ from the matrix gradient `g_pq = ∂σ/∂A_pq` (given as a closure).

@@ -31,6 +31,7 @@ pub fn local_only(
     let gains = Gains {
         kp: vec![pi.kp; n],
         ki: vec![pi.ki; n],
+        kc: vec![0.0; n],
         k: DMatrix::zeros(n, n),
     };
     let max_real_eig = max_real_eig(&error_system(microgrid, &gains).A);

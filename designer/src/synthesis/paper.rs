@@ -960,6 +960,7 @@ pub fn paper_design(
     let gains = Gains {
         kp: locals.iter().map(|l| l.kp).collect(),
         ki: locals.iter().map(|l| l.ki).collect(),
+        kc: vec![0.0; locals.len()],
         k: global.k.clone(),
     };
     let v = verify::verify(microgrid, &gains, Output::All, None);

@@ -160,6 +160,8 @@ pub fn assemble(
     solver: SolverInfo,
 ) -> Design {
     let n = microgrid.n_dgs();
+    // kc is written only where the design uses current feedback (absent = the paper's PI)
+    let current_feedback = gains.kc.iter().any(|&kc| kc != 0.0);
     Design {
         schema: design::SCHEMA.to_string(),
         microgrid: microgrid.clone(),
@@ -169,6 +171,7 @@ pub fn assemble(
             .map(|i| LocalGains {
                 kp: gains.kp[i],
                 ki: gains.ki[i],
+                kc: current_feedback.then(|| gains.kc[i]),
                 nu: local_indices.map(|x| x[i].0),
                 rho: local_indices.map(|x| x[i].1),
                 extra: Default::default(),
@@ -192,6 +195,7 @@ pub fn assemble(
         certificate,
         solver,
         secondary: None,
+        robust: None,
         extra: Default::default(),
     }
 }

@@ -8,10 +8,16 @@
 //! Per DG i (with `P_nj = I_rated,j`, the microgrid format's per-unit base):
 //!
 //! ```text
-//!   C_ti Ṽ_i'  = −Y_Li Ṽ_i + Ĩ_ti − Σ_l B_il Ĩ_l                                  + w_vi
-//!   L_ti Ĩ_ti' = −Ṽ_i − R_ti Ĩ_ti + kP_i Ṽ_i + kI_i ṽ_i + Σ_j k_ij (Ĩ_tj/P_nj − Ĩ_ti/P_ni) + w_ci
+//!   C_ti Ṽ_i'  = −g_i Ṽ_i + Ĩ_ti − Σ_l B_il Ĩ_l                                     + w_vi
+//!   L_ti Ĩ_ti' = −Ṽ_i − R_ti Ĩ_ti + kP_i Ṽ_i + kI_i ṽ_i + kC_i Ĩ_ti
+//!                + Σ_j k_ij (Ĩ_tj/P_nj − Ĩ_ti/P_ni) + w_ci
 //!        ṽ_i'  =  Ṽ_i
 //! ```
+//!
+//! with g_i the incremental load conductance (`Y_Li − P_Li/V²`, the linearisation of the ZIP
+//! load; constant-current loads do not enter) and kC_i the local layer's current feedback
+//! `kC_i (I_ti − I_tE,i)`, whose constant offset the integrator absorbs (kC = 0 is the
+//! paper's PI).
 //!
 //! and per line l (the line disturbance enters as a voltage in series with the line):
 //!
@@ -19,9 +25,10 @@
 //!   L_l Ĩ_l' = −R_l Ĩ_l + Σ_i B_il Ṽ_i + w̄_l
 //! ```
 //!
-//! The constant-power part of the load is not in this linear model (the synthesis assumes
-//! P_L = 0, paper Eq. (6)). The matrix `A` is also the Jacobian of the FMU's right-hand side
-//! with every layer on and no constant-power load, which the FMU's tests check. The state
+//! [`error_system`] takes g at the file's loads and V = v_nominal; [`error_system_with_loads`]
+//! any g (the designer's load envelope is a box of them). The matrix `A` is also the
+//! Jacobian of the FMU's right-hand side with every layer on and no constant-power load,
+//! which the FMU's tests check. The state
 //! index helpers ([`v_index`], …) serve the FMU's absolute state vector too.
 //!
 //! May use: [`crate::microgrid`], the parent's [`super::SecondaryGains`].
@@ -57,6 +64,8 @@ pub struct Gains {
     pub kp: Vec<f64>,
     /// Local integral gains kI_i (V/(V·s)).
     pub ki: Vec<f64>,
+    /// Local current-feedback gains kC_i (Ω): u_iL gains kC_i Ĩ_ti (0 = the paper's PI).
+    pub kc: Vec<f64>,
     /// Consensus gains, `k[(i, j)] = k_ij` (V), zero diagonal.
     pub k: DMatrix<f64>,
 }
@@ -108,7 +117,7 @@ pub fn consensus_matrix(microgrid: &Microgrid, k: &DMatrix<f64>) -> DMatrix<f64>
     m
 }
 
-/// Assemble `A` and `E` for a microgrid, load conductances `y_load` (S) and gains.
+/// Assemble `A` and `E` for a microgrid, incremental load conductances `y_load` (S) and gains.
 #[allow(non_snake_case)]
 pub fn error_system_with_loads(
     microgrid: &Microgrid,
@@ -120,6 +129,7 @@ pub fn error_system_with_loads(
     assert_eq!(y_load.len(), n, "one load conductance per DG");
     assert_eq!(gains.kp.len(), n, "one kP per DG");
     assert_eq!(gains.ki.len(), n, "one kI per DG");
+    assert_eq!(gains.kc.len(), n, "one kC per DG");
     assert_eq!(gains.k.shape(), (n, n), "k is N×N");
     let b = microgrid.incidence();
     let consensus = consensus_matrix(microgrid, &gains.k);
@@ -139,6 +149,7 @@ pub fn error_system_with_loads(
             A[(it, it_index(j))] += consensus[(i, j)] / dg.l_t;
         }
         A[(it, it)] -= dg.r_t / dg.l_t;
+        A[(it, it)] += gains.kc[i] / dg.l_t;
         A[(int, v)] = 1.0;
         E[(v, 2 * i)] = 1.0 / dg.c_t;
         E[(it, 2 * i + 1)] = 1.0 / dg.l_t;
@@ -154,9 +165,10 @@ pub fn error_system_with_loads(
     ErrorSystem { A, E }
 }
 
-/// The error system at the microgrid file's own loads.
+/// The error system at the microgrid file's own loads: g = Y_L − P_L / v_nominal²
+/// ([`Microgrid::incremental_conductance`]).
 pub fn error_system(microgrid: &Microgrid, gains: &Gains) -> ErrorSystem {
-    error_system_with_loads(microgrid, &microgrid.load_conductance(), gains)
+    error_system_with_loads(microgrid, &microgrid.incremental_conductance(), gains)
 }
 
 /// The error system with the secondary sharing layer on (see the `model` module
@@ -267,6 +279,7 @@ mod tests {
         let g = Gains {
             kp: vec![-1.0; n],
             ki: vec![-10.0; n],
+            kc: vec![-2.0; n],
             k: DMatrix::zeros(n, n),
         };
         let s = error_system(&m, &g);
@@ -278,6 +291,38 @@ mod tests {
                 let a = dg.c_t * s.A[(v_index(i), line_index(n, l))];
                 let b = line.l * s.A[(line_index(n, l), v_index(i))];
                 assert!((a + b).abs() < 1e-12);
+            }
+        }
+    }
+
+    /// kC enters only the diagonal entry of each converter current, as kC/L_t; the load only
+    /// through −g/C_t on the voltage diagonal (the envelope's uncertainty channel).
+    #[test]
+    fn current_feedback_and_load_enter_one_diagonal_entry_each() {
+        let m = grid();
+        let n = m.n_dgs();
+        let gains = |kc: f64| Gains {
+            kp: vec![-3.0; n],
+            ki: vec![-40.0; n],
+            kc: vec![kc; n],
+            k: DMatrix::from_fn(n, n, |i, j| if i == j { 0.0 } else { 0.5 }),
+        };
+        let y = m.incremental_conductance();
+        let base = error_system_with_loads(&m, &y, &gains(0.0)).A;
+        let with = error_system_with_loads(&m, &y, &gains(-2.5)).A;
+        let loaded = error_system_with_loads(&m, &(y.clone() * 2.0), &gains(0.0)).A;
+        for r in 0..base.nrows() {
+            for c in 0..base.ncols() {
+                let d = with[(r, c)] - base[(r, c)];
+                let dl = loaded[(r, c)] - base[(r, c)];
+                match (0..n).find(|&i| r == it_index(i) && c == it_index(i)) {
+                    Some(i) => assert!((d + 2.5 / m.dgs[i].l_t).abs() < 1e-9),
+                    None => assert_eq!(d, 0.0, "({r}, {c})"),
+                }
+                match (0..n).find(|&i| r == v_index(i) && c == v_index(i)) {
+                    Some(i) => assert!((dl + y[i] / m.dgs[i].c_t).abs() < 1e-12),
+                    None => assert_eq!(dl, 0.0, "({r}, {c})"),
+                }
             }
         }
     }

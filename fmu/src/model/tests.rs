@@ -265,6 +265,7 @@ fn jacobian_with_every_layer_on_is_the_certified_error_matrix() {
         let gains = Gains {
             kp: p.kp.clone(),
             ki: p.ki.clone(),
+            kc: vec![0.0; p.kp.len()],
             k: p.k.clone(),
         };
         let y = DVector::from_vec(u.load_y.clone());
@@ -1050,6 +1051,7 @@ fn the_secondary_error_system_is_the_simulated_loop_on_the_zero_sum_subspace() {
         let gains = Gains {
             kp: p.kp.clone(),
             ki: p.ki.clone(),
+            kc: vec![0.0; p.kp.len()],
             k: p.k.clone(),
         };
         let y = DVector::from_vec(u.load_y.clone());
