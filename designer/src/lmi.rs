@@ -1,5 +1,7 @@
 //! A small LMI modelling layer over Clarabel.
 //!
+//! Uses: `error` (its tests also use `linalg`). Used by: `synthesis::paper`, `secondary`.
+//!
 //! Decision variables are scalars `x_k`; an [`Affine`] is `c₀ + Σ_k c_k x_k`; a
 //! [`MatExpr`] is a dense matrix of affine entries. Constraints:
 //!
@@ -22,7 +24,7 @@
 //! (`t − a ≥ 0`, `t + a ≥ 0`), see [`Lmi::abs`]. A strict LMI `M ≻ 0` is modelled as
 //! `M − εI ⪰ 0` by the caller.
 
-use crate::DesignError;
+use crate::error::DesignError;
 use clarabel::algebra::CscMatrix;
 use clarabel::solver::{
     DefaultSettingsBuilder, DefaultSolver, IPSolver, NonnegativeConeT, PSDTriangleConeT,
@@ -617,8 +619,7 @@ mod tests {
         assert!(s.ok());
         let pv = p.eval(&s.x);
         let exact =
-            crate::certificate::riccati(&a, &DMatrix::zeros(2, 2), &DMatrix::identity(2, 2))
-                .unwrap();
+            crate::linalg::riccati(&a, &DMatrix::zeros(2, 2), &DMatrix::identity(2, 2)).unwrap();
         assert!((pv - &exact).amax() < 1e-5, "{exact}");
     }
 

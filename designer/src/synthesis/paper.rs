@@ -1,6 +1,9 @@
 //! `paper` mode: the paper's pipeline (Sec. V–VI), with its printed errors corrected only
 //! where the printed form cannot be evaluated, and its certificate status reported as it is.
 //!
+//! Uses: `error`, `settings`, `linalg`, `verify`, `equilibrium`, `lmi`, `synthesis::graph`,
+//! `synthesis::shared`. Used by: `synthesis`.
+//!
 //! 1. **Lines** (Lemma "LineDissipativityStep"): each line error subsystem
 //!    `Ĩ_l' = −(R_l/L_l) Ĩ_l + (1/L_l) ū_l` (input ū_l the voltage across it) is
 //!    IF-OFP(ν̄_l, ρ̄_l) iff ∃ P̄_l > 0:
@@ -43,13 +46,14 @@
 
 #![allow(clippy::needless_range_loop)] // index loops mirror the paper's subscripts
 
-use crate::certified::Graph;
-use crate::equilibrium::{self, EquilibriumSettings};
+use super::graph::{is_physical, Graph};
+use super::shared::{self, Progress};
+use crate::equilibrium::EquilibriumSettings;
+use crate::error::DesignError;
 use crate::lmi::{Affine, Lmi, MatExpr, SolveOptions};
-use crate::synthesis::{self, Progress};
+use crate::settings::{Validate, Validated};
 use crate::verify::{self, Output};
-use crate::DesignError;
-use dcmg_fmu::design::{Design, Extra, SolverInfo};
+use dcmg_fmu::design::{Design, Extra};
 use dcmg_fmu::model::equations::{it_index, v_index, Gains};
 use dcmg_fmu::Microgrid;
 use nalgebra::DMatrix;
@@ -118,8 +122,8 @@ impl Default for PaperSettings {
     }
 }
 
-impl PaperSettings {
-    pub fn validate(&self) -> Result<(), String> {
+impl Validate for PaperSettings {
+    fn validate(&self) -> Result<(), String> {
         if !(self.nu_line < 0.0 && self.nu_line.is_finite()) {
             return Err(format!(
                 "nu_line must be < 0 (ν̄ = 0 makes X̄¹¹ = −p̄ν̄ = 0 and W singular), got {}",
@@ -653,10 +657,9 @@ fn binding_error(w: &MatExpr, net: &Network, s: &PaperSettings, what: &str) -> D
 /// Clarabel options of Theorem 3. W is sparse (its zero pattern is structural: `Lmi`
 /// emits no entries for identically zero positions), so Clarabel's chordal decomposition
 /// splits the one PSD cone into its cliques. They are not merged: Clarabel 0.11.1's default
-/// clique-graph merge panics on the 100-DG pattern, and its parent–child merge returned a
-/// slack 0.7 % below the exact Schur-reduced bisection's minimum on paper-4dg (the test
-/// `schur_reduction_agrees_with_the_full_lmi`), i.e. an inaccurate point; unmerged is as
-/// fast at 10 and 100 DGs.
+/// clique-graph merge panics on the 100-DG pattern, and its parent–child merge returns an
+/// inaccurate point on paper-4dg (`schur_reduction_agrees_with_the_full_lmi` catches it;
+/// BENCHMARKS.md has the figures).
 fn global_options() -> SolveOptions {
     SolveOptions::new(1e-8, 300).merge("none")
 }
@@ -681,11 +684,11 @@ fn solve_reduced(
     });
     let m = var_rows.len();
     let wts = DMatrix::from_fn(m, srows.len(), |a, b| w.get(var_rows[a], srows[b]).constant);
-    let lmin = crate::certificate::min_eig(&wss);
+    let lmin = crate::linalg::min_eig(&wss);
     let solve_at = |sv: f64| -> Result<Option<crate::lmi::Solution>, DesignError> {
         let shift = sv - s.epsilon;
         let shifted = &wss + DMatrix::identity(srows.len(), srows.len()) * shift;
-        if crate::certificate::min_eig(&shifted) <= 0.0 {
+        if crate::linalg::min_eig(&shifted) <= 0.0 {
             return Ok(None);
         }
         let Some(inv) = shifted.try_inverse() else {
@@ -778,7 +781,7 @@ pub fn global_design(
     microgrid: &Microgrid,
     local: &[(f64, f64)],
     lines: &[(f64, f64)],
-    s: &PaperSettings,
+    s: &Validated<PaperSettings>,
 ) -> Result<GlobalDesign, DesignError> {
     let t = Instant::now();
     let n = microgrid.n_dgs();
@@ -790,20 +793,17 @@ pub fn global_design(
     let mut qvars = vec![vec![None; n]; n];
     for i in 0..n {
         for j in 0..n {
-            let phys = physical.contains(&(i.min(j), i.max(j)));
-            let allowed = i == j || phys || s.graph == Graph::Soft;
-            if allowed {
+            // Q_ii is always a variable; a link i ≠ j costs c_link times its graph factor
+            let factor = s
+                .graph
+                .link_factor(is_physical(&physical, i, j), s.soft_factor);
+            if i == j || factor.is_some() {
                 let v = lmi.scalar();
                 qvars[i][j] = Some(v);
                 *q.get_mut(it_index(i), it_index(j)) = Affine::var(v);
-                if i != j {
-                    let c = if phys {
-                        s.c_link
-                    } else {
-                        s.c_link * s.soft_factor
-                    };
+                if let (true, Some(f)) = (i != j, factor) {
                     let tv = lmi.abs(&Affine::var(v));
-                    lmi.minimize(&Affine::var(tv), c);
+                    lmi.minimize(&Affine::var(tv), s.c_link * f);
                 }
             }
         }
@@ -870,7 +870,7 @@ pub fn global_design(
     };
     let x = &sol.x;
     let wv = w.eval(x);
-    let w_min_eig = crate::certificate::min_eig(&wv);
+    let w_min_eig = crate::linalg::min_eig(&wv);
     // K = X_p⁻¹ Q → k_ij = Q_I[i,j] L_ti P_nj / (−p_i ν_i)
     let mut k = DMatrix::zeros(n, n);
     for i in 0..n {
@@ -905,18 +905,12 @@ pub fn global_design(
 /// The whole paper pipeline and its design file.
 pub fn paper_design(
     microgrid: &Microgrid,
-    eq_settings: &EquilibriumSettings,
-    settings: &PaperSettings,
+    eq_settings: &Validated<EquilibriumSettings>,
+    settings: &Validated<PaperSettings>,
     progress: Progress,
 ) -> Result<Design, DesignError> {
-    settings.validate().map_err(DesignError::Settings)?;
     let t0 = Instant::now();
-    let eq = equilibrium::solve(microgrid, eq_settings)?;
-    progress(
-        "equilibrium",
-        t0.elapsed().as_secs_f64(),
-        &format!("Theorem 1 QP {} (I_s = {:.4})", eq.status, eq.i_s),
-    );
+    let eq = shared::equilibrium_stage(microgrid, eq_settings, progress)?;
     let t = Instant::now();
     let lines = line_indices(microgrid, settings.nu_line)?;
     progress(
@@ -966,6 +960,7 @@ pub fn paper_design(
     let gains = Gains {
         kp: locals.iter().map(|l| l.kp).collect(),
         ki: locals.iter().map(|l| l.ki).collect(),
+        kc: vec![0.0; locals.len()],
         k: global.k.clone(),
     };
     let v = verify::verify(microgrid, &gains, Output::All, None);
@@ -985,13 +980,7 @@ pub fn paper_design(
             if holds { "holds" } else { "does NOT hold" }
         ),
     );
-    let mut sm = serde_json::Map::new();
-    sm.insert("mode".into(), json!("paper"));
-    sm.insert("alpha_v".into(), json!(eq_settings.alpha_v));
-    sm.insert("alpha_i".into(), json!(eq_settings.alpha_i));
-    if let serde_json::Value::Object(m) = serde_json::to_value(settings).expect("serialise") {
-        sm.extend(m);
-    }
+    let mut sm = shared::settings_map("paper", eq_settings, settings);
     sm.insert("performance_output".into(), json!("all"));
     let mut extra = Extra::new();
     extra.insert("paper_gamma".into(), json!(gamma));
@@ -1004,7 +993,7 @@ pub fn paper_design(
             .map(|l| [l.synthesis_indices.0, l.synthesis_indices.1])
             .collect::<Vec<_>>()),
     );
-    let mut cert = synthesis::certificate_block(
+    let mut cert = shared::certificate_block(
         &v,
         Output::All,
         holds,
@@ -1015,13 +1004,8 @@ pub fn paper_design(
     // the paper's own bound is γ = √γ̃; the Riccati bound stays under its own key
     cert.gamma = Some(gamma);
     cert.gamma_all = Some(gamma);
-    let solver = SolverInfo {
-        name: "clarabel".into(),
-        seconds: t0.elapsed().as_secs_f64(),
-        status: global.status.clone(),
-        extra: Default::default(),
-    };
-    Ok(synthesis::assemble(
+    let solver = shared::solver_info("clarabel", t0, &global.status);
+    Ok(shared::assemble(
         microgrid,
         sm,
         &eq,
@@ -1052,7 +1036,7 @@ mod tests {
                 let mut acl = a.clone();
                 acl[(1, 0)] += l.kp / dg.l_t;
                 acl[(1, 2)] += l.ki / dg.l_t;
-                assert!(crate::certificate::max_real_eig(&acl) < 0.0);
+                assert!(crate::linalg::max_real_eig(&acl) < 0.0);
                 assert!(l.nu < 0.0 && l.rho > 0.0, "{l:?}");
                 // X-EID at the reported (ν, ρ) (Prop. 1): solve for P with ν, ρ fixed
                 let mut lmi = Lmi::new();
@@ -1101,13 +1085,7 @@ mod tests {
     fn paper_mode_reports_its_certificate_truthfully() {
         let m = example("paper-4dg");
         let mut log = |_: &str, _: f64, _: &str| {};
-        let d = paper_design(
-            &m,
-            &EquilibriumSettings::default(),
-            &PaperSettings::default(),
-            &mut log,
-        )
-        .unwrap();
+        let d = paper_design(&m, &Validated::default(), &Validated::default(), &mut log).unwrap();
         let c = &d.certificate;
         let w_min = c.lmi_min_eig.unwrap();
         // holds iff every condition holds; with the printed structure W is indefinite
@@ -1144,7 +1122,13 @@ mod tests {
             slack: false,
             ..Default::default()
         };
-        let e = paper_design(&m, &EquilibriumSettings::default(), &s, &mut log).unwrap_err();
+        let e = paper_design(
+            &m,
+            &Validated::default(),
+            &Validated::new(s).unwrap(),
+            &mut log,
+        )
+        .unwrap_err();
         let text = e.to_string();
         assert!(
             text.starts_with("global: infeasible") && text.contains("minor"),
@@ -1156,9 +1140,14 @@ mod tests {
             max_sdp_dim: Some(10),
             ..Default::default()
         };
-        let text = paper_design(&m, &EquilibriumSettings::default(), &s, &mut log)
-            .unwrap_err()
-            .to_string();
+        let text = paper_design(
+            &m,
+            &Validated::default(),
+            &Validated::new(s).unwrap(),
+            &mut log,
+        )
+        .unwrap_err()
+        .to_string();
         assert!(text.contains("W_SS") && text.contains("minor"), "{text}");
     }
 
@@ -1172,23 +1161,30 @@ mod tests {
             c1: 1e-9,
             ..Default::default()
         };
-        let full = paper_design(&m, &EquilibriumSettings::default(), &s, &mut log).unwrap();
+        let full = paper_design(
+            &m,
+            &Validated::default(),
+            &Validated::new(s).unwrap(),
+            &mut log,
+        )
+        .unwrap();
         let s = PaperSettings {
             c1: 1e-9,
             max_sdp_dim: Some(10),
             ..Default::default()
         };
-        let red = paper_design(&m, &EquilibriumSettings::default(), &s, &mut log).unwrap();
-        let (a, b) = (full.certificate.slack_trace, red.certificate.slack_trace);
-        assert!((a - b).abs() <= 1e-3 * a, "{a} vs {b}");
-        // and the bisection's slack is never above the joint optimum's
-        let full = paper_design(
+        let red = paper_design(
             &m,
-            &EquilibriumSettings::default(),
-            &PaperSettings::default(),
+            &Validated::default(),
+            &Validated::new(s).unwrap(),
             &mut log,
         )
         .unwrap();
+        let (a, b) = (full.certificate.slack_trace, red.certificate.slack_trace);
+        assert!((a - b).abs() <= 1e-3 * a, "{a} vs {b}");
+        // and the bisection's slack is never above the joint optimum's
+        let full =
+            paper_design(&m, &Validated::default(), &Validated::default(), &mut log).unwrap();
         assert!(b <= full.certificate.slack_trace * (1.0 + 1e-6));
     }
 
