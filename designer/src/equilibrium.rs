@@ -27,6 +27,13 @@
 //! When the QP is infeasible, relaxed problems tell which limit binds: the rating
 //! (`I_s ≤ 1`) or the voltage band.
 //!
+//! The converters' own limits (FORMAT.md, per DG: a buck converter commands
+//! `0 ≤ u_i ≤ v_in,i`, its current stays within `|I_ti| ≤ i_max,i`) are checked on the
+//! solution: an equilibrium that needs `u_iS > v_in,i` or `I_tiE > i_max,i` is refused with
+//! both numbers and the DG's name. (`u_iS ≥ 0` and `I_tiE ≥ 0` hold by construction:
+//! `V_r ≥ v_min > 0`, `I_s ≥ 0`.) The controller's certificates are derived for the
+//! unlimited closed loop, so an equilibrium on a limit would be outside what they cover.
+//!
 //! Uses: `error`, `settings`. Used by: `synthesis` (every mode) and `dcmg equilibrium`.
 
 use crate::error::DesignError;
@@ -334,6 +341,7 @@ pub fn solve(
     let i_line = (b.transpose() * &v_ref).component_mul(&r_inv);
     let rt = DVector::from_iterator(n, microgrid.dgs.iter().map(|d| d.r_t));
     let u_s = &v_ref + rt.component_mul(&i_t);
+    check_converter_limits(microgrid, &u_s, &i_t)?;
     Ok(EquilibriumSolution {
         v_ref,
         i_s,
@@ -344,6 +352,38 @@ pub fn solve(
         iterations: full.iterations,
         seconds: full.seconds,
     })
+}
+
+/// Refuse an equilibrium that needs a converter beyond its input voltage or current limit.
+fn check_converter_limits(
+    microgrid: &Microgrid,
+    u_s: &DVector<f64>,
+    i_t: &DVector<f64>,
+) -> Result<(), DesignError> {
+    for (i, dg) in microgrid.dgs.iter().enumerate() {
+        let (v_in, i_max) = (microgrid.v_in(i), microgrid.i_max(i));
+        if u_s[i] > v_in {
+            return Err(DesignError::Infeasible {
+                stage: "equilibrium",
+                reason: format!(
+                    "{}: the equilibrium needs the voltage command u_S = {:.4} V above the converter's \
+                     input voltage v_in = {v_in} V",
+                    dg.id, u_s[i]
+                ),
+            });
+        }
+        if i_t[i] > i_max {
+            return Err(DesignError::Infeasible {
+                stage: "equilibrium",
+                reason: format!(
+                    "{}: the equilibrium needs the converter current I_t = {:.4} A above the converter's \
+                     current limit i_max = {i_max} A",
+                    dg.id, i_t[i]
+                ),
+            });
+        }
+    }
+    Ok(())
 }
 
 /// Explain an infeasible Theorem 1 by relaxing one limit at a time.
@@ -464,6 +504,49 @@ mod tests {
         let e = solve(&m, &Validated::default()).unwrap_err().to_string();
         assert!(e.contains("exceed the DGs' capacity"), "{e}");
         assert!(e.starts_with("equilibrium: infeasible:"), "{e}");
+    }
+
+    /// paper-4dg at nominal load, DG2 with a lossy converter (R_t = 0.5 Ω, which Theorem 1's
+    /// QP does not see): I_tE and u_S recomputed here from Lemma 1 (the grid's conductance
+    /// matrix), then valid microgrids with limits just below them are refused by name.
+    #[test]
+    fn equilibria_beyond_a_converter_limit_are_refused_by_name() {
+        let mut m = example("paper-4dg");
+        m.dgs[1].r_t = 0.5;
+        let s = solve(&m, &Validated::default()).unwrap();
+        // independent: I_tE = (B R^-1 B' + Y_L) V_r + I_L, u_S = V_r + R_t I_tE
+        let mm = m.line_laplacian() + DMatrix::from_diagonal(&m.load_conductance());
+        let i_t = &mm * &s.v_ref + m.load_current();
+        let u_2 = s.v_ref[1] + 0.5 * i_t[1];
+        assert!((u_2 - s.u_s[1]).abs() < 1e-9);
+        // the defaults (120 V, 1.5 I_rated) leave room
+        assert!(u_2 < 120.0 && i_t[2] < 1.5 * m.dgs[2].p_rated / m.v_nominal);
+
+        let mut low_v = m.clone();
+        low_v.dgs[1].v_in = Some(u_2 - 0.01);
+        low_v.validate("low_v").unwrap();
+        let e = solve(&low_v, &Validated::default())
+            .unwrap_err()
+            .to_string();
+        assert!(e.starts_with("equilibrium: infeasible: DG2:"), "{e}");
+        assert!(e.contains(&format!("u_S = {u_2:.4} V")), "{e}");
+        assert!(e.contains(&format!("v_in = {} V", u_2 - 0.01)), "{e}");
+
+        let mut low_i = m.clone();
+        low_i.dgs[2].i_max = Some(0.99 * i_t[2]);
+        low_i.validate("low_i").unwrap();
+        let e = solve(&low_i, &Validated::default())
+            .unwrap_err()
+            .to_string();
+        assert!(e.starts_with("equilibrium: infeasible: DG3:"), "{e}");
+        assert!(e.contains(&format!("I_t = {:.4} A", i_t[2])), "{e}");
+        assert!(e.contains("current limit i_max"), "{e}");
+
+        // just above both: solved, the same equilibrium
+        let mut room = m.clone();
+        room.dgs[1].v_in = Some(u_2 + 0.01);
+        room.dgs[2].i_max = Some(1.01 * i_t[2]);
+        assert_eq!(solve(&room, &Validated::default()).unwrap().u_s, s.u_s);
     }
 
     #[test]
