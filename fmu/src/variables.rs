@@ -233,6 +233,8 @@ pub enum Slot {
     ILine(usize),
     VAvg,
     IpuSpread,
+    /// Which converter limit binds (Integer output `<DG>.limit`).
+    Limit(usize),
     // Parameters.
     VRef(usize),
     Kp(usize),
@@ -245,6 +247,12 @@ pub enum Slot {
     V0(usize),
     It0(usize),
     I0(usize),
+    /// `limits.enabled`: converter limits on (Boolean parameter).
+    LimitsEnabled,
+    /// Converter input voltage v_in,i.
+    VIn(usize),
+    /// Converter current limit i_max,i.
+    IMax(usize),
     // Calculated parameters and locals.
     /// u_iS = V_ri + R_ti I_rated,i I_s.
     US(usize),
@@ -374,6 +382,18 @@ const OUTPUT_REAL: Shape = Shape {
     causality: Causality::Output,
     variability: Variability::Continuous,
     initial: Some(Initial::Calculated),
+};
+const OUTPUT_INTEGER: Shape = Shape {
+    var_type: VarType::Integer,
+    causality: Causality::Output,
+    variability: Variability::Discrete,
+    initial: Some(Initial::Calculated),
+};
+const FIXED_BOOLEAN: Shape = Shape {
+    var_type: VarType::Boolean,
+    causality: Causality::Parameter,
+    variability: Variability::Fixed,
+    initial: Some(Initial::Exact),
 };
 const TUNABLE_REAL: Shape = Shape {
     var_type: VarType::Real,
@@ -564,7 +584,7 @@ impl VariableTable {
                 (
                     "u",
                     Unit::V,
-                    "converter voltage command u = V_t",
+                    "converter voltage u = V_t (after the limits)",
                     Slot::U(i),
                 ),
             ] {
@@ -578,6 +598,17 @@ impl VariableTable {
                     slot,
                 );
             }
+            b.push(
+                format!("{}.limit", dg[i]),
+                OUTPUT_INTEGER,
+                None,
+                None,
+                None,
+                format!(
+                    "converter limit of {id}: 0 free, 1 voltage command saturated at 0 or v_in, 2 current-limited"
+                ),
+                Slot::Limit(i),
+            );
         }
         for (l, ln) in m.lines.iter().enumerate() {
             b.push(
@@ -689,6 +720,35 @@ impl VariableTable {
             "below this voltage a constant-power load draws I = P V / V_th^2".into(),
             Slot::CplVth,
         );
+        b.push(
+            "limits.enabled".into(),
+            FIXED_BOOLEAN,
+            None,
+            Some(Start::Boolean(true)),
+            None,
+            "converter limits on (false: ideal converters, the paper's model)".into(),
+            Slot::LimitsEnabled,
+        );
+        for (i, d) in m.dgs.iter().enumerate() {
+            b.push(
+                format!("{}.v_in", dg[i]),
+                FIXED_REAL,
+                Some(Unit::V),
+                real(m.v_in(i)),
+                Some(0.0),
+                format!("converter input voltage of {}: 0 <= u <= v_in (> 0)", d.id),
+                Slot::VIn(i),
+            );
+            b.push(
+                format!("{}.i_max", dg[i]),
+                FIXED_REAL,
+                Some(Unit::A),
+                real(m.i_max(i)),
+                Some(0.0),
+                format!("converter current limit of {}: |I_t| <= i_max (> 0)", d.id),
+                Slot::IMax(i),
+            );
+        }
         for (i, d) in m.dgs.iter().enumerate() {
             b.push(
                 format!("{}.V0", dg[i]),

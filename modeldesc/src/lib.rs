@@ -271,11 +271,13 @@ fn join(indices: impl IntoIterator<Item = usize>) -> String {
 /// Direct feedthrough of an output at a communication point (knowns: the inputs).
 fn output_dependencies(table: &VariableTable, var: &Variable) -> String {
     match var.slot {
-        Slot::U(_) => join(
+        // the layers switch the command's terms; w_c enters the voltage that holds the
+        // current limit
+        Slot::U(i) | Slot::Limit(i) => join(
             table
                 .variables()
                 .iter()
-                .filter(|v| matches!(v.slot, Slot::Layer(_)))
+                .filter(|v| matches!(v.slot, Slot::Layer(_)) || v.slot == Slot::Wc(i))
                 .map(index_of),
         ),
         _ => String::new(),
@@ -542,11 +544,10 @@ mod tests {
                 .split_whitespace()
                 .map(|i| &table.variables()[i.parse::<usize>().unwrap() - 1])
                 .collect();
-            if matches!(v.slot, Slot::U(_)) {
-                assert_eq!(deps.len(), 4, "{}", v.name);
-                assert!(deps
-                    .iter()
-                    .all(|d| d.var_type == VarType::Boolean && d.causality == Causality::Input));
+            if let Slot::U(i) | Slot::Limit(i) = v.slot {
+                assert_eq!(deps.len(), 5, "{}", v.name);
+                assert!(deps.iter().all(|d| d.causality == Causality::Input
+                    && (d.var_type == VarType::Boolean || d.slot == Slot::Wc(i))));
             } else {
                 assert!(
                     deps.is_empty(),

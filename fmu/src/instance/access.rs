@@ -72,7 +72,7 @@ kinds! {
     /// `fmi2Real` variables.
     Real: f64, Real, GetReal, SetReal, |i, slot, out| i.read_real(slot, out), |v| NewValue::Real(v);
     /// `fmi2Integer` variables (and the Enumeration `control.mode`).
-    Integer: i32, Integer, GetInteger, SetInteger, |i, slot, _out| i.read_integer(slot),
+    Integer: i32, Integer, GetInteger, SetInteger, |i, slot, out| i.read_integer(slot, out),
         |v| NewValue::Int(v);
     /// `fmi2Boolean` variables (the layer switches; any non-zero value sets true).
     Boolean: CBool, Boolean, GetBoolean, SetBoolean, |i, slot, _out| i.read_boolean(slot),
@@ -124,6 +124,7 @@ impl Instance {
             let value = K::new_value(*value);
             self.check_settable(K::SET, var)?;
             check_value(var, &value)?;
+            self.check_converter_limit(var, &value)?;
             checked.push((var.slot, value));
         }
         for (slot, value) in checked {
@@ -216,6 +217,8 @@ impl Instance {
             Slot::V0(i) => d.init.v0[i],
             Slot::It0(i) => d.init.it0[i],
             Slot::I0(l) => d.init.i0[l],
+            Slot::VIn(i) => d.params.limits.v_in[i],
+            Slot::IMax(i) => d.params.limits.i_max[i],
             Slot::US(i) => {
                 let dg = &self.design.microgrid.dgs[i];
                 let i_rated = dg.p_rated / self.design.microgrid.v_nominal;
@@ -224,13 +227,17 @@ impl Instance {
             Slot::Integrator(i) => self.current_state().v_int[i],
             Slot::SecondaryShift(i) => self.current_state().z[i],
             Slot::DroopShift => self.current_state().delta,
-            Slot::Layer(_) | Slot::Mode => f64::NAN,
+            Slot::Layer(_) | Slot::Mode | Slot::Limit(_) | Slot::LimitsEnabled => f64::NAN,
         }
     }
 
-    fn read_integer(&self, slot: Slot) -> i32 {
+    fn read_integer(&self, slot: Slot, out: &Option<Outputs>) -> i32 {
         match slot {
             Slot::Mode => mode_value(self.data.params.mode),
+            Slot::Limit(i) => match out {
+                Some(o) => o.limit[i],
+                None => self.outputs().limit[i],
+            },
             _ => 0,
         }
     }
@@ -242,6 +249,7 @@ impl Instance {
             Slot::Layer(Layer::Local) => layers.local,
             Slot::Layer(Layer::Distributed) => layers.distributed,
             Slot::Layer(Layer::Secondary) => layers.secondary,
+            Slot::LimitsEnabled => self.data.params.limits.enabled,
             _ => false,
         })
     }
@@ -271,6 +279,30 @@ impl Instance {
     }
 }
 
+impl Instance {
+    /// A converter limit must leave room for the design's equilibrium (Theorem 1 refuses
+    /// designs that need more): `<DG>.v_in ≥ u_iS`, `<DG>.i_max ≥ I_tiE`.
+    fn check_converter_limit(&self, var: &Variable, value: &NewValue) -> Result<(), FmiError> {
+        let eq = &self.design.equilibrium;
+        let (needed, what) = match (var.slot, value) {
+            (Slot::VIn(i), NewValue::Real(x)) if *x < eq.u_s[i] => (eq.u_s[i], "u_S"),
+            (Slot::IMax(i), NewValue::Real(x)) if *x < eq.i_t[i] => (eq.i_t[i], "I_t"),
+            _ => return Ok(()),
+        };
+        let NewValue::Real(x) = *value else {
+            return Ok(());
+        };
+        Err(FmiError::BelowMin {
+            name: format!(
+                "{} (the design's equilibrium needs {what} = {needed})",
+                var.name
+            ),
+            min: needed,
+            value: x,
+        })
+    }
+}
+
 /// Is `value` acceptable for `var` (finite, not below its `min`, a declared item)?
 fn check_value(var: &Variable, value: &NewValue) -> Result<(), FmiError> {
     match *value {
@@ -290,7 +322,11 @@ fn check_value(var: &Variable, value: &NewValue) -> Result<(), FmiError> {
                     });
                 }
             }
-            if matches!(var.slot, Slot::VRef(_) | Slot::CplVth) && x <= 0.0 {
+            if matches!(
+                var.slot,
+                Slot::VRef(_) | Slot::CplVth | Slot::VIn(_) | Slot::IMax(_)
+            ) && x <= 0.0
+            {
                 return Err(FmiError::BelowMin {
                     name: format!("{} (strictly)", var.name),
                     min: 0.0,
@@ -334,6 +370,9 @@ fn store(d: &mut Data, slot: Slot, value: NewValue) {
         (Slot::V0(i), NewValue::Real(x)) => d.init.v0[i] = x,
         (Slot::It0(i), NewValue::Real(x)) => d.init.it0[i] = x,
         (Slot::I0(l), NewValue::Real(x)) => d.init.i0[l] = x,
+        (Slot::VIn(i), NewValue::Real(x)) => d.params.limits.v_in[i] = x,
+        (Slot::IMax(i), NewValue::Real(x)) => d.params.limits.i_max[i] = x,
+        (Slot::LimitsEnabled, NewValue::Bool(b)) => d.params.limits.enabled = b,
         (Slot::Mode, NewValue::Int(v)) => d.params.mode = mode_from_value(v),
         (Slot::Layer(layer), NewValue::Bool(b)) => {
             let layers: &mut Layers = &mut d.inputs.layers;

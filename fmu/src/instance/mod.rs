@@ -719,6 +719,94 @@ mod tests {
     }
 
     #[test]
+    fn the_converter_limits_are_parameters_checked_by_name_and_limit_is_an_output() {
+        let mut inst = instance();
+        let vr = |i: &Instance, name: &str| i.table().by_name(name).unwrap().value_reference;
+        let (v_in, i_max, enabled, limit) = (
+            vr(&inst, "DG2.v_in"),
+            vr(&inst, "DG3.i_max"),
+            vr(&inst, "limits.enabled"),
+            vr(&inst, "DG1.limit"),
+        );
+        for (vr, value, want) in [
+            (v_in, 0.0, "DG2.v_in (strictly) must be >= 0, got 0"),
+            (v_in, f64::NAN, "DG2.v_in must be finite, got NaN"),
+            (i_max, -3.0, "DG3.i_max must be >= 0, got -3"),
+        ] {
+            let e = inst.set::<Real>(&[vr], &[value]).unwrap_err();
+            assert_eq!(e.to_string(), want);
+        }
+        // limits the design's equilibrium cannot live with (its u_S, I_tE)
+        let eq = inst.design.equilibrium.clone();
+        for (vr, value, want) in [
+            (
+                v_in,
+                eq.u_s[1] - 0.5,
+                format!(
+                    "DG2.v_in (the design's equilibrium needs u_S = {0}) must be >= {0}",
+                    eq.u_s[1]
+                ),
+            ),
+            (
+                i_max,
+                0.5 * eq.i_t[2],
+                format!(
+                    "DG3.i_max (the design's equilibrium needs I_t = {0}) must be >= {0}",
+                    eq.i_t[2]
+                ),
+            ),
+        ] {
+            let e = inst.set::<Real>(&[vr], &[value]).unwrap_err();
+            assert!(e.to_string().starts_with(&want), "{e}");
+        }
+        inst.enter_initialization_mode().unwrap();
+        // the microgrid's defaults: 2.5 v_nominal, 1.5 I_rated
+        let mut got = [0.0; 2];
+        inst.get::<Real>(&[v_in, i_max], &mut got).unwrap();
+        assert_eq!(got, [120.0, 1.5 * 700.0 / 48.0]);
+        inst.set::<Real>(&[v_in], &[100.0]).unwrap();
+        inst.set::<Boolean>(&[enabled], &[0]).unwrap();
+        inst.exit_initialization_mode().unwrap();
+        // fixed after initialization
+        let e = inst.set::<Boolean>(&[enabled], &[1]).unwrap_err();
+        assert!(matches!(e, FmiError::NotSettable { .. }), "{e}");
+        let mut on = [1];
+        inst.get::<Boolean>(&[enabled], &mut on).unwrap();
+        assert_eq!(on, [0]);
+        // ideal converters are never limited; with the limits and three times the rated
+        // load at every DG (0.6 S: 32 A at 48 V against i_max <= 25 A) DG1 is
+        // current-limited once the bus has charged (it sags to about 35 V)
+        let mut code = [-1];
+        inst.do_step(0.0, 5e-3).unwrap();
+        inst.get::<Integer>(&[limit], &mut code).unwrap();
+        assert_eq!(code, [0]);
+        let mut limited = instance();
+        let loads: Vec<u32> = (1..=4)
+            .map(|i| vr(&limited, &format!("DG{i}.load.Y")))
+            .collect();
+        limited.enter_initialization_mode().unwrap();
+        limited.exit_initialization_mode().unwrap();
+        limited.set::<Real>(&loads, &[0.6; 4]).unwrap();
+        limited.do_step(0.0, 0.2).unwrap();
+        limited.get::<Integer>(&[limit], &mut code).unwrap();
+        assert_eq!(code, [2]);
+        let (mut current, mut bound) = ([0.0], [0.0]);
+        limited
+            .get::<Real>(&[vr(&limited, "DG1.I_t")], &mut current)
+            .unwrap();
+        limited
+            .get::<Real>(&[vr(&limited, "DG1.i_max")], &mut bound)
+            .unwrap();
+        assert!(
+            (current[0] - bound[0]).abs() < 1e-6,
+            "DG1.I_t = {}",
+            current[0]
+        );
+        let e = limited.set::<Integer>(&[limit], &[0]).unwrap_err();
+        assert!(matches!(e, FmiError::NotSettable { .. }), "{e}");
+    }
+
+    #[test]
     fn fmu_states_restore_the_instance_and_foreign_handles_are_refused() {
         let mut inst = in_phase(Phase::StepComplete).unwrap();
         let h = inst.get_fmu_state(None).unwrap();

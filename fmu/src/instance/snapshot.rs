@@ -5,6 +5,7 @@
 //!   stop_defined:u8 stop:f64 n_dgs:u32 n_lines:u32
 //!   load_y[N] load_i[N] load_p[N] w_v[N] w_c[N] w_line[L] layers:u8
 //!   v_ref[N] kp[N] ki[N] k[N*N] (row-major) i_s:f64 mode:u8 cpl_v_th:f64
+//!   limits_enabled:u8 v_in[N] i_max[N]
 //!   v0[N] it0[N] i0[L] state_len:u32 state[state_len]
 //!   checksum:u64 = FNV-1a-64 of every byte before it
 //! ```
@@ -25,8 +26,8 @@ use crate::variables::{fnv1a_64, CONTROL_MODE_ITEMS};
 
 /// Serialized FMU states start with these bytes.
 pub const SERIAL_MAGIC: &[u8; 8] = b"DCMGFMU\x01";
-/// The serialization format this binary writes and reads.
-pub const SERIAL_VERSION: u32 = 1;
+/// The serialization format this binary writes and reads (2: with the converter limits).
+pub const SERIAL_VERSION: u32 = 2;
 
 /// The bytes of a snapshot of the FMU with this GUID.
 pub(super) fn encode(guid: &str, d: &Data) -> Vec<u8> {
@@ -72,6 +73,9 @@ pub(super) fn encode(guid: &str, d: &Data) -> Vec<u8> {
     f(&mut b, &[p.i_s]);
     b.push(mode_value(p.mode) as u8);
     f(&mut b, &[p.cpl_v_th]);
+    b.push(u8::from(p.limits.enabled));
+    f(&mut b, &p.limits.v_in);
+    f(&mut b, &p.limits.i_max);
     f(&mut b, &d.init.v0);
     f(&mut b, &d.init.it0);
     f(&mut b, &d.init.i0);
@@ -223,6 +227,22 @@ pub(super) fn decode(bytes: &[u8], guid: &str, design: &Design) -> Result<Data, 
     }
     params.mode = mode_from_value(mode);
     params.cpl_v_th = r.finite("cpl.V_th")?;
+    params.limits.enabled = match r.u8("limits.enabled")? {
+        0 => false,
+        1 => true,
+        other => return Err(format!("bad limits.enabled byte {other}")),
+    };
+    params.limits.v_in = r.vec(n, "v_in")?;
+    params.limits.i_max = r.vec(n, "i_max")?;
+    if let Some(bad) = params
+        .limits
+        .v_in
+        .iter()
+        .chain(&params.limits.i_max)
+        .find(|x| **x <= 0.0)
+    {
+        return Err(format!("converter limit {bad} is not > 0"));
+    }
     let init = InitialValues {
         v0: r.vec(n, "V0")?,
         it0: r.vec(n, "I_t0")?,
@@ -282,6 +302,9 @@ mod tests {
         data.params.i_s = 0.625;
         data.params.mode = crate::model::ControlMode::Droop;
         data.params.cpl_v_th = 30.0;
+        data.params.limits.enabled = false;
+        data.params.limits.v_in[2] = 97.5;
+        data.params.limits.i_max[0] = 12.25;
         data.init.v0[3] = 48.0;
         data.init.it0[2] = 1.5;
         data.init.i0[1] = -0.5;
@@ -352,10 +375,10 @@ mod tests {
     fn states_of_another_version_design_or_size_are_refused_with_the_reason() {
         let (d, data) = busy();
         let bytes = encode(GUID, &data);
-        let mut v2 = bytes.clone();
-        v2[8..12].copy_from_slice(&2u32.to_le_bytes());
-        let e = decode(&resealed(v2), GUID, &d).unwrap_err();
-        assert!(e.contains("format version 2"), "{e}");
+        let mut v1 = bytes.clone();
+        v1[8..12].copy_from_slice(&1u32.to_le_bytes());
+        let e = decode(&resealed(v1), GUID, &d).unwrap_err();
+        assert!(e.contains("format version 1"), "{e}");
         let other = "{00000000-0000-4000-8000-000000000001}";
         let e = decode(&bytes, other, &d).unwrap_err();
         assert!(e.contains("another FMU"), "{e}");
@@ -391,5 +414,10 @@ mod tests {
         neg.inputs.load_i[0] = -1.0;
         let e = decode(&encode(GUID, &neg), GUID, &d).unwrap_err();
         assert!(e.contains("negative load"), "{e}");
+        // a converter limit that is not > 0
+        let mut zero = data.clone();
+        zero.params.limits.i_max[3] = 0.0;
+        let e = decode(&encode(GUID, &zero), GUID, &d).unwrap_err();
+        assert!(e.contains("converter limit 0 is not > 0"), "{e}");
     }
 }
