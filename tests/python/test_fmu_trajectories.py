@@ -7,7 +7,8 @@ inputs held over a step (ZOH) the closed loop is x' = A x + c, and
     [x(t+h); 1] = expm([[A, c], [0, 0]] h) [x(t); 1]
 
 (the augmented-matrix form of the exact ZOH step). Equations (paper Eqs. (1)-(5), (7),
-(9), (12); FMU-INTERFACE.md), layers steady-state/local/distributed on, secondary off:
+(9), (12); FMU-INTERFACE.md), layers steady-state/local/distributed on, secondary off,
+ideal converters (`limits.enabled = false`; the limits are tested in test_fmu_limits.py):
 
     C_i V_i'  = I_ti - Y_i V_i - Ibar_i - sum_l B_il I_l + w_vi
     L_i I_ti' = -V_i - R_i I_ti + u_i + w_ci
@@ -171,6 +172,7 @@ def run_slave(fmu, ref, schedule, h, steps):
                       modelIdentifier=md.coSimulation.modelIdentifier, instanceName="ref")
     slave.instantiate()
     slave.setupExperiment(startTime=0.0)
+    slave.setBoolean([vrs["limits.enabled"]], [False])
     slave.enterInitializationMode()
     slave.exitInitializationMode()
     in_vrs = [vrs[n] for n in input_names(ref)]
@@ -241,7 +243,8 @@ def test_simulate_fmu_with_input_arrays(fmu4):
     signals = np.array(rows, dtype=[("time", np.float64)] + [(n, np.float64) for n in names])
     outputs = ref.names()
     res = simulate_fmu(str(fmu4.fmu), fmi_type="CoSimulation", start_time=0.0, stop_time=stop,
-                       output_interval=h, input=signals, output=outputs)
+                       output_interval=h, input=signals, output=outputs,
+                       start_values={"limits.enabled": False})
     steps = int(round(stop / h))
     assert len(res) == steps + 1
     assert np.allclose(res["time"], np.arange(steps + 1) * h, rtol=0, atol=1e-12)
@@ -289,6 +292,8 @@ def test_libcosim_runs_it_like_fmpy(fmu4):
     execution.add_observer(observer=observer)
     md = read_model_description(str(fmu4.fmu))
     vrs = {v.name: v.valueReference for v in md.modelVariables}
+    execution.boolean_initial_value(slave_index=index, variable_reference=vrs["limits.enabled"],
+                                    value=False)
     assert execution.simulate_until(target_time=steps * h_ns)
     names = ref.names()
     values = observer.last_real_values(slave_index=index, variable_references=[vrs[n] for n in names])
@@ -363,6 +368,7 @@ def cpl_run(fmu4, from_equilibrium, h=1e-3, steps=100):
     slave.setupExperiment(startTime=0.0)
     if start:
         slave.setReal([vrs[n] for n in start], list(start.values()))
+    slave.setBoolean([vrs["limits.enabled"]], [False])
     slave.enterInitializationMode()
     slave.exitInitializationMode()
     p_vrs = [vrs[f"{g}.load.P"] for g in ref.dgs]

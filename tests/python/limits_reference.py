@@ -1,0 +1,334 @@
+"""An independent reference for the FMU with converter limits: the closed loop of
+fmu/src/model/mod.rs and the limits of fmu/src/model/limits.rs, written here from the
+equations of their documentation alone (no FMU code), integrated with scipy's Radau
+(rtol 1e-10) segment by segment, with event location at every switching surface.
+
+State x = [V_i, I_ti, v_i per DG; I_l per line; z_i per DG; delta].
+
+Unlimited command (paper's controller, `dissipativity`):
+    V*_ri = V_ri + s2 (z_i - kp2 e_i),  e_i = sum_j a_ij (y_i - y_j),  y_i = I_ti / Ir_i
+    c_i = sS (V*_ri + R_i Ir_i Is) + sL (kP_i (V_i - V*_ri) + kI_i v_i)
+          + sG sum_j k_ij (y_j - y_i)
+droop:
+    V*_i = Vnom - d_i I_ti + delta,   c_i = sS V*_i + sL (kP_i (V_i - V*_i) + kI_i v_i)
+
+Limits, per DG (u+- = V_i +- R_i imax_i - wc_i, Rc_i = L_i / tau_c - R_i):
+    free : u = c          (0 <= c <= vin)     above: u = vin (c > vin)   below: u = 0 (c < 0)
+    high : I = imax, min(c, vin) > u+ ; u = clip(u+ - Rc (I - imax), 0, vin)
+    low  : I = -imax, max(c, 0) < u- ; u = clip(u- - Rc (I + imax), 0, vin)
+    L_i I_ti' = -V_i - R_i I_ti + u_i + wc_i
+Back-calculation with excess e_i = c_i - u_i and T_i = clip(|kP_i / kI_i|, 1e-3, 1):
+    v_i'   = sL (V_i - V*_ri) - sL e_i / (beta_v T_i),     beta_v = sL kI_i
+    z_i'   = -s2 k e_sh_i - (rho_i - mean rho),  rho_i = e_i / (beta_z T_i), beta_z = dc_i/dz_i
+    delta' = sG kavg (Vnom - mean V) * mean_i phi_i,   phi_i = clip((imax_i - |I_ti|) / (eps imax_i), 0, 1)
+    (eps = 0.05: droop's common restoration runs only while the converters have headroom;
+    delta is not tracked)
+Surfaces (each mode is left when one crosses 0): free: c, vin - c, imax - I, I + imax;
+above: c - vin and the current ones; below: -c and the current ones; high: c - u+,
+vin - u+ (exit), u+ - Rc (I - imax) (the clamp); low: u- - c, u- (exit), the clamp.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+from scipy.integrate import solve_ivp
+
+TAU_C = 5e-4
+BAND = 0.05
+FREE, ABOVE, BELOW, HIGH, HIGH_FLOOR, LOW, LOW_CEIL = range(7)
+
+
+class LimitedLoop:
+    def __init__(self, design, vin=None, imax=None, droop=False, layers=None, secondary=None):
+        m = design["microgrid"]
+        self.dgs = [g["id"] for g in m["dgs"]]
+        self.lines = [l["id"] for l in m["lines"]]
+        n, L = len(self.dgs), len(self.lines)
+        self.n, self.L = n, L
+        vn = m["v_nominal"]
+        self.C = np.array([g["c_t"] for g in m["dgs"]])
+        self.Lt = np.array([g["l_t"] for g in m["dgs"]])
+        self.R = np.array([g["r_t"] for g in m["dgs"]])
+        self.Ir = np.array([g["p_rated"] for g in m["dgs"]]) / vn
+        self.Rl = np.array([l["r"] for l in m["lines"]])
+        self.Ll = np.array([l["l"] for l in m["lines"]])
+        self.B = np.zeros((n, L))
+        for k, l in enumerate(m["lines"]):
+            self.B[self.dgs.index(l["from"]), k] += 1
+            self.B[self.dgs.index(l["to"]), k] -= 1
+        self.Vr = np.array(design["equilibrium"]["v_ref"])
+        self.Is = design["equilibrium"]["i_s"]
+        self.kp = np.array([g["kp"] for g in design["local"]])
+        self.ki = np.array([g["ki"] for g in design["local"]])
+        self.K = np.array(design["distributed"]["k"])
+        self.vin = np.array(vin if vin is not None else [g.get("v_in", 2.5 * vn) for g in m["dgs"]])
+        self.imax = np.array(imax if imax is not None else
+                             [g.get("i_max", 1.5 * g["p_rated"] / vn) for g in m["dgs"]])
+        self.Rc = np.maximum(self.Lt / TAU_C - self.R, 0.0)
+        self.T = np.clip(np.abs(self.kp / self.ki), 1e-3, 1.0)
+        self.droop = droop
+        self.vnom = vn
+        self.d = 0.5 * (vn - m["v_min"]) / self.Ir
+        self.kavg = 5.0
+        # the secondary layer's graph: the design's secondary block, or (FMU-INTERFACE.md's
+        # defaults, k = 1, k_p = 0.5) the consensus links and non-zero k_ij, or else every
+        # pair of physical neighbours
+        sec = secondary or design.get("secondary")
+        self.k2 = sec["k"] if sec else 1.0
+        self.kp2 = sec["k_p"] if sec else 0.5
+        if sec:
+            pairs = [(self.dgs.index(f), self.dgs.index(t)) for f, t in sec["links"]]
+        else:
+            pairs = [(self.dgs.index(f), self.dgs.index(t))
+                     for f, t in design["distributed"].get("links", [])]
+            pairs += [(i, j) for i in range(n) for j in range(n) if i != j and self.K[i, j] != 0]
+            if not pairs:
+                pairs = [(self.dgs.index(l["from"]), self.dgs.index(l["to"])) for l in m["lines"]]
+        self.a = np.zeros((n, n))
+        for i, j in pairs:
+            if i != j:
+                self.a[i, j] = self.a[j, i] = 1.0
+        self.layers = dict(steady_state=True, local=True, distributed=True, secondary=False)
+        self.layers.update(layers or {})
+        self.size = 4 * n + L + 1
+
+    # ---- state slices
+    def parts(self, x):
+        n, L = self.n, self.L
+        V, I, v = x[0:3 * n:3], x[1:3 * n:3], x[2:3 * n:3]
+        Il = x[3 * n:3 * n + L]
+        z = x[3 * n + L:4 * n + L]
+        return V, I, v, Il, z, x[-1]
+
+    def switches(self):
+        ly = self.layers
+        return (float(ly["steady_state"]), float(ly["local"]), float(ly["distributed"]),
+                float(ly["secondary"]) if not self.droop else 0.0)
+
+    def command(self, x):
+        """Unlimited commands c and the references V*."""
+        sS, sL, sG, s2 = self.switches()
+        V, I, v, Il, z, delta = self.parts(x)
+        y = I / self.Ir
+        if self.droop:
+            vref = self.vnom - self.d * I + delta
+            c = sS * vref + sL * (self.kp * (V - vref) + self.ki * v)
+        else:
+            e = (self.a * (y[:, None] - y[None, :])).sum(axis=1)
+            vref = self.Vr + s2 * (z - self.kp2 * e)
+            ug = (self.K * (y[None, :] - y[:, None])).sum(axis=1)
+            c = sS * (vref + self.R * self.Ir * self.Is) + sL * (self.kp * (V - vref) + self.ki * v) + sG * ug
+        return c, vref
+
+    def betas(self):
+        """dc_i/dv_i and dc_i/dz_i (from the command above)."""
+        sS, sL, sG, s2 = self.switches()
+        alpha = sS - sL * self.kp
+        b_v = sL * self.ki
+        b_z = np.zeros(self.n) if self.droop else alpha * s2
+        return b_v, b_z
+
+    def holding(self, x, wc, sign):
+        V, I = x[0:3 * self.n:3], x[1:3 * self.n:3]
+        return V + sign * self.R * self.imax - wc
+
+    def applied(self, x, c, modes, wc):
+        V, I = x[0:3 * self.n:3], x[1:3 * self.n:3]
+        up, um = self.holding(x, wc, 1.0), self.holding(x, wc, -1.0)
+        u = np.empty(self.n)
+        for i, md in enumerate(modes):
+            if md == FREE:
+                u[i] = c[i]
+            elif md == ABOVE:
+                u[i] = self.vin[i]
+            elif md == BELOW:
+                u[i] = 0.0
+            elif md in (HIGH, HIGH_FLOOR):
+                u[i] = np.clip(up[i] - self.Rc[i] * (I[i] - self.imax[i]), 0.0, self.vin[i])
+            else:
+                u[i] = np.clip(um[i] - self.Rc[i] * (I[i] + self.imax[i]), 0.0, self.vin[i])
+        return u
+
+    def rhs(self, x, modes, inp):
+        Y, Ib, wv, wc, wl = inp
+        n, L = self.n, self.L
+        sS, sL, sG, s2 = self.switches()
+        V, I, v, Il, z, delta = self.parts(x)
+        c, vref = self.command(x)
+        u = self.applied(x, c, modes, wc)
+        ex = c - u
+        b_v, b_z = self.betas()
+        dx = np.zeros(self.size)
+        net = self.B @ Il
+        dx[0:3 * n:3] = (I - Y * V - Ib - net + wv) / self.C
+        dx[1:3 * n:3] = (-V - self.R * I + u + wc) / self.Lt
+        track_v = np.where(b_v != 0, ex / np.where(b_v != 0, b_v, 1.0) / self.T, 0.0)
+        dx[2:3 * n:3] = sL * (V - vref) - sL * track_v
+        dx[3 * n:3 * n + L] = (-self.Rl * Il + self.B.T @ V + wl) / self.Ll
+        if not self.droop and s2:
+            y = I / self.Ir
+            esh = (self.a * (y[:, None] - y[None, :])).sum(axis=1)
+            rho = np.where(b_z != 0, ex / np.where(b_z != 0, b_z, 1.0) / self.T, 0.0)
+            dx[3 * n + L:4 * n + L] = -s2 * self.k2 * esh - (rho - rho.mean())
+        if self.droop and sG:
+            dx[-1] = sG * self.kavg * (self.vnom - V.mean()) * self.headroom(I).mean()
+        return dx
+
+    def headroom(self, I):
+        """Droop's delta gate: phi_i = clip((imax - |I|) / (eps imax), 0, 1)."""
+        return np.clip((self.imax - np.abs(I)) / (BAND * self.imax), 0.0, 1.0)
+
+    def band_events(self, x0):
+        """Events at the kinks of phi, |I_i| = (1 - eps) imax (droop with restoration),
+        except those the segment starts on."""
+        if not (self.droop and self.switches()[2]):
+            return []
+        out = []
+        for i in range(self.n):
+            for sign in (1.0, -1.0):
+                edge = (1 - BAND) * self.imax[i]
+                g0 = sign * x0[3 * i + 1] - edge
+                if abs(g0) <= 1e-12 * self.imax[i]:
+                    continue
+
+                def ev(tt, xx, i=i, sign=sign, edge=edge):
+                    return sign * xx[3 * i + 1] - edge
+                ev.terminal = True
+                out.append(ev)
+        return out
+
+    # ---- modes and surfaces
+    def surfaces(self, x, modes, wc):
+        """[(dg, kind, value)] of the surfaces bounding `modes` (value >= 0 inside)."""
+        c, _ = self.command(x)
+        I = x[1:3 * self.n:3]
+        up, um = self.holding(x, wc, 1.0), self.holding(x, wc, -1.0)
+        out = []
+        for i, md in enumerate(modes):
+            vin, imax = self.vin[i], self.imax[i]
+            cur = [("Itop", imax - I[i]), ("Ibot", I[i] + imax)]
+            if md == FREE:
+                out += [(i, "c0", c[i]), (i, "cv", vin - c[i])] + [(i, k, g) for k, g in cur]
+            elif md == ABOVE:
+                out += [(i, "cv", c[i] - vin)] + [(i, k, g) for k, g in cur]
+            elif md == BELOW:
+                out += [(i, "c0", -c[i])] + [(i, k, g) for k, g in cur]
+            elif md in (HIGH, HIGH_FLOOR):
+                fl = up[i] - self.Rc[i] * (I[i] - imax)
+                out += [(i, "hc", c[i] - up[i]), (i, "hv", vin - up[i]),
+                        (i, "hf", fl if md == HIGH else -fl)]
+            else:
+                ce = vin - (um[i] - self.Rc[i] * (I[i] + imax))
+                out += [(i, "lc", um[i] - c[i]), (i, "l0", um[i]), (i, "lf", ce if md == LOW else -ce)]
+        return out
+
+    def sat(self, c, i):
+        return ABOVE if c > self.vin[i] else (BELOW if c < 0 else FREE)
+
+    def mode_of(self, x, wc):
+        """The mode as a function of the state (the documented rule)."""
+        c, _ = self.command(x)
+        I = x[1:3 * self.n:3]
+        up, um = self.holding(x, wc, 1.0), self.holding(x, wc, -1.0)
+        modes = []
+        for i in range(self.n):
+            imax, vin = self.imax[i], self.vin[i]
+            if I[i] >= imax * (1 - 1e-9) and min(c[i], vin) > up[i]:
+                fl = up[i] - self.Rc[i] * (I[i] - imax)
+                modes.append(HIGH_FLOOR if fl < 0 else HIGH)
+            elif I[i] <= -imax * (1 - 1e-9) and max(c[i], 0.0) < um[i]:
+                ce = um[i] - self.Rc[i] * (I[i] + imax)
+                modes.append(LOW_CEIL if ce > vin else LOW)
+            else:
+                modes.append(self.sat(c[i], i))
+        return modes
+
+    def cross(self, x, modes, i, kind, wc):
+        modes = list(modes)
+        c, _ = self.command(x)
+        I = x[1:3 * self.n:3]
+        md = modes[i]
+        if kind == "c0":
+            modes[i] = BELOW if md == FREE else FREE
+        elif kind == "cv":
+            modes[i] = ABOVE if md == FREE else FREE
+        elif kind == "Itop":
+            fl = self.holding(x, wc, 1.0)[i] - self.Rc[i] * (I[i] - self.imax[i])
+            modes[i] = HIGH_FLOOR if fl < 0 else HIGH
+        elif kind == "Ibot":
+            ce = self.holding(x, wc, -1.0)[i] - self.Rc[i] * (I[i] + self.imax[i])
+            modes[i] = LOW_CEIL if ce > self.vin[i] else LOW
+        elif kind in ("hc", "hv", "lc", "l0"):
+            modes[i] = self.sat(c[i], i)
+        elif kind == "hf":
+            modes[i] = HIGH_FLOOR if md == HIGH else HIGH
+        elif kind == "lf":
+            modes[i] = LOW_CEIL if md == LOW else LOW
+        return modes
+
+    def settle_mode(self, x, modes, inp, eps):
+        """Cross every surface the state is on (|g| <= eps) and leaving (dg/dt < 0)."""
+        wc = inp[3]
+        for _ in range(4 * self.n + 4):
+            changed = False
+            f = self.rhs(x, modes, inp)
+            for (i, kind, g) in self.surfaces(x, modes, wc):
+                if g < -eps:
+                    modes = self.cross(x, modes, i, kind, wc)
+                    changed = True
+                    break
+                if abs(g) <= eps:
+                    # rate of g along f, by a tiny forward difference of the linear surface
+                    h = 1e-9
+                    g2 = [s for s in self.surfaces(x + h * f, modes, wc) if s[0] == i and s[1] == kind][0][2]
+                    if (g2 - g) / h < 0:
+                        modes = self.cross(x, modes, i, kind, wc)
+                        changed = True
+                        break
+            if not changed:
+                return modes
+        return modes
+
+    def integrate(self, x0, inp, t_span, t_eval, rtol=1e-10, scale=None):
+        """Radau from t_span[0] to t_span[1] with the inputs held; states at t_eval (sorted,
+        within the span) and the mode history [(t, modes)]."""
+        wc = inp[3]
+        scale = scale if scale is not None else np.maximum(np.abs(x0), 1.0)
+        atol = rtol * scale
+        t, x = t_span[0], np.array(x0, dtype=float)
+        modes = self.settle_mode(x, self.mode_of(x, wc), inp, 1e-9)
+        history = [(t, list(modes))]
+        out = {}
+        pending = [te for te in t_eval]
+        while t < t_span[1] - 1e-15:
+            surf = self.surfaces(x, modes, wc)
+            events = []
+            for idx, (i, kind, _) in enumerate(surf):
+                def ev(tt, xx, i=i, kind=kind, modes=modes):
+                    return [s for s in self.surfaces(xx, modes, wc) if s[0] == i and s[1] == kind][0][2]
+                ev.terminal = True
+                ev.direction = -1
+                events.append(ev)
+            events += self.band_events(x)
+            sol = solve_ivp(lambda tt, xx: self.rhs(xx, modes, inp), (t, t_span[1]), x,
+                            method="Radau", rtol=rtol, atol=atol, events=events, dense_output=True)
+            t_end = sol.t[-1]
+            for te in list(pending):
+                if te <= t_end + 1e-15:
+                    out[te] = sol.sol(te)
+                    pending.remove(te)
+            if sol.status == 1:
+                hit = [k for k, te in enumerate(sol.t_events) if len(te) and k < len(surf)]
+                x = sol.y[:, -1]
+                t = t_end
+                for k in hit:
+                    i, kind, _ = surf[k]
+                    modes = self.cross(x, modes, i, kind, wc)
+                modes = self.settle_mode(x, modes, inp, 1e-9)
+                history.append((t, list(modes)))
+            else:
+                x = sol.y[:, -1]
+                t = t_end
+        for te in pending:
+            out[te] = x
+        return out, history, x
