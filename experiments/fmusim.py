@@ -87,8 +87,11 @@ def simulate(
     events: Iterable[Event] = (),
     noise: Callable[[int, float], dict] | None = None,
 ) -> dict:
-    """Run from 0 to `t_end` with step `h`; return {'t': array, name: array} at every step."""
+    """Run from 0 to `t_end` with step `h`; return {'t': array, name: array} at every step
+    (Real variables as floats, Integer ones such as `<DG>.limit` as integers)."""
     record = list(record)
+    ints = [n for n in record if fmu.vars[n].type == "Integer"]
+    reals = [n for n in record if fmu.vars[n].type != "Integer"]
     slave = fmu.instantiate()
     try:
         slave.setupExperiment(startTime=0.0, stopTime=t_end + h)
@@ -98,9 +101,13 @@ def simulate(
         slave.exitInitializationMode()
         events = sorted(events, key=lambda e: e.t)
         steps = int(round(t_end / h))
-        out_vrs = [fmu.vars[n].valueReference for n in record]
-        data = np.empty((steps + 1, len(record)))
+        out_vrs = [fmu.vars[n].valueReference for n in reals]
+        int_vrs = [fmu.vars[n].valueReference for n in ints]
+        data = np.empty((steps + 1, len(reals)))
+        idata = np.zeros((steps + 1, len(ints)), dtype=np.int64)
         data[0] = slave.getReal(out_vrs)
+        if ints:
+            idata[0] = slave.getInteger(int_vrs)
         k_event = 0
         for k in range(steps):
             t = k * h
@@ -113,10 +120,14 @@ def simulate(
                     _set(slave, fmu.vars[name], value)
             slave.doStep(currentCommunicationPoint=t, communicationStepSize=h)
             data[k + 1] = slave.getReal(out_vrs)
+            if ints:
+                idata[k + 1] = slave.getInteger(int_vrs)
         slave.terminate()
     finally:
         slave.freeInstance()
     result = {"t": np.arange(steps + 1) * h}
-    for i, name in enumerate(record):
+    for i, name in enumerate(reals):
         result[name] = data[:, i]
+    for i, name in enumerate(ints):
+        result[name] = idata[:, i]
     return result

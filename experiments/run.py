@@ -20,12 +20,17 @@ Experiments (paper-4dg and paper-10dg unless noted):
   at the design's loads and at loads drawn ±15 % (Y) / ±30 % (Ī) from them (seed 7);
 * load changes within rating — +1 A per DG at 2 s, Y_L × 1/0.9 at 4 s, restored at 8 s;
   the paper's controller (secondary off) and with `layers.secondary` on;
-* beyond rating — +3 A per DG, Y_L × 2 (the FMU has no current limits: stated);
+* beyond rating — +3 A per DG, Y_L × 2 (ideal converters, as every run above);
 * hard vs soft graph — topology pictures, max/mean |k|, the same load steps on V_avg;
 * disturbance rejection — w_v, w_c, w̄ ~ N(0, 0.5) i.i.d. per 1 ms step, seed 2024,
   with load changes at 4 s and 8 s;
 * droop comparison — `control.mode = droop` (restoration on at 1 s) vs the paper's controller;
-* links vs performance (paper-4dg) — certified mode, soft graph, `--link-weight` sweep.
+* links vs performance (paper-4dg) — certified mode, soft graph, `--link-weight` sweep;
+* converter limits (experiments/limits.py) — start-up from 0 V, beyond rating, a near short
+  circuit, droop beyond rating; each with `limits.enabled` true and false side by side.
+
+Every run except the converter-limits section is on ideal converters (`limits.enabled =
+false`, the paper's model): `simulate` below sets it unless a run says otherwise.
 
 Metrics per phase between input events: max |V − V_r|, settling (1 % band), overshoot,
 undershoot, per-unit spread at the end, per-unit loading. Statements about the paper's
@@ -49,12 +54,22 @@ import matplotlib.pyplot as plt  # noqa: E402
 import numpy as np  # noqa: E402
 
 sys.path.insert(0, str(pathlib.Path(__file__).resolve().parent))
-from fmusim import Event, Fmu, enum_value, simulate  # noqa: E402
+from fmusim import Event, Fmu, enum_value  # noqa: E402
+from fmusim import simulate as simulate_fmu  # noqa: E402
+import limits  # noqa: E402
 
 ROOT = pathlib.Path(__file__).resolve().parents[1]
 DCMG = ROOT / "target" / "release" / "dcmg"
 DPI = 90
 H = 1e-3  # communication step (s); exact ZOH stepping makes results independent of it
+
+
+def simulate(fmu, t_end, h, record, start=None, **kw):
+    """fmusim.simulate on ideal converters (`limits.enabled = false`) unless `start` sets it."""
+    start = dict(start or {})
+    if "limits.enabled" in fmu.vars:
+        start.setdefault("limits.enabled", False)
+    return simulate_fmu(fmu, t_end, h, record, start=start, **kw)
 
 
 def dcmg(*args):
@@ -233,12 +248,15 @@ class Report:
     def add(self, text):
         self.parts.append(text)
 
-    def figure(self, name, caption):
+    def relative(self, name):
+        """The path of figure `name` as the report links it."""
         try:
-            rel = (self.out / name).relative_to(ROOT)
+            return (self.out / name).relative_to(ROOT)
         except ValueError:
-            rel = self.out / name
-        self.parts.append(f"![{caption}]({rel})\n\n*{caption}*\n")
+            return self.out / name
+
+    def figure(self, name, caption):
+        self.parts.append(f"![{caption}]({self.relative(name)})\n\n*{caption}*\n")
 
 
 def gains_summary(design):
@@ -537,10 +555,9 @@ def experiment_beyond_rating(report, fmu, design, grid, t_end):
     rows = phase_metrics(res, design, events, t_end)
     report.add(f"### {title}\n")
     report.add(
-        "**The FMU does not model converter current or voltage limits, and its integrators have no anti-windup.** "
-        "Beyond rating the simulated converters simply deliver more than rated current (the loading column), "
-        "so voltages and sharing are still restored; a real converter would hit its current limit, lose voltage "
-        "regulation and its integrators would wind up. These numbers therefore describe an idealised plant.\n\n"
+        "**Ideal converters (`limits.enabled = false`).** Beyond rating the simulated converters simply deliver "
+        "more than rated current (the loading column), so voltages and sharing are still restored. The same "
+        "sequence with the converters' voltage and current limits is in the section on converter limits below.\n\n"
     )
     report.figure(name, title)
     report.add(metrics_table(rows))
@@ -609,6 +626,8 @@ def summary_text(summary):
             f"Droop peaks larger than dissipativity at every step: {s['droop']['claim_holds']}. "
             f"Disturbance std of V − V_r: {s['disturbance']['std']:.3f} V."
         )
+        if "limits" in s:
+            lines.append(limits.summary_line(grid, s["limits"]))
     if "links" in summary:
         pts = summary["links"]
         lines.append("- paper-4dg links sweep: " + "; ".join(
@@ -664,6 +683,9 @@ def main():
         s["disturbance"] = experiment_disturbance(report, fmu, design, grid, t_end)
         log(f"{grid}: droop")
         s["droop"] = experiment_droop(report, fmu, design, grid, t_end)
+        log(f"{grid}: converter limits")
+        text, s["limits"] = limits.run_section(fmu, design, grid, out, plt, DPI, report.relative, quick=args.quick)
+        report.add(text)
         for g in built.values():
             g[2].close()
     log("links vs performance")

@@ -17,8 +17,10 @@ import pytest
 ROOT = pathlib.Path(__file__).resolve().parents[2]
 sys.path.insert(0, str(ROOT / "experiments"))
 
+import limits  # noqa: E402
 import run  # noqa: E402
-from fmusim import Fmu, simulate  # noqa: E402
+from fmusim import Fmu  # noqa: E402
+from run import simulate  # noqa: E402  (ideal converters unless a run sets limits.enabled)
 
 T_END = 6.0  # load steps at 2 s and 4 s
 
@@ -125,3 +127,36 @@ def test_droop_statement_matches_the_data(built):
     last = res["rows"]["droop"][-1]
     assert last["peak_dev"] < math.inf
     assert all(math.isfinite(x) for x in pd + pr)
+
+
+def test_converter_limits_claims_hold_at_every_communication_point(built):
+    """The converter-limits section (quick schedule): every limit and `<DG>.limit` code at
+    every communication point, recovery within 0.5 s and no more than 1.5 x the ideal
+    converters' overshoot after every overload; the ideal runs break the limits (so the
+    checks can fail), and the report states what the numbers say."""
+    out, b = built
+    _, design, fmu = b["hard"]
+    import matplotlib.pyplot as plt
+
+    text, results = limits.run_section(fmu, design, "paper-4dg", out, plt, 60, lambda n: n, quick=True)
+    assert [r["key"] for r in results] == ["start-up", "beyond-rating", "short-circuit", "droop"]
+    v_in, i_max = limits.limits_of(fmu, design)
+    for r in results:
+        c = r["checks"]
+        assert c["u_ok"] and c["i_ok"] and c["codes_ok"], (r["key"], c)
+        assert c["current_limited"], r["key"]  # every scenario drives some DG into its limit
+        assert c["i_max_ratio"] <= 1 + limits.LIMIT_TOL
+        assert not (r["checks_ideal"]["i_ok"] and r["checks_ideal"]["u_ok"]), r["key"]
+        for o in r["overloads"]:
+            assert o[True]["back_in_band"] <= limits.RECOVERY_S, (r["key"], o)
+            assert o["overshoot_ok"], (r["key"], o)
+            # the loading table: current-limited DGs carry exactly i_max
+            for dg, pu in o[True]["loading"].items():
+                k = run.ids_of(design).index(dg)
+                ir = design["microgrid"]["dgs"][k]["p_rated"] / design["microgrid"]["v_nominal"]
+                assert pu <= i_max[k] / ir * (1 + 1e-6)
+    start = results[0]["start"]
+    assert start[True]["peak_ipu"] <= 1.5 * (1 + 1e-6) < start[False]["peak_ipu"]
+    assert math.isfinite(start[True]["settle"])
+    assert "**NOT" not in text
+    assert "limit codes consistent" in text and "| yes |" in text

@@ -1,0 +1,329 @@
+"""Converter limits through the FMU: every scenario run twice, `limits.enabled` true and
+false (ideal converters), side by side.
+
+Scenarios (`scenarios(design, quick)`; times compressed with `quick`):
+* start-up from 0 V at nominal load (`init.steady_state = false` where the FMU has it):
+  the inrush is held at i_max, then the layers take over;
+* beyond rating, the paper's sequence with the secondary layer on: +3 A per DG, then R_L
+  halved, then R_L restored (+3 A stays, within rating);
+* a near short circuit: DG2's Y_L × 20 for 100 ms;
+* droop (`control.mode = 2`, restoration on) through the beyond-rating sequence.
+
+Checked at every communication point of the limited runs (`limit_checks`): 0 ≤ u_i ≤ v_in,
+|I_ti| ≤ i_max (1 % tolerance: the converter's current loop, τ_c = 0.5 ms, lets a fast
+transient pass the limit by a little only in a "high, floor" mode, where the bus is too low
+to hold it), and `<DG>.limit` agrees with the trajectory (2: |I_t| at i_max within 1e-6,
+1: u at 0 or v_in, 0: both strictly inside). After each overload ends (`recovery`): the
+time until every V_i is back in [v_min, v_max] for good, and the overshoot above the
+phase's final voltage, to be ≤ 0.5 s and ≤ 1.5 × the ideal converters' overshoot for the
+same load change (plus 0.01 % of V_nominal, below which both are numerical noise).
+
+Used by experiments/run.py (section "Converter limits") and tests/python/test_experiments.py.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+
+import numpy as np
+
+from fmusim import Event, simulate
+
+H = 1e-3
+RECOVERY_S = 0.5
+OVERSHOOT_RATIO = 1.5
+OVERSHOOT_FLOOR = 1e-4  # of v_nominal
+LIMIT_TOL = 0.01
+
+
+@dataclasses.dataclass
+class Scenario:
+    key: str
+    title: str
+    t_end: float
+    events: list
+    start: dict
+    # (t_start, t_end) of each overload: the recovery is measured from its end
+    overloads: list
+
+
+def ids_of(design):
+    return [d["id"] for d in design["microgrid"]["dgs"]]
+
+
+def record(design):
+    ids = ids_of(design)
+    return ([f"{i}.{q}" for i in ids for q in ("V", "I_t", "I_pu", "u", "limit")]
+            + ["V_avg"])
+
+
+def nominal_loads(design):
+    out = {}
+    for d in design["microgrid"]["dgs"]:
+        r = d["load"]["r"]
+        out[f"{d['id']}.load.Y"] = 0.0 if r is None else 1.0 / r
+        out[f"{d['id']}.load.I"] = d["load"]["i"]
+    return out
+
+
+def equilibrium_start(design):
+    eq = design["equilibrium"]
+    start = {}
+    for k, d in enumerate(design["microgrid"]["dgs"]):
+        start[f"{d['id']}.V0"] = eq["v_ref"][k]
+        start[f"{d['id']}.I_t0"] = eq["i_t"][k]
+    for k, line in enumerate(design["microgrid"]["lines"]):
+        start[f"{line['id']}.I0"] = eq["i_line"][k]
+    return start
+
+
+def from_given_start(fmu, start):
+    """Start from V0, I_t0, I0 (not from the steady state, where the FMU offers that)."""
+    start = dict(start)
+    if "init.steady_state" in fmu.vars:
+        start["init.steady_state"] = False
+    return start
+
+
+def beyond_rating_events(design, t_plus, t_y, t_back):
+    base = nominal_loads(design)
+    ids = ids_of(design)
+    return [
+        Event(t_plus, {f"{i}.load.I": base[f"{i}.load.I"] + 3.0 for i in ids}, "+3 A per DG"),
+        Event(t_y, {f"{i}.load.Y": 2.0 * base[f"{i}.load.Y"] for i in ids}, "R_L halved"),
+        Event(t_back, {f"{i}.load.Y": base[f"{i}.load.Y"] for i in ids}, "R_L restored"),
+    ]
+
+
+def scenarios(fmu, design, quick=False):
+    """The four scenarios; `quick` compresses the load schedule (for the tests)."""
+    base = nominal_loads(design)
+    dg2 = ids_of(design)[1]
+    eq = equilibrium_start(design)
+    if quick:
+        t_plus, t_y, t_back, t_end = 0.5, 1.0, 2.0, 3.0
+    else:
+        t_plus, t_y, t_back, t_end = 2.0, 4.0, 8.0, 10.0
+    beyond = beyond_rating_events(design, t_plus, t_y, t_back)
+    t_short = 0.5
+    short = [
+        Event(t_short, {f"{dg2}.load.Y": 20.0 * base[f"{dg2}.load.Y"]}, f"{dg2} Y_L x 20"),
+        Event(t_short + 0.1, {f"{dg2}.load.Y": base[f"{dg2}.load.Y"]}, f"{dg2} Y_L restored"),
+    ]
+    return [
+        Scenario("start-up", "start-up from 0 V at nominal load", 1.0, [],
+                 from_given_start(fmu, {}), []),
+        Scenario("beyond-rating", "beyond rating (+3 A per DG, then R_L halved), secondary on",
+                 t_end, beyond, from_given_start(fmu, {**eq, "layers.secondary": True}),
+                 [(t_y, t_back)]),
+        Scenario("short-circuit", f"near short circuit ({dg2} Y_L x 20 for 100 ms)", 1.5, short,
+                 from_given_start(fmu, eq), [(t_short, t_short + 0.1)]),
+        Scenario("droop", "droop (restoration on) through the beyond-rating sequence", t_end,
+                 beyond, from_given_start(fmu, {**eq, "control.mode": 2}), [(t_y, t_back)]),
+    ]
+
+
+def limits_of(fmu, design):
+    ids = ids_of(design)
+    v_in = np.array([float(fmu.vars[f"{i}.v_in"].start) for i in ids])
+    i_max = np.array([float(fmu.vars[f"{i}.i_max"].start) for i in ids])
+    return v_in, i_max
+
+
+def run_pair(fmu, design, sc):
+    """The scenario with the limits on and off."""
+    out = {}
+    for on in (True, False):
+        start = {**sc.start, "limits.enabled": on}
+        out[on] = simulate(fmu, sc.t_end, H, record(design), start=start, events=sc.events)
+    return out
+
+
+def limit_checks(res, fmu, design):
+    """The done-when checks at every communication point (the limited run)."""
+    ids = ids_of(design)
+    v_in, i_max = limits_of(fmu, design)
+    U = np.stack([res[f"{i}.u"] for i in ids])[:, 1:]
+    I = np.stack([res[f"{i}.I_t"] for i in ids])[:, 1:]
+    C = np.stack([res[f"{i}.limit"] for i in ids])[:, 1:]
+    vi, im = v_in[:, None], i_max[:, None]
+    at_current = np.abs(np.abs(I) - im) <= 1e-6 * im
+    at_voltage = (U == 0.0) | (U == vi)
+    inside = (U > 0) & (U < vi) & (np.abs(I) < im)
+    wrong = ((C == 2) & ~at_current) | ((C == 1) & ~at_voltage) | ((C == 0) & ~inside) | (C < 0) | (C > 2)
+    return dict(
+        u_min=float(U.min()),
+        u_max_over_v_in=float((U / vi).max()),
+        i_max_ratio=float((np.abs(I) / im).max()),
+        u_ok=bool((U >= 0).all() and (U <= vi).all()),
+        i_ok=bool((np.abs(I) <= im * (1 + LIMIT_TOL)).all()),
+        codes_ok=not bool(wrong.any()),
+        n_wrong=int(wrong.sum()),
+        current_limited=[ids[k] for k in range(len(ids)) if (C[k] == 2).any()],
+        voltage_saturated=[ids[k] for k in range(len(ids)) if (C[k] == 1).any()],
+    )
+
+
+def recovery(res, design, t0, t1):
+    """After an overload [t0, t1): time until every V is in [v_min, v_max] for good, the
+    overshoot above the next phase's final voltages (V), the deepest sag during it (V)
+    and the per-unit loading of every DG at its end."""
+    m_grid = design["microgrid"]
+    ids = ids_of(design)
+    t = res["t"]
+    V = np.stack([res[f"{i}.V"] for i in ids])
+    after = t >= t1
+    # the phase after the overload ends at the next load change or the end of the run
+    t_next = t[-1]
+    Va = V[:, after]
+    out_band = ((Va < m_grid["v_min"]) | (Va > m_grid["v_max"])).any(axis=0)
+    back = 0.0 if not out_band.any() else float(t[after][np.max(np.where(out_band)[0])] - t1 + H)
+    m_end = (t > t_next - 0.05)
+    final = V[:, m_end].mean(axis=1)
+    m_over = after & (t <= min(t1 + 1.0, t_next))
+    overshoot = float(max(0.0, (V[:, m_over] - final[:, None]).max()))
+    during = (t >= t0) & (t < t1)
+    sag = float((np.array(design["equilibrium"]["v_ref"])[:, None] - V[:, during]).max())
+    k_end = np.max(np.where(during)[0])
+    loading = {i: float(res[f"{i}.I_pu"][k_end]) for i in ids}
+    v_min_during = float(V[:, during].min())
+    return dict(back_in_band=back, overshoot=overshoot, sag=sag, v_min=v_min_during, loading=loading)
+
+
+def start_up_metrics(res, design):
+    ids = ids_of(design)
+    v_ref = np.array(design["equilibrium"]["v_ref"])
+    t = res["t"]
+    V = np.stack([res[f"{i}.V"] for i in ids])
+    I = np.stack([res[f"{i}.I_pu"] for i in ids])
+    outside = (np.abs(V - v_ref[:, None]) > 0.01 * v_ref[:, None]).any(axis=0)
+    settle = float(t[np.max(np.where(outside)[0])] + H) if outside.any() else 0.0
+    if outside[-1]:
+        settle = math.inf
+    return dict(
+        settle=settle,
+        overshoot=float(max(0.0, ((V - v_ref[:, None]) / v_ref[:, None]).max() * 100)),
+        peak_ipu=float(np.abs(I).max()),
+        peak_u=float(max(res[f"{i}.u"].max() for i in ids)),
+    )
+
+
+def evaluate(fmu, design, sc, runs):
+    """Every number of a scenario, limits on and off."""
+    out = dict(key=sc.key, title=sc.title, checks=limit_checks(runs[True], fmu, design),
+               checks_ideal=limit_checks(runs[False], fmu, design))
+    if sc.key == "start-up":
+        out["start"] = {on: start_up_metrics(runs[on], design) for on in (True, False)}
+    out["overloads"] = []
+    for t0, t1 in sc.overloads:
+        rec = {on: recovery(runs[on], design, t0, t1) for on in (True, False)}
+        floor = OVERSHOOT_FLOOR * design["microgrid"]["v_nominal"]
+        rec["back_ok"] = rec[True]["back_in_band"] <= RECOVERY_S
+        rec["overshoot_ok"] = rec[True]["overshoot"] <= OVERSHOOT_RATIO * rec[False]["overshoot"] + floor
+        rec["window"] = (t0, t1)
+        out["overloads"].append(rec)
+    return out
+
+
+# ------------------------------------------------------------------ report
+
+
+def plot(runs, fmu, design, sc, path, plt, dpi):
+    ids = ids_of(design)
+    _, i_max = limits_of(fmu, design)
+    fig, axes = plt.subplots(3, 1, figsize=(9, 7), sharex=True)
+    colors = plt.rcParams["axes.prop_cycle"].by_key()["color"]
+    for k, i in enumerate(ids):
+        c = colors[k % len(colors)]
+        for on, ls in ((True, "-"), (False, "--")):
+            r = runs[on]
+            lab = f"{i}" if on else None
+            axes[0].plot(r["t"], r[f"{i}.V"], ls, color=c, lw=0.9, label=lab)
+            axes[1].plot(r["t"], r[f"{i}.I_t"] / i_max[k], ls, color=c, lw=0.9)
+            axes[2].plot(r["t"], r[f"{i}.u"], ls, color=c, lw=0.9)
+    axes[1].axhline(1.0, color="k", lw=0.6)
+    for e in sc.events:
+        for ax in axes:
+            ax.axvline(e.t, color="grey", ls=":", lw=0.8)
+    axes[0].set_ylabel("V_i [V]")
+    axes[1].set_ylabel("I_ti / i_max,i")
+    axes[2].set_ylabel("u_i [V]")
+    axes[2].set_xlabel("t [s]")
+    axes[0].set_title(f"{sc.title}: limits on (solid), ideal converters (dashed)", fontsize=9)
+    axes[0].legend(ncol=min(len(ids), 5), fontsize=7)
+    for ax in axes:
+        ax.grid(alpha=0.3)
+    fig.tight_layout()
+    fig.savefig(path, dpi=dpi)
+    plt.close(fig)
+
+
+def report_text(grid, results, figures):
+    """The markdown of the section for one grid."""
+    s = f"### {grid}: converter limits\n\n"
+    s += (
+        "Every scenario twice through the same FMU: `limits.enabled = true` (solid; u_i ∈ [0, v_in], "
+        "|I_ti| ≤ i_max, back-calculation anti-windup, fmu/src/model/limits.rs) and `false` (dashed; the "
+        "paper's ideal converters). Defaults of FORMAT.md: v_in = 2.5 · v_nominal = 120 V, i_max = "
+        "1.5 · I_rated. Checked at every communication point of the limited runs: 0 ≤ u ≤ v_in, |I_t| ≤ i_max "
+        f"(tolerance {LIMIT_TOL:.0%}), `<DG>.limit` consistent with u and I_t; after each overload: back in "
+        f"[v_min, v_max] within {RECOVERY_S} s, overshoot above the final voltage ≤ {OVERSHOOT_RATIO} × the ideal "
+        f"converters' (+ {OVERSHOOT_FLOOR:.0e} · v_nominal).\n\n"
+    )
+    s += ("| scenario | max u / v_in | min u [V] | max abs(I_t) / i_max | limit codes consistent | "
+          "current-limited DGs | command-saturated DGs | ideal: max abs(I_t) / i_max | ideal: max u / v_in |\n"
+          "|---|---|---|---|---|---|---|---|---|\n")
+    for r in results:
+        c, ci = r["checks"], r["checks_ideal"]
+        s += (f"| {r['key']} | {c['u_max_over_v_in']:.4f} | {c['u_min']:.4f} | {c['i_max_ratio']:.4f} | "
+              f"{'yes' if c['codes_ok'] else 'NO (' + str(c['n_wrong']) + ')'} | "
+              f"{', '.join(c['current_limited']) or '—'} | {', '.join(c['voltage_saturated']) or '—'} | "
+              f"{ci['i_max_ratio']:.3f} | {ci['u_max_over_v_in']:.3f} |\n")
+    s += "\n"
+    for r in results:
+        s += f"![{r['title']}]({figures[r['key']]})\n\n*{grid}: {r['title']}*\n\n"
+        if "start" in r:
+            on, off = r["start"][True], r["start"][False]
+            s += ("| start-up | settling 1 % [s] | overshoot [%] | peak I_t / I_rated | peak u [V] |\n"
+                  "|---|---|---|---|---|\n")
+            for name, m in (("limits on", on), ("ideal", off)):
+                st = "not settled" if math.isinf(m["settle"]) else f"{m['settle']:.3f}"
+                s += f"| {name} | {st} | {m['overshoot']:.2f} | {m['peak_ipu']:.3f} | {m['peak_u']:.1f} |\n"
+            s += "\n"
+        for rec in r["overloads"]:
+            t0, t1 = rec["window"]
+            on, off = rec[True], rec[False]
+            s += (f"Overload [{t0:g}, {t1:g}) s. Limits on: lowest V {on['v_min']:.2f} V (sag {on['sag']:.2f} V below V_r), "
+                  f"loading at its end {', '.join(f'{k} {v:.3f}' for k, v in on['loading'].items())} pu; "
+                  f"ideal: lowest V {off['v_min']:.2f} V, loading {', '.join(f'{k} {v:.3f}' for k, v in off['loading'].items())} pu. "
+                  f"After it ends: back in [v_min, v_max] after {on['back_in_band']:.3f} s (ideal {off['back_in_band']:.3f} s; "
+                  f"{'within' if rec['back_ok'] else '**NOT within**'} {RECOVERY_S} s), overshoot {on['overshoot'] * 1e3:.1f} mV "
+                  f"(ideal {off['overshoot'] * 1e3:.1f} mV; {'within' if rec['overshoot_ok'] else '**NOT within**'} "
+                  f"{OVERSHOOT_RATIO} ×).\n\n")
+    return s
+
+
+def run_section(fmu, design, grid, out, plt, dpi, rel, quick=False):
+    """Run, plot and describe every scenario; returns (markdown, results)."""
+    results, figures = [], {}
+    for sc in scenarios(fmu, design, quick):
+        runs = run_pair(fmu, design, sc)
+        name = f"{grid}-limits-{sc.key}.png"
+        plot(runs, fmu, design, sc, out / name, plt, dpi)
+        figures[sc.key] = rel(name)
+        results.append(evaluate(fmu, design, sc, runs))
+    return report_text(grid, results, figures), results
+
+
+def summary_line(grid, results):
+    """One line for the report's summary."""
+    ok = all(r["checks"]["u_ok"] and r["checks"]["i_ok"] and r["checks"]["codes_ok"] for r in results)
+    rec = [o for r in results for o in r["overloads"]]
+    back = max(o[True]["back_in_band"] for o in rec)
+    ratio = max(o[True]["overshoot"] / max(o[False]["overshoot"], 1e-12) for o in rec)
+    passed = all(o["back_ok"] and o["overshoot_ok"] for o in rec)
+    return (f"- {grid}, converter limits: limits respected and `<DG>.limit` consistent at every communication "
+            f"point: {ok}; after every overload back in [v_min, v_max] within {back:.3f} s, overshoot at most "
+            f"{ratio:.2f} × the ideal converters' ({'within' if passed else '**NOT within**'} "
+            f"{RECOVERY_S} s and {OVERSHOOT_RATIO} ×).")
