@@ -82,6 +82,9 @@ fn package_writes_a_complete_archive() {
     assert!(xml.contains(&format!("guid=\"{guid}\"")), "GUID of the XML");
     let html = String::from_utf8(read(&mut zip, "documentation/index.html")).unwrap();
     assert!(html.contains(&guid));
+    // the converter limits and what the certificate covers
+    assert!(html.contains("<h2>Converter limits</h2>"));
+    assert!(html.contains("holds for the limited model wherever no limit binds"));
     std::fs::remove_dir_all(&dir).ok();
 }
 

@@ -82,12 +82,28 @@ pub fn documentation(design: &Design, table: &VariableTable, guid: &str) -> Stri
         m.n_dgs(),
         m.n_lines()
     ));
+    w("<h2>Converter limits</h2>\n<p>With <code>limits.enabled</code> (the default) each converter applies \
+       0 &le; u_i &le; <code>&lt;DG&gt;.v_in</code> and keeps |I_ti| &le; <code>&lt;DG&gt;.i_max</code>: a command \
+       outside [0, v_in] is saturated (<code>&lt;DG&gt;.limit</code> = 1); at its current limit the DG becomes a \
+       current source, its converter applying the voltage that holds I_ti at &plusmn;i_max \
+       (<code>&lt;DG&gt;.limit</code> = 2). The integrators that reach the command (the local PI, the secondary \
+       layer's shift of that DG) track the difference between command and applied voltage (back-calculation), so \
+       they do not wind up; droop's restoration runs only while some converter has current headroom. \
+       <code>&lt;DG&gt;.u</code> is the applied voltage. <code>limits.enabled = false</code> gives the ideal \
+       converters of the paper.</p>\n\
+       <p><b>What the certificate covers.</b> The certificate below (and the secondary layer's) is proved for the \
+       unlimited closed loop. It holds for the limited model wherever no limit binds, i.e. while \
+       <code>&lt;DG&gt;.limit</code> = 0 at every DG, and for the plant data of the design file; the design's own \
+       equilibrium is checked to lie within the limits (Theorem 1 refuses one that needs u_S &gt; v_in or \
+       I_t &gt; i_max). While a limit binds (start-up from 0 V, overloads, short circuits) the model is a \
+       well-posed switched system, but no stability or performance bound of the design applies to it.</p>\n"
+        .to_string());
 
     w("<h2>Topology</h2>\n<table>\n<tr><th>DG</th><th>p_rated (W)</th><th>R_t (Ohm)</th><th>L_t (H)</th><th>C_t (F)</th>\
-       <th>load R (Ohm)</th><th>load I (A)</th><th>load P (W)</th></tr>\n".to_string());
-    for d in &m.dgs {
+       <th>load R (Ohm)</th><th>load I (A)</th><th>load P (W)</th><th>v_in (V)</th><th>i_max (A)</th></tr>\n".to_string());
+    for (i, d) in m.dgs.iter().enumerate() {
         w(format!(
-            "<tr><td>{}</td><td>{}</td><td>{}</td><td>{}</td><td>{}</td><td>{}</td><td>{}</td><td>{}</td></tr>\n",
+            "<tr><td>{}</td><td>{}</td><td>{}</td><td>{}</td><td>{}</td><td>{}</td><td>{}</td><td>{}</td><td>{}</td><td>{}</td></tr>\n",
             esc(&d.id),
             d.p_rated,
             d.r_t,
@@ -95,7 +111,9 @@ pub fn documentation(design: &Design, table: &VariableTable, guid: &str) -> Stri
             d.c_t,
             d.load.r.map_or("none".to_string(), |r| r.to_string()),
             d.load.i,
-            d.load.p
+            d.load.p,
+            m.v_in(i),
+            m.i_max(i)
         ));
     }
     w("</table>\n<table>\n<tr><th>line</th><th>from</th><th>to</th><th>R (Ohm)</th><th>L (H)</th></tr>\n".to_string());
