@@ -168,6 +168,15 @@ impl ConverterLimits {
     }
 }
 
+/// Is some |I_ti| of state x beyond its limit (more than the event tolerance)?
+pub(crate) fn beyond_current_limit(limits: &ConverterLimits, x: &[f64]) -> bool {
+    limits
+        .i_max
+        .iter()
+        .enumerate()
+        .any(|(i, &i_max)| x[it_index(i)].abs() > i_max * (1.0 + EVENT_TOL))
+}
+
 /// The limit mode of one DG (see the module documentation's table).
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Hash)]
 pub(crate) enum DgMode {
@@ -364,11 +373,6 @@ impl Converters {
         saturation(c, v_in)
     }
 
-    /// Is some |I_ti| beyond its limit (more than the event tolerance)?
-    pub fn beyond(&self, x: &[f64]) -> bool {
-        (0..self.v_in.len()).any(|i| x[it_index(i)].abs() > self.i_max[i] * (1.0 + EVENT_TOL))
-    }
-
     /// Cut every |I_ti| beyond its limit back to it (commands `c`), except where the
     /// converter is rightly beyond it: current-limited with the holding voltage out of
     /// [0, v_in] ("high, floor" / "low, ceiling"). Only a start value (or such a bus
@@ -422,7 +426,8 @@ fn saturation(c: f64, v_in: f64) -> DgMode {
 
 /// The offsets b_m of the free region's bounds `g_m(x) = r_mᵀ x + b_m ≥ 0`, four per DG in
 /// the order (c ≥ 0, v_in − c ≥ 0, i_max − I ≥ 0, I + i_max ≥ 0) (the rows are ±κ_i,
-/// ±e_{I_ti}; see [`super::margin`]), for the constant term `c` of `x' = A x + c`.
+/// ±e_{I_ti}; see [`super::margin`]), for the constant term `c` of `x' = A x + c`, written
+/// into `out` (its allocation reused).
 ///
 /// With droop's δ gate (`gate`) the free region ends at the headroom band,
 /// `|I_ti| ≤ (1 − ε) i_max`, where the field stops being the unlimited one.
@@ -432,15 +437,15 @@ pub(crate) fn free_offsets(
     w_c: &[f64],
     c: &DVector<f64>,
     gate: bool,
-) -> Vec<f64> {
+    out: &mut Vec<f64>,
+) {
     let reach = if gate { 1.0 - HEADROOM_BAND } else { 1.0 };
-    (0..plant.n)
-        .flat_map(|i| {
-            let k0 = plant_rl(plant, i).1 * c[it_index(i)] - w_c[i];
-            let (v_in, i_max) = (p.limits.v_in[i], reach * p.limits.i_max[i]);
-            [k0, v_in - k0, i_max, i_max]
-        })
-        .collect()
+    out.clear();
+    for i in 0..plant.n {
+        let k0 = plant_rl(plant, i).1 * c[it_index(i)] - w_c[i];
+        let (v_in, i_max) = (p.limits.v_in[i], reach * p.limits.i_max[i]);
+        out.extend_from_slice(&[k0, v_in - k0, i_max, i_max]);
+    }
 }
 
 /// The limits of one (parameters, inputs) pair, in the state coordinates: everything the

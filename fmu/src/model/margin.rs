@@ -52,8 +52,9 @@ pub(crate) struct FreeBounds {
     command: Vec<Vec<(usize, f64)>>,
     /// Indices of I_ti.
     current: Vec<usize>,
-    /// G per function: `g[i]` for DG i's command, `g[n + i]` for its current.
-    g: Vec<f64>,
+    /// 1 / G per function (`inv_g[i]` for DG i's command, `inv_g[n + i]` for its
+    /// current); +∞ where G = 0 (the function cannot move within the step).
+    inv_g: Vec<f64>,
     /// S (2N × n), rows as `g`.
     s: DMatrix<f64>,
     /// 1 / s_j.
@@ -108,20 +109,20 @@ impl FreeBounds {
             return None;
         }
         let s = peak + jump;
-        let g = (0..2 * nd)
-            .map(|m| (0..n).map(|j| s[(m, j)] * scale[j]).fold(0.0, f64::max))
+        let inv_g = (0..2 * nd)
+            .map(|m| 1.0 / (0..n).map(|j| s[(m, j)] * scale[j]).fold(0.0, f64::max))
             .collect();
         Some(FreeBounds {
             command,
             current,
-            g,
+            inv_g,
             s,
             inv_scale: scale.iter().map(|v| 1.0 / v).collect(),
         })
     }
 
     /// `g_m(x)` for the four bounds of every DG, with offsets b_m from
-    /// [`super::limits::LimitModel::free_offsets`].
+    /// [`super::limits::free_offsets`].
     fn margins(&self, x: &[f64], offsets: &[f64], out: &mut [f64; 4], i: usize) {
         let mut c = 0.0;
         for &(j, a) in &self.command[i] {
@@ -140,11 +141,14 @@ impl FreeBounds {
         for i in 0..nd {
             self.margins(x, offsets, &mut g, i);
             for (k, &gm) in g.iter().enumerate() {
-                let big_g = if k < 2 { self.g[i] } else { self.g[nd + i] };
-                let ratio = if big_g > 0.0 {
-                    gm / big_g
-                } else if gm > 0.0 {
-                    f64::INFINITY
+                let inv = if k < 2 {
+                    self.inv_g[i]
+                } else {
+                    self.inv_g[nd + i]
+                };
+                // G = 0: +∞ while the bound holds, −∞ once it is reached
+                let ratio = if gm > 0.0 {
+                    gm * inv
                 } else {
                     f64::NEG_INFINITY
                 };
@@ -154,13 +158,25 @@ impl FreeBounds {
         beta
     }
 
-    /// ν = Σ_j |x1_j − x0_j| / s_j.
+    /// ν = Σ_j |x1_j − x0_j| / s_j (in four interleaved partial sums, which vectorise).
     pub fn increment(&self, x0: &[f64], x1: &[f64]) -> f64 {
-        let mut nu = 0.0;
-        for ((a, b), w) in x0.iter().zip(x1).zip(&self.inv_scale) {
-            nu += (b - a).abs() * w;
+        let n = x0.len().min(x1.len()).min(self.inv_scale.len());
+        let (x0, x1, w) = (&x0[..n], &x1[..n], &self.inv_scale[..n]);
+        let mut lanes = [0.0; 4];
+        let (a4, b4, w4) = (x0.chunks_exact(4), x1.chunks_exact(4), w.chunks_exact(4));
+        let tail: f64 = a4
+            .remainder()
+            .iter()
+            .zip(b4.remainder())
+            .zip(w4.remainder())
+            .map(|((a, b), w)| (b - a).abs() * w)
+            .sum();
+        for ((a, b), w) in a4.zip(b4).zip(w4) {
+            for k in 0..4 {
+                lanes[k] += (b[k] - a[k]).abs() * w[k];
+            }
         }
-        nu
+        (lanes[0] + lanes[1]) + (lanes[2] + lanes[3]) + tail
     }
 
     /// Is the exact step x0 → x1 inside the free region all along? `budget` is the budget
@@ -201,5 +217,28 @@ impl FreeBounds {
             }
         }
         Some(0.0)
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    /// ν over 4-wide lanes and a remainder equals the plain weighted sum.
+    #[test]
+    fn the_increment_is_the_weighted_one_norm_for_every_length() {
+        for n in 1..12 {
+            let a = DMatrix::from_fn(n, n, |i, j| if i == j { -1.0 - i as f64 } else { 0.1 });
+            let gamma = zoh_step_matrix(&a, 1e-3).unwrap().columns(n, n).into_owned();
+            let scale: Vec<f64> = (0..n).map(|j| 1.0 + j as f64).collect();
+            let bounds =
+                FreeBounds::new(&a, &gamma, 1e-3, vec![vec![(0, 1.0)]], vec![n - 1], &scale)
+                    .unwrap();
+            let x0: Vec<f64> = (0..n).map(|j| (j as f64).sin()).collect();
+            let x1: Vec<f64> = (0..n).map(|j| (j as f64 * 1.7).cos()).collect();
+            let plain: f64 = (0..n).map(|j| (x1[j] - x0[j]).abs() / scale[j]).sum();
+            let got = bounds.increment(&x0, &x1);
+            assert!((got - plain).abs() <= 1e-15 * plain, "n = {n}: {got} vs {plain}");
+        }
     }
 }

@@ -13,7 +13,9 @@ use super::closed_loop::Plant;
 use super::equations::{int_index, it_index, v_index};
 use super::expm::zoh_step_matrix;
 use super::integrate::{dopri5_hybrid, Hybrid, Surface, Switch, CPL_RTOL};
-use super::limits::{command_rows, free_offsets, Converters, LimitMode, LimitModel};
+use super::limits::{
+    beyond_current_limit, command_rows, free_offsets, Converters, LimitMode, LimitModel,
+};
 use super::margin::FreeBounds;
 use super::{ControlMode, Inputs, ModelError, Outputs, Parameters, State};
 use crate::microgrid::Microgrid;
@@ -531,18 +533,16 @@ impl Simulator {
         h: f64,
     ) -> Result<StepStats, ModelError> {
         // whatever happens below, the held step is no longer the last successful one
-        let previous = self.prepared.take();
+        let mut previous = self.prepared.take();
         if !(h.is_finite() && h > 0.0) {
             return Err(ModelError::BadStep { h });
         }
         self.check(state, p, u)?;
         gather(state, &mut self.x0);
-        if p.limits.enabled {
+        if p.limits.enabled && beyond_current_limit(&p.limits, &self.x0) {
             let conv = Converters::new(&self.plant, p, &u.w_c);
-            if conv.beyond(&self.x0) {
-                let commands = self.plant.control(p, u, &self.x0);
-                conv.project(&commands, &mut self.x0);
-            }
+            let commands = self.plant.control(p, u, &self.x0);
+            conv.project(&commands, &mut self.x0);
         }
         let c = self.plant.constant(p, u);
         if u.is_linear() {
@@ -562,6 +562,12 @@ impl Simulator {
                     m
                 }
             };
+            // the previous step's buffer of the free region's offsets, if any
+            let mut offsets = previous
+                .as_mut()
+                .and_then(|prev| prev.free.as_mut())
+                .map(|free| std::mem::take(&mut free.offsets))
+                .unwrap_or_default();
             // the forced response Γ c only when the matrix or c changed (held inputs)
             let gc = match previous {
                 Some(prev) if Arc::ptr_eq(&prev.m, &m) && prev.c == c => prev.gc,
@@ -581,7 +587,7 @@ impl Simulator {
                     FreeBounds::new(&a, &m.gamma, h, rows, currents, &self.scale)
                 });
                 let gate = p.mode == ControlMode::Droop && u.layers.distributed;
-                let offsets = free_offsets(&self.plant, p, &u.w_c, &c, gate);
+                free_offsets(&self.plant, p, &u.w_c, &c, gate, &mut offsets);
                 let n = self.x0.len();
                 let certified = bounds
                     .as_ref()
