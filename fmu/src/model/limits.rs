@@ -177,6 +177,39 @@ pub(crate) fn beyond_current_limit(limits: &ConverterLimits, x: &[f64]) -> bool 
         .any(|(i, &i_max)| x[it_index(i)].abs() > i_max * (1.0 + EVENT_TOL))
 }
 
+/// Turn the unlimited commands `u` at state x into the applied voltages and write each DG's
+/// `<DG>.limit` code into `codes` ([`Converters::mode_of`]). A DG whose current is clear of
+/// its limit is free or saturated by its command alone, so the converter data are built
+/// only when some current is at a limit.
+pub(crate) fn apply_limits(
+    plant: &Plant,
+    p: &Parameters,
+    w_c: &[f64],
+    x: &[f64],
+    u: &mut [f64],
+    codes: &mut [i32],
+) {
+    let mut conv: Option<Converters> = None;
+    for (i, (ui, code)) in u.iter_mut().zip(codes.iter_mut()).enumerate() {
+        let (v_in, i_max) = (p.limits.v_in[i], p.limits.i_max[i]);
+        let mode = if x[it_index(i)].abs() < i_max * (1.0 - EVENT_TOL) {
+            saturation(*ui, v_in)
+        } else {
+            conv.get_or_insert_with(|| Converters::new(plant, p, w_c))
+                .mode_of(i, *ui, x)
+        };
+        *ui = match mode {
+            DgMode::Free => *ui,
+            DgMode::Above => v_in,
+            DgMode::Below => 0.0,
+            _ => conv
+                .get_or_insert_with(|| Converters::new(plant, p, w_c))
+                .applied(i, mode, *ui, x),
+        };
+        *code = mode.code();
+    }
+}
+
 /// The limit mode of one DG (see the module documentation's table).
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Hash)]
 pub(crate) enum DgMode {

@@ -229,7 +229,10 @@ mod tests {
     fn the_increment_is_the_weighted_one_norm_for_every_length() {
         for n in 1..12 {
             let a = DMatrix::from_fn(n, n, |i, j| if i == j { -1.0 - i as f64 } else { 0.1 });
-            let gamma = zoh_step_matrix(&a, 1e-3).unwrap().columns(n, n).into_owned();
+            let gamma = zoh_step_matrix(&a, 1e-3)
+                .unwrap()
+                .columns(n, n)
+                .into_owned();
             let scale: Vec<f64> = (0..n).map(|j| 1.0 + j as f64).collect();
             let bounds =
                 FreeBounds::new(&a, &gamma, 1e-3, vec![vec![(0, 1.0)]], vec![n - 1], &scale)
@@ -238,7 +241,10 @@ mod tests {
             let x1: Vec<f64> = (0..n).map(|j| (j as f64 * 1.7).cos()).collect();
             let plain: f64 = (0..n).map(|j| (x1[j] - x0[j]).abs() / scale[j]).sum();
             let got = bounds.increment(&x0, &x1);
-            assert!((got - plain).abs() <= 1e-15 * plain, "n = {n}: {got} vs {plain}");
+            assert!(
+                (got - plain).abs() <= 1e-15 * plain,
+                "n = {n}: {got} vs {plain}"
+            );
         }
     }
 }

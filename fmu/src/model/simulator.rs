@@ -14,7 +14,8 @@ use super::equations::{int_index, it_index, v_index};
 use super::expm::zoh_step_matrix;
 use super::integrate::{dopri5_hybrid, Hybrid, Surface, Switch, CPL_RTOL};
 use super::limits::{
-    beyond_current_limit, command_rows, free_offsets, Converters, LimitMode, LimitModel,
+    apply_limits, beyond_current_limit, command_rows, free_offsets, Converters, LimitMode,
+    LimitModel,
 };
 use super::margin::FreeBounds;
 use super::{ControlMode, Inputs, ModelError, Outputs, Parameters, State};
@@ -442,12 +443,7 @@ impl Simulator {
         let mut u_out = self.plant.control(p, u, &x);
         let mut limit = vec![0; n];
         if p.limits.enabled {
-            let conv = Converters::new(&self.plant, p, &u.w_c);
-            for (i, ui) in u_out.iter_mut().enumerate() {
-                let mode = conv.mode_of(i, *ui, &x);
-                *ui = conv.applied(i, mode, *ui, &x);
-                limit[i] = mode.code();
-            }
+            apply_limits(&self.plant, p, &u.w_c, &x, &mut u_out, &mut limit);
         }
         let i_pu: Vec<f64> = (0..n)
             .map(|i| state.i_t[i] / self.plant.i_rated[i])
