@@ -128,7 +128,7 @@ def run(fmu: xp.Fmu, design: Mapping[str, Any], sc: Scenario, seed: int, control
     ids = [d["id"] for d in design["microgrid"]["dgs"]]
     start = xp.equilibrium_start(design)
     start["layers.secondary"] = bool(secondary)
-    start["control.mode"] = int(control)  # set with setInteger (Enumeration or Integer)
+    start["control.mode"] = int(control)  # an Integer: 1 dissipativity, 2 droop
     events = events_of(design, sc, seed)
     record = [f"{i}.V" for i in ids] + [f"{i}.I_pu" for i in ids] + ["I_pu_spread"]
     try:

@@ -58,7 +58,7 @@ def _set(slave: FMU2Slave, var, value):
     vr = [var.valueReference]
     if var.type == "Real":
         slave.setReal(vr, [float(value)])
-    elif var.type in ("Integer", "Enumeration"):
+    elif var.type == "Integer":
         slave.setInteger(vr, [int(value)])
     elif var.type == "Boolean":
         slave.setBoolean(vr, [bool(value)])
@@ -68,14 +68,16 @@ def _set(slave: FMU2Slave, var, value):
         raise TypeError(var.type)
 
 
-def enum_value(fmu: Fmu, name: str, item: str) -> int:
-    """The integer of enumeration item `item` for variable `name`."""
-    var = fmu.vars[name]
-    items = var.declaredType.items
-    for index, it in enumerate(items, start=1):
-        if it.name == item:
-            return int(getattr(it, "value", index) or index)
-    raise KeyError(f"{name} has no item {item}: {[i.name for i in items]}")
+CONTROL_MODES = {"dissipativity": 1, "droop": 2}
+"""The values of the Integer parameter `control.mode` (FMU-INTERFACE.md)."""
+
+
+def control_mode(name: str) -> int:
+    """The value of `control.mode` that selects control law `name`."""
+    try:
+        return CONTROL_MODES[name]
+    except KeyError:
+        raise KeyError(f"control.mode has no law {name!r}: {sorted(CONTROL_MODES)}") from None
 
 
 def simulate(

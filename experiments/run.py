@@ -49,7 +49,7 @@ import matplotlib.pyplot as plt  # noqa: E402
 import numpy as np  # noqa: E402
 
 sys.path.insert(0, str(pathlib.Path(__file__).resolve().parent))
-from fmusim import Event, Fmu, enum_value, simulate  # noqa: E402
+from fmusim import Event, Fmu, control_mode, simulate  # noqa: E402
 
 ROOT = pathlib.Path(__file__).resolve().parents[1]
 DCMG = ROOT / "target" / "release" / "dcmg"
@@ -284,7 +284,7 @@ def experiment_load_changes(report, fmu, design, grid, t_end, secondary=False, l
     start = equilibrium_start(design)
     start["layers.secondary"] = secondary
     if mode is not None:
-        start["control.mode"] = enum_value(fmu, "control.mode", mode)
+        start["control.mode"] = control_mode(mode)
     res = simulate(fmu, t_end, H, record_names(design), start=start, events=events)
     tag = label or ("secondary" if secondary else "paper")
     name = f"{grid}-loads-{tag}.png"
@@ -481,7 +481,7 @@ def experiment_droop(report, fmu, design, grid, t_end):
     start = equilibrium_start(design)
     res_d = simulate(fmu, t_end, H, record_names(design), start=start, events=events)
     start_droop = dict(start)
-    start_droop["control.mode"] = enum_value(fmu, "control.mode", "droop")
+    start_droop["control.mode"] = control_mode("droop")
     start_droop["layers.distributed"] = False  # droop's secondary restoration from 1 s, as the paper
     ev_droop = [Event(1.0, {"layers.distributed": True}, "droop secondary on")] + events
     res_r = simulate(fmu, t_end, H, record_names(design), start=start_droop, events=ev_droop)

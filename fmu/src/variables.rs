@@ -10,8 +10,7 @@
 //! (FMI 2.0.4 §2.2.9, `variableNamingConvention="structured"`), e.g. `'DG-1'.V`.
 //!
 //! Value references are the variables' positions in the table: they are unique across all
-//! types (so the Enumeration `control.mode`, accessed with `fmi2Get/SetInteger`, never
-//! shares a reference with another Integer), dense, and stable for a given design.
+//! types, dense, and stable for a given design.
 //!
 //! The table also fixes the GUID: [`guid`] is a 128-bit FNV-1a hash of the table's
 //! interface (every name, reference, type, causality, variability, initial, unit, start)
@@ -29,8 +28,6 @@ pub enum VarType {
     Integer,
     Boolean,
     String,
-    /// Accessed with `fmi2Get/SetInteger`; its items are [`CONTROL_MODE_ITEMS`].
-    Enumeration,
 }
 
 impl VarType {
@@ -40,7 +37,6 @@ impl VarType {
             VarType::Integer => "Integer",
             VarType::Boolean => "Boolean",
             VarType::String => "String",
-            VarType::Enumeration => "Enumeration",
         }
     }
 }
@@ -269,6 +265,8 @@ pub struct Variable {
     pub start: Option<Start>,
     /// Declared lower bound (`min`), also enforced by the setter.
     pub min: Option<f64>,
+    /// Declared upper bound (`max`), also enforced by the setter.
+    pub max: Option<f64>,
     pub description: String,
     pub slot: Slot,
 }
@@ -280,7 +278,8 @@ impl Variable {
     }
 }
 
-/// The items of the `control.mode` Enumeration: (name, value, description).
+/// The values of the Integer parameter `control.mode`: (name, value, description). An
+/// Integer, not an Enumeration: libcosim and Ecos cannot set Enumerations.
 pub const CONTROL_MODE_ITEMS: [(&str, i32, &str); 2] = [
     (
         "dissipativity",
@@ -293,9 +292,6 @@ pub const CONTROL_MODE_ITEMS: [(&str, i32, &str); 2] = [
         "the droop baseline with secondary average-voltage restoration",
     ),
 ];
-
-/// Name of the Enumeration type of `control.mode` in `TypeDefinitions`.
-pub const CONTROL_MODE_TYPE: &str = "ControlMode";
 
 /// Why the table cannot be built.
 #[derive(Debug, Clone, PartialEq, Eq, thiserror::Error)]
@@ -424,9 +420,17 @@ impl Builder {
             unit,
             start,
             min,
+            max: None,
             description,
             slot,
         });
+    }
+
+    /// Declare an upper bound (`max`) on the variable pushed last.
+    fn max_of_last(&mut self, max: f64) {
+        if let Some(v) = self.variables.last_mut() {
+            v.max = Some(max);
+        }
     }
 }
 
@@ -666,20 +670,29 @@ impl VariableTable {
             "sharing index I_s used in u_S".into(),
             Slot::Is,
         );
+        let (first, last) = (CONTROL_MODE_ITEMS[0].1, CONTROL_MODE_ITEMS[1].1);
         b.push(
             "control.mode".into(),
             Shape {
-                var_type: VarType::Enumeration,
+                var_type: VarType::Integer,
                 causality: Causality::Parameter,
                 variability: Variability::Tunable,
                 initial: Some(Initial::Exact),
             },
             None,
-            Some(Start::Integer(CONTROL_MODE_ITEMS[0].1)),
-            None,
-            "control law: dissipativity (the paper's) or droop (the baseline)".into(),
+            Some(Start::Integer(first)),
+            Some(f64::from(first)),
+            format!(
+                "control law: {}",
+                CONTROL_MODE_ITEMS
+                    .iter()
+                    .map(|(name, value, what)| format!("{value} = {name} ({what})"))
+                    .collect::<Vec<_>>()
+                    .join(", ")
+            ),
             Slot::Mode,
         );
+        b.max_of_last(f64::from(last));
         b.push(
             "cpl.V_th".into(),
             FIXED_REAL,
@@ -805,7 +818,7 @@ impl VariableTable {
         let mut text = String::new();
         for v in &self.variables {
             text.push_str(&format!(
-                "{}|{}|{}|{}|{}|{}|{}|{}|{}\n",
+                "{}|{}|{}|{}|{}|{}|{}|{}|{}|{}\n",
                 v.name,
                 v.value_reference,
                 v.var_type.as_str(),
@@ -815,6 +828,7 @@ impl VariableTable {
                 v.unit.map_or("", Unit::name),
                 v.start.map(|s| s.to_string()).unwrap_or_default(),
                 v.min.map(format_real).unwrap_or_default(),
+                v.max.map(format_real).unwrap_or_default(),
             ));
         }
         text

@@ -5,7 +5,8 @@
 //! What it writes (FMU-INTERFACE.md):
 //! * every `CoSimulation` capability flag explicitly;
 //! * `UnitDefinitions` with the SI `BaseUnit` exponents of each unit;
-//! * `TypeDefinitions` with the `control.mode` Enumeration;
+//! * no `TypeDefinitions`: the one choice, `control.mode`, is an Integer with `min` and
+//!   `max` (libcosim and Ecos cannot set Enumerations);
 //! * `LogCategories` of [`dcmg_fmu::instance::LogCategory`];
 //! * `DefaultExperiment` 0 … 10 s, step 1e-4 s;
 //! * `ModelStructure`: `Outputs` with their true direct feedthrough (FMI 2.0.4 §2.2.8: the
@@ -17,10 +18,7 @@
 
 use dcmg_fmu::design::Design;
 use dcmg_fmu::instance::LogCategory;
-use dcmg_fmu::variables::{
-    format_real, Causality, Slot, Unit, VarType, Variable, VariableTable, CONTROL_MODE_ITEMS,
-    CONTROL_MODE_TYPE,
-};
+use dcmg_fmu::variables::{format_real, Causality, Slot, Unit, VarType, Variable, VariableTable};
 use serde::Serialize;
 
 /// Why the XML could not be written.
@@ -53,8 +51,6 @@ pub struct FmiModelDescription {
     pub co_simulation: CoSimulation,
     #[serde(rename = "UnitDefinitions")]
     pub unit_definitions: UnitDefinitions,
-    #[serde(rename = "TypeDefinitions")]
-    pub type_definitions: TypeDefinitions,
     #[serde(rename = "LogCategories")]
     pub log_categories: LogCategories,
     #[serde(rename = "DefaultExperiment")]
@@ -120,38 +116,6 @@ pub struct BaseUnit {
 }
 
 #[derive(Debug, Serialize)]
-pub struct TypeDefinitions {
-    #[serde(rename = "SimpleType")]
-    pub simple_types: Vec<SimpleType>,
-}
-
-#[derive(Debug, Serialize)]
-pub struct SimpleType {
-    #[serde(rename = "@name")]
-    pub name: String,
-    #[serde(rename = "@description")]
-    pub description: String,
-    #[serde(rename = "Enumeration")]
-    pub enumeration: EnumerationType,
-}
-
-#[derive(Debug, Serialize)]
-pub struct EnumerationType {
-    #[serde(rename = "Item")]
-    pub items: Vec<Item>,
-}
-
-#[derive(Debug, Serialize)]
-pub struct Item {
-    #[serde(rename = "@name")]
-    pub name: String,
-    #[serde(rename = "@value")]
-    pub value: i32,
-    #[serde(rename = "@description")]
-    pub description: String,
-}
-
-#[derive(Debug, Serialize)]
 pub struct LogCategories {
     #[serde(rename = "Category")]
     pub categories: Vec<Category>,
@@ -207,10 +171,16 @@ pub enum TypedValue {
         unit: Option<String>,
         #[serde(rename = "@min", skip_serializing_if = "Option::is_none")]
         min: Option<String>,
+        #[serde(rename = "@max", skip_serializing_if = "Option::is_none")]
+        max: Option<String>,
         #[serde(rename = "@start", skip_serializing_if = "Option::is_none")]
         start: Option<String>,
     },
     Integer {
+        #[serde(rename = "@min", skip_serializing_if = "Option::is_none")]
+        min: Option<String>,
+        #[serde(rename = "@max", skip_serializing_if = "Option::is_none")]
+        max: Option<String>,
         #[serde(rename = "@start", skip_serializing_if = "Option::is_none")]
         start: Option<String>,
     },
@@ -219,12 +189,6 @@ pub enum TypedValue {
         start: Option<String>,
     },
     String {
-        #[serde(rename = "@start", skip_serializing_if = "Option::is_none")]
-        start: Option<String>,
-    },
-    Enumeration {
-        #[serde(rename = "@declaredType")]
-        declared_type: String,
         #[serde(rename = "@start", skip_serializing_if = "Option::is_none")]
         start: Option<String>,
     },
@@ -318,15 +282,16 @@ impl FmiModelDescription {
                     VarType::Real => TypedValue::Real {
                         unit: v.unit.map(|u| u.name().to_string()),
                         min: v.min.map(format_real),
+                        max: v.max.map(format_real),
                         start,
                     },
-                    VarType::Integer => TypedValue::Integer { start },
+                    VarType::Integer => TypedValue::Integer {
+                        min: v.min.map(|x| format!("{}", x as i64)),
+                        max: v.max.map(|x| format!("{}", x as i64)),
+                        start,
+                    },
                     VarType::Boolean => TypedValue::Boolean { start },
                     VarType::String => TypedValue::String { start },
-                    VarType::Enumeration => TypedValue::Enumeration {
-                        declared_type: CONTROL_MODE_TYPE.to_string(),
-                        start,
-                    },
                 };
                 ScalarVariable {
                     name: v.name.clone(),
@@ -403,22 +368,6 @@ impl FmiModelDescription {
                         base_unit: base(*u),
                     })
                     .collect(),
-            },
-            type_definitions: TypeDefinitions {
-                simple_types: vec![SimpleType {
-                    name: CONTROL_MODE_TYPE.into(),
-                    description: "control law of the converters".into(),
-                    enumeration: EnumerationType {
-                        items: CONTROL_MODE_ITEMS
-                            .iter()
-                            .map(|(name, value, description)| Item {
-                                name: (*name).into(),
-                                value: *value,
-                                description: (*description).into(),
-                            })
-                            .collect(),
-                    },
-                }],
             },
             log_categories: LogCategories {
                 categories: LogCategory::ALL
@@ -577,6 +526,27 @@ mod tests {
                 }
             }
         }
+        // control.mode is an Integer 1 … 2 (no Enumeration, no TypeDefinitions)
+        let mode = vars
+            .iter()
+            .position(|e| e.1["name"] == "control.mode")
+            .unwrap();
+        let at = els
+            .iter()
+            .position(|e| std::ptr::eq(e, vars[mode]))
+            .unwrap();
+        assert_eq!(els[at + 1].0, "Integer");
+        assert_eq!(
+            (
+                els[at + 1].1["min"].as_str(),
+                els[at + 1].1["max"].as_str(),
+                els[at + 1].1["start"].as_str()
+            ),
+            ("1", "2", "1")
+        );
+        assert!(els
+            .iter()
+            .all(|e| e.0 != "TypeDefinitions" && e.0 != "Enumeration"));
         // Every unit used is defined.
         let defined: Vec<&str> = els
             .iter()

@@ -114,7 +114,9 @@ def test_interface_names_of_the_contract(fmu4):
         v = by_name[f"layers.{layer}"]
         assert v.type == "Boolean" and v.causality == "input" and v.start == start
     mode = by_name["control.mode"]
-    assert mode.type == "Enumeration" and mode.causality == "parameter"
+    assert mode.type == "Integer" and mode.causality == "parameter" and mode.variability == "tunable"
+    assert (mode.min, mode.max, mode.start) == ("1", "2", "1")
+    assert "1 = dissipativity" in mode.description and "2 = droop" in mode.description
     for i, g in enumerate(dgs):
         for j, h in enumerate(dgs):
             has = f"{g}.k.{h}" in by_name

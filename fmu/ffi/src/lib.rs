@@ -774,7 +774,7 @@ macro_rules! transfer_exports {
 
 transfer_exports! {
     fmi2GetReal, fmi2SetReal: Real, fmi2Real, "";
-    fmi2GetInteger, fmi2SetInteger: Integer, fmi2Integer, " (the Enumeration `control.mode`)";
+    fmi2GetInteger, fmi2SetInteger: Integer, fmi2Integer, " (`control.mode`)";
     fmi2GetBoolean, fmi2SetBoolean: Boolean, fmi2Boolean, " (the layer switches)";
     fmi2GetString, fmi2SetString: Str, fmi2String, " (no String variables: only `nvr = 0` succeeds)";
 }

@@ -380,13 +380,13 @@ fn bad_values_are_refused_with_a_named_reason_and_the_instance_recovers() {
             "DG1.V0 cannot be set after",
         ),
         (
-            "bad enumeration",
+            "control.mode out of range",
             Box::new(|c| {
                 let v = vr("control.mode");
                 // SAFETY: one element.
                 unsafe { (fixture().api.fmi2SetInteger)(c, &v, 1, &7) }
             }),
-            "control.mode must be one of",
+            "control.mode must be one of 1 (dissipativity), 2 (droop), got 7",
         ),
     ];
     for (what, call, expect) in cases {

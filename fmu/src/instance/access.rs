@@ -71,7 +71,7 @@ macro_rules! kinds {
 kinds! {
     /// `fmi2Real` variables.
     Real: f64, Real, GetReal, SetReal, |i, slot, out| i.read_real(slot, out), |v| NewValue::Real(v);
-    /// `fmi2Integer` variables (and the Enumeration `control.mode`).
+    /// `fmi2Integer` variables (`control.mode`).
     Integer: i32, Integer, GetInteger, SetInteger, |i, slot, _out| i.read_integer(slot),
         |v| NewValue::Int(v);
     /// `fmi2Boolean` variables (the layer switches; any non-zero value sets true).
@@ -151,8 +151,7 @@ impl Instance {
         Ok(())
     }
 
-    /// The variable of `vr`, if its type is `requested` (an Enumeration is read and written
-    /// as an Integer).
+    /// The variable of `vr`, if its type is `requested`.
     fn lookup(
         &self,
         function: Function,
@@ -163,9 +162,7 @@ impl Instance {
             function: function.name(),
             vr,
         })?;
-        let compatible = var.var_type == requested
-            || (requested == VarType::Integer && var.var_type == VarType::Enumeration);
-        if !compatible {
+        if var.var_type != requested {
             return Err(FmiError::WrongType {
                 function: function.name(),
                 vr,
@@ -271,7 +268,7 @@ impl Instance {
     }
 }
 
-/// Is `value` acceptable for `var` (finite, not below its `min`, a declared item)?
+/// Is `value` acceptable for `var` (finite, within its `min` and `max`)?
 fn check_value(var: &Variable, value: &NewValue) -> Result<(), FmiError> {
     match *value {
         NewValue::Real(x) => {
@@ -299,14 +296,20 @@ fn check_value(var: &Variable, value: &NewValue) -> Result<(), FmiError> {
             }
         }
         NewValue::Int(v) => {
-            if var.slot == Slot::Mode && !CONTROL_MODE_ITEMS.iter().any(|it| it.1 == v) {
-                return Err(FmiError::BadEnum {
-                    name: var.name.clone(),
-                    allowed: CONTROL_MODE_ITEMS
+            let x = f64::from(v);
+            if var.min.is_some_and(|min| x < min) || var.max.is_some_and(|max| x > max) {
+                let allowed = if var.slot == Slot::Mode {
+                    CONTROL_MODE_ITEMS
                         .iter()
                         .map(|(n, v, _)| format!("{v} ({n})"))
                         .collect::<Vec<_>>()
-                        .join(", "),
+                        .join(", ")
+                } else {
+                    format!("{:?} … {:?}", var.min, var.max)
+                };
+                return Err(FmiError::BadChoice {
+                    name: var.name.clone(),
+                    allowed,
                     value: v,
                 });
             }

@@ -122,7 +122,7 @@ pub enum FmiError {
     #[error("{name} must be >= {min}, got {value}")]
     BelowMin { name: String, min: f64, value: f64 },
     #[error("{name} must be one of {allowed}, got {value}")]
-    BadEnum {
+    BadChoice {
         name: String,
         allowed: String,
         value: i32,
