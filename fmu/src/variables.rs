@@ -463,8 +463,8 @@ impl VariableTable {
                 INPUT_REAL,
                 Some(Unit::S),
                 real(d.load.conductance()),
-                Some(0.0),
-                format!("constant-impedance load conductance Y_L of {id}"),
+                None,
+                format!("constant-impedance load conductance Y_L of {id} (a negative value is set to 0 with a warning)"),
                 Slot::LoadY(i),
             );
             b.push(
@@ -472,8 +472,10 @@ impl VariableTable {
                 INPUT_REAL,
                 Some(Unit::A),
                 real(d.load.i),
-                Some(0.0),
-                format!("constant-current load of {id}"),
+                None,
+                format!(
+                    "constant-current load of {id} (negative = a current injected into the bus)"
+                ),
                 Slot::LoadI(i),
             );
             b.push(
@@ -481,8 +483,8 @@ impl VariableTable {
                 INPUT_REAL,
                 Some(Unit::W),
                 real(d.load.p),
-                Some(0.0),
-                format!("constant-power load of {id} (simulated exactly, nonlinear)"),
+                None,
+                format!("constant-power load of {id} (simulated exactly, nonlinear; negative = a constant-power source)"),
                 Slot::LoadP(i),
             );
             b.push(

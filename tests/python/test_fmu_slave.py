@@ -126,9 +126,7 @@ def test_illegal_sequences_raise_and_are_logged(unpacked, sequence):
 @pytest.mark.parametrize("what,action,expect", [
     ("NaN load", lambda s, u: s.setReal([vr(u, "DG1.load.Y")], [float("nan")]), "DG1.load.Y must be finite"),
     ("Inf disturbance", lambda s, u: s.setReal([vr(u, "DG2.w_c")], [float("inf")]), "DG2.w_c must be finite"),
-    ("negative load current", lambda s, u: s.setReal([vr(u, "DG1.load.I")], [-2.0]), "DG1.load.I must be >= 0"),
-    ("negative load power", lambda s, u: s.setReal([vr(u, "DG3.load.P")], [-1.0]), "DG3.load.P must be >= 0"),
-    ("negative conductance", lambda s, u: s.setReal([vr(u, "DG4.load.Y")], [-0.1]), "DG4.load.Y must be >= 0"),
+    ("NaN load power", lambda s, u: s.setReal([vr(u, "DG3.load.P")], [float("nan")]), "DG3.load.P must be finite"),
     ("zero step", lambda s, u: s.doStep(0.0, 0.0), "communicationStepSize must be finite and > 0"),
     ("negative step", lambda s, u: s.doStep(0.0, -1e-3), "communicationStepSize must be finite and > 0"),
     ("past the stop time", lambda s, u: s.doStep(0.0, 0.5), "past the declared stop time"),
@@ -256,11 +254,13 @@ def test_layer_switches_and_mode_are_reachable(unpacked):
     mode = vr(unpacked, "control.mode")
     assert slave.getBoolean([local]) == [True]
     assert slave.getInteger([mode]) == [1]
+    steady = vr(unpacked, "layers.steady_state")
     u = vr(unpacked, "DG1.u")
-    with_local = slave.getReal([u])[0]
-    slave.setBoolean([local], [False])
+    with_u_s = slave.getReal([u])[0]
+    slave.setBoolean([steady], [False])
     # u depends directly on the layer switches (declared in ModelStructure/Outputs).
-    assert slave.getReal([u])[0] != with_local
+    assert slave.getReal([u])[0] != with_u_s
+    slave.setBoolean([local], [False])
     slave.setInteger([mode], [2])
     assert slave.getInteger([mode]) == [2]
     slave.doStep(0.0, 1e-3)
@@ -318,4 +318,57 @@ def test_unusable_resource_uri_falls_back_to_the_library_location(unpacked, loca
     slave.enterInitializationMode()
     slave.exitInitializationMode()
     slave.doStep(0.0, 1e-3)
+    slave.freeInstance()
+
+
+def test_signed_loads_and_a_negative_conductance_through_fmpy(unpacked):
+    """load.I and load.P < 0 are injections (fmi2OK); load.Y < 0 is stored as 0 with
+    fmi2Warning (fmpy does not raise on it) and one logged line per excursion below 0."""
+    slave, log = started(unpacked)
+    y, i, p = (vr(unpacked, n) for n in ("DG1.load.Y", "DG1.load.I", "DG2.load.P"))
+    slave.setReal([i, p], [-0.5, -20.0])
+    assert slave.getReal([i, p]) == [-0.5, -20.0]
+    profile = [0.2, -0.003, -0.001, -0.002, 0.1, -0.004] + [0.2] * 5
+    for k, value in enumerate(profile):
+        slave.setReal([y], [value])
+        assert slave.getReal([y]) == [max(value, 0.0)]
+        slave.doStep(k * 1e-3, 1e-3)
+    warnings = [r for r in log.records if r[1] == "logStatusWarning"]
+    assert len(warnings) == 2, log.text()
+    assert all(r[0] == 1 for r in warnings), warnings  # fmi2Warning
+    assert "DG1.load.Y = -0.003 S is negative: set to 0" in warnings[0][2]
+    assert "DG1.load.Y = -0.004 S" in warnings[1][2]
+    assert np.isfinite(slave.getReal(real_vrs(unpacked))).all()
+    slave.freeInstance()
+
+
+def test_logging_on_gives_a_few_lines_not_one_per_step(unpacked):
+    """loggingOn = true for 2 s at h = 1e-4 (20 000 steps, inputs set every step, a load.Y
+    dipping below 0 twice): the status lines of the events only. logCalls and logStep
+    come when named in fmi2SetDebugLogging, and stop when unnamed."""
+    md, unzip = unpacked
+    slave = FMU2Slave(guid=md.guid, unzipDirectory=unzip, modelIdentifier="dcmg", instanceName="quiet")
+    log = Logged()
+    slave.instantiate(callbacks=log.callbacks, loggingOn=True)
+    slave.setupExperiment(startTime=0.0)
+    slave.enterInitializationMode()
+    slave.exitInitializationMode()
+    h, steps = 1e-4, 20_000
+    i, y = vr(unpacked, "DG1.load.I"), vr(unpacked, "DG2.load.Y")
+    y0 = slave.getReal([y])[0]
+    for k in range(steps):
+        t = k * h
+        dip = 0.3 < t < 0.5 or 1.2 < t < 1.3
+        slave.setReal([i, y], [3.0 + np.sin(2 * np.pi * t), -0.01 if dip else y0])
+        slave.doStep(t, h)
+    lines = len(log.records)
+    assert lines == 2, log.text()  # the two excursions of load.Y below 0
+    slave.setDebugLogging(True, ["logStep"])
+    for k in range(10):
+        slave.doStep(2.0 + k * h, h)
+    assert len(log.records) == lines + 10
+    assert {r[1] for r in log.records[lines:]} == {"logStep"}
+    slave.setDebugLogging(False, ["logStep"])
+    slave.doStep(2.0 + 10 * h, h)
+    assert len(log.records) == lines + 10
     slave.freeInstance()

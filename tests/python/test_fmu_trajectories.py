@@ -141,6 +141,7 @@ def schedule_for(ref, design):
         if t >= T_EVENT[2] - eps:
             wc[3] = -0.2
             wl[0] = 0.05
+            Ibar[3] = -2.0  # a negative constant-current load: 2 A injected into DG4's bus
         return Y, Ibar, wv, wc, wl
 
     return schedule

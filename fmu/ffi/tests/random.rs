@@ -317,7 +317,7 @@ proptest! {
         for call in &calls {
             let status = execute(c, &mut t, &mut states, call);
             prop_assert!(
-                status == OK || status == DISCARD || status == ERROR,
+                status == OK || status == WARNING || status == DISCARD || status == ERROR,
                 "{call:?} returned {status}: {:?}", messages(tag)
             );
         }

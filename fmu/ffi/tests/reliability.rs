@@ -234,7 +234,8 @@ fn predict(m: &Model, held: &[Held], call: &Call) -> (c_int, Model) {
             )
         }
         Call::StepAtWrongTime => error(),
-        Call::SetInput { value } => legal(m.settable() && *value >= 0.0 && value.is_finite(), *m),
+        // DG1.load.I takes either sign (negative = an injection); only NaN/Inf are refused
+        Call::SetInput { value } => legal(m.settable() && value.is_finite(), *m),
         Call::SetUnknown | Call::SetNullWithCount | Call::GetUnknown => error(),
         Call::GetOutput | Call::GetString => legal(m.readable(), *m),
         Call::GetState => ok(*m),

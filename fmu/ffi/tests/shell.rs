@@ -320,21 +320,6 @@ fn bad_values_are_refused_with_a_named_reason_and_the_instance_recovers() {
             "DG3.w_v must be finite",
         ),
         (
-            "negative conductance",
-            Box::new(|c| set_real(c, "DG2.load.Y", -1.0)),
-            "DG2.load.Y must be >= 0",
-        ),
-        (
-            "negative current",
-            Box::new(|c| set_real(c, "DG2.load.I", -1.0)),
-            "DG2.load.I must be >= 0",
-        ),
-        (
-            "negative power",
-            Box::new(|c| set_real(c, "DG4.load.P", -5.0)),
-            "DG4.load.P must be >= 0",
-        ),
-        (
             "unknown value reference",
             Box::new(|c| {
                 let v = 999_999u32;
@@ -654,5 +639,52 @@ fn percent_in_messages_is_escaped() {
         "{:?}",
         messages(tag)
     );
+    free(c);
+}
+
+/// The load inputs at the C boundary: a negative current and a negative power are accepted
+/// (fmi2OK) and simulated; a negative conductance is stored as 0 with fmi2Warning and one
+/// `logStatusWarning` line per excursion below 0, however many steps it lasts.
+#[test]
+fn signed_loads_are_simulated_and_a_negative_conductance_warns_once() {
+    let a = &fixture().api;
+    let (c, tag) = instantiate();
+    start(c, None);
+    assert_eq!(set_real(c, "DG2.load.I", -1.0), OK);
+    assert_eq!(set_real(c, "DG4.load.P", -5.0), OK);
+    let warnings = || {
+        LOG.lock()
+            .unwrap()
+            .iter()
+            .filter(|r| r.0 == tag && r.2 == "logStatusWarning")
+            .map(|r| (r.1, r.3.clone()))
+            .collect::<Vec<_>>()
+    };
+    let mut t = 0.0;
+    for (k, y) in [-0.5, -0.25, -0.5, 0.1, 0.1, -0.01, -0.02]
+        .iter()
+        .enumerate()
+    {
+        let status = set_real(c, "DG2.load.Y", *y);
+        assert_eq!(status, if *y < 0.0 { WARNING } else { OK }, "set {k}: {y}");
+        let mut stored = 0.0;
+        let v = vr("DG2.load.Y");
+        // SAFETY: one element each.
+        unsafe {
+            assert_eq!((a.fmi2GetReal)(c, &v, 1, &mut stored), OK);
+            assert_eq!((a.fmi2DoStep)(c, t, 1e-3, 1), OK, "step {k}");
+        }
+        t += 1e-3;
+        assert_eq!(stored, y.max(0.0));
+    }
+    let w = warnings();
+    assert_eq!(w.len(), 2, "one line per excursion below 0: {w:?}");
+    assert!(w.iter().all(|(status, _)| *status == WARNING));
+    assert!(
+        w[0].1.contains("DG2.load.Y = -0.5 S is negative: set to 0"),
+        "{w:?}"
+    );
+    assert!(w[1].1.contains("DG2.load.Y = -0.01 S"), "{w:?}");
+    assert!(outputs(c).iter().all(|x| x.is_finite()));
     free(c);
 }

@@ -16,7 +16,7 @@ use super::phase::{Function, Phase};
 use super::{Data, Instance};
 use crate::model::{ControlMode, Layers, Outputs};
 use crate::variables::{
-    Causality, Layer, Slot, VarType, Variability, Variable, CONTROL_MODE_ITEMS,
+    format_real, Causality, Layer, Slot, VarType, Variability, Variable, CONTROL_MODE_ITEMS,
 };
 use std::fmt;
 
@@ -115,7 +115,9 @@ impl Instance {
     }
 
     /// `fmi2SetReal`, `fmi2SetInteger`, `fmi2SetBoolean`: every value is checked, then they
-    /// are all stored (all or nothing).
+    /// are all stored (all or nothing). A negative `<DG>.load.Y` is stored as 0 with
+    /// fmi2Warning, logged once each time the input goes negative. The held step survives
+    /// a call that changes no stored value (an importer that sets every input every step).
     pub fn set<K: Kind>(&mut self, vrs: &[u32], values: &[K::Value]) -> Result<(), FmiError> {
         self.check_phase(K::SET)?;
         let mut checked = Vec::with_capacity(vrs.len());
@@ -126,11 +128,42 @@ impl Instance {
             check_value(var, &value)?;
             checked.push((var.slot, value));
         }
+        let mut changed = false;
         for (slot, value) in checked {
+            let value = match (slot, value) {
+                (Slot::LoadY(i), NewValue::Real(y)) => NewValue::Real(self.conductance(i, y)),
+                (_, value) => value,
+            };
+            changed |= store(&mut self.data, slot, value);
+        }
+        if changed {
             self.held = false;
-            store(&mut self.data, slot, value);
         }
         Ok(())
+    }
+
+    /// The conductance stored for a `load.Y` of `y` (S) set on DG i: `y`, or 0 with a warning
+    /// when `y` is negative (a negative conductance would be a source that grows with the
+    /// voltage; injections are negative `load.I` or `load.P`).
+    fn conductance(&mut self, i: usize, y: f64) -> f64 {
+        let negative = y < 0.0;
+        let first = negative && !self.data.negative_y[i];
+        self.data.negative_y[i] = negative;
+        if !negative {
+            return y;
+        }
+        let name = self
+            .table
+            .by_slot(Slot::LoadY(i))
+            .map_or_else(|| format!("load.Y of DG {i}"), |v| v.name.clone());
+        self.warn(first, || {
+            format!(
+                "{name} = {} S is negative: set to 0 (logged once until it is >= 0 again; \
+                 an injection is a negative load.I or load.P)",
+                format_real(y)
+            )
+        });
+        0.0
     }
 
     /// `fmi2GetString`: there are no String variables, so any reference is unknown.
@@ -319,35 +352,58 @@ fn check_value(var: &Variable, value: &NewValue) -> Result<(), FmiError> {
     Ok(())
 }
 
-/// Store a checked value in its slot.
-fn store(d: &mut Data, slot: Slot, value: NewValue) {
-    match (slot, value) {
-        (Slot::LoadY(i), NewValue::Real(x)) => d.inputs.load_y[i] = x,
-        (Slot::LoadI(i), NewValue::Real(x)) => d.inputs.load_i[i] = x,
-        (Slot::LoadP(i), NewValue::Real(x)) => d.inputs.load_p[i] = x,
-        (Slot::Wv(i), NewValue::Real(x)) => d.inputs.w_v[i] = x,
-        (Slot::Wc(i), NewValue::Real(x)) => d.inputs.w_c[i] = x,
-        (Slot::WLine(l), NewValue::Real(x)) => d.inputs.w_line[l] = x,
-        (Slot::VRef(i), NewValue::Real(x)) => d.params.v_ref[i] = x,
-        (Slot::Kp(i), NewValue::Real(x)) => d.params.kp[i] = x,
-        (Slot::Ki(i), NewValue::Real(x)) => d.params.ki[i] = x,
-        (Slot::K(i, j), NewValue::Real(x)) => d.params.k[(i, j)] = x,
-        (Slot::Is, NewValue::Real(x)) => d.params.i_s = x,
-        (Slot::CplVth, NewValue::Real(x)) => d.params.cpl_v_th = x,
-        (Slot::V0(i), NewValue::Real(x)) => d.init.v0[i] = x,
-        (Slot::It0(i), NewValue::Real(x)) => d.init.it0[i] = x,
-        (Slot::I0(l), NewValue::Real(x)) => d.init.i0[l] = x,
-        (Slot::Mode, NewValue::Int(v)) => d.params.mode = mode_from_value(v),
-        (Slot::Layer(layer), NewValue::Bool(b)) => {
-            let layers: &mut Layers = &mut d.inputs.layers;
-            match layer {
-                Layer::SteadyState => layers.steady_state = b,
-                Layer::Local => layers.local = b,
-                Layer::Distributed => layers.distributed = b,
-                Layer::Secondary => layers.secondary = b,
-            }
+/// Store a checked value in its slot; true if the stored value changed (bit for bit).
+fn store(d: &mut Data, slot: Slot, value: NewValue) -> bool {
+    match value {
+        NewValue::Real(x) => real_slot(d, slot).is_some_and(|r| {
+            let changed = r.to_bits() != x.to_bits();
+            *r = x;
+            changed
+        }),
+        NewValue::Int(v) if slot == Slot::Mode => {
+            let mode = mode_from_value(v);
+            let changed = d.params.mode != mode;
+            d.params.mode = mode;
+            changed
         }
-        // Unreachable: `check_settable` refuses every other slot and `lookup` the types.
-        _ => {}
+        NewValue::Bool(b) => {
+            let layers: &mut Layers = &mut d.inputs.layers;
+            let target = match slot {
+                Slot::Layer(Layer::SteadyState) => &mut layers.steady_state,
+                Slot::Layer(Layer::Local) => &mut layers.local,
+                Slot::Layer(Layer::Distributed) => &mut layers.distributed,
+                Slot::Layer(Layer::Secondary) => &mut layers.secondary,
+                // Unreachable: `lookup` refuses every other Boolean slot.
+                _ => return false,
+            };
+            let changed = *target != b;
+            *target = b;
+            changed
+        }
+        // Unreachable: `lookup` refuses every other Integer slot.
+        NewValue::Int(_) => false,
     }
+}
+
+/// The field of a settable Real slot (`None`: not a settable Real; `check_settable`
+/// refuses those before anything is stored).
+fn real_slot(d: &mut Data, slot: Slot) -> Option<&mut f64> {
+    Some(match slot {
+        Slot::LoadY(i) => &mut d.inputs.load_y[i],
+        Slot::LoadI(i) => &mut d.inputs.load_i[i],
+        Slot::LoadP(i) => &mut d.inputs.load_p[i],
+        Slot::Wv(i) => &mut d.inputs.w_v[i],
+        Slot::Wc(i) => &mut d.inputs.w_c[i],
+        Slot::WLine(l) => &mut d.inputs.w_line[l],
+        Slot::VRef(i) => &mut d.params.v_ref[i],
+        Slot::Kp(i) => &mut d.params.kp[i],
+        Slot::Ki(i) => &mut d.params.ki[i],
+        Slot::K(i, j) => &mut d.params.k[(i, j)],
+        Slot::Is => &mut d.params.i_s,
+        Slot::CplVth => &mut d.params.cpl_v_th,
+        Slot::V0(i) => &mut d.init.v0[i],
+        Slot::It0(i) => &mut d.init.it0[i],
+        Slot::I0(l) => &mut d.init.i0[l],
+        _ => return None,
+    })
 }

@@ -25,6 +25,9 @@ pub enum LogCategory {
     Discard,
     /// Internal failures (a caught panic; always sent).
     Fatal,
+    /// Values the FMU corrected, with fmi2Warning (a negative load conductance; always
+    /// sent, once per event).
+    Warning,
     /// Every call with its arguments (debug logging).
     Calls,
     /// Integrator statistics of each communication step (debug logging).
@@ -32,10 +35,11 @@ pub enum LogCategory {
 }
 
 impl LogCategory {
-    pub const ALL: [LogCategory; 5] = [
+    pub const ALL: [LogCategory; 6] = [
         LogCategory::Error,
         LogCategory::Discard,
         LogCategory::Fatal,
+        LogCategory::Warning,
         LogCategory::Calls,
         LogCategory::Step,
     ];
@@ -45,6 +49,7 @@ impl LogCategory {
             LogCategory::Error => "logStatusError",
             LogCategory::Discard => "logStatusDiscard",
             LogCategory::Fatal => "logStatusFatal",
+            LogCategory::Warning => "logStatusWarning",
             LogCategory::Calls => "logCalls",
             LogCategory::Step => "logStep",
         }
@@ -57,16 +62,24 @@ impl LogCategory {
                 "communication steps the model could not complete (always logged)"
             }
             LogCategory::Fatal => "internal failures (always logged)",
-            LogCategory::Calls => "every FMI call with its arguments",
-            LogCategory::Step => "integrator statistics of every communication step",
+            LogCategory::Warning => {
+                "values corrected with fmi2Warning, once each time it happens (always logged)"
+            }
+            LogCategory::Calls => {
+                "every FMI call with its arguments (only when named in fmi2SetDebugLogging)"
+            }
+            LogCategory::Step => {
+                "integrator statistics of every communication step (only when named in fmi2SetDebugLogging)"
+            }
         }
     }
 
-    /// Categories sent whether or not debug logging is on.
+    /// Categories sent whether or not debug logging is on: the status categories, whose
+    /// lines are one per event, never one per step.
     pub(crate) fn always(self) -> bool {
         matches!(
             self,
-            LogCategory::Error | LogCategory::Discard | LogCategory::Fatal
+            LogCategory::Error | LogCategory::Discard | LogCategory::Fatal | LogCategory::Warning
         )
     }
 

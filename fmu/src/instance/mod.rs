@@ -67,6 +67,9 @@ pub(crate) struct Data {
     params: Parameters,
     init: InitialValues,
     state: State,
+    /// Per DG: was the last `load.Y` set negative (and stored as 0)? A warning is logged
+    /// only when this becomes true.
+    negative_y: Vec<bool>,
 }
 
 /// Handles of FMU states, unique in the process (never 0).
@@ -86,8 +89,12 @@ pub struct Instance {
     held: bool,
     snapshots: HashMap<u64, Data>,
     logging_on: bool,
-    categories: [bool; 5],
+    /// The debug categories (`logCalls`, `logStep`) named in `fmi2SetDebugLogging`; the
+    /// status categories are sent regardless ([`LogCategory::always`]).
+    categories: [bool; LogCategory::ALL.len()],
     log: Vec<LogRecord>,
+    /// Set when the current call corrected a value: it then reports fmi2Warning.
+    warned: bool,
 }
 
 impl fmt::Debug for Instance {
@@ -117,6 +124,7 @@ impl Data {
                 i0: vec![0.0; l],
             },
             state: State::zeros(n, l),
+            negative_y: vec![false; n],
         }
     }
 
@@ -162,8 +170,9 @@ impl Instance {
             held: false,
             snapshots: HashMap::new(),
             logging_on: false,
-            categories: [true; 5],
+            categories: [false; LogCategory::ALL.len()],
             log: Vec::new(),
+            warned: false,
         })
     }
 
@@ -212,6 +221,16 @@ impl Instance {
         }
     }
 
+    /// Report fmi2Warning for the current call and log `message` (category
+    /// `logStatusWarning`, always sent); `log` false: the warning repeats one already logged.
+    pub(crate) fn warn(&mut self, log: bool, message: impl FnOnce() -> String) {
+        self.warned = true;
+        if log {
+            let text = message();
+            self.emit(Status::Warning, LogCategory::Warning, text);
+        }
+    }
+
     /// Log a call with its arguments (category `logCalls`, debug logging only). The text is
     /// built only when it will be sent.
     pub fn log_call(&mut self, message: impl FnOnce() -> String) {
@@ -233,11 +252,14 @@ impl Instance {
         }
     }
 
-    /// THE conversion of a call's result into its FMI status: an error is logged in its
-    /// category and moves the instance into `error` (fmi2Error) or `fatal` (fmi2Fatal);
+    /// THE conversion of a call's result into its FMI status: success is fmi2OK, or
+    /// fmi2Warning when the call corrected a value ([`Instance::warn`]); an error is logged in
+    /// its category and moves the instance into `error` (fmi2Error) or `fatal` (fmi2Fatal);
     /// fmi2Discard from `fmi2DoStep` leaves it in `stepFailed` (set by [`Instance::do_step`]).
     pub fn conclude<T>(&mut self, result: Result<T, FmiError>) -> (Status, Option<T>) {
+        let warned = std::mem::take(&mut self.warned);
         match result {
+            Ok(value) if warned => (Status::Warning, Some(value)),
             Ok(value) => (Status::Ok, Some(value)),
             Err(e) => {
                 let status = e.status();
@@ -268,10 +290,13 @@ impl Instance {
         }));
     }
 
-    /// `fmi2SetDebugLogging`: `categories` empty means all of them.
+    /// `fmi2SetDebugLogging`. On: the named categories are sent from now on, the others
+    /// not; with none named, only the status categories (which are always sent), so that
+    /// `logCalls` and `logStep` — one line per call or per step — need to be asked for by
+    /// name. Off: the named categories stop; with none named, all debug logging stops.
     pub fn set_debug_logging(&mut self, on: bool, categories: &[&str]) -> Result<(), FmiError> {
         self.check_phase(Function::SetDebugLogging)?;
-        let mut selected = [categories.is_empty(); 5];
+        let mut selected = [false; LogCategory::ALL.len()];
         for name in categories {
             let category = LogCategory::ALL
                 .iter()
@@ -285,21 +310,22 @@ impl Instance {
                 })?;
             selected[category.index()] = true;
         }
-        self.logging_on = on;
         if on {
+            self.logging_on = true;
             self.categories = selected;
-        } else if !categories.is_empty() {
-            for (i, s) in selected.iter().enumerate() {
-                if *s {
-                    self.categories[i] = false;
-                }
+        } else if categories.is_empty() {
+            self.logging_on = false;
+            self.categories = [false; LogCategory::ALL.len()];
+        } else {
+            for (c, s) in self.categories.iter_mut().zip(selected) {
+                *c &= !s;
             }
-            self.logging_on = self.categories.iter().any(|c| *c);
         }
         Ok(())
     }
 
-    /// Start debug logging at instantiation (`loggingOn`).
+    /// Debug logging at instantiation (`loggingOn`): the status categories only, until
+    /// `fmi2SetDebugLogging` names others.
     pub fn set_logging_on(&mut self, on: bool) {
         self.logging_on = on;
     }
@@ -716,6 +742,77 @@ mod tests {
         let result = inst.reset();
         let (status, _) = inst.conclude(result);
         assert_eq!((status, inst.phase()), (Status::Error, Phase::Fatal));
+    }
+
+    /// With `loggingOn` only the status categories are sent; `logCalls` and `logStep` only
+    /// once named, and they stop when named again with logging off.
+    #[test]
+    fn debug_categories_are_sent_only_when_named() {
+        let mut inst = in_phase(Phase::StepComplete).unwrap();
+        inst.set_logging_on(true);
+        let mut t = 0.0;
+        let mut step = |inst: &mut Instance| {
+            inst.log_call(|| "fmi2DoStep".to_string());
+            inst.do_step(t, 1e-4).unwrap();
+            t += 1e-4;
+            inst.take_log()
+        };
+        for _ in 0..100 {
+            assert_eq!(step(&mut inst), vec![]);
+        }
+        inst.set_debug_logging(true, &[]).unwrap();
+        assert_eq!(step(&mut inst), vec![]);
+        inst.set_debug_logging(true, &["logStep"]).unwrap();
+        let log = step(&mut inst);
+        assert_eq!(log.len(), 1);
+        assert_eq!(log[0].category, LogCategory::Step);
+        inst.set_debug_logging(true, &["logCalls", "logStep"])
+            .unwrap();
+        let log = step(&mut inst);
+        let categories: Vec<_> = log.iter().map(|r| r.category).collect();
+        assert_eq!(categories, [LogCategory::Calls, LogCategory::Step]);
+        inst.set_debug_logging(false, &["logStep"]).unwrap();
+        let categories: Vec<_> = step(&mut inst).iter().map(|r| r.category).collect();
+        assert_eq!(categories, [LogCategory::Calls]);
+        inst.set_debug_logging(false, &[]).unwrap();
+        assert_eq!(step(&mut inst), vec![]);
+        // a status category is sent with logging off
+        let result = inst.do_step(0.0, -1.0);
+        let (status, _) = inst.conclude(result);
+        assert_eq!(status, Status::Error);
+        assert_eq!(inst.take_log()[0].category, LogCategory::Error);
+    }
+
+    /// Setting the values already held keeps the held step (the same bits as not setting
+    /// them); a changed value is never missed, even one set to its previous value again.
+    #[test]
+    fn repeated_sets_of_the_held_values_keep_the_held_step_and_changes_take_effect() {
+        let vr = |inst: &Instance, name: &str| inst.table().by_name(name).unwrap().value_reference;
+        let run = |changes: &[(usize, f64)], every_step: bool| {
+            let mut inst = in_phase(Phase::StepComplete).unwrap();
+            let (i, v) = (vr(&inst, "DG1.load.I"), vr(&inst, "DG1.V"));
+            let mut load = 3.0;
+            let mut out = Vec::new();
+            for k in 0..40 {
+                if let Some(&(_, x)) = changes.iter().find(|c| c.0 == k) {
+                    load = x;
+                    inst.set::<Real>(&[i], &[x]).unwrap();
+                } else if every_step {
+                    inst.set::<Real>(&[i], &[load]).unwrap();
+                }
+                inst.do_step(k as f64 * 1e-3, 1e-3).unwrap();
+                let mut x = [0.0];
+                inst.get::<Real>(&[v], &mut x).unwrap();
+                out.push(x[0].to_bits());
+            }
+            out
+        };
+        assert_eq!(run(&[], true), run(&[], false));
+        let changed = run(&[(10, 5.0), (20, 3.0)], true);
+        assert_eq!(changed, run(&[(10, 5.0), (20, 3.0)], false));
+        let quiet = run(&[], false);
+        assert_eq!(changed[..10], quiet[..10]);
+        assert!(changed[10..].iter().zip(&quiet[10..]).all(|(a, b)| a != b));
     }
 
     #[test]

@@ -6,6 +6,7 @@
 //!   load_y[N] load_i[N] load_p[N] w_v[N] w_c[N] w_line[L] layers:u8
 //!   v_ref[N] kp[N] ki[N] k[N*N] (row-major) i_s:f64 mode:u8 cpl_v_th:f64
 //!   v0[N] it0[N] i0[L] state_len:u32 state[state_len]
+//!   negative_y[N]:u8 (0/1: was the last load.Y set negative)
 //!   checksum:u64 = FNV-1a-64 of every byte before it
 //! ```
 //!
@@ -26,7 +27,7 @@ use crate::variables::{fnv1a_64, CONTROL_MODE_ITEMS};
 /// Serialized FMU states start with these bytes.
 pub const SERIAL_MAGIC: &[u8; 8] = b"DCMGFMU\x01";
 /// The serialization format this binary writes and reads.
-pub const SERIAL_VERSION: u32 = 1;
+pub const SERIAL_VERSION: u32 = 2;
 
 /// The bytes of a snapshot of the FMU with this GUID.
 pub(super) fn encode(guid: &str, d: &Data) -> Vec<u8> {
@@ -78,6 +79,7 @@ pub(super) fn encode(guid: &str, d: &Data) -> Vec<u8> {
     let x = d.state.to_vec();
     b.extend_from_slice(&u32_of(x.len()).to_le_bytes());
     f(&mut b, &x);
+    b.extend(d.negative_y.iter().map(|&neg| u8::from(neg)));
     let sum = fnv1a_64(&b);
     b.extend_from_slice(&sum.to_le_bytes());
     b
@@ -199,13 +201,8 @@ pub(super) fn decode(bytes: &[u8], guid: &str, design: &Design) -> Result<Data, 
         distributed: bits & 4 != 0,
         secondary: bits & 8 != 0,
     };
-    if load_y
-        .iter()
-        .chain(&load_i)
-        .chain(&load_p)
-        .any(|x| *x < 0.0)
-    {
-        return Err("negative load".to_string());
+    if load_y.iter().any(|y| *y < 0.0) {
+        return Err("negative load.Y (the FMU stores a negative conductance as 0)".to_string());
     }
     let mut params = Parameters::from_design(design);
     params.v_ref = r.vec(n, "V_ref")?;
@@ -231,6 +228,13 @@ pub(super) fn decode(bytes: &[u8], guid: &str, design: &Design) -> Result<Data, 
     let len = r.u32("state length")? as usize;
     let x = r.vec(len, "state")?;
     let state = State::from_slice(n, l, &x).map_err(|e| e.to_string())?;
+    let negative_y = (0..n)
+        .map(|_| match r.u8("negative load.Y flag")? {
+            0 => Ok(false),
+            1 => Ok(true),
+            other => Err(format!("bad negative load.Y flag {other}")),
+        })
+        .collect::<Result<Vec<_>, _>>()?;
     if r.at != body.len() {
         return Err(format!("{} unexpected trailing bytes", body.len() - r.at));
     }
@@ -250,6 +254,7 @@ pub(super) fn decode(bytes: &[u8], guid: &str, design: &Design) -> Result<Data, 
         params,
         init,
         state,
+        negative_y,
     })
 }
 
@@ -268,8 +273,9 @@ mod tests {
         data.time = 0.125;
         data.stop_time = Some(3.5);
         data.inputs.load_y[1] = 0.3;
-        data.inputs.load_i[2] = 4.5;
-        data.inputs.load_p[3] = 20.0;
+        data.inputs.load_i[2] = -4.5;
+        data.inputs.load_p[3] = -20.0;
+        data.negative_y[2] = true;
         data.inputs.w_v[0] = -0.25;
         data.inputs.w_c[1] = 1e-3;
         data.inputs.w_line[0] = -2.0;
@@ -352,10 +358,11 @@ mod tests {
     fn states_of_another_version_design_or_size_are_refused_with_the_reason() {
         let (d, data) = busy();
         let bytes = encode(GUID, &data);
-        let mut v2 = bytes.clone();
-        v2[8..12].copy_from_slice(&2u32.to_le_bytes());
-        let e = decode(&resealed(v2), GUID, &d).unwrap_err();
-        assert!(e.contains("format version 2"), "{e}");
+        let mut other_version = bytes.clone();
+        let next = SERIAL_VERSION + 1;
+        other_version[8..12].copy_from_slice(&next.to_le_bytes());
+        let e = decode(&resealed(other_version), GUID, &d).unwrap_err();
+        assert!(e.contains(&format!("format version {next}")), "{e}");
         let other = "{00000000-0000-4000-8000-000000000001}";
         let e = decode(&bytes, other, &d).unwrap_err();
         assert!(e.contains("another FMU"), "{e}");
@@ -386,10 +393,16 @@ mod tests {
         assert!(decode(&resealed(bad), GUID, &d)
             .unwrap_err()
             .contains("time is not finite"));
-        // a negative load
+        // a negative conductance (the FMU never stores one)
         let mut neg = data.clone();
-        neg.inputs.load_i[0] = -1.0;
+        neg.inputs.load_y[0] = -1.0;
         let e = decode(&encode(GUID, &neg), GUID, &d).unwrap_err();
-        assert!(e.contains("negative load"), "{e}");
+        assert!(e.contains("negative load.Y"), "{e}");
+        // a flag byte that is not 0 or 1
+        let mut bad = encode(GUID, &data);
+        let at = bad.len() - 8 - 1;
+        bad[at] = 2;
+        let e = decode(&resealed(bad), GUID, &d).unwrap_err();
+        assert!(e.contains("bad negative load.Y flag 2"), "{e}");
     }
 }

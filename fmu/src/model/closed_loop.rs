@@ -376,13 +376,14 @@ impl Plant {
         self.check_len("state z", x.z.len(), n)
     }
 
-    /// Refuse inputs of the wrong length, non-finite values, negative loads.
+    /// Refuse inputs of the wrong length, non-finite values, a negative conductance (the
+    /// constant-current and constant-power loads take either sign: negative = injection).
     pub fn check_inputs(&self, u: &Inputs) -> Result<(), ModelError> {
         self.input_shapes(u)?;
         for (i, id) in self.dg_ids.iter().enumerate() {
             Self::finite_non_negative(|| format!("{id}.load.Y"), u.load_y[i])?;
-            Self::finite_non_negative(|| format!("{id}.load.I"), u.load_i[i])?;
-            Self::finite_non_negative(|| format!("{id}.load.P"), u.load_p[i])?;
+            Self::finite(|| format!("{id}.load.I"), u.load_i[i])?;
+            Self::finite(|| format!("{id}.load.P"), u.load_p[i])?;
             Self::finite(|| format!("{id}.w_v"), u.w_v[i])?;
             Self::finite(|| format!("{id}.w_c"), u.w_c[i])?;
         }

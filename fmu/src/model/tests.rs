@@ -527,6 +527,13 @@ fn constant_power_step_is_accurate_against_a_fine_rk4_reference() {
     for (label, x0, h, watts) in [
         ("near equilibrium, 1 ms", perturbed(&d), 1e-3, 150.0),
         ("near equilibrium, 7.3 ms", perturbed(&d), 7.3e-3, 150.0),
+        // negative P: constant-power sources, the same equations
+        (
+            "sources near equilibrium, 1 ms",
+            perturbed(&d),
+            1e-3,
+            -150.0,
+        ),
         // start-up from 0 V: the loads follow the V/V_th² branch, then cross V_th
         ("start-up from 0 V, 150 ms", State::zeros(4, 4), 0.15, 100.0),
     ] {
@@ -649,7 +656,7 @@ fn bad_values_are_refused_with_the_variable_name_and_leave_the_state_alone() {
         ModelError::NonFinite { .. }
     ));
     let mut bad = u.clone();
-    bad.load_p[3] = -5.0;
+    bad.load_p[3] = f64::NAN;
     expect(&mut sim, &mut s, &p, &bad, 1e-3, "DG4.load.P");
     let mut bad = u.clone();
     bad.w_line[0] = f64::INFINITY;
@@ -692,6 +699,35 @@ fn bad_values_are_refused_with_the_variable_name_and_leave_the_state_alone() {
     assert_eq!(s, x0);
     // and the simulator is still usable
     sim.step(&mut s, &p, &u, 1e-3).unwrap();
+}
+
+/// A negative constant-current load is an injection: the same step, bit for bit, as the
+/// file's load with that current injected as the disturbance w_v, which enters the same
+/// node equation `C V' = I_t − Ī_L − … + w_v`.
+#[test]
+fn a_negative_load_current_is_an_injection_into_the_bus() {
+    let m = grid("paper-4dg.json");
+    let d = design(&m, 40.0);
+    let mut sim = Simulator::new(&m);
+    let p = Parameters::from_design(&d);
+    let base = Inputs::from_microgrid(&m);
+    let mut negative = base.clone();
+    negative.load_i[1] = -2.0;
+    let mut injected = base.clone();
+    injected.w_v[1] = base.load_i[1] + 2.0;
+    let (mut a, mut b) = (perturbed(&d), perturbed(&d));
+    for _ in 0..20 {
+        sim.step(&mut a, &p, &negative, 1e-3).unwrap();
+        sim.step(&mut b, &p, &injected, 1e-3).unwrap();
+    }
+    assert_eq!(a, b);
+    // and it feeds the bus: once settled (V back at V_r, the integrators), the converters
+    // deliver the 5 A less in total
+    let (mut with, mut without) = (a, perturbed(&d));
+    settle(&mut sim, &mut with, &p, &negative, 5.0);
+    settle(&mut sim, &mut without, &p, &base, 5.0);
+    let less = without.i_t.iter().sum::<f64>() - with.i_t.iter().sum::<f64>();
+    assert!((less - 5.0).abs() < 1e-6, "{less}");
 }
 
 /// Run to (near) steady state with exact steps.

@@ -10,6 +10,7 @@ use std::sync::{Mutex, OnceLock};
 
 pub type C = *mut c_void;
 pub const OK: c_int = 0;
+pub const WARNING: c_int = 1;
 pub const DISCARD: c_int = 2;
 pub const ERROR: c_int = 3;
 
