@@ -241,6 +241,13 @@ pub enum Slot {
     V0(usize),
     It0(usize),
     I0(usize),
+    /// Plant data: converter resistance, inductance, filter capacitance of DG i.
+    Rt(usize),
+    Lt(usize),
+    Ct(usize),
+    /// Plant data: resistance and inductance of line l.
+    LineR(usize),
+    LineL(usize),
     // Calculated parameters and locals.
     /// u_iS = V_ri + R_ti I_rated,i I_s.
     US(usize),
@@ -734,6 +741,47 @@ impl VariableTable {
                 format!("initial current of line {}", ln.id),
                 Slot::I0(l),
             );
+        }
+
+        let plant_note = "plant data, fixed: the simulated plant may differ from the design's model; the certificates cover the design's value";
+        for (i, d) in m.dgs.iter().enumerate() {
+            for (suffix, unit, value, what, slot) in [
+                (
+                    "R_t",
+                    Unit::Ohm,
+                    d.r_t,
+                    "converter internal resistance",
+                    Slot::Rt(i),
+                ),
+                ("L_t", Unit::H, d.l_t, "converter inductance", Slot::Lt(i)),
+                ("C_t", Unit::F, d.c_t, "filter capacitance", Slot::Ct(i)),
+            ] {
+                b.push(
+                    format!("{}.{suffix}", dg[i]),
+                    FIXED_REAL,
+                    Some(unit),
+                    real(value),
+                    Some(0.0),
+                    format!("{what} of {} ({plant_note} {value}, > 0)", d.id),
+                    slot,
+                );
+            }
+        }
+        for (l, ln) in m.lines.iter().enumerate() {
+            for (suffix, unit, value, what, slot) in [
+                ("R", Unit::Ohm, ln.r, "resistance", Slot::LineR(l)),
+                ("L", Unit::H, ln.l, "inductance", Slot::LineL(l)),
+            ] {
+                b.push(
+                    format!("{}.{suffix}", line[l]),
+                    FIXED_REAL,
+                    Some(unit),
+                    real(value),
+                    Some(0.0),
+                    format!("{what} of line {} ({plant_note} {value}, > 0)", ln.id),
+                    slot,
+                );
+            }
         }
 
         // Calculated parameters and locals.

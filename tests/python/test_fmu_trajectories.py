@@ -27,7 +27,11 @@ from fmpy.fmi2 import FMU2Slave
 
 
 class Reference:
-    def __init__(self, design):
+    """The closed loop from the design file; `plant` overrides plant data by FMU name
+    (`DG1.C_t`, `L2.R`, ...): the simulated plant changes, the controller (u_S with the
+    design's R_t) does not."""
+
+    def __init__(self, design, plant=None):
         m = design["microgrid"]
         self.dgs = [g["id"] for g in m["dgs"]]
         self.lines = [l["id"] for l in m["lines"]]
@@ -39,6 +43,15 @@ class Reference:
         self.Ir = np.array([g["p_rated"] for g in m["dgs"]]) / m["v_nominal"]
         self.Rl = np.array([l["r"] for l in m["lines"]])
         self.Ll = np.array([l["l"] for l in m["lines"]])
+        self.R_design = self.R.copy()
+        for name, value in (plant or {}).items():
+            owner, field = name.rsplit(".", 1)
+            if owner in self.dgs:
+                arr = {"R_t": self.R, "L_t": self.Lt, "C_t": self.C}[field]
+                arr[self.dgs.index(owner)] = value
+            else:
+                arr = {"R": self.Rl, "L": self.Ll}[field]
+                arr[self.lines.index(owner)] = value
         self.B = np.zeros((n, L))
         for k, l in enumerate(m["lines"]):
             self.B[self.dgs.index(l["from"]), k] += 1
@@ -74,7 +87,8 @@ class Reference:
             for j in range(n):
                 A[It(i), It(j)] += self.K[i, j] / self.Ir[j] / self.Lt[i]
                 A[It(i), It(i)] -= self.K[i, j] / self.Ir[i] / self.Lt[i]
-            c[It(i)] = (self.Vr[i] + self.R[i] * self.Ir[i] * self.Is - self.kp[i] * self.Vr[i] + wc[i]) / self.Lt[i]
+            c[It(i)] = (self.Vr[i] + self.R_design[i] * self.Ir[i] * self.Is - self.kp[i] * self.Vr[i]
+                        + wc[i]) / self.Lt[i]
             A[vi(i), V(i)] = 1
             c[vi(i)] = -self.Vr[i]
         for l in range(L):
@@ -163,8 +177,9 @@ def flat_inputs(ref, u):
     return vals + list(wl)
 
 
-def run_slave(fmu, ref, schedule, h, steps):
-    """Drive the FMU call by call; returns the state components after every step."""
+def run_slave(fmu, ref, schedule, h, steps, start=None):
+    """Drive the FMU call by call (parameters `start` set before initialization); returns
+    the state components after every step."""
     md = read_model_description(str(fmu))
     vrs = {v.name: v.valueReference for v in md.modelVariables}
     unzip = extract(str(fmu))
@@ -172,6 +187,11 @@ def run_slave(fmu, ref, schedule, h, steps):
                       modelIdentifier=md.coSimulation.modelIdentifier, instanceName="ref")
     slave.instantiate()
     slave.setupExperiment(startTime=0.0)
+    for name, value in (start or {}).items():
+        if isinstance(value, bool):
+            slave.setBoolean([vrs[name]], [value])
+        else:
+            slave.setReal([vrs[name]], [value])
     slave.enterInitializationMode()
     slave.exitInitializationMode()
     in_vrs = [vrs[n] for n in input_names(ref)]
@@ -204,6 +224,22 @@ def test_matches_the_independent_exact_zoh_solution(fmu4, h):
     ref_x = ref.simulate(sched, h, steps)
     err = assert_close(fmu_x, ref_x, 1e-8)
     print(f"h={h}: max scaled deviation from scipy expm reference {err:.2e}")
+
+
+def test_a_plant_that_differs_from_the_design_is_simulated(fmu4):
+    """The fixed plant-data parameters change the simulated plant (and nothing else: the
+    controller's u_S keeps the design's R_t); the reference is rebuilt with those values."""
+    design = fmu4.design
+    plant = {"DG1.C_t": 3.1e-3, "DG2.L_t": 7e-3, "DG3.R_t": 0.09, "L2.R": 0.07, "L2.L": 4e-3}
+    ref = Reference(design, plant)
+    h = 1e-3
+    steps = int(round(0.148 / h))
+    sched = schedule_for(ref, design)
+    fmu_x = run_slave(fmu4.fmu, ref, sched, h, steps, start=plant)
+    assert_close(fmu_x, ref.simulate(sched, h, steps), 1e-8)
+    # and it is another trajectory than the design's plant gives
+    nominal = Reference(design).simulate(sched, h, steps)
+    assert np.abs(fmu_x - nominal).max() > 1e-3
 
 
 def test_same_trajectory_at_every_step_size(fmu4):

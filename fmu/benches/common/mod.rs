@@ -2,7 +2,7 @@
 //! Triple-pole local PI gains and consensus gains of 40 V/pu on every physical
 //! neighbour pair.
 
-use dcmg_fmu::model::{ControlMode, DroopGains, Parameters, SecondaryGains};
+use dcmg_fmu::model::{ControlMode, DroopGains, Parameters, PlantData, SecondaryGains};
 use dcmg_fmu::Microgrid;
 use nalgebra::DMatrix;
 
@@ -42,5 +42,6 @@ pub fn parameters(m: &Microgrid) -> Parameters {
             a,
         },
         droop: DroopGains::from_microgrid(m),
+        plant: PlantData::from_microgrid(m),
     }
 }

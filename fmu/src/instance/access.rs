@@ -246,6 +246,11 @@ impl Instance {
             Slot::V0(i) => d.init.v0[i],
             Slot::It0(i) => d.init.it0[i],
             Slot::I0(l) => d.init.i0[l],
+            Slot::Rt(i) => d.params.plant.r_t[i],
+            Slot::Lt(i) => d.params.plant.l_t[i],
+            Slot::Ct(i) => d.params.plant.c_t[i],
+            Slot::LineR(l) => d.params.plant.line_r[l],
+            Slot::LineL(l) => d.params.plant.line_l[l],
             Slot::US(i) => {
                 let dg = &self.design.microgrid.dgs[i];
                 let i_rated = dg.p_rated / self.design.microgrid.v_nominal;
@@ -311,6 +316,22 @@ fn check_value(var: &Variable, value: &NewValue) -> Result<(), FmiError> {
                     value: x,
                 });
             }
+            let positive = matches!(
+                var.slot,
+                Slot::VRef(_)
+                    | Slot::CplVth
+                    | Slot::Rt(_)
+                    | Slot::Lt(_)
+                    | Slot::Ct(_)
+                    | Slot::LineR(_)
+                    | Slot::LineL(_)
+            );
+            if positive && x <= 0.0 {
+                return Err(FmiError::NotPositive {
+                    name: var.name.clone(),
+                    value: x,
+                });
+            }
             if let Some(min) = var.min {
                 if x < min {
                     return Err(FmiError::BelowMin {
@@ -319,13 +340,6 @@ fn check_value(var: &Variable, value: &NewValue) -> Result<(), FmiError> {
                         value: x,
                     });
                 }
-            }
-            if matches!(var.slot, Slot::VRef(_) | Slot::CplVth) && x <= 0.0 {
-                return Err(FmiError::BelowMin {
-                    name: format!("{} (strictly)", var.name),
-                    min: 0.0,
-                    value: x,
-                });
             }
         }
         NewValue::Int(v) => {
@@ -404,6 +418,11 @@ fn real_slot(d: &mut Data, slot: Slot) -> Option<&mut f64> {
         Slot::V0(i) => &mut d.init.v0[i],
         Slot::It0(i) => &mut d.init.it0[i],
         Slot::I0(l) => &mut d.init.i0[l],
+        Slot::Rt(i) => &mut d.params.plant.r_t[i],
+        Slot::Lt(i) => &mut d.params.plant.l_t[i],
+        Slot::Ct(i) => &mut d.params.plant.c_t[i],
+        Slot::LineR(l) => &mut d.params.plant.line_r[l],
+        Slot::LineL(l) => &mut d.params.plant.line_l[l],
         _ => return None,
     })
 }

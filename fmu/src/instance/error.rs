@@ -134,6 +134,8 @@ pub enum FmiError {
     NonFinite { name: String, value: f64 },
     #[error("{name} must be >= {min}, got {value}")]
     BelowMin { name: String, min: f64, value: f64 },
+    #[error("{name} must be > 0, got {value}")]
+    NotPositive { name: String, value: f64 },
     #[error("{name} must be one of {allowed}, got {value}")]
     BadChoice {
         name: String,

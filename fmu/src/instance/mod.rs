@@ -815,6 +815,33 @@ mod tests {
         assert!(changed[10..].iter().zip(&quiet[10..]).all(|(a, b)| a != b));
     }
 
+    /// The plant data are fixed parameters > 0: refused by name otherwise, settable until
+    /// initialization ends, and what the simulation uses.
+    #[test]
+    fn plant_data_are_fixed_positive_parameters() {
+        let mut inst = instance();
+        let vr = |inst: &Instance, name: &str| inst.table().by_name(name).unwrap().value_reference;
+        for (name, value, want) in [
+            ("DG1.R_t", 0.0, "DG1.R_t must be > 0, got 0"),
+            ("L2.L", -1e-3, "L2.L must be > 0, got -0.001"),
+            ("DG3.C_t", f64::NAN, "DG3.C_t must be finite, got NaN"),
+            ("L1.R", f64::INFINITY, "L1.R must be finite, got inf"),
+        ] {
+            let e = inst.set::<Real>(&[vr(&inst, name)], &[value]).unwrap_err();
+            assert_eq!(e.to_string(), want);
+        }
+        let lt = vr(&inst, "DG2.L_t");
+        inst.set::<Real>(&[lt], &[0.02]).unwrap();
+        inst.enter_initialization_mode().unwrap();
+        inst.exit_initialization_mode().unwrap();
+        let mut x = [0.0];
+        inst.get::<Real>(&[lt], &mut x).unwrap();
+        assert_eq!(x, [0.02]);
+        assert_eq!(inst.data.params.plant.l_t[1], 0.02);
+        let e = inst.set::<Real>(&[lt], &[0.03]).unwrap_err();
+        assert!(matches!(e, FmiError::NotSettable { .. }), "{e}");
+    }
+
     #[test]
     fn fmu_states_restore_the_instance_and_foreign_handles_are_refused() {
         let mut inst = in_phase(Phase::StepComplete).unwrap();

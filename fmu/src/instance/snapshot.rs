@@ -5,14 +5,15 @@
 //!   stop_defined:u8 stop:f64 n_dgs:u32 n_lines:u32
 //!   load_y[N] load_i[N] load_p[N] w_v[N] w_c[N] w_line[L] layers:u8
 //!   v_ref[N] kp[N] ki[N] k[N*N] (row-major) i_s:f64 mode:u8 cpl_v_th:f64
+//!   r_t[N] l_t[N] c_t[N] line_r[L] line_l[L]
 //!   v0[N] it0[N] i0[L] state_len:u32 state[state_len]
 //!   negative_y[N]:u8 (0/1: was the last load.Y set negative)
 //!   checksum:u64 = FNV-1a-64 of every byte before it
 //! ```
 //!
 //! A buffer that is truncated, corrupted, of another version or of another design is
-//! refused with the reason. Parameters that are not tunable (the secondary and droop gains)
-//! come from the design, not from the buffer.
+//! refused with the reason. Parameters that are not FMU variables (the secondary and droop
+//! gains) come from the design, not from the buffer.
 //!
 //! May use: the instance's [`Data`], [`super::phase`], `crate::design`, `crate::model`
 //! (its state and parameter types), `crate::variables` (the checksum, the mode's items).
@@ -73,6 +74,10 @@ pub(super) fn encode(guid: &str, d: &Data) -> Vec<u8> {
     f(&mut b, &[p.i_s]);
     b.push(mode_value(p.mode) as u8);
     f(&mut b, &[p.cpl_v_th]);
+    let pd = &p.plant;
+    for xs in [&pd.r_t, &pd.l_t, &pd.c_t, &pd.line_r, &pd.line_l] {
+        f(&mut b, xs);
+    }
     f(&mut b, &d.init.v0);
     f(&mut b, &d.init.it0);
     f(&mut b, &d.init.i0);
@@ -125,6 +130,13 @@ impl<'a> Reader<'a> {
     }
     fn vec(&mut self, n: usize, what: &str) -> Result<Vec<f64>, String> {
         (0..n).map(|_| self.finite(what)).collect()
+    }
+    fn positive(&mut self, n: usize, what: &str) -> Result<Vec<f64>, String> {
+        let xs = self.vec(n, what)?;
+        match xs.iter().find(|x| **x <= 0.0) {
+            Some(x) => Err(format!("{what} is not > 0 ({x})")),
+            None => Ok(xs),
+        }
     }
 }
 
@@ -220,6 +232,12 @@ pub(super) fn decode(bytes: &[u8], guid: &str, design: &Design) -> Result<Data, 
     }
     params.mode = mode_from_value(mode);
     params.cpl_v_th = r.finite("cpl.V_th")?;
+    let pd = &mut params.plant;
+    pd.r_t = r.positive(n, "R_t")?;
+    pd.l_t = r.positive(n, "L_t")?;
+    pd.c_t = r.positive(n, "C_t")?;
+    pd.line_r = r.positive(l, "line R")?;
+    pd.line_l = r.positive(l, "line L")?;
     let init = InitialValues {
         v0: r.vec(n, "V0")?,
         it0: r.vec(n, "I_t0")?,
@@ -288,6 +306,8 @@ mod tests {
         data.params.i_s = 0.625;
         data.params.mode = crate::model::ControlMode::Droop;
         data.params.cpl_v_th = 30.0;
+        data.params.plant.l_t[2] = 0.02;
+        data.params.plant.line_r[3] = 0.5;
         data.init.v0[3] = 48.0;
         data.init.it0[2] = 1.5;
         data.init.i0[1] = -0.5;

@@ -9,23 +9,22 @@
 //! May use: [`super::equations`] (state indices), the parent's types, [`crate::microgrid`].
 
 use super::equations::{int_index, it_index, line_index, v_index};
-use super::{ControlMode, Inputs, ModelError, Parameters, State};
+use super::{ControlMode, Inputs, ModelError, Parameters, PlantData, State};
 use crate::microgrid::Microgrid;
 use nalgebra::{DMatrix, DVector};
 
-/// The plant data the equations need, in the state order of the module documentation.
+/// The structure of the microgrid the equations need, in the state order of the module
+/// documentation. The plant's R, L, C values are parameters ([`PlantData`] in
+/// [`Parameters`]); only the controller's own copy of R_t (the design's, in u_iS) is here.
 #[derive(Debug, Clone)]
 pub(crate) struct Plant {
     pub n: usize,
     pub nl: usize,
     pub dg_ids: Vec<String>,
     pub line_ids: Vec<String>,
-    pub c_t: Vec<f64>,
-    pub l_t: Vec<f64>,
-    pub r_t: Vec<f64>,
+    /// The design's converter resistances R_ti (Ω), used by the feedforward u_iS.
+    pub r_t_design: Vec<f64>,
     pub i_rated: Vec<f64>,
-    pub line_r: Vec<f64>,
-    pub line_l: Vec<f64>,
     /// `(from, to)` DG indices per line: B[from][l] = +1, B[to][l] = −1.
     pub ends: Vec<(usize, usize)>,
 }
@@ -45,12 +44,8 @@ impl Plant {
             nl: m.n_lines(),
             dg_ids: m.dgs.iter().map(|d| d.id.clone()).collect(),
             line_ids: m.lines.iter().map(|l| l.id.clone()).collect(),
-            c_t: m.dgs.iter().map(|d| d.c_t).collect(),
-            l_t: m.dgs.iter().map(|d| d.l_t).collect(),
-            r_t: m.dgs.iter().map(|d| d.r_t).collect(),
+            r_t_design: m.dgs.iter().map(|d| d.r_t).collect(),
             i_rated: m.i_rated().iter().copied().collect(),
-            line_r: m.lines.iter().map(|l| l.r).collect(),
-            line_l: m.lines.iter().map(|l| l.l).collect(),
             ends: m.line_ends(),
         }
     }
@@ -118,7 +113,7 @@ impl Plant {
                 let local = p.kp[i] * (v - r[i]) + p.ki[i] * x[int_index(i)];
                 match p.mode {
                     ControlMode::Dissipativity => {
-                        let u_s = r[i] + self.r_t[i] * self.i_rated[i] * p.i_s;
+                        let u_s = r[i] + self.r_t_design[i] * self.i_rated[i] * p.i_s;
                         let u_g: f64 = (0..self.n)
                             .filter(|&j| j != i)
                             .map(|j| p.k[(i, j)] * (y[j] - y[i]))
@@ -147,6 +142,7 @@ impl Plant {
     /// The full right-hand side x' = f(x), written term by term from the equations.
     pub fn rhs(&self, p: &Parameters, u: &Inputs, x: &[f64]) -> Vec<f64> {
         let n = self.n;
+        let pd = &p.plant;
         let mut dx = vec![0.0; self.n_states()];
         let ctrl = self.control(p, u, x);
         let r = self.references(p, u, x);
@@ -159,15 +155,14 @@ impl Plant {
             let v = x[v_index(i)];
             let load =
                 u.load_y[i] * v + u.load_i[i] + Self::cpl_current(u.load_p[i], v, p.cpl_v_th);
-            dx[v_index(i)] = (x[it_index(i)] - load - network[i] + u.w_v[i]) / self.c_t[i];
-            dx[it_index(i)] =
-                (-v - self.r_t[i] * x[it_index(i)] + ctrl[i] + u.w_c[i]) / self.l_t[i];
+            dx[v_index(i)] = (x[it_index(i)] - load - network[i] + u.w_v[i]) / pd.c_t[i];
+            dx[it_index(i)] = (-v - pd.r_t[i] * x[it_index(i)] + ctrl[i] + u.w_c[i]) / pd.l_t[i];
             dx[int_index(i)] = s(u.layers.local) * (v - r[i]);
         }
         for (l, &(from, to)) in self.ends.iter().enumerate() {
             let drive = x[v_index(from)] - x[v_index(to)];
             dx[self.iline(l)] =
-                (-self.line_r[l] * x[self.iline(l)] + drive + u.w_line[l]) / self.line_l[l];
+                (-pd.line_r[l] * x[self.iline(l)] + drive + u.w_line[l]) / pd.line_l[l];
         }
         match p.mode {
             ControlMode::Dissipativity => {
@@ -200,6 +195,7 @@ impl Plant {
         let n = self.n;
         let ns = self.n_states();
         let mut A = DMatrix::zeros(ns, ns);
+        let pd = &p.plant;
         let layers = u.layers;
         let (s_s, s_l, s_g, s_2) = (
             s(layers.steady_state),
@@ -208,16 +204,16 @@ impl Plant {
             s(layers.secondary),
         );
         for i in 0..n {
-            A[(v_index(i), v_index(i))] = -u.load_y[i] / self.c_t[i];
-            A[(v_index(i), it_index(i))] = 1.0 / self.c_t[i];
+            A[(v_index(i), v_index(i))] = -u.load_y[i] / pd.c_t[i];
+            A[(v_index(i), it_index(i))] = 1.0 / pd.c_t[i];
         }
         for (l, &(from, to)) in self.ends.iter().enumerate() {
             let row = self.iline(l);
-            A[(v_index(from), row)] -= 1.0 / self.c_t[from];
-            A[(v_index(to), row)] += 1.0 / self.c_t[to];
-            A[(row, row)] = -self.line_r[l] / self.line_l[l];
-            A[(row, v_index(from))] += 1.0 / self.line_l[l];
-            A[(row, v_index(to))] -= 1.0 / self.line_l[l];
+            A[(v_index(from), row)] -= 1.0 / pd.c_t[from];
+            A[(v_index(to), row)] += 1.0 / pd.c_t[to];
+            A[(row, row)] = -pd.line_r[l] / pd.line_l[l];
+            A[(row, v_index(from))] += 1.0 / pd.line_l[l];
+            A[(row, v_index(to))] -= 1.0 / pd.line_l[l];
         }
         match p.mode {
             ControlMode::Dissipativity => {
@@ -233,11 +229,11 @@ impl Plant {
                     }
                 }
                 for i in 0..n {
-                    let lt = self.l_t[i];
+                    let lt = pd.l_t[i];
                     // u_i = α_i V*_ri + s_S R I_r I_s + s_L kP V_i + s_L kI v_i + s_G (M I_t)_i
                     let alpha = s_s - s_l * p.kp[i];
                     A[(it_index(i), v_index(i))] = (s_l * p.kp[i] - 1.0) / lt;
-                    A[(it_index(i), it_index(i))] -= self.r_t[i] / lt;
+                    A[(it_index(i), it_index(i))] -= pd.r_t[i] / lt;
                     A[(it_index(i), int_index(i))] = s_l * p.ki[i] / lt;
                     for j in 0..n {
                         if j != i {
@@ -258,11 +254,11 @@ impl Plant {
             ControlMode::Droop => {
                 let d = &p.droop;
                 for i in 0..n {
-                    let lt = self.l_t[i];
+                    let lt = pd.l_t[i];
                     // u_i = α_i V*_i + s_L kP V_i + s_L kI v_i, V*_i = V_nom − d_i I_ti + δ
                     let alpha = s_s - s_l * p.kp[i];
                     A[(it_index(i), v_index(i))] = (s_l * p.kp[i] - 1.0) / lt;
-                    A[(it_index(i), it_index(i))] = (-self.r_t[i] - alpha * d.d[i]) / lt;
+                    A[(it_index(i), it_index(i))] = (-pd.r_t[i] - alpha * d.d[i]) / lt;
                     A[(it_index(i), int_index(i))] = s_l * p.ki[i] / lt;
                     A[(it_index(i), self.idelta())] = alpha / lt;
                     A[(int_index(i), v_index(i))] = s_l;
@@ -279,6 +275,7 @@ impl Plant {
     pub fn constant(&self, p: &Parameters, u: &Inputs) -> DVector<f64> {
         let n = self.n;
         let mut c = DVector::zeros(self.n_states());
+        let pd = &p.plant;
         let layers = u.layers;
         let (s_s, s_l, s_g) = (
             s(layers.steady_state),
@@ -286,19 +283,20 @@ impl Plant {
             s(layers.distributed),
         );
         for i in 0..n {
-            c[v_index(i)] = (-u.load_i[i] + u.w_v[i]) / self.c_t[i];
+            c[v_index(i)] = (-u.load_i[i] + u.w_v[i]) / pd.c_t[i];
             let alpha = s_s - s_l * p.kp[i];
             let (reference, feedforward) = match p.mode {
-                ControlMode::Dissipativity => {
-                    (p.v_ref[i], s_s * self.r_t[i] * self.i_rated[i] * p.i_s)
-                }
+                ControlMode::Dissipativity => (
+                    p.v_ref[i],
+                    s_s * self.r_t_design[i] * self.i_rated[i] * p.i_s,
+                ),
                 ControlMode::Droop => (p.droop.v_nom, 0.0),
             };
-            c[it_index(i)] = (alpha * reference + feedforward + u.w_c[i]) / self.l_t[i];
+            c[it_index(i)] = (alpha * reference + feedforward + u.w_c[i]) / pd.l_t[i];
             c[int_index(i)] = -s_l * reference;
         }
         for l in 0..self.nl {
-            c[self.iline(l)] = u.w_line[l] / self.line_l[l];
+            c[self.iline(l)] = u.w_line[l] / pd.line_l[l];
         }
         if p.mode == ControlMode::Droop {
             c[self.idelta()] = s_g * p.droop.k_avg * p.droop.v_nom;
@@ -363,7 +361,12 @@ impl Plant {
         self.check_len("k (columns)", p.k.ncols(), n)?;
         self.check_len("secondary.a (rows)", p.secondary.a.nrows(), n)?;
         self.check_len("secondary.a (columns)", p.secondary.a.ncols(), n)?;
-        self.check_len("droop.d", p.droop.d.len(), n)
+        self.check_len("droop.d", p.droop.d.len(), n)?;
+        self.check_len("R_t", p.plant.r_t.len(), n)?;
+        self.check_len("L_t", p.plant.l_t.len(), n)?;
+        self.check_len("C_t", p.plant.c_t.len(), n)?;
+        self.check_len("line R", p.plant.line_r.len(), self.nl)?;
+        self.check_len("line L", p.plant.line_l.len(), self.nl)
     }
 
     /// Refuse a state of the wrong shape.
@@ -418,12 +421,31 @@ impl Plant {
         Self::finite(|| "secondary.k_p".to_string(), p.secondary.k_p)?;
         Self::finite(|| "droop.V_nom".to_string(), p.droop.v_nom)?;
         Self::finite(|| "droop.k_avg".to_string(), p.droop.k_avg)?;
-        Self::finite(|| "cpl.V_th".to_string(), p.cpl_v_th)?;
-        if p.cpl_v_th <= 0.0 {
+        Self::finite_positive(|| "cpl.V_th".to_string(), p.cpl_v_th)?;
+        self.check_plant(&p.plant)
+    }
+
+    /// Refuse plant data that is not finite and > 0.
+    fn check_plant(&self, pd: &PlantData) -> Result<(), ModelError> {
+        for (i, id) in self.dg_ids.iter().enumerate() {
+            Self::finite_positive(|| format!("{id}.R_t"), pd.r_t[i])?;
+            Self::finite_positive(|| format!("{id}.L_t"), pd.l_t[i])?;
+            Self::finite_positive(|| format!("{id}.C_t"), pd.c_t[i])?;
+        }
+        for (l, id) in self.line_ids.iter().enumerate() {
+            Self::finite_positive(|| format!("{id}.R"), pd.line_r[l])?;
+            Self::finite_positive(|| format!("{id}.L"), pd.line_l[l])?;
+        }
+        Ok(())
+    }
+
+    fn finite_positive(name: impl Fn() -> String, value: f64) -> Result<(), ModelError> {
+        Self::finite(&name, value)?;
+        if value <= 0.0 {
             return Err(ModelError::OutOfRange {
-                name: "cpl.V_th".to_string(),
+                name: name(),
                 rule: "must be > 0".to_string(),
-                value: p.cpl_v_th,
+                value,
             });
         }
         Ok(())

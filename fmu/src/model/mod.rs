@@ -59,6 +59,15 @@
 //! `d_i = ΔV / I_rated,i` with `ΔV = (v_nominal − v_min)/2` (rated current droops by half
 //! the admissible band), `k_avg = 5 1/s` (τ = 0.2 s, much slower than the primary loop).
 //!
+//! # Plant data
+//!
+//! The equations integrate the plant of [`PlantData`] (R_ti, L_ti, C_ti, R_l, L_l; the
+//! FMU's fixed parameters, starting at the design's microgrid values). The controller is
+//! the design's: its feedforward u_iS = V*_ri + R_ti I_rated,i I_s uses the design's R_ti
+//! whatever the plant's, so a user can simulate a plant that differs from the model the
+//! controller was designed for. The error system of [`equations`], and with it every
+//! certificate, is the design's model only.
+//!
 //! # State
 //!
 //! The state vector ([`State::to_vec`]) is, in this order,
@@ -280,6 +289,38 @@ impl DroopGains {
     }
 }
 
+/// The plant data the simulator integrates: the fixed parameters `<DG>.R_t`, `<DG>.L_t`,
+/// `<DG>.C_t`, `<line>.R`, `<line>.L`. They start at the design's microgrid values; a user
+/// may set others to simulate a plant that differs from the model the controller was
+/// designed for. The controller itself keeps the design's values (its feedforward u_iS uses
+/// the design's R_ti), and the design's certificates cover the design's values only.
+#[derive(Debug, Clone, PartialEq)]
+pub struct PlantData {
+    /// Converter internal resistances R_ti (Ω).
+    pub r_t: Vec<f64>,
+    /// Converter inductances L_ti (H).
+    pub l_t: Vec<f64>,
+    /// Filter capacitances C_ti (F).
+    pub c_t: Vec<f64>,
+    /// Line resistances R_l (Ω).
+    pub line_r: Vec<f64>,
+    /// Line inductances L_l (H).
+    pub line_l: Vec<f64>,
+}
+
+impl PlantData {
+    /// The microgrid file's values.
+    pub fn from_microgrid(m: &Microgrid) -> PlantData {
+        PlantData {
+            r_t: m.dgs.iter().map(|d| d.r_t).collect(),
+            l_t: m.dgs.iter().map(|d| d.l_t).collect(),
+            c_t: m.dgs.iter().map(|d| d.c_t).collect(),
+            line_r: m.lines.iter().map(|l| l.r).collect(),
+            line_l: m.lines.iter().map(|l| l.l).collect(),
+        }
+    }
+}
+
 /// Tunable parameters (FMI `parameter`s) the closed loop depends on.
 #[derive(Debug, Clone, PartialEq)]
 pub struct Parameters {
@@ -300,11 +341,13 @@ pub struct Parameters {
     pub secondary: SecondaryGains,
     /// The droop baseline's parameters.
     pub droop: DroopGains,
+    /// The simulated plant (fixed parameters).
+    pub plant: PlantData,
 }
 
 impl Parameters {
     /// The design's references and gains, the paper's mode, `cpl.V_th = 0.7 v_nominal`,
-    /// and the default secondary and droop gains.
+    /// the default secondary and droop gains, and the design's plant data.
     pub fn from_design(d: &Design) -> Parameters {
         Parameters {
             v_ref: d.equilibrium.v_ref.clone(),
@@ -316,6 +359,7 @@ impl Parameters {
             cpl_v_th: 0.7 * d.microgrid.v_nominal,
             secondary: SecondaryGains::from_design(d),
             droop: DroopGains::from_microgrid(&d.microgrid),
+            plant: PlantData::from_microgrid(&d.microgrid),
         }
     }
 }

@@ -26,7 +26,6 @@ pub struct StepStats {
 /// How many step matrices (distinct h / A pairs) are kept.
 const CACHE_SIZE: usize = 8;
 
-/// The cache key: the bits of h and of everything A depends on.
 /// The cache key of a step matrix: h, mode, layers, then the bits of every parameter and
 /// input the matrix depends on, in the order of [`key_parts`].
 fn key_head(h: Option<f64>, p: &Parameters, u: &Inputs) -> [u64; 3] {
@@ -44,7 +43,7 @@ fn key_head(h: Option<f64>, p: &Parameters, u: &Inputs) -> [u64; 3] {
     ]
 }
 
-fn key_parts<'a>(p: &'a Parameters, u: &'a Inputs) -> [&'a [f64]; 9] {
+fn key_parts<'a>(p: &'a Parameters, u: &'a Inputs) -> [&'a [f64]; 14] {
     [
         &p.kp,
         &p.ki,
@@ -55,6 +54,11 @@ fn key_parts<'a>(p: &'a Parameters, u: &'a Inputs) -> [&'a [f64]; 9] {
         p.secondary.a.as_slice(),
         &p.droop.d,
         std::slice::from_ref(&p.droop.k_avg),
+        &p.plant.r_t,
+        &p.plant.l_t,
+        &p.plant.c_t,
+        &p.plant.line_r,
+        &p.plant.line_l,
     ]
 }
 
@@ -567,7 +571,7 @@ impl Simulator {
                     let v = x[v_index(i)];
                     // g(V) on the substep's branch, continued across V_th
                     let g = if branches[k] { 1.0 / v } else { v / v_th2 };
-                    dx[v_index(i)] -= u.load_p[i] * g / plant.c_t[i];
+                    dx[v_index(i)] -= u.load_p[i] * g / p.plant.c_t[i];
                 }
             };
             let counts = dopri5(f, &mut x, h, CPL_RTOL, &self.atol, &switches).map_err(|e| {

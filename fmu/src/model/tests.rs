@@ -898,6 +898,87 @@ fn step_matrices_are_cached_per_h_and_per_matrix_and_reused() {
     assert_eq!(other.cached_step_matrices(), 8);
 }
 
+/// Plant data are parameters: a step never reuses a matrix of other plant data (one new
+/// matrix per changed value, the same bits as a fresh simulator), the plant's values drive
+/// the dynamics while u_S keeps the design's R_t, and bad values are refused by name.
+#[test]
+fn plant_data_select_their_own_step_matrices_and_are_checked() {
+    let m = grid("paper-4dg.json");
+    let d = design(&m, 40.0);
+    let mut sim = Simulator::new(&m);
+    let p = Parameters::from_design(&d);
+    let u = busy_inputs(&m);
+    let x0 = perturbed(&d);
+    let step = |sim: &mut Simulator, p: &Parameters| {
+        let mut s = x0.clone();
+        sim.step(&mut s, p, &u, 1e-3).unwrap();
+        s
+    };
+    let nominal = step(&mut sim, &p);
+    let mut variants = Vec::new();
+    for k in 0..5 {
+        let mut q = p.clone();
+        match k {
+            0 => q.plant.r_t[0] *= 1.5,
+            1 => q.plant.l_t[1] *= 0.8,
+            2 => q.plant.c_t[2] *= 1.2,
+            3 => q.plant.line_r[3] *= 2.0,
+            _ => q.plant.line_l[0] *= 0.5,
+        }
+        variants.push(q);
+    }
+    for (k, q) in variants.iter().enumerate() {
+        let s = step(&mut sim, q);
+        assert_eq!(
+            sim.cached_step_matrices(),
+            k + 2,
+            "variant {k}: a new matrix"
+        );
+        assert_ne!(s, nominal, "variant {k}");
+        assert_eq!(
+            s,
+            step(&mut Simulator::new(&m), q),
+            "variant {k}: fresh simulator"
+        );
+        // the term-by-term equations with the plant's values, u_S with the design's R_t
+        let reference = rk4_reference(&sim, &x0, q, &u, 1e-3, 10_000);
+        assert!(rel_err(&s.to_vec(), &reference) < 1e-12, "variant {k}");
+    }
+    assert_eq!(
+        step(&mut sim, &p),
+        nominal,
+        "the nominal matrix is still the nominal one"
+    );
+    // the controller's u_S does not follow the plant's R_t
+    let (out_p, out_q) = (
+        sim.outputs(&x0, &p, &u).u,
+        sim.outputs(&x0, &variants[0], &u).u,
+    );
+    assert_eq!(out_p, out_q);
+    // the plant's R_t enters the converter current equation: dI_t/dt changes by −ΔR I_t / L_t
+    let (fp, fq) = (
+        sim.derivative(&x0.to_vec(), &p, &u).unwrap(),
+        sim.derivative(&x0.to_vec(), &variants[0], &u).unwrap(),
+    );
+    let want = -0.5 * m.dgs[0].r_t * x0.i_t[0] / m.dgs[0].l_t;
+    assert!((fq[it_index(0)] - fp[it_index(0)] - want).abs() < 1e-12 * want.abs());
+    for (name, edit) in [
+        (
+            "DG1.R_t",
+            (|q: &mut Parameters| q.plant.r_t[0] = 0.0) as fn(&mut Parameters),
+        ),
+        ("DG2.L_t", |q| q.plant.l_t[1] = -1e-3),
+        ("DG3.C_t", |q| q.plant.c_t[2] = f64::NAN),
+        ("L4.R", |q| q.plant.line_r[3] = f64::INFINITY),
+        ("L1.L", |q| q.plant.line_l[0] = 0.0),
+    ] {
+        let mut q = p.clone();
+        edit(&mut q);
+        let e = sim.step(&mut x0.clone(), &q, &u, 1e-3).unwrap_err();
+        assert!(e.to_string().starts_with(name), "{e}");
+    }
+}
+
 /// Rough cost figures (not a benchmark harness):
 /// `cargo test --release -p dcmg-fmu timing -- --ignored --nocapture`.
 #[test]
