@@ -122,9 +122,10 @@ def load_step_events(design, added_current=1.0, y_factor=1.0 / 0.9):
 
 
 def equilibrium_start(design):
-    """Start values that put the FMU at the design's equilibrium."""
+    """Start values that put the FMU at the design's equilibrium (V0, I_t0, I0; not the
+    FMU's own steady start, so that every mode starts from the same state)."""
     eq = design["equilibrium"]
-    start = {}
+    start = {"init.steady_state": False}
     for k, d in enumerate(design["microgrid"]["dgs"]):
         start[f"{d['id']}.V0"] = eq["v_ref"][k]
         start[f"{d['id']}.I_t0"] = eq["i_t"][k]
@@ -249,7 +250,8 @@ def gains_summary(design):
 
 def experiment_activation(report, fmu, design, grid, t_end, varied):
     ids = ids_of(design)
-    off = {"layers.steady_state": False, "layers.local": False, "layers.distributed": False}
+    off = {"layers.steady_state": False, "layers.local": False, "layers.distributed": False,
+           "init.steady_state": False}  # start-up from the zero state
     events = [
         Event(1.0, {"layers.steady_state": True}, "steady-state on"),
         Event(3.0, {"layers.local": True}, "local PI on"),

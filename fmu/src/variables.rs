@@ -241,6 +241,8 @@ pub enum Slot {
     V0(usize),
     It0(usize),
     I0(usize),
+    /// `init.steady_state`: start in the steady state (true) or from V0, I_t0, I0.
+    SteadyStart,
     /// Plant data: converter resistance, inductance, filter capacitance of DG i.
     Rt(usize),
     Lt(usize),
@@ -718,7 +720,10 @@ impl VariableTable {
                 Some(Unit::V),
                 real(0.0),
                 None,
-                format!("initial PCC voltage of {}", d.id),
+                format!(
+                    "initial PCC voltage of {} (with init.steady_state = false)",
+                    d.id
+                ),
                 Slot::V0(i),
             );
             b.push(
@@ -727,7 +732,10 @@ impl VariableTable {
                 Some(Unit::A),
                 real(0.0),
                 None,
-                format!("initial converter current of {}", d.id),
+                format!(
+                    "initial converter current of {} (with init.steady_state = false)",
+                    d.id
+                ),
                 Slot::It0(i),
             );
         }
@@ -738,11 +746,28 @@ impl VariableTable {
                 Some(Unit::A),
                 real(0.0),
                 None,
-                format!("initial current of line {}", ln.id),
+                format!(
+                    "initial current of line {} (with init.steady_state = false)",
+                    ln.id
+                ),
                 Slot::I0(l),
             );
         }
 
+        b.push(
+            "init.steady_state".into(),
+            Shape {
+                var_type: VarType::Boolean,
+                causality: Causality::Parameter,
+                variability: Variability::Fixed,
+                initial: Some(Initial::Exact),
+            },
+            None,
+            Some(Start::Boolean(true)),
+            None,
+            "start in the steady state (DC operating point) of the inputs and parameters in effect when initialization ends, so that outputs are flat under constant inputs; false = start from V0, I_t0, I0 (integrators and shifts at 0)".into(),
+            Slot::SteadyStart,
+        );
         let plant_note = "plant data, fixed: the simulated plant may differ from the design's model; the certificates cover the design's value";
         for (i, d) in m.dgs.iter().enumerate() {
             for (suffix, unit, value, what, slot) in [

@@ -13,8 +13,8 @@
 //!   knowns at a communication point are the inputs; voltages and currents are states, so
 //!   they depend on no input; `u` depends on the layer switches, which select the terms of
 //!   u = s_S u_S + s_L u_L + s_G u_G); `InitialUnknowns` (outputs and calculated
-//!   parameters) with their dependencies on the initial values and parameters, except `u`,
-//!   whose initial value depends on most parameters and is declared as depending on all.
+//!   parameters): the outputs depend on every known (the start state is the steady state of
+//!   all inputs and parameters, or the initial values), `u_S` on its reference and I_s.
 
 use dcmg_fmu::design::Design;
 use dcmg_fmu::instance::LogCategory;
@@ -247,24 +247,18 @@ fn output_dependencies(table: &VariableTable, var: &Variable) -> String {
 }
 
 /// Dependencies of an initial unknown on the knowns of initialization mode (inputs and
-/// `initial="exact"` parameters); `None` = all of them.
+/// `initial="exact"` parameters); `None` = all of them. The start state is the steady
+/// state of every input and parameter (`init.steady_state`, default true), so every output
+/// depends on all of them; `u_S` only on its reference and the sharing index.
 fn initial_dependencies(table: &VariableTable, var: &Variable) -> Option<String> {
-    let select = |pred: &dyn Fn(Slot) -> bool| {
-        join(
+    match var.slot {
+        Slot::US(i) => Some(join(
             table
                 .variables()
                 .iter()
-                .filter(|v| pred(v.slot))
+                .filter(|v| v.slot == Slot::VRef(i) || v.slot == Slot::Is)
                 .map(index_of),
-        )
-    };
-    match var.slot {
-        Slot::V(i) => Some(select(&|s| s == Slot::V0(i))),
-        Slot::It(i) | Slot::Ipu(i) => Some(select(&|s| s == Slot::It0(i))),
-        Slot::ILine(l) => Some(select(&|s| s == Slot::I0(l))),
-        Slot::VAvg => Some(select(&|s| matches!(s, Slot::V0(_)))),
-        Slot::IpuSpread => Some(select(&|s| matches!(s, Slot::It0(_)))),
-        Slot::US(i) => Some(select(&|s| s == Slot::VRef(i) || s == Slot::Is)),
+        )),
         _ => None,
     }
 }

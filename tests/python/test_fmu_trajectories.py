@@ -1,5 +1,8 @@
 """Trajectories of the FMU against an INDEPENDENT exact zero-order-hold solution.
 
+The runs start from the zero state (`init.steady_state = false`, V0 = I_t0 = I0 = 0), so
+that the start-up transient is part of what is compared.
+
 The reference is built here from `resources/design.json` alone with numpy/scipy — it
 shares no code with the FMU. State x = [V_i, I_ti, v_i per DG; I_l per line]; with the
 inputs held over a step (ZOH) the closed loop is x' = A x + c, and
@@ -177,9 +180,12 @@ def flat_inputs(ref, u):
     return vals + list(wl)
 
 
+ZERO_START = {"init.steady_state": False}
+
+
 def run_slave(fmu, ref, schedule, h, steps, start=None):
-    """Drive the FMU call by call (parameters `start` set before initialization); returns
-    the state components after every step."""
+    """Drive the FMU call by call from the zero state (parameters `start` set before
+    initialization too); returns the state components after every step."""
     md = read_model_description(str(fmu))
     vrs = {v.name: v.valueReference for v in md.modelVariables}
     unzip = extract(str(fmu))
@@ -187,7 +193,7 @@ def run_slave(fmu, ref, schedule, h, steps, start=None):
                       modelIdentifier=md.coSimulation.modelIdentifier, instanceName="ref")
     slave.instantiate()
     slave.setupExperiment(startTime=0.0)
-    for name, value in (start or {}).items():
+    for name, value in {**ZERO_START, **(start or {})}.items():
         if isinstance(value, bool):
             slave.setBoolean([vrs[name]], [value])
         else:
@@ -278,7 +284,7 @@ def test_simulate_fmu_with_input_arrays(fmu4):
     signals = np.array(rows, dtype=[("time", np.float64)] + [(n, np.float64) for n in names])
     outputs = ref.names()
     res = simulate_fmu(str(fmu4.fmu), fmi_type="CoSimulation", start_time=0.0, stop_time=stop,
-                       output_interval=h, input=signals, output=outputs)
+                       output_interval=h, input=signals, output=outputs, start_values=ZERO_START)
     steps = int(round(stop / h))
     assert len(res) == steps + 1
     assert np.allclose(res["time"], np.arange(steps + 1) * h, rtol=0, atol=1e-12)
@@ -296,7 +302,7 @@ def test_derived_outputs_follow_from_the_state(fmu4):
     h, steps = 1e-3, 50
     res = simulate_fmu(str(fmu4.fmu), fmi_type="CoSimulation", stop_time=steps * h, output_interval=h,
                        output=[f"{g}.{s}" for g in ref.dgs for s in ("V", "I_t", "v", "I_pu", "u")]
-                       + ["V_avg", "I_pu_spread"])
+                       + ["V_avg", "I_pu_spread"], start_values=ZERO_START)
     last = res[-1]
     V = np.array([last[f"{g}.V"] for g in ref.dgs])
     It = np.array([last[f"{g}.I_t"] for g in ref.dgs])
@@ -326,6 +332,7 @@ def test_libcosim_runs_it_like_fmpy(fmu4):
     execution.add_observer(observer=observer)
     md = read_model_description(str(fmu4.fmu))
     vrs = {v.name: v.valueReference for v in md.modelVariables}
+    assert execution.boolean_initial_value(slave_index=index, variable_reference=vrs["init.steady_state"], value=False)
     assert execution.simulate_until(target_time=steps * h_ns)
     names = ref.names()
     values = observer.last_real_values(slave_index=index, variable_references=[vrs[n] for n in names])
@@ -376,7 +383,7 @@ def cpl_run(fmu4, from_equilibrium, h=1e-3, steps=100):
 
     eq = design["equilibrium"]
     x = np.zeros(ref.size())
-    start = {}
+    start = {"init.steady_state": False}
     if from_equilibrium:
         for i, g in enumerate(ref.dgs):
             x[3 * i], x[3 * i + 1] = eq["v_ref"][i], eq["i_t"][i]
@@ -398,8 +405,10 @@ def cpl_run(fmu4, from_equilibrium, h=1e-3, steps=100):
                       instanceName="cpl")
     slave.instantiate()
     slave.setupExperiment(startTime=0.0)
-    if start:
-        slave.setReal([vrs[n] for n in start], list(start.values()))
+    slave.setBoolean([vrs["init.steady_state"]], [False])
+    reals = {n: v for n, v in start.items() if n != "init.steady_state"}
+    if reals:
+        slave.setReal([vrs[n] for n in reals], list(reals.values()))
     slave.enterInitializationMode()
     slave.exitInitializationMode()
     p_vrs = [vrs[f"{g}.load.P"] for g in ref.dgs]

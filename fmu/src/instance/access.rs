@@ -14,7 +14,7 @@
 use super::error::FmiError;
 use super::phase::{Function, Phase};
 use super::{Data, Instance};
-use crate::model::{ControlMode, Layers, Outputs};
+use crate::model::{ControlMode, Layers, Outputs, State};
 use crate::variables::{
     format_real, Causality, Layer, Slot, VarType, Variability, Variable, CONTROL_MODE_ITEMS,
 };
@@ -39,8 +39,8 @@ pub trait Kind {
     /// The getter and the setter.
     const GET: Function;
     const SET: Function;
-    /// The value of the variable in `slot` (`outputs`: computed for output slots).
-    fn read(instance: &Instance, slot: Slot, outputs: &Option<Outputs>) -> Self::Value;
+    /// The value of the variable in `slot` (`now`: computed for the slots that need it).
+    fn read(instance: &Instance, slot: Slot, now: &Option<Now>) -> Self::Value;
     /// The value to check and store.
     fn new_value(value: Self::Value) -> NewValue;
 }
@@ -58,7 +58,7 @@ macro_rules! kinds {
             const TYPE: VarType = VarType::$ty;
             const GET: Function = Function::$get;
             const SET: Function = Function::$set;
-            fn read($i: &Instance, $slot: Slot, $out: &Option<Outputs>) -> $value {
+            fn read($i: &Instance, $slot: Slot, $out: &Option<Now>) -> $value {
                 $read
             }
             fn new_value($v: $value) -> NewValue {
@@ -77,6 +77,30 @@ kinds! {
     /// `fmi2Boolean` variables (the layer switches; any non-zero value sets true).
     Boolean: CBool, Boolean, GetBoolean, SetBoolean, |i, slot, _out| i.read_boolean(slot),
         |v| NewValue::Bool(v != 0);
+}
+
+/// The continuous state and the outputs at the instant of a get, computed once per call
+/// (before initialization ends, the state is the start state: a steady-state solve).
+pub struct Now {
+    state: State,
+    outputs: Outputs,
+}
+
+/// Does reading `slot` need [`Now`]?
+fn needs_now(slot: Slot) -> bool {
+    matches!(
+        slot,
+        Slot::V(_)
+            | Slot::It(_)
+            | Slot::Ipu(_)
+            | Slot::U(_)
+            | Slot::ILine(_)
+            | Slot::VAvg
+            | Slot::IpuSpread
+            | Slot::Integrator(_)
+            | Slot::SecondaryShift(_)
+            | Slot::DroopShift
+    )
 }
 
 /// The value of `control.mode` for a mode.
@@ -101,15 +125,13 @@ impl Instance {
     /// `vrs[k]`.
     pub fn get<K: Kind>(&mut self, vrs: &[u32], values: &mut [K::Value]) -> Result<(), FmiError> {
         self.check_phase(K::GET)?;
-        let wants_outputs = vrs.iter().any(|vr| {
-            self.table
-                .get(*vr)
-                .is_some_and(|v| v.causality == Causality::Output)
-        });
-        let outputs = wants_outputs.then(|| self.outputs());
+        let wants_now = vrs
+            .iter()
+            .any(|vr| self.table.get(*vr).is_some_and(|v| needs_now(v.slot)));
+        let now = wants_now.then(|| self.now());
         for (vr, value) in vrs.iter().zip(values.iter_mut()) {
             let slot = self.lookup(K::GET, *vr, K::TYPE)?.slot;
-            *value = K::read(self, slot, &outputs);
+            *value = K::read(self, slot, &now);
         }
         Ok(())
     }
@@ -207,22 +229,25 @@ impl Instance {
         Ok(var)
     }
 
-    fn read_real(&self, slot: Slot, out: &Option<Outputs>) -> f64 {
+    /// The continuous state and outputs now.
+    fn now(&self) -> Now {
+        let state = self.current_state();
+        let outputs = self
+            .sim
+            .outputs(&state, &self.data.params, &self.data.inputs);
+        Now { state, outputs }
+    }
+
+    fn read_real(&self, slot: Slot, now: &Option<Now>) -> f64 {
         let d = &self.data;
-        let is_output = matches!(
-            slot,
-            Slot::V(_)
-                | Slot::It(_)
-                | Slot::Ipu(_)
-                | Slot::U(_)
-                | Slot::ILine(_)
-                | Slot::VAvg
-                | Slot::IpuSpread
-        );
-        if is_output && out.is_none() {
-            return self.read_real(slot, &Some(self.outputs()));
+        if needs_now(slot) && now.is_none() {
+            return self.read_real(slot, &Some(self.now()));
         }
-        let o = || out.as_ref().expect("computed above for output slots");
+        let now = || {
+            now.as_ref()
+                .expect("computed above for the slots that need it")
+        };
+        let o = || &now().outputs;
         match slot {
             Slot::LoadY(i) => d.inputs.load_y[i],
             Slot::LoadI(i) => d.inputs.load_i[i],
@@ -256,10 +281,10 @@ impl Instance {
                 let i_rated = dg.p_rated / self.design.microgrid.v_nominal;
                 d.params.v_ref[i] + dg.r_t * i_rated * d.params.i_s
             }
-            Slot::Integrator(i) => self.current_state().v_int[i],
-            Slot::SecondaryShift(i) => self.current_state().z[i],
-            Slot::DroopShift => self.current_state().delta,
-            Slot::Layer(_) | Slot::Mode => f64::NAN,
+            Slot::Integrator(i) => now().state.v_int[i],
+            Slot::SecondaryShift(i) => now().state.z[i],
+            Slot::DroopShift => now().state.delta,
+            Slot::Layer(_) | Slot::Mode | Slot::SteadyStart => f64::NAN,
         }
     }
 
@@ -277,6 +302,7 @@ impl Instance {
             Slot::Layer(Layer::Local) => layers.local,
             Slot::Layer(Layer::Distributed) => layers.distributed,
             Slot::Layer(Layer::Secondary) => layers.secondary,
+            Slot::SteadyStart => self.data.init.steady_state,
             _ => false,
         })
     }
@@ -387,6 +413,7 @@ fn store(d: &mut Data, slot: Slot, value: NewValue) -> bool {
                 Slot::Layer(Layer::Local) => &mut layers.local,
                 Slot::Layer(Layer::Distributed) => &mut layers.distributed,
                 Slot::Layer(Layer::Secondary) => &mut layers.secondary,
+                Slot::SteadyStart => &mut d.init.steady_state,
                 // Unreachable: `lookup` refuses every other Boolean slot.
                 _ => return false,
             };

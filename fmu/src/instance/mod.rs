@@ -43,15 +43,17 @@ pub use phase::{Function, Phase};
 pub use snapshot::{SERIAL_MAGIC, SERIAL_VERSION};
 
 use crate::design::Design;
-use crate::model::{Inputs, ModelError, Outputs, Parameters, Simulator, State};
+use crate::model::{Inputs, ModelError, Parameters, Simulator, State};
 use crate::variables::{guid, VariableTable};
 use std::collections::HashMap;
 use std::fmt;
 use std::sync::atomic::{AtomicU64, Ordering};
 
-/// The initial values of the continuous states (parameters `V0`, `I_t0`, `I0`).
+/// How the continuous state starts: `init.steady_state`, and the initial values
+/// (parameters `V0`, `I_t0`, `I0`) used when it is false.
 #[derive(Debug, Clone, PartialEq)]
 pub(crate) struct InitialValues {
+    steady_state: bool,
     v0: Vec<f64>,
     it0: Vec<f64>,
     i0: Vec<f64>,
@@ -119,6 +121,7 @@ impl Data {
             inputs: Inputs::from_microgrid(m),
             params: Parameters::from_design(design),
             init: InitialValues {
+                steady_state: true,
                 v0: vec![0.0; n],
                 it0: vec![0.0; n],
                 i0: vec![0.0; l],
@@ -128,7 +131,7 @@ impl Data {
         }
     }
 
-    /// The state at the start: the initial values, integrators and shifts at zero.
+    /// The state the initial values give: V0, I_t0, I0, integrators and shifts at zero.
     fn initial_state(&self) -> State {
         let mut s = State::zeros(self.init.v0.len(), self.init.i0.len());
         s.v.clone_from(&self.init.v0);
@@ -365,16 +368,35 @@ impl Instance {
         Ok(())
     }
 
-    /// `fmi2ExitInitializationMode`: the continuous state starts from the initial values.
+    /// `fmi2ExitInitializationMode`: the continuous state starts in the steady state of the
+    /// inputs and parameters in effect (`init.steady_state`, [`Simulator::steady_state`];
+    /// refused with the reason if there is none), or from the initial values.
     pub fn exit_initialization_mode(&mut self) -> Result<(), FmiError> {
         self.check_phase(Function::ExitInitializationMode)?;
-        let state = self.data.initial_state();
-        self.sim
-            .check(&state, &self.data.params, &self.data.inputs)
+        let state = self
+            .start_state()
             .map_err(|e| model_error(Function::ExitInitializationMode, &e))?;
         self.data.state = state;
         self.data.phase = Phase::StepComplete;
         Ok(())
+    }
+
+    /// The state the instance starts in (see [`Instance::exit_initialization_mode`]).
+    fn start_state(&self) -> Result<State, ModelError> {
+        let d = &self.data;
+        let initial = d.initial_state();
+        self.sim.check(&initial, &d.params, &d.inputs)?;
+        if !d.init.steady_state {
+            return Ok(initial);
+        }
+        // Newton's start (constant-power loads): the design's equilibrium, v = 0
+        let eq = &self.design.equilibrium;
+        let mut guess = initial.clone();
+        guess.v.clone_from(&eq.v_ref);
+        guess.i_t.clone_from(&eq.i_t);
+        guess.i_line.clone_from(&eq.i_line);
+        self.sim
+            .steady_state(&d.params, &d.inputs, &initial, &guess)
     }
 
     /// `fmi2Terminate`.
@@ -394,17 +416,15 @@ impl Instance {
     }
 
     /// The continuous state as the outputs see it now: before `exitInitializationMode` it is
-    /// the one the initial values give.
+    /// the one it would start in (the initial values where no steady state exists yet: the
+    /// refusal comes with `fmi2ExitInitializationMode`).
     fn current_state(&self) -> State {
         match self.data.phase {
-            Phase::Instantiated | Phase::InitializationMode => self.data.initial_state(),
+            Phase::Instantiated | Phase::InitializationMode => self
+                .start_state()
+                .unwrap_or_else(|_| self.data.initial_state()),
             _ => self.data.state.clone(),
         }
-    }
-
-    fn outputs(&self) -> Outputs {
-        self.sim
-            .outputs(&self.current_state(), &self.data.params, &self.data.inputs)
     }
 
     /// `fmi2DoStep` (synchronous).
@@ -840,6 +860,61 @@ mod tests {
         assert_eq!(inst.data.params.plant.l_t[1], 0.02);
         let e = inst.set::<Real>(&[lt], &[0.03]).unwrap_err();
         assert!(matches!(e, FmiError::NotSettable { .. }), "{e}");
+    }
+
+    /// `init.steady_state`: true (the default) starts in the design's equilibrium — visible
+    /// in initialization mode already — false from V0, I_t0, I0; a loop without a steady
+    /// state is refused at fmi2ExitInitializationMode with the reason.
+    #[test]
+    fn the_start_state_follows_init_steady_state() {
+        let vr = |inst: &Instance, name: &str| inst.table().by_name(name).unwrap().value_reference;
+        let read = |inst: &mut Instance, names: &[&str]| {
+            let vrs: Vec<u32> = names.iter().map(|n| vr(inst, n)).collect();
+            let mut x = vec![0.0; vrs.len()];
+            inst.get::<Real>(&vrs, &mut x).unwrap();
+            x
+        };
+        let names = ["DG1.V", "DG4.I_t", "L2.I", "DG3.u"];
+        let mut inst = instance();
+        let eq = inst.design.equilibrium.clone();
+        let want = [eq.v_ref[0], eq.i_t[3], eq.i_line[1], eq.u_s[2]];
+        inst.enter_initialization_mode().unwrap();
+        let before = read(&mut inst, &names);
+        inst.exit_initialization_mode().unwrap();
+        let after = read(&mut inst, &names);
+        for (k, w) in want.iter().enumerate() {
+            assert!(
+                (before[k] - w).abs() < 1e-12 * w.abs(),
+                "{}: {} vs {w}",
+                names[k],
+                before[k]
+            );
+            assert_eq!(after[k], before[k]);
+        }
+        // false: the initial values (V0 = 0 …, u = u_S + kP (0 − V_r))
+        let mut inst = instance();
+        let flag = vr(&inst, "init.steady_state");
+        inst.set::<Boolean>(&[flag], &[0]).unwrap();
+        inst.enter_initialization_mode().unwrap();
+        inst.exit_initialization_mode().unwrap();
+        assert_eq!(read(&mut inst, &names[..3]), [0.0; 3]);
+        let mut b = [1];
+        inst.get::<Boolean>(&[flag], &mut b).unwrap();
+        assert_eq!(b, [0]);
+        // no steady state: refused at the end of initialization, naming why
+        let mut inst = instance();
+        let ki = vr(&inst, "DG2.kI");
+        inst.set::<Real>(&[ki], &[0.0]).unwrap();
+        inst.enter_initialization_mode().unwrap();
+        let result = inst.exit_initialization_mode();
+        let (status, _) = inst.conclude(result);
+        assert_eq!((status, inst.phase()), (Status::Error, Phase::Error));
+        let log = inst.take_log();
+        assert!(log[0].message.starts_with("fmi2ExitInitializationMode: init.steady_state: no DC operating point: the DC equations are singular"), "{log:?}");
+        assert!(
+            log[0].message.contains("DG2.kI = 0 with layers.local on"),
+            "{log:?}"
+        );
     }
 
     #[test]

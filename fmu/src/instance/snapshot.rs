@@ -6,7 +6,7 @@
 //!   load_y[N] load_i[N] load_p[N] w_v[N] w_c[N] w_line[L] layers:u8
 //!   v_ref[N] kp[N] ki[N] k[N*N] (row-major) i_s:f64 mode:u8 cpl_v_th:f64
 //!   r_t[N] l_t[N] c_t[N] line_r[L] line_l[L]
-//!   v0[N] it0[N] i0[L] state_len:u32 state[state_len]
+//!   steady_state:u8 v0[N] it0[N] i0[L] state_len:u32 state[state_len]
 //!   negative_y[N]:u8 (0/1: was the last load.Y set negative)
 //!   checksum:u64 = FNV-1a-64 of every byte before it
 //! ```
@@ -78,6 +78,7 @@ pub(super) fn encode(guid: &str, d: &Data) -> Vec<u8> {
     for xs in [&pd.r_t, &pd.l_t, &pd.c_t, &pd.line_r, &pd.line_l] {
         f(&mut b, xs);
     }
+    b.push(u8::from(d.init.steady_state));
     f(&mut b, &d.init.v0);
     f(&mut b, &d.init.it0);
     f(&mut b, &d.init.i0);
@@ -239,6 +240,11 @@ pub(super) fn decode(bytes: &[u8], guid: &str, design: &Design) -> Result<Data, 
     pd.line_r = r.positive(l, "line R")?;
     pd.line_l = r.positive(l, "line L")?;
     let init = InitialValues {
+        steady_state: match r.u8("init.steady_state")? {
+            0 => false,
+            1 => true,
+            other => return Err(format!("bad init.steady_state {other}")),
+        },
         v0: r.vec(n, "V0")?,
         it0: r.vec(n, "I_t0")?,
         i0: r.vec(l, "I0")?,
@@ -308,6 +314,7 @@ mod tests {
         data.params.cpl_v_th = 30.0;
         data.params.plant.l_t[2] = 0.02;
         data.params.plant.line_r[3] = 0.5;
+        data.init.steady_state = false;
         data.init.v0[3] = 48.0;
         data.init.it0[2] = 1.5;
         data.init.i0[1] = -0.5;

@@ -4,7 +4,8 @@
 //! * this module — the same closed loop in absolute coordinates, as the FMU simulates it:
 //!   ZIP loads and disturbances from the inputs, the three control layers with their switches,
 //!   the secondary sharing layer, the droop baseline, the tunable parameters, and exact
-//!   stepping over a communication step ([`Simulator`]).
+//!   stepping over a communication step ([`Simulator`]);
+//! * `steady` — its DC operating point, where the FMU starts ([`Simulator::steady_state`]).
 //!
 //! May use: [`crate::design`], [`crate::microgrid`], its submodules.
 //!
@@ -111,6 +112,7 @@ pub mod expm;
 mod closed_loop;
 mod integrate;
 mod simulator;
+mod steady;
 
 pub use integrate::CPL_RTOL;
 pub use simulator::{Simulator, StepStats};
@@ -484,6 +486,8 @@ pub enum ModelError {
     },
     #[error("integration failed {t} s into a step of {h} s: {reason}")]
     Diverged { t: f64, h: f64, reason: String },
+    #[error("init.steady_state: no DC operating point: {reason}")]
+    NoSteadyState { reason: String },
 }
 
 #[cfg(test)]

@@ -1,7 +1,8 @@
 //! [`Simulator`]: the plant data, the step-matrix cache, and the stepping entry points.
 //!
 //! May use: its siblings [`super::closed_loop`], [`super::equations`] (state indices),
-//! [`super::expm`], [`super::integrate`], the parent's types, [`crate::microgrid`].
+//! [`super::expm`], [`super::integrate`], [`super::steady`], the parent's types,
+//! [`crate::microgrid`].
 
 use super::closed_loop::Plant;
 use super::equations::{int_index, it_index, v_index};
@@ -486,6 +487,30 @@ impl Simulator {
         self.plant.parameter_shapes(p)?;
         self.plant.input_shapes(u)?;
         Ok(self.plant.affine(p, u))
+    }
+
+    /// The DC operating point of the closed loop with `(p, u)` held (the `steady` module's
+    /// documentation): the states without dynamics and the conserved sums of z from `start`,
+    /// Newton's iteration (constant-power loads) from `guess`.
+    pub fn steady_state(
+        &self,
+        p: &Parameters,
+        u: &Inputs,
+        start: &State,
+        guess: &State,
+    ) -> Result<State, ModelError> {
+        self.check(start, p, u)?;
+        self.plant.check_state(guess)?;
+        let scale: Vec<f64> = self.atol.iter().map(|a| a / CPL_RTOL).collect();
+        let x = super::steady::steady_state(
+            &self.plant,
+            p,
+            u,
+            &start.to_vec(),
+            &guess.to_vec(),
+            &scale,
+        )?;
+        State::from_slice(self.plant.n, self.plant.nl, &x)
     }
 
     /// Advance `state` by `h > 0` with the inputs held. On error the state is unchanged.
