@@ -67,6 +67,24 @@ impl Plant {
         4 * self.n + self.nl
     }
 
+    /// The FMU name of state k (`DG1.V`, `DG1.I_t`, `DG1.v`, `L1.I`, `DG1.z`, `droop.delta`).
+    pub fn state_name(&self, k: usize) -> String {
+        let dg = |index: fn(usize) -> usize| (0..self.n).find(|&i| index(i) == k);
+        if let Some(i) = dg(v_index) {
+            format!("{}.V", self.dg_ids[i])
+        } else if let Some(i) = dg(it_index) {
+            format!("{}.I_t", self.dg_ids[i])
+        } else if let Some(i) = dg(int_index) {
+            format!("{}.v", self.dg_ids[i])
+        } else if let Some(l) = (0..self.nl).find(|&l| self.iline(l) == k) {
+            format!("{}.I", self.line_ids[l])
+        } else if k < self.idelta() {
+            format!("{}.z", self.dg_ids[k - self.iz(0)])
+        } else {
+            "droop.delta".to_string()
+        }
+    }
+
     /// Per-unit currents y_i = I_ti / I_rated,i of a state vector.
     fn per_unit(&self, x: &[f64]) -> Vec<f64> {
         (0..self.n)

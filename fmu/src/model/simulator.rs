@@ -7,7 +7,7 @@
 use super::closed_loop::Plant;
 use super::equations::{int_index, it_index, v_index};
 use super::expm::zoh_step_matrix;
-use super::integrate::{dopri5, Switch, CPL_RTOL};
+use super::integrate::{dopri5, Switch, CPL_RTOL, MAX_SUBSTEPS};
 use super::{ControlMode, Inputs, ModelError, Outputs, Parameters, State};
 use crate::microgrid::Microgrid;
 use nalgebra::{DMatrix, DVector};
@@ -26,6 +26,33 @@ pub struct StepStats {
 
 /// How many step matrices (distinct h / A pairs) are kept.
 const CACHE_SIZE: usize = 8;
+
+/// A state beyond this many times its scale (v_nominal for the voltages and shifts, the
+/// largest rated current for the currents) is physically absurd: the loop diverges, and
+/// a step that ends there fails at once instead of the run being integrated on to
+/// overflow.
+pub const ABSURD: f64 = 100.0;
+
+/// The adaptive stepper's substeps per second of communication step at most (10 per µs
+/// on average, far below any time constant of an averaged converter model), and at least
+/// [`MIN_SUBSTEPS`] per step.
+pub const SUBSTEPS_PER_SECOND: f64 = 1e7;
+/// The least cap on the substeps of one communication step.
+pub const MIN_SUBSTEPS: usize = 10_000;
+/// Field evaluations per substep of the Dormand–Prince pair (six new stages, one more
+/// after a switching-surface event): the cap on evaluations is this times the substep cap.
+const EVALUATIONS_PER_SUBSTEP: usize = 7;
+
+/// The cap on the substeps of a step of `h` s: `h · SUBSTEPS_PER_SECOND` within
+/// [`MIN_SUBSTEPS`] … [`MAX_SUBSTEPS`].
+fn max_substeps(h: f64) -> usize {
+    let want = (h * SUBSTEPS_PER_SECOND).ceil();
+    if want >= MAX_SUBSTEPS as f64 {
+        MAX_SUBSTEPS
+    } else {
+        (want as usize).max(MIN_SUBSTEPS)
+    }
+}
 
 /// The cache key of a step matrix: h, mode, layers, then the bits of every parameter and
 /// input the matrix depends on, in the order of [`key_parts`].
@@ -297,6 +324,9 @@ pub struct Simulator {
     matrices: Vec<(Vec<u64>, Arc<DMatrix<f64>>)>,
     /// Per-component absolute tolerance scales (V for voltages, A for currents).
     atol: Vec<f64>,
+    /// Per-component bound of the physical region, `ABSURD` times the scale (f64::MAX for
+    /// the integrators, which only need to be finite).
+    bound: Vec<f64>,
     /// The last step, if it was a successful exact one ([`Simulator::step_again`]).
     prepared: Option<Prepared>,
     /// Scratch state vectors (before, after) of a step: no allocation per step.
@@ -368,6 +398,15 @@ impl Simulator {
             atol[plant.iline(l)] = i_scale;
         }
         atol[plant.idelta()] = v_scale;
+        let bound = (0..plant.n_states())
+            .map(|k| {
+                if (0..plant.n).any(|i| k == int_index(i)) {
+                    f64::MAX
+                } else {
+                    ABSURD * atol[k]
+                }
+            })
+            .collect();
         for a in &mut atol {
             *a *= CPL_RTOL;
         }
@@ -376,6 +415,7 @@ impl Simulator {
             steps: Vec::new(),
             matrices: Vec::new(),
             atol,
+            bound,
             prepared: None,
             x0: Vec::new(),
             x1: Vec::new(),
@@ -587,7 +627,16 @@ impl Simulator {
                 .collect();
             let v_th2 = p.cpl_v_th * p.cpl_v_th;
             let mut x = self.x0.clone();
+            // the substep cap: past it the field is NaN, so the integrator rejects every
+            // further trial (h shrinks tenfold each) and stops within a few dozen of them
+            let cap = max_substeps(h);
+            let mut evaluations = 0usize;
             let f = |x: &[f64], branches: &[bool], dx: &mut [f64]| {
+                evaluations += 1;
+                if evaluations > EVALUATIONS_PER_SUBSTEP * cap {
+                    dx.fill(f64::NAN);
+                    return;
+                }
                 let xv = nalgebra::DVectorView::from_slice(x, x.len());
                 let mut d = nalgebra::DVectorViewMut::from_slice(dx, x.len());
                 d.copy_from(&c);
@@ -599,12 +648,21 @@ impl Simulator {
                     dx[v_index(i)] -= u.load_p[i] * g / p.plant.c_t[i];
                 }
             };
-            let counts = dopri5(f, &mut x, h, CPL_RTOL, &self.atol, &switches).map_err(|e| {
-                ModelError::Diverged {
-                    t: e.t,
-                    h,
-                    reason: e.reason,
-                }
+            let result = dopri5(f, &mut x, h, CPL_RTOL, &self.atol, &switches);
+            // the last accepted substep's state tells the likeliest reason first
+            let beyond = self.outside(&x);
+            let counts = result.map_err(|e| ModelError::Diverged {
+                t: e.t,
+                h,
+                reason: if let Some(k) = beyond {
+                    self.absurd(k, x[k])
+                } else if evaluations > EVALUATIONS_PER_SUBSTEP * cap {
+                    format!(
+                        "more than {cap} substeps in a step of {h:e} s (the cap is {SUBSTEPS_PER_SECOND:e} per s of step, at least {MIN_SUBSTEPS}): the closed loop is too stiff or diverges"
+                    )
+                } else {
+                    e.reason
+                },
             })?;
             self.x1 = x;
             self.commit(state, h).map(|_| StepStats {
@@ -643,15 +701,15 @@ impl Simulator {
         Some(self.commit(state, h))
     }
 
-    /// Check the new state `self.x1[..n]` and write it into `state` (left alone on error).
+    /// Check the new state `self.x1[..n]` (finite, in the physical region) and write it
+    /// into `state` (left alone on error).
     fn commit(&self, state: &mut State, h: f64) -> Result<StepStats, ModelError> {
         let x1 = &self.x1[..self.x0.len()];
-        if !x1.iter().all(|v| v.is_finite()) {
-            let i = x1.iter().position(|v| !v.is_finite()).unwrap_or(0);
+        if let Some(k) = self.outside(x1) {
             return Err(ModelError::Diverged {
                 t: h,
                 h,
-                reason: format!("state entry {i} became {}", x1[i]),
+                reason: self.absurd(k, x1[k]),
             });
         }
         scatter(x1, state);
@@ -660,6 +718,33 @@ impl Simulator {
             rejected: 0,
             exact: true,
         })
+    }
+
+    /// The first entry of the state vector `x` outside the physical region (NaN included).
+    fn outside(&self, x: &[f64]) -> Option<usize> {
+        x.iter()
+            .zip(&self.bound)
+            .position(|(x, b)| x.is_nan() || x.abs() > *b)
+    }
+
+    /// Why state `k` at `value` ends a step: not finite, or beyond the physical region.
+    fn absurd(&self, k: usize, value: f64) -> String {
+        let name = self.plant.state_name(k);
+        if !value.is_finite() {
+            return format!("{name} became {value}");
+        }
+        let plant = &self.plant;
+        let current =
+            (0..plant.n).any(|i| k == it_index(i)) || (0..plant.nl).any(|l| k == plant.iline(l));
+        let what = if current {
+            "the largest rated current"
+        } else {
+            "v_nominal"
+        };
+        format!(
+            "{name} = {value:.6e} left the physical region |{name}| <= {:.6e} ({ABSURD} x {what}): the closed loop diverges",
+            self.bound[k]
+        )
     }
 }
 

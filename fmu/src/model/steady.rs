@@ -34,7 +34,7 @@
 //! parent's types.
 
 use super::closed_loop::Plant;
-use super::equations::{int_index, it_index, line_index, v_index};
+use super::equations::{int_index, v_index};
 use super::{ControlMode, Inputs, ModelError, Parameters};
 use nalgebra::{DMatrix, DVector};
 
@@ -316,7 +316,7 @@ fn singular(plant: &Plant, p: &Parameters, u: &Inputs, null: Option<&[f64]>) -> 
             ": no unique value of {}",
             states
                 .iter()
-                .map(|&k| state_name(plant, k))
+                .map(|&k| plant.state_name(k))
                 .collect::<Vec<_>>()
                 .join(", ")
         ));
@@ -332,24 +332,4 @@ fn singular(plant: &Plant, p: &Parameters, u: &Inputs, null: Option<&[f64]>) -> 
         }
     }
     ModelError::NoSteadyState { reason }
-}
-
-/// The FMU name of state k.
-fn state_name(plant: &Plant, k: usize) -> String {
-    let (n, nl) = (plant.n, plant.nl);
-    if k < 3 * n {
-        let i = k / 3;
-        let id = &plant.dg_ids[i];
-        match k {
-            _ if k == v_index(i) => format!("{id}.V"),
-            _ if k == it_index(i) => format!("{id}.I_t"),
-            _ => format!("{id}.v"),
-        }
-    } else if k < line_index(n, nl) {
-        format!("{}.I", plant.line_ids[k - 3 * n])
-    } else if k < 4 * n + nl {
-        format!("{}.z", plant.dg_ids[k - 3 * n - nl])
-    } else {
-        "droop.delta".to_string()
-    }
 }

@@ -1504,3 +1504,51 @@ fn constant_power_steady_states_and_the_refusals() {
     );
     assert!(e.contains("control.mode = 1 (dissipativity)"), "{e}");
 }
+
+/// A diverging run ends fast: steps of an unstable loop with constant-power loads fail
+/// (with a reason that names the state or the substep cap) within a second of wall time,
+/// both over many short steps and over one long step, instead of grinding through the
+/// integrator's full substep budget.
+#[test]
+fn a_diverging_run_is_discarded_fast_with_a_reason() {
+    let m = grid("paper-4dg.json");
+    let d = design(&m, 40.0);
+    let mut sim = Simulator::new(&m);
+    let mut p = Parameters::from_design(&d);
+    p.kp = vec![50.0; 4];
+    let u = cpl_inputs(&m, 100.0);
+    for h in [1e-4, 1e-2, 1.0] {
+        let mut s = equilibrium_state(&d);
+        s.v[0] *= 1.01;
+        let start = std::time::Instant::now();
+        let mut t = 0.0;
+        let e = loop {
+            match sim.step(&mut s, &p, &u, h) {
+                Ok(_) => t += h,
+                Err(e) => break e,
+            }
+            assert!(t < 100.0, "h = {h}: still running at t = {t} s");
+        };
+        let took = start.elapsed().as_secs_f64();
+        let ModelError::Diverged { reason, .. } = &e else {
+            panic!("h = {h}: {e}")
+        };
+        assert!(
+            reason.contains("left the physical region") || reason.contains("substeps"),
+            "h = {h}: {reason}"
+        );
+        assert!(took < 1.0, "h = {h}: the discard took {took} s ({reason})");
+        eprintln!("h = {h}: discarded at t = {t} s after {took:.3} s wall: {reason}");
+    }
+    // a stable but absurdly stiff plant (C_t = 1 pF: time constants of picoseconds) needs
+    // more substeps than the cap allows: the step fails on the cap, fast
+    let mut p = Parameters::from_design(&d);
+    p.plant.c_t = vec![1e-12; 4];
+    let mut s = equilibrium_state(&d);
+    let start = std::time::Instant::now();
+    let e = sim.step(&mut s, &p, &u, 1e-3).unwrap_err();
+    let took = start.elapsed().as_secs_f64();
+    assert!(e.to_string().contains("more than 10000 substeps"), "{e}");
+    assert!(took < 1.0, "the capped step took {took} s");
+    eprintln!("stiff: failed after {took:.3} s wall: {e}");
+}
