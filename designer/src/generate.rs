@@ -13,10 +13,15 @@
 //!   L_l = 10 mH; DG i's rating varies around Table I's rating of DG (i mod 4) + 1
 //!   (800, 700, 700, 900 W). V_nominal = 48 V with a ±5 % band, as the shipped files.
 //!
-//! The random numbers come from SplitMix64, written out here so that the same seed gives the
+//! The random numbers come from [`crate::rng::SplitMix64`], so that the same seed gives the
 //! same file on every machine and with every version of every dependency.
+//!
+//! Uses: `rng`. Used by: `dcmg generate`, the benchmarks and tests.
 
-use dcmg_fmu::microgrid::{Dg, Line, Load, Microgrid, SCHEMA};
+use crate::rng::SplitMix64;
+use dcmg_fmu::microgrid::{
+    Dg, Line, Load, Microgrid, DEFAULT_I_MAX_PER_I_RATED, DEFAULT_V_IN_PER_V_NOMINAL, SCHEMA,
+};
 
 /// Knobs of the generator.
 #[derive(Debug, Clone, PartialEq)]
@@ -45,27 +50,9 @@ impl Default for GenerateOptions {
     }
 }
 
-/// SplitMix64 (Steele, Lea, Flood 2014): tiny, fast, and fixed forever.
-struct SplitMix64(u64);
-
-impl SplitMix64 {
-    fn next_u64(&mut self) -> u64 {
-        self.0 = self.0.wrapping_add(0x9E37_79B9_7F4A_7C15);
-        let mut z = self.0;
-        z = (z ^ (z >> 30)).wrapping_mul(0xBF58_476D_1CE4_E5B9);
-        z = (z ^ (z >> 27)).wrapping_mul(0x94D0_49BB_1331_11EB);
-        z ^ (z >> 31)
-    }
-
-    /// Uniform in [0, 1) with 53 random bits.
-    fn unit(&mut self) -> f64 {
-        (self.next_u64() >> 11) as f64 / (1u64 << 53) as f64
-    }
-
-    /// Uniform within ±`spread` of `mean`, rounded to 6 significant digits as the shipped files.
-    fn around(&mut self, mean: f64, spread: f64) -> f64 {
-        round6(mean * (1.0 + spread * (2.0 * self.unit() - 1.0)))
-    }
+/// Uniform within ±`spread` of `mean`, rounded to 6 significant digits as the shipped files.
+fn around(rng: &mut SplitMix64, mean: f64, spread: f64) -> f64 {
+    round6(mean * (1.0 + spread * (2.0 * rng.unit() - 1.0)))
 }
 
 fn round6(x: f64) -> f64 {
@@ -77,6 +64,8 @@ fn round6(x: f64) -> f64 {
     (x * scale).round() / scale
 }
 
+/// Nominal voltage of every generated microgrid (V), as the shipped files.
+const V_NOMINAL: f64 = 48.0;
 const TABLE_I_RATINGS: [f64; 4] = [800.0, 700.0, 700.0, 900.0];
 const MAX_DRAWS: usize = 10_000;
 
@@ -195,7 +184,7 @@ pub fn generate(options: &GenerateOptions) -> Result<Microgrid, GenerateError> {
         }
         _ => {}
     }
-    let mut rng = SplitMix64(options.seed);
+    let mut rng = SplitMix64::new(options.seed);
     let draw_points = |rng: &mut SplitMix64| -> Vec<(f64, f64)> {
         (0..n).map(|_| (rng.unit(), rng.unit())).collect()
     };
@@ -225,17 +214,25 @@ pub fn generate(options: &GenerateOptions) -> Result<Microgrid, GenerateError> {
 
     let s = options.spread;
     let dgs: Vec<Dg> = (0..n)
-        .map(|i| Dg {
-            id: format!("DG{}", i + 1),
-            p_rated: rng.around(TABLE_I_RATINGS[i % 4], s),
-            r_t: rng.around(0.05, s),
-            l_t: rng.around(0.01, s),
-            c_t: rng.around(0.0022, s),
-            load: Load {
-                r: Some(rng.around(5.0, s)),
-                i: rng.around(3.0, s),
-                p: 0.0,
-            },
+        .map(|i| {
+            let p_rated = around(&mut rng, TABLE_I_RATINGS[i % 4], s);
+            Dg {
+                id: format!("DG{}", i + 1),
+                p_rated,
+                r_t: around(&mut rng, 0.05, s),
+                l_t: around(&mut rng, 0.01, s),
+                c_t: around(&mut rng, 0.0022, s),
+                load: Load {
+                    r: Some(around(&mut rng, 5.0, s)),
+                    i: around(&mut rng, 3.0, s),
+                    p: 0.0,
+                },
+                // the converter limits at FORMAT.md's defaults, written out: the paper's 120 V
+                // input at 48 V, and 1.5 times the rated current
+                v_in: Some(round6(DEFAULT_V_IN_PER_V_NOMINAL * V_NOMINAL)),
+                i_max: Some(round6(DEFAULT_I_MAX_PER_I_RATED * p_rated / V_NOMINAL)),
+                envelope: None,
+            }
         })
         .collect();
     // lines in index order of their ends, so files read naturally
@@ -248,8 +245,8 @@ pub fn generate(options: &GenerateOptions) -> Result<Microgrid, GenerateError> {
             id: format!("L{}", l + 1),
             from: dgs[i].id.clone(),
             to: dgs[j].id.clone(),
-            r: rng.around(0.02, s),
-            l: rng.around(0.01, s),
+            r: around(&mut rng, 0.02, s),
+            l: around(&mut rng, 0.01, s),
         })
         .collect();
     let name = options
@@ -259,7 +256,7 @@ pub fn generate(options: &GenerateOptions) -> Result<Microgrid, GenerateError> {
     let microgrid = Microgrid {
         schema: SCHEMA.to_string(),
         name,
-        v_nominal: 48.0,
+        v_nominal: V_NOMINAL,
         v_min: 45.6,
         v_max: 50.4,
         dgs,

@@ -1,6 +1,9 @@
 //! The `certificate` block of every design: the checks of [`crate::certificate`] applied
 //! to the closed loop the FMU runs (`dcmg_fmu::model::equations::error_system`).
 //!
+//! Uses: `linalg`, `certificate`. Used by: `synthesis` (the paper and certified modes and
+//! the certificate block).
+//!
 //! Disturbances are always `w = (w_v, w_c per DG, w̄ per line)`; the outputs are
 //! `z = Ṽ` (`"voltage"`, [`voltage_output`]) and `z = x̃` (`"all"`, the paper's z_c with
 //! H = I, H̄ = I). The reported `hinf_*` are lower bounds from the Hamiltonian iteration
@@ -8,6 +11,7 @@
 //! bounds (Cholesky-checked, no slack).
 
 use crate::certificate::{self, CertificateError, DecayCertificate, GainCertificate, HinfNorm};
+use crate::linalg;
 use dcmg_fmu::model::equations::{error_system, voltage_output, ErrorSystem, Gains};
 use dcmg_fmu::Microgrid;
 use nalgebra::DMatrix;
@@ -84,8 +88,8 @@ pub fn verify(
     decay_floor: Option<f64>,
 ) -> Verification {
     let sys = error_system(microgrid, gains);
-    let eig = certificate::eigenvalues(&sys.A);
-    let max_real_eig = certificate::spectral_abscissa(eig.as_slice());
+    let eig = linalg::eigenvalues(&sys.A);
+    let max_real_eig = linalg::spectral_abscissa(eig.as_slice());
     let mut v = Verification {
         max_real_eig,
         performance: None,
@@ -121,6 +125,7 @@ pub fn all_states_norm_without_consensus(microgrid: &Microgrid, kp: &[f64], ki: 
         &Gains {
             kp: kp.to_vec(),
             ki: ki.to_vec(),
+            kc: vec![0.0; n],
             k: DMatrix::zeros(n, n),
         },
     );
