@@ -233,6 +233,7 @@ pub enum Slot {
     VRef(usize),
     Kp(usize),
     Ki(usize),
+    Kc(usize),
     /// k_ij: DG i listens to DG j.
     K(usize, usize),
     Is,
@@ -656,6 +657,17 @@ impl VariableTable {
                 None,
                 format!("local PI integral gain of {id} (V/(V s))"),
                 Slot::Ki(i),
+            );
+            b.push(
+                format!("{}.kC", dg[i]),
+                TUNABLE_REAL,
+                Some(Unit::Ohm),
+                real(design.local[i].kc.unwrap_or(0.0)),
+                None,
+                format!(
+                    "current feedback of the local layer of {id}: kC (I_t - I_tE), I_tE = I_rated I_s (Ohm)"
+                ),
+                Slot::Kc(i),
             );
             for (j, other) in m.dgs.iter().enumerate() {
                 let k = design.distributed.k[i][j];

@@ -32,6 +32,7 @@ pub fn parameters(m: &Microgrid) -> Parameters {
         v_ref: vec![m.v_nominal; n],
         kp,
         ki,
+        kc: vec![0.0; n],
         k,
         i_s: 0.7,
         mode: ControlMode::Dissipativity,

@@ -4,7 +4,7 @@
 //!   magic[8] version:u32 guid_len:u32 guid[guid_len] phase:u8 time:f64
 //!   stop_defined:u8 stop:f64 n_dgs:u32 n_lines:u32
 //!   load_y[N] load_i[N] load_p[N] w_v[N] w_c[N] w_line[L] layers:u8
-//!   v_ref[N] kp[N] ki[N] k[N*N] (row-major) i_s:f64 mode:u8 cpl_v_th:f64
+//!   v_ref[N] kp[N] ki[N] kc[N] k[N*N] (row-major) i_s:f64 mode:u8 cpl_v_th:f64
 //!   r_t[N] l_t[N] c_t[N] line_r[L] line_l[L]
 //!   steady_state:u8 v0[N] it0[N] i0[L] state_len:u32 state[state_len]
 //!   negative_y[N]:u8 (0/1: was the last load.Y set negative)
@@ -66,6 +66,7 @@ pub(super) fn encode(guid: &str, d: &Data) -> Vec<u8> {
     f(&mut b, &p.v_ref);
     f(&mut b, &p.kp);
     f(&mut b, &p.ki);
+    f(&mut b, &p.kc);
     for i in 0..n {
         for j in 0..n {
             f(&mut b, &[p.k[(i, j)]]);
@@ -221,6 +222,7 @@ pub(super) fn decode(bytes: &[u8], guid: &str, design: &Design) -> Result<Data, 
     params.v_ref = r.vec(n, "V_ref")?;
     params.kp = r.vec(n, "kP")?;
     params.ki = r.vec(n, "kI")?;
+    params.kc = r.vec(n, "kC")?;
     for i in 0..n {
         for j in 0..n {
             params.k[(i, j)] = r.finite("k")?;

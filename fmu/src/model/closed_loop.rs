@@ -128,7 +128,9 @@ impl Plant {
         (0..self.n)
             .map(|i| {
                 let v = x[v_index(i)];
-                let local = p.kp[i] * (v - r[i]) + p.ki[i] * x[int_index(i)];
+                let local = p.kp[i] * (v - r[i])
+                    + p.ki[i] * x[int_index(i)]
+                    + p.kc[i] * (x[it_index(i)] - self.i_rated[i] * p.i_s);
                 match p.mode {
                     ControlMode::Dissipativity => {
                         let u_s = r[i] + self.r_t_design[i] * self.i_rated[i] * p.i_s;
@@ -251,7 +253,7 @@ impl Plant {
                     // u_i = α_i V*_ri + s_S R I_r I_s + s_L kP V_i + s_L kI v_i + s_G (M I_t)_i
                     let alpha = s_s - s_l * p.kp[i];
                     A[(it_index(i), v_index(i))] = (s_l * p.kp[i] - 1.0) / lt;
-                    A[(it_index(i), it_index(i))] -= pd.r_t[i] / lt;
+                    A[(it_index(i), it_index(i))] += (s_l * p.kc[i] - pd.r_t[i]) / lt;
                     A[(it_index(i), int_index(i))] = s_l * p.ki[i] / lt;
                     for j in 0..n {
                         if j != i {
@@ -276,7 +278,8 @@ impl Plant {
                     // u_i = α_i V*_i + s_L kP V_i + s_L kI v_i, V*_i = V_nom − d_i I_ti + δ
                     let alpha = s_s - s_l * p.kp[i];
                     A[(it_index(i), v_index(i))] = (s_l * p.kp[i] - 1.0) / lt;
-                    A[(it_index(i), it_index(i))] = (-pd.r_t[i] - alpha * d.d[i]) / lt;
+                    A[(it_index(i), it_index(i))] =
+                        (s_l * p.kc[i] - pd.r_t[i] - alpha * d.d[i]) / lt;
                     A[(it_index(i), int_index(i))] = s_l * p.ki[i] / lt;
                     A[(it_index(i), self.idelta())] = alpha / lt;
                     A[(int_index(i), v_index(i))] = s_l;
@@ -310,7 +313,9 @@ impl Plant {
                 ),
                 ControlMode::Droop => (p.droop.v_nom, 0.0),
             };
-            c[it_index(i)] = (alpha * reference + feedforward + u.w_c[i]) / pd.l_t[i];
+            // the current feedback's constant part, −kC I_tE (both modes)
+            let offset = -s_l * p.kc[i] * self.i_rated[i] * p.i_s;
+            c[it_index(i)] = (alpha * reference + feedforward + offset + u.w_c[i]) / pd.l_t[i];
             c[int_index(i)] = -s_l * reference;
         }
         for l in 0..self.nl {
@@ -375,6 +380,7 @@ impl Plant {
         self.check_len("V_ref", p.v_ref.len(), n)?;
         self.check_len("kP", p.kp.len(), n)?;
         self.check_len("kI", p.ki.len(), n)?;
+        self.check_len("kC", p.kc.len(), n)?;
         self.check_len("k (rows)", p.k.nrows(), n)?;
         self.check_len("k (columns)", p.k.ncols(), n)?;
         self.check_len("secondary.a (rows)", p.secondary.a.nrows(), n)?;
@@ -421,6 +427,7 @@ impl Plant {
             Self::finite(|| format!("{id}.V_ref"), p.v_ref[i])?;
             Self::finite(|| format!("{id}.kP"), p.kp[i])?;
             Self::finite(|| format!("{id}.kI"), p.ki[i])?;
+            Self::finite(|| format!("{id}.kC"), p.kc[i])?;
             Self::finite(|| format!("{id}.droop.d"), p.droop.d[i])?;
             for (j, jd) in self.dg_ids.iter().enumerate() {
                 Self::finite(|| format!("{id}.k.{jd}"), p.k[(i, j)])?;

@@ -17,13 +17,21 @@
 //!   C_ti V_i'  = I_ti − I_Li(V_i) − Σ_l B_il I_l + w_vi
 //!   L_ti I_ti' = −V_i − R_ti I_ti + u_i + w_ci
 //!        v_i'  = s_L (V_i − V*_ri)                 (held while layers.local is off)
-//!   u_i = s_S u_iS + s_L (kP_i (V_i − V*_ri) + kI_i v_i) + s_G Σ_j k_ij (y_j − y_i)
+//!   u_i = s_S u_iS + s_L u_iL + s_G Σ_j k_ij (y_j − y_i)
+//!   u_iL = kP_i (V_i − V*_ri) + kI_i v_i + kC_i (I_ti − I_tE,i),   I_tE,i = I_rated,i I_s
 //!   u_iS = V*_ri + R_ti I_rated,i I_s,      y_i = I_ti / I_rated,i
 //!   I_Li(V) = Y_Li V + Ī_Li + P_Li · g(V),  g(V) = 1/V for V ≥ V_th, V/V_th² below
 //! ```
 //!
 //! and per line l: `L_l I_l' = −R_l I_l + Σ_i B_il V_i + w̄_l`. The switches s_S, s_L, s_G
 //! ∈ {0, 1} are the `layers.*` inputs; g is continuous at V_th (the parameter `cpl.V_th`).
+//!
+//! The local layer's current feedback kC_i (Ω, `<DG>.kC`; 0 is the paper's PI) is taken
+//! around the design's equilibrium current I_tE,i. Its Jacobian is `kC_i/L_ti` on the
+//! diagonal entry of I_ti, the `Gains.kc` entry of [`equations`]; its constant part
+//! `−kC_i I_tE,i` is a constant in the I_ti row next to kI_i v_i, so at any equilibrium
+//! (v_i' = 0 fixes V_i = V*_ri, I_ti' = 0 fixes u_i) the integrator v_i takes it up and no
+//! equilibrium voltage or current moves: only v_i shifts, by `−kC_i (I_ti − I_tE,i)/kI_i`.
 //!
 //! **Secondary sharing layer** (`layers.secondary`, switch s_2). A PI consensus on
 //! the per-unit currents over the communication graph `a_ij` (symmetric, 0/1):
@@ -49,7 +57,7 @@
 //!
 //! ```text
 //!   V*_i  = V_nom − d_i I_ti + δ                     (droop reference, V)
-//!   u_i   = s_S V*_i + s_L (kP_i (V_i − V*_i) + kI_i v_i)
+//!   u_i   = s_S V*_i + s_L (kP_i (V_i − V*_i) + kI_i v_i + kC_i (I_ti − I_tE,i))
 //!   v_i'  = s_L (V_i − V*_i)                         (inner voltage PI, the design's gains)
 //!   δ'    = s_G k_avg (V_nom − (1/N) Σ_i V_i)        (secondary, one common shift δ)
 //! ```
@@ -332,6 +340,8 @@ pub struct Parameters {
     pub kp: Vec<f64>,
     /// Local integral gains kI (V/(V·s)).
     pub ki: Vec<f64>,
+    /// Local current-feedback gains kC (Ω): the local layer's `kC_i (I_ti − I_tE,i)`.
+    pub kc: Vec<f64>,
     /// Consensus gains k_ij (V), zero diagonal.
     pub k: DMatrix<f64>,
     /// Sharing index I_s used in u_S.
@@ -355,6 +365,7 @@ impl Parameters {
             v_ref: d.equilibrium.v_ref.clone(),
             kp: d.kp(),
             ki: d.ki(),
+            kc: d.kc(),
             k: d.k_matrix(),
             i_s: d.equilibrium.i_s,
             mode: ControlMode::Dissipativity,

@@ -71,10 +71,11 @@ fn key_head(h: Option<f64>, p: &Parameters, u: &Inputs) -> [u64; 3] {
     ]
 }
 
-fn key_parts<'a>(p: &'a Parameters, u: &'a Inputs) -> [&'a [f64]; 14] {
+fn key_parts<'a>(p: &'a Parameters, u: &'a Inputs) -> [&'a [f64]; 15] {
     [
         &p.kp,
         &p.ki,
+        &p.kc,
         p.k.as_slice(),
         &u.load_y,
         std::slice::from_ref(&p.secondary.k),

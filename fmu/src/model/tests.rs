@@ -237,49 +237,56 @@ fn affine_form_equals_the_term_by_term_equations() {
     }
 }
 
+/// With and without the local layer's current feedback kC (kC/L_t on the I_t diagonal
+/// of the certified matrix, an offset the integrator absorbs in the FMU's).
 #[test]
 fn jacobian_with_every_layer_on_is_the_certified_error_matrix() {
     for (name, k) in [("paper-4dg.json", 40.0), ("paper-10dg.json", 250.0)] {
-        let m = grid(name);
-        let d = design(&m, k);
-        let sim = Simulator::new(&m);
-        let p = Parameters::from_design(&d);
-        let u = busy_inputs(&m);
-        let x0 = perturbed(&d).to_vec();
-        let ns = x0.len();
-        // central differences of the term-by-term right-hand side (affine at P = 0)
-        let mut jac = DMatrix::zeros(ns, ns);
-        for j in 0..ns {
-            let step = 1e-3 * (1.0 + x0[j].abs());
-            let (mut xp, mut xm) = (x0.clone(), x0.clone());
-            xp[j] += step;
-            xm[j] -= step;
-            let (fp, fm) = (
-                sim.derivative(&xp, &p, &u).unwrap(),
-                sim.derivative(&xm, &p, &u).unwrap(),
-            );
-            for i in 0..ns {
-                jac[(i, j)] = (fp[i] - fm[i]) / (2.0 * step);
+        let n = grid(name).n_dgs();
+        let kcs: Vec<f64> = (0..n).map(|i| -0.3 - 0.2 * i as f64).collect();
+        for kc in [vec![0.0; n], kcs] {
+            let m = grid(name);
+            let d = design(&m, k);
+            let sim = Simulator::new(&m);
+            let mut p = Parameters::from_design(&d);
+            p.kc = kc.clone();
+            let u = busy_inputs(&m);
+            let x0 = perturbed(&d).to_vec();
+            let ns = x0.len();
+            // central differences of the term-by-term right-hand side (affine at P = 0)
+            let mut jac = DMatrix::zeros(ns, ns);
+            for j in 0..ns {
+                let step = 1e-3 * (1.0 + x0[j].abs());
+                let (mut xp, mut xm) = (x0.clone(), x0.clone());
+                xp[j] += step;
+                xm[j] -= step;
+                let (fp, fm) = (
+                    sim.derivative(&xp, &p, &u).unwrap(),
+                    sim.derivative(&xm, &p, &u).unwrap(),
+                );
+                for i in 0..ns {
+                    jac[(i, j)] = (fp[i] - fm[i]) / (2.0 * step);
+                }
             }
+            let gains = Gains {
+                kp: p.kp.clone(),
+                ki: p.ki.clone(),
+                kc,
+                k: p.k.clone(),
+            };
+            let y = DVector::from_vec(u.load_y.clone());
+            let certified = equations::error_system_with_loads(&m, &y, &gains).A;
+            let ne = certified.nrows();
+            let block = jac.view((0, 0), (ne, ne)).into_owned();
+            let err = (&block - &certified).amax() / certified.amax();
+            assert!(err < 1e-9, "{name}: {err:e}");
+            // the assembled A is the same matrix, and the extra states do not feed back
+            let (a, _) = sim.linear_part(&p, &u).unwrap();
+            let err = (a.view((0, 0), (ne, ne)) - &certified).amax() / certified.amax();
+            assert!(err < 1e-15, "{name}: assembled {err:e}");
+            assert_eq!(a.view((0, ne), (ne, ns - ne)).amax(), 0.0);
+            assert_eq!(a.view((ne, 0), (ns - ne, ns)).amax(), 0.0);
         }
-        let gains = Gains {
-            kp: p.kp.clone(),
-            ki: p.ki.clone(),
-            kc: vec![0.0; p.kp.len()],
-            k: p.k.clone(),
-        };
-        let y = DVector::from_vec(u.load_y.clone());
-        let certified = equations::error_system_with_loads(&m, &y, &gains).A;
-        let ne = certified.nrows();
-        let block = jac.view((0, 0), (ne, ne)).into_owned();
-        let err = (&block - &certified).amax() / certified.amax();
-        assert!(err < 1e-9, "{name}: {err:e}");
-        // the assembled A is the same matrix, and the extra states do not feed back
-        let (a, _) = sim.linear_part(&p, &u).unwrap();
-        let err = (a.view((0, 0), (ne, ne)) - &certified).amax() / certified.amax();
-        assert!(err < 1e-15, "{name}: assembled {err:e}");
-        assert_eq!(a.view((0, ne), (ne, ns - ne)).amax(), 0.0);
-        assert_eq!(a.view((ne, 0), (ns - ne, ns)).amax(), 0.0);
     }
 }
 
@@ -1553,4 +1560,50 @@ fn a_diverging_run_is_discarded_fast_with_a_reason() {
     assert!(e.to_string().contains("more than 10000 substeps"), "{e}");
     assert!(took < 1.0, "the capped step took {took} s");
     eprintln!("stiff: failed after {took:.3} s wall: {e}");
+}
+
+/// The current feedback kC moves no equilibrium: at loads away from the design's, in both
+/// control modes, the steady state with kC ≠ 0 has the voltages and currents of kC = 0,
+/// and only the integrators differ, by `v_i(kC) − v_i(0) = −kC_i (I_ti − I_tE,i) / kI_i`
+/// (the offset the integrator takes up); the steady state is a fixed point of the step.
+#[test]
+fn the_current_feedback_moves_no_equilibrium_voltage_or_current() {
+    let m = grid("paper-4dg.json");
+    let d = design(&m, 40.0);
+    let mut sim = Simulator::new(&m);
+    let n = m.n_dgs();
+    let mut u = Inputs::from_microgrid(&m);
+    for (i, y) in u.load_y.iter_mut().enumerate() {
+        *y *= 1.0 + 0.1 * (i + 1) as f64;
+    }
+    for mode in [ControlMode::Dissipativity, ControlMode::Droop] {
+        let mut p0 = Parameters::from_design(&d);
+        p0.mode = mode;
+        let mut p1 = p0.clone();
+        p1.kc = (0..n).map(|i| -0.4 - 0.3 * i as f64).collect();
+        let start = equilibrium_state(&d);
+        let s0 = sim.steady_state(&p0, &u, &start, &start).unwrap();
+        let s1 = sim.steady_state(&p1, &u, &start, &start).unwrap();
+        for i in 0..n {
+            let i_te = m.i_rated()[i] * d.equilibrium.i_s;
+            assert!((s1.v[i] - s0.v[i]).abs() < 1e-9, "{mode:?} V{i}");
+            assert!((s1.i_t[i] - s0.i_t[i]).abs() < 1e-9, "{mode:?} I_t{i}");
+            assert!((s0.i_t[i] - i_te).abs() > 0.1, "the loads moved I_t{i}");
+            let shift = -p1.kc[i] * (s0.i_t[i] - i_te) / p1.ki[i];
+            let got = s1.v_int[i] - s0.v_int[i];
+            assert!(
+                (got - shift).abs() < 1e-9 * shift.abs().max(1.0),
+                "{mode:?} v{i}: {got} vs {shift}"
+            );
+        }
+        for l in 0..m.n_lines() {
+            assert!((s1.i_line[l] - s0.i_line[l]).abs() < 1e-9, "{mode:?} L{l}");
+        }
+        let mut s = s1.clone();
+        for _ in 0..10 {
+            sim.step(&mut s, &p1, &u, 0.1).unwrap();
+        }
+        let err = rel_err(&s.to_vec(), &s1.to_vec());
+        assert!(err < 1e-9, "{mode:?}: the steady state drifts {err:e}");
+    }
 }
