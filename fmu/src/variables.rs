@@ -244,6 +244,8 @@ pub enum Slot {
     I0(usize),
     /// `init.steady_state`: start in the steady state (true) or from V0, I_t0, I0.
     SteadyStart,
+    /// `envelope.inside`: the load inputs lie in the design's certified envelope.
+    EnvelopeInside,
     /// Plant data: converter resistance, inductance, filter capacitance of DG i.
     Rt(usize),
     Lt(usize),
@@ -379,6 +381,12 @@ const OUTPUT_REAL: Shape = Shape {
     var_type: VarType::Real,
     causality: Causality::Output,
     variability: Variability::Continuous,
+    initial: Some(Initial::Calculated),
+};
+const OUTPUT_BOOLEAN: Shape = Shape {
+    var_type: VarType::Boolean,
+    causality: Causality::Output,
+    variability: Variability::Discrete,
     initial: Some(Initial::Calculated),
 };
 const TUNABLE_REAL: Shape = Shape {
@@ -626,6 +634,15 @@ impl VariableTable {
             None,
             "max - min of the per-unit currents (0 = perfect sharing)".into(),
             Slot::IpuSpread,
+        );
+        b.push(
+            "envelope.inside".into(),
+            OUTPUT_BOOLEAN,
+            None,
+            None,
+            None,
+            "true while every DG's load inputs lie inside the design's certified load envelope (robust.certified_box, else robust.envelope: P >= 0, Y - P/v_min^2 >= g_lo, Y - P/v_max^2 <= g_hi; always true without a robust block); evaluated at exitInitializationMode and for the inputs held over each fmi2DoStep, crossings logged (logEnvelope)".into(),
+            Slot::EnvelopeInside,
         );
 
         // Parameters.

@@ -285,7 +285,7 @@ impl Instance {
             Slot::Integrator(i) => now().state.v_int[i],
             Slot::SecondaryShift(i) => now().state.z[i],
             Slot::DroopShift => now().state.delta,
-            Slot::Layer(_) | Slot::Mode | Slot::SteadyStart => f64::NAN,
+            Slot::Layer(_) | Slot::Mode | Slot::SteadyStart | Slot::EnvelopeInside => f64::NAN,
         }
     }
 
@@ -304,6 +304,10 @@ impl Instance {
             Slot::Layer(Layer::Distributed) => layers.distributed,
             Slot::Layer(Layer::Secondary) => layers.secondary,
             Slot::SteadyStart => self.data.init.steady_state,
+            Slot::EnvelopeInside => match self.data.phase {
+                Phase::Instantiated | Phase::InitializationMode => self.envelope_inside_now(),
+                _ => self.data.envelope_inside,
+            },
             _ => false,
         })
     }

@@ -28,6 +28,9 @@ pub enum LogCategory {
     /// Values the FMU corrected, with fmi2Warning (a negative load conductance; always
     /// sent, once per event).
     Warning,
+    /// The load inputs leaving or re-entering the design's certified envelope (status OK;
+    /// always sent, once per crossing).
+    Envelope,
     /// Every call with its arguments (debug logging).
     Calls,
     /// Integrator statistics of each communication step (debug logging).
@@ -35,11 +38,12 @@ pub enum LogCategory {
 }
 
 impl LogCategory {
-    pub const ALL: [LogCategory; 6] = [
+    pub const ALL: [LogCategory; 7] = [
         LogCategory::Error,
         LogCategory::Discard,
         LogCategory::Fatal,
         LogCategory::Warning,
+        LogCategory::Envelope,
         LogCategory::Calls,
         LogCategory::Step,
     ];
@@ -50,6 +54,7 @@ impl LogCategory {
             LogCategory::Discard => "logStatusDiscard",
             LogCategory::Fatal => "logStatusFatal",
             LogCategory::Warning => "logStatusWarning",
+            LogCategory::Envelope => "logEnvelope",
             LogCategory::Calls => "logCalls",
             LogCategory::Step => "logStep",
         }
@@ -65,6 +70,9 @@ impl LogCategory {
             LogCategory::Warning => {
                 "values corrected with fmi2Warning, once each time it happens (always logged)"
             }
+            LogCategory::Envelope => {
+                "the load inputs leaving or re-entering the design's certified load envelope, once per crossing (always logged)"
+            }
             LogCategory::Calls => {
                 "every FMI call with its arguments (only when named in fmi2SetDebugLogging)"
             }
@@ -79,7 +87,11 @@ impl LogCategory {
     pub(crate) fn always(self) -> bool {
         matches!(
             self,
-            LogCategory::Error | LogCategory::Discard | LogCategory::Fatal | LogCategory::Warning
+            LogCategory::Error
+                | LogCategory::Discard
+                | LogCategory::Fatal
+                | LogCategory::Warning
+                | LogCategory::Envelope
         )
     }
 

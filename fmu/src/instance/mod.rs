@@ -43,6 +43,7 @@ pub use phase::{Function, Phase};
 pub use snapshot::{SERIAL_MAGIC, SERIAL_VERSION};
 
 use crate::design::Design;
+use crate::envelope::Envelope;
 use crate::model::{Inputs, ModelError, Parameters, Simulator, State};
 use crate::variables::{guid, VariableTable};
 use std::collections::HashMap;
@@ -72,6 +73,9 @@ pub(crate) struct Data {
     /// Per DG: was the last `load.Y` set negative (and stored as 0)? A warning is logged
     /// only when this becomes true.
     negative_y: Vec<bool>,
+    /// The `envelope.inside` output: were the load inputs inside the design's certified
+    /// envelope at exitInitializationMode / over the last step?
+    envelope_inside: bool,
 }
 
 /// Handles of FMU states, unique in the process (never 0).
@@ -84,6 +88,8 @@ pub struct Instance {
     table: VariableTable,
     guid: String,
     sim: Simulator,
+    /// The design's certified load envelope (`None`: no robust block, always inside).
+    envelope: Option<Envelope>,
     data: Data,
     /// True while the parameters and inputs are those of the last successful `fmi2DoStep`
     /// (cleared by every store, `fmi2Reset` and `fmi2SetFMUstate`): the next step may then
@@ -128,6 +134,7 @@ impl Data {
             },
             state: State::zeros(n, l),
             negative_y: vec![false; n],
+            envelope_inside: true,
         }
     }
 
@@ -163,12 +170,14 @@ impl Instance {
         }
         let sim = Simulator::new(&design.microgrid);
         let data = Data::from_design(&design);
+        let envelope = Envelope::from_design(&design);
         Ok(Instance {
             name: name.to_string(),
             design,
             table,
             guid,
             sim,
+            envelope,
             data,
             held: false,
             snapshots: HashMap::new(),
@@ -378,7 +387,54 @@ impl Instance {
             .map_err(|e| model_error(Function::ExitInitializationMode, &e))?;
         self.data.state = state;
         self.data.phase = Phase::StepComplete;
+        self.data.envelope_inside = true;
+        self.check_envelope();
         Ok(())
+    }
+
+    /// `envelope.inside` for the inputs held now, without logging (what the output shows
+    /// before initialization ends).
+    pub(crate) fn envelope_inside_now(&self) -> bool {
+        let u = &self.data.inputs;
+        self.envelope
+            .as_ref()
+            .is_none_or(|env| env.outside(&u.load_y, &u.load_p).is_empty())
+    }
+
+    /// Evaluate `envelope.inside` for the inputs held now; log a crossing (category
+    /// `logEnvelope`, status OK) naming the DGs outside and their values.
+    fn check_envelope(&mut self) {
+        let Some(env) = &self.envelope else {
+            return;
+        };
+        let u = &self.data.inputs;
+        let outside = env.outside(&u.load_y, &u.load_p);
+        let inside = outside.is_empty();
+        if inside == self.data.envelope_inside {
+            return;
+        }
+        self.data.envelope_inside = inside;
+        let t = self.data.time;
+        let message = if inside {
+            format!("t = {t}: the load inputs are back inside the certified load envelope")
+        } else {
+            let ids = &self.design.microgrid.dgs;
+            let what: Vec<String> = outside
+                .iter()
+                .map(|&i| {
+                    let (lo, hi) = env.conductance_range(u.load_y[i], u.load_p[i]);
+                    format!(
+                        "{}.load.Y = {} S, {}.load.P = {} W (g from {lo} to {hi} S, certified [{}, {}] S, P >= 0)",
+                        ids[i].id, u.load_y[i], ids[i].id, u.load_p[i], env.g_lo[i], env.g_hi[i]
+                    )
+                })
+                .collect();
+            format!(
+                "t = {t}: the load inputs left the certified load envelope: {}",
+                what.join("; ")
+            )
+        };
+        self.emit(Status::Ok, LogCategory::Envelope, message);
     }
 
     /// The state the instance starts in (see [`Instance::exit_initialization_mode`]).
@@ -445,6 +501,7 @@ impl Instance {
                 return Err(FmiError::PastStopTime { t, h, stop });
             }
         }
+        self.check_envelope();
         // the state is left alone on error (Simulator::step's contract)
         let d = &mut self.data;
         let again = if self.held {
@@ -946,5 +1003,76 @@ mod tests {
         let mut other = instance();
         let e = other.set_fmu_state(restored).unwrap_err();
         assert!(matches!(e, FmiError::UnknownFmuState { .. }), "{e}");
+    }
+
+    /// `envelope.inside` follows the design's certified box (not the requested envelope
+    /// when a smaller one is certified) for the inputs held over each step, and each
+    /// crossing is one `logEnvelope` line naming the DG, even with logging off.
+    #[test]
+    fn envelope_inside_follows_the_certified_box_and_logs_each_crossing() {
+        let m = grid("paper-4dg.json");
+        let mut doc: serde_json::Value =
+            serde_json::from_str(&design(&m, 2.0).to_json_pretty()).unwrap();
+        let y: Vec<f64> = m.dgs.iter().map(|d| d.load.conductance()).collect();
+        let scaled = |f: f64| y.iter().map(|v| v * f).collect::<Vec<f64>>();
+        doc["robust"] = serde_json::json!({
+            "holds": true, "fraction": 0.5, "d": [1.0, 1.0, 1.0, 1.0], "gamma": 3.0,
+            "lmi_min_eig": 1e-6,
+            "envelope": {"g_lo": scaled(0.0), "g_hi": scaled(2.0), "source": "file"},
+            "certified_box": {"g_lo": scaled(0.5), "g_hi": scaled(1.5)},
+        });
+        let text = doc.to_string();
+        let guid = Instance::guid_of(&text, "d.json").unwrap();
+        let mut inst = Instance::new("test", &text, "d.json", &guid).unwrap();
+        let var = |inst: &Instance, name: &str| inst.table().by_name(name).unwrap().value_reference;
+        let inside = var(&inst, "envelope.inside");
+        let (y2, p2) = (var(&inst, "DG2.load.Y"), var(&inst, "DG2.load.P"));
+        // before initialization ends the output follows the inputs as they are set
+        let read = |inst: &mut Instance| {
+            let mut b = [0];
+            inst.get::<Boolean>(&[inside], &mut b).unwrap();
+            b[0] != 0
+        };
+        inst.enter_initialization_mode().unwrap();
+        inst.set::<Real>(&[p2], &[-1.0]).unwrap();
+        assert!(!read(&mut inst));
+        inst.set::<Real>(&[p2], &[0.0]).unwrap();
+        assert!(read(&mut inst));
+        inst.exit_initialization_mode().unwrap();
+        assert_eq!(inst.take_log(), vec![]);
+        let mut t = 0.0;
+        // (DG2's Y, DG2's P, inside?) held over 3 steps each
+        let v_min2 = m.v_min * m.v_min;
+        let cases = [
+            (y[1], 0.0, true),
+            (1.7 * y[1], 0.0, false), // inside the requested envelope, not the certified box
+            (1.4 * y[1], 0.0, true),
+            (y[1], 0.4 * y[1] * v_min2, true),  // g(v_min) = 0.6 Y
+            (y[1], 0.6 * y[1] * v_min2, false), // g(v_min) = 0.4 Y < 0.5 Y
+            (y[1], -1.0, false),                // an injection: the certificate covers P >= 0 only
+            (y[1], 0.0, true),
+        ];
+        let mut was = true;
+        for (yv, pv, want) in cases {
+            inst.set::<Real>(&[y2, p2], &[yv, pv]).unwrap();
+            for k in 0..3 {
+                inst.do_step(t, 1e-3).unwrap();
+                t += 1e-3;
+                assert_eq!(read(&mut inst), want, "Y = {yv}, P = {pv}");
+                let log = inst.take_log();
+                if k == 0 && want != was {
+                    assert_eq!(log.len(), 1, "{log:?}");
+                    assert_eq!(
+                        (log[0].status, log[0].category),
+                        (Status::Ok, LogCategory::Envelope)
+                    );
+                    let text = &log[0].message;
+                    assert_eq!(text.contains("DG2.load.P"), !want, "{text}");
+                } else {
+                    assert_eq!(log, vec![], "Y = {yv}, P = {pv}, step {k}");
+                }
+            }
+            was = want;
+        }
     }
 }

@@ -8,6 +8,7 @@
 //!   r_t[N] l_t[N] c_t[N] line_r[L] line_l[L]
 //!   steady_state:u8 v0[N] it0[N] i0[L] state_len:u32 state[state_len]
 //!   negative_y[N]:u8 (0/1: was the last load.Y set negative)
+//!   envelope_inside:u8 (0/1: the envelope.inside output)
 //!   checksum:u64 = FNV-1a-64 of every byte before it
 //! ```
 //!
@@ -87,6 +88,7 @@ pub(super) fn encode(guid: &str, d: &Data) -> Vec<u8> {
     b.extend_from_slice(&u32_of(x.len()).to_le_bytes());
     f(&mut b, &x);
     b.extend(d.negative_y.iter().map(|&neg| u8::from(neg)));
+    b.push(u8::from(d.envelope_inside));
     let sum = fnv1a_64(&b);
     b.extend_from_slice(&sum.to_le_bytes());
     b
@@ -261,6 +263,11 @@ pub(super) fn decode(bytes: &[u8], guid: &str, design: &Design) -> Result<Data, 
             other => Err(format!("bad negative load.Y flag {other}")),
         })
         .collect::<Result<Vec<_>, _>>()?;
+    let envelope_inside = match r.u8("envelope.inside")? {
+        0 => false,
+        1 => true,
+        other => return Err(format!("bad envelope.inside {other}")),
+    };
     if r.at != body.len() {
         return Err(format!("{} unexpected trailing bytes", body.len() - r.at));
     }
@@ -281,6 +288,7 @@ pub(super) fn decode(bytes: &[u8], guid: &str, design: &Design) -> Result<Data, 
         init,
         state,
         negative_y,
+        envelope_inside,
     })
 }
 
@@ -310,6 +318,8 @@ mod tests {
         data.params.v_ref[0] = 47.5;
         data.params.kp[1] = -0.75;
         data.params.ki[2] = 11.0;
+        data.params.kc[3] = -1.25;
+        data.envelope_inside = false;
         data.params.k[(0, 1)] = 3.25;
         data.params.i_s = 0.625;
         data.params.mode = crate::model::ControlMode::Droop;
@@ -427,11 +437,16 @@ mod tests {
         neg.inputs.load_y[0] = -1.0;
         let e = decode(&encode(GUID, &neg), GUID, &d).unwrap_err();
         assert!(e.contains("negative load.Y"), "{e}");
-        // a flag byte that is not 0 or 1
-        let mut bad = encode(GUID, &data);
-        let at = bad.len() - 8 - 1;
-        bad[at] = 2;
-        let e = decode(&resealed(bad), GUID, &d).unwrap_err();
-        assert!(e.contains("bad negative load.Y flag 2"), "{e}");
+        // flag bytes that are not 0 or 1: the last negative load.Y flag, envelope.inside
+        for (back, what) in [
+            (2, "bad negative load.Y flag 2"),
+            (1, "bad envelope.inside 2"),
+        ] {
+            let mut bad = encode(GUID, &data);
+            let at = bad.len() - 8 - back;
+            bad[at] = 2;
+            let e = decode(&resealed(bad), GUID, &d).unwrap_err();
+            assert!(e.contains(what), "{e}");
+        }
     }
 }
