@@ -44,6 +44,45 @@ fn opt(x: Option<f64>) -> String {
     x.map_or_else(|| "—".to_string(), |v| format!("{v:.6}"))
 }
 
+/// The section "Using the FMU in a system" of `documentation/index.html` (README.md has
+/// the same advice).
+const SYSTEM_GUIDE: &str = "<h2>Using the FMU in a system</h2>
+<p><b>Inputs to connect.</b> Per DG: <code>&lt;DG&gt;.load.Y</code> (S, constant-conductance
+load; below 0 it is set to 0 with fmi2Warning and one log line), <code>&lt;DG&gt;.load.I</code>
+(A) and <code>&lt;DG&gt;.load.P</code> (W): positive values are drawn from the DG's bus,
+negative values are injected into it (a PV source, a battery), simulated by the same
+equations; <code>&lt;DG&gt;.w_v</code> (A, a current injected into the bus) and
+<code>&lt;DG&gt;.w_c</code> (V, in series with the converter); per line <code>&lt;line&gt;.w</code>
+(V, in series with the line, positive from <code>from</code> to <code>to</code>). An input
+that is not connected keeps its start value: the microgrid file's loads, no disturbance.
+NaN or infinite inputs are refused (fmi2Error naming the variable). The certificate covers
+the design's load envelope with P &ge; 0 only: <code>envelope.inside</code> says whether
+the inputs held over the last step were inside it, and each crossing is one
+<code>logEnvelope</code> line.</p>
+<p><b>Start state.</b> With <code>init.steady_state = true</code> (the default) the FMU
+starts in the DC operating point of the inputs and parameters in effect at
+fmi2ExitInitializationMode, so its outputs are flat from t = 0 under constant inputs.
+A master that sets the connected inputs before fmi2ExitInitializationMode starts it at
+their values; otherwise it starts at the inputs' start values, and the first steps show
+the change.
+<code>init.steady_state = false</code> starts from <code>V0</code>, <code>I_t0</code>,
+<code>I0</code> (a start-up transient).</p>
+<p><b>Step size.</b> Inputs are held over each communication step; without constant-power
+loads a step is exact for any length, with them the internal error-controlled integrator
+reaches t + h exactly. Choose h by how fast the connected inputs change (1 ms resolves
+the closed loop's transients; the result then depends on h only through the input hold).
+A diverging step is discarded at once (fmi2Discard with the reason logged).</p>
+<p><b>Importers.</b> The droop baseline is selected with the Integer parameter
+<code>control.mode</code> (1 dissipativity, 2 droop): libcosim and Ecos cannot set
+Enumeration variables. libcosim (SSP and OSP system structures) and Ecos (SSP) apply
+linear transformations on connections (<code>ssc:LinearTransformation</code>, OSP
+<code>LinearTransformation</code> functions) and parameter sets; fmpy.ssp and OMSimulator
+silently ignore SSP linear transformations, so scale a signal in the source FMU or in a
+gain FMU there. Logging: with loggingOn only the status categories and
+<code>logEnvelope</code> are sent, one line per event; <code>logCalls</code> and
+<code>logStep</code> only when named in fmi2SetDebugLogging.</p>
+";
+
 /// `documentation/index.html`.
 pub fn documentation(design: &Design, table: &VariableTable, guid: &str) -> String {
     let m = &design.microgrid;
@@ -70,14 +109,15 @@ pub fn documentation(design: &Design, table: &VariableTable, guid: &str) -> Stri
   C_ti V_i'  = I_ti - I_Li(V_i) - sum_l B_il I_l + w_vi\n\
   L_ti I_ti' = -V_i - R_ti I_ti + u_i + w_ci\n\
        v_i'  = V_i - V_ri                       (held while layers.local is off)\n\
-  u_i  = s_S u_iS + s_L (kP_i (V_i - V_ri) + kI_i v_i) + s_G sum_j k_ij (I_tj/I_rated,j - I_ti/I_rated,i)\n\
+  u_i  = s_S u_iS + s_L u_iL + s_G sum_j k_ij (I_tj/I_rated,j - I_ti/I_rated,i)\n\
+  u_iL = kP_i (V_i - V_ri) + kI_i v_i + kC_i (I_ti - I_rated,i I_s)\n\
   u_iS = V_ri + R_ti I_rated,i I_s,   I_rated,i = p_rated,i / v_nominal\n\
   I_Li(V) = Y_Li V + I_Li + P_Li g(V),  g(V) = 1/V above cpl.V_th, V/V_th^2 below\n\
   L_l I_l' = -R_l I_l + sum_i B_il V_i + w_l\n</pre>\n\
          <p>Inputs are held constant over a communication step (zero-order hold). Without constant-power loads \
          the step is the exact matrix exponential of the augmented linear system; with them an error-controlled \
          integrator reaches t + h exactly. Results do not depend on the communication step beyond the hold of the \
-         inputs. <code>control.mode = droop</code> replaces the controller by a droop baseline; \
+         inputs. <code>control.mode = 2</code> replaces the controller by a droop baseline; \
          <code>layers.secondary</code> adds a secondary sharing restoration.</p>\n",
         m.n_dgs(),
         m.n_lines()
@@ -175,6 +215,8 @@ pub fn documentation(design: &Design, table: &VariableTable, guid: &str) -> Stri
         esc(&design.solver.status),
         design.solver.seconds
     ));
+
+    w(SYSTEM_GUIDE.to_string());
 
     w("<h2>Variables</h2>\n<table>\n<tr><th>name</th><th>value reference</th><th>type</th><th>causality</th>\
        <th>variability</th><th>unit</th><th>start</th><th>description</th></tr>\n".to_string());

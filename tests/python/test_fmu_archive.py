@@ -148,6 +148,7 @@ def test_documentation_lists_every_variable_with_its_unit(fmu4):
     for v in md.modelVariables:
         assert f"<code>{html.escape(v.name)}</code>" in page, v.name
     assert "Certificate" in page and "Topology" in page and md.guid in page
+    assert "Using the FMU in a system" in page and "LinearTransformation" in page
     for line in fmu4.design["microgrid"]["lines"]:
         assert f"<td>{line['id']}</td>" in page
 
