@@ -362,7 +362,10 @@ def test_logging_on_gives_a_few_lines_not_one_per_step(unpacked):
         slave.setReal([i, y], [3.0 + np.sin(2 * np.pi * t), -0.01 if dip else y0])
         slave.doStep(t, h)
     lines = len(log.records)
-    assert lines == 2, log.text()  # the two excursions of load.Y below 0
+    status = [r for r in log.records if r[1] != "logEnvelope"]
+    assert len(status) == 2, log.text()  # the two excursions of load.Y below 0
+    # a design with a robust block adds at most one line per envelope crossing
+    assert lines - len(status) <= 4, log.text()
     slave.setDebugLogging(True, ["logStep"])
     for k in range(10):
         slave.doStep(2.0 + k * h, h)
