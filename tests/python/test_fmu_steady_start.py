@@ -19,32 +19,20 @@ import pytest
 import scipy.optimize
 from fmpy import extract, read_model_description
 from fmpy.fmi2 import FMU2Slave
+from test_fmu_trajectories import Reference
 
 
-class Dc:
-    """The DC equations of the closed loop, from a design file."""
+class Dc(Reference):
+    """The DC equations of the closed loop, from a design file (the design's data as
+    test_fmu_trajectories' Reference reads them, plus the loads and the secondary graph)."""
 
     def __init__(self, design):
+        super().__init__(design)
         m = design["microgrid"]
-        self.dgs = [g["id"] for g in m["dgs"]]
-        self.lines = [l["id"] for l in m["lines"]]
-        n, L = len(self.dgs), len(self.lines)
-        self.n, self.L = n, L
-        self.R = np.array([g["r_t"] for g in m["dgs"]])
-        self.Ir = np.array([g["p_rated"] for g in m["dgs"]]) / m["v_nominal"]
         self.Y = np.array([0.0 if g["load"]["r"] is None else 1 / g["load"]["r"] for g in m["dgs"]])
         self.Ibar = np.array([g["load"]["i"] for g in m["dgs"]])
-        self.Rl = np.array([l["r"] for l in m["lines"]])
-        self.B = np.zeros((n, L))
-        for k, l in enumerate(m["lines"]):
-            self.B[self.dgs.index(l["from"]), k] += 1
-            self.B[self.dgs.index(l["to"]), k] -= 1
-        eq = design["equilibrium"]
-        self.Vr, self.Is = np.array(eq["v_ref"]), eq["i_s"]
-        self.kp = np.array([g["kp"] for g in design["local"]])
-        self.ki = np.array([g["ki"] for g in design["local"]])
         self.kc = np.array([g.get("kc", 0.0) or 0.0 for g in design["local"]])
-        self.K = np.array(design["distributed"]["k"])
+        n = self.n
         # the secondary layer's graph: the design's consensus links both ways (FMU default
         # without a `secondary` block), or the physical neighbours without links
         sec = design.get("secondary")
