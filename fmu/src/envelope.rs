@@ -59,6 +59,11 @@ impl Envelope {
         p_w >= 0.0 && lo >= self.g_lo[i] && hi <= self.g_hi[i]
     }
 
+    /// Are every DG's inputs inside the box? (No allocation: the per-step check.)
+    pub fn all_inside(&self, load_y_s: &[f64], load_p_w: &[f64]) -> bool {
+        (0..self.g_lo.len()).all(|i| self.contains(i, load_y_s[i], load_p_w[i]))
+    }
+
     /// The DGs whose inputs lie outside the box, in DG order.
     pub fn outside(&self, load_y_s: &[f64], load_p_w: &[f64]) -> Vec<usize> {
         (0..self.g_lo.len())
@@ -104,5 +109,7 @@ mod tests {
             e.outside(&[0.25, 0.125], &[100.0, 10.0]),
             Vec::<usize>::new()
         );
+        assert!(e.all_inside(&[0.25, 0.125], &[100.0, 10.0]));
+        assert!(!e.all_inside(&[0.25, 0.5], &[0.0, 0.0]));
     }
 }

@@ -398,7 +398,7 @@ impl Instance {
         let u = &self.data.inputs;
         self.envelope
             .as_ref()
-            .is_none_or(|env| env.outside(&u.load_y, &u.load_p).is_empty())
+            .is_none_or(|env| env.all_inside(&u.load_y, &u.load_p))
     }
 
     /// Evaluate `envelope.inside` for the inputs held now; log a crossing (category
@@ -408,8 +408,7 @@ impl Instance {
             return;
         };
         let u = &self.data.inputs;
-        let outside = env.outside(&u.load_y, &u.load_p);
-        let inside = outside.is_empty();
+        let inside = env.all_inside(&u.load_y, &u.load_p);
         if inside == self.data.envelope_inside {
             return;
         }
@@ -419,7 +418,8 @@ impl Instance {
             format!("t = {t}: the load inputs are back inside the certified load envelope")
         } else {
             let ids = &self.design.microgrid.dgs;
-            let what: Vec<String> = outside
+            let what: Vec<String> = env
+                .outside(&u.load_y, &u.load_p)
                 .iter()
                 .map(|&i| {
                     let (lo, hi) = env.conductance_range(u.load_y[i], u.load_p[i]);
@@ -501,7 +501,10 @@ impl Instance {
                 return Err(FmiError::PastStopTime { t, h, stop });
             }
         }
-        self.check_envelope();
+        if !self.held {
+            // held parameters and inputs: the envelope test gives what it gave last step
+            self.check_envelope();
+        }
         // the state is left alone on error (Simulator::step's contract)
         let d = &mut self.data;
         let again = if self.held {
