@@ -54,7 +54,7 @@ import matplotlib.pyplot as plt  # noqa: E402
 import numpy as np  # noqa: E402
 
 sys.path.insert(0, str(pathlib.Path(__file__).resolve().parent))
-from fmusim import Event, Fmu, enum_value  # noqa: E402
+from fmusim import Event, Fmu, control_mode  # noqa: E402
 from fmusim import simulate as simulate_fmu  # noqa: E402
 import limits  # noqa: E402
 
@@ -137,9 +137,10 @@ def load_step_events(design, added_current=1.0, y_factor=1.0 / 0.9):
 
 
 def equilibrium_start(design):
-    """Start values that put the FMU at the design's equilibrium."""
+    """Start values that put the FMU at the design's equilibrium (V0, I_t0, I0; not the
+    FMU's own steady start, so that every mode starts from the same state)."""
     eq = design["equilibrium"]
-    start = {}
+    start = {"init.steady_state": False}
     for k, d in enumerate(design["microgrid"]["dgs"]):
         start[f"{d['id']}.V0"] = eq["v_ref"][k]
         start[f"{d['id']}.I_t0"] = eq["i_t"][k]
@@ -267,7 +268,8 @@ def gains_summary(design):
 
 def experiment_activation(report, fmu, design, grid, t_end, varied):
     ids = ids_of(design)
-    off = {"layers.steady_state": False, "layers.local": False, "layers.distributed": False}
+    off = {"layers.steady_state": False, "layers.local": False, "layers.distributed": False,
+           "init.steady_state": False}  # start-up from the zero state
     events = [
         Event(1.0, {"layers.steady_state": True}, "steady-state on"),
         Event(3.0, {"layers.local": True}, "local PI on"),
@@ -302,7 +304,7 @@ def experiment_load_changes(report, fmu, design, grid, t_end, secondary=False, l
     start = equilibrium_start(design)
     start["layers.secondary"] = secondary
     if mode is not None:
-        start["control.mode"] = enum_value(fmu, "control.mode", mode)
+        start["control.mode"] = control_mode(mode)
     res = simulate(fmu, t_end, H, record_names(design), start=start, events=events)
     tag = label or ("secondary" if secondary else "paper")
     name = f"{grid}-loads-{tag}.png"
@@ -499,7 +501,7 @@ def experiment_droop(report, fmu, design, grid, t_end):
     start = equilibrium_start(design)
     res_d = simulate(fmu, t_end, H, record_names(design), start=start, events=events)
     start_droop = dict(start)
-    start_droop["control.mode"] = enum_value(fmu, "control.mode", "droop")
+    start_droop["control.mode"] = control_mode("droop")
     start_droop["layers.distributed"] = False  # droop's secondary restoration from 1 s, as the paper
     ev_droop = [Event(1.0, {"layers.distributed": True}, "droop secondary on")] + events
     res_r = simulate(fmu, t_end, H, record_names(design), start=start_droop, events=ev_droop)

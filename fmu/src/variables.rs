@@ -10,8 +10,7 @@
 //! (FMI 2.0.4 §2.2.9, `variableNamingConvention="structured"`), e.g. `'DG-1'.V`.
 //!
 //! Value references are the variables' positions in the table: they are unique across all
-//! types (so the Enumeration `control.mode`, accessed with `fmi2Get/SetInteger`, never
-//! shares a reference with another Integer), dense, and stable for a given design.
+//! types, dense, and stable for a given design.
 //!
 //! The table also fixes the GUID: [`guid`] is a 128-bit FNV-1a hash of the table's
 //! interface (every name, reference, type, causality, variability, initial, unit, start)
@@ -29,8 +28,6 @@ pub enum VarType {
     Integer,
     Boolean,
     String,
-    /// Accessed with `fmi2Get/SetInteger`; its items are [`CONTROL_MODE_ITEMS`].
-    Enumeration,
 }
 
 impl VarType {
@@ -40,7 +37,6 @@ impl VarType {
             VarType::Integer => "Integer",
             VarType::Boolean => "Boolean",
             VarType::String => "String",
-            VarType::Enumeration => "Enumeration",
         }
     }
 }
@@ -239,6 +235,7 @@ pub enum Slot {
     VRef(usize),
     Kp(usize),
     Ki(usize),
+    Kc(usize),
     /// k_ij: DG i listens to DG j.
     K(usize, usize),
     Is,
@@ -253,6 +250,17 @@ pub enum Slot {
     VIn(usize),
     /// Converter current limit i_max,i.
     IMax(usize),
+    /// `init.steady_state`: start in the steady state (true) or from V0, I_t0, I0.
+    SteadyStart,
+    /// `envelope.inside`: the load inputs lie in the design's certified envelope.
+    EnvelopeInside,
+    /// Plant data: converter resistance, inductance, filter capacitance of DG i.
+    Rt(usize),
+    Lt(usize),
+    Ct(usize),
+    /// Plant data: resistance and inductance of line l.
+    LineR(usize),
+    LineL(usize),
     // Calculated parameters and locals.
     /// u_iS = V_ri + R_ti I_rated,i I_s.
     US(usize),
@@ -277,6 +285,8 @@ pub struct Variable {
     pub start: Option<Start>,
     /// Declared lower bound (`min`), also enforced by the setter.
     pub min: Option<f64>,
+    /// Declared upper bound (`max`), also enforced by the setter.
+    pub max: Option<f64>,
     pub description: String,
     pub slot: Slot,
 }
@@ -288,7 +298,8 @@ impl Variable {
     }
 }
 
-/// The items of the `control.mode` Enumeration: (name, value, description).
+/// The values of the Integer parameter `control.mode`: (name, value, description). An
+/// Integer, not an Enumeration: libcosim and Ecos cannot set Enumerations.
 pub const CONTROL_MODE_ITEMS: [(&str, i32, &str); 2] = [
     (
         "dissipativity",
@@ -301,9 +312,6 @@ pub const CONTROL_MODE_ITEMS: [(&str, i32, &str); 2] = [
         "the droop baseline with secondary average-voltage restoration",
     ),
 ];
-
-/// Name of the Enumeration type of `control.mode` in `TypeDefinitions`.
-pub const CONTROL_MODE_TYPE: &str = "ControlMode";
 
 /// Why the table cannot be built.
 #[derive(Debug, Clone, PartialEq, Eq, thiserror::Error)]
@@ -389,6 +397,12 @@ const OUTPUT_INTEGER: Shape = Shape {
     variability: Variability::Discrete,
     initial: Some(Initial::Calculated),
 };
+const OUTPUT_BOOLEAN: Shape = Shape {
+    var_type: VarType::Boolean,
+    causality: Causality::Output,
+    variability: Variability::Discrete,
+    initial: Some(Initial::Calculated),
+};
 const FIXED_BOOLEAN: Shape = Shape {
     var_type: VarType::Boolean,
     causality: Causality::Parameter,
@@ -444,9 +458,17 @@ impl Builder {
             unit,
             start,
             min,
+            max: None,
             description,
             slot,
         });
+    }
+
+    /// Declare an upper bound (`max`) on the variable pushed last.
+    fn max_of_last(&mut self, max: f64) {
+        if let Some(v) = self.variables.last_mut() {
+            v.max = Some(max);
+        }
     }
 }
 
@@ -479,8 +501,8 @@ impl VariableTable {
                 INPUT_REAL,
                 Some(Unit::S),
                 real(d.load.conductance()),
-                Some(0.0),
-                format!("constant-impedance load conductance Y_L of {id}"),
+                None,
+                format!("constant-impedance load conductance Y_L of {id} (a negative value is set to 0 with a warning)"),
                 Slot::LoadY(i),
             );
             b.push(
@@ -488,8 +510,10 @@ impl VariableTable {
                 INPUT_REAL,
                 Some(Unit::A),
                 real(d.load.i),
-                Some(0.0),
-                format!("constant-current load of {id}"),
+                None,
+                format!(
+                    "constant-current load of {id} (negative = a current injected into the bus)"
+                ),
                 Slot::LoadI(i),
             );
             b.push(
@@ -497,8 +521,8 @@ impl VariableTable {
                 INPUT_REAL,
                 Some(Unit::W),
                 real(d.load.p),
-                Some(0.0),
-                format!("constant-power load of {id} (simulated exactly, nonlinear)"),
+                None,
+                format!("constant-power load of {id} (simulated exactly, nonlinear; negative = a constant-power source)"),
                 Slot::LoadP(i),
             );
             b.push(
@@ -642,6 +666,15 @@ impl VariableTable {
             "max - min of the per-unit currents (0 = perfect sharing)".into(),
             Slot::IpuSpread,
         );
+        b.push(
+            "envelope.inside".into(),
+            OUTPUT_BOOLEAN,
+            None,
+            None,
+            None,
+            "true while every DG's load inputs lie inside the design's certified load envelope (robust.certified_box, else robust.envelope: P >= 0, Y - P/v_min^2 >= g_lo, Y - P/v_max^2 <= g_hi; always true without a robust block); evaluated at exitInitializationMode and for the inputs held over each fmi2DoStep, crossings logged (logEnvelope)".into(),
+            Slot::EnvelopeInside,
+        );
 
         // Parameters.
         for (i, d) in m.dgs.iter().enumerate() {
@@ -673,6 +706,17 @@ impl VariableTable {
                 format!("local PI integral gain of {id} (V/(V s))"),
                 Slot::Ki(i),
             );
+            b.push(
+                format!("{}.kC", dg[i]),
+                TUNABLE_REAL,
+                Some(Unit::Ohm),
+                real(design.local[i].kc.unwrap_or(0.0)),
+                None,
+                format!(
+                    "current feedback of the local layer of {id}: kC (I_t - I_tE), I_tE = I_rated I_s (Ohm)"
+                ),
+                Slot::Kc(i),
+            );
             for (j, other) in m.dgs.iter().enumerate() {
                 let k = design.distributed.k[i][j];
                 if i != j && k != 0.0 {
@@ -697,20 +741,29 @@ impl VariableTable {
             "sharing index I_s used in u_S".into(),
             Slot::Is,
         );
+        let (first, last) = (CONTROL_MODE_ITEMS[0].1, CONTROL_MODE_ITEMS[1].1);
         b.push(
             "control.mode".into(),
             Shape {
-                var_type: VarType::Enumeration,
+                var_type: VarType::Integer,
                 causality: Causality::Parameter,
                 variability: Variability::Tunable,
                 initial: Some(Initial::Exact),
             },
             None,
-            Some(Start::Integer(CONTROL_MODE_ITEMS[0].1)),
-            None,
-            "control law: dissipativity (the paper's) or droop (the baseline)".into(),
+            Some(Start::Integer(first)),
+            Some(f64::from(first)),
+            format!(
+                "control law: {}",
+                CONTROL_MODE_ITEMS
+                    .iter()
+                    .map(|(name, value, what)| format!("{value} = {name} ({what})"))
+                    .collect::<Vec<_>>()
+                    .join(", ")
+            ),
             Slot::Mode,
         );
+        b.max_of_last(f64::from(last));
         b.push(
             "cpl.V_th".into(),
             FIXED_REAL,
@@ -756,7 +809,10 @@ impl VariableTable {
                 Some(Unit::V),
                 real(0.0),
                 None,
-                format!("initial PCC voltage of {}", d.id),
+                format!(
+                    "initial PCC voltage of {} (with init.steady_state = false)",
+                    d.id
+                ),
                 Slot::V0(i),
             );
             b.push(
@@ -765,7 +821,10 @@ impl VariableTable {
                 Some(Unit::A),
                 real(0.0),
                 None,
-                format!("initial converter current of {}", d.id),
+                format!(
+                    "initial converter current of {} (with init.steady_state = false)",
+                    d.id
+                ),
                 Slot::It0(i),
             );
         }
@@ -776,9 +835,67 @@ impl VariableTable {
                 Some(Unit::A),
                 real(0.0),
                 None,
-                format!("initial current of line {}", ln.id),
+                format!(
+                    "initial current of line {} (with init.steady_state = false)",
+                    ln.id
+                ),
                 Slot::I0(l),
             );
+        }
+
+        b.push(
+            "init.steady_state".into(),
+            Shape {
+                var_type: VarType::Boolean,
+                causality: Causality::Parameter,
+                variability: Variability::Fixed,
+                initial: Some(Initial::Exact),
+            },
+            None,
+            Some(Start::Boolean(true)),
+            None,
+            "start in the steady state (DC operating point) of the inputs and parameters in effect when initialization ends, so that outputs are flat under constant inputs; false = start from V0, I_t0, I0 (integrators and shifts at 0)".into(),
+            Slot::SteadyStart,
+        );
+        let plant_note = "plant data, fixed: the simulated plant may differ from the design's model; the certificates cover the design's value";
+        for (i, d) in m.dgs.iter().enumerate() {
+            for (suffix, unit, value, what, slot) in [
+                (
+                    "R_t",
+                    Unit::Ohm,
+                    d.r_t,
+                    "converter internal resistance",
+                    Slot::Rt(i),
+                ),
+                ("L_t", Unit::H, d.l_t, "converter inductance", Slot::Lt(i)),
+                ("C_t", Unit::F, d.c_t, "filter capacitance", Slot::Ct(i)),
+            ] {
+                b.push(
+                    format!("{}.{suffix}", dg[i]),
+                    FIXED_REAL,
+                    Some(unit),
+                    real(value),
+                    Some(0.0),
+                    format!("{what} of {} ({plant_note} {value}, > 0)", d.id),
+                    slot,
+                );
+            }
+        }
+        for (l, ln) in m.lines.iter().enumerate() {
+            for (suffix, unit, value, what, slot) in [
+                ("R", Unit::Ohm, ln.r, "resistance", Slot::LineR(l)),
+                ("L", Unit::H, ln.l, "inductance", Slot::LineL(l)),
+            ] {
+                b.push(
+                    format!("{}.{suffix}", line[l]),
+                    FIXED_REAL,
+                    Some(unit),
+                    real(value),
+                    Some(0.0),
+                    format!("{what} of line {} ({plant_note} {value}, > 0)", ln.id),
+                    slot,
+                );
+            }
         }
 
         // Calculated parameters and locals.
@@ -865,7 +982,7 @@ impl VariableTable {
         let mut text = String::new();
         for v in &self.variables {
             text.push_str(&format!(
-                "{}|{}|{}|{}|{}|{}|{}|{}|{}\n",
+                "{}|{}|{}|{}|{}|{}|{}|{}|{}|{}\n",
                 v.name,
                 v.value_reference,
                 v.var_type.as_str(),
@@ -875,6 +992,7 @@ impl VariableTable {
                 v.unit.map_or("", Unit::name),
                 v.start.map(|s| s.to_string()).unwrap_or_default(),
                 v.min.map(format_real).unwrap_or_default(),
+                v.max.map(format_real).unwrap_or_default(),
             ));
         }
         text

@@ -1,5 +1,8 @@
 """Trajectories of the FMU against an INDEPENDENT exact zero-order-hold solution.
 
+The runs start from the zero state (`init.steady_state = false`, V0 = I_t0 = I0 = 0), so
+that the start-up transient is part of what is compared.
+
 The reference is built here from `resources/design.json` alone with numpy/scipy — it
 shares no code with the FMU. State x = [V_i, I_ti, v_i per DG; I_l per line]; with the
 inputs held over a step (ZOH) the closed loop is x' = A x + c, and
@@ -28,7 +31,11 @@ from fmpy.fmi2 import FMU2Slave
 
 
 class Reference:
-    def __init__(self, design):
+    """The closed loop from the design file; `plant` overrides plant data by FMU name
+    (`DG1.C_t`, `L2.R`, ...): the simulated plant changes, the controller (u_S with the
+    design's R_t) does not."""
+
+    def __init__(self, design, plant=None):
         m = design["microgrid"]
         self.dgs = [g["id"] for g in m["dgs"]]
         self.lines = [l["id"] for l in m["lines"]]
@@ -40,6 +47,15 @@ class Reference:
         self.Ir = np.array([g["p_rated"] for g in m["dgs"]]) / m["v_nominal"]
         self.Rl = np.array([l["r"] for l in m["lines"]])
         self.Ll = np.array([l["l"] for l in m["lines"]])
+        self.R_design = self.R.copy()
+        for name, value in (plant or {}).items():
+            owner, field = name.rsplit(".", 1)
+            if owner in self.dgs:
+                arr = {"R_t": self.R, "L_t": self.Lt, "C_t": self.C}[field]
+                arr[self.dgs.index(owner)] = value
+            else:
+                arr = {"R": self.Rl, "L": self.Ll}[field]
+                arr[self.lines.index(owner)] = value
         self.B = np.zeros((n, L))
         for k, l in enumerate(m["lines"]):
             self.B[self.dgs.index(l["from"]), k] += 1
@@ -75,7 +91,8 @@ class Reference:
             for j in range(n):
                 A[It(i), It(j)] += self.K[i, j] / self.Ir[j] / self.Lt[i]
                 A[It(i), It(i)] -= self.K[i, j] / self.Ir[i] / self.Lt[i]
-            c[It(i)] = (self.Vr[i] + self.R[i] * self.Ir[i] * self.Is - self.kp[i] * self.Vr[i] + wc[i]) / self.Lt[i]
+            c[It(i)] = (self.Vr[i] + self.R_design[i] * self.Ir[i] * self.Is - self.kp[i] * self.Vr[i]
+                        + wc[i]) / self.Lt[i]
             A[vi(i), V(i)] = 1
             c[vi(i)] = -self.Vr[i]
         for l in range(L):
@@ -142,6 +159,7 @@ def schedule_for(ref, design):
         if t >= T_EVENT[2] - eps:
             wc[3] = -0.2
             wl[0] = 0.05
+            Ibar[3] = -2.0  # a negative constant-current load: 2 A injected into DG4's bus
         return Y, Ibar, wv, wc, wl
 
     return schedule
@@ -163,8 +181,13 @@ def flat_inputs(ref, u):
     return vals + list(wl)
 
 
-def run_slave(fmu, ref, schedule, h, steps):
-    """Drive the FMU call by call; returns the state components after every step."""
+# the zero start on ideal converters (the reference has no limits)
+ZERO_START = {"init.steady_state": False, "limits.enabled": False}
+
+
+def run_slave(fmu, ref, schedule, h, steps, start=None):
+    """Drive the FMU call by call from the zero state (parameters `start` set before
+    initialization too); returns the state components after every step."""
     md = read_model_description(str(fmu))
     vrs = {v.name: v.valueReference for v in md.modelVariables}
     unzip = extract(str(fmu))
@@ -172,7 +195,11 @@ def run_slave(fmu, ref, schedule, h, steps):
                       modelIdentifier=md.coSimulation.modelIdentifier, instanceName="ref")
     slave.instantiate()
     slave.setupExperiment(startTime=0.0)
-    slave.setBoolean([vrs["limits.enabled"]], [False])
+    for name, value in {**ZERO_START, **(start or {})}.items():
+        if isinstance(value, bool):
+            slave.setBoolean([vrs[name]], [value])
+        else:
+            slave.setReal([vrs[name]], [value])
     slave.enterInitializationMode()
     slave.exitInitializationMode()
     in_vrs = [vrs[n] for n in input_names(ref)]
@@ -205,6 +232,22 @@ def test_matches_the_independent_exact_zoh_solution(fmu4, h):
     ref_x = ref.simulate(sched, h, steps)
     err = assert_close(fmu_x, ref_x, 1e-8)
     print(f"h={h}: max scaled deviation from scipy expm reference {err:.2e}")
+
+
+def test_a_plant_that_differs_from_the_design_is_simulated(fmu4):
+    """The fixed plant-data parameters change the simulated plant (and nothing else: the
+    controller's u_S keeps the design's R_t); the reference is rebuilt with those values."""
+    design = fmu4.design
+    plant = {"DG1.C_t": 3.1e-3, "DG2.L_t": 7e-3, "DG3.R_t": 0.09, "L2.R": 0.07, "L2.L": 4e-3}
+    ref = Reference(design, plant)
+    h = 1e-3
+    steps = int(round(0.148 / h))
+    sched = schedule_for(ref, design)
+    fmu_x = run_slave(fmu4.fmu, ref, sched, h, steps, start=plant)
+    assert_close(fmu_x, ref.simulate(sched, h, steps), 1e-8)
+    # and it is another trajectory than the design's plant gives
+    nominal = Reference(design).simulate(sched, h, steps)
+    assert np.abs(fmu_x - nominal).max() > 1e-3
 
 
 def test_same_trajectory_at_every_step_size(fmu4):
@@ -243,8 +286,7 @@ def test_simulate_fmu_with_input_arrays(fmu4):
     signals = np.array(rows, dtype=[("time", np.float64)] + [(n, np.float64) for n in names])
     outputs = ref.names()
     res = simulate_fmu(str(fmu4.fmu), fmi_type="CoSimulation", start_time=0.0, stop_time=stop,
-                       output_interval=h, input=signals, output=outputs,
-                       start_values={"limits.enabled": False})
+                       output_interval=h, input=signals, output=outputs, start_values=ZERO_START)
     steps = int(round(stop / h))
     assert len(res) == steps + 1
     assert np.allclose(res["time"], np.arange(steps + 1) * h, rtol=0, atol=1e-12)
@@ -262,7 +304,7 @@ def test_derived_outputs_follow_from_the_state(fmu4):
     h, steps = 1e-3, 50
     res = simulate_fmu(str(fmu4.fmu), fmi_type="CoSimulation", stop_time=steps * h, output_interval=h,
                        output=[f"{g}.{s}" for g in ref.dgs for s in ("V", "I_t", "v", "I_pu", "u")]
-                       + ["V_avg", "I_pu_spread"])
+                       + ["V_avg", "I_pu_spread"], start_values=ZERO_START)
     last = res[-1]
     V = np.array([last[f"{g}.V"] for g in ref.dgs])
     It = np.array([last[f"{g}.I_t"] for g in ref.dgs])
@@ -292,8 +334,9 @@ def test_libcosim_runs_it_like_fmpy(fmu4):
     execution.add_observer(observer=observer)
     md = read_model_description(str(fmu4.fmu))
     vrs = {v.name: v.valueReference for v in md.modelVariables}
-    execution.boolean_initial_value(slave_index=index, variable_reference=vrs["limits.enabled"],
+    assert execution.boolean_initial_value(slave_index=index, variable_reference=vrs["limits.enabled"],
                                     value=False)
+    assert execution.boolean_initial_value(slave_index=index, variable_reference=vrs["init.steady_state"], value=False)
     assert execution.simulate_until(target_time=steps * h_ns)
     names = ref.names()
     values = observer.last_real_values(slave_index=index, variable_references=[vrs[n] for n in names])
@@ -344,7 +387,7 @@ def cpl_run(fmu4, from_equilibrium, h=1e-3, steps=100):
 
     eq = design["equilibrium"]
     x = np.zeros(ref.size())
-    start = {}
+    start = {"init.steady_state": False}
     if from_equilibrium:
         for i, g in enumerate(ref.dgs):
             x[3 * i], x[3 * i + 1] = eq["v_ref"][i], eq["i_t"][i]
@@ -366,8 +409,10 @@ def cpl_run(fmu4, from_equilibrium, h=1e-3, steps=100):
                       instanceName="cpl")
     slave.instantiate()
     slave.setupExperiment(startTime=0.0)
-    if start:
-        slave.setReal([vrs[n] for n in start], list(start.values()))
+    slave.setBoolean([vrs["init.steady_state"]], [False])
+    reals = {n: v for n, v in start.items() if n != "init.steady_state"}
+    if reals:
+        slave.setReal([vrs[n] for n in reals], list(reals.values()))
     slave.setBoolean([vrs["limits.enabled"]], [False])
     slave.enterInitializationMode()
     slave.exitInitializationMode()

@@ -2,7 +2,9 @@
 //! Triple-pole local PI gains and consensus gains of 40 V/pu on every physical
 //! neighbour pair; the microgrid's converter limits, on (the FMU's default).
 
-use dcmg_fmu::model::{ControlMode, ConverterLimits, DroopGains, Parameters, SecondaryGains};
+use dcmg_fmu::model::{
+    ControlMode, ConverterLimits, DroopGains, Parameters, PlantData, SecondaryGains,
+};
 use dcmg_fmu::Microgrid;
 use nalgebra::DMatrix;
 
@@ -32,6 +34,7 @@ pub fn parameters(m: &Microgrid) -> Parameters {
         v_ref: vec![m.v_nominal; n],
         kp,
         ki,
+        kc: vec![0.0; n],
         k,
         i_s: 0.7,
         mode: ControlMode::Dissipativity,
@@ -43,5 +46,6 @@ pub fn parameters(m: &Microgrid) -> Parameters {
         },
         droop: DroopGains::from_microgrid(m),
         limits: ConverterLimits::from_microgrid(m),
+        plant: PlantData::from_microgrid(m),
     }
 }

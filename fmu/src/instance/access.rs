@@ -14,9 +14,9 @@
 use super::error::FmiError;
 use super::phase::{Function, Phase};
 use super::{Data, Instance};
-use crate::model::{ControlMode, Layers, Outputs};
+use crate::model::{ControlMode, Layers, Outputs, State};
 use crate::variables::{
-    Causality, Layer, Slot, VarType, Variability, Variable, CONTROL_MODE_ITEMS,
+    format_real, Causality, Layer, Slot, VarType, Variability, Variable, CONTROL_MODE_ITEMS,
 };
 use std::fmt;
 
@@ -39,8 +39,8 @@ pub trait Kind {
     /// The getter and the setter.
     const GET: Function;
     const SET: Function;
-    /// The value of the variable in `slot` (`outputs`: computed for output slots).
-    fn read(instance: &Instance, slot: Slot, outputs: &Option<Outputs>) -> Self::Value;
+    /// The value of the variable in `slot` (`now`: computed for the slots that need it).
+    fn read(instance: &Instance, slot: Slot, now: &Option<Now>) -> Self::Value;
     /// The value to check and store.
     fn new_value(value: Self::Value) -> NewValue;
 }
@@ -58,7 +58,7 @@ macro_rules! kinds {
             const TYPE: VarType = VarType::$ty;
             const GET: Function = Function::$get;
             const SET: Function = Function::$set;
-            fn read($i: &Instance, $slot: Slot, $out: &Option<Outputs>) -> $value {
+            fn read($i: &Instance, $slot: Slot, $out: &Option<Now>) -> $value {
                 $read
             }
             fn new_value($v: $value) -> NewValue {
@@ -71,12 +71,37 @@ macro_rules! kinds {
 kinds! {
     /// `fmi2Real` variables.
     Real: f64, Real, GetReal, SetReal, |i, slot, out| i.read_real(slot, out), |v| NewValue::Real(v);
-    /// `fmi2Integer` variables (and the Enumeration `control.mode`).
+    /// `fmi2Integer` variables (`control.mode`, the `<DG>.limit` outputs).
     Integer: i32, Integer, GetInteger, SetInteger, |i, slot, out| i.read_integer(slot, out),
         |v| NewValue::Int(v);
     /// `fmi2Boolean` variables (the layer switches; any non-zero value sets true).
     Boolean: CBool, Boolean, GetBoolean, SetBoolean, |i, slot, _out| i.read_boolean(slot),
         |v| NewValue::Bool(v != 0);
+}
+
+/// The continuous state and the outputs at the instant of a get, computed once per call
+/// (before initialization ends, the state is the start state: a steady-state solve).
+pub struct Now {
+    state: State,
+    outputs: Outputs,
+}
+
+/// Does reading `slot` need [`Now`]?
+fn needs_now(slot: Slot) -> bool {
+    matches!(
+        slot,
+        Slot::V(_)
+            | Slot::It(_)
+            | Slot::Ipu(_)
+            | Slot::U(_)
+            | Slot::ILine(_)
+            | Slot::VAvg
+            | Slot::IpuSpread
+            | Slot::Integrator(_)
+            | Slot::SecondaryShift(_)
+            | Slot::DroopShift
+            | Slot::Limit(_)
+    )
 }
 
 /// The value of `control.mode` for a mode.
@@ -101,21 +126,21 @@ impl Instance {
     /// `vrs[k]`.
     pub fn get<K: Kind>(&mut self, vrs: &[u32], values: &mut [K::Value]) -> Result<(), FmiError> {
         self.check_phase(K::GET)?;
-        let wants_outputs = vrs.iter().any(|vr| {
-            self.table
-                .get(*vr)
-                .is_some_and(|v| v.causality == Causality::Output)
-        });
-        let outputs = wants_outputs.then(|| self.outputs());
+        let wants_now = vrs
+            .iter()
+            .any(|vr| self.table.get(*vr).is_some_and(|v| needs_now(v.slot)));
+        let now = wants_now.then(|| self.now());
         for (vr, value) in vrs.iter().zip(values.iter_mut()) {
             let slot = self.lookup(K::GET, *vr, K::TYPE)?.slot;
-            *value = K::read(self, slot, &outputs);
+            *value = K::read(self, slot, &now);
         }
         Ok(())
     }
 
     /// `fmi2SetReal`, `fmi2SetInteger`, `fmi2SetBoolean`: every value is checked, then they
-    /// are all stored (all or nothing).
+    /// are all stored (all or nothing). A negative `<DG>.load.Y` is stored as 0 with
+    /// fmi2Warning, logged once each time the input goes negative. The held step survives
+    /// a call that changes no stored value (an importer that sets every input every step).
     pub fn set<K: Kind>(&mut self, vrs: &[u32], values: &[K::Value]) -> Result<(), FmiError> {
         self.check_phase(K::SET)?;
         let mut checked = Vec::with_capacity(vrs.len());
@@ -127,11 +152,42 @@ impl Instance {
             self.check_converter_limit(var, &value)?;
             checked.push((var.slot, value));
         }
+        let mut changed = false;
         for (slot, value) in checked {
+            let value = match (slot, value) {
+                (Slot::LoadY(i), NewValue::Real(y)) => NewValue::Real(self.conductance(i, y)),
+                (_, value) => value,
+            };
+            changed |= store(&mut self.data, slot, value);
+        }
+        if changed {
             self.held = false;
-            store(&mut self.data, slot, value);
         }
         Ok(())
+    }
+
+    /// The conductance stored for a `load.Y` of `y` (S) set on DG i: `y`, or 0 with a warning
+    /// when `y` is negative (a negative conductance would be a source that grows with the
+    /// voltage; injections are negative `load.I` or `load.P`).
+    fn conductance(&mut self, i: usize, y: f64) -> f64 {
+        let negative = y < 0.0;
+        let first = negative && !self.data.negative_y[i];
+        self.data.negative_y[i] = negative;
+        if !negative {
+            return y;
+        }
+        let name = self
+            .table
+            .by_slot(Slot::LoadY(i))
+            .map_or_else(|| format!("load.Y of DG {i}"), |v| v.name.clone());
+        self.warn(first, || {
+            format!(
+                "{name} = {} S is negative: set to 0 (logged once until it is >= 0 again; \
+                 an injection is a negative load.I or load.P)",
+                format_real(y)
+            )
+        });
+        0.0
     }
 
     /// `fmi2GetString`: there are no String variables, so any reference is unknown.
@@ -152,8 +208,7 @@ impl Instance {
         Ok(())
     }
 
-    /// The variable of `vr`, if its type is `requested` (an Enumeration is read and written
-    /// as an Integer).
+    /// The variable of `vr`, if its type is `requested`.
     fn lookup(
         &self,
         function: Function,
@@ -164,9 +219,7 @@ impl Instance {
             function: function.name(),
             vr,
         })?;
-        let compatible = var.var_type == requested
-            || (requested == VarType::Integer && var.var_type == VarType::Enumeration);
-        if !compatible {
+        if var.var_type != requested {
             return Err(FmiError::WrongType {
                 function: function.name(),
                 vr,
@@ -178,22 +231,25 @@ impl Instance {
         Ok(var)
     }
 
-    fn read_real(&self, slot: Slot, out: &Option<Outputs>) -> f64 {
+    /// The continuous state and outputs now.
+    fn now(&self) -> Now {
+        let state = self.current_state();
+        let outputs = self
+            .sim
+            .outputs(&state, &self.data.params, &self.data.inputs);
+        Now { state, outputs }
+    }
+
+    fn read_real(&self, slot: Slot, now: &Option<Now>) -> f64 {
         let d = &self.data;
-        let is_output = matches!(
-            slot,
-            Slot::V(_)
-                | Slot::It(_)
-                | Slot::Ipu(_)
-                | Slot::U(_)
-                | Slot::ILine(_)
-                | Slot::VAvg
-                | Slot::IpuSpread
-        );
-        if is_output && out.is_none() {
-            return self.read_real(slot, &Some(self.outputs()));
+        if needs_now(slot) && now.is_none() {
+            return self.read_real(slot, &Some(self.now()));
         }
-        let o = || out.as_ref().expect("computed above for output slots");
+        let now = || {
+            now.as_ref()
+                .expect("computed above for the slots that need it")
+        };
+        let o = || &now().outputs;
         match slot {
             Slot::LoadY(i) => d.inputs.load_y[i],
             Slot::LoadI(i) => d.inputs.load_i[i],
@@ -211,6 +267,7 @@ impl Instance {
             Slot::VRef(i) => d.params.v_ref[i],
             Slot::Kp(i) => d.params.kp[i],
             Slot::Ki(i) => d.params.ki[i],
+            Slot::Kc(i) => d.params.kc[i],
             Slot::K(i, j) => d.params.k[(i, j)],
             Slot::Is => d.params.i_s,
             Slot::CplVth => d.params.cpl_v_th,
@@ -219,24 +276,34 @@ impl Instance {
             Slot::I0(l) => d.init.i0[l],
             Slot::VIn(i) => d.params.limits.v_in[i],
             Slot::IMax(i) => d.params.limits.i_max[i],
+            Slot::Rt(i) => d.params.plant.r_t[i],
+            Slot::Lt(i) => d.params.plant.l_t[i],
+            Slot::Ct(i) => d.params.plant.c_t[i],
+            Slot::LineR(l) => d.params.plant.line_r[l],
+            Slot::LineL(l) => d.params.plant.line_l[l],
             Slot::US(i) => {
                 let dg = &self.design.microgrid.dgs[i];
                 let i_rated = dg.p_rated / self.design.microgrid.v_nominal;
                 d.params.v_ref[i] + dg.r_t * i_rated * d.params.i_s
             }
-            Slot::Integrator(i) => self.current_state().v_int[i],
-            Slot::SecondaryShift(i) => self.current_state().z[i],
-            Slot::DroopShift => self.current_state().delta,
-            Slot::Layer(_) | Slot::Mode | Slot::Limit(_) | Slot::LimitsEnabled => f64::NAN,
+            Slot::Integrator(i) => now().state.v_int[i],
+            Slot::SecondaryShift(i) => now().state.z[i],
+            Slot::DroopShift => now().state.delta,
+            Slot::Layer(_)
+            | Slot::Mode
+            | Slot::Limit(_)
+            | Slot::LimitsEnabled
+            | Slot::SteadyStart
+            | Slot::EnvelopeInside => f64::NAN,
         }
     }
 
-    fn read_integer(&self, slot: Slot, out: &Option<Outputs>) -> i32 {
+    fn read_integer(&self, slot: Slot, now: &Option<Now>) -> i32 {
         match slot {
             Slot::Mode => mode_value(self.data.params.mode),
-            Slot::Limit(i) => match out {
-                Some(o) => o.limit[i],
-                None => self.outputs().limit[i],
+            Slot::Limit(i) => match now {
+                Some(n) => n.outputs.limit[i],
+                None => self.now().outputs.limit[i],
             },
             _ => 0,
         }
@@ -250,6 +317,11 @@ impl Instance {
             Slot::Layer(Layer::Distributed) => layers.distributed,
             Slot::Layer(Layer::Secondary) => layers.secondary,
             Slot::LimitsEnabled => self.data.params.limits.enabled,
+            Slot::SteadyStart => self.data.init.steady_state,
+            Slot::EnvelopeInside => match self.data.phase {
+                Phase::Instantiated | Phase::InitializationMode => self.envelope_inside_now(),
+                _ => self.data.envelope_inside,
+            },
             _ => false,
         })
     }
@@ -303,12 +375,28 @@ impl Instance {
     }
 }
 
-/// Is `value` acceptable for `var` (finite, not below its `min`, a declared item)?
+/// Is `value` acceptable for `var` (finite, within its `min` and `max`)?
 fn check_value(var: &Variable, value: &NewValue) -> Result<(), FmiError> {
     match *value {
         NewValue::Real(x) => {
             if !x.is_finite() {
                 return Err(FmiError::NonFinite {
+                    name: var.name.clone(),
+                    value: x,
+                });
+            }
+            let positive = matches!(
+                var.slot,
+                Slot::VRef(_)
+                    | Slot::CplVth
+                    | Slot::Rt(_)
+                    | Slot::Lt(_)
+                    | Slot::Ct(_)
+                    | Slot::LineR(_)
+                    | Slot::LineL(_)
+            );
+            if positive && x <= 0.0 {
+                return Err(FmiError::NotPositive {
                     name: var.name.clone(),
                     value: x,
                 });
@@ -324,7 +412,7 @@ fn check_value(var: &Variable, value: &NewValue) -> Result<(), FmiError> {
             }
             if matches!(
                 var.slot,
-                Slot::VRef(_) | Slot::CplVth | Slot::VIn(_) | Slot::IMax(_)
+                Slot::VIn(_) | Slot::IMax(_)
             ) && x <= 0.0
             {
                 return Err(FmiError::BelowMin {
@@ -335,14 +423,20 @@ fn check_value(var: &Variable, value: &NewValue) -> Result<(), FmiError> {
             }
         }
         NewValue::Int(v) => {
-            if var.slot == Slot::Mode && !CONTROL_MODE_ITEMS.iter().any(|it| it.1 == v) {
-                return Err(FmiError::BadEnum {
-                    name: var.name.clone(),
-                    allowed: CONTROL_MODE_ITEMS
+            let x = f64::from(v);
+            if var.min.is_some_and(|min| x < min) || var.max.is_some_and(|max| x > max) {
+                let allowed = if var.slot == Slot::Mode {
+                    CONTROL_MODE_ITEMS
                         .iter()
                         .map(|(n, v, _)| format!("{v} ({n})"))
                         .collect::<Vec<_>>()
-                        .join(", "),
+                        .join(", ")
+                } else {
+                    format!("{:?} … {:?}", var.min, var.max)
+                };
+                return Err(FmiError::BadChoice {
+                    name: var.name.clone(),
+                    allowed,
                     value: v,
                 });
             }
@@ -352,38 +446,68 @@ fn check_value(var: &Variable, value: &NewValue) -> Result<(), FmiError> {
     Ok(())
 }
 
-/// Store a checked value in its slot.
-fn store(d: &mut Data, slot: Slot, value: NewValue) {
-    match (slot, value) {
-        (Slot::LoadY(i), NewValue::Real(x)) => d.inputs.load_y[i] = x,
-        (Slot::LoadI(i), NewValue::Real(x)) => d.inputs.load_i[i] = x,
-        (Slot::LoadP(i), NewValue::Real(x)) => d.inputs.load_p[i] = x,
-        (Slot::Wv(i), NewValue::Real(x)) => d.inputs.w_v[i] = x,
-        (Slot::Wc(i), NewValue::Real(x)) => d.inputs.w_c[i] = x,
-        (Slot::WLine(l), NewValue::Real(x)) => d.inputs.w_line[l] = x,
-        (Slot::VRef(i), NewValue::Real(x)) => d.params.v_ref[i] = x,
-        (Slot::Kp(i), NewValue::Real(x)) => d.params.kp[i] = x,
-        (Slot::Ki(i), NewValue::Real(x)) => d.params.ki[i] = x,
-        (Slot::K(i, j), NewValue::Real(x)) => d.params.k[(i, j)] = x,
-        (Slot::Is, NewValue::Real(x)) => d.params.i_s = x,
-        (Slot::CplVth, NewValue::Real(x)) => d.params.cpl_v_th = x,
-        (Slot::V0(i), NewValue::Real(x)) => d.init.v0[i] = x,
-        (Slot::It0(i), NewValue::Real(x)) => d.init.it0[i] = x,
-        (Slot::I0(l), NewValue::Real(x)) => d.init.i0[l] = x,
-        (Slot::VIn(i), NewValue::Real(x)) => d.params.limits.v_in[i] = x,
-        (Slot::IMax(i), NewValue::Real(x)) => d.params.limits.i_max[i] = x,
-        (Slot::LimitsEnabled, NewValue::Bool(b)) => d.params.limits.enabled = b,
-        (Slot::Mode, NewValue::Int(v)) => d.params.mode = mode_from_value(v),
-        (Slot::Layer(layer), NewValue::Bool(b)) => {
-            let layers: &mut Layers = &mut d.inputs.layers;
-            match layer {
-                Layer::SteadyState => layers.steady_state = b,
-                Layer::Local => layers.local = b,
-                Layer::Distributed => layers.distributed = b,
-                Layer::Secondary => layers.secondary = b,
-            }
+/// Store a checked value in its slot; true if the stored value changed (bit for bit).
+fn store(d: &mut Data, slot: Slot, value: NewValue) -> bool {
+    match value {
+        NewValue::Real(x) => real_slot(d, slot).is_some_and(|r| {
+            let changed = r.to_bits() != x.to_bits();
+            *r = x;
+            changed
+        }),
+        NewValue::Int(v) if slot == Slot::Mode => {
+            let mode = mode_from_value(v);
+            let changed = d.params.mode != mode;
+            d.params.mode = mode;
+            changed
         }
-        // Unreachable: `check_settable` refuses every other slot and `lookup` the types.
-        _ => {}
+        NewValue::Bool(b) => {
+            let layers: &mut Layers = &mut d.inputs.layers;
+            let target = match slot {
+                Slot::Layer(Layer::SteadyState) => &mut layers.steady_state,
+                Slot::Layer(Layer::Local) => &mut layers.local,
+                Slot::Layer(Layer::Distributed) => &mut layers.distributed,
+                Slot::Layer(Layer::Secondary) => &mut layers.secondary,
+                Slot::SteadyStart => &mut d.init.steady_state,
+                Slot::LimitsEnabled => &mut d.params.limits.enabled,
+                // Unreachable: `lookup` refuses every other Boolean slot.
+                _ => return false,
+            };
+            let changed = *target != b;
+            *target = b;
+            changed
+        }
+        // Unreachable: `lookup` refuses every other Integer slot.
+        NewValue::Int(_) => false,
     }
+}
+
+/// The field of a settable Real slot (`None`: not a settable Real; `check_settable`
+/// refuses those before anything is stored).
+fn real_slot(d: &mut Data, slot: Slot) -> Option<&mut f64> {
+    Some(match slot {
+        Slot::LoadY(i) => &mut d.inputs.load_y[i],
+        Slot::LoadI(i) => &mut d.inputs.load_i[i],
+        Slot::LoadP(i) => &mut d.inputs.load_p[i],
+        Slot::Wv(i) => &mut d.inputs.w_v[i],
+        Slot::Wc(i) => &mut d.inputs.w_c[i],
+        Slot::WLine(l) => &mut d.inputs.w_line[l],
+        Slot::VRef(i) => &mut d.params.v_ref[i],
+        Slot::Kp(i) => &mut d.params.kp[i],
+        Slot::Ki(i) => &mut d.params.ki[i],
+        Slot::Kc(i) => &mut d.params.kc[i],
+        Slot::K(i, j) => &mut d.params.k[(i, j)],
+        Slot::Is => &mut d.params.i_s,
+        Slot::CplVth => &mut d.params.cpl_v_th,
+        Slot::V0(i) => &mut d.init.v0[i],
+        Slot::It0(i) => &mut d.init.it0[i],
+        Slot::I0(l) => &mut d.init.i0[l],
+        Slot::Rt(i) => &mut d.params.plant.r_t[i],
+        Slot::Lt(i) => &mut d.params.plant.l_t[i],
+        Slot::Ct(i) => &mut d.params.plant.c_t[i],
+        Slot::LineR(l) => &mut d.params.plant.line_r[l],
+        Slot::LineL(l) => &mut d.params.plant.line_l[l],
+        Slot::VIn(i) => &mut d.params.limits.v_in[i],
+        Slot::IMax(i) => &mut d.params.limits.i_max[i],
+        _ => return None,
+    })
 }

@@ -25,6 +25,12 @@ pub enum LogCategory {
     Discard,
     /// Internal failures (a caught panic; always sent).
     Fatal,
+    /// Values the FMU corrected, with fmi2Warning (a negative load conductance; always
+    /// sent, once per event).
+    Warning,
+    /// The load inputs leaving or re-entering the design's certified envelope (status OK;
+    /// always sent, once per crossing).
+    Envelope,
     /// Every call with its arguments (debug logging).
     Calls,
     /// Integrator statistics of each communication step (debug logging).
@@ -32,10 +38,12 @@ pub enum LogCategory {
 }
 
 impl LogCategory {
-    pub const ALL: [LogCategory; 5] = [
+    pub const ALL: [LogCategory; 7] = [
         LogCategory::Error,
         LogCategory::Discard,
         LogCategory::Fatal,
+        LogCategory::Warning,
+        LogCategory::Envelope,
         LogCategory::Calls,
         LogCategory::Step,
     ];
@@ -45,6 +53,8 @@ impl LogCategory {
             LogCategory::Error => "logStatusError",
             LogCategory::Discard => "logStatusDiscard",
             LogCategory::Fatal => "logStatusFatal",
+            LogCategory::Warning => "logStatusWarning",
+            LogCategory::Envelope => "logEnvelope",
             LogCategory::Calls => "logCalls",
             LogCategory::Step => "logStep",
         }
@@ -57,16 +67,31 @@ impl LogCategory {
                 "communication steps the model could not complete (always logged)"
             }
             LogCategory::Fatal => "internal failures (always logged)",
-            LogCategory::Calls => "every FMI call with its arguments",
-            LogCategory::Step => "integrator statistics of every communication step",
+            LogCategory::Warning => {
+                "values corrected with fmi2Warning, once each time it happens (always logged)"
+            }
+            LogCategory::Envelope => {
+                "the load inputs leaving or re-entering the design's certified load envelope, once per crossing (always logged)"
+            }
+            LogCategory::Calls => {
+                "every FMI call with its arguments (only when named in fmi2SetDebugLogging)"
+            }
+            LogCategory::Step => {
+                "integrator statistics of every communication step (only when named in fmi2SetDebugLogging)"
+            }
         }
     }
 
-    /// Categories sent whether or not debug logging is on.
+    /// Categories sent whether or not debug logging is on: the status categories, whose
+    /// lines are one per event, never one per step.
     pub(crate) fn always(self) -> bool {
         matches!(
             self,
-            LogCategory::Error | LogCategory::Discard | LogCategory::Fatal
+            LogCategory::Error
+                | LogCategory::Discard
+                | LogCategory::Fatal
+                | LogCategory::Warning
+                | LogCategory::Envelope
         )
     }
 
@@ -121,8 +146,10 @@ pub enum FmiError {
     NonFinite { name: String, value: f64 },
     #[error("{name} must be >= {min}, got {value}")]
     BelowMin { name: String, min: f64, value: f64 },
+    #[error("{name} must be > 0, got {value}")]
+    NotPositive { name: String, value: f64 },
     #[error("{name} must be one of {allowed}, got {value}")]
-    BadEnum {
+    BadChoice {
         name: String,
         allowed: String,
         value: i32,

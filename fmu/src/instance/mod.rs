@@ -43,15 +43,18 @@ pub use phase::{Function, Phase};
 pub use snapshot::{SERIAL_MAGIC, SERIAL_VERSION};
 
 use crate::design::Design;
-use crate::model::{Inputs, ModelError, Outputs, Parameters, Simulator, State};
+use crate::envelope::Envelope;
+use crate::model::{Inputs, ModelError, Parameters, Simulator, State};
 use crate::variables::{guid, VariableTable};
 use std::collections::HashMap;
 use std::fmt;
 use std::sync::atomic::{AtomicU64, Ordering};
 
-/// The initial values of the continuous states (parameters `V0`, `I_t0`, `I0`).
+/// How the continuous state starts: `init.steady_state`, and the initial values
+/// (parameters `V0`, `I_t0`, `I0`) used when it is false.
 #[derive(Debug, Clone, PartialEq)]
 pub(crate) struct InitialValues {
+    steady_state: bool,
     v0: Vec<f64>,
     it0: Vec<f64>,
     i0: Vec<f64>,
@@ -67,6 +70,12 @@ pub(crate) struct Data {
     params: Parameters,
     init: InitialValues,
     state: State,
+    /// Per DG: was the last `load.Y` set negative (and stored as 0)? A warning is logged
+    /// only when this becomes true.
+    negative_y: Vec<bool>,
+    /// The `envelope.inside` output: were the load inputs inside the design's certified
+    /// envelope at exitInitializationMode / over the last step?
+    envelope_inside: bool,
 }
 
 /// Handles of FMU states, unique in the process (never 0).
@@ -79,6 +88,8 @@ pub struct Instance {
     table: VariableTable,
     guid: String,
     sim: Simulator,
+    /// The design's certified load envelope (`None`: no robust block, always inside).
+    envelope: Option<Envelope>,
     data: Data,
     /// True while the parameters and inputs are those of the last successful `fmi2DoStep`
     /// (cleared by every store, `fmi2Reset` and `fmi2SetFMUstate`): the next step may then
@@ -86,8 +97,12 @@ pub struct Instance {
     held: bool,
     snapshots: HashMap<u64, Data>,
     logging_on: bool,
-    categories: [bool; 5],
+    /// The debug categories (`logCalls`, `logStep`) named in `fmi2SetDebugLogging`; the
+    /// status categories are sent regardless ([`LogCategory::always`]).
+    categories: [bool; LogCategory::ALL.len()],
     log: Vec<LogRecord>,
+    /// Set when the current call corrected a value: it then reports fmi2Warning.
+    warned: bool,
 }
 
 impl fmt::Debug for Instance {
@@ -112,15 +127,18 @@ impl Data {
             inputs: Inputs::from_microgrid(m),
             params: Parameters::from_design(design),
             init: InitialValues {
+                steady_state: true,
                 v0: vec![0.0; n],
                 it0: vec![0.0; n],
                 i0: vec![0.0; l],
             },
             state: State::zeros(n, l),
+            negative_y: vec![false; n],
+            envelope_inside: true,
         }
     }
 
-    /// The state at the start: the initial values, integrators and shifts at zero.
+    /// The state the initial values give: V0, I_t0, I0, integrators and shifts at zero.
     fn initial_state(&self) -> State {
         let mut s = State::zeros(self.init.v0.len(), self.init.i0.len());
         s.v.clone_from(&self.init.v0);
@@ -152,18 +170,21 @@ impl Instance {
         }
         let sim = Simulator::new(&design.microgrid);
         let data = Data::from_design(&design);
+        let envelope = Envelope::from_design(&design);
         Ok(Instance {
             name: name.to_string(),
             design,
             table,
             guid,
             sim,
+            envelope,
             data,
             held: false,
             snapshots: HashMap::new(),
             logging_on: false,
-            categories: [true; 5],
+            categories: [false; LogCategory::ALL.len()],
             log: Vec::new(),
+            warned: false,
         })
     }
 
@@ -212,6 +233,16 @@ impl Instance {
         }
     }
 
+    /// Report fmi2Warning for the current call and log `message` (category
+    /// `logStatusWarning`, always sent); `log` false: the warning repeats one already logged.
+    pub(crate) fn warn(&mut self, log: bool, message: impl FnOnce() -> String) {
+        self.warned = true;
+        if log {
+            let text = message();
+            self.emit(Status::Warning, LogCategory::Warning, text);
+        }
+    }
+
     /// Log a call with its arguments (category `logCalls`, debug logging only). The text is
     /// built only when it will be sent.
     pub fn log_call(&mut self, message: impl FnOnce() -> String) {
@@ -233,11 +264,14 @@ impl Instance {
         }
     }
 
-    /// THE conversion of a call's result into its FMI status: an error is logged in its
-    /// category and moves the instance into `error` (fmi2Error) or `fatal` (fmi2Fatal);
+    /// THE conversion of a call's result into its FMI status: success is fmi2OK, or
+    /// fmi2Warning when the call corrected a value ([`Instance::warn`]); an error is logged in
+    /// its category and moves the instance into `error` (fmi2Error) or `fatal` (fmi2Fatal);
     /// fmi2Discard from `fmi2DoStep` leaves it in `stepFailed` (set by [`Instance::do_step`]).
     pub fn conclude<T>(&mut self, result: Result<T, FmiError>) -> (Status, Option<T>) {
+        let warned = std::mem::take(&mut self.warned);
         match result {
+            Ok(value) if warned => (Status::Warning, Some(value)),
             Ok(value) => (Status::Ok, Some(value)),
             Err(e) => {
                 let status = e.status();
@@ -268,10 +302,13 @@ impl Instance {
         }));
     }
 
-    /// `fmi2SetDebugLogging`: `categories` empty means all of them.
+    /// `fmi2SetDebugLogging`. On: the named categories are sent from now on, the others
+    /// not; with none named, only the status categories (which are always sent), so that
+    /// `logCalls` and `logStep` — one line per call or per step — need to be asked for by
+    /// name. Off: the named categories stop; with none named, all debug logging stops.
     pub fn set_debug_logging(&mut self, on: bool, categories: &[&str]) -> Result<(), FmiError> {
         self.check_phase(Function::SetDebugLogging)?;
-        let mut selected = [categories.is_empty(); 5];
+        let mut selected = [false; LogCategory::ALL.len()];
         for name in categories {
             let category = LogCategory::ALL
                 .iter()
@@ -285,21 +322,22 @@ impl Instance {
                 })?;
             selected[category.index()] = true;
         }
-        self.logging_on = on;
         if on {
+            self.logging_on = true;
             self.categories = selected;
-        } else if !categories.is_empty() {
-            for (i, s) in selected.iter().enumerate() {
-                if *s {
-                    self.categories[i] = false;
-                }
+        } else if categories.is_empty() {
+            self.logging_on = false;
+            self.categories = [false; LogCategory::ALL.len()];
+        } else {
+            for (c, s) in self.categories.iter_mut().zip(selected) {
+                *c &= !s;
             }
-            self.logging_on = self.categories.iter().any(|c| *c);
         }
         Ok(())
     }
 
-    /// Start debug logging at instantiation (`loggingOn`).
+    /// Debug logging at instantiation (`loggingOn`): the status categories only, until
+    /// `fmi2SetDebugLogging` names others.
     pub fn set_logging_on(&mut self, on: bool) {
         self.logging_on = on;
     }
@@ -339,16 +377,82 @@ impl Instance {
         Ok(())
     }
 
-    /// `fmi2ExitInitializationMode`: the continuous state starts from the initial values.
+    /// `fmi2ExitInitializationMode`: the continuous state starts in the steady state of the
+    /// inputs and parameters in effect (`init.steady_state`, [`Simulator::steady_state`];
+    /// refused with the reason if there is none), or from the initial values.
     pub fn exit_initialization_mode(&mut self) -> Result<(), FmiError> {
         self.check_phase(Function::ExitInitializationMode)?;
-        let state = self.data.initial_state();
-        self.sim
-            .check(&state, &self.data.params, &self.data.inputs)
+        let state = self
+            .start_state()
             .map_err(|e| model_error(Function::ExitInitializationMode, &e))?;
         self.data.state = state;
         self.data.phase = Phase::StepComplete;
+        self.data.envelope_inside = true;
+        self.check_envelope();
         Ok(())
+    }
+
+    /// `envelope.inside` for the inputs held now, without logging (what the output shows
+    /// before initialization ends).
+    pub(crate) fn envelope_inside_now(&self) -> bool {
+        let u = &self.data.inputs;
+        self.envelope
+            .as_ref()
+            .is_none_or(|env| env.all_inside(&u.load_y, &u.load_p))
+    }
+
+    /// Evaluate `envelope.inside` for the inputs held now; log a crossing (category
+    /// `logEnvelope`, status OK) naming the DGs outside and their values.
+    fn check_envelope(&mut self) {
+        let Some(env) = &self.envelope else {
+            return;
+        };
+        let u = &self.data.inputs;
+        let inside = env.all_inside(&u.load_y, &u.load_p);
+        if inside == self.data.envelope_inside {
+            return;
+        }
+        self.data.envelope_inside = inside;
+        let t = self.data.time;
+        let message = if inside {
+            format!("t = {t}: the load inputs are back inside the certified load envelope")
+        } else {
+            let ids = &self.design.microgrid.dgs;
+            let what: Vec<String> = env
+                .outside(&u.load_y, &u.load_p)
+                .iter()
+                .map(|&i| {
+                    let (lo, hi) = env.conductance_range(u.load_y[i], u.load_p[i]);
+                    format!(
+                        "{}.load.Y = {} S, {}.load.P = {} W (g from {lo} to {hi} S, certified [{}, {}] S, P >= 0)",
+                        ids[i].id, u.load_y[i], ids[i].id, u.load_p[i], env.g_lo[i], env.g_hi[i]
+                    )
+                })
+                .collect();
+            format!(
+                "t = {t}: the load inputs left the certified load envelope: {}",
+                what.join("; ")
+            )
+        };
+        self.emit(Status::Ok, LogCategory::Envelope, message);
+    }
+
+    /// The state the instance starts in (see [`Instance::exit_initialization_mode`]).
+    fn start_state(&self) -> Result<State, ModelError> {
+        let d = &self.data;
+        let initial = d.initial_state();
+        self.sim.check(&initial, &d.params, &d.inputs)?;
+        if !d.init.steady_state {
+            return Ok(initial);
+        }
+        // Newton's start (constant-power loads): the design's equilibrium, v = 0
+        let eq = &self.design.equilibrium;
+        let mut guess = initial.clone();
+        guess.v.clone_from(&eq.v_ref);
+        guess.i_t.clone_from(&eq.i_t);
+        guess.i_line.clone_from(&eq.i_line);
+        self.sim
+            .steady_state(&d.params, &d.inputs, &initial, &guess)
     }
 
     /// `fmi2Terminate`.
@@ -368,17 +472,15 @@ impl Instance {
     }
 
     /// The continuous state as the outputs see it now: before `exitInitializationMode` it is
-    /// the one the initial values give.
+    /// the one it would start in (the initial values where no steady state exists yet: the
+    /// refusal comes with `fmi2ExitInitializationMode`).
     fn current_state(&self) -> State {
         match self.data.phase {
-            Phase::Instantiated | Phase::InitializationMode => self.data.initial_state(),
+            Phase::Instantiated | Phase::InitializationMode => self
+                .start_state()
+                .unwrap_or_else(|_| self.data.initial_state()),
             _ => self.data.state.clone(),
         }
-    }
-
-    fn outputs(&self) -> Outputs {
-        self.sim
-            .outputs(&self.current_state(), &self.data.params, &self.data.inputs)
     }
 
     /// `fmi2DoStep` (synchronous).
@@ -398,6 +500,10 @@ impl Instance {
             if t + h > stop + 1e-12 * stop.abs().max(1.0) {
                 return Err(FmiError::PastStopTime { t, h, stop });
             }
+        }
+        if !self.held {
+            // held parameters and inputs: the envelope test gives what it gave last step
+            self.check_envelope();
         }
         // the state is left alone on error (Simulator::step's contract)
         let d = &mut self.data;
@@ -718,6 +824,159 @@ mod tests {
         assert_eq!((status, inst.phase()), (Status::Error, Phase::Fatal));
     }
 
+    /// With `loggingOn` only the status categories are sent; `logCalls` and `logStep` only
+    /// once named, and they stop when named again with logging off.
+    #[test]
+    fn debug_categories_are_sent_only_when_named() {
+        let mut inst = in_phase(Phase::StepComplete).unwrap();
+        inst.set_logging_on(true);
+        let mut t = 0.0;
+        let mut step = |inst: &mut Instance| {
+            inst.log_call(|| "fmi2DoStep".to_string());
+            inst.do_step(t, 1e-4).unwrap();
+            t += 1e-4;
+            inst.take_log()
+        };
+        for _ in 0..100 {
+            assert_eq!(step(&mut inst), vec![]);
+        }
+        inst.set_debug_logging(true, &[]).unwrap();
+        assert_eq!(step(&mut inst), vec![]);
+        inst.set_debug_logging(true, &["logStep"]).unwrap();
+        let log = step(&mut inst);
+        assert_eq!(log.len(), 1);
+        assert_eq!(log[0].category, LogCategory::Step);
+        inst.set_debug_logging(true, &["logCalls", "logStep"])
+            .unwrap();
+        let log = step(&mut inst);
+        let categories: Vec<_> = log.iter().map(|r| r.category).collect();
+        assert_eq!(categories, [LogCategory::Calls, LogCategory::Step]);
+        inst.set_debug_logging(false, &["logStep"]).unwrap();
+        let categories: Vec<_> = step(&mut inst).iter().map(|r| r.category).collect();
+        assert_eq!(categories, [LogCategory::Calls]);
+        inst.set_debug_logging(false, &[]).unwrap();
+        assert_eq!(step(&mut inst), vec![]);
+        // a status category is sent with logging off
+        let result = inst.do_step(0.0, -1.0);
+        let (status, _) = inst.conclude(result);
+        assert_eq!(status, Status::Error);
+        assert_eq!(inst.take_log()[0].category, LogCategory::Error);
+    }
+
+    /// Setting the values already held keeps the held step (the same bits as not setting
+    /// them); a changed value is never missed, even one set to its previous value again.
+    #[test]
+    fn repeated_sets_of_the_held_values_keep_the_held_step_and_changes_take_effect() {
+        let vr = |inst: &Instance, name: &str| inst.table().by_name(name).unwrap().value_reference;
+        let run = |changes: &[(usize, f64)], every_step: bool| {
+            let mut inst = in_phase(Phase::StepComplete).unwrap();
+            let (i, v) = (vr(&inst, "DG1.load.I"), vr(&inst, "DG1.V"));
+            let mut load = 3.0;
+            let mut out = Vec::new();
+            for k in 0..40 {
+                if let Some(&(_, x)) = changes.iter().find(|c| c.0 == k) {
+                    load = x;
+                    inst.set::<Real>(&[i], &[x]).unwrap();
+                } else if every_step {
+                    inst.set::<Real>(&[i], &[load]).unwrap();
+                }
+                inst.do_step(k as f64 * 1e-3, 1e-3).unwrap();
+                let mut x = [0.0];
+                inst.get::<Real>(&[v], &mut x).unwrap();
+                out.push(x[0].to_bits());
+            }
+            out
+        };
+        assert_eq!(run(&[], true), run(&[], false));
+        let changed = run(&[(10, 5.0), (20, 3.0)], true);
+        assert_eq!(changed, run(&[(10, 5.0), (20, 3.0)], false));
+        let quiet = run(&[], false);
+        assert_eq!(changed[..10], quiet[..10]);
+        assert!(changed[10..].iter().zip(&quiet[10..]).all(|(a, b)| a != b));
+    }
+
+    /// The plant data are fixed parameters > 0: refused by name otherwise, settable until
+    /// initialization ends, and what the simulation uses.
+    #[test]
+    fn plant_data_are_fixed_positive_parameters() {
+        let mut inst = instance();
+        let vr = |inst: &Instance, name: &str| inst.table().by_name(name).unwrap().value_reference;
+        for (name, value, want) in [
+            ("DG1.R_t", 0.0, "DG1.R_t must be > 0, got 0"),
+            ("L2.L", -1e-3, "L2.L must be > 0, got -0.001"),
+            ("DG3.C_t", f64::NAN, "DG3.C_t must be finite, got NaN"),
+            ("L1.R", f64::INFINITY, "L1.R must be finite, got inf"),
+        ] {
+            let e = inst.set::<Real>(&[vr(&inst, name)], &[value]).unwrap_err();
+            assert_eq!(e.to_string(), want);
+        }
+        let lt = vr(&inst, "DG2.L_t");
+        inst.set::<Real>(&[lt], &[0.02]).unwrap();
+        inst.enter_initialization_mode().unwrap();
+        inst.exit_initialization_mode().unwrap();
+        let mut x = [0.0];
+        inst.get::<Real>(&[lt], &mut x).unwrap();
+        assert_eq!(x, [0.02]);
+        assert_eq!(inst.data.params.plant.l_t[1], 0.02);
+        let e = inst.set::<Real>(&[lt], &[0.03]).unwrap_err();
+        assert!(matches!(e, FmiError::NotSettable { .. }), "{e}");
+    }
+
+    /// `init.steady_state`: true (the default) starts in the design's equilibrium — visible
+    /// in initialization mode already — false from V0, I_t0, I0; a loop without a steady
+    /// state is refused at fmi2ExitInitializationMode with the reason.
+    #[test]
+    fn the_start_state_follows_init_steady_state() {
+        let vr = |inst: &Instance, name: &str| inst.table().by_name(name).unwrap().value_reference;
+        let read = |inst: &mut Instance, names: &[&str]| {
+            let vrs: Vec<u32> = names.iter().map(|n| vr(inst, n)).collect();
+            let mut x = vec![0.0; vrs.len()];
+            inst.get::<Real>(&vrs, &mut x).unwrap();
+            x
+        };
+        let names = ["DG1.V", "DG4.I_t", "L2.I", "DG3.u"];
+        let mut inst = instance();
+        let eq = inst.design.equilibrium.clone();
+        let want = [eq.v_ref[0], eq.i_t[3], eq.i_line[1], eq.u_s[2]];
+        inst.enter_initialization_mode().unwrap();
+        let before = read(&mut inst, &names);
+        inst.exit_initialization_mode().unwrap();
+        let after = read(&mut inst, &names);
+        for (k, w) in want.iter().enumerate() {
+            assert!(
+                (before[k] - w).abs() < 1e-12 * w.abs(),
+                "{}: {} vs {w}",
+                names[k],
+                before[k]
+            );
+            assert_eq!(after[k], before[k]);
+        }
+        // false: the initial values (V0 = 0 …, u = u_S + kP (0 − V_r))
+        let mut inst = instance();
+        let flag = vr(&inst, "init.steady_state");
+        inst.set::<Boolean>(&[flag], &[0]).unwrap();
+        inst.enter_initialization_mode().unwrap();
+        inst.exit_initialization_mode().unwrap();
+        assert_eq!(read(&mut inst, &names[..3]), [0.0; 3]);
+        let mut b = [1];
+        inst.get::<Boolean>(&[flag], &mut b).unwrap();
+        assert_eq!(b, [0]);
+        // no steady state: refused at the end of initialization, naming why
+        let mut inst = instance();
+        let ki = vr(&inst, "DG2.kI");
+        inst.set::<Real>(&[ki], &[0.0]).unwrap();
+        inst.enter_initialization_mode().unwrap();
+        let result = inst.exit_initialization_mode();
+        let (status, _) = inst.conclude(result);
+        assert_eq!((status, inst.phase()), (Status::Error, Phase::Error));
+        let log = inst.take_log();
+        assert!(log[0].message.starts_with("fmi2ExitInitializationMode: init.steady_state: no DC operating point: the DC equations are singular"), "{log:?}");
+        assert!(
+            log[0].message.contains("DG2.kI = 0 with layers.local on"),
+            "{log:?}"
+        );
+    }
+
     #[test]
     fn the_converter_limits_are_parameters_checked_by_name_and_limit_is_an_output() {
         let mut inst = instance();
@@ -835,5 +1094,76 @@ mod tests {
         let mut other = instance();
         let e = other.set_fmu_state(restored).unwrap_err();
         assert!(matches!(e, FmiError::UnknownFmuState { .. }), "{e}");
+    }
+
+    /// `envelope.inside` follows the design's certified box (not the requested envelope
+    /// when a smaller one is certified) for the inputs held over each step, and each
+    /// crossing is one `logEnvelope` line naming the DG, even with logging off.
+    #[test]
+    fn envelope_inside_follows_the_certified_box_and_logs_each_crossing() {
+        let m = grid("paper-4dg.json");
+        let mut doc: serde_json::Value =
+            serde_json::from_str(&design(&m, 2.0).to_json_pretty()).unwrap();
+        let y: Vec<f64> = m.dgs.iter().map(|d| d.load.conductance()).collect();
+        let scaled = |f: f64| y.iter().map(|v| v * f).collect::<Vec<f64>>();
+        doc["robust"] = serde_json::json!({
+            "holds": true, "fraction": 0.5, "d": [1.0, 1.0, 1.0, 1.0], "gamma": 3.0,
+            "lmi_min_eig": 1e-6,
+            "envelope": {"g_lo": scaled(0.0), "g_hi": scaled(2.0), "source": "file"},
+            "certified_box": {"g_lo": scaled(0.5), "g_hi": scaled(1.5)},
+        });
+        let text = doc.to_string();
+        let guid = Instance::guid_of(&text, "d.json").unwrap();
+        let mut inst = Instance::new("test", &text, "d.json", &guid).unwrap();
+        let var = |inst: &Instance, name: &str| inst.table().by_name(name).unwrap().value_reference;
+        let inside = var(&inst, "envelope.inside");
+        let (y2, p2) = (var(&inst, "DG2.load.Y"), var(&inst, "DG2.load.P"));
+        // before initialization ends the output follows the inputs as they are set
+        let read = |inst: &mut Instance| {
+            let mut b = [0];
+            inst.get::<Boolean>(&[inside], &mut b).unwrap();
+            b[0] != 0
+        };
+        inst.enter_initialization_mode().unwrap();
+        inst.set::<Real>(&[p2], &[-1.0]).unwrap();
+        assert!(!read(&mut inst));
+        inst.set::<Real>(&[p2], &[0.0]).unwrap();
+        assert!(read(&mut inst));
+        inst.exit_initialization_mode().unwrap();
+        assert_eq!(inst.take_log(), vec![]);
+        let mut t = 0.0;
+        // (DG2's Y, DG2's P, inside?) held over 3 steps each
+        let v_min2 = m.v_min * m.v_min;
+        let cases = [
+            (y[1], 0.0, true),
+            (1.7 * y[1], 0.0, false), // inside the requested envelope, not the certified box
+            (1.4 * y[1], 0.0, true),
+            (y[1], 0.4 * y[1] * v_min2, true),  // g(v_min) = 0.6 Y
+            (y[1], 0.6 * y[1] * v_min2, false), // g(v_min) = 0.4 Y < 0.5 Y
+            (y[1], -1.0, false),                // an injection: the certificate covers P >= 0 only
+            (y[1], 0.0, true),
+        ];
+        let mut was = true;
+        for (yv, pv, want) in cases {
+            inst.set::<Real>(&[y2, p2], &[yv, pv]).unwrap();
+            for k in 0..3 {
+                inst.do_step(t, 1e-3).unwrap();
+                t += 1e-3;
+                assert_eq!(read(&mut inst), want, "Y = {yv}, P = {pv}");
+                let log = inst.take_log();
+                if k == 0 && want != was {
+                    assert_eq!(log.len(), 1, "{log:?}");
+                    assert_eq!(
+                        (log[0].status, log[0].category),
+                        (Status::Ok, LogCategory::Envelope)
+                    );
+                    let text = &log[0].message;
+                    assert_eq!(text.contains("DG2.load.P"), !want, "{text}");
+                } else {
+                    assert_eq!(log, vec![], "Y = {yv}, P = {pv}, step {k}");
+                }
+            }
+            was = want;
+        }
     }
 }

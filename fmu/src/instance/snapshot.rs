@@ -4,15 +4,17 @@
 //!   magic[8] version:u32 guid_len:u32 guid[guid_len] phase:u8 time:f64
 //!   stop_defined:u8 stop:f64 n_dgs:u32 n_lines:u32
 //!   load_y[N] load_i[N] load_p[N] w_v[N] w_c[N] w_line[L] layers:u8
-//!   v_ref[N] kp[N] ki[N] k[N*N] (row-major) i_s:f64 mode:u8 cpl_v_th:f64
-//!   limits_enabled:u8 v_in[N] i_max[N]
-//!   v0[N] it0[N] i0[L] state_len:u32 state[state_len]
+//!   v_ref[N] kp[N] ki[N] kc[N] k[N*N] (row-major) i_s:f64 mode:u8 cpl_v_th:f64
+//!   limits_enabled:u8 v_in[N] i_max[N] r_t[N] l_t[N] c_t[N] line_r[L] line_l[L]
+//!   steady_state:u8 v0[N] it0[N] i0[L] state_len:u32 state[state_len]
+//!   negative_y[N]:u8 (0/1: was the last load.Y set negative)
+//!   envelope_inside:u8 (0/1: the envelope.inside output)
 //!   checksum:u64 = FNV-1a-64 of every byte before it
 //! ```
 //!
 //! A buffer that is truncated, corrupted, of another version or of another design is
-//! refused with the reason. Parameters that are not tunable (the secondary and droop gains)
-//! come from the design, not from the buffer.
+//! refused with the reason. Parameters that are not FMU variables (the secondary and droop
+//! gains) come from the design, not from the buffer.
 //!
 //! May use: the instance's [`Data`], [`super::phase`], `crate::design`, `crate::model`
 //! (its state and parameter types), `crate::variables` (the checksum, the mode's items).
@@ -26,7 +28,7 @@ use crate::variables::{fnv1a_64, CONTROL_MODE_ITEMS};
 
 /// Serialized FMU states start with these bytes.
 pub const SERIAL_MAGIC: &[u8; 8] = b"DCMGFMU\x01";
-/// The serialization format this binary writes and reads (2: with the converter limits).
+/// The serialization format this binary writes and reads.
 pub const SERIAL_VERSION: u32 = 2;
 
 /// The bytes of a snapshot of the FMU with this GUID.
@@ -65,6 +67,7 @@ pub(super) fn encode(guid: &str, d: &Data) -> Vec<u8> {
     f(&mut b, &p.v_ref);
     f(&mut b, &p.kp);
     f(&mut b, &p.ki);
+    f(&mut b, &p.kc);
     for i in 0..n {
         for j in 0..n {
             f(&mut b, &[p.k[(i, j)]]);
@@ -76,12 +79,19 @@ pub(super) fn encode(guid: &str, d: &Data) -> Vec<u8> {
     b.push(u8::from(p.limits.enabled));
     f(&mut b, &p.limits.v_in);
     f(&mut b, &p.limits.i_max);
+    let pd = &p.plant;
+    for xs in [&pd.r_t, &pd.l_t, &pd.c_t, &pd.line_r, &pd.line_l] {
+        f(&mut b, xs);
+    }
+    b.push(u8::from(d.init.steady_state));
     f(&mut b, &d.init.v0);
     f(&mut b, &d.init.it0);
     f(&mut b, &d.init.i0);
     let x = d.state.to_vec();
     b.extend_from_slice(&u32_of(x.len()).to_le_bytes());
     f(&mut b, &x);
+    b.extend(d.negative_y.iter().map(|&neg| u8::from(neg)));
+    b.push(u8::from(d.envelope_inside));
     let sum = fnv1a_64(&b);
     b.extend_from_slice(&sum.to_le_bytes());
     b
@@ -127,6 +137,13 @@ impl<'a> Reader<'a> {
     }
     fn vec(&mut self, n: usize, what: &str) -> Result<Vec<f64>, String> {
         (0..n).map(|_| self.finite(what)).collect()
+    }
+    fn positive(&mut self, n: usize, what: &str) -> Result<Vec<f64>, String> {
+        let xs = self.vec(n, what)?;
+        match xs.iter().find(|x| **x <= 0.0) {
+            Some(x) => Err(format!("{what} is not > 0 ({x})")),
+            None => Ok(xs),
+        }
     }
 }
 
@@ -203,18 +220,14 @@ pub(super) fn decode(bytes: &[u8], guid: &str, design: &Design) -> Result<Data, 
         distributed: bits & 4 != 0,
         secondary: bits & 8 != 0,
     };
-    if load_y
-        .iter()
-        .chain(&load_i)
-        .chain(&load_p)
-        .any(|x| *x < 0.0)
-    {
-        return Err("negative load".to_string());
+    if load_y.iter().any(|y| *y < 0.0) {
+        return Err("negative load.Y (the FMU stores a negative conductance as 0)".to_string());
     }
     let mut params = Parameters::from_design(design);
     params.v_ref = r.vec(n, "V_ref")?;
     params.kp = r.vec(n, "kP")?;
     params.ki = r.vec(n, "kI")?;
+    params.kc = r.vec(n, "kC")?;
     for i in 0..n {
         for j in 0..n {
             params.k[(i, j)] = r.finite("k")?;
@@ -243,7 +256,18 @@ pub(super) fn decode(bytes: &[u8], guid: &str, design: &Design) -> Result<Data, 
     {
         return Err(format!("converter limit {bad} is not > 0"));
     }
+    let pd = &mut params.plant;
+    pd.r_t = r.positive(n, "R_t")?;
+    pd.l_t = r.positive(n, "L_t")?;
+    pd.c_t = r.positive(n, "C_t")?;
+    pd.line_r = r.positive(l, "line R")?;
+    pd.line_l = r.positive(l, "line L")?;
     let init = InitialValues {
+        steady_state: match r.u8("init.steady_state")? {
+            0 => false,
+            1 => true,
+            other => return Err(format!("bad init.steady_state {other}")),
+        },
         v0: r.vec(n, "V0")?,
         it0: r.vec(n, "I_t0")?,
         i0: r.vec(l, "I0")?,
@@ -251,6 +275,18 @@ pub(super) fn decode(bytes: &[u8], guid: &str, design: &Design) -> Result<Data, 
     let len = r.u32("state length")? as usize;
     let x = r.vec(len, "state")?;
     let state = State::from_slice(n, l, &x).map_err(|e| e.to_string())?;
+    let negative_y = (0..n)
+        .map(|_| match r.u8("negative load.Y flag")? {
+            0 => Ok(false),
+            1 => Ok(true),
+            other => Err(format!("bad negative load.Y flag {other}")),
+        })
+        .collect::<Result<Vec<_>, _>>()?;
+    let envelope_inside = match r.u8("envelope.inside")? {
+        0 => false,
+        1 => true,
+        other => return Err(format!("bad envelope.inside {other}")),
+    };
     if r.at != body.len() {
         return Err(format!("{} unexpected trailing bytes", body.len() - r.at));
     }
@@ -270,6 +306,8 @@ pub(super) fn decode(bytes: &[u8], guid: &str, design: &Design) -> Result<Data, 
         params,
         init,
         state,
+        negative_y,
+        envelope_inside,
     })
 }
 
@@ -288,8 +326,9 @@ mod tests {
         data.time = 0.125;
         data.stop_time = Some(3.5);
         data.inputs.load_y[1] = 0.3;
-        data.inputs.load_i[2] = 4.5;
-        data.inputs.load_p[3] = 20.0;
+        data.inputs.load_i[2] = -4.5;
+        data.inputs.load_p[3] = -20.0;
+        data.negative_y[2] = true;
         data.inputs.w_v[0] = -0.25;
         data.inputs.w_c[1] = 1e-3;
         data.inputs.w_line[0] = -2.0;
@@ -298,6 +337,8 @@ mod tests {
         data.params.v_ref[0] = 47.5;
         data.params.kp[1] = -0.75;
         data.params.ki[2] = 11.0;
+        data.params.kc[3] = -1.25;
+        data.envelope_inside = false;
         data.params.k[(0, 1)] = 3.25;
         data.params.i_s = 0.625;
         data.params.mode = crate::model::ControlMode::Droop;
@@ -305,6 +346,9 @@ mod tests {
         data.params.limits.enabled = false;
         data.params.limits.v_in[2] = 97.5;
         data.params.limits.i_max[0] = 12.25;
+        data.params.plant.l_t[2] = 0.02;
+        data.params.plant.line_r[3] = 0.5;
+        data.init.steady_state = false;
         data.init.v0[3] = 48.0;
         data.init.it0[2] = 1.5;
         data.init.i0[1] = -0.5;
@@ -379,6 +423,11 @@ mod tests {
         v1[8..12].copy_from_slice(&1u32.to_le_bytes());
         let e = decode(&resealed(v1), GUID, &d).unwrap_err();
         assert!(e.contains("format version 1"), "{e}");
+        let mut other_version = bytes.clone();
+        let next = SERIAL_VERSION + 1;
+        other_version[8..12].copy_from_slice(&next.to_le_bytes());
+        let e = decode(&resealed(other_version), GUID, &d).unwrap_err();
+        assert!(e.contains(&format!("format version {next}")), "{e}");
         let other = "{00000000-0000-4000-8000-000000000001}";
         let e = decode(&bytes, other, &d).unwrap_err();
         assert!(e.contains("another FMU"), "{e}");
@@ -409,11 +458,22 @@ mod tests {
         assert!(decode(&resealed(bad), GUID, &d)
             .unwrap_err()
             .contains("time is not finite"));
-        // a negative load
+        // a negative conductance (the FMU never stores one)
         let mut neg = data.clone();
-        neg.inputs.load_i[0] = -1.0;
+        neg.inputs.load_y[0] = -1.0;
         let e = decode(&encode(GUID, &neg), GUID, &d).unwrap_err();
-        assert!(e.contains("negative load"), "{e}");
+        assert!(e.contains("negative load.Y"), "{e}");
+        // flag bytes that are not 0 or 1: the last negative load.Y flag, envelope.inside
+        for (back, what) in [
+            (2, "bad negative load.Y flag 2"),
+            (1, "bad envelope.inside 2"),
+        ] {
+            let mut bad = encode(GUID, &data);
+            let at = bad.len() - 8 - back;
+            bad[at] = 2;
+            let e = decode(&resealed(bad), GUID, &d).unwrap_err();
+            assert!(e.contains(what), "{e}");
+        }
         // a converter limit that is not > 0
         let mut zero = data.clone();
         zero.params.limits.i_max[3] = 0.0;

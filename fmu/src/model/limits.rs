@@ -310,10 +310,10 @@ impl Kind {
 
 /// The command rows κ_i (sparse, exact zeros dropped) of `x' = A x + c`: see the module
 /// documentation. Plant data are read through [`plant_rl`] only.
-pub(crate) fn command_rows(plant: &Plant, a: &DMatrix<f64>) -> Vec<Vec<(usize, f64)>> {
+pub(crate) fn command_rows(plant: &Plant, p: &Parameters, a: &DMatrix<f64>) -> Vec<Vec<(usize, f64)>> {
     (0..plant.n)
         .map(|i| {
-            let (r_t, l_t) = plant_rl(plant, i);
+            let (r_t, l_t) = plant_rl(p, i);
             let (iv, it) = (v_index(i), it_index(i));
             (0..a.ncols())
                 .filter_map(|j| {
@@ -331,9 +331,10 @@ pub(crate) fn command_rows(plant: &Plant, a: &DMatrix<f64>) -> Vec<Vec<(usize, f
         .collect()
 }
 
-/// (R_ti, L_ti) of DG i: the one place the limit model reads plant data.
-fn plant_rl(plant: &Plant, i: usize) -> (f64, f64) {
-    (plant.r_t[i], plant.l_t[i])
+/// (R_ti, L_ti) of DG i, the simulated plant's (`Parameters::plant`): the one place the
+/// limit model reads plant data.
+fn plant_rl(p: &Parameters, i: usize) -> (f64, f64) {
+    (p.plant.r_t[i], p.plant.l_t[i])
 }
 
 /// A sparse linear function `Σ a_j x_j` evaluated at x.
@@ -360,7 +361,7 @@ pub(crate) struct Converters {
 
 impl Converters {
     pub fn new(plant: &Plant, p: &Parameters, w_c: &[f64]) -> Converters {
-        let (r_t, l_t): (Vec<f64>, Vec<f64>) = (0..plant.n).map(|i| plant_rl(plant, i)).unzip();
+        let (r_t, l_t): (Vec<f64>, Vec<f64>) = (0..plant.n).map(|i| plant_rl(p, i)).unzip();
         Converters {
             v_in: p.limits.v_in.clone(),
             i_max: p.limits.i_max.clone(),
@@ -475,7 +476,7 @@ pub(crate) fn free_offsets(
     let reach = if gate { 1.0 - HEADROOM_BAND } else { 1.0 };
     out.clear();
     for i in 0..plant.n {
-        let k0 = plant_rl(plant, i).1 * c[it_index(i)] - w_c[i];
+        let k0 = plant_rl(p, i).1 * c[it_index(i)] - w_c[i];
         let (v_in, i_max) = (p.limits.v_in[i], reach * p.limits.i_max[i]);
         out.extend_from_slice(&[k0, v_in - k0, i_max, i_max]);
     }
@@ -510,7 +511,7 @@ impl LimitModel {
         c: &DVector<f64>,
     ) -> LimitModel {
         let n = plant.n;
-        let command = command_rows(plant, a);
+        let command = command_rows(plant, p, a);
         let (z0, delta) = (plant.iz(0), plant.idelta());
         let has_dynamics = |row: usize| a.row(row).iter().any(|&v| v != 0.0);
         let coefficient = |i: usize, j: usize| {
@@ -538,7 +539,7 @@ impl LimitModel {
             n,
             conv: Converters::new(plant, p, w_c),
             command0: (0..n)
-                .map(|i| plant_rl(plant, i).1 * c[it_index(i)] - w_c[i])
+                .map(|i| plant_rl(p, i).1 * c[it_index(i)] - w_c[i])
                 .collect(),
             command,
             track_v,

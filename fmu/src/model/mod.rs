@@ -6,7 +6,8 @@
 //!   the secondary sharing layer, the droop baseline, the tunable parameters, and exact
 //!   stepping over a communication step ([`Simulator`]);
 //! * `limits` — the converters' voltage and current limits and the anti-windup;
-//! * `margin` — the certificate that no limit binds within an exact step.
+//! * `margin` — the certificate that no limit binds within an exact step;
+//! * `steady` — its DC operating point, where the FMU starts ([`Simulator::steady_state`]).
 //!
 //! May use: [`crate::design`], [`crate::microgrid`], its submodules.
 //!
@@ -18,13 +19,21 @@
 //!   C_ti V_i'  = I_ti − I_Li(V_i) − Σ_l B_il I_l + w_vi
 //!   L_ti I_ti' = −V_i − R_ti I_ti + u_i + w_ci
 //!        v_i'  = s_L (V_i − V*_ri)                 (held while layers.local is off)
-//!   u_i = s_S u_iS + s_L (kP_i (V_i − V*_ri) + kI_i v_i) + s_G Σ_j k_ij (y_j − y_i)
+//!   u_i = s_S u_iS + s_L u_iL + s_G Σ_j k_ij (y_j − y_i)
+//!   u_iL = kP_i (V_i − V*_ri) + kI_i v_i + kC_i (I_ti − I_tE,i),   I_tE,i = I_rated,i I_s
 //!   u_iS = V*_ri + R_ti I_rated,i I_s,      y_i = I_ti / I_rated,i
 //!   I_Li(V) = Y_Li V + Ī_Li + P_Li · g(V),  g(V) = 1/V for V ≥ V_th, V/V_th² below
 //! ```
 //!
 //! and per line l: `L_l I_l' = −R_l I_l + Σ_i B_il V_i + w̄_l`. The switches s_S, s_L, s_G
 //! ∈ {0, 1} are the `layers.*` inputs; g is continuous at V_th (the parameter `cpl.V_th`).
+//!
+//! The local layer's current feedback kC_i (Ω, `<DG>.kC`; 0 is the paper's PI) is taken
+//! around the design's equilibrium current I_tE,i. Its Jacobian is `kC_i/L_ti` on the
+//! diagonal entry of I_ti, the `Gains.kc` entry of [`equations`]; its constant part
+//! `−kC_i I_tE,i` is a constant in the I_ti row next to kI_i v_i, so at any equilibrium
+//! (v_i' = 0 fixes V_i = V*_ri, I_ti' = 0 fixes u_i) the integrator v_i takes it up and no
+//! equilibrium voltage or current moves: only v_i shifts, by `−kC_i (I_ti − I_tE,i)/kI_i`.
 //!
 //! **Secondary sharing layer** (`layers.secondary`, switch s_2). A PI consensus on
 //! the per-unit currents over the communication graph `a_ij` (symmetric, 0/1):
@@ -50,7 +59,7 @@
 //!
 //! ```text
 //!   V*_i  = V_nom − d_i I_ti + δ                     (droop reference, V)
-//!   u_i   = s_S V*_i + s_L (kP_i (V_i − V*_i) + kI_i v_i)
+//!   u_i   = s_S V*_i + s_L (kP_i (V_i − V*_i) + kI_i v_i + kC_i (I_ti − I_tE,i))
 //!   v_i'  = s_L (V_i − V*_i)                         (inner voltage PI, the design's gains)
 //!   δ'    = s_G k_avg (V_nom − (1/N) Σ_i V_i)        (secondary, one common shift δ)
 //! ```
@@ -60,6 +69,15 @@
 //! `layers.secondary` are unused. Defaults ([`DroopGains::from_microgrid`]):
 //! `d_i = ΔV / I_rated,i` with `ΔV = (v_nominal − v_min)/2` (rated current droops by half
 //! the admissible band), `k_avg = 5 1/s` (τ = 0.2 s, much slower than the primary loop).
+//!
+//! # Plant data
+//!
+//! The equations integrate the plant of [`PlantData`] (R_ti, L_ti, C_ti, R_l, L_l; the
+//! FMU's fixed parameters, starting at the design's microgrid values). The controller is
+//! the design's: its feedforward u_iS = V*_ri + R_ti I_rated,i I_s uses the design's R_ti
+//! whatever the plant's, so a user can simulate a plant that differs from the model the
+//! controller was designed for. The error system of [`equations`], and with it every
+//! certificate, is the design's model only.
 //!
 //! # State
 //!
@@ -110,6 +128,7 @@ mod integrate;
 mod limits;
 mod margin;
 mod simulator;
+mod steady;
 
 pub use integrate::CPL_RTOL;
 pub use limits::{
@@ -291,6 +310,38 @@ impl DroopGains {
     }
 }
 
+/// The plant data the simulator integrates: the fixed parameters `<DG>.R_t`, `<DG>.L_t`,
+/// `<DG>.C_t`, `<line>.R`, `<line>.L`. They start at the design's microgrid values; a user
+/// may set others to simulate a plant that differs from the model the controller was
+/// designed for. The controller itself keeps the design's values (its feedforward u_iS uses
+/// the design's R_ti), and the design's certificates cover the design's values only.
+#[derive(Debug, Clone, PartialEq)]
+pub struct PlantData {
+    /// Converter internal resistances R_ti (Ω).
+    pub r_t: Vec<f64>,
+    /// Converter inductances L_ti (H).
+    pub l_t: Vec<f64>,
+    /// Filter capacitances C_ti (F).
+    pub c_t: Vec<f64>,
+    /// Line resistances R_l (Ω).
+    pub line_r: Vec<f64>,
+    /// Line inductances L_l (H).
+    pub line_l: Vec<f64>,
+}
+
+impl PlantData {
+    /// The microgrid file's values.
+    pub fn from_microgrid(m: &Microgrid) -> PlantData {
+        PlantData {
+            r_t: m.dgs.iter().map(|d| d.r_t).collect(),
+            l_t: m.dgs.iter().map(|d| d.l_t).collect(),
+            c_t: m.dgs.iter().map(|d| d.c_t).collect(),
+            line_r: m.lines.iter().map(|l| l.r).collect(),
+            line_l: m.lines.iter().map(|l| l.l).collect(),
+        }
+    }
+}
+
 /// Tunable parameters (FMI `parameter`s) the closed loop depends on.
 #[derive(Debug, Clone, PartialEq)]
 pub struct Parameters {
@@ -300,6 +351,8 @@ pub struct Parameters {
     pub kp: Vec<f64>,
     /// Local integral gains kI (V/(V·s)).
     pub ki: Vec<f64>,
+    /// Local current-feedback gains kC (Ω): the local layer's `kC_i (I_ti − I_tE,i)`.
+    pub kc: Vec<f64>,
     /// Consensus gains k_ij (V), zero diagonal.
     pub k: DMatrix<f64>,
     /// Sharing index I_s used in u_S.
@@ -313,16 +366,20 @@ pub struct Parameters {
     pub droop: DroopGains,
     /// The converters' voltage and current limits (`limits.rs`).
     pub limits: ConverterLimits,
+    /// The simulated plant (fixed parameters).
+    pub plant: PlantData,
 }
 
 impl Parameters {
     /// The design's references and gains, the paper's mode, `cpl.V_th = 0.7 v_nominal`,
-    /// the default secondary and droop gains, and the microgrid's converter limits (on).
+    /// the default secondary and droop gains, the design's plant data and the microgrid's
+    /// converter limits (on).
     pub fn from_design(d: &Design) -> Parameters {
         Parameters {
             v_ref: d.equilibrium.v_ref.clone(),
             kp: d.kp(),
             ki: d.ki(),
+            kc: d.kc(),
             k: d.k_matrix(),
             i_s: d.equilibrium.i_s,
             mode: ControlMode::Dissipativity,
@@ -330,6 +387,7 @@ impl Parameters {
             secondary: SecondaryGains::from_design(d),
             droop: DroopGains::from_microgrid(&d.microgrid),
             limits: ConverterLimits::from_microgrid(&d.microgrid),
+            plant: PlantData::from_microgrid(&d.microgrid),
         }
     }
 }
@@ -457,6 +515,8 @@ pub enum ModelError {
     },
     #[error("integration failed {t} s into a step of {h} s: {reason}")]
     Diverged { t: f64, h: f64, reason: String },
+    #[error("init.steady_state: no DC operating point: {reason}")]
+    NoSteadyState { reason: String },
 }
 
 #[cfg(test)]

@@ -6,13 +6,13 @@
 //! switching surfaces: V_th of the constant-power loads and the limits' ([`super::limits`]).
 //!
 //! May use: its siblings [`super::closed_loop`], [`super::equations`] (state indices),
-//! [`super::expm`], [`super::integrate`], [`super::limits`], [`super::margin`], the parent's
-//! types, [`crate::microgrid`].
+//! [`super::expm`], [`super::integrate`], [`super::limits`], [`super::margin`],
+//! [`super::steady`], the parent's types, [`crate::microgrid`].
 
 use super::closed_loop::Plant;
 use super::equations::{int_index, it_index, v_index};
 use super::expm::zoh_step_matrix;
-use super::integrate::{dopri5_hybrid, Hybrid, Surface, Switch, CPL_RTOL};
+use super::integrate::{dopri5_hybrid, Hybrid, Surface, Switch, CPL_RTOL, MAX_SUBSTEPS};
 use super::limits::{
     apply_limits, beyond_current_limit, command_rows, free_offsets, Converters, LimitMode,
     LimitModel,
@@ -37,7 +37,33 @@ pub struct StepStats {
 /// How many step matrices (distinct h / A pairs) are kept.
 const CACHE_SIZE: usize = 8;
 
-/// The cache key: the bits of h and of everything A depends on.
+/// A state beyond this many times its scale (v_nominal for the voltages and shifts, the
+/// largest rated current for the currents) is physically absurd: the loop diverges, and
+/// a step that ends there fails at once instead of the run being integrated on to
+/// overflow.
+pub const ABSURD: f64 = 100.0;
+
+/// The adaptive stepper's substeps per second of communication step at most (10 per µs
+/// on average, far below any time constant of an averaged converter model), and at least
+/// [`MIN_SUBSTEPS`] per step.
+pub const SUBSTEPS_PER_SECOND: f64 = 1e7;
+/// The least cap on the substeps of one communication step.
+pub const MIN_SUBSTEPS: usize = 10_000;
+/// Field evaluations per substep of the Dormand–Prince pair (six new stages, one more
+/// after a switching-surface event): the cap on evaluations is this times the substep cap.
+const EVALUATIONS_PER_SUBSTEP: usize = 7;
+
+/// The cap on the substeps of a step of `h` s: `h · SUBSTEPS_PER_SECOND` within
+/// [`MIN_SUBSTEPS`] … [`MAX_SUBSTEPS`].
+fn max_substeps(h: f64) -> usize {
+    let want = (h * SUBSTEPS_PER_SECOND).ceil();
+    if want >= MAX_SUBSTEPS as f64 {
+        MAX_SUBSTEPS
+    } else {
+        (want as usize).max(MIN_SUBSTEPS)
+    }
+}
+
 /// The cache key of a step matrix: h, mode, layers, then the bits of every parameter and
 /// input the matrix depends on, in the order of [`key_parts`].
 fn key_head(h: Option<f64>, p: &Parameters, u: &Inputs) -> [u64; 3] {
@@ -55,10 +81,11 @@ fn key_head(h: Option<f64>, p: &Parameters, u: &Inputs) -> [u64; 3] {
     ]
 }
 
-fn key_parts<'a>(p: &'a Parameters, u: &'a Inputs) -> [&'a [f64]; 9] {
+fn key_parts<'a>(p: &'a Parameters, u: &'a Inputs) -> [&'a [f64]; 15] {
     [
         &p.kp,
         &p.ki,
+        &p.kc,
         p.k.as_slice(),
         &u.load_y,
         std::slice::from_ref(&p.secondary.k),
@@ -66,6 +93,11 @@ fn key_parts<'a>(p: &'a Parameters, u: &'a Inputs) -> [&'a [f64]; 9] {
         p.secondary.a.as_slice(),
         &p.droop.d,
         std::slice::from_ref(&p.droop.k_avg),
+        &p.plant.r_t,
+        &p.plant.l_t,
+        &p.plant.c_t,
+        &p.plant.line_r,
+        &p.plant.line_l,
     ]
 }
 
@@ -319,6 +351,9 @@ pub struct Simulator {
     atol: Vec<f64>,
     /// Per-component natural scales (V for voltages, A for currents, V·s for integrators).
     scale: Vec<f64>,
+    /// Per-component bound of the physical region, `ABSURD` times the scale (f64::MAX for
+    /// the integrators, which only need to be finite).
+    bound: Vec<f64>,
     /// The last step, if it was a successful exact one ([`Simulator::step_again`]).
     prepared: Option<Prepared>,
     /// Scratch state vectors (before, after) of a step: no allocation per step.
@@ -391,6 +426,15 @@ impl Simulator {
         }
         atol[plant.idelta()] = v_scale;
         let scale = atol.clone();
+        let bound = (0..plant.n_states())
+            .map(|k| {
+                if (0..plant.n).any(|i| k == int_index(i)) {
+                    f64::MAX
+                } else {
+                    ABSURD * atol[k]
+                }
+            })
+            .collect();
         for a in &mut atol {
             *a *= CPL_RTOL;
         }
@@ -400,6 +444,7 @@ impl Simulator {
             matrices: Vec::new(),
             atol,
             scale,
+            bound,
             prepared: None,
             x0: Vec::new(),
             x1: Vec::new(),
@@ -520,6 +565,30 @@ impl Simulator {
         Ok(self.plant.affine(p, u))
     }
 
+    /// The DC operating point of the closed loop with `(p, u)` held (the `steady` module's
+    /// documentation): the states without dynamics and the conserved sums of z from `start`,
+    /// Newton's iteration (constant-power loads) from `guess`.
+    pub fn steady_state(
+        &self,
+        p: &Parameters,
+        u: &Inputs,
+        start: &State,
+        guess: &State,
+    ) -> Result<State, ModelError> {
+        self.check(start, p, u)?;
+        self.plant.check_state(guess)?;
+        let scale: Vec<f64> = self.atol.iter().map(|a| a / CPL_RTOL).collect();
+        let x = super::steady::steady_state(
+            &self.plant,
+            p,
+            u,
+            &start.to_vec(),
+            &guess.to_vec(),
+            &scale,
+        )?;
+        State::from_slice(self.plant.n, self.plant.nl, &x)
+    }
+
     /// Advance `state` by `h > 0` with the inputs held. On error the state is unchanged.
     pub fn step(
         &mut self,
@@ -579,7 +648,7 @@ impl Simulator {
                 let bounds = m.free.get_or_init(|| {
                     let a = self.plant.matrix(p, u);
                     let currents = (0..self.plant.n).map(it_index).collect();
-                    let rows = command_rows(&self.plant, &a);
+                    let rows = command_rows(&self.plant, p, &a);
                     FreeBounds::new(&a, &m.gamma, h, rows, currents, &self.scale)
                 });
                 let gate = p.mode == ControlMode::Droop && u.layers.distributed;
@@ -649,22 +718,38 @@ impl Simulator {
                 .map(|i| x[v_index(i)] >= p.cpl_v_th)
                 .collect(),
         };
+        // the substep cap: past it the field is NaN, so the integrator rejects every
+        // further trial (h shrinks tenfold each) and stops within a few dozen of them
+        let cap = max_substeps(h);
         let mut system = ClosedLoop {
             a: &a,
             c,
-            plant,
+            c_t: &p.plant.c_t,
             load_p: &u.load_p,
             cpl: (0..plant.n).filter(|&i| u.load_p[i] != 0.0).collect(),
             v_th: p.cpl_v_th,
             limits: limits.as_ref(),
             scratch: vec![0.0; plant.n],
+            evaluations: 0,
+            max_evaluations: EVALUATIONS_PER_SUBSTEP * cap,
         };
-        let counts = dopri5_hybrid(&mut system, &mut mode, &mut x, h, CPL_RTOL, &self.atol)
-            .map_err(|e| ModelError::Diverged {
-                t: e.t,
-                h,
-                reason: e.reason,
-            })?;
+        let result = dopri5_hybrid(&mut system, &mut mode, &mut x, h, CPL_RTOL, &self.atol);
+        let capped = system.evaluations > system.max_evaluations;
+        // the last accepted substep's state tells the likeliest reason first
+        let beyond = self.outside(&x);
+        let counts = result.map_err(|e| ModelError::Diverged {
+            t: e.t,
+            h,
+            reason: if let Some(k) = beyond {
+                self.absurd(k, x[k])
+            } else if capped {
+                format!(
+                    "more than {cap} substeps in a step of {h:e} s (the cap is {SUBSTEPS_PER_SECOND:e} per s of step, at least {MIN_SUBSTEPS}): the closed loop is too stiff or diverges"
+                )
+            } else {
+                e.reason
+            },
+        })?;
         self.x1 = x;
         self.commit(state, h).map(|_| StepStats {
             substeps: counts.accepted,
@@ -708,15 +793,15 @@ impl Simulator {
         Some(self.commit(state, h))
     }
 
-    /// Check the new state `self.x1[..n]` and write it into `state` (left alone on error).
+    /// Check the new state `self.x1[..n]` (finite, in the physical region) and write it
+    /// into `state` (left alone on error).
     fn commit(&self, state: &mut State, h: f64) -> Result<StepStats, ModelError> {
         let x1 = &self.x1[..self.x0.len()];
-        if !x1.iter().all(|v| v.is_finite()) {
-            let i = x1.iter().position(|v| !v.is_finite()).unwrap_or(0);
+        if let Some(k) = self.outside(x1) {
             return Err(ModelError::Diverged {
                 t: h,
                 h,
-                reason: format!("state entry {i} became {}", x1[i]),
+                reason: self.absurd(k, x1[k]),
             });
         }
         scatter(x1, state);
@@ -725,6 +810,33 @@ impl Simulator {
             rejected: 0,
             exact: true,
         })
+    }
+
+    /// The first entry of the state vector `x` outside the physical region (NaN included).
+    fn outside(&self, x: &[f64]) -> Option<usize> {
+        x.iter()
+            .zip(&self.bound)
+            .position(|(x, b)| x.is_nan() || x.abs() > *b)
+    }
+
+    /// Why state `k` at `value` ends a step: not finite, or beyond the physical region.
+    fn absurd(&self, k: usize, value: f64) -> String {
+        let name = self.plant.state_name(k);
+        if !value.is_finite() {
+            return format!("{name} became {value}");
+        }
+        let plant = &self.plant;
+        let current =
+            (0..plant.n).any(|i| k == it_index(i)) || (0..plant.nl).any(|l| k == plant.iline(l));
+        let what = if current {
+            "the largest rated current"
+        } else {
+            "v_nominal"
+        };
+        format!(
+            "{name} = {value:.6e} left the physical region |{name}| <= {:.6e} ({ABSURD} x {what}): the closed loop diverges",
+            self.bound[k]
+        )
     }
 }
 
@@ -742,19 +854,28 @@ struct LoopMode {
 struct ClosedLoop<'a> {
     a: &'a DMatrix<f64>,
     c: &'a DVector<f64>,
-    plant: &'a Plant,
+    /// The simulated plant's filter capacitances C_ti (F).
+    c_t: &'a [f64],
     load_p: &'a [f64],
     /// The DGs with a constant-power load.
     cpl: Vec<usize>,
     v_th: f64,
     limits: Option<&'a LimitModel>,
     scratch: Vec<f64>,
+    /// Right-hand-side evaluations so far, and the cap past which the field is NaN.
+    evaluations: usize,
+    max_evaluations: usize,
 }
 
 impl Hybrid for ClosedLoop<'_> {
     type Mode = LoopMode;
 
     fn rhs(&mut self, x: &[f64], mode: &LoopMode, dx: &mut [f64]) {
+        self.evaluations += 1;
+        if self.evaluations > self.max_evaluations {
+            dx.fill(f64::NAN);
+            return;
+        }
         let xv = nalgebra::DVectorView::from_slice(x, x.len());
         let mut d = nalgebra::DVectorViewMut::from_slice(dx, x.len());
         d.copy_from(self.c);
@@ -764,7 +885,7 @@ impl Hybrid for ClosedLoop<'_> {
             let v = x[v_index(i)];
             // g(V) on the substep's branch, continued across V_th
             let g = if mode.cpl[k] { 1.0 / v } else { v / v_th2 };
-            dx[v_index(i)] -= self.load_p[i] * g / self.plant.c_t[i];
+            dx[v_index(i)] -= self.load_p[i] * g / self.c_t[i];
         }
         if let Some(limits) = self.limits {
             limits.limit_field(x, &mode.limits, &mut self.scratch, dx);

@@ -245,49 +245,56 @@ fn affine_form_equals_the_term_by_term_equations() {
     }
 }
 
+/// With and without the local layer's current feedback kC (kC/L_t on the I_t diagonal
+/// of the certified matrix, an offset the integrator absorbs in the FMU's).
 #[test]
 fn jacobian_with_every_layer_on_is_the_certified_error_matrix() {
     for (name, k) in [("paper-4dg.json", 40.0), ("paper-10dg.json", 250.0)] {
-        let m = grid(name);
-        let d = design(&m, k);
-        let sim = Simulator::new(&m);
-        let p = Parameters::from_design(&d);
-        let u = busy_inputs(&m);
-        let x0 = perturbed(&d).to_vec();
-        let ns = x0.len();
-        // central differences of the term-by-term right-hand side (affine at P = 0)
-        let mut jac = DMatrix::zeros(ns, ns);
-        for j in 0..ns {
-            let step = 1e-3 * (1.0 + x0[j].abs());
-            let (mut xp, mut xm) = (x0.clone(), x0.clone());
-            xp[j] += step;
-            xm[j] -= step;
-            let (fp, fm) = (
-                sim.derivative(&xp, &p, &u).unwrap(),
-                sim.derivative(&xm, &p, &u).unwrap(),
-            );
-            for i in 0..ns {
-                jac[(i, j)] = (fp[i] - fm[i]) / (2.0 * step);
+        let n = grid(name).n_dgs();
+        let kcs: Vec<f64> = (0..n).map(|i| -0.3 - 0.2 * i as f64).collect();
+        for kc in [vec![0.0; n], kcs] {
+            let m = grid(name);
+            let d = design(&m, k);
+            let sim = Simulator::new(&m);
+            let mut p = Parameters::from_design(&d);
+            p.kc = kc.clone();
+            let u = busy_inputs(&m);
+            let x0 = perturbed(&d).to_vec();
+            let ns = x0.len();
+            // central differences of the term-by-term right-hand side (affine at P = 0)
+            let mut jac = DMatrix::zeros(ns, ns);
+            for j in 0..ns {
+                let step = 1e-3 * (1.0 + x0[j].abs());
+                let (mut xp, mut xm) = (x0.clone(), x0.clone());
+                xp[j] += step;
+                xm[j] -= step;
+                let (fp, fm) = (
+                    sim.derivative(&xp, &p, &u).unwrap(),
+                    sim.derivative(&xm, &p, &u).unwrap(),
+                );
+                for i in 0..ns {
+                    jac[(i, j)] = (fp[i] - fm[i]) / (2.0 * step);
+                }
             }
+            let gains = Gains {
+                kp: p.kp.clone(),
+                ki: p.ki.clone(),
+                kc,
+                k: p.k.clone(),
+            };
+            let y = DVector::from_vec(u.load_y.clone());
+            let certified = equations::error_system_with_loads(&m, &y, &gains).A;
+            let ne = certified.nrows();
+            let block = jac.view((0, 0), (ne, ne)).into_owned();
+            let err = (&block - &certified).amax() / certified.amax();
+            assert!(err < 1e-9, "{name}: {err:e}");
+            // the assembled A is the same matrix, and the extra states do not feed back
+            let (a, _) = sim.linear_part(&p, &u).unwrap();
+            let err = (a.view((0, 0), (ne, ne)) - &certified).amax() / certified.amax();
+            assert!(err < 1e-15, "{name}: assembled {err:e}");
+            assert_eq!(a.view((0, ne), (ne, ns - ne)).amax(), 0.0);
+            assert_eq!(a.view((ne, 0), (ns - ne, ns)).amax(), 0.0);
         }
-        let gains = Gains {
-            kp: p.kp.clone(),
-            ki: p.ki.clone(),
-            kc: vec![0.0; p.kp.len()],
-            k: p.k.clone(),
-        };
-        let y = DVector::from_vec(u.load_y.clone());
-        let certified = equations::error_system_with_loads(&m, &y, &gains).A;
-        let ne = certified.nrows();
-        let block = jac.view((0, 0), (ne, ne)).into_owned();
-        let err = (&block - &certified).amax() / certified.amax();
-        assert!(err < 1e-9, "{name}: {err:e}");
-        // the assembled A is the same matrix, and the extra states do not feed back
-        let (a, _) = sim.linear_part(&p, &u).unwrap();
-        let err = (a.view((0, 0), (ne, ne)) - &certified).amax() / certified.amax();
-        assert!(err < 1e-15, "{name}: assembled {err:e}");
-        assert_eq!(a.view((0, ne), (ne, ns - ne)).amax(), 0.0);
-        assert_eq!(a.view((ne, 0), (ns - ne, ns)).amax(), 0.0);
     }
 }
 
@@ -536,6 +543,13 @@ fn constant_power_step_is_accurate_against_a_fine_rk4_reference() {
     for (label, x0, h, watts) in [
         ("near equilibrium, 1 ms", perturbed(&d), 1e-3, 150.0),
         ("near equilibrium, 7.3 ms", perturbed(&d), 7.3e-3, 150.0),
+        // negative P: constant-power sources, the same equations
+        (
+            "sources near equilibrium, 1 ms",
+            perturbed(&d),
+            1e-3,
+            -150.0,
+        ),
         // start-up from 0 V: the loads follow the V/V_th² branch, then cross V_th
         ("start-up from 0 V, 150 ms", State::zeros(4, 4), 0.15, 100.0),
     ] {
@@ -658,7 +672,7 @@ fn bad_values_are_refused_with_the_variable_name_and_leave_the_state_alone() {
         ModelError::NonFinite { .. }
     ));
     let mut bad = u.clone();
-    bad.load_p[3] = -5.0;
+    bad.load_p[3] = f64::NAN;
     expect(&mut sim, &mut s, &p, &bad, 1e-3, "DG4.load.P");
     let mut bad = u.clone();
     bad.w_line[0] = f64::INFINITY;
@@ -701,6 +715,35 @@ fn bad_values_are_refused_with_the_variable_name_and_leave_the_state_alone() {
     assert_eq!(s, x0);
     // and the simulator is still usable
     sim.step(&mut s, &p, &u, 1e-3).unwrap();
+}
+
+/// A negative constant-current load is an injection: the same step, bit for bit, as the
+/// file's load with that current injected as the disturbance w_v, which enters the same
+/// node equation `C V' = I_t − Ī_L − … + w_v`.
+#[test]
+fn a_negative_load_current_is_an_injection_into_the_bus() {
+    let m = grid("paper-4dg.json");
+    let d = design(&m, 40.0);
+    let mut sim = Simulator::new(&m);
+    let p = Parameters::from_design(&d);
+    let base = Inputs::from_microgrid(&m);
+    let mut negative = base.clone();
+    negative.load_i[1] = -2.0;
+    let mut injected = base.clone();
+    injected.w_v[1] = base.load_i[1] + 2.0;
+    let (mut a, mut b) = (perturbed(&d), perturbed(&d));
+    for _ in 0..20 {
+        sim.step(&mut a, &p, &negative, 1e-3).unwrap();
+        sim.step(&mut b, &p, &injected, 1e-3).unwrap();
+    }
+    assert_eq!(a, b);
+    // and it feeds the bus: once settled (V back at V_r, the integrators), the converters
+    // deliver the 5 A less in total
+    let (mut with, mut without) = (a, perturbed(&d));
+    settle(&mut sim, &mut with, &p, &negative, 5.0);
+    settle(&mut sim, &mut without, &p, &base, 5.0);
+    let less = without.i_t.iter().sum::<f64>() - with.i_t.iter().sum::<f64>();
+    assert!((less - 5.0).abs() < 1e-6, "{less}");
 }
 
 /// Run to (near) steady state with exact steps.
@@ -869,6 +912,87 @@ fn step_matrices_are_cached_per_h_and_per_matrix_and_reused() {
     }
     assert_eq!(sim.cached_step_matrices(), 5);
     assert_eq!(other.cached_step_matrices(), 8);
+}
+
+/// Plant data are parameters: a step never reuses a matrix of other plant data (one new
+/// matrix per changed value, the same bits as a fresh simulator), the plant's values drive
+/// the dynamics while u_S keeps the design's R_t, and bad values are refused by name.
+#[test]
+fn plant_data_select_their_own_step_matrices_and_are_checked() {
+    let m = grid("paper-4dg.json");
+    let d = design(&m, 40.0);
+    let mut sim = Simulator::new(&m);
+    let p = Parameters::from_design(&d);
+    let u = busy_inputs(&m);
+    let x0 = perturbed(&d);
+    let step = |sim: &mut Simulator, p: &Parameters| {
+        let mut s = x0.clone();
+        sim.step(&mut s, p, &u, 1e-3).unwrap();
+        s
+    };
+    let nominal = step(&mut sim, &p);
+    let mut variants = Vec::new();
+    for k in 0..5 {
+        let mut q = p.clone();
+        match k {
+            0 => q.plant.r_t[0] *= 1.5,
+            1 => q.plant.l_t[1] *= 0.8,
+            2 => q.plant.c_t[2] *= 1.2,
+            3 => q.plant.line_r[3] *= 2.0,
+            _ => q.plant.line_l[0] *= 0.5,
+        }
+        variants.push(q);
+    }
+    for (k, q) in variants.iter().enumerate() {
+        let s = step(&mut sim, q);
+        assert_eq!(
+            sim.cached_step_matrices(),
+            k + 2,
+            "variant {k}: a new matrix"
+        );
+        assert_ne!(s, nominal, "variant {k}");
+        assert_eq!(
+            s,
+            step(&mut Simulator::new(&m), q),
+            "variant {k}: fresh simulator"
+        );
+        // the term-by-term equations with the plant's values, u_S with the design's R_t
+        let reference = rk4_reference(&sim, &x0, q, &u, 1e-3, 10_000);
+        assert!(rel_err(&s.to_vec(), &reference) < 1e-12, "variant {k}");
+    }
+    assert_eq!(
+        step(&mut sim, &p),
+        nominal,
+        "the nominal matrix is still the nominal one"
+    );
+    // the controller's u_S does not follow the plant's R_t
+    let (out_p, out_q) = (
+        sim.outputs(&x0, &p, &u).u,
+        sim.outputs(&x0, &variants[0], &u).u,
+    );
+    assert_eq!(out_p, out_q);
+    // the plant's R_t enters the converter current equation: dI_t/dt changes by −ΔR I_t / L_t
+    let (fp, fq) = (
+        sim.derivative(&x0.to_vec(), &p, &u).unwrap(),
+        sim.derivative(&x0.to_vec(), &variants[0], &u).unwrap(),
+    );
+    let want = -0.5 * m.dgs[0].r_t * x0.i_t[0] / m.dgs[0].l_t;
+    assert!((fq[it_index(0)] - fp[it_index(0)] - want).abs() < 1e-12 * want.abs());
+    for (name, edit) in [
+        (
+            "DG1.R_t",
+            (|q: &mut Parameters| q.plant.r_t[0] = 0.0) as fn(&mut Parameters),
+        ),
+        ("DG2.L_t", |q| q.plant.l_t[1] = -1e-3),
+        ("DG3.C_t", |q| q.plant.c_t[2] = f64::NAN),
+        ("L4.R", |q| q.plant.line_r[3] = f64::INFINITY),
+        ("L1.L", |q| q.plant.line_l[0] = 0.0),
+    ] {
+        let mut q = p.clone();
+        edit(&mut q);
+        let e = sim.step(&mut x0.clone(), &q, &u, 1e-3).unwrap_err();
+        assert!(e.to_string().starts_with(name), "{e}");
+    }
 }
 
 /// Rough cost figures (not a benchmark harness):
@@ -1211,5 +1335,283 @@ fn the_exact_step_is_the_zoh_product_and_step_again_repeats_it() {
             assert!(sim.step(&mut s, &p, &u, h).is_err());
             assert!(sim.step_again(&mut s.clone(), h).is_none());
         }
+    }
+}
+
+/// The steady start with the file's loads and every layer on is the design's equilibrium
+/// (V = V_r, I_t = I_tE, I_l = Ī_E, v = 0), whatever the start values of V, I_t, I_l, and
+/// a second of exact steps keeps it.
+#[test]
+fn the_steady_state_with_every_layer_on_is_the_design_equilibrium() {
+    for (name, k) in [("paper-4dg.json", 40.0), ("paper-10dg.json", 250.0)] {
+        let m = grid(name);
+        let d = design(&m, k);
+        let mut sim = Simulator::new(&m);
+        let p = Parameters::from_design(&d);
+        let u = Inputs::from_microgrid(&m);
+        let mut start = perturbed(&d);
+        start.v_int.fill(0.0);
+        start.z.fill(0.0);
+        let want = equilibrium_state(&d);
+        let s = sim.steady_state(&p, &u, &start, &want).unwrap();
+        let x = s.to_vec();
+        let w = want.to_vec();
+        let err = (0..x.len())
+            .filter(|&k| k % 3 != 2 || k >= 3 * m.n_dgs())
+            .fold(0.0f64, |e, k| {
+                e.max((x[k] - w[k]).abs() / w[k].abs().max(1.0))
+            });
+        eprintln!("{name}: steady start vs the design's equilibrium {err:.2e}");
+        assert!(err < 1e-12, "{name}: {err:e}");
+        // the integrators hold what the test design's load balance leaves (~1e-12 A):
+        // kI v is a voltage of that order times R_t
+        for i in 0..m.n_dgs() {
+            let kv = p.ki[i] * s.v_int[i];
+            assert!(kv.abs() < 1e-9, "{name}: DG{i} kI v = {kv}");
+        }
+        let mut after = s.clone();
+        for _ in 0..1000 {
+            sim.step(&mut after, &p, &u, 1e-3).unwrap();
+        }
+        assert!(
+            rel_err(&after.to_vec(), &s.to_vec()) < 1e-12,
+            "{name}: drift"
+        );
+    }
+}
+
+/// In every mode and layer set, with every input non-zero and start values away from
+/// anything: the steady state is a root of the term-by-term equations, the states without
+/// dynamics keep their start values, Σ z is conserved with the secondary layer on, and one
+/// second of stepping keeps it. The sets without a steady state are refused naming the
+/// states and the layers: with the steady-state and local layers off, nothing removes the
+/// error that droop's δ (with its integrator on) or the secondary layer's z integrate.
+#[test]
+fn steady_states_are_roots_in_every_mode_and_layer_set() {
+    let m = grid("paper-4dg.json");
+    let d = design(&m, 40.0);
+    let mut sim = Simulator::new(&m);
+    let mut start = perturbed(&d);
+    start.delta = 0.3;
+    let frozen_of = |sim: &Simulator, p: &Parameters, u: &Inputs| {
+        let (a, c) = sim.linear_part(p, u).unwrap();
+        (0..a.nrows())
+            .filter(|&r| c[r] == 0.0 && a.row(r).iter().all(|v| *v == 0.0))
+            .collect::<Vec<_>>()
+    };
+    let (mut solved, mut stable) = (0, 0);
+    for mode in [ControlMode::Dissipativity, ControlMode::Droop] {
+        for layers in all_layer_combinations() {
+            let mut p = Parameters::from_design(&d);
+            p.mode = mode;
+            let mut u = busy_inputs(&m);
+            u.layers = layers;
+            let result = sim.steady_state(&p, &u, &start, &equilibrium_state(&d));
+            let u_free = !layers.steady_state && !layers.local;
+            if u_free && mode == ControlMode::Droop && layers.distributed {
+                let e = result.unwrap_err().to_string();
+                assert!(e.contains("no unique value of droop.delta"), "{e}");
+                assert!(e.contains("control.mode = 2 (droop), layers.steady_state off, layers.local off, layers.distributed on"), "{e}");
+                continue;
+            }
+            if u_free && mode == ControlMode::Dissipativity && layers.secondary {
+                let e = result.unwrap_err().to_string();
+                assert!(
+                    e.contains("no unique value of DG1.z, DG2.z, DG3.z, DG4.z"),
+                    "{e}"
+                );
+                continue;
+            }
+            let s = result.unwrap_or_else(|e| panic!("{mode:?} {layers:?}: {e}"));
+            let x = s.to_vec();
+            let f = sim.derivative(&x, &p, &u).unwrap();
+            let frozen = frozen_of(&sim, &p, &u);
+            let x0 = start.to_vec();
+            for r in 0..x.len() {
+                if frozen.contains(&r) {
+                    assert_eq!(x[r], x0[r], "{mode:?} {layers:?}: state {r} kept");
+                } else {
+                    // |f| relative to the size of the terms it balances (x/τ, τ ~ 1 ms)
+                    let scale = 1e3 * x.iter().fold(1.0f64, |m, v| m.max(v.abs()));
+                    assert!(
+                        f[r].abs() < 1e-11 * scale,
+                        "{mode:?} {layers:?}: f[{r}] = {}",
+                        f[r]
+                    );
+                }
+            }
+            if mode == ControlMode::Dissipativity && layers.secondary {
+                let (sum, sum0) = (s.z.iter().sum::<f64>(), start.z.iter().sum::<f64>());
+                assert!((sum - sum0).abs() < 1e-12, "{layers:?}: Σz {sum0} → {sum}");
+            }
+            // where the loop is stable (neutral modes included: Σ z), stepping keeps it
+            let (a, _) = sim.linear_part(&p, &u).unwrap();
+            let dynamic: Vec<usize> = (0..x.len()).filter(|r| !frozen.contains(r)).collect();
+            if max_real_eig(&sub(&a, &dynamic)) < 1e-9 {
+                let mut after = s.clone();
+                for _ in 0..100 {
+                    sim.step(&mut after, &p, &u, 1e-2).unwrap();
+                }
+                let drift = rel_err(&after.to_vec(), &x);
+                assert!(drift < 1e-10, "{mode:?} {layers:?}: drift {drift:e}");
+                stable += 1;
+            }
+            solved += 1;
+        }
+    }
+    eprintln!("steady states: {solved} layer sets solved, {stable} of them stable");
+    assert_eq!(solved, 28);
+    assert!(stable >= 16, "{stable}");
+}
+
+/// Constant-power loads (and sources): Newton from the design's equilibrium lands on a root
+/// of the nonlinear equations, on the branch of g the voltage is on, and the adaptive
+/// stepper keeps it (for loads this test design's loop is stable at: at 4 × 600 W and more
+/// the root exists and is unstable); loads the network cannot feed and a singular loop are refused with
+/// the reason.
+#[test]
+fn constant_power_steady_states_and_the_refusals() {
+    let m = grid("paper-4dg.json");
+    let d = design(&m, 40.0);
+    let mut sim = Simulator::new(&m);
+    let p = Parameters::from_design(&d);
+    let guess = equilibrium_state(&d);
+    let start = State::zeros(4, m.n_lines());
+    for watts in [150.0, -150.0, 300.0] {
+        let mut u = cpl_inputs(&m, watts);
+        u.layers.secondary = true;
+        let s = sim.steady_state(&p, &u, &start, &guess).unwrap();
+        let f = sim.derivative(&s.to_vec(), &p, &u).unwrap();
+        let worst = f.iter().fold(0.0f64, |m, v| m.max(v.abs()));
+        eprintln!(
+            "CPL {watts} W: max |f| at the steady state {worst:.2e}, V {:?}",
+            s.v
+        );
+        assert!(worst < 1e-8, "{watts}: {f:?}");
+        assert!(s.v.iter().all(|&v| v > p.cpl_v_th));
+        let mut after = s.clone();
+        for _ in 0..20 {
+            sim.step(&mut after, &p, &u, 5e-2).unwrap();
+        }
+        let drift = rel_err(&after.to_vec(), &s.to_vec());
+        assert!(drift < 1e-10, "{watts}: drift {drift:e}");
+    }
+    // far more power than the network can deliver: no root near the design's equilibrium
+    let u = cpl_inputs(&m, 1e6);
+    let e = sim
+        .steady_state(&p, &u, &start, &guess)
+        .unwrap_err()
+        .to_string();
+    assert!(
+        e.starts_with("init.steady_state: no DC operating point: Newton's method"),
+        "{e}"
+    );
+    assert!(e.contains("DG1.load.P = 1000000 W"), "{e}");
+    // an integrator without gain
+    let mut bp = p.clone();
+    bp.ki[1] = 0.0;
+    let u = Inputs::from_microgrid(&m);
+    let e = sim
+        .steady_state(&bp, &u, &start, &guess)
+        .unwrap_err()
+        .to_string();
+    assert!(
+        e.contains("DG2.v") && e.contains("DG2.kI = 0 with layers.local on"),
+        "{e}"
+    );
+    assert!(e.contains("control.mode = 1 (dissipativity)"), "{e}");
+}
+
+/// A diverging run ends fast: steps of an unstable loop with constant-power loads fail
+/// (with a reason that names the state or the substep cap) within a second of wall time,
+/// both over many short steps and over one long step, instead of grinding through the
+/// integrator's full substep budget.
+#[test]
+fn a_diverging_run_is_discarded_fast_with_a_reason() {
+    let m = grid("paper-4dg.json");
+    let d = design(&m, 40.0);
+    let mut sim = Simulator::new(&m);
+    let mut p = Parameters::from_design(&d);
+    p.kp = vec![50.0; 4];
+    let u = cpl_inputs(&m, 100.0);
+    for h in [1e-4, 1e-2, 1.0] {
+        let mut s = equilibrium_state(&d);
+        s.v[0] *= 1.01;
+        let start = std::time::Instant::now();
+        let mut t = 0.0;
+        let e = loop {
+            match sim.step(&mut s, &p, &u, h) {
+                Ok(_) => t += h,
+                Err(e) => break e,
+            }
+            assert!(t < 100.0, "h = {h}: still running at t = {t} s");
+        };
+        let took = start.elapsed().as_secs_f64();
+        let ModelError::Diverged { reason, .. } = &e else {
+            panic!("h = {h}: {e}")
+        };
+        assert!(
+            reason.contains("left the physical region") || reason.contains("substeps"),
+            "h = {h}: {reason}"
+        );
+        assert!(took < 1.0, "h = {h}: the discard took {took} s ({reason})");
+        eprintln!("h = {h}: discarded at t = {t} s after {took:.3} s wall: {reason}");
+    }
+    // a stable but absurdly stiff plant (C_t = 1 pF: time constants of picoseconds) needs
+    // more substeps than the cap allows: the step fails on the cap, fast
+    let mut p = Parameters::from_design(&d);
+    p.plant.c_t = vec![1e-12; 4];
+    let mut s = equilibrium_state(&d);
+    let start = std::time::Instant::now();
+    let e = sim.step(&mut s, &p, &u, 1e-3).unwrap_err();
+    let took = start.elapsed().as_secs_f64();
+    assert!(e.to_string().contains("more than 10000 substeps"), "{e}");
+    assert!(took < 1.0, "the capped step took {took} s");
+    eprintln!("stiff: failed after {took:.3} s wall: {e}");
+}
+
+/// The current feedback kC moves no equilibrium: at loads away from the design's, in both
+/// control modes, the steady state with kC ≠ 0 has the voltages and currents of kC = 0,
+/// and only the integrators differ, by `v_i(kC) − v_i(0) = −kC_i (I_ti − I_tE,i) / kI_i`
+/// (the offset the integrator takes up); the steady state is a fixed point of the step.
+#[test]
+fn the_current_feedback_moves_no_equilibrium_voltage_or_current() {
+    let m = grid("paper-4dg.json");
+    let d = design(&m, 40.0);
+    let mut sim = Simulator::new(&m);
+    let n = m.n_dgs();
+    let mut u = Inputs::from_microgrid(&m);
+    for (i, y) in u.load_y.iter_mut().enumerate() {
+        *y *= 1.0 + 0.1 * (i + 1) as f64;
+    }
+    for mode in [ControlMode::Dissipativity, ControlMode::Droop] {
+        let mut p0 = Parameters::from_design(&d);
+        p0.mode = mode;
+        let mut p1 = p0.clone();
+        p1.kc = (0..n).map(|i| -0.4 - 0.3 * i as f64).collect();
+        let start = equilibrium_state(&d);
+        let s0 = sim.steady_state(&p0, &u, &start, &start).unwrap();
+        let s1 = sim.steady_state(&p1, &u, &start, &start).unwrap();
+        for i in 0..n {
+            let i_te = m.i_rated()[i] * d.equilibrium.i_s;
+            assert!((s1.v[i] - s0.v[i]).abs() < 1e-9, "{mode:?} V{i}");
+            assert!((s1.i_t[i] - s0.i_t[i]).abs() < 1e-9, "{mode:?} I_t{i}");
+            assert!((s0.i_t[i] - i_te).abs() > 0.1, "the loads moved I_t{i}");
+            let shift = -p1.kc[i] * (s0.i_t[i] - i_te) / p1.ki[i];
+            let got = s1.v_int[i] - s0.v_int[i];
+            assert!(
+                (got - shift).abs() < 1e-9 * shift.abs().max(1.0),
+                "{mode:?} v{i}: {got} vs {shift}"
+            );
+        }
+        for l in 0..m.n_lines() {
+            assert!((s1.i_line[l] - s0.i_line[l]).abs() < 1e-9, "{mode:?} L{l}");
+        }
+        let mut s = s1.clone();
+        for _ in 0..10 {
+            sim.step(&mut s, &p1, &u, 0.1).unwrap();
+        }
+        let err = rel_err(&s.to_vec(), &s1.to_vec());
+        assert!(err < 1e-9, "{mode:?}: the steady state drifts {err:e}");
     }
 }
