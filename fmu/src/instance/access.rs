@@ -410,11 +410,7 @@ fn check_value(var: &Variable, value: &NewValue) -> Result<(), FmiError> {
                     });
                 }
             }
-            if matches!(
-                var.slot,
-                Slot::VIn(_) | Slot::IMax(_)
-            ) && x <= 0.0
-            {
+            if matches!(var.slot, Slot::VIn(_) | Slot::IMax(_)) && x <= 0.0 {
                 return Err(FmiError::BelowMin {
                     name: format!("{} (strictly)", var.name),
                     min: 0.0,

@@ -310,7 +310,11 @@ impl Kind {
 
 /// The command rows κ_i (sparse, exact zeros dropped) of `x' = A x + c`: see the module
 /// documentation. Plant data are read through [`plant_rl`] only.
-pub(crate) fn command_rows(plant: &Plant, p: &Parameters, a: &DMatrix<f64>) -> Vec<Vec<(usize, f64)>> {
+pub(crate) fn command_rows(
+    plant: &Plant,
+    p: &Parameters,
+    a: &DMatrix<f64>,
+) -> Vec<Vec<(usize, f64)>> {
     (0..plant.n)
         .map(|i| {
             let (r_t, l_t) = plant_rl(p, i);

@@ -586,7 +586,42 @@ impl Simulator {
             &guess.to_vec(),
             &scale,
         )?;
+        if p.limits.enabled {
+            self.within_limits(p, u, &x)?;
+        }
         State::from_slice(self.plant.n, self.plant.nl, &x)
+    }
+
+    /// Refuse an operating point of the unlimited loop at which a converter limit binds:
+    /// the command `u_i` outside `[0, v_in,i]` or `|I_ti| > i_max,i` (the limited loop does
+    /// not rest there). The reason names the DGs and the numbers.
+    fn within_limits(&self, p: &Parameters, u: &Inputs, x: &[f64]) -> Result<(), ModelError> {
+        let command = self.plant.control(p, u, x);
+        let mut bad = Vec::new();
+        for i in 0..self.plant.n {
+            let (v_in, i_max) = (p.limits.v_in[i], p.limits.i_max[i]);
+            let id = &self.plant.dg_ids[i];
+            if !(0.0..=v_in).contains(&command[i]) {
+                bad.push(format!(
+                    "{id}.u = {:.6} V outside [0, v_in = {v_in}]",
+                    command[i]
+                ));
+            }
+            let it = x[it_index(i)];
+            if it.abs() > i_max {
+                bad.push(format!("{id}.I_t = {it:.6} A beyond i_max = {i_max}"));
+            }
+        }
+        if bad.is_empty() {
+            return Ok(());
+        }
+        Err(ModelError::NoSteadyState {
+            reason: format!(
+                "the operating point of these inputs needs a converter beyond its limits ({}); \
+                 set init.steady_state = false to start from V0, I_t0, I0, or limits.enabled = false",
+                bad.join(", ")
+            ),
+        })
     }
 
     /// Advance `state` by `h > 0` with the inputs held. On error the state is unchanged.

@@ -1404,6 +1404,9 @@ fn steady_states_are_roots_in_every_mode_and_layer_set() {
         for layers in all_layer_combinations() {
             let mut p = Parameters::from_design(&d);
             p.mode = mode;
+            // the unlimited loop's roots (some of these busy points need a converter beyond
+            // its limits: tests_limits checks that those are refused)
+            p.limits.enabled = false;
             let mut u = busy_inputs(&m);
             u.layers = layers;
             let result = sim.steady_state(&p, &u, &start, &equilibrium_state(&d));
@@ -1525,13 +1528,15 @@ fn constant_power_steady_states_and_the_refusals() {
 /// A diverging run ends fast: steps of an unstable loop with constant-power loads fail
 /// (with a reason that names the state or the substep cap) within a second of wall time,
 /// both over many short steps and over one long step, instead of grinding through the
-/// integrator's full substep budget.
+/// integrator's full substep budget. On ideal converters (with the limits on, the limits
+/// keep the states bounded and such a loop ends on the substep cap instead).
 #[test]
 fn a_diverging_run_is_discarded_fast_with_a_reason() {
     let m = grid("paper-4dg.json");
     let d = design(&m, 40.0);
     let mut sim = Simulator::new(&m);
     let mut p = Parameters::from_design(&d);
+    p.limits.enabled = false;
     p.kp = vec![50.0; 4];
     let u = cpl_inputs(&m, 100.0);
     for h in [1e-4, 1e-2, 1.0] {

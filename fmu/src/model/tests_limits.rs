@@ -483,3 +483,29 @@ fn bad_limits_are_refused_by_name() {
         assert_eq!(e, want);
     }
 }
+
+/// A steady state of the unlimited loop that needs a converter beyond a limit is refused
+/// with the DG and the numbers; the same inputs with the limits off, or with loads the
+/// converters can carry, are solved.
+#[test]
+fn a_steady_state_beyond_a_limit_is_refused() {
+    let m = grid("paper-4dg.json");
+    let d = design(&m, 0.0);
+    let sim = Simulator::new(&m);
+    let s = equilibrium(&d);
+    let p = Parameters::from_design(&d);
+    let mut u = Inputs::from_microgrid(&m);
+    assert!(sim.steady_state(&p, &u, &s, &s).is_ok());
+    // DG3's resistive load three times over: its converter current passes 1.5 I_rated
+    u.load_y[2] *= 3.0;
+    let e = sim.steady_state(&p, &u, &s, &s).unwrap_err().to_string();
+    assert!(
+        e.contains("DG3.I_t = ") && e.contains("beyond i_max"),
+        "{e}"
+    );
+    let x = sim.steady_state(&ideal(&d), &u, &s, &s).unwrap();
+    assert!(
+        x.i_t[2].abs() > p.limits.i_max[2],
+        "the unlimited point is beyond: {x:?}"
+    );
+}
