@@ -45,6 +45,30 @@ def run_dcmg(dcmg_bin, *args) -> subprocess.CompletedProcess:
     return proc
 
 
+def initialized_slave(fmu, name, start=None):
+    """An fmpy slave of the FMU file `fmu`, past fmi2ExitInitializationMode, with the
+    values of `start` ({variable name: value}; bool → setBoolean, int → setInteger, float →
+    setReal) set before initialization. Returns (slave, {name: value reference})."""
+    from fmpy import extract, read_model_description
+    from fmpy.fmi2 import FMU2Slave
+    md = read_model_description(str(fmu))
+    vrs = {v.name: v.valueReference for v in md.modelVariables}
+    slave = FMU2Slave(guid=md.guid, unzipDirectory=extract(str(fmu)),
+                      modelIdentifier=md.coSimulation.modelIdentifier, instanceName=name)
+    slave.instantiate()
+    slave.setupExperiment(startTime=0.0)
+    for var, value in (start or {}).items():
+        if isinstance(value, bool):
+            slave.setBoolean([vrs[var]], [value])
+        elif isinstance(value, int):
+            slave.setInteger([vrs[var]], [value])
+        else:
+            slave.setReal([vrs[var]], [value])
+    slave.enterInitializationMode()
+    slave.exitInitializationMode()
+    return slave, vrs
+
+
 def synthesize(dcmg_bin, microgrid, out, modes=("certified", "paper", "local")) -> str:
     """Synthesise a design with the first mode the CLI accepts (certified designs have
     consensus links, so they exercise the most of the FMU); returns the mode used."""

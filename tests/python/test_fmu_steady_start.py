@@ -17,8 +17,8 @@ equations solved here with scipy from resources/design.json alone:
 import numpy as np
 import pytest
 import scipy.optimize
-from fmpy import extract, read_model_description
-from fmpy.fmi2 import FMU2Slave
+from conftest import initialized_slave
+from fmpy import read_model_description
 from test_fmu_trajectories import Reference
 
 
@@ -100,18 +100,7 @@ def run(fmu, inputs, seconds=1.0, h=1e-3):
     """Outputs {name: (value at t = 0, value after `seconds`)} with `inputs` set before
     initialization and held."""
     md = read_model_description(str(fmu))
-    vrs = {v.name: v.valueReference for v in md.modelVariables}
-    slave = FMU2Slave(guid=md.guid, unzipDirectory=extract(str(fmu)), modelIdentifier="dcmg",
-                      instanceName="steady")
-    slave.instantiate()
-    slave.setupExperiment(startTime=0.0)
-    for name, value in inputs.items():
-        if isinstance(value, bool):
-            slave.setBoolean([vrs[name]], [value])
-        else:
-            slave.setReal([vrs[name]], [value])
-    slave.enterInitializationMode()
-    slave.exitInitializationMode()
+    slave, vrs = initialized_slave(fmu, "steady", inputs)
     names = [v.name for v in md.modelVariables if v.causality == "output" and v.type == "Real"]
     out_vrs = [vrs[n] for n in names]
     first = slave.getReal(out_vrs)

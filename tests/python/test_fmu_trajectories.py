@@ -28,6 +28,8 @@ import scipy.linalg
 from fmpy import read_model_description, extract, simulate_fmu
 from fmpy.fmi2 import FMU2Slave
 
+from conftest import initialized_slave
+
 
 class Reference:
     """The closed loop from the design file; `plant` overrides plant data by FMU name
@@ -186,20 +188,7 @@ ZERO_START = {"init.steady_state": False}
 def run_slave(fmu, ref, schedule, h, steps, start=None):
     """Drive the FMU call by call from the zero state (parameters `start` set before
     initialization too); returns the state components after every step."""
-    md = read_model_description(str(fmu))
-    vrs = {v.name: v.valueReference for v in md.modelVariables}
-    unzip = extract(str(fmu))
-    slave = FMU2Slave(guid=md.guid, unzipDirectory=unzip,
-                      modelIdentifier=md.coSimulation.modelIdentifier, instanceName="ref")
-    slave.instantiate()
-    slave.setupExperiment(startTime=0.0)
-    for name, value in {**ZERO_START, **(start or {})}.items():
-        if isinstance(value, bool):
-            slave.setBoolean([vrs[name]], [value])
-        else:
-            slave.setReal([vrs[name]], [value])
-    slave.enterInitializationMode()
-    slave.exitInitializationMode()
+    slave, vrs = initialized_slave(fmu, "ref", {**ZERO_START, **(start or {})})
     in_vrs = [vrs[n] for n in input_names(ref)]
     out_vrs = [vrs[n] for n in ref.names()]
     rows = [slave.getReal(out_vrs)]

@@ -10,8 +10,8 @@ import math
 
 import numpy as np
 import pytest
-from fmpy import extract, read_model_description
-from fmpy.fmi2 import FMU2Slave
+from conftest import initialized_slave
+from fmpy import read_model_description
 
 H = 1e-3  # s
 STEPS = 2000  # 2 s
@@ -40,25 +40,12 @@ def profile_x(t):
     return 1.5015 * math.sin(2.0 * math.pi * t)
 
 
-def slave(path, name):
-    md = read_model_description(str(path))
-    fmu = FMU2Slave(guid=md.guid, unzipDirectory=extract(str(path)),
-                    modelIdentifier=md.coSimulation.modelIdentifier, instanceName=name)
-    fmu.instantiate()
-    fmu.setupExperiment(startTime=0.0)
-    fmu.enterInitializationMode()
-    return fmu, {v.name: v.valueReference for v in md.modelVariables}
-
-
 def fmpy_master(system, mode):
     """The reference: a Jacobi loop. At t_k the profile's x(t_k) gives DG1.load.I for the
     step to t_k+1. Returns the observed outputs at every CHECK_EVERY-th point and the
     smallest current fed."""
-    mg, mvr = slave(system["microgrid"], "microgrid")
-    prof, pvr = slave(system["profile"], "profile")
-    mg.setInteger([mvr["control.mode"]], [mode])
-    for f in (prof, mg):
-        f.exitInitializationMode()
+    mg, mvr = initialized_slave(system["microgrid"], "microgrid", {"control.mode": mode})
+    prof, pvr = initialized_slave(system["profile"], "profile")
     rows, fed = [], []
     obs = [mvr[n] for n in OBSERVED]
     for k in range(STEPS + 1):
