@@ -10,10 +10,12 @@ Scenarios (`scenarios(design, quick)`; times compressed with `quick`):
 * droop (`control.mode = 2`, restoration on) through the beyond-rating sequence.
 
 Checked at every communication point of the limited runs (`limit_checks`): 0 ≤ u_i ≤ v_in,
-|I_ti| ≤ i_max (1 % tolerance: the converter's current loop, τ_c = 0.5 ms, lets a fast
-transient pass the limit by a little only in a "high, floor" mode, where the bus is too low
-to hold it), and `<DG>.limit` agrees with the trajectory (2: |I_t| at i_max within 1e-6,
-1: u at 0 or v_in, 0: both strictly inside). After each overload ends (`recovery`): the
+|I_ti| ≤ i_max (1 % tolerance in transients: where the bus voltage is out of the range in
+which u ∈ [0, v_in] can hold the limit — below −R_t i_max for +i_max, above v_in + R_t i_max
+for −i_max, e.g. the overshoot when a short circuit is released — the current passes the
+limit until the converter's current loop, τ_c = 0.5 ms, pulls it back), and `<DG>.limit`
+agrees with the trajectory (2: |I_t| at i_max within 1e-6, or beyond it within the
+tolerance; 1: u at 0 or v_in; 0: u strictly inside [0, v_in] and |I_t| < i_max). After each overload ends (`recovery`): the
 time until every V_i is back in [v_min, v_max] for good, and the overshoot above the
 phase's final voltage, to be ≤ 0.5 s and ≤ 1.5 × the ideal converters' overshoot for the
 same load change (plus 0.01 % of V_nominal, below which both are numerical noise).
@@ -46,6 +48,8 @@ class Scenario:
     start: dict
     # (t_start, t_end) of each overload: the recovery is measured from its end
     overloads: list
+    # the time window the figure shows (s)
+    window: tuple
 
 
 def ids_of(design):
@@ -111,16 +115,17 @@ def scenarios(fmu, design, quick=False):
         Event(t_short, {f"{dg2}.load.Y": 20.0 * base[f"{dg2}.load.Y"]}, f"{dg2} Y_L x 20"),
         Event(t_short + 0.1, {f"{dg2}.load.Y": base[f"{dg2}.load.Y"]}, f"{dg2} Y_L restored"),
     ]
+    around = (t_y - 0.3, t_back + 0.7)
     return [
         Scenario("start-up", "start-up from 0 V at nominal load", 1.0, [],
-                 from_given_start(fmu, {}), []),
+                 from_given_start(fmu, {}), [], (0.0, 0.25)),
         Scenario("beyond-rating", "beyond rating (+3 A per DG, then R_L halved), secondary on",
                  t_end, beyond, from_given_start(fmu, {**eq, "layers.secondary": True}),
-                 [(t_y, t_back)]),
+                 [(t_y, t_back)], around),
         Scenario("short-circuit", f"near short circuit ({dg2} Y_L x 20 for 100 ms)", 1.5, short,
-                 from_given_start(fmu, eq), [(t_short, t_short + 0.1)]),
+                 from_given_start(fmu, eq), [(t_short, t_short + 0.1)], (0.45, 0.9)),
         Scenario("droop", "droop (restoration on) through the beyond-rating sequence", t_end,
-                 beyond, from_given_start(fmu, {**eq, "control.mode": 2}), [(t_y, t_back)]),
+                 beyond, from_given_start(fmu, {**eq, "control.mode": 2}), [(t_y, t_back)], around),
     ]
 
 
@@ -148,7 +153,7 @@ def limit_checks(res, fmu, design):
     I = np.stack([res[f"{i}.I_t"] for i in ids])[:, 1:]
     C = np.stack([res[f"{i}.limit"] for i in ids])[:, 1:]
     vi, im = v_in[:, None], i_max[:, None]
-    at_current = np.abs(np.abs(I) - im) <= 1e-6 * im
+    at_current = (np.abs(I) >= im * (1 - 1e-6)) & (np.abs(I) <= im * (1 + LIMIT_TOL))
     at_voltage = (U == 0.0) | (U == vi)
     inside = (U > 0) & (U < vi) & (np.abs(I) < im)
     wrong = ((C == 2) & ~at_current) | ((C == 1) & ~at_voltage) | ((C == 0) & ~inside) | (C < 0) | (C > 2)
@@ -188,7 +193,11 @@ def recovery(res, design, t0, t1):
     k_end = np.max(np.where(during)[0])
     loading = {i: float(res[f"{i}.I_pu"][k_end]) for i in ids}
     v_min_during = float(V[:, during].min())
-    return dict(back_in_band=back, overshoot=overshoot, sag=sag, v_min=v_min_during, loading=loading)
+    # the sharing's recovery: per-unit spread 1 s after the overload (or at the run's end)
+    k_1s = min(np.searchsorted(t, t1 + 1.0), len(t) - 1)
+    ipu = np.array([res[f"{i}.I_pu"][k_1s] for i in ids])
+    return dict(back_in_band=back, overshoot=overshoot, sag=sag, v_min=v_min_during, loading=loading,
+                spread_1s=float(ipu.max() - ipu.min()), t_spread=float(t[k_1s] - t1))
 
 
 def start_up_metrics(res, design):
@@ -234,23 +243,38 @@ def plot(runs, fmu, design, sc, path, plt, dpi):
     _, i_max = limits_of(fmu, design)
     fig, axes = plt.subplots(3, 1, figsize=(9, 7), sharex=True)
     colors = plt.rcParams["axes.prop_cycle"].by_key()["color"]
-    for k, i in enumerate(ids):
-        c = colors[k % len(colors)]
-        for on, ls in ((True, "-"), (False, "--")):
-            r = runs[on]
+    t0, t1 = sc.window
+    lim = runs[True]
+    m = (lim["t"] >= t0) & (lim["t"] <= t1)
+    # the axes fit the limited run; the ideal converters' excursions may leave them
+    for ax, q, f in ((axes[0], "V", None), (axes[1], "I_t", i_max), (axes[2], "u", None)):
+        vals = np.concatenate([lim[f"{i}.{q}"][m] / (f[k] if f is not None else 1.0)
+                               for k, i in enumerate(ids)])
+        lo, hi = vals.min(), vals.max()
+        pad = 0.08 * (hi - lo) + 1e-9
+        ax.set_ylim(lo - pad, hi + pad)
+    for on, ls, lw, alpha in ((False, "--", 0.8, 0.45), (True, "-", 1.1, 1.0)):
+        r = runs[on]
+        mm = (r["t"] >= t0) & (r["t"] <= t1)
+        for k, i in enumerate(ids):
+            c = colors[k % len(colors)]
             lab = f"{i}" if on else None
-            axes[0].plot(r["t"], r[f"{i}.V"], ls, color=c, lw=0.9, label=lab)
-            axes[1].plot(r["t"], r[f"{i}.I_t"] / i_max[k], ls, color=c, lw=0.9)
-            axes[2].plot(r["t"], r[f"{i}.u"], ls, color=c, lw=0.9)
+            kw = dict(color=c, lw=lw, alpha=alpha)
+            axes[0].plot(r["t"][mm], r[f"{i}.V"][mm], ls, label=lab, **kw)
+            axes[1].plot(r["t"][mm], r[f"{i}.I_t"][mm] / i_max[k], ls, **kw)
+            axes[2].plot(r["t"][mm], r[f"{i}.u"][mm], ls, **kw)
     axes[1].axhline(1.0, color="k", lw=0.6)
+    axes[1].axhline(-1.0, color="k", lw=0.6)
     for e in sc.events:
-        for ax in axes:
-            ax.axvline(e.t, color="grey", ls=":", lw=0.8)
+        if t0 <= e.t <= t1:
+            for ax in axes:
+                ax.axvline(e.t, color="grey", ls=":", lw=0.8)
     axes[0].set_ylabel("V_i [V]")
     axes[1].set_ylabel("I_ti / i_max,i")
     axes[2].set_ylabel("u_i [V]")
     axes[2].set_xlabel("t [s]")
-    axes[0].set_title(f"{sc.title}: limits on (solid), ideal converters (dashed)", fontsize=9)
+    axes[0].set_title(f"{sc.title}: limits on (solid), ideal converters (dashed, clipped to the axes)",
+                      fontsize=9)
     axes[0].legend(ncol=min(len(ids), 5), fontsize=7)
     for ax in axes:
         ax.grid(alpha=0.3)
@@ -300,7 +324,8 @@ def report_text(grid, results, figures):
                   f"After it ends: back in [v_min, v_max] after {on['back_in_band']:.3f} s (ideal {off['back_in_band']:.3f} s; "
                   f"{'within' if rec['back_ok'] else '**NOT within**'} {RECOVERY_S} s), overshoot {on['overshoot'] * 1e3:.1f} mV "
                   f"(ideal {off['overshoot'] * 1e3:.1f} mV; {'within' if rec['overshoot_ok'] else '**NOT within**'} "
-                  f"{OVERSHOOT_RATIO} ×).\n\n")
+                  f"{OVERSHOOT_RATIO} ×); per-unit spread {on['t_spread']:.2f} s after it {on['spread_1s']:.3f} "
+                  f"(ideal {off['spread_1s']:.3f}).\n\n")
     return s
 
 
