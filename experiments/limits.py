@@ -30,6 +30,7 @@ import math
 
 import numpy as np
 
+from design_inputs import base_loads, equilibrium_start, ids_of
 from fmusim import Event, simulate
 
 H = 1e-3
@@ -52,34 +53,10 @@ class Scenario:
     window: tuple
 
 
-def ids_of(design):
-    return [d["id"] for d in design["microgrid"]["dgs"]]
-
-
 def record(design):
     ids = ids_of(design)
     return ([f"{i}.{q}" for i in ids for q in ("V", "I_t", "I_pu", "u", "limit")]
             + ["V_avg"])
-
-
-def nominal_loads(design):
-    out = {}
-    for d in design["microgrid"]["dgs"]:
-        r = d["load"]["r"]
-        out[f"{d['id']}.load.Y"] = 0.0 if r is None else 1.0 / r
-        out[f"{d['id']}.load.I"] = d["load"]["i"]
-    return out
-
-
-def equilibrium_start(design):
-    eq = design["equilibrium"]
-    start = {}
-    for k, d in enumerate(design["microgrid"]["dgs"]):
-        start[f"{d['id']}.V0"] = eq["v_ref"][k]
-        start[f"{d['id']}.I_t0"] = eq["i_t"][k]
-    for k, line in enumerate(design["microgrid"]["lines"]):
-        start[f"{line['id']}.I0"] = eq["i_line"][k]
-    return start
 
 
 def from_given_start(fmu, start):
@@ -91,7 +68,7 @@ def from_given_start(fmu, start):
 
 
 def beyond_rating_events(design, t_plus, t_y, t_back):
-    base = nominal_loads(design)
+    base = base_loads(design)
     ids = ids_of(design)
     return [
         Event(t_plus, {f"{i}.load.I": base[f"{i}.load.I"] + 3.0 for i in ids}, "+3 A per DG"),
@@ -102,7 +79,7 @@ def beyond_rating_events(design, t_plus, t_y, t_back):
 
 def scenarios(fmu, design, quick=False):
     """The four scenarios; `quick` compresses the load schedule (for the tests)."""
-    base = nominal_loads(design)
+    base = base_loads(design)
     dg2 = ids_of(design)[1]
     eq = equilibrium_start(design)
     if quick:

@@ -57,6 +57,7 @@ sys.path.insert(0, str(pathlib.Path(__file__).resolve().parent))
 from fmusim import Event, Fmu, enum_value  # noqa: E402
 from fmusim import simulate as simulate_fmu  # noqa: E402
 import limits  # noqa: E402
+from design_inputs import base_loads, equilibrium_start, ids_of  # noqa: E402
 
 ROOT = pathlib.Path(__file__).resolve().parents[1]
 DCMG = ROOT / "target" / "release" / "dcmg"
@@ -98,10 +99,6 @@ def build(grid: str, mode: str, graph: str, out: pathlib.Path, extra=(), tag=Non
 # ---------------------------------------------------------------- scenario helpers
 
 
-def ids_of(design):
-    return [d["id"] for d in design["microgrid"]["dgs"]]
-
-
 def record_names(design):
     ids = ids_of(design)
     return (
@@ -110,16 +107,6 @@ def record_names(design):
         + [f"{i}.u" for i in ids]
         + ["V_avg", "I_pu_spread"]
     )
-
-
-def base_loads(design):
-    """Design loads as input values: {name: value}."""
-    out = {}
-    for d in design["microgrid"]["dgs"]:
-        r = d["load"]["r"]
-        out[f"{d['id']}.load.Y"] = 0.0 if r is None else 1.0 / r
-        out[f"{d['id']}.load.I"] = d["load"]["i"]
-    return out
 
 
 def load_step_events(design, added_current=1.0, y_factor=1.0 / 0.9):
@@ -134,18 +121,6 @@ def load_step_events(design, added_current=1.0, y_factor=1.0 / 0.9):
         Event(4.0, more_y, f"Y_L x{y_factor:.3g}"),
         Event(8.0, back_y, "Y_L restored"),
     ]
-
-
-def equilibrium_start(design):
-    """Start values that put the FMU at the design's equilibrium."""
-    eq = design["equilibrium"]
-    start = {}
-    for k, d in enumerate(design["microgrid"]["dgs"]):
-        start[f"{d['id']}.V0"] = eq["v_ref"][k]
-        start[f"{d['id']}.I_t0"] = eq["i_t"][k]
-    for k, line in enumerate(design["microgrid"]["lines"]):
-        start[f"{line['id']}.I0"] = eq["i_line"][k]
-    return start
 
 
 def phase_metrics(res, design, events, t_end):

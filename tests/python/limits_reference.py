@@ -33,34 +33,20 @@ from __future__ import annotations
 import numpy as np
 from scipy.integrate import solve_ivp
 
+from test_fmu_trajectories import Reference
+
 TAU_C = 5e-4
 BAND = 0.05
 FREE, ABOVE, BELOW, HIGH, HIGH_FLOOR, LOW, LOW_CEIL = range(7)
 
 
-class LimitedLoop:
+class LimitedLoop(Reference):
     def __init__(self, design, vin=None, imax=None, droop=False, layers=None, secondary=None):
         m = design["microgrid"]
-        self.dgs = [g["id"] for g in m["dgs"]]
-        self.lines = [l["id"] for l in m["lines"]]
-        n, L = len(self.dgs), len(self.lines)
-        self.n, self.L = n, L
+        # the plant data, references and gains, read as the ideal converters' reference does
+        Reference.__init__(self, design)
+        n, L = self.n, self.L
         vn = m["v_nominal"]
-        self.C = np.array([g["c_t"] for g in m["dgs"]])
-        self.Lt = np.array([g["l_t"] for g in m["dgs"]])
-        self.R = np.array([g["r_t"] for g in m["dgs"]])
-        self.Ir = np.array([g["p_rated"] for g in m["dgs"]]) / vn
-        self.Rl = np.array([l["r"] for l in m["lines"]])
-        self.Ll = np.array([l["l"] for l in m["lines"]])
-        self.B = np.zeros((n, L))
-        for k, l in enumerate(m["lines"]):
-            self.B[self.dgs.index(l["from"]), k] += 1
-            self.B[self.dgs.index(l["to"]), k] -= 1
-        self.Vr = np.array(design["equilibrium"]["v_ref"])
-        self.Is = design["equilibrium"]["i_s"]
-        self.kp = np.array([g["kp"] for g in design["local"]])
-        self.ki = np.array([g["ki"] for g in design["local"]])
-        self.K = np.array(design["distributed"]["k"])
         self.vin = np.array(vin if vin is not None else [g.get("v_in", 2.5 * vn) for g in m["dgs"]])
         self.imax = np.array(imax if imax is not None else
                              [g.get("i_max", 1.5 * g["p_rated"] / vn) for g in m["dgs"]])
@@ -90,7 +76,7 @@ class LimitedLoop:
                 self.a[i, j] = self.a[j, i] = 1.0
         self.layers = dict(steady_state=True, local=True, distributed=True, secondary=False)
         self.layers.update(layers or {})
-        self.size = 4 * n + L + 1
+        self.dim = 4 * n + L + 1
 
     # ---- state slices
     def parts(self, x):
@@ -158,7 +144,7 @@ class LimitedLoop:
         u = self.applied(x, c, modes, wc)
         ex = c - u
         b_v, b_z = self.betas()
-        dx = np.zeros(self.size)
+        dx = np.zeros(self.dim)
         net = self.B @ Il
         dx[0:3 * n:3] = (I - Y * V - Ib - net + wv) / self.C
         dx[1:3 * n:3] = (-V - self.R * I + u + wc) / self.Lt

@@ -89,7 +89,7 @@ def compare(fmu, design, segments, h, droop=False, layers=None, mode_codes=None)
     booleans = {f"layers.{k}": v for k, v in (layers or {}).items()}
     slave = Slave(fmu, "limits", booleans=booleans, integers={"control.mode": 2} if droop else None)
     names = state_names(ref)
-    x = np.zeros(ref.size)
+    x = np.zeros(ref.dim)
     fmu_rows, ref_rows, history, codes = [], [], [], []
     scale = np.array([50.0, 20.0, 1.0] * ref.n + [10.0] * ref.L + [1.0] * ref.n + [1.0])
     t0 = 0.0

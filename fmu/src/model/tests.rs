@@ -140,7 +140,7 @@ fn rk4_reference(
 
 /// Largest component error relative to the state's scale (max |x| over the voltages and
 /// currents), the figure the tolerances below are stated in.
-fn rel_err(a: &[f64], b: &[f64]) -> f64 {
+pub(crate) fn rel_err(a: &[f64], b: &[f64]) -> f64 {
     let scale = b.iter().fold(0.0f64, |m, v| m.max(v.abs())).max(1e-300);
     a.iter()
         .zip(b)
@@ -588,13 +588,7 @@ fn constant_power_results_do_not_depend_on_the_step_size() {
         rel_err(&c, &a),
         rel_err(&e, &a)
     );
-    for (other, label) in [(&b, "1e-4"), (&c, "3.7e-4"), (&e, "one step")] {
-        assert!(
-            rel_err(other, &a) < 1e-8,
-            "{label}: {:e}",
-            rel_err(other, &a)
-        );
-    }
+    assert_agree_with(&a, [(&b, "1e-4"), (&c, "3.7e-4"), (&e, "one step")], 1e-8);
     // one long step takes several substeps (the error control works inside a step)
     assert!(se > 5);
 }
@@ -1211,5 +1205,13 @@ fn the_exact_step_is_the_zoh_product_and_step_again_repeats_it() {
             assert!(sim.step(&mut s, &p, &u, h).is_err());
             assert!(sim.step_again(&mut s.clone(), h).is_none());
         }
+    }
+}
+
+/// Every run of `others` ends where the reference run `a` does, to `tol` relative.
+pub(crate) fn assert_agree_with(a: &[f64], others: [(&[f64], &str); 3], tol: f64) {
+    for (other, label) in others {
+        let err = rel_err(other, a);
+        assert!(err < tol, "{label}: {err:e}");
     }
 }

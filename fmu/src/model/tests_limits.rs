@@ -7,7 +7,7 @@
 
 use super::equations::{int_index, it_index, v_index};
 use super::limits::{DgMode, LimitMode, LimitModel};
-use super::tests::{design, grid, ideal};
+use super::tests::{assert_agree_with, design, grid, ideal, rel_err};
 use super::*;
 use crate::design::Design;
 use crate::microgrid::Microgrid;
@@ -30,14 +30,6 @@ fn equilibrium(d: &Design) -> State {
     s.i_t = d.equilibrium.i_t.clone();
     s.i_line = d.equilibrium.i_line.clone();
     s
-}
-
-fn rel_err(a: &[f64], b: &[f64]) -> f64 {
-    let scale = b.iter().fold(0.0f64, |m, v| m.max(v.abs())).max(1e-300);
-    a.iter()
-        .zip(b)
-        .fold(0.0f64, |m, (x, y)| m.max((x - y).abs()))
-        / scale
 }
 
 /// Every output at a communication point within the limits (relative slack `tol`), and the
@@ -174,13 +166,7 @@ fn limited_trajectories_do_not_depend_on_the_step_size() {
         rel_err(&e, &a)
     );
     // FMU-INTERFACE.md: the same schedule gives the same trajectory to 1e-9 relative
-    for (other, label) in [(&b, "1e-4"), (&c, "3.7e-4"), (&e, "one step")] {
-        assert!(
-            rel_err(other, &a) < 1e-9,
-            "{label}: {:e}",
-            rel_err(other, &a)
-        );
-    }
+    assert_agree_with(&a, [(&b, "1e-4"), (&c, "3.7e-4"), (&e, "one step")], 1e-9);
 }
 
 #[test]
