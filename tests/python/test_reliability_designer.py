@@ -29,6 +29,11 @@ FORBIDDEN = {
     "zero-line-inductance": "L1.l must be > 0",
     "zero-converter-inductance": "DG2.l_t must be > 0",
 }
+# Grids whose equilibrium needs more than the converters' limits (FORMAT.md defaults):
+# Theorem 1 refuses them by name (R_t = 50 kOhm needs u_S of hundreds of kV).
+BEYOND_LIMITS = {
+    "extreme-impedances": "equilibrium: infeasible: DG1: the equilibrium needs the voltage command u_S",
+}
 STAGES = ("equilibrium:", "lines:", "local:", "global:", "verification:")
 TIMEOUT = 120
 
@@ -59,6 +64,11 @@ def test_synthesize_answers_clearly(dcmg_bin, tmp_path, grid, mode):
     if grid.stem in FORBIDDEN:
         assert proc.returncode == 1 and not out.exists()
         assert len(errors) == 1 and FORBIDDEN[grid.stem] in errors[0], proc.stderr
+        return
+    if grid.stem in BEYOND_LIMITS:
+        assert proc.returncode == 1 and not out.exists()
+        assert len(errors) == 1 and BEYOND_LIMITS[grid.stem] in errors[0], proc.stderr
+        assert "above the converter's input voltage v_in = 120 V" in errors[0], errors[0]
         return
     if proc.returncode == 1:
         assert len(errors) == 1, proc.stderr
@@ -99,6 +109,14 @@ def test_degenerate_designs_run_in_the_fmu(dcmg_bin, tmp_path, grid, mode):
     from fmpy import read_model_description, simulate_fmu
     design, fmu = tmp_path / "d.json", tmp_path / "g.fmu"
     path = ROOT / "tests" / "fixtures" / "degenerate" / f"{grid}.json"
+    if grid in BEYOND_LIMITS:
+        # converters that can apply what the extreme impedances need: this test is about
+        # the FMU's numerics (the refusal at the default v_in is checked above)
+        m = json.loads(path.read_text())
+        for dg in m["dgs"]:
+            dg["v_in"] = 1e7
+        path = tmp_path / f"{grid}.json"
+        path.write_text(json.dumps(m))
     subprocess.run([str(dcmg_bin), "synthesize", str(path), "--mode", mode, "-o", str(design),
                     "--allow-uncertified"], check=True, capture_output=True, timeout=TIMEOUT)
     subprocess.run([str(dcmg_bin), "package", str(design), "-o", str(fmu)], check=True,
