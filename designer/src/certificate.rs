@@ -215,45 +215,85 @@ pub struct GainCertificate {
     pub holds: bool,
 }
 
-/// Certify `‖G‖∞ < γ = (1+δ)·hinf` by a Riccati-based bounded-real certificate, trying
-/// the δ and ε of `schedule` in order until the Cholesky checks pass.
+/// The relative excesses δ of a certified bound over the computed norm, tried in order.
+pub const DELTAS: [f64; 4] = [1e-4, 1e-3, 1e-2, 5e-2];
+
+/// The checks of one strict Riccati inequality `R(P) = AᵀP + PA + P R P + Q ≺ 0`.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct BoundedReal {
+    /// λmin(P) (must be > 0).
+    pub p_min_eig: f64,
+    /// λmin(−R(P)) with R(P) recomputed in floating point (must be > 0).
+    pub lmi_min_eig: f64,
+    /// λmin(−R(P)) / ‖P‖ (a scale-free margin).
+    pub relative_margin: f64,
+    /// Both Cholesky factorisations succeeded.
+    pub holds: bool,
+}
+
+/// Prove `AᵀP + PA + P R P + Q ≺ 0` for some `P ≻ 0`: P is the stabilising solution of the
+/// perturbed equation `AᵀP + PA + P R P + Q + εI = 0`, ε/‖Q‖ ∈ {10⁻⁴, 10⁻⁶, 10⁻⁸, 10⁻¹⁰}
+/// tried in order; R(P) is recomputed and P, −R(P) are Cholesky-checked. The first passing
+/// ε gives the result; else the last one computed (`None` if the Riccati solver failed for
+/// every ε).
+pub fn bounded_real(a: &DMatrix<f64>, r: &DMatrix<f64>, q: &DMatrix<f64>) -> Option<BoundedReal> {
+    let n = a.nrows();
+    let qscale = q.amax().max(1e-12);
+    let mut last = None;
+    for &eps_rel in &[1e-4, 1e-6, 1e-8, 1e-10] {
+        let eps = eps_rel * qscale;
+        let perturbed = q + DMatrix::identity(n, n) * eps;
+        let Some(p) = riccati(a, r, &perturbed) else {
+            continue;
+        };
+        let ric = a.transpose() * &p + &p * a + &p * r * &p + q;
+        let neg = -ric;
+        let neg_min = min_eig(&neg);
+        let check = BoundedReal {
+            p_min_eig: min_eig(&p),
+            lmi_min_eig: neg_min,
+            relative_margin: neg_min / p.amax().max(1e-300),
+            holds: is_positive_definite(&p) && is_positive_definite(&neg),
+        };
+        if check.holds {
+            return Some(check);
+        }
+        last = Some(check);
+    }
+    last
+}
+
+/// Certify `‖G‖∞ < γ = (1+δ)·hinf` by a Riccati-based bounded-real certificate
+/// ([`bounded_real`] with `R = EEᵀ/γ²`, `Q = CᵀC`), trying the δ of [`DELTAS`] in order
+/// until the Cholesky checks pass.
 pub fn certify_gain(
     a: &DMatrix<f64>,
     e: &DMatrix<f64>,
     c: &DMatrix<f64>,
     hinf: f64,
 ) -> GainCertificate {
-    let n = a.nrows();
     let eet = e * e.transpose();
     let ctc = c.transpose() * c;
-    let qscale = ctc.amax().max(1e-12);
     let mut last = None;
-    for &delta in &[1e-4, 1e-3, 1e-2, 5e-2] {
+    for &delta in &DELTAS {
         let gamma = (1.0 + delta) * hinf.max(1e-300);
-        for &eps_rel in &[1e-4, 1e-6, 1e-8, 1e-10] {
-            let eps = eps_rel * qscale;
-            let r = &eet / (gamma * gamma);
-            let q = &ctc + DMatrix::identity(n, n) * eps;
-            let Some(p) = riccati(a, &r, &q) else {
-                continue;
-            };
-            let ric = a.transpose() * &p + &p * a + &p * &r * &p + &ctc;
-            let neg = -ric;
-            let neg_min = min_eig(&neg);
-            let cert = GainCertificate {
-                gamma,
-                hinf,
-                p_min_eig: min_eig(&p),
-                lmi_min_eig: neg_min,
-                relative_margin: neg_min / p.amax().max(1e-300),
-                delta,
-                holds: is_positive_definite(&p) && is_positive_definite(&neg),
-            };
-            if cert.holds {
-                return cert;
-            }
-            last = Some(cert);
+        let r = &eet / (gamma * gamma);
+        let Some(check) = bounded_real(a, &r, &ctc) else {
+            continue;
+        };
+        let cert = GainCertificate {
+            gamma,
+            hinf,
+            p_min_eig: check.p_min_eig,
+            lmi_min_eig: check.lmi_min_eig,
+            relative_margin: check.relative_margin,
+            delta,
+            holds: check.holds,
+        };
+        if cert.holds {
+            return cert;
         }
+        last = Some(cert);
     }
     last.unwrap_or(GainCertificate {
         gamma: (1.0 + 5e-2) * hinf,

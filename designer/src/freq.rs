@@ -60,6 +60,8 @@ pub struct Response {
     col: Vec<Vec<(usize, f64)>>,
     /// For s in `elim`: the entries `A[s, c]` with c outside `elim`.
     row: Vec<Vec<(usize, f64)>>,
+    /// Whether the transposed form `Eᵀ (jωI − Aᵀ)⁻¹ Cᵀ = G(jω)ᵀ` is evaluated.
+    transposed: bool,
 }
 
 impl Response {
@@ -111,6 +113,7 @@ impl Response {
             elim,
             col,
             row,
+            transposed,
         }
     }
 
@@ -216,6 +219,13 @@ impl Response {
             }
         }
         Some(g)
+    }
+
+    /// `G(jω)` itself, in the orientation of `C (jωI − A)⁻¹ E`; `None` if jωI − A is
+    /// singular.
+    pub fn transfer(&self, omega: f64) -> Option<DMatrix<C64>> {
+        let g = self.evaluate(omega)?;
+        Some(if self.transposed { g.transpose() } else { g })
     }
 
     /// σ_max(G(jω)); +∞ if jωI − A is singular.

@@ -39,6 +39,8 @@ pub mod certificate;
 
 pub mod verify;
 
+pub mod robust;
+
 pub mod equilibrium;
 pub mod lmi;
 pub mod tuning;

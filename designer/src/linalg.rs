@@ -19,6 +19,8 @@
 //!   [`top_singular_triplets`]: the triplets near σ_max from the same Gram matrix.
 //! * [`symmetric_eigenvalues`], [`min_eig`] (λmin of `(M + Mᵀ)/2`), and
 //!   [`is_positive_definite`] by Cholesky (a proof up to rounding in the pivots).
+//! * [`top_generalised_gram`]: the top eigenpair of the Hermitian pencil `(G Gᴴ, M)` by
+//!   Cholesky of M and two triangular solves.
 //! * [`riccati`]: the stabilising solution of `AᵀP + PA + P R P + Q = 0` from the matrix
 //!   sign of the [`hamiltonian`] `H = [A R; −Q −Aᵀ]`: Newton's iteration
 //!   `Z ← (c Z + (c Z)⁻¹)/2` with determinant scaling `c = |det Z|^(−1/n)` (first ten
@@ -375,6 +377,49 @@ pub fn top_singular_triplets(g: &DMatrix<Complex<f64>>, rel: f64) -> Vec<Triplet
             }
         })
         .collect()
+}
+
+/// The largest eigenvalue λ of the Hermitian pencil `(G Gᴴ, M)`, `G Gᴴ v = λ M v`, with M
+/// Hermitian positive definite, and (if `vector`) its eigenvector normalised to
+/// `vᴴ M v = 1`. By Cholesky `M = L Lᴴ`: λ is the top eigenvalue of `K Kᴴ` with
+/// `K = L⁻¹ G`, and `v = L⁻ᴴ u` for its eigenvector u. `None` if M is not positive
+/// definite (its Cholesky factorisation fails) or an input is not finite.
+pub fn top_generalised_gram(
+    g: &DMatrix<C64>,
+    m: &DMatrix<C64>,
+    vector: bool,
+) -> Option<(f64, Option<DVector<C64>>)> {
+    use faer::linalg::triangular_solve::{
+        solve_lower_triangular_in_place, solve_upper_triangular_in_place,
+    };
+    if !(finite_c(g) && finite_c(m)) || g.nrows() != m.nrows() {
+        return None;
+    }
+    let llt = to_faer(m).llt(faer::Side::Lower).ok()?;
+    let l = llt.L();
+    let mut k = to_faer(g);
+    solve_lower_triangular_in_place(l, k.as_mut(), faer::Par::Seq);
+    let gram = &k * k.adjoint();
+    if !vector {
+        let ev = gram.self_adjoint_eigenvalues(faer::Side::Lower).ok()?;
+        let top = ev.iter().copied().fold(f64::NEG_INFINITY, f64::max);
+        return top.is_finite().then_some((top, None));
+    }
+    let evd = gram.self_adjoint_eigen(faer::Side::Lower).ok()?;
+    let n = gram.nrows();
+    let (mut top, mut at) = (f64::NEG_INFINITY, 0);
+    for i in 0..n {
+        let lam = evd.S()[i].re;
+        if lam > top {
+            top = lam;
+            at = i;
+        }
+    }
+    let mut v = Mat::<C64>::from_fn(n, 1, |r, _| evd.U()[(r, at)]);
+    solve_upper_triangular_in_place(l.adjoint(), v.as_mut(), faer::Par::Seq);
+    let v = DVector::from_fn(n, |r, _| v[(r, 0)]);
+    (top.is_finite() && v.iter().all(|z| z.re.is_finite() && z.im.is_finite()))
+        .then_some((top, Some(v)))
 }
 
 /// The Hamiltonian matrix `[A R; −Q −Aᵀ]` (A, R, Q square of the same order).

@@ -1,0 +1,691 @@
+//! The load envelope as a norm-bounded diagonal uncertainty, and the diagonally scaled
+//! bounded-real certificate that holds over all of it.
+//!
+//! Uses: `linalg`, `freq`, `par`, `certificate`. Used by: `tuning` (the envelope start),
+//! `synthesis::certified` (the search's objective and the `robust` block), `secondary` (its
+//! envelope certificate).
+//!
+//! # The uncertainty
+//!
+//! In the error system (`dcmg_fmu::model::equations`) a DG's load enters only through
+//! `A[V_i, V_i] = −g_i / C_ti`, with g_i the *incremental* conductance at the PCC
+//! (`g = Y_L − P_L / V²`; constant-current loads do not enter A). The load envelope
+//! (FORMAT.md) is a box `g_lo ≤ g ≤ g_hi` ([`LoadBox`]). With its centre
+//! `g_c = (g_lo + g_hi)/2`, radius `r = (g_hi − g_lo)/2` and `g_i = g_ci + r_i δ_i`,
+//! `|δ_i(t)| ≤ 1`:
+//!
+//! ```text
+//!   A(δ) = A_c + B_p Δ C_q,   B_p = −E_v diag(r),   C_q = C_v,   Δ = diag(δ_1 … δ_N)
+//! ```
+//!
+//! where A_c is the error system at g_c, E_v the w_v columns of E (`E[V_i, w_vi] = 1/C_ti`)
+//! and C_v picks the voltage errors: the uncertainty is a feedback `p = Δ q` from the DG
+//! voltages into the w_v inputs, scaled by −r. A constant-power load is nonlinear, but its
+//! current deviation from an equilibrium V_E, `P/V − P/V_E = −P/(V V_E) · (V − V_E)`, has an
+//! incremental conductance in `[−P/v_min², −P/v_max²]` while V and V_E stay in the band, so
+//! the same box covers it there (FORMAT.md's g-interval).
+//!
+//! # The certificate (norm-bound LDI with diagonal scaling)
+//!
+//! Boyd, El Ghaoui, Feron, Balakrishnan, *LMIs in System and Control Theory* (SIAM 1994),
+//! §5.1 and §6.3.2: with the performance output `z = C_v x̃` (the DG voltage errors) and the
+//! disturbances w, if there are `P ≻ 0` and `D = diag(d) ≻ 0` with
+//!
+//! ```text
+//!   R(P) = AᵀP + PA + P (B_p D⁻¹ B_pᵀ + E Eᵀ/γ²) P + C_qᵀ D C_q + C_zᵀ C_z ≺ 0,
+//! ```
+//!
+//! then `V = x̃ᵀ P x̃` satisfies `V' + zᵀz − γ² wᵀw + Σ_i d_i (q_i² − p_i²) < 0` along every
+//! trajectory, and `p_i² ≤ q_i²` for every |δ_i(t)| ≤ 1 (the S-procedure): one quadratic
+//! Lyapunov function proves exponential stability for **every time-varying** δ(t) in the
+//! box and an L2 gain below γ from w to z over all of them. `R(P) ≺ 0` is the strict
+//! bounded-real inequality of the augmented system
+//! `Σ_γ = (A_c, [B_p D^{-1/2}, E/γ], [D^{1/2} C_q; C_z])` at level 1, so it is checked as
+//! the nominal certificates are ([`certificate::bounded_real`]): the stabilising solution of
+//! the ε-perturbed Riccati equation, R(P) recomputed in floating point, and Cholesky of P
+//! and of −R(P).
+//!
+//! # The level γ*(ω) (what the search minimises)
+//!
+//! Everything above depends on the voltage response `G(jω) = C_v (jωI − A_c)⁻¹ E` only,
+//! since B_p is a scaled column subset of E. With `G_p = G J` (J picks the w_v columns and
+//! multiplies them by −r), `X = G Gᴴ`, `Y = G_p D⁻¹ G_pᴴ` and `W = I + D`, the output
+//! matrix `[D^{1/2}; I] ⊗ C_v` of Σ_γ has Gram W, and (push-through identity)
+//!
+//! ```text
+//!   σ_max(Σ_γ(jω)) < 1   ⇔   W⁻¹ − Y ≻ 0   and   γ² > λ_max(X, W⁻¹ − Y),
+//! ```
+//!
+//! the largest generalised eigenvalue of the N × N Hermitian pencil. So the smallest γ
+//! the frequency ω allows is `γ*(ω) = √λ_max(X, W⁻¹ − Y)` ([`level`]), +∞ where
+//! `W⁻¹ − Y` is not positive definite (robust stability fails at ω), and the bound of a
+//! scaling D is `γ_env(D) = sup_ω γ*(ω)`.
+//!
+//! **Gradient** at ω (v the eigenvector with `vᴴ(W⁻¹ − Y)v = 1`, λ = γ*²,
+//! `y = Gᴴ v + λ J D⁻¹ G_pᴴ v`, `a = (jωI − A)⁻¹ E y`, `b = (jωI − A)⁻ᴴ C_vᵀ v`):
+//!
+//! ```text
+//!   ∂λ/∂A_pq = 2 Re(conj(b_p) a_q),   ∂λ/∂(ln d_i) = λ (|v_i|² d_i/(1 + d_i)² − |(G_pᴴ v)_i|²/d_i)
+//! ```
+//!
+//! and `∂γ* = ∂λ / (2γ*)` ([`level_gradient`]; checked against finite differences in the
+//! tests).
+//!
+//! # The exact bound
+//!
+//! [`robust_bound`] finds `γ_env(D)` as the H∞ norm is found (Boyd–Balakrishnan–Kabamba):
+//! from the largest sampled γ*, the Hamiltonian of Σ_γ at level 1,
+//! `[[A, B̃B̃ᵀ], [−C̃ᵀC̃, −Aᵀ]]`, has an eigenvalue jω iff 1 is a singular value of Σ_γ(jω),
+//! i.e. iff γ*(ω) ≥ γ there; confirmed crossings raise γ to the largest γ* at the midpoints
+//! between them, until none is left (then σ_max(Σ_γ(jω)) < 1 at every ω: it is continuous
+//! and vanishes as ω → ∞).
+
+use crate::certificate::{self, BoundedReal};
+use crate::freq::{self, Response};
+use crate::linalg::{eigenvalues, hamiltonian, spectral_abscissa, top_generalised_gram, ComplexLu};
+use dcmg_fmu::Microgrid;
+use nalgebra::{Complex, DMatrix, DVector};
+
+type C64 = Complex<f64>;
+
+/// The incremental-conductance box a design holds for, per DG (S).
+#[derive(Debug, Clone, PartialEq)]
+pub struct LoadBox {
+    pub g_lo: Vec<f64>,
+    pub g_hi: Vec<f64>,
+    /// The nominal point the box shrinks around: `Y_L − P_L / v_nominal²` of the file's loads.
+    pub g_nominal: Vec<f64>,
+}
+
+impl LoadBox {
+    /// The microgrid's envelope (the file's, or FORMAT.md's default).
+    pub fn of(microgrid: &Microgrid) -> LoadBox {
+        let b = microgrid.conductance_box();
+        LoadBox {
+            g_lo: b.g_lo,
+            g_hi: b.g_hi,
+            g_nominal: microgrid
+                .incremental_conductance()
+                .iter()
+                .copied()
+                .collect(),
+        }
+    }
+
+    /// Number of DGs.
+    pub fn len(&self) -> usize {
+        self.g_lo.len()
+    }
+
+    /// True for a box of no DG.
+    pub fn is_empty(&self) -> bool {
+        self.g_lo.is_empty()
+    }
+
+    /// The centre g_c (S).
+    pub fn centre(&self) -> DVector<f64> {
+        DVector::from_fn(self.len(), |i, _| 0.5 * (self.g_lo[i] + self.g_hi[i]))
+    }
+
+    /// The radius r (S).
+    pub fn radius(&self) -> Vec<f64> {
+        (0..self.len())
+            .map(|i| 0.5 * (self.g_hi[i] - self.g_lo[i]))
+            .collect()
+    }
+
+    /// The box shrunk homothetically by `f ∈ [0, 1]` about the nominal point.
+    pub fn shrunk(&self, f: f64) -> LoadBox {
+        if f >= 1.0 {
+            return self.clone();
+        }
+        let n = self.len();
+        let at = |i: usize, edge: f64| self.g_nominal[i] + f * (edge - self.g_nominal[i]);
+        LoadBox {
+            g_lo: (0..n).map(|i| at(i, self.g_lo[i])).collect(),
+            g_hi: (0..n).map(|i| at(i, self.g_hi[i])).collect(),
+            g_nominal: self.g_nominal.clone(),
+        }
+    }
+
+    /// Corner `k` of the box (bit i of k set: DG i at g_hi).
+    pub fn corner(&self, k: u64) -> DVector<f64> {
+        DVector::from_fn(self.len(), |i, _| {
+            if i < 64 && (k >> i) & 1 == 1 {
+                self.g_hi[i]
+            } else {
+                self.g_lo[i]
+            }
+        })
+    }
+
+    /// The point at unit coordinates `t ∈ [0, 1]^N` (0: g_lo, 1: g_hi).
+    pub fn point(&self, t: &[f64]) -> DVector<f64> {
+        DVector::from_fn(self.len(), |i, _| {
+            self.g_lo[i] + t[i] * (self.g_hi[i] - self.g_lo[i])
+        })
+    }
+}
+
+/// γ*(ω)² with what its gradient needs.
+#[derive(Debug, Clone)]
+pub struct Level {
+    /// λ = γ*(ω)².
+    pub lambda: f64,
+    /// The generalised eigenvector v (N), `vᴴ (W⁻¹ − Y) v = 1`; `None` if not asked for.
+    pub v: Option<DVector<C64>>,
+}
+
+impl Level {
+    /// γ*(ω).
+    pub fn gamma(&self) -> f64 {
+        self.lambda.max(0.0).sqrt()
+    }
+}
+
+/// The w_v column of DG i in the error system's disturbance order.
+fn wv(i: usize) -> usize {
+    2 * i
+}
+
+/// `G_p = G J`: the w_v columns of G, column i times −r_i.
+fn uncertain_columns(g: &DMatrix<C64>, r: &[f64]) -> DMatrix<C64> {
+    DMatrix::from_fn(g.nrows(), r.len(), |p, i| g[(p, wv(i))] * (-r[i]))
+}
+
+/// γ*(ω)² from `G(jω) = C_v (jωI − A_c)⁻¹ E` (N × (2N + L)), the radius r and the scaling
+/// d (see the module documentation); `None` where `W⁻¹ − Y` is not positive definite
+/// (robust stability fails at this ω).
+pub fn level(g: &DMatrix<C64>, r: &[f64], d: &[f64], vector: bool) -> Option<Level> {
+    let n = r.len();
+    let gp = uncertain_columns(g, r);
+    let mut m = DMatrix::<C64>::zeros(n, n);
+    for i in 0..n {
+        m[(i, i)] = C64::new(1.0 / (1.0 + d[i]), 0.0);
+    }
+    for i in 0..n {
+        for j in 0..n {
+            let y: C64 = (0..n).map(|k| gp[(i, k)] * gp[(j, k)].conj() / d[k]).sum();
+            m[(i, j)] -= y;
+        }
+    }
+    let (lambda, v) = top_generalised_gram(g, &m, vector)?;
+    Some(Level {
+        lambda: lambda.max(0.0),
+        v,
+    })
+}
+
+/// The gradient of γ*(ω) at one frequency: `∂γ*/∂A_pq = Re(conj(b_p) a_q) · scale` and
+/// `∂γ*/∂(ln d_i)` (see the module documentation).
+#[derive(Debug, Clone)]
+pub struct LevelGradient {
+    pub a: DVector<C64>,
+    pub b: DVector<C64>,
+    /// `2 / (2 γ*) = 1/γ*`: the factor from `2 Re(conj(b_p) a_q) = ∂λ/∂A_pq` to `∂γ*/∂A_pq`.
+    pub scale: f64,
+    pub log_d: Vec<f64>,
+}
+
+impl LevelGradient {
+    /// `∂γ*/∂A_pq`.
+    pub fn d_a(&self, p: usize, q: usize) -> f64 {
+        (self.b[p].conj() * self.a[q]).re * self.scale
+    }
+}
+
+/// The gradient of γ*(ω) (a full LU of jωI − A; `level` must have its vector).
+#[allow(clippy::too_many_arguments)]
+pub fn level_gradient(
+    a: &DMatrix<f64>,
+    e: &DMatrix<f64>,
+    cv: &DMatrix<f64>,
+    omega: f64,
+    g: &DMatrix<C64>,
+    r: &[f64],
+    d: &[f64],
+    level: &Level,
+) -> Option<LevelGradient> {
+    let v = level.v.as_ref()?;
+    let lambda = level.lambda;
+    let gamma = level.gamma();
+    if !(gamma > 0.0 && gamma.is_finite()) {
+        return None;
+    }
+    let n = r.len();
+    let gp = uncertain_columns(g, r);
+    let gpv = gp.adjoint() * v;
+    let mut y = g.adjoint() * v;
+    for i in 0..n {
+        y[wv(i)] += gpv[i] * (lambda * (-r[i]) / d[i]);
+    }
+    let size = a.nrows();
+    let mut m = a.map(|x| C64::new(-x, 0.0));
+    for i in 0..size {
+        m[(i, i)] += C64::new(0.0, omega);
+    }
+    let lu = ComplexLu::new(m)?;
+    let ey = e.map(|x| C64::new(x, 0.0)) * &y;
+    let av = lu.solve(&DMatrix::from_column_slice(size, 1, ey.as_slice()))?;
+    let bv = lu.solve_adjoint_vector(&(cv.transpose().map(|x| C64::new(x, 0.0)) * v))?;
+    let log_d = (0..n)
+        .map(|i| {
+            lambda * (v[i].norm_sqr() * d[i] / (1.0 + d[i]).powi(2) - gpv[i].norm_sqr() / d[i])
+                / (2.0 * gamma)
+        })
+        .collect();
+    Some(LevelGradient {
+        a: DVector::from_column_slice(av.as_slice()),
+        b: bv,
+        scale: 1.0 / gamma,
+        log_d,
+    })
+}
+
+/// The augmented system's input Gram `B̃B̃ᵀ = B_p D⁻¹ B_pᵀ + E Eᵀ/γ²` and output Gram
+/// `C̃ᵀC̃ = C_vᵀ (I + D) C_v`.
+fn augmented_grams(
+    e: &DMatrix<f64>,
+    cv: &DMatrix<f64>,
+    r: &[f64],
+    d: &[f64],
+    gamma: f64,
+) -> (DMatrix<f64>, DMatrix<f64>) {
+    let n = r.len();
+    let mut bb = e * e.transpose() / (gamma * gamma);
+    let mut cc = DMatrix::zeros(cv.ncols(), cv.ncols());
+    for i in 0..n {
+        // B_p's column i is −r_i times E's w_v column of DG i
+        let col = e.column(wv(i)) * (-r[i]);
+        bb += &col * col.transpose() / d[i];
+        let row = cv.row(i);
+        cc += row.transpose() * row * (1.0 + d[i]);
+    }
+    (bb, cc)
+}
+
+/// Why an exact robust bound does not exist.
+#[derive(Debug, Clone, PartialEq, thiserror::Error)]
+pub enum RobustError {
+    #[error("the loop at the box's centre is not Hurwitz (max Re λ = {0:.4e} 1/s)")]
+    Unstable(f64),
+    #[error("robust stability fails at ω = {omega:.4e} rad/s (W⁻¹ − G_p D⁻¹ G_pᴴ is not positive definite): no γ bounds the gain over the whole box with this scaling")]
+    NotRobustlyStable { omega: f64 },
+    #[error("the level iteration did not converge")]
+    NoConvergence,
+}
+
+/// The bound `γ_env(D) = sup_ω γ*(ω)` with the bracket the iteration proved.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct RobustBound {
+    /// The largest γ* attained at a frequency (a lower bound of γ_env(D)).
+    pub lower: f64,
+    /// σ_max(Σ_γ(jω)) < 1 at every ω for γ = `upper`.
+    pub upper: f64,
+    /// The frequency (rad/s) where `lower` is attained.
+    pub omega: f64,
+    pub iterations: usize,
+}
+
+/// The level at one frequency through the reduced frequency response; `Err(ω)` if robust
+/// stability fails there.
+fn level_at(response: &Response, r: &[f64], d: &[f64], omega: f64) -> Result<f64, f64> {
+    response
+        .transfer(omega)
+        .and_then(|g| level(&g, r, d, false))
+        .map(|l| l.gamma())
+        .ok_or(omega)
+}
+
+/// `γ_env(D)` of the centre system `(A_c, E, C_v)` with radius r and scaling d, to
+/// relative tolerance `tol` (see the module documentation). `eig` are A_c's eigenvalues.
+pub fn robust_bound(
+    a: &DMatrix<f64>,
+    e: &DMatrix<f64>,
+    cv: &DMatrix<f64>,
+    r: &[f64],
+    d: &[f64],
+    eig: &[C64],
+    tol: f64,
+) -> Result<RobustBound, RobustError> {
+    let re = spectral_abscissa(eig);
+    if re.is_nan() || re >= 0.0 {
+        return Err(RobustError::Unstable(re));
+    }
+    let response = Response::new(a, e, cv);
+    let candidates = certificate::candidates_from_eigenvalues(eig);
+    let values = crate::par::map(&candidates, |&w| level_at(&response, r, d, w));
+    let (mut lower, mut omega) = (0.0, 0.0);
+    for (&w, v) in candidates.iter().zip(&values) {
+        match *v {
+            Ok(s) if s > lower => (lower, omega) = (s, w),
+            Ok(_) => {}
+            Err(w) => return Err(RobustError::NotRobustlyStable { omega: w }),
+        }
+    }
+    for it in 1..=60 {
+        let gamma = (1.0 + 2.0 * tol) * lower.max(f64::MIN_POSITIVE);
+        let (bb, cc) = augmented_grams(e, cv, r, d, gamma);
+        let h = hamiltonian(a, &bb, &cc);
+        let hscale = h.amax();
+        let mut ws: Vec<f64> = eigenvalues(&h)
+            .iter()
+            .filter(|z| z.im >= 0.0 && z.re.abs() <= 1e-10 * hscale.max(z.norm()))
+            .map(|z| z.im)
+            .collect();
+        // a crossing at jω means γ*(ω) ≥ γ: confirm it at the level itself
+        let mut confirmed = false;
+        for &w in &ws {
+            match level_at(&response, r, d, w) {
+                Ok(s) if s >= (1.0 - 1e-6) * gamma => confirmed = true,
+                Ok(_) => {}
+                Err(w) => return Err(RobustError::NotRobustlyStable { omega: w }),
+            }
+        }
+        if ws.is_empty() || !confirmed {
+            return Ok(RobustBound {
+                lower,
+                upper: gamma,
+                omega,
+                iterations: it,
+            });
+        }
+        ws.push(0.0);
+        ws.sort_by(|x, y| x.total_cmp(y));
+        let mut probes: Vec<f64> = ws.windows(2).map(|p| 0.5 * (p[0] + p[1])).collect();
+        probes.extend(&ws);
+        let mut best = (lower, omega);
+        for w in probes {
+            match level_at(&response, r, d, w) {
+                Ok(s) if s > best.0 => best = (s, w),
+                Ok(_) => {}
+                Err(w) => return Err(RobustError::NotRobustlyStable { omega: w }),
+            }
+        }
+        (lower, omega) = (best.0.max(gamma), best.1);
+    }
+    Err(RobustError::NoConvergence)
+}
+
+/// The certificate of the module documentation for one box and scaling.
+#[derive(Debug, Clone, PartialEq)]
+pub struct RobustCertificate {
+    /// The certified bound γ_env on the voltage output over the box.
+    pub gamma: f64,
+    /// The bracket of `γ_env(D)` it was built on.
+    pub bound: RobustBound,
+    /// The diagonal scaling D.
+    pub d: Vec<f64>,
+    /// Relative excess δ of γ over the bound's upper end.
+    pub delta: f64,
+    /// The Riccati inequality's checks (λmin(P), λmin(−R(P)), Cholesky of both).
+    pub check: BoundedReal,
+}
+
+impl RobustCertificate {
+    pub fn holds(&self) -> bool {
+        self.check.holds
+    }
+}
+
+/// Certify `γ_env ≤ γ = (1 + δ) · bound.upper` with the Riccati inequality of the module
+/// documentation, trying δ ∈ {10⁻⁴, 10⁻³, 10⁻², 5·10⁻²} until the Cholesky checks pass.
+pub fn certify(
+    a: &DMatrix<f64>,
+    e: &DMatrix<f64>,
+    cv: &DMatrix<f64>,
+    r: &[f64],
+    d: &[f64],
+    bound: RobustBound,
+) -> RobustCertificate {
+    let mut last = None;
+    for &delta in &certificate::DELTAS {
+        let gamma = (1.0 + delta) * bound.upper;
+        let (bb, cc) = augmented_grams(e, cv, r, d, gamma);
+        let check = certificate::bounded_real(a, &bb, &cc).unwrap_or(BoundedReal {
+            p_min_eig: f64::NAN,
+            lmi_min_eig: f64::NAN,
+            relative_margin: f64::NAN,
+            holds: false,
+        });
+        let cert = RobustCertificate {
+            gamma,
+            bound,
+            d: d.to_vec(),
+            delta,
+            check,
+        };
+        if cert.holds() {
+            return cert;
+        }
+        last = Some(cert);
+    }
+    last.expect("DELTAS is not empty")
+}
+
+/// The frequencies the search samples γ* at for a loop with eigenvalues `eig`: 0, the
+/// least damped resonances and a 32-point log grid over the eigenvalue moduli (×0.1 … ×10).
+pub fn frequencies_of(eig: &[C64]) -> Vec<f64> {
+    let mut w = vec![0.0];
+    w.extend(freq::resonance_frequencies(eig));
+    w.extend(freq::modulus_grid(eig, 10.0, 32));
+    w.sort_by(|x, y| x.total_cmp(y));
+    w.dedup();
+    w
+}
+
+/// `max_ω γ*(ω)` over `freqs` and where it is attained; +∞ (with that ω) where robust
+/// stability fails.
+pub fn sampled_level(response: &Response, r: &[f64], d: &[f64], freqs: &[f64]) -> (f64, f64) {
+    let values = crate::par::map(freqs, |&w| level_at(response, r, d, w));
+    let mut best = (0.0, 0.0);
+    for (&w, v) in freqs.iter().zip(&values) {
+        match *v {
+            Ok(s) if s > best.0 => best = (s, w),
+            Ok(_) => {}
+            Err(w) => return (f64::INFINITY, w),
+        }
+    }
+    best
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::test_example as example;
+    use dcmg_fmu::model::equations::{error_system_with_loads, voltage_output, Gains};
+
+    /// The paper-4dg loop with common gains kP = −100, kI = −3000 and current feedback
+    /// kC = −5 Ω, no consensus, at incremental conductances g.
+    fn loop_at(m: &Microgrid, g: &DVector<f64>) -> (DMatrix<f64>, DMatrix<f64>, DMatrix<f64>) {
+        let n = m.n_dgs();
+        let gains = Gains {
+            kp: vec![-100.0; n],
+            ki: vec![-3000.0; n],
+            kc: vec![-5.0; n],
+            k: DMatrix::zeros(n, n),
+        };
+        let sys = error_system_with_loads(m, g, &gains);
+        (sys.A, sys.E, voltage_output(m))
+    }
+
+    fn to_c(m: &DMatrix<f64>) -> DMatrix<C64> {
+        m.map(|x| C64::new(x, 0.0))
+    }
+
+    /// G(jω) by a plain dense solve.
+    fn transfer(a: &DMatrix<f64>, e: &DMatrix<f64>, c: &DMatrix<f64>, w: f64) -> DMatrix<C64> {
+        let n = a.nrows();
+        let mut z = to_c(&(-a));
+        for i in 0..n {
+            z[(i, i)] += C64::new(0.0, w);
+        }
+        let x = ComplexLu::new(z).unwrap().solve(&to_c(e)).unwrap();
+        to_c(c) * x
+    }
+
+    /// σ_max of the augmented system Σ_γ at one frequency, written out as a matrix:
+    /// `[D^{1/2}; I] G [J D^{-1/2}, I/γ]` with J the w_v columns times −r.
+    fn augmented_sigma(g: &DMatrix<C64>, r: &[f64], d: &[f64], gamma: f64) -> f64 {
+        let (p, m) = (g.nrows(), g.ncols());
+        let n = r.len();
+        let mut right = DMatrix::<C64>::zeros(m, n + m);
+        for i in 0..n {
+            right[(wv(i), i)] = C64::new(-r[i] / d[i].sqrt(), 0.0);
+        }
+        for j in 0..m {
+            right[(j, n + j)] = C64::new(1.0 / gamma, 0.0);
+        }
+        let mut left = DMatrix::<C64>::zeros(2 * p, p);
+        for i in 0..p {
+            left[(i, i)] = C64::new(d[i].sqrt(), 0.0);
+            left[(p + i, i)] = C64::new(1.0, 0.0);
+        }
+        (left * g * right).singular_values().max()
+    }
+
+    fn setup() -> (Microgrid, LoadBox, DMatrix<f64>, DMatrix<f64>, DMatrix<f64>) {
+        let m = example("paper-4dg");
+        let b = LoadBox::of(&m);
+        let (a, e, c) = loop_at(&m, &b.centre());
+        (m, b, a, e, c)
+    }
+
+    #[test]
+    fn the_level_is_the_smallest_gamma_the_augmented_system_allows() {
+        let (_, b, a, e, c) = setup();
+        let r = b.radius();
+        let d = [0.5, 0.7, 1.3, 0.9];
+        for w in [0.0, 3.0, 37.0, 400.0] {
+            let g = transfer(&a, &e, &c, w);
+            let lv = level(&g, &r, &d, false).unwrap();
+            let s = lv.gamma();
+            assert!(augmented_sigma(&g, &r, &d, s * (1.0 + 1e-6)) < 1.0, "{w}");
+            assert!(augmented_sigma(&g, &r, &d, s * (1.0 - 1e-6)) > 1.0, "{w}");
+        }
+        // a radius so large that no γ works: the level says so
+        let g = transfer(&a, &e, &c, 37.0);
+        let huge: Vec<f64> = r.iter().map(|x| 1e3 * x).collect();
+        assert!(level(&g, &huge, &d, false).is_none());
+    }
+
+    #[test]
+    fn the_gradient_matches_finite_differences() {
+        let (_, b, a, e, c) = setup();
+        let r = b.radius();
+        let d = vec![0.5, 0.7, 1.3, 0.9];
+        let w = 37.0;
+        let value = |a: &DMatrix<f64>, d: &[f64]| {
+            level(&transfer(a, &e, &c, w), &r, d, false)
+                .unwrap()
+                .gamma()
+        };
+        let g = transfer(&a, &e, &c, w);
+        let lv = level(&g, &r, &d, true).unwrap();
+        let grad = level_gradient(&a, &e, &c, w, &g, &r, &d, &lv).unwrap();
+        // central differences with a step relative to the entry; the error allowed is the
+        // truncation O(h²) plus the rounding of γ* (≈ 1e-15 γ*) amplified by 1/h
+        for (p, q) in [(1, 0), (1, 1), (1, 4), (0, 12), (4, 5)] {
+            let h = 1e-4 * a[(p, q)].abs().max(1.0);
+            let (mut ap, mut am) = (a.clone(), a.clone());
+            ap[(p, q)] += h;
+            am[(p, q)] -= h;
+            let fd = (value(&ap, &d) - value(&am, &d)) / (2.0 * h);
+            let an = grad.d_a(p, q);
+            let tol = 1e-5 * an.abs() + 1e-13 / h;
+            assert!((an - fd).abs() <= tol, "A[{p},{q}]: {an} vs {fd}");
+        }
+        for i in 0..4 {
+            let h: f64 = 1e-5;
+            let (mut dp, mut dm) = (d.clone(), d.clone());
+            dp[i] *= h.exp();
+            dm[i] *= (-h).exp();
+            let fd = (value(&a, &dp) - value(&a, &dm)) / (2.0 * h);
+            let an = grad.log_d[i];
+            assert!(
+                (an - fd).abs() <= 1e-5 * an.abs() + 1e-10,
+                "ln d[{i}]: {an} vs {fd}"
+            );
+        }
+    }
+
+    #[test]
+    fn the_bound_brackets_a_dense_sweep_and_its_certificate_is_tight() {
+        let (_, b, a, e, c) = setup();
+        let r = b.radius();
+        let d = vec![1.0; 4];
+        let eig: Vec<C64> = eigenvalues(&a).iter().copied().collect();
+        let bound = robust_bound(&a, &e, &c, &r, &d, &eig, 1e-7).unwrap();
+        let sweep = freq::log_grid(1e-2, 1e5, 3000)
+            .into_iter()
+            .chain([0.0])
+            .map(|w| {
+                level(&transfer(&a, &e, &c, w), &r, &d, false)
+                    .unwrap()
+                    .gamma()
+            })
+            .fold(0.0, f64::max);
+        assert!(sweep <= bound.upper, "{sweep} > {bound:?}");
+        assert!(bound.lower >= (1.0 - 1e-4) * sweep, "{sweep} vs {bound:?}");
+        let cert = certify(&a, &e, &c, &r, &d, bound);
+        assert!(cert.holds(), "{cert:?}");
+        assert!(cert.gamma <= 1.001 * bound.upper);
+        // below the bound no P can exist: the Riccati route (which tries up to 5 % above
+        // the given bound) must not claim it
+        let below = RobustBound {
+            upper: 0.9 * bound.lower,
+            ..bound
+        };
+        let wrong = certify(&a, &e, &c, &r, &d, below);
+        assert!(!wrong.holds(), "{bound:?} {wrong:?}");
+    }
+
+    /// What the certificate claims, checked on its own terms at every corner of the box and
+    /// at random interior points: a Hurwitz loop whose voltage H∞ norm is at most γ.
+    #[test]
+    fn the_certificate_covers_every_corner() {
+        let (m, b, a, e, c) = setup();
+        let r = b.radius();
+        let d = vec![1.0; 4];
+        let eig: Vec<C64> = eigenvalues(&a).iter().copied().collect();
+        let bound = robust_bound(&a, &e, &c, &r, &d, &eig, 1e-7).unwrap();
+        let cert = certify(&a, &e, &c, &r, &d, bound);
+        assert!(cert.holds());
+        let mut points: Vec<DVector<f64>> = (0..16).map(|k| b.corner(k)).collect();
+        let mut s = 5u64;
+        for _ in 0..8 {
+            let t: Vec<f64> = (0..4)
+                .map(|_| {
+                    s = s
+                        .wrapping_mul(6364136223846793005)
+                        .wrapping_add(1442695040888963407);
+                    (s >> 11) as f64 / (1u64 << 53) as f64
+                })
+                .collect();
+            points.push(b.point(&t));
+        }
+        for g in &points {
+            let (ag, eg, cg) = loop_at(&m, g);
+            let h = certificate::hinf_norm(&ag, &eg, &cg, 1e-7).unwrap();
+            assert!(
+                h.value() <= cert.gamma,
+                "{g}: {} > {}",
+                h.value(),
+                cert.gamma
+            );
+        }
+    }
+
+    #[test]
+    fn shrinking_moves_the_box_onto_the_nominal_point() {
+        let m = example("paper-4dg");
+        let b = LoadBox::of(&m);
+        assert_eq!(b.shrunk(1.0), b);
+        let p = b.shrunk(0.0);
+        for i in 0..4 {
+            assert!((p.g_lo[i] - b.g_nominal[i]).abs() < 1e-15);
+            assert!((p.g_hi[i] - b.g_nominal[i]).abs() < 1e-15);
+            assert!(b.g_lo[i] <= b.g_nominal[i] && b.g_nominal[i] <= b.g_hi[i]);
+        }
+    }
+}
