@@ -34,6 +34,8 @@
 //!    in floating point and prove `−R(P) ≻ 0` and `P ≻ 0` by Cholesky factorisations,
 //!    reporting λmin of both. The Riccati solution is [`crate::linalg::riccati`] (the
 //!    stable invariant subspace `[I; P]` of the Hamiltonian, by the matrix sign function).
+//!    Both checks run on the state scaled by A's balancing diagonal (powers of two, an exact
+//!    similarity; [`bounded_real`]), where rounding in R(P) stays far below the margin.
 //! 4. **Decay-rate floor**: `max Re λ(A) ≤ −σ` is proved by the Lyapunov certificate of
 //!    `A + σI`: the same solver with `E = 0` gives `P` with `(A+σI)ᵀP + P(A+σI) = −I`,
 //!    then Cholesky of P and of `−((A+σI)ᵀP + P(A+σI))`.
@@ -42,8 +44,8 @@
 
 use crate::freq::{self, Response};
 use crate::linalg::{
-    eigenvalues, hamiltonian, is_positive_definite, max_real_eig, min_eig, riccati,
-    spectral_abscissa,
+    self, balancing, eigenvalues, hamiltonian, is_positive_definite, max_real_eig, min_eig,
+    riccati, spectral_abscissa,
 };
 use nalgebra::{Complex, DMatrix};
 
@@ -231,13 +233,24 @@ pub struct BoundedReal {
     pub holds: bool,
 }
 
-/// Prove `AᵀP + PA + P R P + Q ≺ 0` for some `P ≻ 0`: P is the stabilising solution of the
-/// perturbed equation `AᵀP + PA + P R P + Q + εI = 0`, ε/‖Q‖ ∈ {10⁻⁴, 10⁻⁶, 10⁻⁸, 10⁻¹⁰}
-/// tried in order; R(P) is recomputed and P, −R(P) are Cholesky-checked. The first passing
-/// ε gives the result; else the last one computed (`None` if the Riccati solver failed for
-/// every ε).
+/// Prove `AᵀP + PA + P R P + Q ≺ 0` for some `P ≻ 0`.
+///
+/// The state is first scaled by the diagonal D of A's balancing (powers of two, so the
+/// scaled data `Â = D⁻¹AD`, `R̂ = D⁻¹RD⁻¹`, `Q̂ = DQD` are exact): with `P = D⁻¹P̂D⁻¹`,
+/// `R(P) = D⁻¹ R̂(P̂) D⁻¹`, so the inequality holds for (A, R, Q) iff it holds for the scaled
+/// data, whose entries no longer span many decades (integral gains over nanohenries make
+/// A's entries reach 10⁶ next to 1, and forming R(P) in floating point would then cost more
+/// than the margin). P̂ is the stabilising solution of `ÂᵀP̂ + P̂Â + P̂R̂P̂ + Q̂ + εI = 0`,
+/// ε/‖Q̂‖ ∈ {10⁻⁴, 10⁻⁶, 10⁻⁸, 10⁻¹⁰} tried in order; R̂(P̂) is recomputed and P̂, −R̂(P̂) are
+/// Cholesky-checked (λmin are those of the scaled matrices). The first passing ε gives the
+/// result; else the last one computed (`None` if the Riccati solver failed for every ε).
 pub fn bounded_real(a: &DMatrix<f64>, r: &DMatrix<f64>, q: &DMatrix<f64>) -> Option<BoundedReal> {
+    let d = balancing(a);
     let n = a.nrows();
+    let a = DMatrix::from_fn(n, n, |i, j| a[(i, j)] * d[j] / d[i]);
+    let r = DMatrix::from_fn(n, n, |i, j| r[(i, j)] / (d[i] * d[j]));
+    let q = DMatrix::from_fn(n, n, |i, j| q[(i, j)] * (d[i] * d[j]));
+    let (a, r, q) = (&a, &r, &q);
     let qscale = q.amax().max(1e-12);
     let mut last = None;
     for &eps_rel in &[1e-4, 1e-6, 1e-8, 1e-10] {
@@ -315,10 +328,11 @@ pub struct DecayCertificate {
     pub holds: bool,
 }
 
-/// Prove `A + σI` Hurwitz with a Lyapunov matrix (Cholesky-checked).
+/// Prove `A + σI` Hurwitz with a Lyapunov matrix (Cholesky-checked), on the balanced
+/// `D⁻¹(A + σI)D` (an exact similarity; see [`bounded_real`]).
 pub fn certify_decay(a: &DMatrix<f64>, sigma: f64) -> DecayCertificate {
     let n = a.nrows();
-    let shifted = a + DMatrix::identity(n, n) * sigma;
+    let shifted = linalg::balance(&(a + DMatrix::identity(n, n) * sigma));
     let fail = DecayCertificate {
         sigma,
         p_min_eig: f64::NAN,

@@ -60,8 +60,19 @@ fn finite_c(m: &DMatrix<Complex<f64>>) -> bool {
 /// QR iteration accurate when the entries span many orders of magnitude (e.g. nanohenry
 /// inductances give entries of 1e19 next to 1e-2).
 pub fn balance(a: &DMatrix<f64>) -> DMatrix<f64> {
+    balance_with_scaling(a).0
+}
+
+/// The diagonal D of [`balance`] (powers of two): `balance(A) = D⁻¹ A D`.
+pub fn balancing(a: &DMatrix<f64>) -> Vec<f64> {
+    balance_with_scaling(a).1
+}
+
+/// [`balance`] and its diagonal.
+fn balance_with_scaling(a: &DMatrix<f64>) -> (DMatrix<f64>, Vec<f64>) {
     let mut a = a.clone();
     let n = a.nrows();
+    let mut d = vec![1.0; n];
     for _sweep in 0..200 {
         let mut changed = false;
         for i in 0..n {
@@ -73,6 +84,7 @@ pub fn balance(a: &DMatrix<f64>) -> DMatrix<f64> {
             let f = 2f64.powi((0.5 * (r / c).log2()).round() as i32);
             if c * f + r / f < 0.95 * (c + r) {
                 changed = true;
+                d[i] *= f;
                 for j in 0..n {
                     a[(j, i)] *= f;
                     a[(i, j)] /= f;
@@ -83,7 +95,7 @@ pub fn balance(a: &DMatrix<f64>) -> DMatrix<f64> {
             break;
         }
     }
-    a
+    (a, d)
 }
 
 /// Eigenvalues of a real square matrix (balanced first); `None` if the iteration fails or
@@ -118,6 +130,11 @@ pub fn spectral_abscissa(eig: &[Complex<f64>]) -> f64 {
         return f64::NAN;
     }
     eig.iter().map(|z| z.re).fold(f64::NEG_INFINITY, f64::max)
+}
+
+/// A spectral abscissa of a Hurwitz matrix: strictly negative (false for NaN).
+pub fn is_hurwitz(abscissa: f64) -> bool {
+    abscissa < 0.0
 }
 
 /// Largest real part of the eigenvalues of `a` (1/s for an error system); NaN if the

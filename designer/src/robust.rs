@@ -337,6 +337,12 @@ fn level_at(response: &Response, r: &[f64], d: &[f64], omega: f64) -> Result<f64
         .ok_or(omega)
 }
 
+/// γ*(ω) through the reduced frequency response of `(A_c, E, C_v)`; +∞ where robust
+/// stability fails (or jωI − A_c is singular).
+pub fn level_value(response: &Response, r: &[f64], d: &[f64], omega: f64) -> f64 {
+    level_at(response, r, d, omega).unwrap_or(f64::INFINITY)
+}
+
 /// `γ_env(D)` of the centre system `(A_c, E, C_v)` with radius r and scaling d, to
 /// relative tolerance `tol` (see the module documentation). `eig` are A_c's eigenvalues.
 pub fn robust_bound(
@@ -487,6 +493,111 @@ pub fn sampled_level(response: &Response, r: &[f64], d: &[f64], freqs: &[f64]) -
         }
     }
     best
+}
+
+/// The a-posteriori check of a certified box: the loop frozen at box points, its spectral
+/// abscissa and its voltage H∞ norm (each must stay below 0 and the certified bound).
+#[derive(Debug, Clone, PartialEq)]
+pub struct PointChecks {
+    pub points: usize,
+    /// Largest max Re λ seen (1/s).
+    pub max_real_eig: f64,
+    /// Largest voltage H∞ norm seen.
+    pub hinf_max: f64,
+    /// How the points were chosen and the norms computed.
+    pub method: String,
+}
+
+/// Largest error system whose checked norms are exact (Hamiltonian iteration); above it
+/// they are the sampled peak of σ_max over [`frequencies_of`] (a lower bound of the norm).
+const EXACT_CHECK_STATES: usize = 250;
+
+/// Check `gains` at points of `lbox`: every corner when there are at most 2⁸, else random
+/// distinct corners (32 up to 20 DGs, 16 up to 50, 8 beyond) and the two uniform ones; plus
+/// half as many uniform interior points and the nominal point. `seed` fixes the draw.
+pub fn check_points(
+    microgrid: &Microgrid,
+    gains: &dcmg_fmu::model::equations::Gains,
+    lbox: &LoadBox,
+    seed: u64,
+) -> PointChecks {
+    use dcmg_fmu::model::equations::{error_system_with_loads, voltage_output};
+    let n = lbox.len();
+    let mut rng = crate::rng::SplitMix64::new(seed ^ 0x5EED_B0C5);
+    let mut points: Vec<DVector<f64>> = Vec::new();
+    let all_corners = n <= 8;
+    let corners = if all_corners {
+        1usize << n
+    } else if n <= 20 {
+        32
+    } else if n <= 50 {
+        16
+    } else {
+        8
+    };
+    if all_corners {
+        points.extend((0..corners as u64).map(|k| lbox.corner(k)));
+    } else {
+        points.push(lbox.point(&vec![0.0; n]));
+        points.push(lbox.point(&vec![1.0; n]));
+        while points.len() < corners + 2 {
+            let t: Vec<f64> = (0..n)
+                .map(|_| if rng.unit() < 0.5 { 0.0 } else { 1.0 })
+                .collect();
+            let p = lbox.point(&t);
+            if !points.contains(&p) {
+                points.push(p);
+            }
+        }
+    }
+    for _ in 0..corners.div_ceil(2).min(32) {
+        let t: Vec<f64> = (0..n).map(|_| rng.unit()).collect();
+        points.push(lbox.point(&t));
+    }
+    points.push(DVector::from_column_slice(&lbox.g_nominal));
+    let cv = voltage_output(microgrid);
+    let exact = 3 * n + microgrid.n_lines() <= EXACT_CHECK_STATES;
+    let (mut max_re, mut hinf_max) = (f64::NEG_INFINITY, 0.0f64);
+    for g in &points {
+        let sys = error_system_with_loads(microgrid, g, gains);
+        let eig: Vec<C64> = eigenvalues(&sys.A).iter().copied().collect();
+        let re = spectral_abscissa(&eig);
+        max_re = max_re.max(if re.is_nan() { f64::INFINITY } else { re });
+        if re.is_nan() || re >= 0.0 {
+            hinf_max = f64::INFINITY;
+            continue;
+        }
+        let h = if exact {
+            certificate::hinf_norm_with_eigenvalues(&sys.A, &sys.E, &cv, 1e-7, &eig)
+                .map_or(f64::INFINITY, |h| h.value())
+        } else {
+            let response = Response::new(&sys.A, &sys.E, &cv);
+            crate::par::map(&frequencies_of(&eig), |&w| response.sigma_max(w))
+                .into_iter()
+                .fold(0.0, f64::max)
+        };
+        hinf_max = hinf_max.max(h);
+    }
+    PointChecks {
+        points: points.len(),
+        max_real_eig: max_re,
+        hinf_max,
+        method: format!(
+            "{} corners{}, {} uniform interior points and the nominal point; H-inf by {}",
+            corners.min(points.len()),
+            if all_corners {
+                " (all)"
+            } else {
+                " (random, with both uniform corners)"
+            },
+            corners.div_ceil(2).min(32),
+            if exact {
+                "the Hamiltonian iteration"
+            } else {
+                "the sampled peak of sigma_max (a lower bound)"
+            }
+        ),
+    }
 }
 
 #[cfg(test)]

@@ -29,11 +29,34 @@
 //! `kP = 1 + R Y − 3 p² L C`, `kI = p³ L C` (p < 0, so kI < 0). On the line network these
 //! gains leave integrator modes near −0.06 1/s, which is why they are not used.
 //!
-//! Uses: `linalg`, `par`. Used by: `synthesis::local`, `synthesis::certified` (and `freq`'s
-//! tests, for a stable closed loop).
+//! # With a load envelope: current feedback, and a start that holds over the box
+//!
+//! At light load or with constant-power loads the resistive damping that the PI loop relies
+//! on is gone: for one DG at incremental conductance g the loop's characteristic polynomial
+//! with current feedback kC (u_iL gains kC Ĩ_t) is
+//!
+//! ```text
+//!   L C s³ + (C (R − kC) + L g) s² + (1 + (R − kC) g − kP) s − kI = 0,
+//! ```
+//!
+//! whose s² coefficient contains no voltage gain: with kC = 0 any g < −R C/L (a
+//! constant-power load above R C V²/L, ≈ 25 W for Table I's values) makes it negative, and
+//! the loop is unstable for every (kP, kI). A virtual resistance −kC restores it. The start
+//! of the envelope search ([`envelope_start`]) is the common triple on the grid
+//! `kC ∈ {−1, −2, −4, −8}·Z₀` (Z₀ = mean √(L_t/C_t), the filters' characteristic
+//! impedance), `kP ∈ {−2, −8, −32, −128}`, `kI ∈ {−32, −128, −512, −2048, −8192}` that
+//! minimises the sampled robust bound γ_env (D = I, [`crate::robust`]) among the points whose
+//! nominal loop has a spectral radius within the bandwidth cap and a decay rate of at least
+//! half the best one among those (the voltage norm keeps falling as the gains grow, so the
+//! cap and the decay rate, not γ, bound the choice).
+//!
+//! Uses: `linalg`, `par`, `freq`, `robust`. Used by: `synthesis::local`,
+//! `synthesis::certified` (and `freq`'s tests, for a stable closed loop).
 
-use crate::linalg::max_real_eig;
-use dcmg_fmu::model::equations::{error_system, Gains};
+use crate::freq::Response;
+use crate::linalg::{eigenvalues, is_hurwitz, max_real_eig, spectral_abscissa};
+use crate::robust::{frequencies_of, sampled_level, LoadBox};
+use dcmg_fmu::model::equations::{error_system, error_system_with_loads, voltage_output, Gains};
 use dcmg_fmu::Microgrid;
 use nalgebra::DMatrix;
 
@@ -142,6 +165,114 @@ pub fn robust_common_pi(microgrid: &Microgrid, slack: f64) -> PiChoice {
     choice.expect("the grid's best point always qualifies").1
 }
 
+/// The common gains [`envelope_start`] chose and the figures behind the choice.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct EnvelopeStart {
+    /// Proportional gain kP (V/V).
+    pub kp: f64,
+    /// Integral gain kI (V/(V·s)).
+    pub ki: f64,
+    /// Current-feedback gain kC (Ω).
+    pub kc: f64,
+    /// Decay rate of the nominal loop (1/s).
+    pub decay: f64,
+    /// Spectral radius of the nominal loop (rad/s).
+    pub radius: f64,
+    /// Sampled robust bound over the box with D = I.
+    pub gamma_env: f64,
+}
+
+/// The grid of [`envelope_start`] in units of Z₀ (kC), V/V (kP) and 1/s (kI).
+const KC_PER_Z0: [f64; 4] = [-1.0, -2.0, -4.0, -8.0];
+const KP_START: [f64; 4] = [-2.0, -8.0, -32.0, -128.0];
+const KI_START: [f64; 5] = [-32.0, -128.0, -512.0, -2048.0, -8192.0];
+
+/// Common gains with the same value at every DG and no consensus.
+fn common(n: usize, kp: f64, ki: f64, kc: f64) -> Gains {
+    Gains {
+        kp: vec![kp; n],
+        ki: vec![ki; n],
+        kc: vec![kc; n],
+        k: DMatrix::zeros(n, n),
+    }
+}
+
+/// Choose the start of the envelope search by the rule of the module documentation;
+/// `max_radius` (rad/s) is the bandwidth cap. `None` if no grid point has a finite robust
+/// bound over `lbox` (the caller then shrinks the box).
+pub fn envelope_start(
+    microgrid: &Microgrid,
+    lbox: &LoadBox,
+    max_radius: f64,
+) -> Option<EnvelopeStart> {
+    let n = microgrid.n_dgs();
+    let z0 = microgrid
+        .dgs
+        .iter()
+        .map(|d| (d.l_t / d.c_t).sqrt())
+        .sum::<f64>()
+        / n as f64;
+    let points: Vec<(f64, f64, f64)> = KC_PER_Z0
+        .iter()
+        .flat_map(|&c| {
+            KP_START
+                .iter()
+                .flat_map(move |&kp| KI_START.iter().map(move |&ki| (kp, ki, c * z0)))
+        })
+        .collect();
+    // nominal decay rate and spectral radius of every point
+    let nominal = crate::par::map(&points, |&(kp, ki, kc)| {
+        let eig = eigenvalues(&error_system(microgrid, &common(n, kp, ki, kc)).A);
+        let decay = -spectral_abscissa(eig.as_slice());
+        let radius = eig.iter().map(|z| z.norm()).fold(0.0, f64::max);
+        (decay, radius)
+    });
+    let within: Vec<usize> = (0..points.len())
+        .filter(|&k| nominal[k].1 <= max_radius && nominal[k].0 > 0.0)
+        .collect();
+    let best_decay = within.iter().map(|&k| nominal[k].0).fold(0.0, f64::max);
+    let (centre, radius) = (lbox.centre(), lbox.radius());
+    let c = voltage_output(microgrid);
+    let mut choice: Option<(f64, f64, EnvelopeStart)> = None;
+    for k in within {
+        let (decay, spectral_radius) = nominal[k];
+        if decay < 0.5 * best_decay {
+            continue;
+        }
+        let (kp, ki, kc) = points[k];
+        let sys = error_system_with_loads(microgrid, &centre, &common(n, kp, ki, kc));
+        let eig: Vec<_> = eigenvalues(&sys.A).iter().copied().collect();
+        if !is_hurwitz(spectral_abscissa(&eig)) {
+            continue;
+        }
+        let response = Response::new(&sys.A, &sys.E, &c);
+        let (gamma_env, _) =
+            sampled_level(&response, &radius, &vec![1.0; n], &frequencies_of(&eig));
+        if !gamma_env.is_finite() {
+            continue;
+        }
+        let effort = kp.abs() + ki.abs() / best_decay + kc.abs() / z0;
+        let better = choice.as_ref().is_none_or(|(g, e, _)| {
+            gamma_env < *g * (1.0 - 1e-9) || (gamma_env <= *g * (1.0 + 1e-9) && effort < *e)
+        });
+        if better {
+            choice = Some((
+                gamma_env,
+                effort,
+                EnvelopeStart {
+                    kp,
+                    ki,
+                    kc,
+                    decay,
+                    radius: spectral_radius,
+                    gamma_env,
+                },
+            ));
+        }
+    }
+    choice.map(|c| c.2)
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
@@ -206,5 +337,29 @@ mod tests {
         let (kp, ki) = triple_pole_pi(d.r_t, d.l_t, d.c_t, d.load.conductance());
         let c = robust_common_pi(&m, 0.1);
         assert!(decay_rate(&m, kp, ki) < 0.1 * c.decay);
+    }
+
+    /// The envelope start is stable over the whole default envelope of the shipped grids
+    /// (every corner of the 4-DG box, an independent eigenvalue check), within the cap, and
+    /// its current feedback is a virtual resistance.
+    #[test]
+    fn the_envelope_start_holds_over_the_box() {
+        for name in ["paper-4dg", "paper-10dg"] {
+            let m = example(name);
+            let b = LoadBox::of(&m);
+            let cap = 2.0 * std::f64::consts::PI * 500.0;
+            let s = envelope_start(&m, &b, cap).expect("a start");
+            assert!(
+                s.kc < 0.0 && s.radius <= cap && s.decay > 0.0,
+                "{name}: {s:?}"
+            );
+            assert!(s.gamma_env.is_finite());
+            let n = m.n_dgs();
+            let corners = if n <= 6 { 1u64 << n } else { 16 };
+            for k in 0..corners {
+                let a = error_system_with_loads(&m, &b.corner(k), &common(n, s.kp, s.ki, s.kc)).A;
+                assert!(max_real_eig(&a) < 0.0, "{name}: corner {k}");
+            }
+        }
     }
 }

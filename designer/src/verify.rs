@@ -118,14 +118,19 @@ pub fn verify(
 }
 
 /// The H∞ norm to all error states of the same local gains with K = 0 (a lower bound).
-pub fn all_states_norm_without_consensus(microgrid: &Microgrid, kp: &[f64], ki: &[f64]) -> f64 {
+pub fn all_states_norm_without_consensus(
+    microgrid: &Microgrid,
+    kp: &[f64],
+    ki: &[f64],
+    kc: &[f64],
+) -> f64 {
     let n = microgrid.n_dgs();
     let sys = error_system(
         microgrid,
         &Gains {
             kp: kp.to_vec(),
             ki: ki.to_vec(),
-            kc: vec![0.0; n],
+            kc: kc.to_vec(),
             k: DMatrix::zeros(n, n),
         },
     );

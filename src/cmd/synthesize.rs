@@ -3,7 +3,7 @@
 use anyhow::{bail, Result};
 use dcmg_designer::equilibrium::EquilibriumSettings;
 use dcmg_designer::settings::Validated;
-use dcmg_designer::synthesis::certified::CertifiedSettings;
+use dcmg_designer::synthesis::certified::{CertifiedSettings, Envelope};
 use dcmg_designer::synthesis::paper::PaperSettings;
 use dcmg_designer::synthesis::{self, Graph};
 use dcmg_fmu::design::Design;
@@ -15,9 +15,18 @@ pub enum Mode {
     Local,
     /// The paper's pipeline: line indices, Theorem 4 local synthesis, Theorem 3 co-design.
     Paper,
-    /// Structured H∞ search of PI + consensus gains with an L1 link penalty, then a
-    /// Riccati bounded-real certificate (no slack).
+    /// Structured H∞ search of the local (PI + current feedback) and consensus gains with an
+    /// L1 link penalty over the load envelope, then Riccati certificates (no slack).
     Certified,
+}
+
+#[derive(Clone, Copy, PartialEq, Eq, clap::ValueEnum)]
+pub enum EnvelopeArg {
+    /// The microgrid's load envelope: its file's `envelope` entries, else from no load to
+    /// rated loading (FORMAT.md).
+    Auto,
+    /// The file's nominal loads only (PI without current feedback).
+    None,
 }
 
 #[derive(Clone, Copy, PartialEq, Eq, clap::ValueEnum)]
@@ -32,8 +41,14 @@ pub enum GraphArg {
 pub struct Args {
     /// The microgrid (dcmg/1 JSON).
     microgrid: PathBuf,
-    #[arg(long, value_enum, default_value_t = Mode::Local)]
+    #[arg(long, value_enum, default_value_t = Mode::Certified)]
     mode: Mode,
+    /// Certified: the loads the design must hold for.
+    #[arg(long, value_enum, default_value_t = EnvelopeArg::Auto)]
+    envelope: EnvelopeArg,
+    /// Certified, envelope: bandwidth cap in Hz (the nominal loop's spectral radius ≤ 2π·this).
+    #[arg(long, default_value_t = CertifiedSettings::default().max_bandwidth_hz)]
+    max_bandwidth: f64,
     #[arg(long, value_enum, default_value_t = GraphArg::Hard)]
     graph: GraphArg,
     /// Weight α_V of Theorem 1.
@@ -54,7 +69,7 @@ pub struct Args {
     /// Certified: allowed relative excess of the all-states bound over its K = 0 value.
     #[arg(long, default_value_t = CertifiedSettings::default().all_gain_tolerance)]
     all_gain_tolerance: f64,
-    /// Certified: keep the start PI gains (search only the consensus gains).
+    /// Certified: keep the start local gains (search only the consensus gains).
     #[arg(long)]
     fixed_local: bool,
     /// Certified: search iterations per start.
@@ -93,6 +108,9 @@ pub struct Args {
     /// Write the design even if its certificate does not hold.
     #[arg(long)]
     allow_uncertified: bool,
+    /// Accept an envelope certificate that holds on a shrink of the load envelope only.
+    #[arg(long)]
+    allow_partial: bool,
     /// Output design file.
     #[arg(short, long)]
     output: PathBuf,
@@ -100,14 +118,15 @@ pub struct Args {
 
 fn summary(d: &Design) -> String {
     let mut s = String::new();
-    s.push_str("  DG        kP           kI           nu          rho\n");
+    s.push_str("  DG        kP           kI           kC [Ohm]     nu          rho\n");
     let f = |x: Option<f64>| x.map_or("-".to_string(), |v| format!("{v:.4e}"));
     for (dg, g) in d.microgrid.dgs.iter().zip(&d.local) {
         s.push_str(&format!(
-            "  {:<6} {:>11.4e}  {:>11.4e}  {:>11}  {:>11}\n",
+            "  {:<6} {:>11.4e}  {:>11.4e}  {:>11.4e}  {:>11}  {:>11}\n",
             dg.id,
             g.kp,
             g.ki,
+            g.kc.unwrap_or(0.0),
             f(g.nu),
             f(g.rho)
         ));
@@ -153,7 +172,54 @@ fn summary(d: &Design) -> String {
         c.slack_trace,
         if c.holds { "HOLDS" } else { "does NOT hold" }
     ));
+    if let Some(r) = &d.robust {
+        s.push_str(&format!(
+            "  load envelope ({}): gamma_env = {} over {:.1} % of it, checked at {} points (max Re(eig) {}, max H-inf {}), certificate {}\n",
+            r.envelope.source.as_deref().unwrap_or("?"),
+            f(r.gamma),
+            100.0 * r.fraction,
+            r.checked_points.unwrap_or(0),
+            f(r.max_real_eig_checked),
+            f(r.hinf_checked_max),
+            if r.holds { "HOLDS" } else { "does NOT hold" }
+        ));
+    }
     s
+}
+
+/// What keeps `d` from being accepted (empty: accepted): the nominal certificate, and the
+/// envelope certificate on the whole envelope (on part of it with `allow_partial`).
+fn refusals(d: &Design, allow_partial: bool) -> Vec<String> {
+    let mut out = Vec::new();
+    let named = || -> Vec<String> {
+        d.certificate
+            .extra
+            .get("failures")
+            .and_then(|v| v.as_array())
+            .map(|a| {
+                a.iter()
+                    .filter_map(|x| x.as_str().map(String::from))
+                    .collect()
+            })
+            .unwrap_or_default()
+    };
+    if !d.certificate.holds {
+        out.push("the nominal certificate does not hold".to_string());
+    }
+    if let Some(r) = &d.robust {
+        if !r.holds {
+            out.push("the envelope certificate does not hold".to_string());
+        } else if r.fraction < 1.0 && !allow_partial {
+            out.push(format!(
+                "the envelope certificate holds on {:.1} % of the load envelope only (pass --allow-partial to accept that)",
+                100.0 * r.fraction
+            ));
+        }
+    }
+    if !out.is_empty() {
+        out.extend(named().into_iter().map(|x| format!("  {x}")));
+    }
+    out
 }
 
 pub fn run(args: Args) -> Result<()> {
@@ -173,6 +239,11 @@ pub fn run(args: Args) -> Result<()> {
     let mode = match args.mode {
         Mode::Local => synthesis::Mode::Local,
         Mode::Certified => synthesis::Mode::Certified(Validated::new(CertifiedSettings {
+            envelope: match args.envelope {
+                EnvelopeArg::Auto => Envelope::Auto,
+                EnvelopeArg::None => Envelope::None,
+            },
+            max_bandwidth_hz: args.max_bandwidth,
             graph,
             link_weight: args.link_weight,
             soft_factor: args.soft_factor,
@@ -216,11 +287,13 @@ pub fn run(args: Args) -> Result<()> {
         args.output.display(),
         start.elapsed().as_secs_f64()
     );
-    if !design.certificate.holds {
-        eprintln!("warning: the design's certificate does not hold");
+    let refused = refusals(&design, args.allow_partial);
+    if !refused.is_empty() {
+        eprintln!("warning: {}", refused.join("\n"));
         if !args.allow_uncertified {
             bail!(
-                "the design's certificate does not hold; pass --allow-uncertified to accept it anyway"
+                "{}\n(the design was written; pass --allow-uncertified to accept it anyway)",
+                refused.join("\n")
             );
         }
     }
