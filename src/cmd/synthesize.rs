@@ -289,13 +289,11 @@ pub fn run(args: Args) -> Result<()> {
     );
     let refused = refusals(&design, args.allow_partial);
     if !refused.is_empty() {
-        eprintln!("warning: {}", refused.join("\n"));
+        let text = refused.join("\n");
         if !args.allow_uncertified {
-            bail!(
-                "{}\n(the design was written; pass --allow-uncertified to accept it anyway)",
-                refused.join("\n")
-            );
+            bail!("{text}\n(the design was written; pass --allow-uncertified to accept it anyway)");
         }
+        eprintln!("warning: {text}");
     }
     Ok(())
 }

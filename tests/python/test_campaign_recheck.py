@@ -1,7 +1,8 @@
 """The campaign's independent re-check (campaign/recheck.py) on a real design and on design
 files altered to make their claims false: it must confirm the true claims and catch the
-false ones. The `robust` block and `kc` follow DESIGN-FORMAT.md; today's designer writes
-neither, so they are added to a real nominal design here."""
+false ones. The `robust` block and `kc` follow DESIGN-FORMAT.md; the fixture is a
+nominal-only design (`--envelope none`: no `robust` block, kC = 0), and altered boxes are
+added to it here (test_designer_robust.py rechecks the designer's own envelope designs)."""
 
 from __future__ import annotations
 
@@ -26,7 +27,7 @@ pytestmark = pytest.mark.skipif(not DCMG.exists(), reason="build target/release/
 def design(tmp_path_factory) -> dict:
     out = tmp_path_factory.mktemp("recheck") / "d.json"
     subprocess.run([str(DCMG), "synthesize", str(ROOT / "examples" / "paper-4dg.json"), "--mode", "certified",
-                    "--graph", "hard", "-o", str(out)], check=True, capture_output=True, timeout=300)
+                    "--envelope", "none", "--graph", "hard", "-o", str(out)], check=True, capture_output=True, timeout=300)
     return json.loads(out.read_text())
 
 
