@@ -86,10 +86,15 @@ def simulate(
     start: dict | None = None,
     events: Iterable[Event] = (),
     noise: Callable[[int, float], dict] | None = None,
+    allow_discard: bool = False,
 ) -> dict:
-    """Run from 0 to `t_end` with step `h`; return {'t': array, name: array} at every step."""
+    """Run from 0 to `t_end` with step `h`; return {'t': array, name: array} at every step
+    (Real, Integer and Boolean outputs, as floats). With `allow_discard`, a step the FMU
+    discards or fails ends the run there: the arrays stop at the last completed step and
+    'ended_at' (s) and 'ended_by' (the error) are set; otherwise 'ended_at' is None."""
     record = list(record)
     slave = fmu.instantiate()
+    ended_at, ended_by = None, None
     try:
         slave.setupExperiment(startTime=0.0, stopTime=t_end + h)
         for name, value in (start or {}).items():
@@ -98,9 +103,20 @@ def simulate(
         slave.exitInitializationMode()
         events = sorted(events, key=lambda e: e.t)
         steps = int(round(t_end / h))
-        out_vrs = [fmu.vars[n].valueReference for n in record]
+        readers = {"Real": slave.getReal, "Integer": slave.getInteger, "Boolean": slave.getBoolean}
+        groups: dict[str, tuple[list[int], list[int]]] = {}
+        for col, n in enumerate(record):
+            cols, vrs = groups.setdefault(fmu.vars[n].type, ([], []))
+            cols.append(col)
+            vrs.append(fmu.vars[n].valueReference)
+
+        def read(row):
+            for kind, (cols, vrs) in groups.items():
+                data[row, cols] = np.asarray(readers[kind](vrs), dtype=float)
+
         data = np.empty((steps + 1, len(record)))
-        data[0] = slave.getReal(out_vrs)
+        read(0)
+        done = steps
         k_event = 0
         for k in range(steps):
             t = k * h
@@ -111,12 +127,19 @@ def simulate(
             if noise is not None:
                 for name, value in noise(k, t).items():
                     _set(slave, fmu.vars[name], value)
-            slave.doStep(currentCommunicationPoint=t, communicationStepSize=h)
-            data[k + 1] = slave.getReal(out_vrs)
-        slave.terminate()
+            try:
+                slave.doStep(currentCommunicationPoint=t, communicationStepSize=h)
+            except Exception as exc:  # fmpy raises FMICallException on discard / error
+                if not allow_discard:
+                    raise
+                ended_at, ended_by, done = t, str(exc), k
+                break
+            read(k + 1)
+        if ended_at is None:
+            slave.terminate()
     finally:
         slave.freeInstance()
-    result = {"t": np.arange(steps + 1) * h}
+    result = {"t": np.arange(done + 1) * h, "ended_at": ended_at, "ended_by": ended_by}
     for i, name in enumerate(record):
-        result[name] = data[:, i]
+        result[name] = data[: done + 1, i]
     return result

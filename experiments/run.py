@@ -25,7 +25,10 @@ Experiments (paper-4dg and paper-10dg unless noted):
 * disturbance rejection — w_v, w_c, w̄ ~ N(0, 0.5) i.i.d. per 1 ms step, seed 2024,
   with load changes at 4 s and 8 s;
 * droop comparison — `control.mode = droop` (restoration on at 1 s) vs the paper's controller;
-* links vs performance (paper-4dg) — certified mode, soft graph, `--link-weight` sweep.
+* links vs performance (paper-4dg) — certified mode, soft graph, `--link-weight` sweep;
+* the load envelope (experiments/envelope.py) — no load, start-up at no load,
+  constant-power steps, random loads inside the envelope, for the envelope design, the
+  nominal-only design and droop; the price of robustness on the paper's load changes.
 
 Metrics per phase between input events: max |V − V_r|, settling (1 % band), overshoot,
 undershoot, per-unit spread at the end, per-unit loading. Statements about the paper's
@@ -49,6 +52,7 @@ import matplotlib.pyplot as plt  # noqa: E402
 import numpy as np  # noqa: E402
 
 sys.path.insert(0, str(pathlib.Path(__file__).resolve().parent))
+import envelope  # noqa: E402
 from fmusim import Event, Fmu, enum_value, simulate  # noqa: E402
 
 ROOT = pathlib.Path(__file__).resolve().parents[1]
@@ -596,7 +600,7 @@ def summary_text(summary):
     """Key numbers up front."""
     lines = ["## Summary\n"]
     for grid, s in summary.items():
-        if grid == "links":
+        if grid in ("links", "envelope"):
             continue
         sec_end = max(r["spread_end"] for r in s["secondary"])
         pap_end = max(r["spread_end"] for r in s["paper"])
@@ -609,6 +613,17 @@ def summary_text(summary):
             f"Droop peaks larger than dissipativity at every step: {s['droop']['claim_holds']}. "
             f"Disturbance std of V − V_r: {s['disturbance']['std']:.3f} V."
         )
+    for grid, env in summary.get("envelope", {}).items():
+        scen = [k for k in env if k != "price"]
+        for c in envelope.CONTROLLERS:
+            lost = [k for k in scen if env[k][c]["ended_at"] is not None
+                    or any(math.isinf(x) or x > 0.5 for x in envelope.in_envelope_recoveries(k, env[k][c]))]
+            lines.append(f"- {grid}, load envelope, {c}: " + (f"loses the band or discards in {', '.join(lost)}"
+                         if lost else "stable, back in the band within 0.5 s of every change inside the envelope"))
+        p = env["price"]
+        lines.append(f"- {grid}, price of robustness: nominal γ_v {p['nominal']['gamma_v']:.3g} → "
+                     f"{p['envelope']['gamma_v']:.3g}; largest over/undershoot on the paper's load changes "
+                     f"{p['nominal']['overshoot']:.3f} % → {p['envelope']['overshoot']:.3f} %.")
     if "links" in summary:
         pts = summary["links"]
         lines.append("- paper-4dg links sweep: " + "; ".join(
@@ -666,6 +681,9 @@ def main():
         s["droop"] = experiment_droop(report, fmu, design, grid, t_end)
         for g in built.values():
             g[2].close()
+    summary["envelope"] = {}
+    for grid in grids:
+        summary["envelope"][grid] = envelope.run(report, out, grid, H, log, build, load_step_events, phase_metrics)
     log("links vs performance")
     weights = [0.1, 0.01, 3e-3, 1e-3, 1e-4, 0.0] if not args.quick else [0.1, 0.0]
     summary["links"] = experiment_links(report, "paper-4dg", weights, out, t_end)

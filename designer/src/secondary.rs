@@ -1,4 +1,7 @@
-//! Gains and stability certificate of the secondary sharing layer (issue 5).
+//! Gains and stability certificate of the secondary sharing layer.
+//!
+//! Uses: `error`, `lmi` (and the FMU crate's model equations and matrix exponential).
+//! Used by: `dcmg secondary`.
 //!
 //! # The loop being certified
 //!

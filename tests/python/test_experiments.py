@@ -70,7 +70,7 @@ def test_secondary_block_is_certified_and_restores_sharing(built):
         if secondary:
             assert max(ends) < 1e-3, ends
         else:
-            # without the layer the load steps leave a sharing error (issue 5's finding)
+            # without the layer the load steps leave a sharing error
             assert max(ends) > 1e-3, ends
     # cross-check the FMU's own spread output against the per-unit currents
     ipu = np.stack([res[f"{i}.I_pu"] for i in run.ids_of(design)])

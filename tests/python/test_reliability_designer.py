@@ -1,6 +1,6 @@
 """`dcmg synthesize` on the degenerate microgrids of tests/fixtures/degenerate/, in every
-mode, as a user runs it (issue 7, item 5; designer/tests/degenerate.rs checks the same
-inputs through the library API).
+mode, as a user runs it (designer/tests/degenerate.rs checks the same inputs through the
+library API).
 
 Each run must end within a time limit, never by a signal or a Rust panic, and either
 * exit 0 with a design whose certificate holds — and then the closed loop rebuilt here with

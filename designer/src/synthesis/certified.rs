@@ -688,6 +688,8 @@ pub struct CertifiedResult {
     /// Wall-clock seconds of the search and of the verification.
     pub search_seconds: f64,
     pub verify_seconds: f64,
+    /// Wall time of the envelope certificate and its point checks (s).
+    pub envelope_seconds: f64,
 }
 
 impl CertifiedResult {
@@ -1179,6 +1181,7 @@ pub fn synthesize(
         h.value() <= (1.0 + settings.all_gain_tolerance) * search.all_reference
     });
     let search_fraction = search.envelope.as_ref().map_or(1.0, |e| e.fraction);
+    let verify_seconds = clock.elapsed().as_secs_f64() - search_seconds;
     let envelope = search
         .envelope
         .as_ref()
@@ -1203,7 +1206,8 @@ pub fn synthesize(
             search.structure.kc0[0],
         ],
         search_seconds,
-        verify_seconds: clock.elapsed().as_secs_f64() - search_seconds,
+        verify_seconds,
+        envelope_seconds: clock.elapsed().as_secs_f64() - search_seconds - verify_seconds,
     })
 }
 
@@ -1322,7 +1326,7 @@ pub fn certified_design(
     if let Some(e) = &r.envelope {
         progress(
             "envelope",
-            0.0,
+            r.envelope_seconds,
             &format!(
                 "scaled bounded-real certificate over {:.1} % of the load envelope ({}): {}; checked at {} points: max Re(eig) {:.4} 1/s, max H-inf {:.4}",
                 100.0 * e.fraction,
