@@ -27,6 +27,17 @@
 //! When the QP is infeasible, relaxed problems tell which limit binds: the rating
 //! (`I_s ≤ 1`) or the voltage band.
 //!
+//! **Constant-power loads** (FORMAT.md `load.p`, which the paper sets to 0) draw P_L,i / V_i
+//! at the equilibrium, so KCL reads `P_n 1 I_s = (B R⁻¹ Bᵀ + Y_L) V_r + Ī_L + P_L ⊘ V_r`,
+//! no longer linear in V_r. It is solved by successive substitution: the QP above with the
+//! constant-current load `Ī_L + P_L ⊘ V_r^(k)` gives V_r^(k+1), from V_r^(0) = v_nominal 1,
+//! until `max |V_r^(k+1) − V_r^(k)| ≤ 10⁻¹² v_nominal` (at most 100 rounds; each round is
+//! the convex QP, so every iterate satisfies the band and the rating). The map's
+//! sensitivity is ‖(B R⁻¹ Bᵀ + Y_L)⁻¹ diag(P_L/V²)‖-sized, small against the line
+//! conductances for loads within rating, so a few rounds suffice; if it does not settle the
+//! error says so with the last step. A fixed point is Theorem 1's optimum for the loads
+//! frozen at their currents there (not the optimum of the non-convex problem).
+//!
 //! Uses: `error`, `settings`. Used by: `synthesis` (every mode) and `dcmg equilibrium`.
 
 use crate::error::DesignError;
@@ -132,9 +143,10 @@ pub fn lemma1_residual(
     let b = microgrid.incidence();
     let y = microgrid.load_conductance();
     let il = microgrid.load_current();
+    let p = DVector::from_iterator(microgrid.n_dgs(), microgrid.dgs.iter().map(|d| d.load.p));
     let rated = microgrid.i_rated();
-    // KCL at each PCC: I_t − Y V − Ī_L − B Ī = 0
-    let kcl = i_t - y.component_mul(v_ref) - &il - &b * i_line;
+    // KCL at each PCC: I_t − Y V − Ī_L − P_L/V − B Ī = 0
+    let kcl = i_t - y.component_mul(v_ref) - &il - p.component_div(v_ref) - &b * i_line;
     // each line: R_l Ī_l − Σ_i B_il V_i = 0
     let r = DVector::from_iterator(microgrid.n_lines(), microgrid.lines.iter().map(|l| l.r));
     let ohm = r.component_mul(i_line) - b.transpose() * v_ref;
@@ -303,8 +315,55 @@ fn polish(microgrid: &Microgrid, x: &mut DVector<f64>) {
     }
 }
 
-/// Solve Theorem 1 and derive the equilibrium. Infeasible problems are diagnosed.
+/// Rounds and tolerance (relative to v_nominal) of the constant-power fixed point.
+const CPL_ROUNDS: usize = 100;
+const CPL_TOL: f64 = 1e-12;
+
+/// Solve Theorem 1 and derive the equilibrium. Infeasible problems are diagnosed; with
+/// constant-power loads, by successive substitution (module doc).
 pub fn solve(
+    microgrid: &Microgrid,
+    settings: &Validated<EquilibriumSettings>,
+) -> Result<EquilibriumSolution, DesignError> {
+    if microgrid.dgs.iter().all(|d| d.load.p == 0.0) {
+        return solve_linear(microgrid, settings);
+    }
+    let n = microgrid.n_dgs();
+    let mut v = DVector::from_element(n, microgrid.v_nominal);
+    let mut frozen = microgrid.clone();
+    let (mut iterations, mut seconds, mut step) = (0, 0.0, f64::INFINITY);
+    for _ in 0..CPL_ROUNDS {
+        for (d, (orig, &vi)) in frozen
+            .dgs
+            .iter_mut()
+            .zip(microgrid.dgs.iter().zip(v.iter()))
+        {
+            d.load.i = orig.load.i + orig.load.p / vi;
+            d.load.p = 0.0;
+        }
+        let mut s = solve_linear(&frozen, settings)?;
+        iterations += s.iterations;
+        seconds += s.seconds;
+        step = (&s.v_ref - &v).amax();
+        v = s.v_ref.clone();
+        if step <= CPL_TOL * microgrid.v_nominal {
+            s.iterations = iterations;
+            s.seconds = seconds;
+            return Ok(s);
+        }
+    }
+    Err(DesignError::Infeasible {
+        stage: "equilibrium",
+        reason: format!(
+            "with the constant-power loads the equilibrium's fixed point did not settle in \
+             {CPL_ROUNDS} rounds (last change of V_r {step:.3e} V); the loads may be beyond what \
+             the network can carry"
+        ),
+    })
+}
+
+/// Theorem 1 for linear loads (constant impedance and current).
+fn solve_linear(
     microgrid: &Microgrid,
     settings: &Validated<EquilibriumSettings>,
 ) -> Result<EquilibriumSolution, DesignError> {
@@ -453,6 +512,59 @@ mod tests {
         let dir = mm.clone().lu().solve(&m.i_rated()).unwrap();
         let grad = 2.0 * st.alpha_v * (s.v_ref.add_scalar(-m.v_nominal)).dot(&dir) + st.alpha_i;
         assert!(grad.abs() < 1e-6, "directional derivative {grad}");
+    }
+
+    /// Constant-power loads: the fixed point satisfies KCL with the P_L/V_r currents (the
+    /// residual is computed from Lemma 1 with them, not from the frozen loads), and it is
+    /// the linear solution for the constant-current load that draws the same currents.
+    #[test]
+    fn constant_power_loads_enter_kcl() {
+        let base = example("paper-4dg");
+        let mut m = base.clone();
+        for (k, dg) in m.dgs.iter_mut().enumerate() {
+            dg.load.p = 40.0 * (k + 1) as f64;
+        }
+        let s = solve(&m, &Validated::default()).unwrap();
+        assert!(s.lemma1_residual(&m) < 1e-9, "{}", s.lemma1_residual(&m));
+        // the P = 0 solution does not satisfy it, and needs less current
+        let s0 = solve(&base, &Validated::default()).unwrap();
+        assert!(s0.lemma1_residual(&m) > 1.0 && s.i_s > s0.i_s);
+        // total power balance: Σ V_r I_tE = Σ (Y V² + Ī V + P) + line losses
+        let lines: f64 = m
+            .lines
+            .iter()
+            .zip(s.i_line.iter())
+            .map(|(l, i)| l.r * i * i)
+            .sum();
+        let loads: f64 = (0..m.n_dgs())
+            .map(|i| {
+                let (v, l) = (s.v_ref[i], &m.dgs[i].load);
+                l.conductance() * v * v + l.i * v + l.p
+            })
+            .sum();
+        let supplied = s.v_ref.dot(&s.i_t);
+        assert!(
+            (supplied - loads - lines).abs() < 1e-8 * supplied,
+            "{supplied} vs {}",
+            loads + lines
+        );
+        // the same currents as a constant-current load give the same equilibrium
+        let mut frozen = base.clone();
+        for (i, dg) in frozen.dgs.iter_mut().enumerate() {
+            dg.load.i += m.dgs[i].load.p / s.v_ref[i];
+        }
+        let sf = solve(&frozen, &Validated::default()).unwrap();
+        assert!((&sf.v_ref - &s.v_ref).amax() < 1e-9 && (sf.i_s - s.i_s).abs() < 1e-9);
+    }
+
+    #[test]
+    fn constant_power_beyond_rating_names_the_rating() {
+        let mut m = example("paper-4dg");
+        for dg in &mut m.dgs {
+            dg.load.p = 2.0 * dg.p_rated;
+        }
+        let e = solve(&m, &Validated::default()).unwrap_err().to_string();
+        assert!(e.starts_with("equilibrium: infeasible:"), "{e}");
     }
 
     #[test]
