@@ -34,6 +34,8 @@
 //!    in floating point and prove `−R(P) ≻ 0` and `P ≻ 0` by Cholesky factorisations,
 //!    reporting λmin of both. The Riccati solution is [`crate::linalg::riccati`] (the
 //!    stable invariant subspace `[I; P]` of the Hamiltonian, by the matrix sign function).
+//!    Both checks run on the state scaled by A's balancing diagonal (powers of two, an exact
+//!    similarity; [`bounded_real`]), where rounding in R(P) stays far below the margin.
 //! 4. **Decay-rate floor**: `max Re λ(A) ≤ −σ` is proved by the Lyapunov certificate of
 //!    `A + σI`: the same solver with `E = 0` gives `P` with `(A+σI)ᵀP + P(A+σI) = −I`,
 //!    then Cholesky of P and of `−((A+σI)ᵀP + P(A+σI))`.
@@ -42,8 +44,8 @@
 
 use crate::freq::{self, Response};
 use crate::linalg::{
-    eigenvalues, hamiltonian, is_positive_definite, max_real_eig, min_eig, riccati,
-    spectral_abscissa,
+    self, balancing, eigenvalues, hamiltonian, is_positive_definite, max_real_eig, min_eig,
+    riccati, spectral_abscissa,
 };
 use nalgebra::{Complex, DMatrix};
 
@@ -215,45 +217,96 @@ pub struct GainCertificate {
     pub holds: bool,
 }
 
-/// Certify `‖G‖∞ < γ = (1+δ)·hinf` by a Riccati-based bounded-real certificate, trying
-/// the δ and ε of `schedule` in order until the Cholesky checks pass.
+/// The relative excesses δ of a certified bound over the computed norm, tried in order.
+pub const DELTAS: [f64; 4] = [1e-4, 1e-3, 1e-2, 5e-2];
+
+/// The checks of one strict Riccati inequality `R(P) = AᵀP + PA + P R P + Q ≺ 0`.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct BoundedReal {
+    /// λmin(P) (must be > 0).
+    pub p_min_eig: f64,
+    /// λmin(−R(P)) with R(P) recomputed in floating point (must be > 0).
+    pub lmi_min_eig: f64,
+    /// λmin(−R(P)) / ‖P‖ (a scale-free margin).
+    pub relative_margin: f64,
+    /// Both Cholesky factorisations succeeded.
+    pub holds: bool,
+}
+
+/// Prove `AᵀP + PA + P R P + Q ≺ 0` for some `P ≻ 0`.
+///
+/// The state is first scaled by the diagonal D of A's balancing (powers of two, so the
+/// scaled data `Â = D⁻¹AD`, `R̂ = D⁻¹RD⁻¹`, `Q̂ = DQD` are exact): with `P = D⁻¹P̂D⁻¹`,
+/// `R(P) = D⁻¹ R̂(P̂) D⁻¹`, so the inequality holds for (A, R, Q) iff it holds for the scaled
+/// data, whose entries no longer span many decades (integral gains over nanohenries make
+/// A's entries reach 10⁶ next to 1, and forming R(P) in floating point would then cost more
+/// than the margin). P̂ is the stabilising solution of `ÂᵀP̂ + P̂Â + P̂R̂P̂ + Q̂ + εI = 0`,
+/// ε/‖Q̂‖ ∈ {10⁻⁴, 10⁻⁶, 10⁻⁸, 10⁻¹⁰} tried in order; R̂(P̂) is recomputed and P̂, −R̂(P̂) are
+/// Cholesky-checked (λmin are those of the scaled matrices). The first passing ε gives the
+/// result; else the last one computed (`None` if the Riccati solver failed for every ε).
+pub fn bounded_real(a: &DMatrix<f64>, r: &DMatrix<f64>, q: &DMatrix<f64>) -> Option<BoundedReal> {
+    let d = balancing(a);
+    let n = a.nrows();
+    let a = DMatrix::from_fn(n, n, |i, j| a[(i, j)] * d[j] / d[i]);
+    let r = DMatrix::from_fn(n, n, |i, j| r[(i, j)] / (d[i] * d[j]));
+    let q = DMatrix::from_fn(n, n, |i, j| q[(i, j)] * (d[i] * d[j]));
+    let (a, r, q) = (&a, &r, &q);
+    let qscale = q.amax().max(1e-12);
+    let mut last = None;
+    for &eps_rel in &[1e-4, 1e-6, 1e-8, 1e-10] {
+        let eps = eps_rel * qscale;
+        let perturbed = q + DMatrix::identity(n, n) * eps;
+        let Some(p) = riccati(a, r, &perturbed) else {
+            continue;
+        };
+        let ric = a.transpose() * &p + &p * a + &p * r * &p + q;
+        let neg = -ric;
+        let neg_min = min_eig(&neg);
+        let check = BoundedReal {
+            p_min_eig: min_eig(&p),
+            lmi_min_eig: neg_min,
+            relative_margin: neg_min / p.amax().max(1e-300),
+            holds: is_positive_definite(&p) && is_positive_definite(&neg),
+        };
+        if check.holds {
+            return Some(check);
+        }
+        last = Some(check);
+    }
+    last
+}
+
+/// Certify `‖G‖∞ < γ = (1+δ)·hinf` by a Riccati-based bounded-real certificate
+/// ([`bounded_real`] with `R = EEᵀ/γ²`, `Q = CᵀC`), trying the δ of [`DELTAS`] in order
+/// until the Cholesky checks pass.
 pub fn certify_gain(
     a: &DMatrix<f64>,
     e: &DMatrix<f64>,
     c: &DMatrix<f64>,
     hinf: f64,
 ) -> GainCertificate {
-    let n = a.nrows();
     let eet = e * e.transpose();
     let ctc = c.transpose() * c;
-    let qscale = ctc.amax().max(1e-12);
     let mut last = None;
-    for &delta in &[1e-4, 1e-3, 1e-2, 5e-2] {
+    for &delta in &DELTAS {
         let gamma = (1.0 + delta) * hinf.max(1e-300);
-        for &eps_rel in &[1e-4, 1e-6, 1e-8, 1e-10] {
-            let eps = eps_rel * qscale;
-            let r = &eet / (gamma * gamma);
-            let q = &ctc + DMatrix::identity(n, n) * eps;
-            let Some(p) = riccati(a, &r, &q) else {
-                continue;
-            };
-            let ric = a.transpose() * &p + &p * a + &p * &r * &p + &ctc;
-            let neg = -ric;
-            let neg_min = min_eig(&neg);
-            let cert = GainCertificate {
-                gamma,
-                hinf,
-                p_min_eig: min_eig(&p),
-                lmi_min_eig: neg_min,
-                relative_margin: neg_min / p.amax().max(1e-300),
-                delta,
-                holds: is_positive_definite(&p) && is_positive_definite(&neg),
-            };
-            if cert.holds {
-                return cert;
-            }
-            last = Some(cert);
+        let r = &eet / (gamma * gamma);
+        let Some(check) = bounded_real(a, &r, &ctc) else {
+            continue;
+        };
+        let cert = GainCertificate {
+            gamma,
+            hinf,
+            p_min_eig: check.p_min_eig,
+            lmi_min_eig: check.lmi_min_eig,
+            relative_margin: check.relative_margin,
+            delta,
+            holds: check.holds,
+        };
+        if cert.holds {
+            return cert;
         }
+        last = Some(cert);
     }
     last.unwrap_or(GainCertificate {
         gamma: (1.0 + 5e-2) * hinf,
@@ -275,10 +328,11 @@ pub struct DecayCertificate {
     pub holds: bool,
 }
 
-/// Prove `A + σI` Hurwitz with a Lyapunov matrix (Cholesky-checked).
+/// Prove `A + σI` Hurwitz with a Lyapunov matrix (Cholesky-checked), on the balanced
+/// `D⁻¹(A + σI)D` (an exact similarity; see [`bounded_real`]).
 pub fn certify_decay(a: &DMatrix<f64>, sigma: f64) -> DecayCertificate {
     let n = a.nrows();
-    let shifted = a + DMatrix::identity(n, n) * sigma;
+    let shifted = linalg::balance(&(a + DMatrix::identity(n, n) * sigma));
     let fail = DecayCertificate {
         sigma,
         p_min_eig: f64::NAN,

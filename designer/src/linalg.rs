@@ -19,6 +19,8 @@
 //!   [`top_singular_triplets`]: the triplets near σ_max from the same Gram matrix.
 //! * [`symmetric_eigenvalues`], [`min_eig`] (λmin of `(M + Mᵀ)/2`), and
 //!   [`is_positive_definite`] by Cholesky (a proof up to rounding in the pivots).
+//! * [`top_generalised_gram`]: the top eigenpair of the Hermitian pencil `(G Gᴴ, M)` by
+//!   Cholesky of M and two triangular solves.
 //! * [`riccati`]: the stabilising solution of `AᵀP + PA + P R P + Q = 0` from the matrix
 //!   sign of the [`hamiltonian`] `H = [A R; −Q −Aᵀ]`: Newton's iteration
 //!   `Z ← (c Z + (c Z)⁻¹)/2` with determinant scaling `c = |det Z|^(−1/n)` (first ten
@@ -58,8 +60,19 @@ fn finite_c(m: &DMatrix<Complex<f64>>) -> bool {
 /// QR iteration accurate when the entries span many orders of magnitude (e.g. nanohenry
 /// inductances give entries of 1e19 next to 1e-2).
 pub fn balance(a: &DMatrix<f64>) -> DMatrix<f64> {
+    balance_with_scaling(a).0
+}
+
+/// The diagonal D of [`balance`] (powers of two): `balance(A) = D⁻¹ A D`.
+pub fn balancing(a: &DMatrix<f64>) -> Vec<f64> {
+    balance_with_scaling(a).1
+}
+
+/// [`balance`] and its diagonal.
+fn balance_with_scaling(a: &DMatrix<f64>) -> (DMatrix<f64>, Vec<f64>) {
     let mut a = a.clone();
     let n = a.nrows();
+    let mut d = vec![1.0; n];
     for _sweep in 0..200 {
         let mut changed = false;
         for i in 0..n {
@@ -71,6 +84,7 @@ pub fn balance(a: &DMatrix<f64>) -> DMatrix<f64> {
             let f = 2f64.powi((0.5 * (r / c).log2()).round() as i32);
             if c * f + r / f < 0.95 * (c + r) {
                 changed = true;
+                d[i] *= f;
                 for j in 0..n {
                     a[(j, i)] *= f;
                     a[(i, j)] /= f;
@@ -81,7 +95,7 @@ pub fn balance(a: &DMatrix<f64>) -> DMatrix<f64> {
             break;
         }
     }
-    a
+    (a, d)
 }
 
 /// Eigenvalues of a real square matrix (balanced first); `None` if the iteration fails or
@@ -116,6 +130,11 @@ pub fn spectral_abscissa(eig: &[Complex<f64>]) -> f64 {
         return f64::NAN;
     }
     eig.iter().map(|z| z.re).fold(f64::NEG_INFINITY, f64::max)
+}
+
+/// A spectral abscissa of a Hurwitz matrix: strictly negative (false for NaN).
+pub fn is_hurwitz(abscissa: f64) -> bool {
+    abscissa < 0.0
 }
 
 /// Largest real part of the eigenvalues of `a` (1/s for an error system); NaN if the
@@ -375,6 +394,49 @@ pub fn top_singular_triplets(g: &DMatrix<Complex<f64>>, rel: f64) -> Vec<Triplet
             }
         })
         .collect()
+}
+
+/// The largest eigenvalue λ of the Hermitian pencil `(G Gᴴ, M)`, `G Gᴴ v = λ M v`, with M
+/// Hermitian positive definite, and (if `vector`) its eigenvector normalised to
+/// `vᴴ M v = 1`. By Cholesky `M = L Lᴴ`: λ is the top eigenvalue of `K Kᴴ` with
+/// `K = L⁻¹ G`, and `v = L⁻ᴴ u` for its eigenvector u. `None` if M is not positive
+/// definite (its Cholesky factorisation fails) or an input is not finite.
+pub fn top_generalised_gram(
+    g: &DMatrix<C64>,
+    m: &DMatrix<C64>,
+    vector: bool,
+) -> Option<(f64, Option<DVector<C64>>)> {
+    use faer::linalg::triangular_solve::{
+        solve_lower_triangular_in_place, solve_upper_triangular_in_place,
+    };
+    if !(finite_c(g) && finite_c(m)) || g.nrows() != m.nrows() {
+        return None;
+    }
+    let llt = to_faer(m).llt(faer::Side::Lower).ok()?;
+    let l = llt.L();
+    let mut k = to_faer(g);
+    solve_lower_triangular_in_place(l, k.as_mut(), faer::Par::Seq);
+    let gram = &k * k.adjoint();
+    if !vector {
+        let ev = gram.self_adjoint_eigenvalues(faer::Side::Lower).ok()?;
+        let top = ev.iter().copied().fold(f64::NEG_INFINITY, f64::max);
+        return top.is_finite().then_some((top, None));
+    }
+    let evd = gram.self_adjoint_eigen(faer::Side::Lower).ok()?;
+    let n = gram.nrows();
+    let (mut top, mut at) = (f64::NEG_INFINITY, 0);
+    for i in 0..n {
+        let lam = evd.S()[i].re;
+        if lam > top {
+            top = lam;
+            at = i;
+        }
+    }
+    let mut v = Mat::<C64>::from_fn(n, 1, |r, _| evd.U()[(r, at)]);
+    solve_upper_triangular_in_place(l.adjoint(), v.as_mut(), faer::Par::Seq);
+    let v = DVector::from_fn(n, |r, _| v[(r, 0)]);
+    (top.is_finite() && v.iter().all(|z| z.re.is_finite() && z.im.is_finite()))
+        .then_some((top, Some(v)))
 }
 
 /// The Hamiltonian matrix `[A R; −Q −Aᵀ]` (A, R, Q square of the same order).
