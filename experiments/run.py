@@ -386,14 +386,25 @@ def secondary_text(design):
     sec = design.get("secondary") or {}
     cert = sec.get("certificate", {})
     box = cert.get("box") or {}
+
+    def num(x, fmt):
+        return format(x, fmt) if isinstance(x, (int, float)) else "—"
+
+    if "envelope" in cert:
+        what = (f"over the load envelope ({cert['envelope'].get('source')}, certified fraction "
+                f"{num(cert.get('fraction'), '.3g')}) × gain scale {box.get('gain_scale')}")
+        grid = f"{cert.get('grid_points')} corner points ({cert.get('grid_method', '')})"
+    else:
+        what = (f"load scale {box.get('load_scale')}, gain scale {box.get('gain_scale')}, "
+                f"guaranteed decay {num(box.get('decay_rate'), '.3g')} 1/s")
+        grid = f"grid of {cert.get('grid_points')} points over load × gain scale [0.5, 2]²"
     return (
         f"Secondary layer gains (from `dcmg secondary`): k = {sec.get('k', float('nan')):.4g} V/(pu·s), "
         f"k_p = {sec.get('k_p', float('nan')):.4g} V/pu over {len(sec.get('links', []))} undirected links; "
-        f"certificate holds: {cert.get('holds')} ({box.get('status', '—')}, load scale {box.get('load_scale')}, "
-        f"gain scale {box.get('gain_scale')}, guaranteed decay {box.get('decay_rate', float('nan')):.3g} 1/s); "
-        f"max Re λ with the layer {cert.get('max_real_eig', float('nan')):.4f} 1/s "
-        f"(grid of {cert.get('grid_points')} points over load × gain scale [0.5, 2]²: {cert.get('grid_max_real_eig', float('nan')):.4f}), "
-        f"without it {cert.get('primary_max_real_eig', float('nan')):.4f} 1/s.\n\n"
+        f"certificate holds: {cert.get('holds')} ({box.get('status', '—')}, {what}); "
+        f"max Re λ with the layer {num(cert.get('max_real_eig'), '.4f')} 1/s "
+        f"({grid}: {num(cert.get('grid_max_real_eig'), '.4f')}), "
+        f"without it {num(cert.get('primary_max_real_eig'), '.4f')} 1/s.\n\n"
     )
 
 

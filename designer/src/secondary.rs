@@ -1,6 +1,7 @@
 //! Gains and stability certificate of the secondary sharing layer.
 //!
-//! Uses: `error`, `lmi` (and the FMU crate's model equations and matrix exponential).
+//! Uses: `error`, `linalg`, `freq`, `certificate`, `robust` (the load box), `par`, `rng`,
+//! `lmi` (and the FMU crate's model equations and matrix exponential).
 //! Used by: `dcmg secondary`.
 //!
 //! # The loop being certified
@@ -13,27 +14,79 @@
 //! ```
 //!
 //! with V*_ri used everywhere the paper's controller uses V_ri (Eqs. (7), (9), (12)).
-//! With every other layer on and no constant-power load the closed loop is LTI; in error
+//! With every other layer on, the loop linearised at an equilibrium is LTI; in error
 //! coordinates it is `dcmg_fmu::model::equations::secondary_error_system`, the paper's
 //! error system (Eqs. (27)–(33)) extended by z and restricted to Σ z_i = 0 through the
 //! Helmert basis Q of 1^⊥ (Σ z_i is conserved because 1ᵀΛ = 0; its zero eigenvalue only
 //! shifts the mean reference and starts at 0, so it is removed, not certified). Its state
-//! is `x = [x̃ (3N + L), ζ (N − 1)]` and its matrix is
+//! is `x = [x̃ (3N + L), ζ (N − 1)]`.
+//!
+//! # The affine family
+//!
+//! A DG's load enters only the entry `A[V_i, V_i] = −g_i / C_ti`, g_i the incremental
+//! conductance at the PCC (`g = Y_L − P_L/V²`, see `robust`); the secondary gains enter
+//! linearly (the equations' doc comment) and only in the columns of the converter
+//! currents Ĩ_tj. So ([`Family`])
 //!
 //! ```text
-//!   A(s, g) = A₀ + s A_Y + g A_K
+//!   A(g, k, k_p) = A₀₀ + k A_k + k_p A_kp − Σ_i (g_i − g⁰_i)/C_ti · e_{V_i} e_{V_i}ᵀ,
 //! ```
 //!
-//! affine in the load scaling s (every Y_Li = s · Y_Li of the design; Ī_L and the
-//! disturbances do not enter A) and in a common scaling g of the two secondary gains
-//! (k, k_p) → (g k, g k_p): Y_L enters only the diagonal entries −Y_Li / C_ti, and k, k_p
-//! enter linearly (the equations' doc comment). Hence for a box
-//! `s ∈ [s₋, s₊]`, `g ∈ [g₋, g₊]`, A(s, g) is a convex combination of the four vertex
-//! matrices A_v.
+//! with A₀₀ the loop at g⁰ and k = k_p = 0, and `A_K = k A_k + k_p A_kp = A_K S_tᵀ S_t`
+//! (S_t picks the N states Ĩ_tj). A common scaling θ of the secondary gains,
+//! (k, k_p) → (θ k, θ k_p), gives `A(g, θ) = A(g, 0, 0) + θ A_K`.
 //!
-//! # Certificate: a common quadratic Lyapunov function over the box
+//! # The envelope certificate (designs with a `robust` block)
 //!
-//! Find P = Pᵀ with
+//! The design is certified for the incremental-conductance box g_lo ≤ g ≤ g_hi of its
+//! `robust` block (`robust.certified_box` if present, else `robust.envelope`; FORMAT.md);
+//! the secondary layer is certified for the same box jointly with a gain-scale interval
+//! θ ∈ [θ₋, θ₊]. Write `g_i = g_ci + r_i δ_i`, `θ = θ_c + θ_r δ_θ`, |δ| ≤ 1 (centres and
+//! radii). Then
+//!
+//! ```text
+//!   A(δ) = A_c + B_p Δ C_q,   Δ = diag(δ_1 … δ_N, δ_θ I_N),
+//!   B_p = [−E_v diag(r),  θ_r A_K S_tᵀ],   C_q = [C_v; S_t],
+//! ```
+//!
+//! with A_c = A(g_c, θ_c), E_v's column i = e_{V_i}/C_ti and C_v the voltage rows: the
+//! load part is `robust`'s B_p, C_q, and the gain scale is one more (repeated) scalar
+//! uncertainty on the channel q_θ = S_t x → p_θ = δ_θ q_θ. The pure robust-stability form
+//! of the D-scaled norm-bound certificate (Boyd, El Ghaoui, Feron, Balakrishnan, *LMIs in
+//! System and Control Theory*, SIAM 1994, §5.1 and §6.3.2, as in `robust` without its
+//! performance channel): if there are P ≻ 0 and `D = diag(d_1 … d_N, d_θ I_N) ≻ 0` with
+//!
+//! ```text
+//!   R(P) = A_cᵀP + PA_c + P B_p D⁻¹ B_pᵀ P + C_qᵀ D C_q ≺ 0,
+//! ```
+//!
+//! then along every trajectory `V' = xᵀ(A_cᵀP + PA_c)x + 2xᵀP B_p p
+//! ≤ V' + Σ_i d_i (q_i² − p_i²) + d_θ (|q_θ|² − |p_θ|²) < 0` for x ≠ 0 (each
+//! bracket is ≥ 0 because |p_i| = |δ_i q_i| ≤ |q_i| and |p_θ| ≤ |q_θ|; completing the square
+//! in p gives R(P)): V = xᵀPx proves exponential stability for every **time-varying**
+//! g(t) in the box and θ(t) in its interval at once. R(P) ≺ 0 is the strict bounded-real
+//! inequality of `(A_c, B_p D^{-1/2}, D^{1/2} C_q)` at level 1, so it exists iff that
+//! system's H∞ norm is below 1 (the small-gain condition of the scaled uncertainty), and it
+//! is checked as every certificate of this crate is ([`certificate::bounded_real`]: the
+//! stabilising solution of the ε-perturbed Riccati equation, R(P) recomputed, Cholesky of
+//! P and of −R(P)). The scaling D (N + 1 numbers) is chosen to minimise the sampled peak
+//! `max_ω σ_max(D^{1/2} M(jω) D^{-1/2})`, `M = C_q (jωI − A_c)⁻¹ B_p`, over the frequencies
+//! of `robust::frequencies_of` ([`scaling_for`]: Osborne balancing of max_ω |M(jω)|
+//! entrywise, then descent along `∂σ/∂(ln d_j) = σ/2 · Σ_{i ∈ j} (|u_i|² − |v_i|²)`, u, v the
+//! top singular vectors); a sampled peak ≥ 1 refutes that D (no Riccati is tried).
+//!
+//! Gain-scale intervals are tried from wide to narrow ([`GAIN_BOXES`], the last is θ ≡ 1)
+//! on the whole box; if none holds, the largest homothetic shrink `f` of the box about its
+//! nominal point (`robust::LoadBox::shrunk`) that holds with θ ≡ 1 is found by bisection
+//! and reported as `fraction` with `holds: false` for the requested box: the block says
+//! plainly that the envelope is not certified. Independently, the spectral abscissa is
+//! evaluated at the box's corners ([`corner_points`]) × the interval's ends (a check).
+//!
+//! # The load-scaling certificate (designs without a `robust` block)
+//!
+//! Every Y_Li is scaled by a common s: `A(s, θ) = A₀ + s A_Y + θ A_K` is affine in (s, θ),
+//! so for a box `s ∈ [s₋, s₊]`, `θ ∈ [θ₋, θ₊]` it is a convex combination of the four
+//! vertex matrices A_v. Find P = Pᵀ with
 //!
 //! ```text
 //!   P ⪰ I,     A_vᵀ P + P A_v ⪯ −ε I     for the four vertices v
@@ -43,7 +96,7 @@
 //! [`crate::linalg::riccati`] with R = 0), which often already satisfies the vertex
 //! inequalities; otherwise, for at most 30 states, the LMI is solved on Clarabel
 //! ([`crate::lmi`], ε = 10⁻⁶ · scale, minimising tr P). By convexity,
-//! `A(s,g)ᵀ P + P A(s,g) ≺ 0` on the whole box, so V = xᵀPx proves exponential stability
+//! `A(s,θ)ᵀ P + P A(s,θ) ≺ 0` on the whole box, so V = xᵀPx proves exponential stability
 //! of every load scaling and gain scaling in the box — even when they vary in time
 //! (quadratic stability). The solver only proposes P: the certificate **holds** only when
 //! Cholesky factorisations of P and of every −(A_vᵀP + PA_v) succeed in floating point
@@ -53,38 +106,58 @@
 //! of the Lyapunov function follows: `σ = min_v λmin(−(A_vᵀP + PA_v)) / (2 λmax(P))`.
 //!
 //! Boxes are tried from wide to narrow ([`BOXES`]); the first whose LMI certifies is
-//! recorded. Independently, the spectral abscissa max Re λ(A(s, g)) is evaluated on a
+//! recorded. Independently, the spectral abscissa max Re λ(A(s, θ)) is evaluated on a
 //! grid of the widest box (a check, not a proof).
 //!
 //! # Choosing k and k_p
 //!
-//! A grid of k ∈ 10^{−1 … 4} and k_p ∈ {0} ∪ 10^{−2 … 3} (quarter decades). For each pair,
-//! the loop must be Hurwitz at the load scalings 0.5, 1 and 1.5; then the nominal loop's
-//! response to a uniform constant-current step ΔĪ_i = 0.1 · mean(I_rated) at every DG
-//! (entering as −ΔĪ_i in the capacitor equations, i.e. through w_v) is computed exactly
-//! (x(t) = x∞ + e^{At}(x(0) − x∞), x(0) = 0, steps of 20 ms by one matrix exponential),
-//! and its settling time is the last instant at which the per-unit spread
-//! max_i Ĩ_ti/I_rated,i − min_i Ĩ_ti/I_rated,i exceeds 10⁻⁴ or a voltage is more than 1 mV
-//! from its new equilibrium (30 s horizon); the worst of three steps (every DG, the first
-//! DG only, the last DG only) counts. Pairs whose slowest mode is slower than −0.1 1/s at
-//! any of the three load scalings are rejected (a slow mode a step does not excite could
-//! otherwise pass). The pair with the shortest settling time is chosen; pairs
-//! within 5 % (or 20 ms) of it are ranked by smaller gains (k, then k_p), so no gain is
-//! larger than the settling time needs.
+//! Candidates lie on the quarter-decade grid k ∈ 10^{−1 … 4}, k_p ∈ {0} ∪ 10^{−2 … 3}.
+//! A pair is *admissible* when its loop has max Re λ ≤ −0.1 1/s at every check point
+//! ([`check_loads`]: with an envelope, the box's corners — all of them up to 6 DGs, else 16
+//! random ones and both uniform corners — and the nominal point; without one, the load
+//! scalings 0.5, 1 and 1.5), so that no slow or unstable mode hides from the step
+//! responses. Its merit is the settling time of the nominal loop's response to a uniform
+//! constant-current step ΔĪ_i = 0.1 · mean(I_rated) at every DG (entering as −ΔĪ_i in the
+//! capacitor equations, i.e. through w_v), computed exactly (x(t) = x∞ + e^{At}(x(0) − x∞),
+//! x(0) = 0, steps of 20 ms by one matrix exponential shared by the three steps): the last
+//! instant at which the per-unit spread max_i Ĩ_ti/I_rated,i − min_i Ĩ_ti/I_rated,i
+//! exceeds 10⁻⁴ or a voltage is more than 1 mV from its new equilibrium (30 s horizon);
+//! the worst of three steps (every DG, the first DG only, the last DG only) counts. The
+//! run stops before the horizon once every output is within 10⁻³ of its tolerance and
+//! ‖x(t) − x∞‖_∞ ≤ 10⁻³ ‖x(0) − x∞‖_∞ (a heuristic, not a proof: leaving a tolerance again
+//! would take a transient growth of the remaining deviation by 10³). Among
+//! the admissible pairs evaluated, the shortest settling time wins; pairs within 5 % (or
+//! 20 ms) of it are ranked by smaller gains (k, then k_p), so no gain is larger than the
+//! settling time needs.
+//!
+//! The search is coarse to fine: the half-decade subgrid first, then repeatedly the
+//! quarter-decade neighbours of the best and of the chosen pair, until no new neighbour
+//! is left (a local refinement: a pair off the coarse grid far from its best is not
+//! evaluated). Each evaluated pair first has its nominal eigenvalues computed (max Re λ ≤
+//! −0.1 1/s, and so at the first check point — the uniform corner at g_lo, or the load
+//! scaling 0.5 —, else it is dropped before any simulation); the other check points are evaluated
+//! lazily, only for the pairs the ranking would choose, in ranking order (which gives the
+//! same choice as checking every pair). Pairs are evaluated on all cores (`par::map`).
 
+use crate::certificate::{self, BoundedReal};
+use crate::freq::Response;
 use crate::lmi::{Lmi, MatExpr};
+use crate::robust::LoadBox;
 use crate::DesignError;
 use dcmg_fmu::design::{Design, ScaleBox, ScaleBoxCertificate, Secondary, SecondaryCertificate};
 use dcmg_fmu::microgrid::Microgrid;
 use dcmg_fmu::model::equations::{
-    error_system_with_loads, it_index, secondary_error_system, Gains,
+    error_system_with_loads, it_index, secondary_error_system, v_index, Gains,
 };
 use dcmg_fmu::model::expm::expm;
 use dcmg_fmu::model::SecondaryGains;
-use nalgebra::{DMatrix, DVector};
+use nalgebra::{Complex, DMatrix, DVector};
+use std::collections::HashMap;
 
-/// Load-scale × gain-scale boxes tried by the certificate, widest first:
-/// `((s₋, s₊), (g₋, g₊))`.
+type C64 = Complex<f64>;
+
+/// Load-scale × gain-scale boxes tried by the load-scaling certificate, widest first:
+/// `((s₋, s₊), (θ₋, θ₊))`.
 pub const BOXES: [((f64, f64), (f64, f64)); 4] = [
     ((0.5, 2.0), (0.5, 2.0)),
     ((0.5, 1.5), (0.5, 1.5)),
@@ -92,16 +165,29 @@ pub const BOXES: [((f64, f64), (f64, f64)); 4] = [
     ((0.9, 1.1), (0.9, 1.1)),
 ];
 
+/// Gain-scale intervals `(θ₋, θ₊)` tried by the envelope certificate, widest first.
+pub const GAIN_BOXES: [(f64, f64); 4] = [(0.5, 2.0), (0.75, 1.5), (0.9, 1.1), (1.0, 1.0)];
+
+/// Bisection steps of the envelope certificate's shrink fallback.
+const SHRINK_STEPS: usize = 6;
+
 /// Sharing tolerance (pu) of the gain choice's step response.
 const SHARE_TOL: f64 = 1e-4;
 /// Voltage tolerance (V) of the gain choice's step response (distance to the new equilibrium).
 const VOLT_TOL: f64 = 1e-3;
-/// Every chosen loop must have max Re λ ≤ −MIN_DECAY at the load scalings 0.5, 1, 1.5, so
-/// that no slow mode hides from the step responses.
+/// Every chosen loop must have max Re λ ≤ −MIN_DECAY (1/s) at every check point, so that no
+/// slow mode hides from the step responses.
 const MIN_DECAY: f64 = 0.1;
 /// Horizon (s) and step (s) of the gain choice's step response.
 const HORIZON: f64 = 30.0;
 const DT: f64 = 0.02;
+/// The step response stops early once every output is within this fraction of its
+/// tolerance and the whole state deviation within this fraction of its initial size.
+const EXIT_FRACTION: f64 = 1e-3;
+/// Envelopes of at most this many DGs have every corner checked; larger ones
+/// [`RANDOM_CORNERS`] random corners and both uniform ones.
+const ALL_CORNERS_UP_TO: usize = 6;
+const RANDOM_CORNERS: usize = 16;
 
 /// The design's PI and consensus gains in the error-system form.
 fn gains(d: &Design) -> Gains {
@@ -114,7 +200,6 @@ fn gains(d: &Design) -> Gains {
         k: DMatrix::from_fn(n, n, |i, j| k[(i, j)]),
     }
 }
-
 /// The secondary layer's communication graph: every consensus link of the design in either
 /// direction, joined by every pair of physical neighbours when those links alone do not
 /// connect all DGs (each connected component would conserve its own Σ z_i, i.e. extra zero
@@ -171,7 +256,26 @@ fn adjacency(n: usize, pairs: &[(usize, usize)]) -> DMatrix<f64> {
     a
 }
 
-/// The reduced closed-loop matrix at load scaling `s` and secondary gains (k, k_p).
+/// The reduced closed-loop matrix and disturbance matrix at incremental load conductances
+/// `g` (S) and secondary gains (k, k_p), assembled by the FMU crate's equations.
+pub fn closed_loop_at(
+    d: &Design,
+    a: &DMatrix<f64>,
+    g: &DVector<f64>,
+    k: f64,
+    k_p: f64,
+) -> (DMatrix<f64>, DMatrix<f64>) {
+    let sec = SecondaryGains {
+        k,
+        k_p,
+        a: a.clone(),
+    };
+    let sys = secondary_error_system(&d.microgrid, g, &gains(d), &sec);
+    (sys.A, sys.E)
+}
+
+/// The reduced closed-loop matrix at load scaling `s` (every Y_Li times s) and secondary
+/// gains (k, k_p).
 pub fn closed_loop(
     d: &Design,
     a: &DMatrix<f64>,
@@ -179,15 +283,134 @@ pub fn closed_loop(
     k: f64,
     k_p: f64,
 ) -> (DMatrix<f64>, DMatrix<f64>) {
-    let m = &d.microgrid;
-    let y: DVector<f64> = m.load_conductance() * s;
-    let sec = SecondaryGains {
-        k,
-        k_p,
-        a: a.clone(),
+    closed_loop_at(d, a, &(d.microgrid.load_conductance() * s), k, k_p)
+}
+
+/// The affine family `A(g, k, k_p)` of the module documentation, assembled once.
+#[derive(Debug, Clone)]
+pub struct Family {
+    a00: DMatrix<f64>,
+    ak: DMatrix<f64>,
+    akp: DMatrix<f64>,
+    /// The conductances (S) A₀₀ was assembled at.
+    g0: DVector<f64>,
+    /// C_ti (F).
+    c_t: Vec<f64>,
+    /// The disturbance matrix (independent of loads and gains).
+    pub e: DMatrix<f64>,
+}
+
+impl Family {
+    pub fn new(d: &Design, a: &DMatrix<f64>, g0: &DVector<f64>) -> Family {
+        let (a00, e) = closed_loop_at(d, a, g0, 0.0, 0.0);
+        let ak = closed_loop_at(d, a, g0, 1.0, 0.0).0 - &a00;
+        let akp = closed_loop_at(d, a, g0, 0.0, 1.0).0 - &a00;
+        Family {
+            a00,
+            ak,
+            akp,
+            g0: g0.clone(),
+            c_t: d.microgrid.dgs.iter().map(|dg| dg.c_t).collect(),
+            e,
+        }
+    }
+
+    /// Number of DGs.
+    pub fn n_dgs(&self) -> usize {
+        self.c_t.len()
+    }
+
+    /// `A_K = k A_k + k_p A_kp`.
+    pub fn gain_part(&self, k: f64, k_p: f64) -> DMatrix<f64> {
+        &self.ak * k + &self.akp * k_p
+    }
+
+    /// `A(g, k, k_p)`.
+    pub fn at(&self, g: &DVector<f64>, k: f64, k_p: f64) -> DMatrix<f64> {
+        let mut m = &self.a00 + self.gain_part(k, k_p);
+        for (i, c) in self.c_t.iter().enumerate() {
+            m[(v_index(i), v_index(i))] -= (g[i] - self.g0[i]) / c;
+        }
+        m
+    }
+}
+
+/// What the loads of the secondary certificate range over.
+#[derive(Debug, Clone, PartialEq)]
+pub enum Loads {
+    /// Every Y_Li scaled by a common factor ([`BOXES`]); designs without a `robust` block.
+    Scaling,
+    /// The incremental-conductance box of the design's `robust` block and where it came
+    /// from (`robust.certified_box` or `robust.envelope`).
+    Envelope(LoadBox, &'static str),
+}
+
+/// The load model of a design (module documentation).
+pub fn loads_of(d: &Design) -> Loads {
+    let Some(r) = &d.robust else {
+        return Loads::Scaling;
     };
-    let sys = secondary_error_system(m, &y, &gains(d), &sec);
-    (sys.A, sys.E)
+    let (b, source) = match &r.certified_box {
+        Some(b) => (b, "robust.certified_box"),
+        None => (&r.envelope, "robust.envelope"),
+    };
+    // the nominal point the box shrinks around, kept inside the box
+    let g_nom = d.microgrid.incremental_conductance();
+    let g_nominal = (0..b.g_lo.len())
+        .map(|i| g_nom[i].clamp(b.g_lo[i].min(b.g_hi[i]), b.g_hi[i].max(b.g_lo[i])))
+        .collect();
+    Loads::Envelope(
+        LoadBox {
+            g_lo: b.g_lo.clone(),
+            g_hi: b.g_hi.clone(),
+            g_nominal,
+        },
+        source,
+    )
+}
+
+/// The nominal conductances (S) the step responses are computed at.
+fn nominal_loads(d: &Design, loads: &Loads) -> DVector<f64> {
+    match loads {
+        Loads::Scaling => d.microgrid.load_conductance(),
+        Loads::Envelope(b, _) => DVector::from_column_slice(&b.g_nominal),
+    }
+}
+
+/// Corners of a conductance box: all up to [`ALL_CORNERS_UP_TO`] DGs, else both uniform
+/// corners and [`RANDOM_CORNERS`] distinct random ones (a fixed seed).
+pub fn corner_points(b: &LoadBox) -> Vec<DVector<f64>> {
+    let n = b.len();
+    if n <= ALL_CORNERS_UP_TO {
+        return (0..1u64 << n).map(|c| b.corner(c)).collect();
+    }
+    let mut rng = crate::rng::SplitMix64::new(0x5EC0_4DA7 ^ n as u64);
+    let mut pts = vec![b.point(&vec![0.0; n]), b.point(&vec![1.0; n])];
+    while pts.len() < RANDOM_CORNERS + 2 {
+        let t: Vec<f64> = (0..n)
+            .map(|_| if rng.unit() < 0.5 { 0.0 } else { 1.0 })
+            .collect();
+        let p = b.point(&t);
+        if !pts.contains(&p) {
+            pts.push(p);
+        }
+    }
+    pts
+}
+
+/// The conductances (S) at which every chosen pair must be stable with max Re λ ≤ −0.1 1/s.
+pub fn check_loads(d: &Design, loads: &Loads) -> Vec<DVector<f64>> {
+    match loads {
+        Loads::Scaling => [0.5, 1.0, 1.5]
+            .iter()
+            .map(|s| d.microgrid.load_conductance() * *s)
+            .collect(),
+        Loads::Envelope(b, _) => {
+            let mut pts = corner_points(b);
+            pts.push(DVector::from_column_slice(&b.g_nominal));
+            pts
+        }
+    }
 }
 
 /// Largest real part of the eigenvalues (1/s).
@@ -201,28 +424,14 @@ pub fn sharing_settling_time(m: &Microgrid, a: &DMatrix<f64>, e: &DMatrix<f64>) 
     let n = m.n_dgs();
     let rated = m.i_rated();
     let step = 0.1 * rated.mean();
-    // the constant-current load enters the capacitor equation as −ΔĪ (the w_v column)
-    let mut worst = 0.0f64;
-    for pattern in 0..3 {
-        let mut w = DVector::zeros(e.ncols());
-        for i in 0..n {
-            let on = match pattern {
-                0 => true,
-                1 => i == 0,
-                _ => i == n - 1,
-            };
-            if on {
-                w[2 * i] = -step;
-            }
-        }
-        worst = worst.max(settling_of_step(m, a, e, &w));
+    // the constant-current load enters the capacitor equation as −ΔĪ (the w_v column);
+    // the three steps are the columns of W: every DG, the first DG, the last DG
+    let mut w = DMatrix::zeros(e.ncols(), 3);
+    for i in 0..n {
+        w[(2 * i, 0)] = -step;
     }
-    worst
-}
-
-fn settling_of_step(m: &Microgrid, a: &DMatrix<f64>, e: &DMatrix<f64>, w: &DVector<f64>) -> f64 {
-    let n = m.n_dgs();
-    let rated = m.i_rated();
+    w[(0, 1)] = -step;
+    w[(2 * (n - 1), 2)] = -step;
     let rhs = e * w;
     let Some(x_inf) = a.clone().lu().solve(&(-rhs)) else {
         return f64::INFINITY;
@@ -230,8 +439,8 @@ fn settling_of_step(m: &Microgrid, a: &DMatrix<f64>, e: &DMatrix<f64>, w: &DVect
     let Some(phi) = expm(&(a * DT)) else {
         return f64::INFINITY;
     };
-    let spread = |x: &DVector<f64>| {
-        let ys = (0..n).map(|i| x[it_index(i)] / rated[i]);
+    let spread = |x: &DMatrix<f64>, c: usize| {
+        let ys = (0..n).map(|i| x[(it_index(i), c)] / rated[i]);
         let (lo, hi) = ys.fold((f64::INFINITY, f64::NEG_INFINITY), |(lo, hi), y| {
             (lo.min(y), hi.max(y))
         });
@@ -239,15 +448,32 @@ fn settling_of_step(m: &Microgrid, a: &DMatrix<f64>, e: &DMatrix<f64>, w: &DVect
     };
     let steps = (HORIZON / DT).round() as usize;
     let mut dev = -x_inf.clone();
+    let dev0 = dev.amax();
+    let mut next = dev.clone();
+    let mut x = dev.clone();
     let mut last_out = 0usize;
     for k in 1..=steps {
-        dev = &phi * dev;
+        next.gemm(1.0, &phi, &dev, 0.0);
+        std::mem::swap(&mut dev, &mut next);
         if !dev.iter().all(|v| v.is_finite()) {
             return f64::INFINITY;
         }
-        let volt = (0..n).map(|i| dev[3 * i].abs()).fold(0.0, f64::max);
-        if spread(&(&x_inf + &dev)) > SHARE_TOL || volt > VOLT_TOL {
-            last_out = k;
+        x.copy_from(&x_inf);
+        x += &dev;
+        let mut margin = 0.0f64;
+        for c in 0..3 {
+            let volt = (0..n)
+                .map(|i| dev[(v_index(i), c)].abs())
+                .fold(0.0, f64::max);
+            if spread(&x, c) > SHARE_TOL || volt > VOLT_TOL {
+                last_out = k;
+            }
+            margin = margin.max(volt / VOLT_TOL).max(spread(&dev, c) / SHARE_TOL);
+        }
+        // early exit (module documentation): outputs at 10⁻³ of their tolerances and the
+        // whole state deviation at 10⁻³ of its start
+        if margin <= EXIT_FRACTION && dev.amax() <= EXIT_FRACTION * dev0 {
+            break;
         }
     }
     if last_out == steps {
@@ -264,56 +490,463 @@ pub struct Candidate {
     pub k_p: f64,
     /// Sharing settling time of the nominal loop (s).
     pub settling: f64,
-    /// Worst spectral abscissa over the load scalings 0.5, 1, 1.5 (1/s).
+    /// Worst spectral abscissa over the check points (1/s).
     pub abscissa: f64,
 }
 
-/// Search the gain grid (module documentation) and return the chosen pair.
-pub fn choose_gains(d: &Design, a: &DMatrix<f64>) -> Option<Candidate> {
-    let decades = |lo: i32, hi: i32| -> Vec<f64> {
-        (4 * lo..=4 * hi)
-            .map(|q| 10f64.powf(q as f64 / 4.0))
-            .collect()
-    };
-    let ks = decades(-1, 4);
-    let mut kps = vec![0.0];
-    kps.extend(decades(-2, 3));
-    let mut found: Vec<Candidate> = Vec::new();
-    for &k in &ks {
-        for &k_p in &kps {
-            let worst = [0.5, 1.0, 1.5]
+/// The gain grid's axes in quarter decades: k = 10^{q/4}, q ∈ −4 … 16; k_p = 10^{q/4},
+/// q ∈ −8 … 12, and q = −9 stands for k_p = 0.
+const K_Q: (i32, i32) = (-4, 16);
+const KP_Q: (i32, i32) = (-9, 12);
+
+fn k_of(q: i32) -> f64 {
+    10f64.powf(q as f64 / 4.0)
+}
+
+fn kp_of(q: i32) -> f64 {
+    if q <= KP_Q.0 {
+        0.0
+    } else {
+        10f64.powf(q as f64 / 4.0)
+    }
+}
+
+/// max Re λ ≤ −MIN_DECAY (false for NaN).
+fn decays(abscissa: f64) -> bool {
+    abscissa <= -MIN_DECAY
+}
+
+/// Nominal evaluation of one pair: `None` when it is dropped (max Re λ above −MIN_DECAY
+/// at the nominal point or at the first check point `first`, or not settled within the
+/// horizon).
+fn evaluate(
+    m: &Microgrid,
+    fam: &Family,
+    nominal: &DVector<f64>,
+    first: &DVector<f64>,
+    k: f64,
+    k_p: f64,
+) -> Option<f64> {
+    if !decays(abscissa(&fam.at(first, k, k_p))) {
+        return None;
+    }
+    let a = fam.at(nominal, k, k_p);
+    if !decays(abscissa(&a)) {
+        return None;
+    }
+    let s = sharing_settling_time(m, &a, &fam.e);
+    s.is_finite().then_some(s)
+}
+
+/// The check points of the gain choice, evaluated lazily per pair.
+struct Checker<'a> {
+    fam: &'a Family,
+    points: Vec<DVector<f64>>,
+    /// The order the points are tried in: a point that refuted a pair moves to the front.
+    order: Vec<usize>,
+    /// Per pair (grid indices): the worst max Re λ over the points (1/s), or the first
+    /// value above −MIN_DECAY found.
+    cache: HashMap<(i32, i32), f64>,
+}
+
+impl<'a> Checker<'a> {
+    fn new(fam: &'a Family, points: Vec<DVector<f64>>) -> Self {
+        let order = (0..points.len()).collect();
+        Checker {
+            fam,
+            points,
+            order,
+            cache: HashMap::new(),
+        }
+    }
+
+    /// Max Re λ of pair q over the points, four points at a time on the cores, stopping at
+    /// the first batch that has one above −MIN_DECAY (NaN counts as +∞).
+    fn worst(&mut self, q: (i32, i32)) -> f64 {
+        if let Some(&w) = self.cache.get(&q) {
+            return w;
+        }
+        let (k, k_p) = (k_of(q.0), kp_of(q.1));
+        let mut worst = f64::NEG_INFINITY;
+        let order = self.order.clone();
+        for batch in order.chunks(4) {
+            let values =
+                crate::par::map(batch, |&i| abscissa(&self.fam.at(&self.points[i], k, k_p)));
+            let bad = batch
                 .iter()
-                .map(|&s| abscissa(&closed_loop(d, a, s, k, k_p).0))
-                .fold(f64::NEG_INFINITY, f64::max);
-            if worst > -MIN_DECAY || !worst.is_finite() {
-                continue;
+                .zip(&values)
+                .find(|(_, &x)| !decays(x))
+                .map(|(&i, _)| i);
+            for x in values {
+                worst = if x.is_nan() {
+                    f64::INFINITY
+                } else {
+                    worst.max(x)
+                };
             }
-            let (am, em) = closed_loop(d, a, 1.0, k, k_p);
-            let settling = sharing_settling_time(&d.microgrid, &am, &em);
-            if settling.is_finite() {
-                found.push(Candidate {
-                    k,
-                    k_p,
-                    settling,
-                    abscissa: worst,
-                });
+            if let Some(i) = bad {
+                self.order.retain(|&j| j != i);
+                self.order.insert(0, i);
+                break;
+            }
+        }
+        self.cache.insert(q, worst);
+        worst
+    }
+
+    fn admissible(&self, q: &(i32, i32)) -> bool {
+        self.cache.get(q).is_some_and(|&w| w <= -MIN_DECAY)
+    }
+}
+
+/// The selection rule of the module documentation over the evaluated pairs, checking the
+/// points lazily.
+fn select(
+    evaluated: &HashMap<(i32, i32), Option<f64>>,
+    checker: &mut Checker,
+) -> Option<((i32, i32), Candidate)> {
+    let mut ok: Vec<((i32, i32), f64)> = evaluated
+        .iter()
+        .filter_map(|(&q, s)| s.map(|s| (q, s)))
+        .collect();
+    ok.sort_by(|x, y| x.1.total_cmp(&y.1).then(x.0.cmp(&y.0)));
+    let mut check = |q: (i32, i32)| checker.worst(q);
+    // the fastest admissible pair fixes the window
+    let mut best = None;
+    for &(q, s) in &ok {
+        if check(q) <= -MIN_DECAY {
+            best = Some(s);
+            break;
+        }
+    }
+    let best = best?;
+    let limit = (best * 1.05).max(best + DT);
+    let mut window: Vec<((i32, i32), f64)> = ok.into_iter().filter(|&(_, s)| s <= limit).collect();
+    window.sort_by_key(|&(q, _)| q);
+    for (q, s) in window {
+        let w = check(q);
+        if w <= -MIN_DECAY {
+            return Some((
+                q,
+                Candidate {
+                    k: k_of(q.0),
+                    k_p: kp_of(q.1),
+                    settling: s,
+                    abscissa: w,
+                },
+            ));
+        }
+    }
+    None
+}
+
+/// Search the gain grid coarse to fine (module documentation) and return the chosen pair.
+pub fn choose_gains(d: &Design, fam: &Family, loads: &Loads) -> Option<Candidate> {
+    let m = &d.microgrid;
+    let nominal = nominal_loads(d, loads);
+    let points = check_loads(d, loads);
+    let mut evaluated: HashMap<(i32, i32), Option<f64>> = HashMap::new();
+    let first = points[0].clone();
+    let mut checker = Checker::new(fam, points);
+    let run = |pairs: Vec<(i32, i32)>, evaluated: &mut HashMap<(i32, i32), Option<f64>>| {
+        let values = crate::par::map(&pairs, |&(qk, qp)| {
+            evaluate(m, fam, &nominal, &first, k_of(qk), kp_of(qp))
+        });
+        evaluated.extend(pairs.into_iter().zip(values));
+    };
+    // half decades (k_p = 0 included)
+    let coarse: Vec<(i32, i32)> = (K_Q.0..=K_Q.1)
+        .step_by(2)
+        .flat_map(|qk| {
+            std::iter::once(KP_Q.0)
+                .chain((KP_Q.0 + 1..=KP_Q.1).step_by(2))
+                .map(move |qp| (qk, qp))
+        })
+        .collect();
+    run(coarse, &mut evaluated);
+    let mut chosen = select(&evaluated, &mut checker);
+    // refine: the quarter-decade neighbours of the fastest and of the chosen pair
+    for _ in 0..20 {
+        let Some((q, _)) = &chosen else { break };
+        let fastest = evaluated
+            .iter()
+            .filter(|(q, s)| s.is_some() && checker.admissible(q))
+            .min_by(|x, y| x.1.unwrap().total_cmp(&y.1.unwrap()).then(x.0.cmp(y.0)))
+            .map(|(q, _)| *q);
+        let mut fresh = Vec::new();
+        for c in std::iter::once(*q).chain(fastest) {
+            for dk in -1..=1 {
+                for dp in -1..=1 {
+                    let n = (c.0 + dk, c.1 + dp);
+                    let inside = (K_Q.0..=K_Q.1).contains(&n.0) && (KP_Q.0..=KP_Q.1).contains(&n.1);
+                    if inside && !evaluated.contains_key(&n) && !fresh.contains(&n) {
+                        fresh.push(n);
+                    }
+                }
+            }
+        }
+        if fresh.is_empty() {
+            break;
+        }
+        run(fresh, &mut evaluated);
+        chosen = select(&evaluated, &mut checker);
+    }
+    chosen.map(|(_, c)| c)
+}
+/// The outcome of the envelope certificate on one (shrunk) box and gain-scale interval.
+#[derive(Debug, Clone, PartialEq)]
+pub struct EnvelopeCertificate {
+    /// The conductance box (S) this attempt is about.
+    pub lbox: LoadBox,
+    /// Its shrink factor relative to the design's box (1: the whole box).
+    pub fraction: f64,
+    /// `(θ₋, θ₊)`.
+    pub gain_scale: (f64, f64),
+    /// The scaling, one d_i per DG, then d_θ (absent when θ₋ = θ₊).
+    pub d: Vec<f64>,
+    /// Sampled peak of σ_max(D^{1/2} M(jω) D^{-1/2}) (a lower bound of the scaled norm;
+    /// ≥ 1 refutes the scaling).
+    pub sampled_norm: f64,
+    /// The Riccati inequality's checks (`None` when it was not tried).
+    pub check: Option<BoundedReal>,
+    pub holds: bool,
+    pub status: String,
+}
+
+/// The uncertainty channel `(B_p, C_q)` of the module documentation at gain scales of
+/// radius θ_r, and the group (scaling index) of each channel.
+fn channel(
+    fam: &Family,
+    r: &[f64],
+    k: f64,
+    k_p: f64,
+    theta_r: f64,
+) -> (DMatrix<f64>, DMatrix<f64>, Vec<usize>) {
+    let n = fam.n_dgs();
+    let ns = fam.a00.nrows();
+    let with_gain = theta_r > 0.0;
+    let m = if with_gain { 2 * n } else { n };
+    let mut bp = DMatrix::zeros(ns, m);
+    let mut cq = DMatrix::zeros(m, ns);
+    let mut groups = Vec::with_capacity(m);
+    for i in 0..n {
+        bp[(v_index(i), i)] = -r[i] / fam.c_t[i];
+        cq[(i, v_index(i))] = 1.0;
+        groups.push(i);
+    }
+    if with_gain {
+        let ak = fam.gain_part(k, k_p);
+        for j in 0..n {
+            bp.column_mut(n + j)
+                .copy_from(&(ak.column(it_index(j)) * theta_r));
+            cq[(n + j, it_index(j))] = 1.0;
+            groups.push(n);
+        }
+    }
+    (bp, cq, groups)
+}
+
+/// Largest singular value with its singular vectors.
+fn top_singular(m: &DMatrix<C64>) -> Option<(f64, DVector<C64>, DVector<C64>)> {
+    let svd = m.clone().svd(true, true);
+    let (i, s) = svd
+        .singular_values
+        .iter()
+        .enumerate()
+        .max_by(|x, y| x.1.total_cmp(y.1))?;
+    let u = svd.u?.column(i).into_owned();
+    let v = svd.v_t?.row(i).adjoint();
+    Some((*s, u, v))
+}
+
+fn scaled(m: &DMatrix<C64>, d: &[f64], groups: &[usize]) -> DMatrix<C64> {
+    DMatrix::from_fn(m.nrows(), m.ncols(), |a, b| {
+        m[(a, b)] * (d[groups[a]] / d[groups[b]]).sqrt()
+    })
+}
+
+/// The scaling D of the module documentation for the sampled responses `ms`: Osborne
+/// balancing of the entrywise maximum, then descent on the sampled peak. Returns the
+/// scaling per group and the peak it reaches.
+pub fn scaling_for(ms: &[DMatrix<C64>], groups: &[usize]) -> (Vec<f64>, f64) {
+    let ng = groups.iter().max().map_or(0, |g| g + 1);
+    let m = groups.len();
+    let envelope = DMatrix::from_fn(m, m, |a, b| {
+        ms.iter().map(|x| x[(a, b)].norm()).fold(0.0, f64::max)
+    });
+    let mut d = vec![1.0; ng];
+    for _ in 0..20 {
+        for j in 0..ng {
+            let (mut row, mut col) = (0.0, 0.0);
+            for a in 0..m {
+                for b in 0..m {
+                    if groups[a] == groups[b] {
+                        continue;
+                    }
+                    let x = envelope[(a, b)].powi(2) * d[groups[a]] / d[groups[b]];
+                    if groups[a] == j {
+                        row += x;
+                    }
+                    if groups[b] == j {
+                        col += x;
+                    }
+                }
+            }
+            if row > 0.0 && col > 0.0 {
+                d[j] *= (col / row).sqrt();
             }
         }
     }
-    let best = found
-        .iter()
-        .map(|c| c.settling)
-        .fold(f64::INFINITY, f64::min);
-    found
-        .into_iter()
-        .filter(|c| c.settling <= (best * 1.05).max(best + DT))
-        .min_by(|x, y| {
-            (x.k, x.k_p)
-                .partial_cmp(&(y.k, y.k_p))
-                .unwrap_or(std::cmp::Ordering::Equal)
-        })
+    let peak = |d: &[f64]| -> (f64, Vec<f64>) {
+        // value and the softmax-weighted gradient in ln d
+        let tops: Vec<_> = ms
+            .iter()
+            .filter_map(|x| top_singular(&scaled(x, d, groups)))
+            .collect();
+        let smax = tops.iter().map(|t| t.0).fold(0.0, f64::max);
+        let mut grad = vec![0.0; ng];
+        if smax > 0.0 {
+            let wsum: f64 = tops.iter().map(|t| (t.0 / smax).powi(40)).sum();
+            for (s, u, v) in &tops {
+                let w = (s / smax).powi(40) / wsum;
+                for a in 0..m {
+                    grad[groups[a]] += w * 0.5 * s * (u[a].norm_sqr() - v[a].norm_sqr());
+                }
+            }
+        }
+        (smax, grad)
+    };
+    let (mut value, mut grad) = peak(&d);
+    let mut step = 0.5;
+    for _ in 0..60 {
+        let norm = grad.iter().map(|g| g * g).sum::<f64>().sqrt();
+        if norm == 0.0 || step < 1e-3 {
+            break;
+        }
+        let trial: Vec<f64> = d
+            .iter()
+            .zip(&grad)
+            .map(|(di, g)| di * (-step * g / norm).exp())
+            .collect();
+        let (v, g) = peak(&trial);
+        if v < value {
+            (d, value, grad) = (trial, v, g);
+            step *= 1.5;
+        } else {
+            step *= 0.5;
+        }
+    }
+    // normalise (only ratios matter): the largest d is 1
+    let top = d.iter().copied().fold(0.0, f64::max);
+    (d.iter().map(|x| x / top).collect(), value)
 }
 
+/// The envelope certificate of the module documentation for one box and interval.
+pub fn certify_envelope(
+    fam: &Family,
+    lbox: &LoadBox,
+    fraction: f64,
+    k: f64,
+    k_p: f64,
+    gain_scale: (f64, f64),
+) -> EnvelopeCertificate {
+    let theta_c = 0.5 * (gain_scale.0 + gain_scale.1);
+    let theta_r = 0.5 * (gain_scale.1 - gain_scale.0);
+    let r = lbox.radius();
+    let ac = fam.at(&lbox.centre(), theta_c * k, theta_c * k_p);
+    let (bp, cq, groups) = channel(fam, &r, theta_c * k, theta_c * k_p, theta_r / theta_c);
+    let out = |d: Vec<f64>, sampled: f64, check: Option<BoundedReal>, status: String| {
+        EnvelopeCertificate {
+            lbox: lbox.clone(),
+            fraction,
+            gain_scale,
+            holds: check.is_some_and(|c| c.holds),
+            d,
+            sampled_norm: sampled,
+            check,
+            status,
+        }
+    };
+    let eig: Vec<C64> = crate::linalg::eigenvalues(&ac).iter().copied().collect();
+    let re = crate::linalg::spectral_abscissa(&eig);
+    if re.is_nan() || re >= 0.0 {
+        return out(
+            Vec::new(),
+            f64::INFINITY,
+            None,
+            format!("the loop at the box's centre is not Hurwitz (max Re λ = {re:.4e} 1/s)"),
+        );
+    }
+    let response = Response::new(&ac, &bp, &cq);
+    let freqs = crate::robust::frequencies_of(&eig);
+    let ms: Vec<DMatrix<C64>> = crate::par::map(&freqs, |&w| response.transfer(w))
+        .into_iter()
+        .flatten()
+        .collect();
+    if ms.len() < freqs.len() {
+        return out(
+            Vec::new(),
+            f64::INFINITY,
+            None,
+            "jωI − A_c is singular".into(),
+        );
+    }
+    let (d, sampled) = scaling_for(&ms, &groups);
+    if sampled.is_nan() || sampled >= 1.0 {
+        return out(
+            d,
+            sampled,
+            None,
+            format!("sampled scaled norm {sampled:.4} ≥ 1: robust stability not shown"),
+        );
+    }
+    let sqrt_d: Vec<f64> = groups.iter().map(|&g| d[g].sqrt()).collect();
+    let e = DMatrix::from_fn(bp.nrows(), bp.ncols(), |p, c| bp[(p, c)] / sqrt_d[c]);
+    let c = DMatrix::from_fn(cq.nrows(), cq.ncols(), |p, q| cq[(p, q)] * sqrt_d[p]);
+    let check = certificate::bounded_real(&ac, &(&e * e.transpose()), &(c.transpose() * &c));
+    let status = match &check {
+        Some(c) if c.holds => "Riccati inequality holds (Cholesky)".to_string(),
+        Some(_) => "Riccati inequality not confirmed by Cholesky".to_string(),
+        None => "no stabilising Riccati solution".to_string(),
+    };
+    out(d, sampled, check, status)
+}
+
+/// The envelope certificate with its fallback: gain-scale intervals from wide to narrow on
+/// the whole box, then the largest shrink of the box with θ ≡ 1. Returns every attempt
+/// (in order) and the index of the one recorded as certified (the whole box) or, when
+/// none holds on the whole box, the largest shrink that holds.
+pub fn certify_envelope_with_fallback(
+    fam: &Family,
+    lbox: &LoadBox,
+    k: f64,
+    k_p: f64,
+) -> (Vec<EnvelopeCertificate>, Option<usize>) {
+    let mut tried = Vec::new();
+    for &gs in &GAIN_BOXES {
+        let c = certify_envelope(fam, lbox, 1.0, k, k_p, gs);
+        let holds = c.holds;
+        tried.push(c);
+        if holds {
+            return (tried.clone(), Some(tried.len() - 1));
+        }
+    }
+    let (mut lo, mut hi) = (0.0, 1.0);
+    let mut best = None;
+    for _ in 0..SHRINK_STEPS {
+        let f = 0.5 * (lo + hi);
+        let c = certify_envelope(fam, &lbox.shrunk(f), f, k, k_p, (1.0, 1.0));
+        let holds = c.holds;
+        tried.push(c);
+        if holds {
+            best = Some(tried.len() - 1);
+            lo = f;
+        } else {
+            hi = f;
+        }
+    }
+    (tried, best)
+}
 /// The outcome of the common-Lyapunov certificate on one box.
 #[derive(Debug, Clone, PartialEq)]
 pub struct BoxCertificate {
@@ -360,13 +993,14 @@ fn scaling(a: &DMatrix<f64>) -> DVector<f64> {
 /// Try to certify the box with a common Lyapunov matrix.
 pub fn certify_box(
     d: &Design,
-    a: &DMatrix<f64>,
+    fam: &Family,
     k: f64,
     k_p: f64,
     load_scale: (f64, f64),
     gain_scale: (f64, f64),
 ) -> BoxCertificate {
-    let nominal = closed_loop(d, a, 1.0, k, k_p).0;
+    let y = d.microgrid.load_conductance();
+    let nominal = fam.at(&y, k, k_p);
     let dscale = scaling(&nominal);
     let n = nominal.nrows();
     let vertices: Vec<DMatrix<f64>> = [load_scale.0, load_scale.1]
@@ -377,7 +1011,7 @@ pub fn certify_box(
                 .map(move |g| (s, g))
         })
         .map(|(s, g)| {
-            let m = closed_loop(d, a, s, g * k, g * k_p).0;
+            let m = fam.at(&(&y * s), g * k, g * k_p);
             DMatrix::from_fn(n, n, |i, j| m[(i, j)] * dscale[j] / dscale[i])
         })
         .collect();
@@ -399,7 +1033,7 @@ pub fn certify_box(
     let centre = {
         let s = 0.5 * (load_scale.0 + load_scale.1);
         let g = 0.5 * (gain_scale.0 + gain_scale.1);
-        let m = closed_loop(d, a, s, g * k, g * k_p).0;
+        let m = fam.at(&(&y * s), g * k, g * k_p);
         DMatrix::from_fn(n, n, |i, j| m[(i, j)] * dscale[j] / dscale[i])
     };
     if let Some(p0) =
@@ -491,7 +1125,8 @@ fn check(
 }
 
 /// Spectral abscissa on a grid of the widest box: (max over the grid, grid size).
-pub fn eigenvalue_grid(d: &Design, a: &DMatrix<f64>, k: f64, k_p: f64) -> (f64, usize) {
+pub fn eigenvalue_grid(d: &Design, fam: &Family, k: f64, k_p: f64) -> (f64, usize) {
+    let y = d.microgrid.load_conductance();
     let ((s0, s1), (g0, g1)) = BOXES[0];
     let pts = 7;
     let mut worst = f64::NEG_INFINITY;
@@ -499,7 +1134,7 @@ pub fn eigenvalue_grid(d: &Design, a: &DMatrix<f64>, k: f64, k_p: f64) -> (f64, 
         let s = s0 + (s1 - s0) * i as f64 / (pts - 1) as f64;
         for j in 0..pts {
             let g = g0 * (g1 / g0).powf(j as f64 / (pts - 1) as f64);
-            worst = worst.max(abscissa(&closed_loop(d, a, s, g * k, g * k_p).0));
+            worst = worst.max(abscissa(&fam.at(&(&y * s), g * k, g * k_p)));
         }
     }
     (worst, pts * pts)
@@ -523,14 +1158,50 @@ pub fn design(d: &Design) -> Result<Secondary, DesignError> {
     }
     let pairs = graph(d);
     let a = adjacency(n, &pairs);
-    let chosen = choose_gains(d, &a).ok_or(DesignError::Infeasible {
+    let loads = loads_of(d);
+    let fam = Family::new(d, &a, &nominal_loads(d, &loads));
+    let chosen = choose_gains(d, &fam, &loads).ok_or(DesignError::Infeasible {
         stage: "secondary gains",
-        reason: "no (k, k_p) on the grid is stable at load scalings 0.5, 1, 1.5 and settles".into(),
+        reason: match &loads {
+            Loads::Scaling => {
+                "no (k, k_p) on the grid is stable at load scalings 0.5, 1, 1.5 and settles".into()
+            }
+            Loads::Envelope(..) => {
+                "no (k, k_p) on the grid is stable at the corners of the load envelope and settles"
+                    .into()
+            }
+        },
     })?;
+    let links: Vec<[String; 2]> = pairs
+        .iter()
+        .map(|&(i, j)| [m.dgs[i].id.clone(), m.dgs[j].id.clone()])
+        .collect();
+    let nominal = abscissa(&fam.at(&nominal_loads(d, &loads), chosen.k, chosen.k_p));
+    let certificate = match &loads {
+        Loads::Scaling => scaling_certificate(d, &fam, &chosen, nominal),
+        Loads::Envelope(b, source) => envelope_certificate(d, &fam, &chosen, nominal, b, source),
+    };
+    Ok(Secondary {
+        k: chosen.k,
+        k_p: chosen.k_p,
+        links,
+        settling_s: Some(chosen.settling),
+        certificate,
+        extra: Default::default(),
+    })
+}
+
+/// The `secondary.certificate` block of a design without a `robust` block.
+fn scaling_certificate(
+    d: &Design,
+    fam: &Family,
+    chosen: &Candidate,
+    nominal: f64,
+) -> SecondaryCertificate {
     let mut boxes = Vec::new();
     let mut certified = None;
     for &(ls, gs) in &BOXES {
-        let c = certify_box(d, &a, chosen.k, chosen.k_p, ls, gs);
+        let c = certify_box(d, fam, chosen.k, chosen.k_p, ls, gs);
         let holds = c.holds;
         boxes.push(c);
         if holds {
@@ -538,8 +1209,7 @@ pub fn design(d: &Design) -> Result<Secondary, DesignError> {
             break;
         }
     }
-    let (grid_max, grid_points) = eigenvalue_grid(d, &a, chosen.k, chosen.k_p);
-    let nominal = abscissa(&closed_loop(d, &a, 1.0, chosen.k, chosen.k_p).0);
+    let (grid_max, grid_points) = eigenvalue_grid(d, fam, chosen.k, chosen.k_p);
     let box_block = |c: &BoxCertificate| ScaleBoxCertificate {
         load_scale: [c.load_scale.0, c.load_scale.1],
         gain_scale: [c.gain_scale.0, c.gain_scale.1],
@@ -551,33 +1221,125 @@ pub fn design(d: &Design) -> Result<Secondary, DesignError> {
         status: c.status.clone(),
         extra: Default::default(),
     };
-    let links: Vec<[String; 2]> = pairs
-        .iter()
-        .map(|&(i, j)| [m.dgs[i].id.clone(), m.dgs[j].id.clone()])
-        .collect();
-    Ok(Secondary {
-        k: chosen.k,
-        k_p: chosen.k_p,
-        links,
-        settling_s: Some(chosen.settling),
-        certificate: SecondaryCertificate {
-            method: Some("common quadratic Lyapunov matrix over the 4 vertices of a load-scale x gain-scale box (Clarabel LMI, Cholesky re-check), reduced by the conserved sum of z".into()),
-            holds: certified.is_some(),
-            certified_box: certified.as_ref().map(box_block),
-            tried: boxes.iter().map(box_block).collect(),
-            max_real_eig: Some(nominal),
-            grid_max_real_eig: Some(grid_max),
-            grid_points: Some(grid_points as u64),
-            grid_box: Some(ScaleBox {
-                load_scale: [BOXES[0].0 .0, BOXES[0].0 .1],
-                gain_scale: [BOXES[0].1 .0, BOXES[0].1 .1],
-                extra: Default::default(),
-            }),
-            primary_max_real_eig: Some(primary_abscissa(d)),
+    SecondaryCertificate {
+        method: Some("common quadratic Lyapunov matrix over the 4 vertices of a load-scale x gain-scale box (Clarabel LMI, Cholesky re-check), reduced by the conserved sum of z".into()),
+        holds: certified.is_some(),
+        certified_box: certified.as_ref().map(box_block),
+        tried: boxes.iter().map(box_block).collect(),
+        max_real_eig: Some(nominal),
+        grid_max_real_eig: Some(grid_max),
+        grid_points: Some(grid_points as u64),
+        grid_box: Some(ScaleBox {
+            load_scale: [BOXES[0].0 .0, BOXES[0].0 .1],
+            gain_scale: [BOXES[0].1 .0, BOXES[0].1 .1],
             extra: Default::default(),
-        },
+        }),
+        primary_max_real_eig: Some(primary_abscissa(d)),
         extra: Default::default(),
-    })
+    }
+}
+
+/// A conductance box as JSON `{ "g_lo": […], "g_hi": […] }` (S).
+fn box_json(b: &LoadBox) -> serde_json::Value {
+    serde_json::json!({ "g_lo": b.g_lo, "g_hi": b.g_hi })
+}
+
+/// The `secondary.certificate` block of a design with a `robust` block (module
+/// documentation; the fields beyond DESIGN-FORMAT.md's are in docs/contract-extensions.md).
+fn envelope_certificate(
+    d: &Design,
+    fam: &Family,
+    chosen: &Candidate,
+    nominal: f64,
+    lbox: &LoadBox,
+    source: &str,
+) -> SecondaryCertificate {
+    let (k, k_p) = (chosen.k, chosen.k_p);
+    let (tried, recorded) = certify_envelope_with_fallback(fam, lbox, k, k_p);
+    let rec = recorded.map(|i| &tried[i]);
+    let whole = rec.is_some_and(|c| c.fraction >= 1.0);
+    let attempt = |c: &EnvelopeCertificate| {
+        let mut extra = serde_json::Map::new();
+        extra.insert("fraction".into(), c.fraction.into());
+        extra.insert("envelope".into(), box_json(&c.lbox));
+        extra.insert("d".into(), serde_json::json!(c.d));
+        extra.insert(
+            "sampled_norm".into(),
+            serde_json::json!(finite(c.sampled_norm)),
+        );
+        ScaleBoxCertificate {
+            load_scale: [1.0, 1.0],
+            gain_scale: [c.gain_scale.0, c.gain_scale.1],
+            holds: c.holds,
+            p_min_eig: c.check.and_then(|x| finite(x.p_min_eig)),
+            lmi_min_eig: c.check.and_then(|x| finite(x.lmi_min_eig)),
+            decay_rate: None,
+            solver_seconds: 0.0,
+            status: c.status.clone(),
+            extra,
+        }
+    };
+    // the a-posteriori check: corners of the recorded (or the whole) box × the interval's ends
+    let (check_box, ends) = match rec {
+        Some(c) => (c.lbox.clone(), c.gain_scale),
+        None => (lbox.clone(), (1.0, 1.0)),
+    };
+    let mut pts = corner_points(&check_box);
+    pts.push(DVector::from_column_slice(&check_box.g_nominal));
+    let thetas = if ends.0 == ends.1 {
+        vec![ends.0]
+    } else {
+        vec![ends.0, ends.1]
+    };
+    let grid: Vec<(DVector<f64>, f64)> = pts
+        .iter()
+        .flat_map(|g| thetas.iter().map(move |&t| (g.clone(), t)))
+        .collect();
+    let grid_max = crate::par::map(&grid, |(g, t)| abscissa(&fam.at(g, t * k, t * k_p)))
+        .into_iter()
+        .fold(f64::NEG_INFINITY, |w, x| {
+            if x.is_nan() {
+                f64::INFINITY
+            } else {
+                w.max(x)
+            }
+        });
+    let mut extra = serde_json::Map::new();
+    let mut env = box_json(lbox);
+    env["source"] = source.into();
+    extra.insert("envelope".into(), env);
+    extra.insert("fraction".into(), rec.map_or(0.0, |c| c.fraction).into());
+    if let Some(c) = rec {
+        extra.insert("d".into(), serde_json::json!(c.d));
+    }
+    extra.insert(
+        "grid_method".into(),
+        format!(
+            "{} corners of the {} box (plus its nominal point) at gain scales {:?}",
+            pts.len() - 1,
+            if whole {
+                "certified"
+            } else if rec.is_some() {
+                "shrunk"
+            } else {
+                "requested"
+            },
+            thetas
+        )
+        .into(),
+    );
+    SecondaryCertificate {
+        method: Some("D-scaled norm-bound robust stability over the incremental-conductance box x a gain-scale interval (Riccati inequality, Cholesky re-check), reduced by the conserved sum of z".into()),
+        holds: whole,
+        certified_box: rec.map(attempt),
+        tried: tried.iter().map(attempt).collect(),
+        max_real_eig: Some(nominal),
+        grid_max_real_eig: Some(grid_max),
+        grid_points: Some(grid.len() as u64),
+        grid_box: None,
+        primary_max_real_eig: Some(primary_abscissa(d)),
+        extra,
+    }
 }
 
 /// A figure that may be undefined (NaN when no Lyapunov matrix was found): `null` then.
@@ -588,16 +1350,38 @@ fn finite(x: f64) -> Option<f64> {
 #[cfg(test)]
 mod tests {
     use super::*;
+    use crate::settings::Validated;
+    use crate::synthesis::{Mode, Settings};
     use dcmg_fmu::model::equations::helmert_basis;
 
-    fn local_design() -> Design {
-        let path =
-            std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("../examples/paper-4dg.json");
-        let m = Microgrid::from_path(&path).unwrap();
-        crate::baseline::local_only(&m, &Default::default()).unwrap()
+    fn example(name: &str) -> Microgrid {
+        crate::test_example(name)
     }
 
-    /// A(s, g) is affine in (s, g): the midpoint matrix is the mean of the vertices, which is
+    fn local_design() -> Design {
+        crate::baseline::local_only(&example("paper-4dg"), &Default::default()).unwrap()
+    }
+
+    /// A design made by `synthesize` in its default (certified, envelope) mode.
+    fn envelope_design(name: &str) -> Design {
+        let settings = Settings {
+            equilibrium: Validated::default(),
+            mode: Mode::Certified(Validated::default()),
+        };
+        let d = crate::synthesis::design(&example(name), &settings, &mut |_, _, _| {}).unwrap();
+        assert!(
+            d.robust.is_some(),
+            "the default mode designs for the envelope"
+        );
+        d
+    }
+
+    /// The loop assembled by the FMU crate's equations at box point g and gain scale t.
+    fn assembled(d: &Design, a: &DMatrix<f64>, g: &DVector<f64>, k: f64, k_p: f64) -> DMatrix<f64> {
+        closed_loop_at(d, a, g, k, k_p).0
+    }
+
+    /// A(s, θ) is affine in (s, θ): the midpoint matrix is the mean of the vertices, which is
     /// what lets the vertex LMI cover the whole box.
     #[test]
     fn closed_loop_is_affine_in_load_and_gain_scale() {
@@ -615,11 +1399,35 @@ mod tests {
         assert_eq!(helmert_basis(4).ncols(), 3);
     }
 
+    /// The family (assembled once) is the FMU crate's loop at other loads and gains, and the
+    /// gain part lives in the converter-current columns only (what the channel S_t needs).
+    #[test]
+    fn the_family_is_the_assembled_loop() {
+        let d = local_design();
+        let n = d.microgrid.n_dgs();
+        let a = adjacency(n, &graph(&d));
+        let fam = Family::new(&d, &a, &d.microgrid.load_conductance());
+        for (g, k, kp) in [
+            (DVector::from_vec(vec![-0.3, 0.1, 0.25, 0.0]), 7.0, 0.3),
+            (DVector::from_vec(vec![0.4, -0.2, 0.05, 0.33]), 0.2, 11.0),
+        ] {
+            let want = assembled(&d, &a, &g, k, kp);
+            assert!((fam.at(&g, k, kp) - &want).amax() <= 1e-12 * want.amax());
+        }
+        let ak = fam.gain_part(2.0, 0.5);
+        for c in 0..ak.ncols() {
+            if !(0..n).any(|j| it_index(j) == c) {
+                assert_eq!(ak.column(c).amax(), 0.0, "column {c}");
+            }
+        }
+    }
+
     /// The certificate's claim re-checked independently: the box certified for the chosen
     /// gains has Hurwitz matrices at random interior points.
     #[test]
     fn chosen_gains_are_certified_and_interior_points_are_stable() {
         let d = local_design();
+        assert_eq!(loads_of(&d), Loads::Scaling);
         let block = design(&d).unwrap();
         let (k, kp) = (block.k, block.k_p);
         let cert = &block.certificate;
@@ -633,5 +1441,188 @@ mod tests {
             assert!(abscissa(&closed_loop(&d, &a, ss, gg * k, gg * kp).0) < 0.0);
         }
         assert!(block.settling_s.unwrap() < 30.0);
+    }
+
+    /// The settling time re-measured by matrix exponentials at the reported instant and one
+    /// step before it (not by the stepping recursion): inside the tolerances from it on at
+    /// the sampled instants after it, outside just before.
+    #[test]
+    fn settling_time_matches_direct_exponentials() {
+        let d = local_design();
+        let m = &d.microgrid;
+        let n = m.n_dgs();
+        let a = adjacency(n, &graph(&d));
+        let (am, em) = closed_loop(&d, &a, 1.0, 3.0, 0.5);
+        let ts = sharing_settling_time(m, &am, &em);
+        assert!(ts.is_finite() && ts > DT, "{ts}");
+        let rated = m.i_rated();
+        let step = 0.1 * rated.mean();
+        let outside = |t: f64| {
+            (0..3).any(|c| {
+                let mut w = DVector::zeros(em.ncols());
+                for i in 0..n {
+                    if c == 0 || (c == 1 && i == 0) || (c == 2 && i == n - 1) {
+                        w[2 * i] = -step;
+                    }
+                }
+                let xinf = am.clone().lu().solve(&(-(&em * w))).unwrap();
+                let x = &xinf - expm(&(&am * t)).unwrap() * &xinf;
+                let y: Vec<f64> = (0..n).map(|i| x[it_index(i)] / rated[i]).collect();
+                let spread = y.iter().copied().fold(f64::NEG_INFINITY, f64::max)
+                    - y.iter().copied().fold(f64::INFINITY, f64::min);
+                let volt = (0..n)
+                    .map(|i| (x[v_index(i)] - xinf[v_index(i)]).abs())
+                    .fold(0.0, f64::max);
+                spread > SHARE_TOL || volt > VOLT_TOL
+            })
+        };
+        assert!(outside(ts), "{ts}");
+        for j in 1..=20 {
+            assert!(!outside(ts + j as f64 * DT), "{ts} + {j} steps");
+        }
+    }
+
+    /// The coarse-to-fine search against the whole quarter-decade grid: its pair settles
+    /// within the selection window of the exhaustive best, and is admissible.
+    #[test]
+    fn coarse_to_fine_matches_the_exhaustive_grid() {
+        let d = local_design();
+        let n = d.microgrid.n_dgs();
+        let a = adjacency(n, &graph(&d));
+        let loads = Loads::Scaling;
+        let fam = Family::new(&d, &a, &d.microgrid.load_conductance());
+        let chosen = choose_gains(&d, &fam, &loads).unwrap();
+        let points = check_loads(&d, &loads);
+        let mut best = f64::INFINITY;
+        for qk in K_Q.0..=K_Q.1 {
+            for qp in KP_Q.0..=KP_Q.1 {
+                let (k, kp) = (k_of(qk), kp_of(qp));
+                let worst = points
+                    .iter()
+                    .map(|g| abscissa(&closed_loop_at(&d, &a, g, k, kp).0))
+                    .fold(f64::NEG_INFINITY, f64::max);
+                if worst > -MIN_DECAY {
+                    continue;
+                }
+                let (am, em) = closed_loop(&d, &a, 1.0, k, kp);
+                best = best.min(sharing_settling_time(&d.microgrid, &am, &em));
+            }
+        }
+        assert!(
+            chosen.settling <= (best * 1.05).max(best + DT),
+            "{chosen:?} vs {best}"
+        );
+        assert!(chosen.abscissa <= -MIN_DECAY);
+    }
+
+    /// Corners of the box and gain-scale ends, by the FMU crate's assembly: (number of
+    /// points, worst max Re λ).
+    fn corners_abscissa(
+        d: &Design,
+        lbox: &LoadBox,
+        k: f64,
+        kp: f64,
+        gs: (f64, f64),
+    ) -> (usize, f64) {
+        let a = adjacency(d.microgrid.n_dgs(), &graph(d));
+        let n = lbox.len();
+        let mut pts: Vec<DVector<f64>> = if n <= 8 {
+            (0..1u64 << n).map(|c| lbox.corner(c)).collect()
+        } else {
+            let mut s = 99u64;
+            (0..24)
+                .map(|_| {
+                    let t: Vec<f64> = (0..n)
+                        .map(|_| {
+                            s = s
+                                .wrapping_mul(6364136223846793005)
+                                .wrapping_add(1442695040888963407);
+                            ((s >> 33) & 1) as f64
+                        })
+                        .collect();
+                    lbox.point(&t)
+                })
+                .collect()
+        };
+        pts.push(lbox.centre());
+        let worst = pts
+            .iter()
+            .flat_map(|g| [gs.0, gs.1].map(|t| abscissa(&assembled(d, &a, g, t * k, t * kp))))
+            .fold(f64::NEG_INFINITY, |w, x| {
+                if x.is_nan() {
+                    f64::INFINITY
+                } else {
+                    w.max(x)
+                }
+            });
+        (pts.len() * 2, worst)
+    }
+
+    fn envelope_holds_and_corners_confirm(name: &str) {
+        let d = envelope_design(name);
+        let Loads::Envelope(lbox, _) = loads_of(&d) else {
+            panic!("a robust block")
+        };
+        let block = design(&d).unwrap();
+        let cert = &block.certificate;
+        assert!(cert.holds, "{name}: {cert:?}");
+        let b = cert.certified_box.as_ref().unwrap();
+        assert!(b.holds && b.extra["fraction"] == 1.0, "{b:?}");
+        assert_eq!(cert.extra["envelope"]["g_lo"], serde_json::json!(lbox.g_lo));
+        let gs = (b.gain_scale[0], b.gain_scale[1]);
+        let (points, worst) = corners_abscissa(&d, &lbox, block.k, block.k_p, gs);
+        assert!(
+            worst < 0.0,
+            "{name}: max Re λ {worst} over {points} corner points"
+        );
+        assert!(cert.grid_max_real_eig.unwrap() < 0.0);
+    }
+
+    #[test]
+    fn envelope_certificate_holds_on_paper_4dg() {
+        envelope_holds_and_corners_confirm("paper-4dg");
+    }
+
+    #[test]
+    fn envelope_certificate_holds_on_paper_10dg() {
+        envelope_holds_and_corners_confirm("paper-10dg");
+    }
+
+    /// A box far beyond the envelope (its radius ×40 about the nominal point, so the
+    /// corners include strongly negative conductances) is never claimed: no attempt on it
+    /// holds, and if a shrink does, the corners of that shrink are Hurwitz.
+    #[test]
+    fn a_huge_box_is_reported_as_not_certified() {
+        let d = envelope_design("paper-4dg");
+        let Loads::Envelope(lbox, _) = loads_of(&d) else {
+            panic!("a robust block")
+        };
+        let big = |edge: f64, nom: f64| nom + 40.0 * (edge - nom);
+        let huge = LoadBox {
+            g_lo: (0..4)
+                .map(|i| big(lbox.g_lo[i], lbox.g_nominal[i]))
+                .collect(),
+            g_hi: (0..4)
+                .map(|i| big(lbox.g_hi[i], lbox.g_nominal[i]))
+                .collect(),
+            g_nominal: lbox.g_nominal.clone(),
+        };
+        let a = adjacency(4, &graph(&d));
+        let fam = Family::new(&d, &a, &DVector::from_column_slice(&huge.g_nominal));
+        let chosen = choose_gains(&d, &fam, &Loads::Envelope(lbox.clone(), "test")).unwrap();
+        // the huge box is genuinely not stable at some corner
+        let (_, worst) = corners_abscissa(&d, &huge, chosen.k, chosen.k_p, (1.0, 1.0));
+        assert!(worst >= 0.0, "{worst}");
+        let (tried, rec) = certify_envelope_with_fallback(&fam, &huge, chosen.k, chosen.k_p);
+        assert!(
+            tried.iter().filter(|c| c.fraction >= 1.0).all(|c| !c.holds),
+            "{tried:?}"
+        );
+        if let Some(i) = rec {
+            let c = &tried[i];
+            assert!(c.fraction < 1.0 && c.holds);
+            let (_, w) = corners_abscissa(&d, &c.lbox, chosen.k, chosen.k_p, (1.0, 1.0));
+            assert!(w < 0.0, "shrink {} certified but max Re λ {w}", c.fraction);
+        }
     }
 }
