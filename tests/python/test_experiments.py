@@ -77,6 +77,70 @@ def test_secondary_block_is_certified_and_restores_sharing(built):
     assert np.allclose(ipu.max(axis=0) - ipu.min(axis=0), res["I_pu_spread"], atol=1e-12)
 
 
+def _secondary_matrix(design, g, scale):
+    """The secondary loop's matrix at incremental conductances g (S) and gain scale `scale`,
+    built here from the design file (campaign.errsys for the primary loop, the layer's
+    equations of DESIGN-FORMAT.md / docs for z and e), restricted to Σ z = 0 by an
+    orthonormal basis of 1⊥ from numpy's QR."""
+    sys.path.insert(0, str(ROOT))
+    from campaign import errsys
+
+    data = errsys.ErrorSystemData.from_design(design)
+    base = errsys.build(data, g).A
+    n, ne = data.n_dgs, base.shape[0]
+    sec = design["secondary"]
+    ids = [d["id"] for d in design["microgrid"]["dgs"]]
+    adj = np.zeros((n, n))
+    for a, b in sec["links"]:
+        adj[ids.index(a), ids.index(b)] = adj[ids.index(b), ids.index(a)] = 1.0
+    # e = Λ Ĩ_t: e_i = Σ_j a_ij (Ĩ_ti/I_rated,i − Ĩ_tj/I_rated,j)
+    lam = np.diag(adj.sum(axis=1) / data.i_rated) - adj / data.i_rated[None, :]
+    k, kp = scale * sec["k"], scale * sec["k_p"]
+    It, v = 3 * np.arange(n) + 1, 3 * np.arange(n) + 2
+    full = np.zeros((ne + n, ne + n))
+    full[:ne, :ne] = base
+    # V*_r = V_r + z − k_p e enters u_S (+1) and the PI (−kp): (1 − kp)/L_t; the integrator −1
+    alpha = (1.0 - data.kp) / data.l_t
+    full[It, ne + np.arange(n)] += alpha
+    full[v, ne + np.arange(n)] -= 1.0
+    full[np.ix_(It, It)] -= alpha[:, None] * kp * lam
+    full[np.ix_(v, It)] += kp * lam
+    full[np.ix_(ne + np.arange(n), It)] = -k * lam
+    q, _ = np.linalg.qr(np.column_stack([np.ones(n), np.eye(n)[:, : n - 1]]))
+    t = np.zeros((ne + n, ne + n - 1))
+    t[:ne, :ne] = np.eye(ne)
+    t[ne:, ne:] = q[:, 1:]
+    return t.T @ full @ t
+
+
+def test_secondary_envelope_claim_holds_at_every_corner(built):
+    """The secondary block's envelope claim recomputed with numpy: at every corner of the
+    certified conductance box and both ends of the certified gain-scale interval the loop
+    is Hurwitz, and the block's own max Re λ at the nominal point agrees."""
+    _, b = built
+    _, design, _ = b["hard"]
+    cert = design["secondary"]["certificate"]
+    assert "envelope" in cert, "a design over the load envelope gets the envelope certificate"
+    assert cert["holds"] and cert["fraction"] == 1.0
+    box = cert["box"]
+    env = box["envelope"]
+    lo, hi = np.array(env["g_lo"]), np.array(env["g_hi"])
+    assert np.allclose(lo, cert["envelope"]["g_lo"]) and np.allclose(hi, cert["envelope"]["g_hi"])
+    n = len(lo)
+    worst = -np.inf
+    for c in range(2**n):
+        g = np.where([(c >> i) & 1 for i in range(n)], hi, lo)
+        for scale in set(box["gain_scale"]):
+            worst = max(worst, np.linalg.eigvals(_secondary_matrix(design, g, scale)).real.max())
+    assert worst < 0, worst
+    sys.path.insert(0, str(ROOT))
+    from campaign import errsys
+
+    g_nom = errsys.ErrorSystemData.from_design(design).g_nominal
+    nominal = np.linalg.eigvals(_secondary_matrix(design, g_nom, 1.0)).real.max()
+    assert nominal == pytest.approx(cert["max_real_eig"], rel=1e-6, abs=1e-9)
+
+
 def test_activation_reaches_the_designed_sharing_index(built):
     _, b = built
     _, design, fmu = b["hard"]
