@@ -159,6 +159,28 @@ impl LoadBox {
         })
     }
 
+    /// Both uniform corners (all g_lo, all g_hi), then `count` further distinct corners
+    /// drawn by `rng` (each DG at g_lo or g_hi with probability 1/2); the box must have more
+    /// than `count + 2` distinct corners.
+    pub fn random_corners(
+        &self,
+        count: usize,
+        rng: &mut crate::rng::SplitMix64,
+    ) -> Vec<DVector<f64>> {
+        let n = self.len();
+        let mut points = vec![self.point(&vec![0.0; n]), self.point(&vec![1.0; n])];
+        while points.len() < count + 2 {
+            let t: Vec<f64> = (0..n)
+                .map(|_| if rng.unit() < 0.5 { 0.0 } else { 1.0 })
+                .collect();
+            let p = self.point(&t);
+            if !points.contains(&p) {
+                points.push(p);
+            }
+        }
+        points
+    }
+
     /// The point at unit coordinates `t ∈ [0, 1]^N` (0: g_lo, 1: g_hi).
     pub fn point(&self, t: &[f64]) -> DVector<f64> {
         DVector::from_fn(self.len(), |i, _| {
@@ -538,17 +560,7 @@ pub fn check_points(
     if all_corners {
         points.extend((0..corners as u64).map(|k| lbox.corner(k)));
     } else {
-        points.push(lbox.point(&vec![0.0; n]));
-        points.push(lbox.point(&vec![1.0; n]));
-        while points.len() < corners + 2 {
-            let t: Vec<f64> = (0..n)
-                .map(|_| if rng.unit() < 0.5 { 0.0 } else { 1.0 })
-                .collect();
-            let p = lbox.point(&t);
-            if !points.contains(&p) {
-                points.push(p);
-            }
-        }
+        points.extend(lbox.random_corners(corners, &mut rng));
     }
     for _ in 0..corners.div_ceil(2).min(32) {
         let t: Vec<f64> = (0..n).map(|_| rng.unit()).collect();

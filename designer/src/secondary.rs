@@ -73,7 +73,10 @@
 //! `max_ω σ_max(D^{1/2} M(jω) D^{-1/2})`, `M = C_q (jωI − A_c)⁻¹ B_p`, over the frequencies
 //! of `robust::frequencies_of` ([`scaling_for`]: Osborne balancing of max_ω |M(jω)|
 //! entrywise, then descent along `∂σ/∂(ln d_j) = σ/2 · Σ_{i ∈ j} (|u_i|² − |v_i|²)`, u, v the
-//! top singular vectors); a sampled peak ≥ 1 refutes that D (no Riccati is tried).
+//! top singular vectors, on an active set of frequencies that grows by the full set's peak
+//! frequency until both peaks agree); a sampled peak ≥ 1 refutes that D (no Riccati is
+//! tried). The sampled peak is only a lower bound of the scaled norm: the proof is the
+//! Riccati inequality alone.
 //!
 //! Gain-scale intervals are tried from wide to narrow ([`GAIN_BOXES`], the last is θ ≡ 1)
 //! on the whole box; if none holds, the largest homothetic shrink `f` of the box about its
@@ -385,17 +388,7 @@ pub fn corner_points(b: &LoadBox) -> Vec<DVector<f64>> {
         return (0..1u64 << n).map(|c| b.corner(c)).collect();
     }
     let mut rng = crate::rng::SplitMix64::new(0x5EC0_4DA7 ^ n as u64);
-    let mut pts = vec![b.point(&vec![0.0; n]), b.point(&vec![1.0; n])];
-    while pts.len() < RANDOM_CORNERS + 2 {
-        let t: Vec<f64> = (0..n)
-            .map(|_| if rng.unit() < 0.5 { 0.0 } else { 1.0 })
-            .collect();
-        let p = b.point(&t);
-        if !pts.contains(&p) {
-            pts.push(p);
-        }
-    }
-    pts
+    b.random_corners(RANDOM_CORNERS, &mut rng)
 }
 
 /// The conductances (S) at which every chosen pair must be stable with max Re λ ≤ −0.1 1/s.
@@ -766,8 +759,9 @@ fn scaled(m: &DMatrix<C64>, d: &[f64], groups: &[usize]) -> DMatrix<C64> {
 }
 
 /// The scaling D of the module documentation for the sampled responses `ms`: Osborne
-/// balancing of the entrywise maximum, then descent on the sampled peak. Returns the
-/// scaling per group and the peak it reaches.
+/// balancing of the entrywise maximum, then descent on the peak over an active set of
+/// frequencies that grows by the full set's peak frequency until both agree. Returns the
+/// scaling per group and the peak over all of `ms` it reaches.
 pub fn scaling_for(ms: &[DMatrix<C64>], groups: &[usize]) -> (Vec<f64>, f64) {
     let ng = groups.iter().max().map_or(0, |g| g + 1);
     let m = groups.len();
@@ -797,11 +791,11 @@ pub fn scaling_for(ms: &[DMatrix<C64>], groups: &[usize]) -> (Vec<f64>, f64) {
             }
         }
     }
-    let peak = |d: &[f64]| -> (f64, Vec<f64>) {
-        // value and the softmax-weighted gradient in ln d
-        let tops: Vec<_> = ms
-            .iter()
-            .filter_map(|x| top_singular(&scaled(x, d, groups)))
+    // value and the softmax-weighted gradient in ln d over the responses `set`
+    let peak = |d: &[f64], set: &[usize]| -> (f64, Vec<f64>) {
+        let tops: Vec<_> = crate::par::map(set, |&i| top_singular(&scaled(&ms[i], d, groups)))
+            .into_iter()
+            .flatten()
             .collect();
         let smax = tops.iter().map(|t| t.0).fold(0.0, f64::max);
         let mut grad = vec![0.0; ng];
@@ -816,25 +810,50 @@ pub fn scaling_for(ms: &[DMatrix<C64>], groups: &[usize]) -> (Vec<f64>, f64) {
         }
         (smax, grad)
     };
-    let (mut value, mut grad) = peak(&d);
-    let mut step = 0.5;
-    for _ in 0..60 {
-        let norm = grad.iter().map(|g| g * g).sum::<f64>().sqrt();
-        if norm == 0.0 || step < 1e-3 {
+    let sigmas = |d: &[f64]| -> Vec<f64> {
+        crate::par::map(ms, |x| {
+            top_singular(&scaled(x, d, groups)).map_or(f64::INFINITY, |t| t.0)
+        })
+    };
+    // the descent runs on an active set of frequencies (the 8 largest at the start); the
+    // frequency where the full set peaks joins it until the active peak is the full one
+    let mut order: Vec<usize> = (0..ms.len()).collect();
+    let start = sigmas(&d);
+    order.sort_by(|&x, &y| start[y].total_cmp(&start[x]));
+    let mut active: Vec<usize> = order.into_iter().take(8).collect();
+    let mut value = f64::INFINITY;
+    for _ in 0..6 {
+        let (mut v_act, mut grad) = peak(&d, &active);
+        let mut step = 0.5;
+        for _ in 0..40 {
+            let norm = grad.iter().map(|g| g * g).sum::<f64>().sqrt();
+            if norm == 0.0 || step < 1e-3 {
+                break;
+            }
+            let trial: Vec<f64> = d
+                .iter()
+                .zip(&grad)
+                .map(|(di, g)| di * (-step * g / norm).exp())
+                .collect();
+            let (v, g) = peak(&trial, &active);
+            if v < v_act {
+                (d, v_act, grad) = (trial, v, g);
+                step *= 1.5;
+            } else {
+                step *= 0.5;
+            }
+        }
+        let all = sigmas(&d);
+        let (i, &full) = all
+            .iter()
+            .enumerate()
+            .max_by(|x, y| x.1.total_cmp(y.1))
+            .expect("at least one frequency");
+        value = full;
+        if full <= v_act * (1.0 + 1e-3) || active.contains(&i) {
             break;
         }
-        let trial: Vec<f64> = d
-            .iter()
-            .zip(&grad)
-            .map(|(di, g)| di * (-step * g / norm).exp())
-            .collect();
-        let (v, g) = peak(&trial);
-        if v < value {
-            (d, value, grad) = (trial, v, g);
-            step *= 1.5;
-        } else {
-            step *= 0.5;
-        }
+        active.push(i);
     }
     // normalise (only ratios matter): the largest d is 1
     let top = d.iter().copied().fold(0.0, f64::max);
