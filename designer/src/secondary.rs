@@ -1353,7 +1353,7 @@ fn envelope_certificate(
         certified_box: rec.map(attempt),
         tried: tried.iter().map(attempt).collect(),
         max_real_eig: Some(nominal),
-        grid_max_real_eig: Some(grid_max),
+        grid_max_real_eig: finite(grid_max),
         grid_points: Some(grid.len() as u64),
         grid_box: None,
         primary_max_real_eig: Some(primary_abscissa(d)),

@@ -24,6 +24,23 @@ pub fn run(args: Args) -> Result<()> {
         block.settling_s.unwrap_or(f64::NAN),
         block.certificate.holds
     );
+    if let Some(f) = block
+        .certificate
+        .extra
+        .get("fraction")
+        .and_then(|f| f.as_f64())
+    {
+        if f < 1.0 {
+            eprintln!(
+                "the load envelope is NOT certified for the secondary layer: {}",
+                if f > 0.0 {
+                    format!("the largest certified shrink of the box is {f:.4} (secondary.certificate.box)")
+                } else {
+                    "no shrink of the box was certified either".to_string()
+                }
+            );
+        }
+    }
     design.secondary = Some(block);
     super::write_output(&args.output, &(design.to_json_pretty() + "\n"))
 }
