@@ -136,11 +136,12 @@
 //! The search is coarse to fine: the half-decade subgrid first, then repeatedly the
 //! quarter-decade neighbours of the best and of the chosen pair, until no new neighbour
 //! is left (a local refinement: a pair off the coarse grid far from its best is not
-//! evaluated). Each evaluated pair first has its nominal eigenvalues computed (max Re λ ≤
-//! −0.1 1/s, and so at the first check point — the uniform corner at g_lo, or the load
-//! scaling 0.5 —, else it is dropped before any simulation); the other check points are evaluated
-//! lazily, only for the pairs the ranking would choose, in ranking order (which gives the
-//! same choice as checking every pair). Pairs are evaluated on all cores (`par::map`).
+//! evaluated; when no coarse pair is admissible, the whole quarter-decade grid is). Each
+//! evaluated pair first has max Re λ ≤ −0.1 1/s checked at the first check point (the
+//! uniform corner at g_lo, or the load scaling 0.5) and at the nominal point, else it is
+//! dropped before any simulation; the other check points are evaluated lazily, only for
+//! the pairs the ranking would choose, in ranking order (which gives the same choice as
+//! checking every pair). Pairs are evaluated on all cores (`par::map`).
 
 use crate::certificate::{self, BoundedReal};
 use crate::freq::Response;
@@ -658,6 +659,15 @@ pub fn choose_gains(d: &Design, fam: &Family, loads: &Loads) -> Option<Candidate
         .collect();
     run(coarse, &mut evaluated);
     let mut chosen = select(&evaluated, &mut checker);
+    if chosen.is_none() {
+        // nothing admissible on the coarse grid: the whole quarter-decade grid
+        let rest: Vec<(i32, i32)> = (K_Q.0..=K_Q.1)
+            .flat_map(|qk| (KP_Q.0..=KP_Q.1).map(move |qp| (qk, qp)))
+            .filter(|q| !evaluated.contains_key(q))
+            .collect();
+        run(rest, &mut evaluated);
+        chosen = select(&evaluated, &mut checker);
+    }
     // refine: the quarter-decade neighbours of the fastest and of the chosen pair
     for _ in 0..20 {
         let Some((q, _)) = &chosen else { break };
@@ -686,6 +696,7 @@ pub fn choose_gains(d: &Design, fam: &Family, loads: &Loads) -> Option<Candidate
     }
     chosen.map(|(_, c)| c)
 }
+
 /// The outcome of the envelope certificate on one (shrunk) box and gain-scale interval.
 #[derive(Debug, Clone, PartialEq)]
 pub struct EnvelopeCertificate {
