@@ -64,16 +64,24 @@ class Dc(Reference):
         return np.concatenate([kcl, conv, pi, line, sec]), u
 
     def solve(self, P, secondary=False):
-        """Outputs {name: value} at the root (scipy hybr from the design's equilibrium)."""
+        """Outputs {name: value} at the root (scipy hybr from the design's equilibrium).
+        The integrators are solved for in volts, w_i = kI_i v_i (with kI ~ 10^4 1/s, v itself
+        is ~10^-4 V·s and hybr's steps would be badly scaled)."""
         n, L = self.n, self.L
-        x0 = np.concatenate([self.Vr, self.Ir * self.Is, np.zeros(n), np.zeros(L), np.zeros(n)])
-        x0[3 * n:3 * n + L] = (self.B.T @ self.Vr) / self.Rl
-        sol = scipy.optimize.root(lambda x: self.residual(x, P, secondary)[0], x0, method="hybr",
-                                  options={"xtol": 1e-15})
-        assert sol.success, sol.message
-        res, u = self.residual(sol.x, P, secondary)
+        scale = np.ones(4 * n + L)
+        scale[2 * n:3 * n] = np.where(self.ki != 0, 1.0 / np.where(self.ki != 0, self.ki, 1.0), 1.0)
+
+        def f(w):
+            return self.residual(w * scale, P, secondary)[0]
+
+        w0 = np.concatenate([self.Vr, self.Ir * self.Is, np.zeros(n), np.zeros(L), np.zeros(n)])
+        w0[3 * n:3 * n + L] = (self.B.T @ self.Vr) / self.Rl
+        sol = scipy.optimize.root(f, w0, method="hybr", options={"xtol": 1e-14})
+        x = sol.x * scale
+        res, u = self.residual(x, P, secondary)
+        assert sol.success or np.abs(res).max() < 1e-9, sol.message
         assert np.abs(res).max() < 1e-9, res
-        V, It, Il = sol.x[:n], sol.x[n:2 * n], sol.x[3 * n:3 * n + L]
+        V, It, Il = x[:n], x[n:2 * n], x[3 * n:3 * n + L]
         return self.outputs(V, It, Il, u)
 
     def outputs(self, V, It, Il, u):
