@@ -209,6 +209,11 @@ fn refusals(d: &Design, allow_partial: bool) -> Vec<String> {
     if let Some(r) = &d.robust {
         if !r.holds {
             out.push("the envelope certificate does not hold".to_string());
+        } else if r.fraction <= 0.0 {
+            out.push(
+                "the envelope certificate does not hold on any shrink of the load envelope (at the nominal loads only)"
+                    .to_string(),
+            );
         } else if r.fraction < 1.0 && !allow_partial {
             out.push(format!(
                 "the envelope certificate holds on {:.1} % of the load envelope only (pass --allow-partial to accept that)",
@@ -289,11 +294,13 @@ pub fn run(args: Args) -> Result<()> {
     );
     let refused = refusals(&design, args.allow_partial);
     if !refused.is_empty() {
-        let text = refused.join("\n");
+        eprintln!("warning: {}", refused.join("\n"));
         if !args.allow_uncertified {
-            bail!("{text}\n(the design was written; pass --allow-uncertified to accept it anyway)");
+            bail!(
+                "{} (the design was written; pass --allow-uncertified to accept it anyway)",
+                refused[0]
+            );
         }
-        eprintln!("warning: {text}");
     }
     Ok(())
 }

@@ -77,7 +77,11 @@ def test_synthesize_answers_clearly(dcmg_bin, tmp_path, grid, mode):
     if out.exists():
         design = json.loads(out.read_text())
         holds = design["certificate"]["holds"]
-        assert holds == (proc.returncode == 0), (holds, proc.stderr)
+        # accepted: the nominal certificate and, for an envelope design, the envelope's in
+        # full (the CLI refuses a partial or failed envelope certificate)
+        robust = design.get("robust")
+        accepted = holds and (robust is None or (robust["holds"] and robust["fraction"] >= 1.0))
+        assert accepted == (proc.returncode == 0), (holds, robust and robust["fraction"], proc.stderr)
         A = error_system(design).A
         abscissa = np.linalg.eigvals(A).real.max()
         reported = design["certificate"]["max_real_eig"]

@@ -681,6 +681,8 @@ pub struct CertifiedResult {
     pub envelope: Option<EnvelopeOutcome>,
     /// The shrink of the envelope the search ran on (1 = all of it).
     pub search_fraction: f64,
+    /// Over an envelope: why the nominal-only search ran instead (no robustly stable start).
+    pub envelope_fallback: Option<String>,
     /// The scaling D the search ended with (all ones for nominal designs).
     pub scaling: Vec<f64>,
     /// The common start gains (kP, kI, kC).
@@ -711,6 +713,9 @@ impl CertifiedResult {
         let mut out = Vec::new();
         if let Some(e) = &v.error {
             out.push(format!("verification: {e}"));
+        }
+        if let Some(why) = &self.envelope_fallback {
+            out.push(format!("envelope search: {why}"));
         }
         let gain =
             |name: &str, p: &Option<(certificate::HinfNorm, certificate::GainCertificate)>| {
@@ -777,6 +782,8 @@ struct Search<'a> {
     envelope: Option<EnvelopeObjective>,
     /// Over an envelope: the requested box (the search's box is a shrink of it).
     requested: Option<LoadBox>,
+    /// Over an envelope with no robustly stable start: why the nominal-only search ran.
+    fallback: Option<String>,
     /// θ of the start: the start gains, K = 0, D = I.
     theta0: Vec<f64>,
     /// γ₀, the objective's norm term at the start.
@@ -802,12 +809,14 @@ impl<'a> Search<'a> {
     fn start(microgrid: &'a Microgrid, settings: &CertifiedSettings) -> Result<Self, DesignError> {
         let n = microgrid.n_dgs();
         let c = voltage_output(microgrid);
+        let nominal = || {
+            let pi = crate::tuning::robust_common_pi(microgrid, 0.1);
+            let gains = (vec![pi.kp; n], vec![pi.ki; n], vec![0.0; n]);
+            Structure::new(microgrid, settings, gains, false)
+        };
+        let mut fallback = None;
         let (structure, envelope) = match settings.envelope {
-            Envelope::None => {
-                let pi = crate::tuning::robust_common_pi(microgrid, 0.1);
-                let gains = (vec![pi.kp; n], vec![pi.ki; n], vec![0.0; n]);
-                (Structure::new(microgrid, settings, gains, false), None)
-            }
+            Envelope::None => (nominal(), None),
             Envelope::Auto => {
                 let requested = LoadBox::of(microgrid);
                 let max_radius = 2.0 * std::f64::consts::PI * settings.max_bandwidth_hz;
@@ -815,25 +824,36 @@ impl<'a> Search<'a> {
                 let start = loop {
                     let lbox = requested.shrunk(fraction);
                     if let Some(s) = crate::tuning::envelope_start(microgrid, &lbox, max_radius) {
-                        break s;
+                        break Some(s);
                     }
                     fraction *= 0.5;
                     if fraction < 1.0 / 64.0 {
-                        return Err(DesignError::Infeasible {
-                            stage: "local",
-                            reason: format!(
-                                "no common (kP, kI, kC) of the start grid (see tuning.rs) is robustly stable over even 1/64 of the load envelope within the bandwidth cap of {} Hz",
-                                settings.max_bandwidth_hz
-                            ),
-                        });
+                        break None;
                     }
                 };
-                let gains = (vec![start.kp; n], vec![start.ki; n], vec![start.kc; n]);
-                let env = EnvelopeObjective::new(&requested.shrunk(fraction), fraction, max_radius);
-                (
-                    Structure::new(microgrid, settings, gains, true),
-                    Some((env, requested)),
-                )
+                match start {
+                    Some(start) => {
+                        let gains = (vec![start.kp; n], vec![start.ki; n], vec![start.kc; n]);
+                        let env = EnvelopeObjective::new(
+                            &requested.shrunk(fraction),
+                            fraction,
+                            max_radius,
+                        );
+                        (
+                            Structure::new(microgrid, settings, gains, true),
+                            Some((env, requested)),
+                        )
+                    }
+                    // the nominal-only search, and the envelope certificate tried on its
+                    // result (the largest certified shrink, possibly none)
+                    None => {
+                        fallback = Some(format!(
+                            "no common (kP, kI, kC) of the start grid (tuning.rs) is robustly stable over even 1/64 of the load envelope within the bandwidth cap of {} Hz: the nominal-only search ran instead",
+                            settings.max_bandwidth_hz
+                        ));
+                        (nominal(), None)
+                    }
+                }
             }
         };
         let (envelope, requested) = match envelope {
@@ -887,6 +907,7 @@ impl<'a> Search<'a> {
             all_reference,
             all_cap,
             lambda,
+            fallback,
         })
     }
 
@@ -1180,12 +1201,14 @@ pub fn synthesize(
     let all_within_reference = verification.all.as_ref().is_some_and(|(h, _)| {
         h.value() <= (1.0 + settings.all_gain_tolerance) * search.all_reference
     });
-    let search_fraction = search.envelope.as_ref().map_or(1.0, |e| e.fraction);
+    let search_fraction = match (&search.envelope, &search.fallback) {
+        (Some(e), _) => e.fraction,
+        (None, Some(_)) => 0.0,
+        (None, None) => 1.0,
+    };
     let verify_seconds = clock.elapsed().as_secs_f64() - search_seconds;
-    let envelope = search
-        .envelope
-        .as_ref()
-        .map(|_| certify_envelope(microgrid, &gains, &scaling, search_fraction, settings.seed));
+    let envelope = (search.envelope.is_some() || search.fallback.is_some())
+        .then(|| certify_envelope(microgrid, &gains, &scaling, search_fraction, settings.seed));
     Ok(CertifiedResult {
         gains,
         verification,
@@ -1199,6 +1222,7 @@ pub fn synthesize(
         all_gain_tolerance: settings.all_gain_tolerance,
         envelope,
         search_fraction,
+        envelope_fallback: search.fallback.clone(),
         scaling,
         start: [
             search.structure.kp0[0],
