@@ -244,9 +244,9 @@ def write(spec: Spec, md_path: pathlib.Path | None = None, figures: pathlib.Path
     versions = sorted({r.get("dcmg_version") or "?" for r in rows})
     L: list[str] = [f"# dcmg validation campaign `{name}`\n"]
     if spec.provisional:
-        L.append("> **Provisional.** A small campaign run before the load-envelope designer (issue #11) exists: "
-                 "only the nominal-only certified design and droop are simulated, on small N. The full campaign "
-                 "(`campaign/default.toml`) replaces this report when it is run.\n")
+        L.append("> **Provisional.** A small campaign on small N (the envelope design, the nominal-only design "
+                 "and droop). The default campaign (`campaign/default.toml`, ≥ 300 microgrids up to N = 30) "
+                 "replaces this report when it is run.\n")
     L.append(f"Regenerate this file and its figures from the dataset: `.venv/bin/python -m campaign report {src}`; "
              f"compute missing rows and regenerate: `.venv/bin/python -m campaign run {src}`.\n")
     L.append(f"Dataset `{out_rel}`: {len(rows)} rows, {len({(r['seed'], r['n_dgs']) for r in rows})} microgrids "
