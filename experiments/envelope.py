@@ -15,7 +15,11 @@ with `init.steady_state = true` at the design's nominal loads unless said otherw
   of each DG's rating at 2 s, 100 % at 4 s, then 150 % (outside the envelope:
   `envelope.inside` must turn false) at 6 s and back to 100 % at 6.5 s;
 * random loads — 20 piecewise-constant changes, every 0.5 s from 0.5 s, each DG's Y_L and
-  P_L drawn uniformly from its envelope (I_L kept nominal), seed 11;
+  P_L drawn from its envelope with their shares of the envelope's tops adding up to at most
+  1 (uniform on that triangle; I_L kept nominal), seed 11: the envelope's corner with both
+  at the top asks for twice the rated current, beyond i_max = 1.5 I_rated, where a real
+  converter current-limits and the voltage sags (the converter-limits section shows that);
+  the stability certificate covers it, the band cannot;
 * the paper's load changes (run.load_step_events) for the envelope and the nominal-only
   design: the price of robustness in γ_v and overshoot.
 
@@ -77,8 +81,12 @@ def _scenarios(design, seed=11):
     for k in range(20):
         vals = {}
         for i, (ylo, yhi, plo, phi) in zip(ids, env):
-            vals[f"{i}.load.Y"] = float(rng.uniform(ylo, yhi))
-            vals[f"{i}.load.P"] = float(rng.uniform(plo, phi))
+            # uniform on the triangle a + b <= 1: together at most one rated load
+            a, b = rng.uniform(0.0, 1.0, 2)
+            if a + b > 1.0:
+                a, b = 1.0 - a, 1.0 - b
+            vals[f"{i}.load.Y"] = float(ylo + a * (yhi - ylo))
+            vals[f"{i}.load.P"] = float(plo + b * (phi - plo))
         random_events.append(Event(0.5 * (k + 1), vals, f"random {k + 1}"))
     return [
         dict(key="no-load", title="no load from 1 s", t_end=3.0, start={},
@@ -89,7 +97,7 @@ def _scenarios(design, seed=11):
              events=[Event(1.0, no_resistive, "Y, I to 0"), Event(2.0, cpl(0.5), "P 50 %"),
                      Event(4.0, cpl(1.0), "P 100 %"), Event(6.0, cpl(1.5), "P 150 % (outside)"),
                      Event(6.5, cpl(1.0), "P 100 %")]),
-        dict(key="random", title="20 random loads inside the envelope", t_end=10.5, start={},
+        dict(key="random", title="20 random loads inside the envelope, within rating", t_end=10.5, start={},
              events=random_events),
     ]
 

@@ -96,14 +96,16 @@ class LimitedLoop(Reference):
         sS, sL, sG, s2 = self.switches()
         V, I, v, Il, z, delta = self.parts(x)
         y = I / self.Ir
+        # the local layer's current feedback kC (I_ti − I_rated,i I_s), in both modes
+        fb = self.kc * (I - self.Ir * self.Is)
         if self.droop:
             vref = self.vnom - self.d * I + delta
-            c = sS * vref + sL * (self.kp * (V - vref) + self.ki * v)
+            c = sS * vref + sL * (self.kp * (V - vref) + self.ki * v + fb)
         else:
             e = (self.a * (y[:, None] - y[None, :])).sum(axis=1)
             vref = self.Vr + s2 * (z - self.kp2 * e)
             ug = (self.K * (y[None, :] - y[:, None])).sum(axis=1)
-            c = sS * (vref + self.R * self.Ir * self.Is) + sL * (self.kp * (V - vref) + self.ki * v) + sG * ug
+            c = sS * (vref + self.R * self.Ir * self.Is) + sL * (self.kp * (V - vref) + self.ki * v + fb) + sG * ug
         return c, vref
 
     def betas(self):

@@ -86,7 +86,8 @@ def compare(fmu, design, segments, h, droop=False, layers=None, mode_codes=None)
     """Run `segments` [(t_end, inputs)] from 0 V on both; the largest scaled deviation
     over all communication points, and the reference's mode history."""
     ref = LimitedLoop(design, droop=droop, layers=layers)
-    booleans = {f"layers.{k}": v for k, v in (layers or {}).items()}
+    # the zero start (not the FMU's steady start), as the reference
+    booleans = {"init.steady_state": False, **{f"layers.{k}": v for k, v in (layers or {}).items()}}
     slave = Slave(fmu, "limits", booleans=booleans, integers={"control.mode": 2} if droop else None)
     names = state_names(ref)
     x = np.zeros(ref.dim)

@@ -66,6 +66,8 @@ class Reference:
         self.Is = design["equilibrium"]["i_s"]
         self.kp = np.array([g["kp"] for g in design["local"]])
         self.ki = np.array([g["ki"] for g in design["local"]])
+        # current feedback kC (Ohm, DESIGN-FORMAT.md local[i].kc, absent = 0)
+        self.kc = np.array([g.get("kc") or 0.0 for g in design["local"]])
         self.K = np.array(design["distributed"]["k"])
         self._cache = {}
 
@@ -90,11 +92,13 @@ class Reference:
             A[It(i), V(i)] += (-1 + self.kp[i]) / self.Lt[i]
             A[It(i), It(i)] += -self.R[i] / self.Lt[i]
             A[It(i), vi(i)] += self.ki[i] / self.Lt[i]
+            # kC (I_ti − I_rated,i I_s)
+            A[It(i), It(i)] += self.kc[i] / self.Lt[i]
             for j in range(n):
                 A[It(i), It(j)] += self.K[i, j] / self.Ir[j] / self.Lt[i]
                 A[It(i), It(i)] -= self.K[i, j] / self.Ir[i] / self.Lt[i]
             c[It(i)] = (self.Vr[i] + self.R_design[i] * self.Ir[i] * self.Is - self.kp[i] * self.Vr[i]
-                        + wc[i]) / self.Lt[i]
+                        - self.kc[i] * self.Ir[i] * self.Is + wc[i]) / self.Lt[i]
             A[vi(i), V(i)] = 1
             c[vi(i)] = -self.Vr[i]
         for l in range(L):
@@ -302,7 +306,8 @@ def test_derived_outputs_follow_from_the_state(fmu4):
     assert np.allclose([last[f"{g}.I_pu"] for g in ref.dgs], ipu, rtol=1e-14)
     assert np.isclose(last["V_avg"], V.mean(), rtol=1e-14)
     assert np.isclose(last["I_pu_spread"], ipu.max() - ipu.min(), rtol=1e-12, atol=1e-15)
-    u = ref.Vr + ref.R * ref.Ir * ref.Is + ref.kp * (V - ref.Vr) + ref.ki * v + ref.K @ ipu - ref.K.sum(axis=1) * ipu
+    u = (ref.Vr + ref.R * ref.Ir * ref.Is + ref.kp * (V - ref.Vr) + ref.ki * v
+         + ref.kc * (It - ref.Ir * ref.Is) + ref.K @ ipu - ref.K.sum(axis=1) * ipu)
     assert np.allclose([last[f"{g}.u"] for g in ref.dgs], u, rtol=1e-12)
 
 
