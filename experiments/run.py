@@ -713,14 +713,13 @@ def main():
         "I_ti/I_rated,i. Numbers are as they came out; nothing was tuned to the result.\n\n"
         f"Run time: {time.time() - started:.0f} s.\n\n"
         "**Secondary sharing layer.** `dcmg secondary` (designer/src/secondary.rs) chooses k, k_p on a grid "
-        "(k ∈ 10^-1…10^4, k_p ∈ {0} ∪ 10^-2…10^3) by exact step responses of the LTI error system with the layer on "
-        "(equations::secondary_error_system, reduced by the conserved Σz mode): every pair must be Hurwitz with "
-        "max Re λ ≤ −0.1 1/s at load scalings 0.5, 1, 1.5, and the fastest settling of spread (10⁻⁴ pu) and voltages "
-        "(1 mV) after three current steps wins, smaller gains on ties. The certificate is a common quadratic Lyapunov "
-        "matrix for the four vertices of a load-scale × gain-scale box (the closed-loop matrix is affine in both): "
-        "first the centre's Lyapunov matrix, else (≤ 30 states) an LMI on Clarabel; it holds only if Cholesky "
-        "factorisations of P and of every −(A_vᵀP + PA_v) succeed. Boxes tried widest first: [0.5, 2]², [0.5, 1.5]², "
-        "[0.75, 1.25]², [0.9, 1.1]².\n\n"
+        "(k ∈ 10^-1…10^4, k_p ∈ {0} ∪ 10^-2…10^3, coarse to fine) by exact step responses of the LTI error system "
+        "with the layer on (equations::secondary_error_system, reduced by the conserved Σz mode): a pair must have "
+        "max Re λ ≤ −0.1 1/s at the corners of the design's certified load-envelope box (all of them up to 6 DGs) "
+        "and its nominal point, and the fastest settling of spread (10⁻⁴ pu) and voltages (1 mV) after three "
+        "current steps wins. The certificate covers the same box times a gain-scale interval: a D-scaled "
+        "robust-stability Riccati inequality for the norm-bounded uncertainty (loads and gain scale, time-varying), "
+        "which holds only if Cholesky factorisations of P and of −R(P) succeed (docs/derivation.md §7).\n\n"
         + summary_text(summary)
     )
     pathlib.Path(args.md).write_text(header + "\n".join(report.parts))

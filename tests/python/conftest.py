@@ -11,6 +11,8 @@ import pathlib
 import subprocess
 import sys
 
+import ctypes
+
 import pytest
 
 ROOT = pathlib.Path(__file__).resolve().parents[2]
@@ -113,3 +115,29 @@ def built_fmus(tmp_path_factory, dcmg_bin, examples) -> dict:
 @pytest.fixture(scope="session")
 def fmu4(built_fmus) -> BuiltFmu:
     return built_fmus["paper-4dg"]
+
+
+# fmpy formats the FMU's printf-style log messages in a native proxy (fmpy/logging) that
+# keeps ONE process-wide target, set by every `addLoggerProxy` call. A test that registers
+# its own logger callback leaves that target pointing at its callback once the test is
+# over; when the callback object is freed, the next FMU that logs through fmpy's default
+# callbacks (any slave instantiated without its own) calls freed memory. So every test
+# ends by pointing the proxy back at fmpy's default printer, through a callback object
+# that lives as long as the process.
+_DEFAULT_LOGGER = None
+
+
+@pytest.fixture(autouse=True)
+def _fmpy_log_proxy_restored():
+    yield
+    global _DEFAULT_LOGGER
+    try:
+        from fmpy.fmi2 import fmi2CallbackFunctions, fmi2CallbackLoggerTYPE, printLogMessage
+        from fmpy.logging import addLoggerProxy
+    except ImportError:  # pragma: no cover - an fmpy without the proxy
+        return
+    if _DEFAULT_LOGGER is None:
+        _DEFAULT_LOGGER = fmi2CallbackLoggerTYPE(printLogMessage)
+    fresh = fmi2CallbackFunctions()
+    fresh.logger = _DEFAULT_LOGGER
+    addLoggerProxy(ctypes.byref(fresh))

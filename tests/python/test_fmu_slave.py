@@ -14,10 +14,16 @@ from fmpy.fmi1 import FMICallException
 from fmpy.fmi2 import FMU2Slave, fmi2CallbackFunctions, fmi2CallbackLoggerTYPE, fmi2Error
 
 
+# every Logged ever made: fmpy's log proxy may still point at one after its test (see
+# conftest._fmpy_log_proxy_restored), so none is ever freed
+_ALIVE = []
+
+
 class Logged:
     """Callbacks that collect (status, category, message) of one instance."""
 
     def __init__(self):
+        _ALIVE.append(self)
         self.records = []
         self.callbacks = fmi2CallbackFunctions()
         self.callbacks.logger = fmi2CallbackLoggerTYPE(self._log)
