@@ -36,6 +36,7 @@ import math
 import matplotlib.pyplot as plt
 import numpy as np
 
+from design_inputs import base_loads
 from fmusim import Event, Fmu, control_mode, simulate
 
 CONTROLLERS = ("envelope", "nominal", "droop")
@@ -119,11 +120,9 @@ def _inside_expected(design, loads):
 
 
 def _nominal_loads(design):
-    out = {}
+    """The design's loads as input values, constant-power part included."""
+    out = base_loads(design)
     for d in design["microgrid"]["dgs"]:
-        r = d["load"]["r"]
-        out[f"{d['id']}.load.Y"] = 0.0 if r is None else 1.0 / r
-        out[f"{d['id']}.load.I"] = d["load"]["i"]
         out[f"{d['id']}.load.P"] = d["load"]["p"]
     return out
 
