@@ -82,7 +82,9 @@
 
 use crate::certificate::{self, BoundedReal};
 use crate::freq::{self, Response};
-use crate::linalg::{eigenvalues, hamiltonian, spectral_abscissa, top_generalised_gram, ComplexLu};
+use crate::linalg::{
+    eigenvalues, hamiltonian, is_hurwitz, spectral_abscissa, top_generalised_gram, ComplexLu,
+};
 use dcmg_fmu::Microgrid;
 use nalgebra::{Complex, DMatrix, DVector};
 
@@ -377,7 +379,7 @@ pub fn robust_bound(
     tol: f64,
 ) -> Result<RobustBound, RobustError> {
     let re = spectral_abscissa(eig);
-    if re.is_nan() || re >= 0.0 {
+    if !is_hurwitz(re) {
         return Err(RobustError::Unstable(re));
     }
     let response = Response::new(a, e, cv);
@@ -575,7 +577,7 @@ pub fn check_points(
         let eig: Vec<C64> = eigenvalues(&sys.A).iter().copied().collect();
         let re = spectral_abscissa(&eig);
         max_re = max_re.max(if re.is_nan() { f64::INFINITY } else { re });
-        if re.is_nan() || re >= 0.0 {
+        if !is_hurwitz(re) {
             hinf_max = f64::INFINITY;
             continue;
         }

@@ -369,6 +369,26 @@ impl Eval {
             eig,
         }
     }
+
+    /// A point of objective `sigma` whose descent direction is the min-norm combination of
+    /// the active gradients `gs`; `None` without any.
+    fn descent(
+        sigma: f64,
+        gs: &[Vec<f64>],
+        max_re: f64,
+        radius: f64,
+        sys: ErrorSystem,
+        eig: Vec<Complex<f64>>,
+    ) -> Option<Eval> {
+        (!gs.is_empty()).then(|| Eval {
+            sigma,
+            grad: min_norm_combination(gs),
+            max_re,
+            radius,
+            sys,
+            eig,
+        })
+    }
 }
 
 /// The nominal loop of θ: its error system, eigenvalues, abscissa and spectral radius.
@@ -496,7 +516,7 @@ fn evaluate(
     c: &DMatrix<f64>,
 ) -> Option<Eval> {
     let (sys, eig, max_re, radius) = nominal_loop(microgrid, &structure.gains(theta));
-    if max_re.is_nan() || max_re >= 0.0 {
+    if !is_hurwitz(max_re) {
         return Some(Eval::infeasible(max_re, radius, sys, eig));
     }
     let response = Response::new(&sys.A, &sys.E, c);
@@ -511,17 +531,7 @@ fn evaluate(
             gs.push(structure.gradient(|p, q| (fp.b[p].conj() * fp.a[q]).re, None));
         }
     }
-    if gs.is_empty() {
-        return None;
-    }
-    Some(Eval {
-        sigma: best,
-        grad: min_norm_combination(&gs),
-        max_re,
-        radius,
-        sys,
-        eig,
-    })
+    Eval::descent(best, &gs, max_re, radius, sys, eig)
 }
 
 /// The box an envelope search optimises over, as the uncertainty of [`crate::robust`].
@@ -591,24 +601,14 @@ fn evaluate_envelope(
             gs.push(structure.gradient(|p, q| lg.d_a(p, q), Some(&lg.log_d)));
         }
     }
-    if gs.is_empty() {
-        return None;
-    }
-    Some(Eval {
-        sigma: best,
-        grad: min_norm_combination(&gs),
-        max_re,
-        radius,
-        sys,
-        eig,
-    })
+    Eval::descent(best, &gs, max_re, radius, sys, eig)
 }
 
 /// The all-states peak estimate of an evaluated point (its error system and eigenvalues).
 fn all_states_estimate(microgrid: &Microgrid, e: &Eval) -> f64 {
     let (sys, eig) = (&e.sys, &e.eig);
     let max_re = spectral_abscissa(eig);
-    if max_re.is_nan() || max_re >= 0.0 {
+    if !is_hurwitz(max_re) {
         return f64::INFINITY;
     }
     let c = Output::All.matrix(microgrid);
