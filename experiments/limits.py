@@ -20,6 +20,17 @@ time until every V_i is back in [v_min, v_max] for good, and the overshoot above
 phase's final voltage, to be ≤ 0.5 s and ≤ 1.5 × the ideal converters' overshoot for the
 same load change (plus 0.01 % of V_nominal, below which both are numerical noise).
 
+The ideal converters are not always a reachable yardstick: they can sink any current and
+apply any voltage, so a fault that they ride through locally (DG2 delivering ten times
+its rating through a near short) leaves a different state behind than on limited
+converters, which feed the fault through the lines. For overloads after which the loads
+are the design's nominal ones (the near short; integrators' equilibrium 0, secondary
+layer off), `windup_free` also runs the *windup-free reference*: the limited FMU started
+at the limited run's physical state at the end of the overload (V_i, I_ti, line currents)
+with every integrator at its equilibrium, i.e. the best any anti-windup could leave
+behind. Its overshoot is what the physics of that state gives; an overshoot ≤ 1.5 × the
+larger of the two references is recorded as `no_windup`.
+
 Used by experiments/run.py (section "Converter limits") and tests/python/test_experiments.py.
 """
 
@@ -51,12 +62,15 @@ class Scenario:
     overloads: list
     # the time window the figure shows (s)
     window: tuple
+    # the loads after each overload are the nominal ones and the integrators' equilibrium
+    # is 0 (paper's control mode, secondary layer off): the windup-free reference applies
+    windup_free: bool = False
 
 
 def record(design):
     ids = ids_of(design)
     return ([f"{i}.{q}" for i in ids for q in ("V", "I_t", "I_pu", "u", "limit")]
-            + ["V_avg"])
+            + [f"{line['id']}.I" for line in design["microgrid"]["lines"]] + ["V_avg"])
 
 
 def from_given_start(fmu, start):
@@ -100,7 +114,7 @@ def scenarios(fmu, design, quick=False):
                  t_end, beyond, from_given_start(fmu, {**eq, "layers.secondary": True}),
                  [(t_y, t_back)], around),
         Scenario("short-circuit", f"near short circuit ({dg2} Y_L x 20 for 100 ms)", 1.5, short,
-                 from_given_start(fmu, eq), [(t_short, t_short + 0.1)], (0.45, 0.9)),
+                 from_given_start(fmu, eq), [(t_short, t_short + 0.1)], (0.45, 0.9), windup_free=True),
         Scenario("droop", "droop (restoration on) through the beyond-rating sequence", t_end,
                  beyond, from_given_start(fmu, {**eq, "control.mode": 2}), [(t_y, t_back)], around),
     ]
@@ -177,6 +191,29 @@ def recovery(res, design, t0, t1):
                 spread_1s=float(ipu.max() - ipu.min()), t_spread=float(t[k_1s] - t1))
 
 
+def windup_free(fmu, design, sc, res, t1):
+    """The windup-free reference after an overload ending at t1 (module doc): the limited
+    FMU from the physical state of `res` at t1 with the integrators at their equilibrium (0)
+    and the nominal loads, until the scenario's end. Returns its overshoot above its final
+    voltages (V) and the line-inductance energy at t1 on both sides (J)."""
+    m = design["microgrid"]
+    k = int(np.argmin(np.abs(res["t"] - t1)))
+    start = from_given_start(fmu, {f"{i}.{q}0": res[f"{i}.{q}"][k] for i in ids_of(design) for q in ("V", "I_t")})
+    start.update({f"{line['id']}.I0": res[f"{line['id']}.I"][k] for line in m["lines"]})
+    start.update(base_loads(design))
+    later = [Event(e.t - t1, e.values, e.label) for e in sc.events if e.t > t1 + 1e-9]
+    ref = simulate(fmu, sc.t_end - t1, H, record(design), start={**start, "limits.enabled": True}, events=later)
+    V = np.stack([ref[f"{i}.V"] for i in ids_of(design)])
+    final = V[:, ref["t"] > ref["t"][-1] - 0.05].mean(axis=1)
+    return float(max(0.0, (V - final[:, None]).max()))
+
+
+def line_energy(res, design, t):
+    """Energy in the lines' inductances at time t (J)."""
+    k = int(np.argmin(np.abs(res["t"] - t)))
+    return float(sum(0.5 * line["l"] * res[f"{line['id']}.I"][k] ** 2 for line in design["microgrid"]["lines"]))
+
+
 def start_up_metrics(res, design):
     ids = ids_of(design)
     v_ref = np.array(design["equilibrium"]["v_ref"])
@@ -208,6 +245,12 @@ def evaluate(fmu, design, sc, runs):
         rec["back_ok"] = rec[True]["back_in_band"] <= RECOVERY_S
         rec["overshoot_ok"] = rec[True]["overshoot"] <= OVERSHOOT_RATIO * rec[False]["overshoot"] + floor
         rec["window"] = (t0, t1)
+        rec["line_energy"] = {on: line_energy(runs[on], design, t1) for on in (True, False)}
+        yardstick = rec[False]["overshoot"]
+        if sc.windup_free:
+            rec["windup_free"] = windup_free(fmu, design, sc, runs[True], t1)
+            yardstick = max(yardstick, rec["windup_free"])
+        rec["no_windup"] = rec[True]["overshoot"] <= OVERSHOOT_RATIO * yardstick + floor
         out["overloads"].append(rec)
     return out
 
@@ -270,7 +313,13 @@ def report_text(grid, results, figures):
         "1.5 · I_rated. Checked at every communication point of the limited runs: 0 ≤ u ≤ v_in, |I_t| ≤ i_max "
         f"(tolerance {LIMIT_TOL:.0%}), `<DG>.limit` consistent with u and I_t; after each overload: back in "
         f"[v_min, v_max] within {RECOVERY_S} s, overshoot above the final voltage ≤ {OVERSHOOT_RATIO} × the ideal "
-        f"converters' (+ {OVERSHOOT_FLOOR:.0e} · v_nominal).\n\n"
+        f"converters' (+ {OVERSHOOT_FLOOR:.0e} · v_nominal). The ideal converters ride a near short through "
+        "locally (DG2 delivers many times its rating and can later sink any current); limited converters feed it "
+        "through the lines, whose inductances still drive current into the faulted node when it is released, "
+        "and that node's converter can sink only i_max. So for the near short the table also gives the energy "
+        "in the lines' inductances at the release and the *windup-free reference*: the limited FMU started "
+        "from the same physical state with every integrator at its equilibrium (the best any anti-windup "
+        f"could leave behind); 'no windup' means an overshoot ≤ {OVERSHOOT_RATIO} × the larger reference.\n\n"
     )
     s += ("| scenario | max u / v_in | min u [V] | max abs(I_t) / i_max | limit codes consistent | "
           "current-limited DGs | command-saturated DGs | ideal: max abs(I_t) / i_max | ideal: max u / v_in |\n"
@@ -302,7 +351,15 @@ def report_text(grid, results, figures):
                   f"{'within' if rec['back_ok'] else '**NOT within**'} {RECOVERY_S} s), overshoot {on['overshoot'] * 1e3:.1f} mV "
                   f"(ideal {off['overshoot'] * 1e3:.1f} mV; {'within' if rec['overshoot_ok'] else '**NOT within**'} "
                   f"{OVERSHOOT_RATIO} ×); per-unit spread {on['t_spread']:.2f} s after it {on['spread_1s']:.3f} "
-                  f"(ideal {off['spread_1s']:.3f}).\n\n")
+                  f"(ideal {off['spread_1s']:.3f}). Energy in the lines' inductances when it ends: "
+                  f"{rec['line_energy'][True]:.2f} J (ideal {rec['line_energy'][False]:.2f} J).")
+            if "windup_free" in rec:
+                s += (f" Windup-free reference (the limited FMU from the same state with every integrator at "
+                      f"its equilibrium): overshoot {rec['windup_free'] * 1e3:.1f} mV; ours is "
+                      f"{on['overshoot'] / max(rec['windup_free'], 1e-12):.2f} × it "
+                      f"({'no windup' if rec['no_windup'] else '**windup**'}).")
+            s += "\n\n"
+
     return s
 
 
@@ -325,7 +382,18 @@ def summary_line(grid, results):
     back = max(o[True]["back_in_band"] for o in rec)
     ratio = max(o[True]["overshoot"] / max(o[False]["overshoot"], 1e-12) for o in rec)
     passed = all(o["back_ok"] and o["overshoot_ok"] for o in rec)
-    return (f"- {grid}, converter limits: limits respected and `<DG>.limit` consistent at every communication "
-            f"point: {ok}; after every overload back in [v_min, v_max] within {back:.3f} s, overshoot at most "
-            f"{ratio:.2f} × the ideal converters' ({'within' if passed else '**NOT within**'} "
-            f"{RECOVERY_S} s and {OVERSHOOT_RATIO} ×).")
+    s = (f"- {grid}, converter limits: limits respected and `<DG>.limit` consistent at every communication "
+         f"point: {ok}; after every overload back in [v_min, v_max] within {back:.3f} s, overshoot at most "
+         f"{ratio:.2f} × the ideal converters' ({'within' if passed else '**NOT within**'} "
+         f"{RECOVERY_S} s and {OVERSHOOT_RATIO} ×)")
+    beyond = [(r["key"], o) for r in results for o in r["overloads"] if not o["overshoot_ok"]]
+    for key, o in beyond:
+        wf = o.get("windup_free")
+        s += (f"; {key}: {o[True]['overshoot']:.1f} V vs the ideal converters' {o[False]['overshoot']:.1f} V, "
+              f"with {o['line_energy'][True]:.1f} J in the lines' inductances at the release "
+              f"(ideal {o['line_energy'][False]:.1f} J)")
+        if wf is not None:
+            s += (f", the windup-free reference {wf:.1f} V "
+                  f"({'no windup' if o['no_windup'] else '**windup**'})")
+    return s + "."
+

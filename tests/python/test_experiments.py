@@ -214,6 +214,9 @@ def test_converter_limits_claims_hold_at_every_communication_point(built):
         for o in r["overloads"]:
             assert o[True]["back_in_band"] <= limits.RECOVERY_S, (r["key"], o)
             assert o["overshoot_ok"], (r["key"], o)
+            assert o["no_windup"], (r["key"], o)
+            if r["key"] == "short-circuit":  # the windup-free reference ran, from a real fault
+                assert o["windup_free"] > 0.0 and o["line_energy"][True] > 0.0, o
             # the loading table: current-limited DGs carry exactly i_max
             for dg, pu in o[True]["loading"].items():
                 k = run.ids_of(design).index(dg)
@@ -222,5 +225,5 @@ def test_converter_limits_claims_hold_at_every_communication_point(built):
     start = results[0]["start"]
     assert start[True]["peak_ipu"] <= 1.5 * (1 + 1e-6) < start[False]["peak_ipu"]
     assert math.isfinite(start[True]["settle"])
-    assert "**NOT" not in text
+    assert "**NOT" not in text and "**windup**" not in text
     assert "limit codes consistent" in text and "| yes |" in text

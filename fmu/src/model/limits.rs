@@ -47,8 +47,9 @@
 //!
 //! While a limit binds, the command excess `e_i = c_i − u_i^a` is fed back into the
 //! integrators that reach c_i (Åström & Hägglund, *Advanced PID Control*, 2006, §3.5,
-//! "back-calculation"), with the tracking time constant `T_t,i = |kP_i / kI_i|` (the PI's
-//! integral time, clamped to [[`TRACKING_TAU_MIN`], [`TRACKING_TAU_MAX`]]):
+//! "back-calculation"), with the tracking time constant `T_t,i = η |kP_i / kI_i|`, a fraction
+//! η = [`TRACKING_RATIO`] of the PI's integral time (clamped to [[`TRACKING_TAU_MIN`],
+//! [`TRACKING_TAU_MAX`]]; the choice of η is explained below):
 //!
 //! ```text
 //!   v_i' = s_L (V_i − V*_ri) − e_i / (β_v,i T_t,i)                 β_v,i = ∂c_i/∂v_i = s_L kI_i
@@ -77,9 +78,18 @@
 //!   constraint catches the state; it is left again only through the continuous exit.
 //! * The states stay **bounded** whatever the overload: the tracking term balances the
 //!   integrand at a finite excess (`e_i = β_v T_t (V_i − V*_ri)` at rest), and δ stops when
-//!   every current is at its limit. With `T_t = kP/kI`, `kI T_t = kP`: at rest in the
-//!   limit the integral part of the command equals what the converter applies and the
-//!   proportional part alone is the excess, the "bumpless" state to leave the limit from.
+//!   every current is at its limit. With `T_t = η kP/kI`, `kI T_t = η kP`: at rest in the
+//!   limit the excess is η times the proportional part P_i = kP_i (V_i − V*_ri) of the
+//!   command, so the integral part sits (1 − η) P_i *below* what the converter applies.
+//!   η = 1 would be the "bumpless" state (the DG leaves the current limit only when its
+//!   voltage is back at V*_ri, with its current still at i_max, and that current then
+//!   overshoots the voltage); with η < 1 the command falls to the holding voltage while the
+//!   voltage is still recovering, the current starts to fall earlier, and the overshoot
+//!   after an overload shrinks. η = 1/2 (Åström & Hägglund advise T_t below the integral
+//!   time) halves the excess at rest; measured through the FMU (EXPERIMENTS.md, converter
+//!   limits) it brings the overshoot after the paper's beyond-rating sequence from
+//!   1.5× to 0.9–1.0× the ideal converters' on both paper grids. Faster tracking (η ≤ 0.1,
+//!   T_t near τ_c) made the event-located integrator stall in a near short circuit.
 //! * The secondary layer's tracking is **zero-sum** (ρ minus its mean), so Σ z_i stays
 //!   invariant and the mean reference is the same after an overload as before it (a
 //!   tracking of z_i alone would leave a permanent offset, since nothing restores Σ z).
@@ -112,7 +122,11 @@ use nalgebra::{DMatrix, DVector};
 /// attracts with `(I_t − i_max)' = −(I_t − i_max)/τ_c`.
 pub const CURRENT_LOOP_TAU: f64 = 5e-4;
 
-/// Bounds of the back-calculation's tracking time constant T_t = |kP/kI| (s).
+/// The back-calculation's tracking time constant as a fraction η of the PI's integral
+/// time: T_t = η |kP/kI| (module documentation).
+pub const TRACKING_RATIO: f64 = 0.5;
+
+/// Bounds of the back-calculation's tracking time constant T_t = η |kP/kI| (s).
 pub const TRACKING_TAU_MIN: f64 = 1e-3;
 pub const TRACKING_TAU_MAX: f64 = 1.0;
 
@@ -526,7 +540,7 @@ impl LimitModel {
         };
         let (mut track_v, mut track_z) = (vec![0.0; n], vec![0.0; n]);
         for i in 0..n {
-            let t_t = (p.kp[i] / p.ki[i])
+            let t_t = (TRACKING_RATIO * p.kp[i] / p.ki[i])
                 .abs()
                 .clamp(TRACKING_TAU_MIN, TRACKING_TAU_MAX);
             let gain = |beta: f64, dynamic: bool| {

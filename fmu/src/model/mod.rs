@@ -132,7 +132,8 @@ mod steady;
 
 pub use integrate::CPL_RTOL;
 pub use limits::{
-    ConverterLimits, CURRENT_LOOP_TAU, HEADROOM_BAND, TRACKING_TAU_MAX, TRACKING_TAU_MIN,
+    ConverterLimits, CURRENT_LOOP_TAU, HEADROOM_BAND, TRACKING_RATIO, TRACKING_TAU_MAX,
+    TRACKING_TAU_MIN,
 };
 pub use simulator::{Simulator, StepStats};
 
