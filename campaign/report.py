@@ -203,6 +203,31 @@ def _plot_distributions(rows, modes, vnames, metric, ylabel, path, log=False):
     plt.close(fig)
 
 
+def _wall_time(spec: Spec, rows: list[dict[str, Any]]) -> str:
+    """The campaign's wall time: the sum over its runs (runner's runs.jsonl), and the worker
+    time its rows took (the sum of their design and row tasks)."""
+    from .runner import read_runs
+
+    def seconds(x: Any) -> float:
+        v = _f(x)
+        return 0.0 if math.isnan(v) else v
+
+    design_s = sum({(r["seed"], r["n_dgs"], r["design"]): seconds(r.get("time_design_task_s"))
+                    for r in rows}.values())
+    worker_h = (design_s + sum(seconds(r.get("time_task_s")) for r in rows)) / 3600
+    runs = read_runs(spec.output)
+    if not runs:
+        return (f"Worker time of the rows: {worker_h:.2f} worker-hours (designs once per microgrid and design, "
+                "plus the row tasks); the wall time of the runs was not recorded (no runs.jsonl).\n")
+    wall_h = sum(float(r.get("seconds", 0.0)) for r in runs) / 3600
+    workers = sorted({int(r.get("workers", 0)) for r in runs})
+    where = sorted({str(r.get("scheduler", "?")) for r in runs})
+    return (f"Wall time: **{wall_h:.2f} h** over {len(runs)} run{'s' if len(runs) != 1 else ''} "
+            f"({', '.join(where)}, {'/'.join(map(str, workers))} worker processes; runs.jsonl in the dataset), "
+            f"for {worker_h:.2f} worker-hours of tasks (designs once per microgrid and design, plus the row "
+            "tasks).\n")
+
+
 def write(spec: Spec, md_path: pathlib.Path | None = None, figures: pathlib.Path | None = None) -> pathlib.Path:
     """Write the report of `spec` (default: spec.report, figures in a `figures` folder
     beside it); returns the Markdown file's path."""
@@ -253,6 +278,7 @@ def write(spec: Spec, md_path: pathlib.Path | None = None, figures: pathlib.Path
              f"(`dcmg generate --dgs N --seed S --radius {spec.radius:g} --spread {spec.spread:g}`: random geometric "
              f"graph, ±{spec.spread * 100:g} % parameters), N ∈ {{{', '.join(map(str, sizes))}}}, modes "
              f"{', '.join(modes)}; {', '.join(versions)}; fingerprint `{spec.fingerprint()}`.\n")
+    L.append(_wall_time(spec, rows))
     L.append(
         "Definitions. *designed*: `dcmg synthesize` wrote a design (run with `--allow-uncertified`, so an "
         "uncertified design is still simulated); *certified*: its `certificate.holds`; *confirmed*: the independent "

@@ -105,7 +105,16 @@ def run(spec: Spec, scheduler: str | None = None, workers: int | None = None,
                 raise SetupError("workers cannot run campaign tasks: " + "; ".join(f"{w}: {r}" for w, r in bad.items()))
             stream.write(f"campaign: {len(todo)} rows on {len(checks)} workers "
                          f"({', '.join(sorted({r['version'] for r in checks.values()}))})\n")
-            summary = _submit_and_collect(client, spec, todo, store, stream, progress_every_s)
+            begun, wall = time.time(), time.monotonic()
+            outcome = "interrupted"
+            try:
+                summary = _submit_and_collect(client, spec, todo, store, stream, progress_every_s)
+                outcome = "finished"
+            finally:
+                store.flush()
+                log_run(spec.output, {"started": begun, "seconds": time.monotonic() - wall,
+                                      "workers": len(checks), "rows": store.written, "outcome": outcome,
+                                      "scheduler": scheduler or "LocalCluster"})
             summary.workers = len(checks)
         summary.skipped = len(keys) - len(todo)
         summary.total = len(keys)
@@ -156,6 +165,37 @@ def _submit_and_collect(client: Any, spec: Spec, todo: list[tuple[int, int, str]
     store.flush()
     progress.finish()
     return RunSummary(total=0, skipped=0, written=store.written, errors=errors, seconds=0.0, workers=0)
+
+
+RUNS_LOG = "runs.jsonl"
+
+
+def log_run(folder: Any, record: dict[str, Any]) -> None:
+    """Append one run's record (start as Unix time, wall seconds, workers, rows written,
+    finished or interrupted) to the folder's `runs.jsonl`: a campaign computed over several
+    runs states its wall time as their sum (campaign.report)."""
+    import json
+    import pathlib
+
+    with open(pathlib.Path(folder) / RUNS_LOG, "a") as f:
+        f.write(json.dumps(record) + "\n")
+
+
+def read_runs(folder: Any) -> list[dict[str, Any]]:
+    """The records of `log_run` (none for a folder without a log; a torn last line is skipped)."""
+    import json
+    import pathlib
+
+    path = pathlib.Path(folder) / RUNS_LOG
+    if not path.exists():
+        return []
+    out = []
+    for line in path.read_text().splitlines():
+        try:
+            out.append(json.loads(line))
+        except json.JSONDecodeError:
+            continue
+    return out
 
 
 def run_one(spec: Spec, n: int, seed: int, mode_name: str) -> dict[str, Any]:

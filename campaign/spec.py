@@ -6,7 +6,7 @@ output = "data/default"          # the Parquet dataset (relative to the spec fil
 report = "REPORT.md"             # written by `campaign run` at the end (optional)
 seed = 1                         # microgrid k of every size has seed `seed + k`
 sizes = [4, 6, 8]                # N, DGs per microgrid
-per_size = 40                    # microgrids per size
+per_size = 40                    # microgrids per size: one count, or one per entry of sizes
 modes = ["envelope", "nominal", "droop"]
 step = 1e-3                      # communication step of every scenario (s)
 synthesize_timeout = 3600        # s per dcmg call
@@ -144,7 +144,7 @@ class Spec:
     report: pathlib.Path | None
     seed: int
     sizes: tuple[int, ...]
-    per_size: int
+    per_size: int | tuple[int, ...]
     modes: tuple[Mode, ...]
     designs: dict[str, DesignRecipe]
     scenarios: tuple[Scenario, ...]
@@ -158,7 +158,13 @@ class Spec:
 
     def keys(self) -> list[tuple[int, int, str]]:
         """Every (seed, N, mode) of the campaign, sizes outermost."""
-        return [(self.seed + k, n, m.name) for n in self.sizes for k in range(self.per_size) for m in self.modes]
+        return [(self.seed + k, n, m.name) for n in self.sizes for k in range(self.count(n)) for m in self.modes]
+
+    def count(self, n: int) -> int:
+        """Microgrids of size n (`per_size`: one count for every size, or one per size)."""
+        if isinstance(self.per_size, int):
+            return self.per_size
+        return self.per_size[self.sizes.index(n)]
 
     def mode(self, name: str) -> Mode:
         for m in self.modes:
@@ -272,8 +278,14 @@ def from_dict(raw: Mapping[str, Any], base: pathlib.Path, source: pathlib.Path |
     sizes = tuple(_get(raw, "sizes", list, ""))
     if not sizes or any(not isinstance(n, int) or isinstance(n, bool) or n < 2 for n in sizes) or len(set(sizes)) != len(sizes):
         raise SpecError("sizes must be distinct integers >= 2")
-    per_size = _get(raw, "per_size", int, "")
-    if per_size < 1:
+    per_size = _get(raw, "per_size", (int, list), "")
+    if isinstance(per_size, bool):
+        raise SpecError("per_size must be one integer or a list of integers, one per size")
+    if isinstance(per_size, list):
+        if len(per_size) != len(sizes) or any(not isinstance(c, int) or isinstance(c, bool) for c in per_size):
+            raise SpecError(f"per_size must be one integer or a list of {len(sizes)} integers, one per size")
+        per_size = tuple(per_size)
+    if min(per_size if isinstance(per_size, tuple) else (per_size,)) < 1:
         raise SpecError("per_size must be >= 1")
     seed = _get(raw, "seed", int, "", 1)
     if seed < 0:

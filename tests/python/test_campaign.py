@@ -170,6 +170,13 @@ def test_distributed_campaign_survives_a_killed_worker_and_matches_local(tmp_pat
         diff = {c: (r[c], other[c]) for c in r if c not in skip and not _same(r[c], other[c])}
         assert not diff, (r["seed"], r["n_dgs"], r["mode"], diff)
     assert any(r["steps_sec_spread_end"] is not None for r in rows)  # the secondary layer did run
+    # each run that computed rows logged itself: the report's wall time is their sum
+    from campaign.runner import read_runs
+
+    for folder, n_workers in ((spec.output, 2), (tmp_path / "local", 2)):
+        runs = read_runs(folder)
+        assert len(runs) == 1 and runs[0]["outcome"] == "finished", runs
+        assert runs[0]["rows"] == 24 and runs[0]["workers"] == n_workers and runs[0]["seconds"] > 0
 
     # a re-run of the finished campaign does no work and touches no file
     before = {p.name: p.stat().st_mtime_ns for p in spec.output.iterdir()}
@@ -262,6 +269,8 @@ def _toml(path: pathlib.Path) -> dict:
     ({"modes": ["fancy"]}, "unknown mode 'fancy'"),
     ({"bogus": 1}, "unknown field"),
     ({"check": {"corner": 3}}, "check: unknown field"),
+    ({"sizes": [3, 4], "per_size": [2]}, "per_size"),
+    ({"per_size": [0]}, "per_size"),
     ({"scenarios": [{"name": "x", "kind": "load_steps", "t_end": 1.0, "times": [0.5, 0.2, 0.9]}]}, "scenarios[0].times"),
 ])
 def test_bad_specs_are_refused_naming_the_field(tmp_path, change, message):
@@ -276,3 +285,15 @@ def test_fingerprint_ignores_sizes_but_not_scenarios(tmp_path):
     b = spec_mod.from_dict({**base, "sizes": [2, 3, 4], "per_size": 9}, base=tmp_path)
     c = spec_mod.from_dict({**base, "step": 5e-4}, base=tmp_path)
     assert a.fingerprint() == b.fingerprint() != c.fingerprint()
+
+
+def test_per_size_counts_choose_the_keys_size_by_size(tmp_path):
+    """One count per size: microgrid k of size N has seed `seed + k`, k < count(N), so a
+    spec with larger counts extends the same keys."""
+    base = {**_toml(SMALL), "sizes": [3, 5], "seed": 7}
+    spec = spec_mod.from_dict({**base, "per_size": [3, 1]}, base=tmp_path)
+    grids = sorted({(n, seed) for seed, n, _ in spec.keys()})
+    assert grids == [(3, 7), (3, 8), (3, 9), (5, 7)]
+    wider = spec_mod.from_dict({**base, "per_size": 3}, base=tmp_path)
+    assert set(spec.keys()) < set(wider.keys())
+    assert len(spec.keys()) == 4 * len(spec.modes)
