@@ -6,15 +6,24 @@ import argparse
 import dataclasses
 import json
 import math
+import signal
 import sys
 
 from . import spec as spec_mod
 from .store import StoreError
 
 
+def _stop(signum: int, _frame: object) -> None:
+    raise KeyboardInterrupt(f"signal {signum}")
+
+
 def _run(args: argparse.Namespace) -> int:
     from . import runner
 
+    # SIGTERM (and SIGINT, which a shell ignores in background jobs) stop a run cleanly: the
+    # rows computed so far are written and the run is logged as interrupted (runner.run)
+    signal.signal(signal.SIGTERM, _stop)
+    signal.signal(signal.SIGINT, _stop)
     spec = spec_mod.load(args.spec)
     if args.output:
         spec = dataclasses.replace(spec, output=__import__("pathlib").Path(args.output).resolve())
@@ -93,3 +102,7 @@ def main(argv: list[str] | None = None) -> int:
     except (OSError, TimeoutError) as exc:  # e.g. no scheduler at --scheduler
         print(f"campaign: error: {type(exc).__name__}: {exc}", file=sys.stderr)
         return 2
+    except KeyboardInterrupt as exc:
+        print(f"campaign: stopped ({exc or 'interrupt'}); the rows computed so far are kept, "
+              "a re-run computes the rest", file=sys.stderr)
+        return 130

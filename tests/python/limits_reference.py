@@ -17,7 +17,7 @@ Limits, per DG (u+- = V_i +- R_i imax_i - wc_i, Rc_i = L_i / tau_c - R_i):
     high : I = imax, min(c, vin) > u+ ; u = clip(u+ - Rc (I - imax), 0, vin)
     low  : I = -imax, max(c, 0) < u- ; u = clip(u- - Rc (I + imax), 0, vin)
     L_i I_ti' = -V_i - R_i I_ti + u_i + wc_i
-Back-calculation with excess e_i = c_i - u_i and T_i = clip(0.5 |kP_i / kI_i|, 1e-3, 1):
+Back-calculation with excess e_i = c_i - u_i and T_i = clip(0.5 |kP_i / kI_i|, 5e-3, 1):
     v_i'   = sL (V_i - V*_ri) - sL e_i / (beta_v T_i),     beta_v = sL kI_i
     z_i'   = -s2 k e_sh_i - (rho_i - mean rho),  rho_i = e_i / (beta_z T_i), beta_z = dc_i/dz_i
     delta' = sG kavg (Vnom - mean V) * mean_i phi_i,   phi_i = clip((imax_i - |I_ti|) / (eps imax_i), 0, 1)
@@ -52,7 +52,7 @@ class LimitedLoop(Reference):
         self.imax = np.array(imax if imax is not None else
                              [g.get("i_max", 1.5 * g["p_rated"] / vn) for g in m["dgs"]])
         self.Rc = np.maximum(self.Lt / TAU_C - self.R, 0.0)
-        self.T = np.clip(TRACKING_RATIO * np.abs(self.kp / self.ki), 1e-3, 1.0)
+        self.T = np.clip(TRACKING_RATIO * np.abs(self.kp / self.ki), 10 * TAU_C, 1.0)
         self.droop = droop
         self.vnom = vn
         self.d = 0.5 * (vn - m["v_min"]) / self.Ir

@@ -297,3 +297,40 @@ def test_per_size_counts_choose_the_keys_size_by_size(tmp_path):
     wider = spec_mod.from_dict({**base, "per_size": 3}, base=tmp_path)
     assert set(spec.keys()) < set(wider.keys())
     assert len(spec.keys()) == 4 * len(spec.modes)
+
+
+def test_a_terminated_run_keeps_its_rows_logs_itself_and_the_rerun_finishes(tmp_path):
+    """SIGTERM mid-way (as a batch system stops a job): the rows computed so far are written,
+    runs.jsonl records the run as interrupted with those rows, and a re-run computes exactly
+    the missing keys."""
+    spec_path = _spec_copy(tmp_path)
+    spec = spec_mod.load(spec_path)
+    from campaign.runner import read_runs
+
+    proc = subprocess.Popen([sys.executable, "-m", "campaign", "run", str(spec_path), "--workers", "1",
+                             "--no-report", "--progress-every", "0"], cwd=tmp_path, env=_env(),
+                            stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    lines: list[str] = []
+    reader = threading.Thread(target=lambda: lines.extend(iter(proc.stderr.readline, "")), daemon=True)
+    reader.start()
+    deadline = time.monotonic() + 300
+    while proc.poll() is None and time.monotonic() < deadline:
+        done = [ln for ln in lines if "/24 rows" in ln]
+        if done and int(done[-1].split("campaign: ")[1].split("/")[0]) >= 2:
+            proc.send_signal(signal.SIGTERM)
+            break
+        time.sleep(0.05)
+    proc.wait(timeout=120)
+    reader.join(timeout=10)
+    log = "".join(lines)
+    assert proc.returncode == 130 and "stopped" in log, log
+    first = _rows(spec.output)
+    runs = read_runs(spec.output)
+    assert len(runs) == 1 and runs[0]["outcome"] == "interrupted" and runs[0]["rows"] == len(first) >= 2, runs
+    again = _campaign("run", str(spec_path), "--workers", "1", "--no-report", cwd=tmp_path)
+    assert again.returncode == 0, again.stderr
+    rows = _rows(spec.output)
+    assert sorted((r["seed"], r["n_dgs"], r["mode"]) for r in rows) == sorted(spec.keys())
+    runs = read_runs(spec.output)
+    assert [r["outcome"] for r in runs] == ["interrupted", "finished"]
+    assert runs[1]["rows"] == len(rows) - len(first)

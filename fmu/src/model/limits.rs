@@ -88,8 +88,9 @@
 //!   after an overload shrinks. η = 1/2 (Åström & Hägglund advise T_t below the integral
 //!   time) halves the excess at rest; measured through the FMU (EXPERIMENTS.md, converter
 //!   limits) it brings the overshoot after the paper's beyond-rating sequence from
-//!   1.5× to 0.9–1.0× the ideal converters' on both paper grids. Faster tracking (η ≤ 0.1,
-//!   T_t near τ_c) made the event-located integrator stall in a near short circuit.
+//!   1.5× to 0.9–1.0× the ideal converters' on both paper grids. Much faster tracking
+//!   (T_t ≤ 3 ms, a few τ_c) made the event-located integrator stall in a near short
+//!   circuit, hence the floor [`TRACKING_TAU_MIN`] = 10 τ_c.
 //! * The secondary layer's tracking is **zero-sum** (ρ minus its mean), so Σ z_i stays
 //!   invariant and the mean reference is the same after an overload as before it (a
 //!   tracking of z_i alone would leave a permanent offset, since nothing restores Σ z).
@@ -126,8 +127,11 @@ pub const CURRENT_LOOP_TAU: f64 = 5e-4;
 /// time: T_t = η |kP/kI| (module documentation).
 pub const TRACKING_RATIO: f64 = 0.5;
 
-/// Bounds of the back-calculation's tracking time constant T_t = η |kP/kI| (s).
-pub const TRACKING_TAU_MIN: f64 = 1e-3;
+/// Bounds of the back-calculation's tracking time constant T_t = η |kP/kI| (s). The lower
+/// bound is ten times the current loop's τ_c: a tracking faster than that would fight the
+/// current loop at the limit's exit surface (with T_t ≤ 3 ms the event-located integrator
+/// stalled, step size underflow, in the 10-DG near short circuit; 5 ms and above do not).
+pub const TRACKING_TAU_MIN: f64 = 10.0 * CURRENT_LOOP_TAU;
 pub const TRACKING_TAU_MAX: f64 = 1.0;
 
 /// Width ε of the current-headroom band (fraction of i_max) over which droop's common
