@@ -141,5 +141,7 @@ def run(fmu: xp.Fmu, design: Mapping[str, Any], sc: Scenario, seed: int, control
 
 
 def open_fmu(path: pathlib.Path) -> xp.Fmu:
-    """The FMU archive at `path`, extracted (close it with `.close()`)."""
-    return xp.Fmu(path)
+    """The FMU archive at `path`, extracted (close it with `.close()`); its instances log
+    nothing (a campaign's terminal shows its progress, not the FMUs' envelope and discard
+    messages; the rows count the discards)."""
+    return xp.Fmu(path, quiet=True)

@@ -15,7 +15,20 @@ from typing import Callable, Iterable
 
 import numpy as np
 from fmpy import extract, read_model_description
-from fmpy.fmi2 import FMU2Slave
+from fmpy.fmi2 import FMU2Slave, defaultCallbacks, fmi2CallbackFunctions, fmi2CallbackLoggerTYPE
+
+
+def _ignore(*_args) -> None:
+    return None
+
+
+# fmpy's memory functions with a logger that drops every message (module-level: the C side
+# keeps the pointers for the instance's lifetime); no fmpy log proxy is involved
+_QUIET_LOGGER = fmi2CallbackLoggerTYPE(_ignore)
+QUIET_CALLBACKS = fmi2CallbackFunctions()
+QUIET_CALLBACKS.logger = _QUIET_LOGGER
+QUIET_CALLBACKS.allocateMemory = defaultCallbacks.allocateMemory
+QUIET_CALLBACKS.freeMemory = defaultCallbacks.freeMemory
 
 
 @dataclasses.dataclass
@@ -28,10 +41,14 @@ class Event:
 
 
 class Fmu:
-    """One extracted FMU and its variable table (name -> (value reference, type))."""
+    """One extracted FMU and its variable table (name -> (value reference, type)).
+    `quiet`: its instances get a logger that drops the FMU's messages (the campaign's
+    thousands of runs; discards still end a run through the status codes), else fmpy's,
+    which prints them."""
 
-    def __init__(self, path: pathlib.Path):
+    def __init__(self, path: pathlib.Path, quiet: bool = False):
         self.path = pathlib.Path(path)
+        self.quiet = quiet
         self.md = read_model_description(str(self.path))
         self.vars = {v.name: v for v in self.md.modelVariables}
         self._dir = tempfile.mkdtemp(prefix="dcmg-fmu-")
@@ -50,7 +67,7 @@ class Fmu:
             modelIdentifier=self.md.coSimulation.modelIdentifier,
             instanceName=name,
         )
-        slave.instantiate()
+        slave.instantiate(callbacks=QUIET_CALLBACKS if self.quiet else None)
         return slave
 
 

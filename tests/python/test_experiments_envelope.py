@@ -67,3 +67,31 @@ def test_nominal_design_runs_end_cleanly(built):
     # no robust block: always inside
     assert r["inside_ok"] and r["inside_false_s"] == 0.0
     assert r["ended_at"] is None or 1.0 <= r["ended_at"] <= scenario["t_end"]
+
+
+def test_a_quiet_fmu_drops_the_fmus_messages_and_a_loud_one_prints_them(built, capfd):
+    """fmusim.Fmu(quiet=True), as the campaign opens its FMUs: an envelope crossing at
+    initialization is logged by the FMU (FMU-INTERFACE.md) and printed by fmpy's default
+    logger, and dropped with the quiet callbacks; the run itself is the same."""
+    from fmusim import simulate
+
+    designs, fmus = built
+    design = designs["envelope"]
+    dg = run.ids_of(design)[0]
+    m = design["microgrid"]
+    rated = m["dgs"][0]["p_rated"] / m["v_nominal"]
+    # just beyond the envelope's top conductance (I_rated / v_min), from the design's equilibrium
+    start = {**run.equilibrium_start(design), f"{dg}.load.Y": 1.2 * rated / m["v_min"]}
+    out = {}
+    for quiet in (False, True):
+        fmu = Fmu(fmus["envelope"].path, quiet=quiet)
+        try:
+            capfd.readouterr()
+            res = simulate(fmu, 0.01, H, [f"{dg}.V", "envelope.inside"], start=start)
+            out[quiet] = (capfd.readouterr().out, res)
+        finally:
+            fmu.close()
+    assert "envelope" in out[False][0], out[False][0]
+    assert out[True][0] == ""
+    assert (out[True][1][f"{dg}.V"] == out[False][1][f"{dg}.V"]).all()
+    assert not out[True][1]["envelope.inside"].any()
