@@ -76,6 +76,29 @@ pub(crate) fn design(m: &Microgrid, k_consensus: f64) -> Design {
     Design::from_json_str(&doc.to_string(), "test design").unwrap()
 }
 
+/// The set-up most tests share: a shipped grid, the test design with consensus gain `k`, a
+/// simulator, the design's parameters (converter limits on, as the FMU starts) and the
+/// file's inputs.
+pub(crate) struct Case {
+    pub m: Microgrid,
+    pub d: Design,
+    pub sim: Simulator,
+    pub p: Parameters,
+    pub u: Inputs,
+}
+
+pub(crate) fn case(grid_name: &str, k_consensus: f64) -> Case {
+    let m = grid(grid_name);
+    let d = design(&m, k_consensus);
+    Case {
+        sim: Simulator::new(&m),
+        p: Parameters::from_design(&d),
+        u: Inputs::from_microgrid(&m),
+        m,
+        d,
+    }
+}
+
 /// The design's parameters with ideal converters (limits off): the model the RK4 and
 /// matrix-exponential references of the tests below are written for.
 pub(crate) fn ideal(d: &Design) -> Parameters {
@@ -333,10 +356,9 @@ fn exact_step_matches_an_independent_rk4_integration() {
 
 #[test]
 fn results_do_not_depend_on_the_step_size() {
-    let m = grid("paper-4dg.json");
-    let d = design(&m, 40.0);
-    let mut sim = Simulator::new(&m);
-    let p = Parameters::from_design(&d);
+    let Case {
+        m, d, mut sim, p, ..
+    } = case("paper-4dg.json", 40.0);
     let mut u = busy_inputs(&m);
     u.layers.secondary = true;
     let x0 = perturbed(&d);
@@ -397,10 +419,9 @@ fn results_do_not_depend_on_the_step_size() {
 #[test]
 fn the_design_equilibrium_is_a_fixed_point() {
     for (name, k) in [("paper-4dg.json", 40.0), ("paper-10dg.json", 250.0)] {
-        let m = grid(name);
-        let d = design(&m, k);
-        let mut sim = Simulator::new(&m);
-        let p = Parameters::from_design(&d);
+        let Case {
+            m, d, mut sim, p, ..
+        } = case(name, k);
         let mut u = Inputs::from_microgrid(&m);
         u.layers.secondary = true;
         let x0 = equilibrium_state(&d);
@@ -536,10 +557,9 @@ fn cpl_inputs(m: &Microgrid, watts: f64) -> Inputs {
 
 #[test]
 fn constant_power_step_is_accurate_against_a_fine_rk4_reference() {
-    let m = grid("paper-4dg.json");
-    let d = design(&m, 40.0);
-    let mut sim = Simulator::new(&m);
-    let p = Parameters::from_design(&d);
+    let Case {
+        m, d, mut sim, p, ..
+    } = case("paper-4dg.json", 40.0);
     for (label, x0, h, watts) in [
         ("near equilibrium, 1 ms", perturbed(&d), 1e-3, 150.0),
         ("near equilibrium, 7.3 ms", perturbed(&d), 7.3e-3, 150.0),
@@ -573,10 +593,9 @@ fn constant_power_step_is_accurate_against_a_fine_rk4_reference() {
 
 #[test]
 fn constant_power_results_do_not_depend_on_the_step_size() {
-    let m = grid("paper-4dg.json");
-    let d = design(&m, 40.0);
-    let mut sim = Simulator::new(&m);
-    let p = Parameters::from_design(&d);
+    let Case {
+        m, d, mut sim, p, ..
+    } = case("paper-4dg.json", 40.0);
     let u = cpl_inputs(&m, 150.0);
     let x0 = perturbed(&d);
     let t_end = 0.05;
@@ -634,11 +653,9 @@ fn stiff_consensus_gains_are_handled_with_counted_rejections() {
 
 #[test]
 fn bad_values_are_refused_with_the_variable_name_and_leave_the_state_alone() {
-    let m = grid("paper-4dg.json");
-    let d = design(&m, 40.0);
-    let mut sim = Simulator::new(&m);
-    let p = Parameters::from_design(&d);
-    let u = Inputs::from_microgrid(&m);
+    let Case {
+        d, mut sim, p, u, ..
+    } = case("paper-4dg.json", 40.0);
     let x0 = perturbed(&d);
     let mut s = x0.clone();
     let expect =
@@ -716,10 +733,9 @@ fn bad_values_are_refused_with_the_variable_name_and_leave_the_state_alone() {
 /// node equation `C V' = I_t − Ī_L − … + w_v`.
 #[test]
 fn a_negative_load_current_is_an_injection_into_the_bus() {
-    let m = grid("paper-4dg.json");
-    let d = design(&m, 40.0);
-    let mut sim = Simulator::new(&m);
-    let p = Parameters::from_design(&d);
+    let Case {
+        m, d, mut sim, p, ..
+    } = case("paper-4dg.json", 40.0);
     let base = Inputs::from_microgrid(&m);
     let mut negative = base.clone();
     negative.load_i[1] = -2.0;
@@ -868,10 +884,9 @@ fn designer_design_equilibrium_is_a_fixed_point() {
 fn step_matrices_are_cached_per_h_and_per_matrix_and_reused() {
     fn send_clone<T: Send + Sync + Clone>() {}
     send_clone::<Simulator>();
-    let m = grid("paper-4dg.json");
-    let d = design(&m, 40.0);
-    let mut sim = Simulator::new(&m);
-    let p = Parameters::from_design(&d);
+    let Case {
+        m, d, mut sim, p, ..
+    } = case("paper-4dg.json", 40.0);
     let mut u = Inputs::from_microgrid(&m);
     let mut s = perturbed(&d);
     sim.step(&mut s, &p, &u, 1e-3).unwrap();
@@ -913,10 +928,9 @@ fn step_matrices_are_cached_per_h_and_per_matrix_and_reused() {
 /// the dynamics while u_S keeps the design's R_t, and bad values are refused by name.
 #[test]
 fn plant_data_select_their_own_step_matrices_and_are_checked() {
-    let m = grid("paper-4dg.json");
-    let d = design(&m, 40.0);
-    let mut sim = Simulator::new(&m);
-    let p = Parameters::from_design(&d);
+    let Case {
+        m, d, mut sim, p, ..
+    } = case("paper-4dg.json", 40.0);
     let u = busy_inputs(&m);
     let x0 = perturbed(&d);
     let step = |sim: &mut Simulator, p: &Parameters| {
@@ -996,11 +1010,14 @@ fn plant_data_select_their_own_step_matrices_and_are_checked() {
 fn timing() {
     use std::time::Instant;
     for (name, k) in [("paper-4dg.json", 40.0), ("paper-10dg.json", 250.0)] {
-        let m = grid(name);
-        let d = design(&m, k);
-        let mut sim = Simulator::new(&m);
-        let p = Parameters::from_design(&d);
-        let u = Inputs::from_microgrid(&m);
+        let Case {
+            m,
+            d,
+            mut sim,
+            p,
+            u,
+            ..
+        } = case(name, k);
         let mut s = perturbed(&d);
         let t0 = Instant::now();
         sim.step(&mut s, &p, &u, 1e-3).unwrap();
@@ -1115,11 +1132,7 @@ fn dump_trajectory_for_an_outside_cross_check() {
 
 #[test]
 fn wrong_shapes_give_errors_or_nan_outputs_never_a_panic() {
-    let m = grid("paper-4dg.json");
-    let d = design(&m, 40.0);
-    let sim = Simulator::new(&m);
-    let p = Parameters::from_design(&d);
-    let u = Inputs::from_microgrid(&m);
+    let Case { sim, p, u, .. } = case("paper-4dg.json", 40.0);
     let s = State::zeros(3, 4);
     let out = sim.outputs(&s, &p, &u);
     assert!(out.v.iter().all(|v| v.is_nan()) && out.v_avg.is_nan());
@@ -1338,11 +1351,14 @@ fn the_exact_step_is_the_zoh_product_and_step_again_repeats_it() {
 #[test]
 fn the_steady_state_with_every_layer_on_is_the_design_equilibrium() {
     for (name, k) in [("paper-4dg.json", 40.0), ("paper-10dg.json", 250.0)] {
-        let m = grid(name);
-        let d = design(&m, k);
-        let mut sim = Simulator::new(&m);
-        let p = Parameters::from_design(&d);
-        let u = Inputs::from_microgrid(&m);
+        let Case {
+            m,
+            d,
+            mut sim,
+            p,
+            u,
+            ..
+        } = case(name, k);
         let mut start = perturbed(&d);
         start.v_int.fill(0.0);
         start.z.fill(0.0);
@@ -1468,10 +1484,9 @@ fn steady_states_are_roots_in_every_mode_and_layer_set() {
 /// the reason.
 #[test]
 fn constant_power_steady_states_and_the_refusals() {
-    let m = grid("paper-4dg.json");
-    let d = design(&m, 40.0);
-    let mut sim = Simulator::new(&m);
-    let p = Parameters::from_design(&d);
+    let Case {
+        m, d, mut sim, p, ..
+    } = case("paper-4dg.json", 40.0);
     let guess = equilibrium_state(&d);
     let start = State::zeros(4, m.n_lines());
     for watts in [150.0, -150.0, 300.0] {
