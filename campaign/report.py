@@ -290,7 +290,10 @@ def write(spec: Spec, md_path: pathlib.Path | None = None, figures: pathlib.Path
         "if still outside at the next event), spread = max − min of I_ti/I_rated,i at phase ends. Modes: "
         + "; ".join(f"`{m.name}` = design `{m.design}`, control.mode {m.control}"
                     + ("" if m.secondary_applies else " (layers.secondary does not apply)") for m in spec.modes)
-        + ". Scenarios: " + "; ".join(_describe(sc) for sc in spec.scenarios) + ".\n")
+        + ". Scenarios: " + "; ".join(_describe(sc) for sc in spec.scenarios) + ". Every run is on ideal "
+        "converters (`limits.enabled = false`, the paper's model and the one the certificates are about: "
+        "a design that diverges there shows as a discard, not hidden in a converter's limit cycle); "
+        "EXPERIMENTS.md shows the converter limits.\n")
 
     L.append("## Synthesis and certificates vs N\n")
     L.append("| design | N | microgrids | designed | certified | confirmed | robust | median γ | median synthesize [s] | median secondary [s] |")
