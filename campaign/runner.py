@@ -22,8 +22,10 @@ from __future__ import annotations
 
 import contextlib
 import dataclasses
+import json
 import logging
 import os
+import pathlib
 import secrets
 import sys
 import time
@@ -170,22 +172,16 @@ def _submit_and_collect(client: Any, spec: Spec, todo: list[tuple[int, int, str]
 RUNS_LOG = "runs.jsonl"
 
 
-def log_run(folder: Any, record: dict[str, Any]) -> None:
+def log_run(folder: pathlib.Path | str, record: dict[str, Any]) -> None:
     """Append one run's record (start as Unix time, wall seconds, workers, rows written,
     finished or interrupted) to the folder's `runs.jsonl`: a campaign computed over several
     runs states its wall time as their sum (campaign.report)."""
-    import json
-    import pathlib
-
     with open(pathlib.Path(folder) / RUNS_LOG, "a") as f:
         f.write(json.dumps(record) + "\n")
 
 
-def read_runs(folder: Any) -> list[dict[str, Any]]:
+def read_runs(folder: pathlib.Path | str) -> list[dict[str, Any]]:
     """The records of `log_run` (none for a folder without a log; a torn last line is skipped)."""
-    import json
-    import pathlib
-
     path = pathlib.Path(folder) / RUNS_LOG
     if not path.exists():
         return []
