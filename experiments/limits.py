@@ -195,7 +195,7 @@ def windup_free(fmu, design, sc, res, t1):
     """The windup-free reference after an overload ending at t1 (module doc): the limited
     FMU from the physical state of `res` at t1 with the integrators at their equilibrium (0)
     and the nominal loads, until the scenario's end. Returns its overshoot above its final
-    voltages (V) and the line-inductance energy at t1 on both sides (J)."""
+    voltages (V)."""
     m = design["microgrid"]
     k = int(np.argmin(np.abs(res["t"] - t1)))
     start = from_given_start(fmu, {f"{i}.{q}0": res[f"{i}.{q}"][k] for i in ids_of(design) for q in ("V", "I_t")})
