@@ -334,3 +334,27 @@ def test_a_terminated_run_keeps_its_rows_logs_itself_and_the_rerun_finishes(tmp_
     runs = read_runs(spec.output)
     assert [r["outcome"] for r in runs] == ["interrupted", "finished"]
     assert runs[1]["rows"] == len(rows) - len(first)
+
+
+def test_campaign_runs_are_on_ideal_converters(monkeypatch):
+    """REPORT.md says every campaign run has `limits.enabled = false` (the certificates'
+    model): what campaign.scenarios.run hands to the FMU says so too."""
+    from campaign import scenarios
+    from experiments import run as xp
+
+    seen = {}
+
+    def fake(fmu, t_end, h, record, start=None, **kw):
+        seen.update(start)
+        raise RuntimeError("stop here")
+
+    monkeypatch.setattr(xp, "simulate_fmu", fake)
+
+    class FakeFmu:
+        vars = {"limits.enabled": None}
+
+    spec = spec_mod.load(SMALL)
+    design = json.loads((ROOT / "experiments" / "out" / "paper-4dg-certified-hard.design.json").read_text())
+    with pytest.raises(RuntimeError, match="stop here"):
+        scenarios.run(FakeFmu(), design, spec.scenarios[0], 1, 1, False, 1e-3)
+    assert seen["limits.enabled"] is False and seen["control.mode"] == 1
