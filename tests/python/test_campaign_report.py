@@ -17,7 +17,17 @@ from campaign import spec as spec_mod
 ROOT = pathlib.Path(__file__).resolve().parents[2]
 DCMG = ROOT / "target" / "release" / "dcmg"
 SHIPPED = ROOT / "campaign" / "REPORT.md"
-SPEC = ROOT / "campaign" / "provisional.toml"
+
+
+def _shipped_spec() -> pathlib.Path:
+    """The spec the shipped report names in its regenerate command (the provisional
+    campaign's until the default campaign's report replaces it)."""
+    m = re.search(r"-m campaign report (\S+\.toml)", SHIPPED.read_text())
+    assert m, "REPORT.md names no `campaign report <spec>` command"
+    return ROOT / m.group(1)
+
+
+SPEC = _shipped_spec()
 
 
 def test_report_regenerates_from_the_shipped_dataset(tmp_path):
