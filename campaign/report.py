@@ -284,7 +284,11 @@ def write(spec: Spec, md_path: pathlib.Path | None = None, figures: pathlib.Path
         "uncertified design is still simulated); *certified*: its `certificate.holds`; *confirmed*: the independent "
         "numpy re-check (campaign/recheck.py: spectral abscissa and H∞ norms by the Hamiltonian level-set "
         "iteration, rebuilt from the design file) agrees with the file to 1e-6 (α) / 1e-5 (H∞) and every bound "
-        "γ ≥ ‖G‖∞ holds; *robust*: `robust.holds` and α < 0, ‖G‖∞ ≤ robust.gamma at the box points. Scenario "
+        "γ ≥ ‖G‖∞ holds; *robust*: `robust.holds` and α < 0, ‖G‖∞ ≤ robust.gamma at the box points; *whole envelope*: "
+        "the robust certificate covers the whole load envelope (`robust.fraction` = 1; where it cannot, the "
+        "designer certifies a shrunk box around the nominal loads), *smallest envelope fraction* the least "
+        "such fraction among the designs, *γ_env* `robust.gamma`, the L2 gain certified over the certified "
+        "box (γ: the nominal point's). Scenario "
         "metrics after the first event, as in EXPERIMENTS.md: worst |V_i − V_ri| over DGs and phases, settling = "
         "last time any DG is outside the 1 % band of V_ri after an event (the longest over events; *not settled* "
         "if still outside at the next event), spread = max − min of I_ti/I_rated,i at phase ends. Modes: "
@@ -296,12 +300,16 @@ def write(spec: Spec, md_path: pathlib.Path | None = None, figures: pathlib.Path
         "EXPERIMENTS.md shows the converter limits.\n")
 
     L.append("## Synthesis and certificates vs N\n")
-    L.append("| design | N | microgrids | designed | certified | confirmed | robust | median γ | median synthesize [s] | median secondary [s] |")
-    L.append("|---|---|---|---|---|---|---|---|---|---|")
+    L.append("| design | N | microgrids | designed | certified | confirmed | robust | whole envelope | smallest envelope fraction | median γ_env | median γ | median synthesize [s] | median secondary [s] |")
+    L.append("|---|---|---|---|---|---|---|---|---|---|---|---|---|")
     for (design, n), rs in sorted(_by(real_design_rows, "design", "n_dgs").items(), key=lambda kv: (kv[0][0], kv[0][1])):
         robust = _fraction(rs, _robust) if any(r.get("robust_present") for r in rs) else math.nan
+        fractions = [_f(r.get("robust_fraction")) for r in rs if r.get("robust_holds")]
+        whole = _fraction(rs, lambda r: bool(r.get("robust_holds")) and _f(r.get("robust_fraction")) >= 1.0)
         L.append(f"| {design} | {n} | {len(rs)} | {_fraction(rs, _designed):.0%} | {_fraction(rs, _certified):.0%} | "
                  f"{_fraction(rs, _confirmed):.0%} | {_fmt(robust) if math.isnan(robust) else f'{robust:.0%}'} | "
+                 f"{f'{whole:.0%}' if fractions else '—'} | {_fmt(min(fractions)) if fractions else '—'} | "
+                 f"{_fmt(_quartiles([_f(r.get('robust_gamma')) for r in rs if r.get('robust_holds')])[1]) if fractions else '—'} | "
                  f"{_fmt(_quartiles([_f(r.get('cert_gamma')) for r in rs if r.get('cert_holds')])[1])} | "
                  f"{_fmt(_quartiles([_f(r.get('time_synthesize_s')) for r in rs])[1])} | "
                  f"{_fmt(_quartiles([_f(r.get('time_secondary_s')) for r in rs])[1])} |")
