@@ -3,7 +3,8 @@
 Per design recipe and N: the fraction of microgrids that were designed (`dcmg synthesize`
 wrote a design), certified (the design's `certificate.holds`), confirmed (the independent
 re-check, campaign.recheck, agrees with the file's numbers and every bound holds), robust
-(envelope designs: `robust.holds` and the box re-check confirms), and simulated cleanly
+(envelope designs: `robust.holds` and the box re-check confirms; with the share certified
+over the whole load envelope, the smallest certified fraction and γ_env), and simulated cleanly
 (every scenario ran, no fmi2Discard). γ (`certificate.gamma`, the certified bound to the
 performance output) and design time (synthesize + secondary wall time on the worker) vs N.
 Per mode and scenario variant: distributions of the worst |V − V_r| and of the settling
