@@ -191,13 +191,18 @@ def recovery(res, design, t0, t1):
                 spread_1s=float(ipu.max() - ipu.min()), t_spread=float(t[k_1s] - t1))
 
 
+def _index_at(res, t):
+    """The index of the communication point of `res` nearest to time t."""
+    return int(np.argmin(np.abs(res["t"] - t)))
+
+
 def windup_free(fmu, design, sc, res, t1):
     """The windup-free reference after an overload ending at t1 (module doc): the limited
     FMU from the physical state of `res` at t1 with the integrators at their equilibrium (0)
     and the nominal loads, until the scenario's end. Returns its overshoot above its final
     voltages (V)."""
     m = design["microgrid"]
-    k = int(np.argmin(np.abs(res["t"] - t1)))
+    k = _index_at(res, t1)
     start = from_given_start(fmu, {f"{i}.{q}0": res[f"{i}.{q}"][k] for i in ids_of(design) for q in ("V", "I_t")})
     start.update({f"{line['id']}.I0": res[f"{line['id']}.I"][k] for line in m["lines"]})
     start.update(base_loads(design))
@@ -210,7 +215,7 @@ def windup_free(fmu, design, sc, res, t1):
 
 def line_energy(res, design, t):
     """Energy in the lines' inductances at time t (J)."""
-    k = int(np.argmin(np.abs(res["t"] - t)))
+    k = _index_at(res, t)
     return float(sum(0.5 * line["l"] * res[f"{line['id']}.I"][k] ** 2 for line in design["microgrid"]["lines"]))
 
 

@@ -5,13 +5,12 @@ Run from the repository root with the README's venv:
     /work/main/.venv/bin/python -m pytest tests/python
 """
 
+import ctypes
 import dataclasses
 import json
 import pathlib
 import subprocess
 import sys
-
-import ctypes
 
 import pytest
 

@@ -59,6 +59,12 @@ def _rows(folder: pathlib.Path) -> list[dict]:
     return pa.concat_tables([t.replace_schema_metadata(None) for t in tables]).to_pylist()
 
 
+def _rows_done(lines: list[str]) -> int:
+    """Rows done in the last progress line (`campaign: K/24 rows, …`) of a run's stderr."""
+    done = [ln for ln in lines if "/24 rows" in ln]
+    return int(done[-1].split("campaign: ")[1].split("/")[0]) if done else 0
+
+
 def _same(a, b) -> bool:
     if isinstance(a, float) and isinstance(b, float):
         if math.isnan(a) and math.isnan(b):
@@ -135,8 +141,7 @@ def test_distributed_campaign_survives_a_killed_worker_and_matches_local(tmp_pat
         killed_at = None
         deadline = time.monotonic() + 300
         while proc.poll() is None and time.monotonic() < deadline:
-            done = [ln for ln in lines if "/24 rows" in ln]
-            count = int(done[-1].split("campaign: ")[1].split("/")[0]) if done else 0
+            count = _rows_done(lines)
             busy = [c for c in victim.children() if c.name() == "dcmg"]
             if killed_at is None and count >= 1 and busy:
                 assert _listening_ports_bind_loopback([p.pid for p in cluster.procs.values()])
@@ -315,8 +320,7 @@ def test_a_terminated_run_keeps_its_rows_logs_itself_and_the_rerun_finishes(tmp_
     reader.start()
     deadline = time.monotonic() + 300
     while proc.poll() is None and time.monotonic() < deadline:
-        done = [ln for ln in lines if "/24 rows" in ln]
-        if done and int(done[-1].split("campaign: ")[1].split("/")[0]) >= 2:
+        if _rows_done(lines) >= 2:
             proc.send_signal(signal.SIGTERM)
             break
         time.sleep(0.05)
