@@ -18,6 +18,15 @@
 //! to the crossing located on the cubic Hermite interpolant of g (exact for a cubic, error
 //! O(h⁴) otherwise, well inside the substep's own error), so a kink or a jump of the
 //! field at a surface costs no accuracy (Hairer I, Sec. II.6, "discontinuous equations").
+//! A substep shortened to a crossing is never stretched back to the end of the interval
+//! (the rule that avoids a sliver of a last substep applies to the controller's proposals
+//! only): the crossing is always reached first, and the interval is finished after it.
+//!
+//! **Why it stops** ([`Failure`], a typed outcome): more substeps (accepted and rejected)
+//! than the caller's cap ([`Budget::max_substeps`]); a step size below the resolution of t;
+//! or an accepted substep whose state leaves the caller's bounds ([`Budget::bound`],
+//! non-finite values included) — the state of a diverging system, caught at the substep
+//! where it happens instead of integrated on to overflow.
 //!
 //! May use: std only (the right-hand side comes in as a closure or a [`Hybrid`]).
 
@@ -68,12 +77,38 @@ pub struct Counts {
     pub events: usize,
 }
 
-/// Why an adaptive integration stopped early.
-#[derive(Debug, Clone, PartialEq)]
-pub struct Failure {
-    /// Time reached (s from the start of the interval).
-    pub t: f64,
-    pub reason: String,
+/// Why an adaptive integration stopped early (`t`: the time reached, s from the start of
+/// the interval).
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub enum Failure {
+    /// More than `cap` substeps (accepted and rejected) before the end of the interval.
+    SubstepCap { cap: usize, t: f64 },
+    /// The step-size controller asked for a substep `h` below the resolution of t.
+    StepUnderflow { t: f64, h: f64 },
+    /// An accepted substep ended with component `index` at `value`, outside its bound
+    /// (`|value| > bound[index]`, or not finite).
+    OutOfBounds { t: f64, index: usize, value: f64 },
+}
+
+impl Failure {
+    /// The time reached (s from the start of the interval).
+    pub fn t(&self) -> f64 {
+        match *self {
+            Failure::SubstepCap { t, .. }
+            | Failure::StepUnderflow { t, .. }
+            | Failure::OutOfBounds { t, .. } => t,
+        }
+    }
+}
+
+/// What an adaptive integration may spend and where its state must stay.
+#[derive(Debug, Clone, Copy)]
+pub struct Budget<'a> {
+    /// At most this many substeps (accepted and rejected) over the interval.
+    pub max_substeps: usize,
+    /// Per component, the largest |x_i| of an accepted substep (f64::INFINITY: any finite
+    /// value).
+    pub bound: &'a [f64],
 }
 
 /// A switching surface on one coordinate, `x[index] = threshold`, for [`dopri5`]: the
@@ -216,6 +251,11 @@ pub fn dopri5(
         }
     }
     let mut branches: Vec<bool> = switches.iter().map(|s| x[s.index] >= s.threshold).collect();
+    let bound = vec![f64::INFINITY; x.len()];
+    let budget = Budget {
+        max_substeps: MAX_SUBSTEPS,
+        bound: &bound,
+    };
     dopri5_hybrid(
         &mut Switched { f, switches },
         &mut branches,
@@ -223,6 +263,7 @@ pub fn dopri5(
         t_end,
         rtol,
         atol,
+        budget,
     )
 }
 
@@ -236,7 +277,7 @@ pub fn dopri5(
 /// moving across it, the mode crosses it ([`Hybrid::cross`]). A substep that starts on a
 /// surface and leaves it crosses at once and is redone; if it crossed that surface at this
 /// point already (both modes leave their side: grazing), it is halved instead. `atol` per
-/// component, `rtol` common.
+/// component, `rtol` common; `budget` the substep cap and the state's bounds ([`Failure`]).
 pub fn dopri5_hybrid<S: Hybrid>(
     sys: &mut S,
     mode: &mut S::Mode,
@@ -244,6 +285,7 @@ pub fn dopri5_hybrid<S: Hybrid>(
     t_end: f64,
     rtol: f64,
     atol: &[f64],
+    budget: Budget,
 ) -> Result<Counts, Failure> {
     let n = x.len();
     let mut counts = Counts::default();
@@ -297,23 +339,22 @@ pub fn dopri5_hybrid<S: Hybrid>(
     // the step size to resume with after a substep shortened to an event
     let mut resume: Option<f64> = None;
     while t < t_end {
-        if counts.accepted + counts.rejected >= MAX_SUBSTEPS {
-            return Err(Failure {
+        if counts.accepted + counts.rejected >= budget.max_substeps {
+            return Err(Failure::SubstepCap {
+                cap: budget.max_substeps,
                 t,
-                reason: format!("more than {MAX_SUBSTEPS} substeps"),
             });
         }
-        // land exactly on t_end; avoid a sliver of a last step
+        // land exactly on t_end; avoid a sliver of a last step, but never stretch a substep
+        // that was shortened to a crossing (`resume` is set): it would reach past the
+        // crossing again, be shortened to the same substep, and so on without end
         let remaining = t_end - t;
-        let last = h >= remaining || h * 1.01 >= remaining;
+        let last = h >= remaining || (resume.is_none() && h * 1.01 >= remaining);
         if last {
             h = remaining;
         }
         if h <= t_end * 1e-15 || !h.is_finite() {
-            return Err(Failure {
-                t,
-                reason: format!("step size underflow (h = {h:e})"),
-            });
+            return Err(Failure::StepUnderflow { t, h });
         }
         for i in 0..n {
             y[i] = x[i] + h * A21 * k1[i];
@@ -402,6 +443,17 @@ pub fn dopri5_hybrid<S: Hybrid>(
         flipped_here.clear();
         t = if last { t_end } else { t + h };
         x.copy_from_slice(&x_new);
+        if let Some(index) = x
+            .iter()
+            .zip(budget.bound)
+            .position(|(v, b)| v.is_nan() || v.abs() > *b)
+        {
+            return Err(Failure::OutOfBounds {
+                t,
+                index,
+                value: x[index],
+            });
+        }
         std::mem::swap(&mut k1, &mut k7);
         // a substep that ends on a surface, moving across it, crosses it
         for s in &surfaces {
@@ -541,6 +593,71 @@ mod tests {
         assert!(located < 1e-9, "{} vs {exact}", x[0]);
         assert!(10.0 * located < (y[0] - exact).abs() / exact);
         assert!(counts.events >= 1, "{counts:?}");
+    }
+
+    /// A crossing just before the end of the interval (within the 1 % that the controller
+    /// would otherwise stretch the last substep over): the shortened substep must stop at
+    /// the crossing, not be stretched back past it (which shortened it again, forever).
+    /// x' = 1 above and 2 below the switch (a kink): exact x(t) piecewise linear.
+    #[test]
+    fn a_crossing_in_the_last_percent_of_the_interval_is_located_and_passed() {
+        let budget = 10_000;
+        let mut located = 0;
+        for k in 0..200 {
+            // crossings at t* from 0.9900 to 0.99995 of t_end = 1
+            let t_star = 0.99 + 0.00995 * k as f64 / 199.0;
+            let mut x = [0.0];
+            let bound = [f64::INFINITY];
+            let counts = dopri5_hybrid(
+                &mut Kinked { t_star },
+                &mut false,
+                &mut x,
+                1.0,
+                1e-10,
+                &[1e-10],
+                Budget {
+                    max_substeps: budget,
+                    bound: &bound,
+                },
+            )
+            .unwrap_or_else(|e| panic!("t* = {t_star}: {e:?}"));
+            // below the switch the rate is 2: x(1) = t* + 2 (1 − t*)
+            let exact = t_star + 2.0 * (1.0 - t_star);
+            assert!(
+                (x[0] - exact).abs() < 1e-9,
+                "t* = {t_star}: {} vs {exact}",
+                x[0]
+            );
+            located += counts.events.min(1);
+        }
+        assert_eq!(located, 200, "every crossing is an event");
+    }
+
+    /// x' = 1 while x < t* (mode false), 2 after the surface x = t* (mode true).
+    struct Kinked {
+        t_star: f64,
+    }
+
+    impl Hybrid for Kinked {
+        type Mode = bool;
+        fn rhs(&mut self, _x: &[f64], after: &bool, dx: &mut [f64]) {
+            dx[0] = if *after { 2.0 } else { 1.0 };
+        }
+        fn surfaces(&self, after: &bool, out: &mut Vec<Surface>) {
+            out.clear();
+            if !*after {
+                // t* − x ≥ 0 before the crossing
+                out.push(Surface {
+                    id: 0,
+                    terms: vec![(0, -1.0)],
+                    offset: self.t_star,
+                    tol: 1e-12,
+                });
+            }
+        }
+        fn cross(&self, after: &mut bool, _id: usize, _x: &[f64]) {
+            *after = true;
+        }
     }
 
     #[test]

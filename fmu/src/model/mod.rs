@@ -515,9 +515,66 @@ pub enum ModelError {
         got: usize,
     },
     #[error("integration failed {t} s into a step of {h} s: {reason}")]
-    Diverged { t: f64, h: f64, reason: String },
+    Diverged { t: f64, h: f64, reason: Divergence },
     #[error("init.steady_state: no DC operating point: {reason}")]
     NoSteadyState { reason: String },
+}
+
+/// Why a step was given up ([`ModelError::Diverged`]; the FMU discards the step and logs
+/// this text). Only [`Divergence::SubstepCap`] and [`Divergence::StepUnderflow`] can end a
+/// step whose solution is bounded, and then only for a plant too stiff for the adaptive
+/// stepper (time constants far below a microsecond); the others are a diverging loop.
+#[derive(Debug, Clone, PartialEq, thiserror::Error)]
+pub enum Divergence {
+    /// The adaptive stepper needed more than `cap` substeps (`max(10⁴, 10⁷ · h)`, at most
+    /// 10⁶).
+    #[error(
+        "more than {cap} substeps (the cap is {per_second:e} per s of step, at least {least}): \
+         the closed loop is too stiff or diverges",
+        per_second = simulator::SUBSTEPS_PER_SECOND,
+        least = simulator::MIN_SUBSTEPS
+    )]
+    SubstepCap { cap: usize },
+    /// The adaptive stepper's step size fell to `h` (s), below the resolution of t.
+    #[error("the adaptive step size fell to {h:e} s: the closed loop is too stiff or diverges")]
+    StepUnderflow { h: f64 },
+    /// A state became NaN or infinite.
+    #[error("{state} became {value}")]
+    NonFinite { state: String, value: f64 },
+    /// A state left the physical region, `|value| > bound` = [`simulator::ABSURD`] times
+    /// its scale.
+    #[error(
+        "{state} = {value:.6e} left the physical region |{state}| <= {bound:.6e} \
+         ({absurd} x {scale}): the closed loop diverges",
+        absurd = simulator::ABSURD
+    )]
+    Absurd {
+        state: String,
+        value: f64,
+        bound: f64,
+        scale: StateScale,
+    },
+    /// The exact step's matrix exponential overflows.
+    #[error("the step's matrix exponential overflows (unstable loop or too long a step)")]
+    MatrixOverflow,
+}
+
+/// The scale of a state's physical region ([`Divergence::Absurd`]).
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum StateScale {
+    /// Voltages, integrators, shifts: v_nominal.
+    VNominal,
+    /// Converter and line currents: the largest rated current.
+    RatedCurrent,
+}
+
+impl std::fmt::Display for StateScale {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        f.write_str(match self {
+            StateScale::VNominal => "v_nominal",
+            StateScale::RatedCurrent => "the largest rated current",
+        })
+    }
 }
 
 #[cfg(test)]

@@ -12,13 +12,15 @@
 use super::closed_loop::Plant;
 use super::equations::{int_index, it_index, v_index};
 use super::expm::zoh_step_matrix;
-use super::integrate::{dopri5_hybrid, Hybrid, Surface, Switch, CPL_RTOL, MAX_SUBSTEPS};
+use super::integrate::{
+    dopri5_hybrid, Budget, Failure, Hybrid, Surface, Switch, CPL_RTOL, MAX_SUBSTEPS,
+};
 use super::limits::{
     apply_limits, beyond_current_limit, command_rows, free_offsets, Converters, LimitMode,
     LimitModel,
 };
 use super::margin::FreeBounds;
-use super::{ControlMode, Inputs, ModelError, Outputs, Parameters, State};
+use super::{ControlMode, Divergence, Inputs, ModelError, Outputs, Parameters, State, StateScale};
 use crate::microgrid::Microgrid;
 use nalgebra::{DMatrix, DVector};
 use std::sync::{Arc, OnceLock};
@@ -49,9 +51,6 @@ pub const ABSURD: f64 = 100.0;
 pub const SUBSTEPS_PER_SECOND: f64 = 1e7;
 /// The least cap on the substeps of one communication step.
 pub const MIN_SUBSTEPS: usize = 10_000;
-/// Field evaluations per substep of the Dormand–Prince pair (six new stages, one more
-/// after a switching-surface event): the cap on evaluations is this times the substep cap.
-const EVALUATIONS_PER_SUBSTEP: usize = 7;
 
 /// The cap on the substeps of a step of `h` s: `h · SUBSTEPS_PER_SECOND` within
 /// [`MIN_SUBSTEPS`] … [`MAX_SUBSTEPS`].
@@ -652,10 +651,10 @@ impl Simulator {
                 None => {
                     let key = matrix_key(Some(h), p, u);
                     let a = self.plant.matrix(p, u);
-                    let m = zoh_step_matrix(&a, h).ok_or_else(|| ModelError::Diverged {
+                    let m = zoh_step_matrix(&a, h).ok_or(ModelError::Diverged {
                         t: 0.0,
                         h,
-                        reason: "the step's matrix exponential overflows (unstable loop or too long a step)".to_string(),
+                        reason: Divergence::MatrixOverflow,
                     })?;
                     let m = Arc::new(StepMatrix::new(&m));
                     store(&mut self.steps, key, m.clone());
@@ -753,9 +752,6 @@ impl Simulator {
                 .map(|i| x[v_index(i)] >= p.cpl_v_th)
                 .collect(),
         };
-        // the substep cap: past it the field is NaN, so the integrator rejects every
-        // further trial (h shrinks tenfold each) and stops within a few dozen of them
-        let cap = max_substeps(h);
         let mut system = ClosedLoop {
             a: &a,
             c,
@@ -765,24 +761,29 @@ impl Simulator {
             v_th: p.cpl_v_th,
             limits: limits.as_ref(),
             scratch: vec![0.0; plant.n],
-            evaluations: 0,
-            max_evaluations: EVALUATIONS_PER_SUBSTEP * cap,
         };
-        let result = dopri5_hybrid(&mut system, &mut mode, &mut x, h, CPL_RTOL, &self.atol);
-        let capped = system.evaluations > system.max_evaluations;
-        // the last accepted substep's state tells the likeliest reason first
-        let beyond = self.outside(&x);
-        let counts = result.map_err(|e| ModelError::Diverged {
-            t: e.t,
+        // the substep cap, and the physical region: an accepted substep outside it ends
+        // the step at once (a diverging loop), naming the state
+        let budget = Budget {
+            max_substeps: max_substeps(h),
+            bound: &self.bound,
+        };
+        let result = dopri5_hybrid(
+            &mut system,
+            &mut mode,
+            &mut x,
             h,
-            reason: if let Some(k) = beyond {
-                self.absurd(k, x[k])
-            } else if capped {
-                format!(
-                    "more than {cap} substeps in a step of {h:e} s (the cap is {SUBSTEPS_PER_SECOND:e} per s of step, at least {MIN_SUBSTEPS}): the closed loop is too stiff or diverges"
-                )
-            } else {
-                e.reason
+            CPL_RTOL,
+            &self.atol,
+            budget,
+        );
+        let counts = result.map_err(|e| ModelError::Diverged {
+            t: e.t(),
+            h,
+            reason: match e {
+                Failure::SubstepCap { cap, .. } => Divergence::SubstepCap { cap },
+                Failure::StepUnderflow { h, .. } => Divergence::StepUnderflow { h },
+                Failure::OutOfBounds { index, value, .. } => self.absurd(index, value),
             },
         })?;
         self.x1 = x;
@@ -855,23 +856,24 @@ impl Simulator {
     }
 
     /// Why state `k` at `value` ends a step: not finite, or beyond the physical region.
-    fn absurd(&self, k: usize, value: f64) -> String {
-        let name = self.plant.state_name(k);
+    fn absurd(&self, k: usize, value: f64) -> Divergence {
+        let state = self.plant.state_name(k);
         if !value.is_finite() {
-            return format!("{name} became {value}");
+            return Divergence::NonFinite { state, value };
         }
         let plant = &self.plant;
         let current =
             (0..plant.n).any(|i| k == it_index(i)) || (0..plant.nl).any(|l| k == plant.iline(l));
-        let what = if current {
-            "the largest rated current"
-        } else {
-            "v_nominal"
-        };
-        format!(
-            "{name} = {value:.6e} left the physical region |{name}| <= {:.6e} ({ABSURD} x {what}): the closed loop diverges",
-            self.bound[k]
-        )
+        Divergence::Absurd {
+            state,
+            value,
+            bound: self.bound[k],
+            scale: if current {
+                StateScale::RatedCurrent
+            } else {
+                StateScale::VNominal
+            },
+        }
     }
 }
 
@@ -897,20 +899,12 @@ struct ClosedLoop<'a> {
     v_th: f64,
     limits: Option<&'a LimitModel>,
     scratch: Vec<f64>,
-    /// Right-hand-side evaluations so far, and the cap past which the field is NaN.
-    evaluations: usize,
-    max_evaluations: usize,
 }
 
 impl Hybrid for ClosedLoop<'_> {
     type Mode = LoopMode;
 
     fn rhs(&mut self, x: &[f64], mode: &LoopMode, dx: &mut [f64]) {
-        self.evaluations += 1;
-        if self.evaluations > self.max_evaluations {
-            dx.fill(f64::NAN);
-            return;
-        }
         let xv = nalgebra::DVectorView::from_slice(x, x.len());
         let mut d = nalgebra::DVectorViewMut::from_slice(dx, x.len());
         d.copy_from(self.c);

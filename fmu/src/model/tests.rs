@@ -1565,7 +1565,10 @@ fn a_diverging_run_is_discarded_fast_with_a_reason() {
             panic!("h = {h}: {e}")
         };
         assert!(
-            reason.contains("left the physical region") || reason.contains("substeps"),
+            matches!(
+                reason,
+                Divergence::Absurd { .. } | Divergence::NonFinite { .. }
+            ),
             "h = {h}: {reason}"
         );
         assert!(took < 1.0, "h = {h}: the discard took {took} s ({reason})");
@@ -1579,6 +1582,16 @@ fn a_diverging_run_is_discarded_fast_with_a_reason() {
     let start = std::time::Instant::now();
     let e = sim.step(&mut s, &p, &u, 1e-3).unwrap_err();
     let took = start.elapsed().as_secs_f64();
+    assert!(
+        matches!(
+            e,
+            ModelError::Diverged {
+                reason: Divergence::SubstepCap { cap: 10_000 },
+                ..
+            }
+        ),
+        "{e}"
+    );
     assert!(e.to_string().contains("more than 10000 substeps"), "{e}");
     assert!(took < 1.0, "the capped step took {took} s");
     eprintln!("stiff: failed after {took:.3} s wall: {e}");
