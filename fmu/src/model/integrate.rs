@@ -276,7 +276,11 @@ pub fn dopri5(
 /// its values and rates at both ends); once a substep ends within `tol` of a surface and
 /// moving across it, the mode crosses it ([`Hybrid::cross`]). A substep that starts on a
 /// surface and leaves it crosses at once and is redone; if it crossed that surface at this
-/// point already (both modes leave their side: grazing), it is halved instead. `atol` per
+/// point already (both modes leave their side: grazing), it is halved instead. A substep
+/// that starts beyond a surface (g < −tol: the mode was entered where the state cannot
+/// meet that surface's constraint at once) and does not move further out (g(end) ≥
+/// g(start)) is accepted: the state is returning into the mode's region, and crossing
+/// back would only bounce between two modes at one point. `atol` per
 /// component, `rtol` common; `budget` the substep cap and the state's bounds ([`Failure`]).
 pub fn dopri5_hybrid<S: Hybrid>(
     sys: &mut S,
@@ -407,6 +411,12 @@ pub fn dopri5_hybrid<S: Hybrid>(
                 continue;
             }
             let q0 = s.value(x);
+            if q0 < -s.tol && q1 >= q0 {
+                // outside already (a mode left where its neighbour's constraint cannot be
+                // met at once, e.g. a current still beyond its limit) and not moving further
+                // out: the state is on its way back in, the mode is the right one
+                continue;
+            }
             if q0 <= s.tol {
                 if !flipped_here.contains(&s.id) {
                     // already on the surface and leaving it: cross now, redo the substep
@@ -631,6 +641,69 @@ mod tests {
             located += counts.events.min(1);
         }
         assert_eq!(located, 200, "every crossing is an event");
+    }
+
+    /// A mode left while the other mode's constraint cannot be met at once, the shape of
+    /// a converter leaving its current limit while its current is still beyond it: states
+    /// (i, c); `limited` pulls i back to 1 fast (i' = −2 (i − 1)) and is left when the
+    /// command c (c' = 1) passes 0.5; `free` lets i relax slowly (i' = −10⁻³ (i − 1)) and
+    /// would enter `limited` at i = 1 from below. From i = 1.5 the exit at t = 0.5 leaves
+    /// i = 1 + 0.5 e⁻¹ > 1: the free mode starts beyond its own surface i ≤ 1, moving back
+    /// in. It must be accepted, not bounced between the two modes at that point.
+    #[test]
+    fn a_mode_entered_beyond_one_of_its_surfaces_is_kept_while_the_state_returns() {
+        struct Corner;
+        impl Hybrid for Corner {
+            type Mode = bool; // true: limited
+            fn rhs(&mut self, x: &[f64], limited: &bool, dx: &mut [f64]) {
+                dx[0] = if *limited { -2.0 } else { -1e-3 } * (x[0] - 1.0);
+                dx[1] = 1.0;
+            }
+            fn surfaces(&self, limited: &bool, out: &mut Vec<Surface>) {
+                out.clear();
+                out.push(if *limited {
+                    // 0.5 − c ≥ 0
+                    Surface {
+                        id: 0,
+                        terms: vec![(1, -1.0)],
+                        offset: 0.5,
+                        tol: 1e-12,
+                    }
+                } else {
+                    // 1 − i ≥ 0
+                    Surface {
+                        id: 1,
+                        terms: vec![(0, -1.0)],
+                        offset: 1.0,
+                        tol: 1e-12,
+                    }
+                });
+            }
+            fn cross(&self, limited: &mut bool, id: usize, _x: &[f64]) {
+                *limited = id == 1;
+            }
+        }
+        let mut x = [1.5, 0.0];
+        let mut limited = true;
+        let bound = [f64::INFINITY; 2];
+        let budget = Budget {
+            max_substeps: 10_000,
+            bound: &bound,
+        };
+        dopri5_hybrid(
+            &mut Corner,
+            &mut limited,
+            &mut x,
+            1.0,
+            1e-10,
+            &[1e-12; 2],
+            budget,
+        )
+        .unwrap();
+        let exact = 1.0 + 0.5 * (-1.0f64).exp() * (-1e-3 * 0.5f64).exp();
+        assert!(!limited, "the free mode is kept");
+        assert!((x[0] - exact).abs() < 1e-9, "{} vs {exact}", x[0]);
+        assert!((x[1] - 1.0).abs() < 1e-12);
     }
 
     /// x' = 1 while x < t* (mode false), 2 after the surface x = t* (mode true).
