@@ -9,7 +9,10 @@
 //!
 //! May use: [`crate::microgrid`].
 
+pub mod limits;
+
 use crate::microgrid::{Microgrid, MicrogridError};
+pub use limits::{AntiWindup, AntiWindupMethod, Limits};
 use nalgebra::DMatrix;
 use serde::{Deserialize, Serialize};
 use std::path::Path;
@@ -132,6 +135,9 @@ pub struct Design {
     /// The certificate over the load envelope (present when the design was made for one).
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub robust: Option<Robust>,
+    /// What is proved with the converter limits, and the designed anti-windup (optional).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub limits: Option<Limits>,
     #[serde(flatten)]
     pub extra: Extra,
 }
@@ -595,6 +601,18 @@ impl Design {
                 )
             }
         };
+        let limits = match value.as_object_mut().and_then(|o| o.remove("limits")) {
+            None | Some(serde_json::Value::Null) => None,
+            Some(block) => {
+                Some(
+                    Limits::from_value(block, "limits").map_err(|e| DesignError::Invalid {
+                        file: file.to_string(),
+                        field: e.field,
+                        message: e.message,
+                    })?,
+                )
+            }
+        };
         let mut design: Design = serde_path_to_error::deserialize(value).map_err(|e| {
             let field = e.path().to_string();
             let message = e.into_inner().to_string();
@@ -613,6 +631,7 @@ impl Design {
         })?;
         design.secondary = secondary;
         design.robust = robust;
+        design.limits = limits;
         design.check(file)?;
         Ok(design)
     }
@@ -719,6 +738,9 @@ impl Design {
         }
         if let Some(secondary) = &self.secondary {
             self.check_secondary(secondary, file)?;
+        }
+        if let Some(limits) = &self.limits {
+            limits.check(n).map_err(|e| invalid(&e.field, e.message))?;
         }
         Ok(())
     }
@@ -908,7 +930,7 @@ mod tests {
 
     /// A design document for `examples/paper-4dg.json` with placeholder numbers (the parser
     /// checks shapes and finiteness, not the equilibrium), with `secondary` as given.
-    fn document(secondary: Option<Value>) -> Value {
+    pub(super) fn document(secondary: Option<Value>) -> Value {
         let path = Path::new(env!("CARGO_MANIFEST_DIR")).join("../examples/paper-4dg.json");
         let m = Microgrid::from_path(&path).unwrap();
         let (n, l) = (m.n_dgs(), m.n_lines());
@@ -953,7 +975,7 @@ mod tests {
         })
     }
 
-    fn parse(doc: &Value) -> Result<Design, DesignError> {
+    pub(super) fn parse(doc: &Value) -> Result<Design, DesignError> {
         Design::from_json_str(&doc.to_string(), "d.json")
     }
 

@@ -18,6 +18,7 @@
 //! design gives a different GUID, and the binary refuses an FMU whose GUID it does not
 //! recompute from its own `resources/design.json`.
 
+use crate::design::limits::{AW_EXIT_FRACTION, TRACKING_TAU_MAX, TRACKING_TAU_MIN};
 use crate::design::Design;
 use std::fmt;
 
@@ -250,6 +251,8 @@ pub enum Slot {
     VIn(usize),
     /// Converter current limit i_max,i.
     IMax(usize),
+    /// The anti-windup's tracking time constant T_aw,i.
+    TAw(usize),
     /// `init.steady_state`: start in the steady state (true) or from V0, I_t0, I0.
     SteadyStart,
     /// `envelope.inside`: the load inputs lie in the design's certified envelope.
@@ -492,6 +495,7 @@ impl VariableTable {
             variables: Vec::new(),
         };
         let real = |x: f64| Some(Start::Real(x));
+        let t_aw = design.anti_windup_tracking();
 
         // Inputs.
         for (i, d) in m.dgs.iter().enumerate() {
@@ -800,6 +804,21 @@ impl VariableTable {
                 Some(0.0),
                 format!("converter current limit of {}: |I_t| <= i_max (> 0)", d.id),
                 Slot::IMax(i),
+            );
+            b.push(
+                format!("{}.T_aw", dg[i]),
+                TUNABLE_REAL,
+                Some(Unit::Second),
+                real(t_aw[i]),
+                Some(0.0),
+                format!(
+                    "anti-windup of {}: while a limit binds, the command excess e = c - u is fed back into the integrator, v' = V - V_r - e / (kI T_aw) (> 0; start: the design's limits.anti_windup, else {} |1 - kP| / |kI| within [{}, {}] s)",
+                    d.id,
+                    format_real(AW_EXIT_FRACTION),
+                    format_real(TRACKING_TAU_MIN),
+                    format_real(TRACKING_TAU_MAX)
+                ),
+                Slot::TAw(i),
             );
         }
         for (i, d) in m.dgs.iter().enumerate() {

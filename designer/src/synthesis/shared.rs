@@ -196,6 +196,7 @@ pub fn assemble(
         solver,
         secondary: None,
         robust: None,
+        limits: None,
         extra: Default::default(),
     }
 }

@@ -2,6 +2,7 @@
 //! Triple-pole local PI gains and consensus gains of 40 V/pu on every physical
 //! neighbour pair; the microgrid's converter limits, on (the FMU's default).
 
+use dcmg_fmu::design::limits::default_tracking;
 use dcmg_fmu::model::{
     ControlMode, ConverterLimits, DroopGains, Parameters, PlantData, SecondaryGains,
 };
@@ -30,6 +31,7 @@ pub fn parameters(m: &Microgrid) -> Parameters {
         a[(i, j)] = 1.0;
         a[(j, i)] = 1.0;
     }
+    let limits = ConverterLimits::from_microgrid(m, default_tracking(&kp, &ki));
     Parameters {
         v_ref: vec![m.v_nominal; n],
         kp,
@@ -45,7 +47,7 @@ pub fn parameters(m: &Microgrid) -> Parameters {
             a,
         },
         droop: DroopGains::from_microgrid(m),
-        limits: ConverterLimits::from_microgrid(m),
+        limits,
         plant: PlantData::from_microgrid(m),
     }
 }

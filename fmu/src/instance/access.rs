@@ -276,6 +276,7 @@ impl Instance {
             Slot::I0(l) => d.init.i0[l],
             Slot::VIn(i) => d.params.limits.v_in[i],
             Slot::IMax(i) => d.params.limits.i_max[i],
+            Slot::TAw(i) => d.params.limits.t_aw[i],
             Slot::Rt(i) => d.params.plant.r_t[i],
             Slot::Lt(i) => d.params.plant.l_t[i],
             Slot::Ct(i) => d.params.plant.c_t[i],
@@ -410,7 +411,7 @@ fn check_value(var: &Variable, value: &NewValue) -> Result<(), FmiError> {
                     });
                 }
             }
-            if matches!(var.slot, Slot::VIn(_) | Slot::IMax(_)) && x <= 0.0 {
+            if matches!(var.slot, Slot::VIn(_) | Slot::IMax(_) | Slot::TAw(_)) && x <= 0.0 {
                 return Err(FmiError::BelowMin {
                     name: format!("{} (strictly)", var.name),
                     min: 0.0,
@@ -504,6 +505,7 @@ fn real_slot(d: &mut Data, slot: Slot) -> Option<&mut f64> {
         Slot::LineL(l) => &mut d.params.plant.line_l[l],
         Slot::VIn(i) => &mut d.params.limits.v_in[i],
         Slot::IMax(i) => &mut d.params.limits.i_max[i],
+        Slot::TAw(i) => &mut d.params.limits.t_aw[i],
         _ => return None,
     })
 }

@@ -1065,6 +1065,38 @@ mod tests {
         assert!(matches!(e, FmiError::NotSettable { .. }), "{e}");
     }
 
+    /// `<DG>.T_aw` (s): start = the design's tracking times (here the rule), refused at 0,
+    /// tunable after initialization, and it acts: after a 0.2 s overload that limits DG1,
+    /// a slower tracking leaves DG1's integrator elsewhere.
+    #[test]
+    fn the_anti_windup_tracking_time_is_a_tunable_parameter_that_acts() {
+        let vr = |i: &Instance, name: &str| i.table().by_name(name).unwrap().value_reference;
+        let run = |t_aw: Option<f64>| {
+            let mut inst = instance();
+            let t = vr(&inst, "DG1.T_aw");
+            let e = inst.set::<Real>(&[t], &[0.0]).unwrap_err();
+            assert_eq!(e.to_string(), "DG1.T_aw (strictly) must be >= 0, got 0");
+            let loads: Vec<u32> = (1..=4)
+                .map(|i| vr(&inst, &format!("DG{i}.load.Y")))
+                .collect();
+            inst.enter_initialization_mode().unwrap();
+            let mut start = [0.0];
+            inst.get::<Real>(&[t], &mut start).unwrap();
+            assert_eq!(start[0], inst.design.anti_windup_tracking()[0]);
+            inst.exit_initialization_mode().unwrap();
+            if let Some(x) = t_aw {
+                inst.set::<Real>(&[t], &[x]).unwrap();
+            }
+            inst.set::<Real>(&loads, &[0.6; 4]).unwrap();
+            inst.do_step(0.0, 0.2).unwrap();
+            let mut v = [0.0];
+            inst.get::<Real>(&[vr(&inst, "DG1.v")], &mut v).unwrap();
+            v[0]
+        };
+        let (rule, slow) = (run(None), run(Some(0.5)));
+        assert!((rule - slow).abs() > 1e-6, "{rule} vs {slow}");
+    }
+
     #[test]
     fn fmu_states_restore_the_instance_and_foreign_handles_are_refused() {
         let mut inst = in_phase(Phase::StepComplete).unwrap();

@@ -5,7 +5,7 @@
 //!   stop_defined:u8 stop:f64 n_dgs:u32 n_lines:u32
 //!   load_y[N] load_i[N] load_p[N] w_v[N] w_c[N] w_line[L] layers:u8
 //!   v_ref[N] kp[N] ki[N] kc[N] k[N*N] (row-major) i_s:f64 mode:u8 cpl_v_th:f64
-//!   limits_enabled:u8 v_in[N] i_max[N] r_t[N] l_t[N] c_t[N] line_r[L] line_l[L]
+//!   limits_enabled:u8 v_in[N] i_max[N] t_aw[N] r_t[N] l_t[N] c_t[N] line_r[L] line_l[L]
 //!   steady_state:u8 v0[N] it0[N] i0[L] state_len:u32 state[state_len]
 //!   negative_y[N]:u8 (0/1: was the last load.Y set negative)
 //!   envelope_inside:u8 (0/1: the envelope.inside output)
@@ -29,7 +29,7 @@ use crate::variables::{fnv1a_64, CONTROL_MODE_ITEMS};
 /// Serialized FMU states start with these bytes.
 pub const SERIAL_MAGIC: &[u8; 8] = b"DCMGFMU\x01";
 /// The serialization format this binary writes and reads.
-pub const SERIAL_VERSION: u32 = 2;
+pub const SERIAL_VERSION: u32 = 3;
 
 /// The bytes of a snapshot of the FMU with this GUID.
 pub(super) fn encode(guid: &str, d: &Data) -> Vec<u8> {
@@ -79,6 +79,7 @@ pub(super) fn encode(guid: &str, d: &Data) -> Vec<u8> {
     b.push(u8::from(p.limits.enabled));
     f(&mut b, &p.limits.v_in);
     f(&mut b, &p.limits.i_max);
+    f(&mut b, &p.limits.t_aw);
     let pd = &p.plant;
     for xs in [&pd.r_t, &pd.l_t, &pd.c_t, &pd.line_r, &pd.line_l] {
         f(&mut b, xs);
@@ -247,11 +248,13 @@ pub(super) fn decode(bytes: &[u8], guid: &str, design: &Design) -> Result<Data, 
     };
     params.limits.v_in = r.vec(n, "v_in")?;
     params.limits.i_max = r.vec(n, "i_max")?;
+    params.limits.t_aw = r.vec(n, "T_aw")?;
     if let Some(bad) = params
         .limits
         .v_in
         .iter()
         .chain(&params.limits.i_max)
+        .chain(&params.limits.t_aw)
         .find(|x| **x <= 0.0)
     {
         return Err(format!("converter limit {bad} is not > 0"));
@@ -346,6 +349,7 @@ mod tests {
         data.params.limits.enabled = false;
         data.params.limits.v_in[2] = 97.5;
         data.params.limits.i_max[0] = 12.25;
+        data.params.limits.t_aw[1] = 2.5e-3;
         data.params.plant.l_t[2] = 0.02;
         data.params.plant.line_r[3] = 0.5;
         data.init.steady_state = false;

@@ -43,30 +43,95 @@
 //! linear loads) and continued analytically beyond its surfaces while a substep is
 //! integrated in it.
 //!
-//! # Anti-windup: back-calculation, and droop's headroom gate
+//! # Anti-windup: back-calculation with a designed tracking time, and droop's headroom gate
 //!
 //! While a limit binds, the command excess `e_i = c_i − u_i^a` is fed back into the
 //! integrators that reach c_i (Åström & Hägglund, *Advanced PID Control*, 2006, §3.5,
-//! "back-calculation"), with the tracking time constant `T_t,i = η |kP_i / kI_i|`, a fraction
-//! η = [`TRACKING_RATIO`] of the PI's integral time (clamped to [[`TRACKING_TAU_MIN`],
-//! [`TRACKING_TAU_MAX`]]; the choice of η is explained below):
+//! "back-calculation"), with the tracking time constant T_aw,i (the parameter
+//! `<DG>.T_aw`, s; its design below):
 //!
 //! ```text
-//!   v_i' = s_L (V_i − V*_ri) − e_i / (β_v,i T_t,i)                 β_v,i = ∂c_i/∂v_i = s_L kI_i
-//!   z_i' = −s_2 k e_sh,i − (ρ_i − (1/N) Σ_j ρ_j),  ρ_i = e_i / (β_z,i T_t,i),  β_z,i = ∂c_i/∂z_i
+//!   v_i' = s_L (V_i − V*_ri) − e_i / (β_v,i T_aw,i)         β_v,i = ∂c_i/∂v_i = s_L kI_i      (L1)
+//!   z_i' = −s_2 k e_sh,i − (ρ_i − (1/N) Σ_j ρ_j),  ρ_i = e_i / (β_z,i T_aw,i),  β_z,i = ∂c_i/∂z_i   (L2)
 //! ```
 //!
 //! (a term is absent where its β is 0 or the state has no dynamics: layer off, the other
-//! control mode). Each term moves c_i towards u_i^a at the rate 1/T_t. Droop's common
+//! control mode). Each term moves c_i towards u_i^a at the rate 1/T_aw. Droop's common
 //! restoration integrator runs in proportion to the DGs' remaining current headroom,
 //!
 //! ```text
-//!   δ' = s_G k_avg (V_nom − V_avg) · (1/N) Σ_i φ_i,   φ_i = clamp((i_max,i − |I_ti|) / (ε i_max,i), 0, 1)
+//!   δ' = s_G k_avg (V_nom − V_avg) · (1/N) Σ_i φ_i,   φ_i = clamp((i_max,i − |I_ti|) / (ε_b i_max,i), 0, 1)
 //! ```
 //!
-//! (ε = [`HEADROOM_BAND`]; φ_i = 1 below `(1 − ε) i_max`, falls linearly to 0 at the limit):
-//! the shared reference rises only while some converter can still deliver more current.
-//! Why these and not conditional integration (freezing an integrator while a limit binds):
+//! (ε_b = [`HEADROOM_BAND`]; φ_i = 1 below `(1 − ε_b) i_max`, falls linearly to 0 at the
+//! limit): the shared reference rises only while some converter can still deliver more
+//! current.
+//!
+//! ## The tracking time, designed ([`crate::design::limits::default_tracking`])
+//!
+//! T_aw decides how far the command stands above what a current-limited converter applies,
+//! and with it how long the converter stays limited once the overload ends.
+//!
+//! *At rest in the limit.* In mode high the current is held at i_max and u^a = u^+ = V +
+//! R_t i_max − w_c, so e = c − u^+. The local layer gives c the V-coefficient kP (u_S's
+//! V*_r does not depend on V), and by (L1) kI v' = kI (V − V*_r) − e/T_aw, so
+//!
+//! ```text
+//!   e' = −e / T_aw + kI (V − V*_r) + (kP − 1) V' + r(t)                                    (L3)
+//! ```
+//!
+//! (r: the rest of c' — the neighbours' currents through the consensus, the secondary
+//! shift — small while the neighbours are limited too). Held in the limit (V' = 0, r = 0):
+//!
+//! ```text
+//!   e_0 = T_aw kI (V − V*_r) = T_aw |kI| (V*_r − V)       (kI < 0; V sags below V*_r)       (L4)
+//! ```
+//!
+//! *After the overload.* When the load falls below what i_max feeds, the limited converter
+//! charges C_t: V' ≈ ΔI/C_t > 0, and by (L3) e falls at |1 − kP| V' (the command falls with
+//! kP < 0 as V rises, the holding voltage u^+ rises with V), against which −e/T_aw and
+//! kI (V − V*_r) are small while it lasts. The converter stays limited until e = 0 (its exit
+//! surface c = u^+), i.e. while the voltage rises by
+//!
+//! ```text
+//!   ΔV_exit = e_0 / |1 − kP| = (T_aw |kI| / |1 − kP|) · (V*_r − V)                        (L5)
+//! ```
+//!
+//! and all that while it feeds i_max into the lighter load: ΔV_exit adds to the voltage
+//! overshoot, on top of what the converters' own limits allow. After the exit the command
+//! falls below 0 and the converter applies u = 0, the least a buck converter can: its
+//! current falls at `L_t I_t' = −V − R_t I_t`, and no anti-windup makes it fall faster
+//! (ideal converters apply tens of volts *below* 0 there).
+//!
+//! *The rule.* Asking the anti-windup to add at most a fraction ε of the overload's sag,
+//!
+//! ```text
+//!   T_aw,i = ε |1 − kP_i| / |kI_i|,     ε = AW_EXIT_FRACTION = 0.05,     clamped to [τ_c, 1 s]   (L6)
+//! ```
+//!
+//! (L5) assumes the exit is fast against T_aw: t_exit = ΔV_exit C_t / ΔI, on paper-4dg
+//! 0.05 · 2.5 V · 2.2 mF / 12 A ≈ 23 µs against T_aw ≈ 0.85 ms. The floor τ_c
+//! ([`CURRENT_LOOP_TAU`], [`TRACKING_TAU_MIN`]) is the averaged model's current-loop time:
+//! a controller state of the converter is not made faster than the model's fastest
+//! converter dynamics. The ceiling [`TRACKING_TAU_MAX`] = 1 s covers kI → 0 (and with
+//! kI = 0, β_v = 0: no tracking of v at all). A design may carry its own T_aw
+//! (`limits.anti_windup.t_aw`, [`crate::design::AntiWindup`]); they are the parameters'
+//! start values instead of (L6).
+//!
+//! *What it leaves.* By (L4) the integral part rests η P below the applied voltage, with
+//! P = kP (V − V*_r) the proportional part and η = T_aw |kI/kP| = ε |1 − kP|/|kP| ≈ ε: once
+//! the converter leaves its limit with V still below V*_r, the PI recovers from that
+//! voltage error as from any other (the integral fills in while V < V*_r). A rule of thumb
+//! before, T_t = |kP/kI| / 2 (η = 1/2), made the voltage climb half the sag before the exit:
+//! after the beyond-rating release 4.45 V above V_r on paper-4dg against 3.64 V with (L6),
+//! and 3.55 V with T_aw → 0 (u = 0 on every converter from the first step after the release
+//! to the peak): the floor the converters' limits leave, which (L6) reaches within ε.
+//!
+//! ## Why back-calculation, not conditional integration
+//!
+//! Conditional integration (freezing an integrator while a limit binds) holds the integral
+//! where the overload found it, so the command stands P_0 (η = 1) above the holding voltage:
+//! the worst exit delay of (L5). Besides:
 //!
 //! * The field stays **continuous** across every surface by which a mode is *left*: e_i = 0
 //!   on `c = 0`, `c = v_in` and on the exits of the current limit (`c_sat = u^±` there), and
@@ -76,21 +141,11 @@
 //!   through the limit) the state slides along the surface: an event-located integrator
 //!   chatters there. The only jump left is at the *entry* of the current limit, where the
 //!   constraint catches the state; it is left again only through the continuous exit.
+//!   (Where a limit could not be held — "high, floor", "low, ceiling" — the exit may come
+//!   with the current still beyond the limit; the free converter then brings it back, and
+//!   the stepper keeps the free mode while it returns: integrate.rs.)
 //! * The states stay **bounded** whatever the overload: the tracking term balances the
-//!   integrand at a finite excess (`e_i = β_v T_t (V_i − V*_ri)` at rest), and δ stops when
-//!   every current is at its limit. With `T_t = η kP/kI`, `kI T_t = η kP`: at rest in the
-//!   limit the excess is η times the proportional part P_i = kP_i (V_i − V*_ri) of the
-//!   command, so the integral part sits (1 − η) P_i *below* what the converter applies.
-//!   η = 1 would be the "bumpless" state (the DG leaves the current limit only when its
-//!   voltage is back at V*_ri, with its current still at i_max, and that current then
-//!   overshoots the voltage); with η < 1 the command falls to the holding voltage while the
-//!   voltage is still recovering, the current starts to fall earlier, and the overshoot
-//!   after an overload shrinks. η = 1/2 (Åström & Hägglund advise T_t below the integral
-//!   time) halves the excess at rest; measured through the FMU (EXPERIMENTS.md, converter
-//!   limits) it brings the overshoot after the paper's beyond-rating sequence from
-//!   1.5× to 0.9–1.0× the ideal converters' on both paper grids. Much faster tracking
-//!   (T_t ≤ 3 ms, a few τ_c) made the event-located integrator stall in a near short
-//!   circuit, hence the floor [`TRACKING_TAU_MIN`] = 10 τ_c.
+//!   integrand at the finite excess (L4), and δ stops when every current is at its limit.
 //! * The secondary layer's tracking is **zero-sum** (ρ minus its mean), so Σ z_i stays
 //!   invariant and the mean reference is the same after an overload as before it (a
 //!   tracking of z_i alone would leave a permanent offset, since nothing restores Σ z).
@@ -116,6 +171,7 @@ use super::closed_loop::Plant;
 use super::equations::{int_index, it_index, v_index};
 use super::integrate::Surface;
 use super::{ModelError, Parameters};
+use crate::design::Design;
 use crate::microgrid::Microgrid;
 use nalgebra::{DMatrix, DVector};
 
@@ -123,16 +179,10 @@ use nalgebra::{DMatrix, DVector};
 /// attracts with `(I_t − i_max)' = −(I_t − i_max)/τ_c`.
 pub const CURRENT_LOOP_TAU: f64 = 5e-4;
 
-/// The back-calculation's tracking time constant as a fraction η of the PI's integral
-/// time: T_t = η |kP/kI| (module documentation).
-pub const TRACKING_RATIO: f64 = 0.5;
+pub use crate::design::limits::{AW_EXIT_FRACTION, TRACKING_TAU_MAX, TRACKING_TAU_MIN};
 
-/// Bounds of the back-calculation's tracking time constant T_t = η |kP/kI| (s). The lower
-/// bound is ten times the current loop's τ_c: a tracking faster than that would fight the
-/// current loop at the limit's exit surface (with T_t ≤ 3 ms the event-located integrator
-/// stalled, step size underflow, in the 10-DG near short circuit; 5 ms and above do not).
-pub const TRACKING_TAU_MIN: f64 = 10.0 * CURRENT_LOOP_TAU;
-pub const TRACKING_TAU_MAX: f64 = 1.0;
+// the rule's floor is the current loop's time (L6)
+const _: () = assert!(TRACKING_TAU_MIN == CURRENT_LOOP_TAU);
 
 /// Width ε of the current-headroom band (fraction of i_max) over which droop's common
 /// restoration δ stops: see the module documentation.
@@ -141,7 +191,8 @@ pub const HEADROOM_BAND: f64 = 0.05;
 /// Relative event tolerance of the limit surfaces (of v_in for voltages, i_max for currents).
 const EVENT_TOL: f64 = 1e-9;
 
-/// The converters' limits (parameters `limits.enabled`, `<DG>.v_in`, `<DG>.i_max`).
+/// The converters' limits and their anti-windup (parameters `limits.enabled`,
+/// `<DG>.v_in`, `<DG>.i_max`, `<DG>.T_aw`).
 #[derive(Debug, Clone, PartialEq)]
 pub struct ConverterLimits {
     /// false: ideal converters (u and I_t unbounded, the paper's model).
@@ -150,21 +201,37 @@ pub struct ConverterLimits {
     pub v_in: Vec<f64>,
     /// Converter current limits i_max,i (A): |I_ti| ≤ i_max,i.
     pub i_max: Vec<f64>,
+    /// The back-calculation's tracking time constants T_aw,i (s, > 0; (L1), (L2)).
+    pub t_aw: Vec<f64>,
 }
 
 impl ConverterLimits {
-    /// Enabled, with the microgrid file's `v_in`, `i_max` (or FORMAT.md's defaults).
-    pub fn from_microgrid(m: &Microgrid) -> ConverterLimits {
+    /// Enabled, with the microgrid file's `v_in`, `i_max` (or FORMAT.md's defaults) and the
+    /// tracking time constants `t_aw` (s, one per DG).
+    pub fn from_microgrid(m: &Microgrid, t_aw: Vec<f64>) -> ConverterLimits {
         ConverterLimits {
             enabled: true,
             v_in: (0..m.n_dgs()).map(|i| m.v_in(i)).collect(),
             i_max: (0..m.n_dgs()).map(|i| m.i_max(i)).collect(),
+            t_aw,
         }
     }
 
-    /// Refuse non-finite or non-positive limits, naming `<DG>.v_in` / `<DG>.i_max`.
+    /// The design's limits: the microgrid's, with the design's anti-windup
+    /// (`limits.anti_windup.t_aw`) or else the rule (L6) at the design's local gains
+    /// ([`Design::anti_windup_tracking`]).
+    pub fn from_design(d: &Design) -> ConverterLimits {
+        Self::from_microgrid(&d.microgrid, d.anti_windup_tracking())
+    }
+
+    /// Refuse non-finite or non-positive limits, naming `<DG>.v_in` / `<DG>.i_max` /
+    /// `<DG>.T_aw`.
     pub(crate) fn check(&self, dg_ids: &[String]) -> Result<(), ModelError> {
-        for (name, values) in [("v_in", &self.v_in), ("i_max", &self.i_max)] {
+        for (name, values) in [
+            ("v_in", &self.v_in),
+            ("i_max", &self.i_max),
+            ("T_aw", &self.t_aw),
+        ] {
             if values.len() != dg_ids.len() {
                 return Err(ModelError::BadLength {
                     name: name.to_string(),
@@ -513,7 +580,7 @@ pub(crate) struct LimitModel {
     /// κ_i and κ0_i: c_i(x) = κ_iᵀ x + κ0_i.
     command: Vec<Vec<(usize, f64)>>,
     command0: Vec<f64>,
-    /// Back-calculation gains 1/(β T_t) per DG (0: no tracking) for v_i and z_i.
+    /// Back-calculation gains 1/(β T_aw) per DG (0: no tracking) for v_i and z_i.
     track_v: Vec<f64>,
     track_z: Vec<f64>,
     /// Indices of z_1 and δ in the state vector.
@@ -544,9 +611,7 @@ impl LimitModel {
         };
         let (mut track_v, mut track_z) = (vec![0.0; n], vec![0.0; n]);
         for i in 0..n {
-            let t_t = (TRACKING_RATIO * p.kp[i] / p.ki[i])
-                .abs()
-                .clamp(TRACKING_TAU_MIN, TRACKING_TAU_MAX);
+            let t_t = p.limits.t_aw[i];
             let gain = |beta: f64, dynamic: bool| {
                 if beta != 0.0 && dynamic {
                     1.0 / (beta * t_t)

@@ -132,7 +132,7 @@ mod steady;
 
 pub use integrate::CPL_RTOL;
 pub use limits::{
-    ConverterLimits, CURRENT_LOOP_TAU, HEADROOM_BAND, TRACKING_RATIO, TRACKING_TAU_MAX,
+    ConverterLimits, AW_EXIT_FRACTION, CURRENT_LOOP_TAU, HEADROOM_BAND, TRACKING_TAU_MAX,
     TRACKING_TAU_MIN,
 };
 pub use simulator::{Simulator, StepStats};
@@ -365,7 +365,7 @@ pub struct Parameters {
     pub secondary: SecondaryGains,
     /// The droop baseline's parameters.
     pub droop: DroopGains,
-    /// The converters' voltage and current limits (`limits.rs`).
+    /// The converters' voltage and current limits and their anti-windup (`limits.rs`).
     pub limits: ConverterLimits,
     /// The simulated plant (fixed parameters).
     pub plant: PlantData,
@@ -387,7 +387,7 @@ impl Parameters {
             cpl_v_th: 0.7 * d.microgrid.v_nominal,
             secondary: SecondaryGains::from_design(d),
             droop: DroopGains::from_microgrid(&d.microgrid),
-            limits: ConverterLimits::from_microgrid(&d.microgrid),
+            limits: ConverterLimits::from_design(d),
             plant: PlantData::from_microgrid(&d.microgrid),
         }
     }

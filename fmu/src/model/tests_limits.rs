@@ -9,17 +9,19 @@ use super::equations::{int_index, it_index, v_index};
 use super::limits::{DgMode, LimitMode, LimitModel};
 use super::tests::{assert_agree_with, design, grid, ideal, rel_err};
 use super::*;
+use crate::design::limits::default_tracking;
 use crate::design::Design;
 use crate::microgrid::Microgrid;
 
 /// The test design with the local gains of the designer's certified paper-4dg design
-/// (kP ≈ −34, kI ≈ −490: a 1 V sag asks for 34 V more, so the command saturates early)
-/// and weak consensus gains.
+/// (kP ≈ −34, kI ≈ −490: a 1 V sag asks for 34 V more, so the command saturates early),
+/// weak consensus gains, and the anti-windup's rule at these gains.
 fn strong(m: &Microgrid) -> (Design, Parameters) {
     let d = design(m, 1.0);
     let mut p = Parameters::from_design(&d);
     p.kp = vec![-34.0; m.n_dgs()];
     p.ki = vec![-490.0; m.n_dgs()];
+    p.limits.t_aw = default_tracking(&p.kp, &p.ki);
     (d, p)
 }
 
@@ -105,6 +107,12 @@ fn far_from_the_limits_the_limited_model_is_the_exact_step_bit_for_bit() {
     }
 }
 
+/// From 0 V the converters hold the inrush at i_max; with the anti-windup's rule the
+/// command leaves the limit as soon as the voltage no longer needs it, so the voltages
+/// come up without overshooting V_r (the rule of thumb T = |kP/kI|/2 before overshot
+/// 0.7 V on paper-4dg), and the integrators' remaining deficit is recovered at the PI's own
+/// pace: these weak gains' integral time |kP/kI| ≈ 70 ms leaves the last 0.05 V for about
+/// 0.5 s (limits.rs, "What it leaves").
 #[test]
 fn a_start_up_from_zero_holds_the_inrush_at_i_max_and_respects_every_limit() {
     for name in ["paper-4dg.json", "paper-10dg.json"] {
@@ -114,14 +122,19 @@ fn a_start_up_from_zero_holds_the_inrush_at_i_max_and_respects_every_limit() {
         let mut sim = Simulator::new(&m);
         let mut s = State::zeros(m.n_dgs(), m.n_lines());
         let (mut seen_current, mut seen_voltage) = (false, false);
-        for k in 0..300 {
+        let mut overshoot: f64 = 0.0;
+        for k in 0..600 {
             sim.step(&mut s, &p, &u, 1e-3).unwrap();
             let out = sim.outputs(&s, &p, &u);
             assert_within_limits(&out, &p, 1e-9, &format!("{name} step {k}"));
             seen_current |= out.limit.contains(&2);
             seen_voltage |= out.limit.contains(&1);
+            for i in 0..m.n_dgs() {
+                overshoot = overshoot.max(s.v[i] - d.equilibrium.v_ref[i]);
+            }
         }
         assert!(seen_current && seen_voltage, "{name}");
+        assert!(overshoot < 0.1, "{name}: overshoot {overshoot} V");
         // the layers take over: back at the references, every DG free
         let out = sim.outputs(&s, &p, &u);
         assert!(out.limit.iter().all(|&l| l == 0), "{name}: {:?}", out.limit);
@@ -347,7 +360,16 @@ fn the_integrators_stay_bounded_through_an_overload_and_recover() {
         eprintln!(
             "overload {mode:?} secondary {secondary}: back within 1 % after {last_outside:.3} s"
         );
-        assert!(last_outside < 0.5, "{mode:?} {secondary}: {last_outside}");
+        // droop's recovery follows its restoration, k_avg = 5 1/s: three of its time
+        // constants; the paper's controller within 0.5 s
+        let allowed = match mode {
+            ControlMode::Droop => 3.0 / p.droop.k_avg,
+            ControlMode::Dissipativity => 0.5,
+        };
+        assert!(
+            last_outside < allowed,
+            "{mode:?} {secondary}: {last_outside}"
+        );
     }
 }
 
