@@ -31,10 +31,20 @@
 //! which the FMU's tests check. The state
 //! index helpers ([`v_index`], …) serve the FMU's absolute state vector too.
 //!
-//! May use: [`crate::microgrid`], the parent's [`super::SecondaryGains`].
+//! [`SaturatedLoop`] (module `saturated`) is the same error system with the converters'
+//! limits and the anti-windup: the unlimited command as rows of the error state, the
+//! saturation bounds at the design's equilibrium, and the excess's entry into the
+//! converter rows and the integrators — what a certificate of the limited loop needs.
+//!
+//! May use: [`crate::microgrid`], the parent's [`super::SecondaryGains`]; `saturated` also
+//! [`crate::design`] and the parent's [`super::ConverterLimits`].
 
 use crate::microgrid::Microgrid;
 use nalgebra::{DMatrix, DVector};
+
+mod saturated;
+pub(crate) use saturated::command_row;
+pub use saturated::{ConverterMode, SaturatedLoop};
 
 /// Index of DG i's voltage error Ṽ_i in the error state (and of V_i in the FMU's state
 /// vector, whose first 3N + L entries follow the same order).

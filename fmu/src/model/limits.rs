@@ -168,7 +168,7 @@
 //! (plant data), [`super::integrate`] (the surface type).
 
 use super::closed_loop::Plant;
-use super::equations::{int_index, it_index, v_index};
+use super::equations::{command_row, int_index, it_index, v_index};
 use super::integrate::Surface;
 use super::{ModelError, Parameters};
 use crate::design::Design;
@@ -394,7 +394,8 @@ impl Kind {
 }
 
 /// The command rows κ_i (sparse, exact zeros dropped) of `x' = A x + c`: see the module
-/// documentation. Plant data are read through [`plant_rl`] only.
+/// documentation ([`super::equations::command_row`], with the simulated plant's R_t, L_t,
+/// read through [`plant_rl`] only).
 pub(crate) fn command_rows(
     plant: &Plant,
     p: &Parameters,
@@ -403,19 +404,7 @@ pub(crate) fn command_rows(
     (0..plant.n)
         .map(|i| {
             let (r_t, l_t) = plant_rl(p, i);
-            let (iv, it) = (v_index(i), it_index(i));
-            (0..a.ncols())
-                .filter_map(|j| {
-                    let mut k = l_t * a[(it, j)];
-                    if j == iv {
-                        k += 1.0;
-                    }
-                    if j == it {
-                        k += r_t;
-                    }
-                    (k != 0.0).then_some((j, k))
-                })
-                .collect()
+            command_row(a, i, r_t, l_t)
         })
         .collect()
 }

@@ -517,3 +517,100 @@ fn a_steady_state_beyond_a_limit_is_refused() {
         "the unlimited point is beyond: {x:?}"
     );
 }
+
+/// The saturated loop exposed to designers ([`equations::SaturatedLoop`], error
+/// coordinates, (S1)–(S3)) is the simulator's limited right-hand side: at random states
+/// around the design's equilibrium — currents on their limits, commands saturated at 0 or
+/// v_in, free — with disturbances, its modes are the simulator's and its field equals the
+/// simulator's unlimited field (term by term, [`Simulator::derivative`]) turned into the
+/// limited one by the limit model, for every error state. The design carries strong local
+/// gains with current feedback and consensus, so every mode is drawn.
+#[test]
+fn the_exposed_saturated_loop_reproduces_the_simulators_limited_field() {
+    use super::equations::{ConverterMode, SaturatedLoop};
+    for name in ["paper-4dg.json", "paper-10dg.json"] {
+        let m = grid(name);
+        let n = m.n_dgs();
+        let mut d = design(&m, 1.0);
+        for (i, g) in d.local.iter_mut().enumerate() {
+            g.kp = -34.0 - i as f64;
+            g.ki = -490.0 + 7.0 * i as f64;
+            g.kc = Some(-2.0);
+        }
+        let p = Parameters::from_design(&d);
+        let sim = Simulator::new(&m);
+        let mut u = Inputs::from_microgrid(&m);
+        let mut seed = 11u64;
+        let mut next = || {
+            seed = seed
+                .wrapping_mul(6364136223846793005)
+                .wrapping_add(1442695040888963407);
+            (seed >> 11) as f64 / (1u64 << 53) as f64 - 0.5
+        };
+        for i in 0..n {
+            u.w_c[i] = 0.4 * next();
+            u.w_v[i] = 0.2 * next();
+        }
+        for l in 0..m.n_lines() {
+            u.w_line[l] = 0.1 * next();
+        }
+        let mut w = Vec::new();
+        for i in 0..n {
+            w.extend_from_slice(&[u.w_v[i], u.w_c[i]]);
+        }
+        w.extend_from_slice(&u.w_line);
+        let exposed = SaturatedLoop::new(&d, &m.load_conductance(), &p.limits);
+        let (a, c) = sim.linear_part(&p, &u).unwrap();
+        let lm = LimitModel::new(sim.plant(), &p, &u.w_c, &a, &c);
+        let ne = 3 * n + m.n_lines();
+        let mut seen = std::collections::HashSet::new();
+        for _ in 0..500 {
+            let mut s = equilibrium(&d);
+            for i in 0..n {
+                s.v[i] += 8.0 * next();
+                s.v_int[i] += 0.2 * next();
+                let i_max = p.limits.i_max[i];
+                s.i_t[i] = if next() > 0.1 {
+                    i_max * if next() > 0.0 { 1.0 } else { -1.0 }
+                } else {
+                    2.0 * i_max * next()
+                };
+            }
+            for l in 0..m.n_lines() {
+                s.i_line[l] += 2.0 * next();
+            }
+            let x = s.to_vec();
+            let eq = equilibrium(&d).to_vec();
+            let xe: Vec<f64> = (0..ne).map(|k| x[k] - eq[k]).collect();
+            let modes = lm.modes(&x);
+            let exposed_modes: Vec<ConverterMode> =
+                (0..n).map(|i| exposed.mode_of(i, &xe, u.w_c[i])).collect();
+            for (i, (&mode, &exposed_mode)) in modes.dg.iter().zip(&exposed_modes).enumerate() {
+                let want = match mode {
+                    DgMode::Free => ConverterMode::Free,
+                    DgMode::Above => ConverterMode::Ceiling,
+                    DgMode::Below => ConverterMode::Floor,
+                    DgMode::High | DgMode::HighFloor => ConverterMode::High,
+                    DgMode::Low | DgMode::LowCeiling => ConverterMode::Low,
+                };
+                assert_eq!(exposed_mode, want, "{name} DG{i}");
+                seen.insert(want as u8);
+            }
+            let mut dx = sim.derivative(&x, &p, &u).unwrap();
+            let mut scratch = vec![0.0; n];
+            lm.limit_field(&x, &modes, &mut scratch, &mut dx);
+            let got = exposed.field(&xe, &w, &exposed_modes);
+            // the same sums in another order: rounding of the largest terms
+            let scale = dx[..ne].iter().fold(1.0f64, |m, v| m.max(v.abs()));
+            for k in 0..ne {
+                assert!(
+                    (got[k] - dx[k]).abs() <= 1e-9 * scale,
+                    "{name} state {k}: exposed {} vs simulator {} ({modes:?})",
+                    got[k],
+                    dx[k]
+                );
+            }
+        }
+        assert_eq!(seen.len(), 5, "{name}: every mode drawn");
+    }
+}
