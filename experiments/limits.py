@@ -31,6 +31,18 @@ with every integrator at its equilibrium, i.e. the best any anti-windup could le
 behind. Its overshoot is what the physics of that state gives; an overshoot ≤ 1.5 × the
 larger of the two references is recorded as `no_windup`.
 
+The release after the beyond-rating sequence of issue 22 (`release_recovery`): +3 A per DG
+at 0.5 s, Y_L × 2 at 1.5 s, both restored at 3.0 s, from the steady state, h = 1e-4: the
+largest |V − V_r| in the 2 s after the release, limits on (the designed anti-windup,
+fmu/src/model/limits.rs (L6)) against the ideal converters, the time until every voltage is
+back in [v_min, v_max] for good, and the *saturation floor*: the limited FMU with every
+`<DG>.T_aw` at 1e-5 s, whose converters apply u = 0 from the first step after the release
+until their currents have fallen to the new loads, the least voltage a buck converter can
+apply; no controller of these converters pulls the currents down faster, while ideal
+converters apply tens of volts below 0. When every DG is current-limited during the
+overload, the largest deviation is the overload's own sag at the release (the loads
+demand more than Σ i_max), which no controller changes either.
+
 Used by experiments/run.py (section "Converter limits") and tests/python/test_experiments.py.
 """
 
@@ -49,6 +61,11 @@ RECOVERY_S = 0.5
 OVERSHOOT_RATIO = 1.5
 OVERSHOOT_FLOOR = 1e-4  # of v_nominal
 LIMIT_TOL = 0.01
+# the release recovery (issue 22): its step, its targets, the floor's tracking time
+RELEASE_H = 1e-4
+RELEASE_RATIO = 1.2
+BAND_RETURN_S = 0.1
+FLOOR_T_AW = 1e-5
 
 
 @dataclasses.dataclass
@@ -134,6 +151,79 @@ def run_pair(fmu, design, sc):
         start = {**sc.start, "limits.enabled": on}
         out[on] = simulate(fmu, sc.t_end, H, record(design), start=start, events=sc.events)
     return out
+
+
+def release_recovery(fmu, design, h=RELEASE_H):
+    """The issue-22 release (module doc): for the ideal converters, the limited ones and
+    the saturation floor, the largest |V − V_r| in (3 s, 5 s], the time after 3 s until
+    every V is back in [v_min, v_max] for good, the sag at the release; and for the floor
+    the share of steps between the release and the peak with u = 0 on every converter."""
+    m = design["microgrid"]
+    ids = ids_of(design)
+    base = base_loads(design)
+    events = [
+        Event(0.5, {f"{i}.load.I": base[f"{i}.load.I"] + 3.0 for i in ids}, "+3 A per DG"),
+        Event(1.5, {f"{i}.load.Y": 2.0 * base[f"{i}.load.Y"] for i in ids}, "Y_L x 2"),
+        Event(3.0, {**{f"{i}.load.Y": base[f"{i}.load.Y"] for i in ids},
+                    **{f"{i}.load.I": base[f"{i}.load.I"] for i in ids}}, "both restored"),
+    ]
+    v_ref = np.array(design["equilibrium"]["v_ref"])[:, None]
+    runs = {"ideal": {"limits.enabled": False}, "limited": {"limits.enabled": True}}
+    if f"{ids[0]}.T_aw" in fmu.vars:
+        runs["floor"] = {"limits.enabled": True, **{f"{i}.T_aw": FLOOR_T_AW for i in ids}}
+    out = {}
+    for key, start in runs.items():
+        res = simulate(fmu, 5.0, h, [f"{i}.{q}" for i in ids for q in ("V", "u")], start=start,
+                       events=events)
+        t = res["t"]
+        V = np.stack([res[f"{i}.V"] for i in ids])
+        U = np.stack([res[f"{i}.u"] for i in ids])
+        after = (t > 3.0 + 1e-12) & (t <= 5.0 + 1e-12)
+        dev = np.abs(V[:, after] - v_ref).max(axis=0)
+        outside = ((V[:, after] < m["v_min"]) | (V[:, after] > m["v_max"])).any(axis=0)
+        k_peak = int(np.argmax(dev))
+        between = after & (t <= t[after][k_peak])
+        out[key] = dict(
+            max_dev=float(dev.max()),
+            t_peak=float(t[after][k_peak] - 3.0),
+            back_in_band=0.0 if not outside.any() else float(t[after][np.where(outside)[0].max()] - 3.0 + h),
+            sag=float(np.abs(V[:, _index_at(res, 3.0)] - v_ref[:, 0]).max()),
+            u_zero_share=float((U[:, between] == 0.0).all(axis=0).mean()) if between.any() else None,
+        )
+    ideal = out["ideal"]["max_dev"]
+    out["ratio"] = out["limited"]["max_dev"] / ideal
+    out["ratio_ok"] = out["ratio"] <= RELEASE_RATIO
+    out["band_ok"] = out["limited"]["back_in_band"] <= BAND_RETURN_S
+    if "floor" in out:
+        out["floor_ratio"] = out["floor"]["max_dev"] / ideal
+        out["over_floor"] = out["limited"]["max_dev"] / out["floor"]["max_dev"]
+    return out
+
+
+def release_text(grid, rel):
+    """The release recovery's table and its reading."""
+    s = (f"**The release (issue 22).** +3 A per DG at 0.5 s, Y_L × 2 at 1.5 s, both restored at 3.0 s, "
+         f"from the steady state, h = {RELEASE_H:g} s: the largest abs(V − V_r) in the 2 s after the release "
+         f"and the time until every voltage is back in [v_min, v_max] for good.\n\n"
+         "| run | max abs(V − V_r) after the release [V] | × ideal | back in band [ms] | sag at the release [V] |\n"
+         "|---|---|---|---|---|\n")
+    names = {"ideal": "ideal converters", "limited": "limits on (designed anti-windup)",
+             "floor": f"saturation floor (T_aw = {FLOOR_T_AW:g} s)"}
+    for key in ("ideal", "limited", "floor"):
+        if key in rel:
+            r = rel[key]
+            s += (f"| {names[key]} | {r['max_dev']:.3f} | {r['max_dev'] / rel['ideal']['max_dev']:.3f} | "
+                  f"{r['back_in_band'] * 1e3:.1f} | {r['sag']:.3f} |\n")
+    s += "\n"
+    if "floor" in rel:
+        f = rel["floor"]
+        share = "—" if f["u_zero_share"] is None else f"{f['u_zero_share']:.0%}"
+        s += (f"{grid}: limits on {rel['over_floor']:.3f} × the saturation floor; on the floor every converter "
+              f"applies u = 0 in {share} of the steps from the release to the peak ({f['t_peak'] * 1e3:.1f} ms "
+              f"after it). {RELEASE_RATIO} × the ideal converters' is {'within' if rel['ratio_ok'] else '**beyond**'} "
+              f"reach{'' if rel['ratio_ok'] else ' of any controller of these converters: the floor is ' + format(rel['floor_ratio'], '.3f') + ' ×'}; "
+              f"back in band {'within' if rel['band_ok'] else '**NOT within**'} {BAND_RETURN_S * 1e3:.0f} ms.\n\n")
+    return s
 
 
 def limit_checks(res, fmu, design):
@@ -369,7 +459,8 @@ def report_text(grid, results, figures):
 
 
 def run_section(fmu, design, grid, out, plt, dpi, rel, quick=False):
-    """Run, plot and describe every scenario; returns (markdown, results)."""
+    """Run, plot and describe every scenario; returns (markdown, results). The
+    beyond-rating entry carries the issue-22 release (`release`; at h = 1e-3 when quick)."""
     results, figures = [], {}
     for sc in scenarios(fmu, design, quick):
         runs = run_pair(fmu, design, sc)
@@ -377,7 +468,13 @@ def run_section(fmu, design, grid, out, plt, dpi, rel, quick=False):
         plot(runs, fmu, design, sc, out / name, plt, dpi)
         figures[sc.key] = rel(name)
         results.append(evaluate(fmu, design, sc, runs))
-    return report_text(grid, results, figures), results
+        if sc.key == "beyond-rating":
+            results[-1]["release"] = release_recovery(fmu, design, h=H if quick else RELEASE_H)
+    text = report_text(grid, results, figures)
+    release = next((r["release"] for r in results if "release" in r), None)
+    if release is not None:
+        text += release_text(grid, release)
+    return text, results
 
 
 def summary_line(grid, results):
@@ -391,6 +488,13 @@ def summary_line(grid, results):
          f"point: {ok}; after every overload back in [v_min, v_max] within {back:.3f} s, overshoot at most "
          f"{ratio:.2f} × the ideal converters' ({'within' if passed else '**NOT within**'} "
          f"{RECOVERY_S} s and {OVERSHOOT_RATIO} ×)")
+    release = next((r["release"] for r in results if "release" in r), None)
+    if release is not None:
+        s += (f"; the issue-22 release: {release['limited']['max_dev']:.2f} V, {release['ratio']:.2f} × the ideal "
+              f"converters' ({'within' if release['ratio_ok'] else '**beyond**'} {RELEASE_RATIO} ×"
+              + (f"; the saturation floor is {release['floor_ratio']:.2f} ×, limits on "
+                 f"{release['over_floor']:.3f} × the floor" if "floor" in release else "")
+              + f"), back in band after {release['limited']['back_in_band'] * 1e3:.1f} ms")
     beyond = [(r["key"], o) for r in results for o in r["overloads"] if not o["overshoot_ok"]]
     for key, o in beyond:
         wf = o.get("windup_free")

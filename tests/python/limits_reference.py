@@ -1,9 +1,13 @@
 """An independent reference for the FMU with converter limits: the closed loop of
 fmu/src/model/mod.rs and the limits of fmu/src/model/limits.rs, written here from the
 equations of their documentation alone (no FMU code), integrated with scipy's Radau
-(rtol 1e-10) segment by segment, with event location at every switching surface.
+(rtol 1e-10) segment by segment, with event location at every switching surface, the
+constant-power loads' V = V_th included.
 
 State x = [V_i, I_ti, v_i per DG; I_l per line; z_i per DG; delta].
+
+Loads: I_L,i(V) = Y_i V + Ib_i + P_i g(V),  g(V) = 1/V for V >= V_th, V / V_th^2 below
+(continuous at V_th = cpl.V_th, 0.7 v_nominal by default).
 
 Unlimited command (paper's controller, `dissipativity`):
     V*_ri = V_ri + s2 (z_i - kp2 e_i),  e_i = sum_j a_ij (y_i - y_j),  y_i = I_ti / Ir_i
@@ -17,7 +21,8 @@ Limits, per DG (u+- = V_i +- R_i imax_i - wc_i, Rc_i = L_i / tau_c - R_i):
     high : I = imax, min(c, vin) > u+ ; u = clip(u+ - Rc (I - imax), 0, vin)
     low  : I = -imax, max(c, 0) < u- ; u = clip(u- - Rc (I + imax), 0, vin)
     L_i I_ti' = -V_i - R_i I_ti + u_i + wc_i
-Back-calculation with excess e_i = c_i - u_i and T_i = clip(0.5 |kP_i / kI_i|, 5e-3, 1):
+Back-calculation with excess e_i = c_i - u_i and T_i = <DG>.T_aw: the design's
+limits.anti_windup.t_aw, else the rule (L6) T_i = clip(0.05 |1 - kP_i| / |kI_i|, 5e-4, 1):
     v_i'   = sL (V_i - V*_ri) - sL e_i / (beta_v T_i),     beta_v = sL kI_i
     z_i'   = -s2 k e_sh_i - (rho_i - mean rho),  rho_i = e_i / (beta_z T_i), beta_z = dc_i/dz_i
     delta' = sG kavg (Vnom - mean V) * mean_i phi_i,   phi_i = clip((imax_i - |I_ti|) / (eps imax_i), 0, 1)
@@ -26,6 +31,10 @@ Back-calculation with excess e_i = c_i - u_i and T_i = clip(0.5 |kP_i / kI_i|, 5
 Surfaces (each mode is left when one crosses 0): free: c, vin - c, imax - I, I + imax;
 above: c - vin and the current ones; below: -c and the current ones; high: c - u+,
 vin - u+ (exit), u+ - Rc (I - imax) (the clamp); low: u- - c, u- (exit), the clamp.
+A surface the state is already beyond (value < 0, after a limit that could not be held)
+and not moving further out does not switch the mode: the state is returning into it.
+
+Inputs are tuples (Y, Ib, wv, wc, wl) or (Y, Ib, wv, wc, wl, P).
 """
 
 from __future__ import annotations
@@ -36,7 +45,7 @@ from scipy.integrate import solve_ivp
 from test_fmu_trajectories import Reference
 
 TAU_C = 5e-4
-TRACKING_RATIO = 0.5  # T_t = 0.5 |kP/kI|
+AW_EXIT_FRACTION = 0.05  # T_aw = 0.05 |1 - kP| / |kI| within [TAU_C, 1 s]
 BAND = 0.05
 FREE, ABOVE, BELOW, HIGH, HIGH_FLOOR, LOW, LOW_CEIL = range(7)
 
@@ -52,7 +61,13 @@ class LimitedLoop(Reference):
         self.imax = np.array(imax if imax is not None else
                              [g.get("i_max", 1.5 * g["p_rated"] / vn) for g in m["dgs"]])
         self.Rc = np.maximum(self.Lt / TAU_C - self.R, 0.0)
-        self.T = np.clip(TRACKING_RATIO * np.abs(self.kp / self.ki), 10 * TAU_C, 1.0)
+        aw = (design.get("limits") or {}).get("anti_windup")
+        if aw is not None:
+            self.T = np.array(aw["t_aw"], dtype=float)
+        else:
+            with np.errstate(divide="ignore"):
+                self.T = np.clip(AW_EXIT_FRACTION * np.abs(1 - self.kp) / np.abs(self.ki), TAU_C, 1.0)
+        self.vth = 0.7 * vn
         self.droop = droop
         self.vnom = vn
         self.d = 0.5 * (vn - m["v_min"]) / self.Ir
@@ -138,8 +153,16 @@ class LimitedLoop(Reference):
                 u[i] = np.clip(um[i] - self.Rc[i] * (I[i] + self.imax[i]), 0.0, self.vin[i])
         return u
 
+    def loads(self, inp):
+        """(Y, Ib, wv, wc, wl, P) of an input tuple with or without P."""
+        return tuple(inp) if len(inp) == 6 else tuple(inp) + (np.zeros(self.n),)
+
+    def cpl_current(self, V, P):
+        g = np.where(V >= self.vth, 1.0 / np.where(V >= self.vth, V, 1.0), V / self.vth ** 2)
+        return P * g
+
     def rhs(self, x, modes, inp):
-        Y, Ib, wv, wc, wl = inp
+        Y, Ib, wv, wc, wl, P = self.loads(inp)
         n, L = self.n, self.L
         sS, sL, sG, s2 = self.switches()
         V, I, v, Il, z, delta = self.parts(x)
@@ -149,7 +172,7 @@ class LimitedLoop(Reference):
         b_v, b_z = self.betas()
         dx = np.zeros(self.dim)
         net = self.B @ Il
-        dx[0:3 * n:3] = (I - Y * V - Ib - net + wv) / self.C
+        dx[0:3 * n:3] = (I - Y * V - Ib - self.cpl_current(V, P) - net + wv) / self.C
         dx[1:3 * n:3] = (-V - self.R * I + u + wc) / self.Lt
         track_v = np.where(b_v != 0, ex / np.where(b_v != 0, b_v, 1.0) / self.T, 0.0)
         dx[2:3 * n:3] = sL * (V - vref) - sL * track_v
@@ -166,6 +189,21 @@ class LimitedLoop(Reference):
     def headroom(self, I):
         """Droop's delta gate: phi_i = clip((imax - |I|) / (eps imax), 0, 1)."""
         return np.clip((self.imax - np.abs(I)) / (BAND * self.imax), 0.0, 1.0)
+
+    def cpl_events(self, x0, inp):
+        """Events at the constant-power loads' kink V_i = V_th (both directions), except
+        where the segment starts on it."""
+        P = self.loads(inp)[5]
+        out = []
+        for i in range(self.n):
+            if P[i] == 0 or abs(x0[3 * i] - self.vth) <= 1e-12 * self.vth:
+                continue
+
+            def ev(tt, xx, i=i):
+                return xx[3 * i] - self.vth
+            ev.terminal = True
+            out.append(ev)
+        return out
 
     def band_events(self, x0):
         """Events at the kinks of phi, |I_i| = (1 - eps) imax (droop with restoration),
@@ -256,24 +294,22 @@ class LimitedLoop(Reference):
         return modes
 
     def settle_mode(self, x, modes, inp, eps):
-        """Cross every surface the state is on (|g| <= eps) and leaving (dg/dt < 0)."""
+        """Cross every surface the state is on or beyond (g <= eps) and leaving it
+        (dg/dt < 0); one it is beyond but returning from is kept (module doc)."""
         wc = inp[3]
         for _ in range(4 * self.n + 4):
             changed = False
             f = self.rhs(x, modes, inp)
             for (i, kind, g) in self.surfaces(x, modes, wc):
-                if g < -eps:
+                if g > eps:
+                    continue
+                # rate of g along f, by a tiny forward difference of the linear surface
+                h = 1e-9
+                g2 = [s for s in self.surfaces(x + h * f, modes, wc) if s[0] == i and s[1] == kind][0][2]
+                if (g2 - g) / h < 0:
                     modes = self.cross(x, modes, i, kind, wc)
                     changed = True
                     break
-                if abs(g) <= eps:
-                    # rate of g along f, by a tiny forward difference of the linear surface
-                    h = 1e-9
-                    g2 = [s for s in self.surfaces(x + h * f, modes, wc) if s[0] == i and s[1] == kind][0][2]
-                    if (g2 - g) / h < 0:
-                        modes = self.cross(x, modes, i, kind, wc)
-                        changed = True
-                        break
             if not changed:
                 return modes
         return modes
@@ -299,6 +335,7 @@ class LimitedLoop(Reference):
                 ev.direction = -1
                 events.append(ev)
             events += self.band_events(x)
+            events += self.cpl_events(x, inp)
             sol = solve_ivp(lambda tt, xx: self.rhs(xx, modes, inp), (t, t_span[1]), x,
                             method="Radau", rtol=rtol, atol=atol, events=events, dense_output=True)
             t_end = sol.t[-1]
