@@ -95,7 +95,7 @@ def test_interface_names_of_the_contract(fmu4):
             expect[f"{g}.{s}"] = ("input", unit)
         for s, unit in [("V", "V"), ("I_t", "A"), ("I_pu", "1"), ("u", "V")]:
             expect[f"{g}.{s}"] = ("output", unit)
-        for s, unit in [("V_ref", "V"), ("kP", "1"), ("V0", "V"), ("I_t0", "A")]:
+        for s, unit in [("V_ref", "V"), ("kP", "1"), ("V0", "V"), ("I_t0", "A"), ("T_aw", "s")]:
             expect[f"{g}.{s}"] = ("parameter", unit)
     for l in lines:
         expect[f"{l}.w"] = ("input", "V")
@@ -122,6 +122,13 @@ def test_interface_names_of_the_contract(fmu4):
             has = f"{g}.k.{h}" in by_name
             assert has == (i != j and d["distributed"]["k"][i][j] != 0.0), (g, h)
         assert float(by_name[f"{g}.V_ref"].start) == d["equilibrium"]["v_ref"][i]
+        # the anti-windup's tracking time: the design's, else the rule (L6) of limits.rs
+        kp, ki = d["local"][i]["kp"], d["local"][i]["ki"]
+        rule = min(max(0.05 * abs(1 - kp) / abs(ki), 5e-4), 1.0)
+        aw = (d.get("limits") or {}).get("anti_windup")
+        t_aw = by_name[f"{g}.T_aw"]
+        assert t_aw.variability == "tunable"
+        assert float(t_aw.start) == pytest.approx(aw["t_aw"][i] if aw else rule, rel=1e-15)
         r = d["microgrid"]["dgs"][i]["load"]["r"]
         assert float(by_name[f"{g}.load.Y"].start) == (0.0 if r is None else 1.0 / r)
 
