@@ -18,7 +18,7 @@
 //! certificates of a closed loop). [`par`] maps independent evaluations over the cores;
 //! [`lmi`] is the LMI modelling layer over Clarabel; [`tuning`] the networked PI rule;
 //! [`synthesis`] the three modes ([`synthesis::local`] is also reachable as [`baseline`]);
-//! [`secondary`] the secondary sharing layer; [`generate`] the generator of random test
+//! [`sharing`] the secondary sharing layer and its communication network; [`generate`] the generator of random test
 //! microgrids. Settings reach every entry point as [`settings::Validated`]. The derivations
 //! are in `docs/derivation.md`.
 
@@ -48,7 +48,7 @@ pub mod tuning;
 pub mod synthesis;
 
 pub mod generate;
-pub mod secondary;
+pub mod sharing;
 
 pub use error::DesignError;
 /// The `local` mode under the name the FMU crates' tests use.

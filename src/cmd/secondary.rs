@@ -1,8 +1,11 @@
-//! `dcmg secondary`: choose and certify the secondary sharing layer's gains for a design
-//! (`dcmg_designer::secondary`) and write the design with its `secondary` block.
+//! `dcmg secondary`: design the secondary sharing layer of a design — its communication
+//! network, gains and certificates (`dcmg_designer::sharing`) — and write the design with
+//! its `secondary` block. Exits non-zero when a certificate or requirement does not hold
+//! unless `--allow-partial`.
 
-use anyhow::Result;
-use dcmg_fmu::design::Design;
+use anyhow::{bail, Result};
+use dcmg_designer::sharing::{self, Options};
+use dcmg_fmu::design::{Design, Secondary};
 use std::path::PathBuf;
 
 #[derive(clap::Args)]
@@ -12,35 +15,88 @@ pub struct Args {
     /// Output design file (`-` for stdout).
     #[arg(short, long)]
     output: PathBuf,
+    /// Write the design and exit 0 even when the sharing layer is not certified over the
+    /// whole load box, or misses a requirement (N-1, delay, settling).
+    #[arg(long)]
+    allow_partial: bool,
+}
+
+/// What keeps a sharing layer from being accepted (empty: accepted).
+pub fn refusals(s: &Secondary) -> Vec<String> {
+    let mut out = Vec::new();
+    if !s.certificate.holds {
+        out.push(
+            match s.certificate.extra.get("fraction").and_then(|f| f.as_f64()) {
+                Some(f) if f > 0.0 && f < 1.0 => format!(
+                    "the sharing layer is certified on {:.1} % of the load envelope only",
+                    100.0 * f
+                ),
+                _ => "the sharing layer's certificate does not hold".to_string(),
+            },
+        );
+    }
+    if let Some(f) = s.extra.get("failures").and_then(|v| v.as_array()) {
+        out.extend(f.iter().filter_map(|x| x.as_str().map(String::from)));
+    }
+    out
+}
+
+/// One summary line per fact a user wants: network, gains, certificates.
+pub fn summary(d: &Design, s: &Secondary) -> String {
+    let _ = d;
+    let num = |k: &str| s.extra.get(k).and_then(|v| v.as_f64());
+    let delay = s.extra.get("delay");
+    let n1 = s.extra.get("n_minus_1").and_then(|v| v.as_array());
+    format!(
+        "  sharing network: {} links of {} candidates, cost {}\n  gains: k = {:.4} V/(pu s), k_p = {:.4} V/pu, sharing settles in {:.3} s\n  continuous exchange over the loads: {}\n  N-1: {}\n  delay: sampled every {} ms, every delay up to {} ms proved ({})\n",
+        s.links.len(),
+        num("candidates").map_or("?".into(), |x| format!("{x}")),
+        num("cost").map_or("?".into(), |x| format!("{x:.3}")),
+        s.k,
+        s.k_p,
+        s.settling_s.unwrap_or(f64::NAN),
+        if s.certificate.holds { "HOLDS" } else { "does NOT hold" },
+        match n1 {
+            None => "not required".to_string(),
+            Some(v) => format!(
+                "{} of {} lost links certified",
+                v.iter().filter(|e| e["holds"] == true).count(),
+                v.len()
+            ),
+        },
+        delay
+            .and_then(|d| d["period_s"].as_f64())
+            .map_or("?".into(), |x| format!("{}", 1e3 * x)),
+        delay
+            .and_then(|d| d["tau_max_s"].as_f64())
+            .map_or("?".into(), |x| format!("{:.1}", 1e3 * x)),
+        if delay.is_some_and(|d| d["holds"] == true) {
+            "meets the requirement"
+        } else {
+            "BELOW the requirement"
+        }
+    )
 }
 
 pub fn run(args: Args) -> Result<()> {
     let mut design = Design::from_path(&args.design)?;
-    let block = dcmg_designer::secondary::design(&design)?;
-    eprintln!(
-        "secondary layer: k = {}, k_p = {}, sharing settles in {} s (step model), certificate holds: {}",
-        block.k,
-        block.k_p,
-        block.settling_s.unwrap_or(f64::NAN),
-        block.certificate.holds
-    );
-    if let Some(f) = block
-        .certificate
-        .extra
-        .get("fraction")
-        .and_then(|f| f.as_f64())
-    {
-        if f < 1.0 {
-            eprintln!(
-                "the load envelope is NOT certified for the secondary layer: {}",
-                if f > 0.0 {
-                    format!("the largest certified shrink of the box is {f:.4} (secondary.certificate.box)")
-                } else {
-                    "no shrink of the box was certified either".to_string()
-                }
+    let opts = Options::of(&design);
+    let mut progress = |stage: &str, seconds: f64, detail: &str| {
+        eprintln!("[{stage:>12}] {seconds:8.3} s  {detail}");
+    };
+    let block = sharing::design(&design, &opts, &mut progress)?;
+    eprint!("{}", summary(&design, &block));
+    let refused = refusals(&block);
+    design.secondary = Some(block);
+    super::write_output(&args.output, &(design.to_json_pretty() + "\n"))?;
+    if !refused.is_empty() {
+        eprintln!("warning: {}", refused.join("\n  "));
+        if !args.allow_partial {
+            bail!(
+                "{} (the design was written; pass --allow-partial to accept it anyway)",
+                refused[0]
             );
         }
     }
-    design.secondary = Some(block);
-    super::write_output(&args.output, &(design.to_json_pretty() + "\n"))
+    Ok(())
 }

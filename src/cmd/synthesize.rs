@@ -30,6 +30,15 @@ pub enum EnvelopeArg {
 }
 
 #[derive(Clone, Copy, PartialEq, Eq, clap::ValueEnum)]
+pub enum SecondaryArg {
+    /// Design the secondary sharing layer and its communication network (the `secondary`
+    /// block; the FMU starts with it on when its certificate holds).
+    Auto,
+    /// The paper's controller only (no `secondary` block).
+    None,
+}
+
+#[derive(Clone, Copy, PartialEq, Eq, clap::ValueEnum)]
 pub enum GraphArg {
     /// Only DGs joined by a line may communicate.
     Hard,
@@ -105,6 +114,9 @@ pub struct Args {
     /// Paper: upper bound γ̄ on γ̃ = γ².
     #[arg(long, default_value_t = PaperSettings::default().gamma_bar)]
     gamma_bar: f64,
+    /// The secondary sharing layer: designed with its network (`auto`) or left out.
+    #[arg(long, value_enum, default_value_t = SecondaryArg::Auto)]
+    secondary: SecondaryArg,
     /// Write the design even if its certificate does not hold.
     #[arg(long)]
     allow_uncertified: bool,
@@ -278,9 +290,24 @@ pub fn run(args: Args) -> Result<()> {
         equilibrium: Validated::new(settings)?,
         mode,
     };
-    let design = synthesis::design(&microgrid, &settings, &mut progress)?;
+    let mut design = synthesis::design(&microgrid, &settings, &mut progress)?;
+    let mut refused_secondary = Vec::new();
+    if args.secondary == SecondaryArg::Auto {
+        let mut opts = dcmg_designer::sharing::Options::of(&design);
+        opts.kind = match args.graph {
+            GraphArg::Hard => dcmg_designer::sharing::network::GraphKind::Hard,
+            GraphArg::Soft => dcmg_designer::sharing::network::GraphKind::Soft,
+        };
+        opts.soft_factor = args.soft_factor;
+        let block = dcmg_designer::sharing::design(&design, &opts, &mut progress)?;
+        refused_secondary = super::secondary::refusals(&block);
+        design.secondary = Some(block);
+    }
     super::write_output(&args.output, &(design.to_json_pretty() + "\n"))?;
     eprint!("{}", summary(&design));
+    if let Some(s) = &design.secondary {
+        eprint!("{}", super::secondary::summary(&design, s));
+    }
     eprintln!(
         "wrote {} design for {} to {} in {:.2} s",
         match args.mode {
@@ -292,7 +319,10 @@ pub fn run(args: Args) -> Result<()> {
         args.output.display(),
         start.elapsed().as_secs_f64()
     );
-    let refused = refusals(&design, args.allow_partial);
+    let mut refused = refusals(&design, args.allow_partial);
+    if !args.allow_partial {
+        refused.extend(refused_secondary);
+    }
     if !refused.is_empty() {
         eprintln!("warning: {}", refused.join("\n"));
         if !args.allow_uncertified {

@@ -1,0 +1,258 @@
+//! The secondary sharing layer and its communication network: which links to build, the
+//! gains, and what is proved about them.
+//!
+//! Used by: `dcmg secondary` and `dcmg synthesize` (the `secondary` block of
+//! DESIGN-FORMAT.md). The FMU's `layers.secondary` runs it (`dcmg_fmu::model`).
+//!
+//! The modules, in dependency order, each with its maths at its top:
+//! * [`network`] — candidate links, costs, bridges, the first (minimal, N−1) graph;
+//! * [`family`] — the loop `A(g, k, k_p)` over the design's loads;
+//! * [`gains`] — the smallest (k, k_p) that settle the sharing within `settle_s`;
+//! * [`envelope`] / [`vertex`] — the continuous loop certified over the load box (D-scaled
+//!   Riccati inequality) or over a load scaling (common Lyapunov matrix, vertex LMI);
+//! * [`exchange`] — the sampled, delayed exchange: the exact lifted model and the proof
+//!   of every delay in [0, τ_max];
+//! * [`search`] — the network: add links to the minimal graph until every test passes;
+//! * [`block`] — the design file's block.
+//!
+//! [`design`] runs them: candidates (the microgrid's `communication` block, else
+//! FORMAT.md's defaults for the design's graph kind), the search, then the records of the
+//! chosen network: its loop certificate with the gain-scale intervals tried widest first,
+//! one entry per lost link, and the delay cover from 0 up to the aspiration
+//! ([`search::ASPIRATION`] × `delay_s`, at most [`TAU_CAP`]) at the nominal load and up to
+//! `delay_s` at the box's uniform corners.
+
+pub mod network;
+
+pub mod family;
+
+pub mod gains;
+
+pub mod envelope;
+pub mod vertex;
+
+pub mod exchange;
+
+pub mod search;
+
+pub mod block;
+
+use crate::DesignError;
+use dcmg_fmu::design::{Design, Secondary};
+use family::{abscissa, loads_of, nominal_loads, Family, Loads};
+use network::{GraphKind, Network};
+use search::{delay_cover, delay_loads, search, Requirements};
+use serde_json::json;
+
+/// The delay cover of the chosen network stops here (s): a margin beyond is not needed by
+/// any exchange this tool designs for, and the lifted state grows with every sample in
+/// flight.
+pub const TAU_CAP: f64 = 0.1;
+
+/// What [`design`] needs besides the design.
+#[derive(Debug, Clone, PartialEq)]
+pub struct Options {
+    pub kind: GraphKind,
+    pub soft_factor: f64,
+    /// Candidates (`None`: FORMAT.md's defaults for `kind`).
+    pub candidates: Option<Network>,
+    pub requirements: Requirements,
+}
+
+impl Options {
+    /// The options a design file implies: its `settings.graph` and `settings.soft_factor`
+    /// (hard and 3 when absent) and the microgrid's defaults for the requirements.
+    pub fn of(d: &Design) -> Options {
+        let kind = match d.settings.get("graph").and_then(|v| v.as_str()) {
+            Some("soft") => GraphKind::Soft,
+            _ => GraphKind::Hard,
+        };
+        let soft_factor = d
+            .settings
+            .get("soft_factor")
+            .and_then(|v| v.as_f64())
+            .unwrap_or(3.0);
+        Options {
+            kind,
+            soft_factor,
+            candidates: None,
+            requirements: Requirements::default(),
+        }
+    }
+}
+
+/// Design the sharing layer of `d`: the network, the gains and their certificates.
+/// `progress(stage, seconds, detail)` gets one line per stage and per network tried.
+pub fn design(
+    d: &Design,
+    opts: &Options,
+    progress: &mut dyn FnMut(&str, f64, &str),
+) -> Result<Secondary, DesignError> {
+    let m = &d.microgrid;
+    let n = m.n_dgs();
+    if n < 2 {
+        return Err(DesignError::Settings(
+            "the secondary layer needs at least two DGs".into(),
+        ));
+    }
+    let t0 = std::time::Instant::now();
+    let req = opts.requirements;
+    let candidates = opts
+        .candidates
+        .clone()
+        .unwrap_or_else(|| Network::default_candidates(m, opts.kind, opts.soft_factor));
+    if !candidates.connected() {
+        return Err(DesignError::Infeasible {
+            stage: "sharing network",
+            reason: "the candidate links do not connect every DG".into(),
+        });
+    }
+    let loads = loads_of(d);
+    let result = search(d, &loads, &candidates, &req, &mut |line| {
+        progress("network", t0.elapsed().as_secs_f64(), line)
+    });
+    let eval = &result.chosen;
+    let net = &eval.network;
+    let Some(choice) = &eval.choice else {
+        return Err(DesignError::Infeasible {
+            stage: "secondary gains",
+            reason: match &loads {
+                Loads::Scaling => {
+                    "no (k, k_p) on the grid is stable at load scalings 0.5, 1, 1.5".into()
+                }
+                Loads::Envelope(..) => {
+                    "no (k, k_p) on the grid is stable at the corners of the load envelope".into()
+                }
+            },
+        });
+    };
+    let c = &choice.candidate;
+    for (i, j) in &result.bridges {
+        progress(
+            "n-1",
+            t0.elapsed().as_secs_f64(),
+            &format!(
+                "link {}-{} is a bridge of the candidate links: no network of them survives its loss",
+                m.dgs[*i].id, m.dgs[*j].id
+            ),
+        );
+    }
+    // the records of the chosen network
+    let g0 = nominal_loads(d, &loads);
+    let fam = Family::new(d, &net.adjacency(), &g0);
+    let nominal = abscissa(&fam.at(&g0, c.k, c.k_p));
+    let lbox = match &loads {
+        Loads::Envelope(b, source) => Some((b, *source)),
+        Loads::Scaling => None,
+    };
+    let certificate = block::certificate_block(d, &fam, c, nominal, lbox);
+    progress(
+        "certificate",
+        t0.elapsed().as_secs_f64(),
+        &format!(
+            "continuous exchange over the loads: {}",
+            if certificate.holds {
+                "HOLDS"
+            } else {
+                "does NOT hold"
+            }
+        ),
+    );
+    // the nominal load up to the aspiration (within TAU_CAP), the corners up to delay_s
+    let points: Vec<(nalgebra::DVector<f64>, f64)> = delay_loads(d, &loads)
+        .into_iter()
+        .enumerate()
+        .map(|(i, g)| {
+            let cap = if i == 0 {
+                (search::ASPIRATION * req.delay_s)
+                    .min(TAU_CAP)
+                    .max(req.delay_s)
+            } else {
+                req.delay_s
+            };
+            (g, cap)
+        })
+        .collect();
+    let covers: Vec<_> = crate::par::map(&points, |(g, cap)| {
+        (
+            g.clone(),
+            delay_cover(d, net, g, c.k, c.k_p, req.delay_s, *cap),
+        )
+    });
+    let delay = block::delay_json(&req, &covers);
+    progress(
+        "delay",
+        t0.elapsed().as_secs_f64(),
+        &format!(
+            "sampled every {} ms: every delay up to tau_max = {:.1} ms proved at {} load points ({})",
+            1e3 * req.delay_s,
+            1e3 * delay["tau_max_s"].as_f64().unwrap_or(0.0),
+            covers.len(),
+            if delay["holds"].as_bool() == Some(true) {
+                "meets the required delay"
+            } else {
+                "BELOW the required delay"
+            }
+        ),
+    );
+    let links: Vec<[String; 2]> = net
+        .links
+        .iter()
+        .map(|l| [m.dgs[l.i].id.clone(), m.dgs[l.j].id.clone()])
+        .collect();
+    let mut extra = serde_json::Map::new();
+    extra.insert("cost".into(), json!(net.cost()));
+    extra.insert("candidates".into(), json!(candidates.len()));
+    extra.insert(
+        "graph".into(),
+        json!(match opts.kind {
+            GraphKind::Hard => "hard",
+            GraphKind::Soft => "soft",
+        }),
+    );
+    extra.insert(
+        "requirements".into(),
+        json!({
+            "resilience": if req.n_minus_1 { "n-1" } else { "none" },
+            "delay_s": req.delay_s,
+            "settle_s": req.settle_s,
+        }),
+    );
+    extra.insert(
+        "unprotectable".into(),
+        json!(result
+            .bridges
+            .iter()
+            .map(|&(i, j)| [m.dgs[i].id.clone(), m.dgs[j].id.clone()])
+            .collect::<Vec<_>>()),
+    );
+    if req.n_minus_1 {
+        extra.insert(
+            "n_minus_1".into(),
+            block::n_minus_1_json(d, net, &eval.losses, req.delay_s),
+        );
+    }
+    extra.insert("delay".into(), delay);
+    extra.insert(
+        "networks_tried".into(),
+        json!(result
+            .tried
+            .iter()
+            .map(
+                |(links, cost, fails)| json!({"links": links, "cost": cost, "failed_tests": fails})
+            )
+            .collect::<Vec<_>>()),
+    );
+    extra.insert("failures".into(), json!(eval.failures(&req)));
+    Ok(Secondary {
+        k: c.k,
+        k_p: c.k_p,
+        links,
+        settling_s: Some(c.settling),
+        certificate,
+        extra,
+    })
+}
+
+#[cfg(test)]
+mod tests;

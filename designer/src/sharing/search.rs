@@ -1,0 +1,457 @@
+//! The communication network of the sharing layer, chosen with its certificates as arbiter.
+//!
+//! Uses: [`super::network`], [`super::family`], [`super::gains`], [`super::envelope`],
+//! [`super::vertex`], [`super::exchange`]. Used by [`super::design`].
+//!
+//! # What a network must satisfy (microgrids/FORMAT.md, `communication`)
+//!
+//! For the design's loads (the `robust` box, or a load scaling without one):
+//!
+//! 1. the sharing loop is certified (the continuous exchange, [`super::envelope`] or
+//!    [`super::vertex`]), with gains that settle the sharing within `settle_s`
+//!    ([`super::gains`]);
+//! 2. **N−1** (`resilience: "n-1"`): with any one link lost the network stays connected
+//!    and the loop, with the same gains, is still certified — except for the links that
+//!    are bridges of the *candidate* graph, which no choice can protect (they are named);
+//! 3. **delay and sampling**: the exchange sampled every T = `delay_s` and delivered up to
+//!    `delay_s` later is proved stable ([`super::exchange`], the cover [0, delay_s]) at the
+//!    nominal load and the box's two uniform corners.
+//!
+//! # The search
+//!
+//! Start from [`super::network::reverse_delete`] of the candidates (a minimal connected
+//! graph with no avoidable bridge; with `resilience: "none"`, a minimal connected one),
+//! choose its gains, and test 1–3. While a test fails, add back the candidate link with the
+//! largest gain of algebraic connectivity λ₂ per unit cost (λ₂ bounds how fast consensus
+//! on the graph can be, and more λ₂ per cost is the cheapest way to speed up sharing and
+//! to give every lost link a detour) and test again. The first network that passes is the
+//! design; if none does, the one that failed least (fewest failed tests, then cheapest) is
+//! returned with its failures stated. The gains are chosen anew for each network.
+
+use super::envelope::{certify_envelope, EnvelopeCertificate};
+use super::exchange::{certify_delays, prove_schur, DelayCover, Flow, Lifted};
+use super::family::{abscissa, nominal_loads, Family, Loads};
+use super::gains::{choose_gains, Choice};
+use super::network::{reverse_delete, Network};
+use super::vertex::{certify_box, BoxCertificate};
+use crate::robust::LoadBox;
+use dcmg_fmu::design::Design;
+use nalgebra::DVector;
+
+/// What the network must satisfy.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct Requirements {
+    /// Stay certified with any one link lost.
+    pub n_minus_1: bool,
+    /// Sampling period and delay the exchange must tolerate (s).
+    pub delay_s: f64,
+    /// Sharing settling time to reach (s).
+    pub settle_s: f64,
+}
+
+impl Default for Requirements {
+    fn default() -> Self {
+        Requirements {
+            n_minus_1: true,
+            delay_s: 0.01,
+            settle_s: 1.0,
+        }
+    }
+}
+
+/// The certificate of the continuous loop on one network.
+#[derive(Debug, Clone, PartialEq)]
+pub enum LoopCertificate {
+    /// Over the load envelope (θ ≡ 1, the whole box).
+    Envelope(EnvelopeCertificate),
+    /// Over a load scaling box.
+    Scaling(BoxCertificate),
+}
+
+impl LoopCertificate {
+    pub fn holds(&self) -> bool {
+        match self {
+            LoopCertificate::Envelope(c) => c.holds,
+            LoopCertificate::Scaling(c) => c.holds,
+        }
+    }
+}
+
+/// The certificate of the loop with gains (k, k_p) over the design's loads, θ ≡ 1.
+pub fn certify_loop(d: &Design, fam: &Family, loads: &Loads, k: f64, k_p: f64) -> LoopCertificate {
+    match loads {
+        Loads::Envelope(b, _) => {
+            LoopCertificate::Envelope(certify_envelope(fam, b, 1.0, k, k_p, (1.0, 1.0)))
+        }
+        Loads::Scaling => LoopCertificate::Scaling(certify_box(
+            d,
+            fam,
+            k,
+            k_p,
+            super::vertex::BOXES[0].0,
+            (1.0, 1.0),
+        )),
+    }
+}
+
+/// One lost link's outcome.
+#[derive(Debug, Clone, PartialEq)]
+pub struct Loss {
+    /// Index of the lost link in the network.
+    pub link: usize,
+    /// The rest stays connected.
+    pub connected: bool,
+    /// The link is a bridge of the candidates (no network could survive its loss).
+    pub unprotectable: bool,
+    /// The certificate without it (`None` when disconnected).
+    pub certificate: Option<LoopCertificate>,
+    /// The pointwise delay proofs ([`delay_points`]) at the nominal load without it
+    /// (`None` when disconnected or its loop is not certified).
+    pub delay: Option<bool>,
+}
+
+impl Loss {
+    pub fn holds(&self) -> bool {
+        self.connected
+            && self.certificate.as_ref().is_some_and(|c| c.holds())
+            && self.delay == Some(true)
+    }
+}
+
+/// A network with its gains and every test of the module documentation.
+#[derive(Debug, Clone)]
+pub struct Evaluation {
+    pub network: Network,
+    pub choice: Option<Choice>,
+    pub certificate: Option<LoopCertificate>,
+    pub losses: Vec<Loss>,
+    /// Delay covers [0, delay_s] at the load points of [`delay_loads`].
+    pub delays: Vec<DelayCover>,
+}
+
+impl Evaluation {
+    /// The tests that failed, as text (empty: all passed).
+    pub fn failures(&self, req: &Requirements) -> Vec<String> {
+        let mut out = Vec::new();
+        match &self.choice {
+            None => out.push("no stable gain pair on the grid".to_string()),
+            Some(c) if !c.meets_target => out.push(format!(
+                "sharing settles in {:.3} s > settle_s = {} s",
+                c.candidate.settling, req.settle_s
+            )),
+            _ => {}
+        }
+        if !self.certificate.as_ref().is_some_and(|c| c.holds()) {
+            out.push("the loop is not certified over the loads".to_string());
+        }
+        if req.n_minus_1 {
+            for l in &self.losses {
+                if !l.unprotectable && !l.holds() {
+                    out.push(format!("not certified without link {}", l.link));
+                }
+            }
+        }
+        for c in &self.delays {
+            if let Some(why) = &c.stopped {
+                out.push(format!("delay {} s: {why}", req.delay_s));
+            }
+        }
+        out
+    }
+}
+
+/// The load points of the delay proofs: nominal, then both uniform corners of the box.
+pub fn delay_loads(d: &Design, loads: &Loads) -> Vec<DVector<f64>> {
+    let mut out = vec![nominal_loads(d, loads)];
+    if let Loads::Envelope(b, _) = loads {
+        let n = b.len();
+        out.push(b.point(&vec![0.0; n]));
+        out.push(b.point(&vec![1.0; n]));
+    }
+    out
+}
+
+/// Delays (in units of `delay_s`) at which [`sampled_screen`] computes the lifted spectral
+/// radius at every load point.
+pub const SCREEN_DELAYS: [f64; 4] = [0.0, 0.5, 1.0, 2.0];
+
+/// The delay margin the search aims for, in units of `delay_s` (module documentation).
+pub const ASPIRATION: f64 = 5.0;
+
+/// Points per sampling period of the fine screen up to the aspiration.
+const FINE_POINTS_PER_PERIOD: usize = 20;
+
+/// ρ(M₂₂) < 1 at delay `tau` (computed, not proved).
+fn radius_below_one(f: &Flow, period: f64, tau: f64) -> bool {
+    let q = (tau / period + 1e-9).floor() as usize;
+    let a0 = (tau - q as f64 * period).max(0.0);
+    Lifted::new(f, period, q, a0).is_some_and(|l| l.radius() < 1.0 - 1e-9)
+}
+
+/// The sampled exchange's screen of a gain pair (a necessary condition, computed, not
+/// proved; sampling period `delay_s`): ρ(M₂₂) < 1 at [`SCREEN_DELAYS`] × `delay_s` at
+/// every load point of [`delay_loads`], and, with `aspire`, also on a grid of
+/// [`FINE_POINTS_PER_PERIOD`] points per period up to [`ASPIRATION`] × `delay_s` at the
+/// nominal load (instability windows a period wide or less exist: the proof, not this
+/// screen, decides).
+pub fn sampled_screen(
+    d: &Design,
+    net: &Network,
+    loads: &Loads,
+    k: f64,
+    k_p: f64,
+    delay_s: f64,
+    aspire: bool,
+) -> bool {
+    let a = net.adjacency();
+    let loads_pts = delay_loads(d, loads);
+    let mut points: Vec<(usize, f64)> = (0..loads_pts.len())
+        .flat_map(|i| SCREEN_DELAYS.iter().map(move |&t| (i, t * delay_s)))
+        .collect();
+    if aspire {
+        let m = (ASPIRATION * FINE_POINTS_PER_PERIOD as f64).round() as usize;
+        points
+            .extend((1..=m).map(|j| (0usize, j as f64 * delay_s / FINE_POINTS_PER_PERIOD as f64)));
+    }
+    let flows: Vec<Option<Flow>> = loads_pts
+        .iter()
+        .map(|g| Flow::new(d, &a, g, k, k_p))
+        .collect();
+    if flows.iter().any(|f| f.is_none()) {
+        return false;
+    }
+    crate::par::map(&points, |&(i, tau)| {
+        radius_below_one(flows[i].as_ref().expect("checked"), delay_s, tau)
+    })
+    .into_iter()
+    .all(|ok| ok)
+}
+
+/// Pointwise proofs (Stein matrix, Cholesky) of the sampled exchange at delays 0 and
+/// `delay_s` (sampling period `delay_s`) at the load `g`.
+pub fn delay_points(
+    d: &Design,
+    net: &Network,
+    g: &DVector<f64>,
+    k: f64,
+    k_p: f64,
+    delay_s: f64,
+) -> bool {
+    let Some(f) = Flow::new(d, &net.adjacency(), g, k, k_p) else {
+        return false;
+    };
+    [(0usize, 0.0), (0usize, delay_s * (1.0 - 1e-12))]
+        .iter()
+        .all(|&(q, a0)| {
+            Lifted::new(&f, delay_s, q, a0).is_some_and(|l| prove_schur(&l.m22()).holds)
+        })
+}
+
+/// The delay cover of the network `a` with gains (k, k_p) at load g up to `cap`.
+pub fn delay_cover(
+    d: &Design,
+    net: &Network,
+    g: &DVector<f64>,
+    k: f64,
+    k_p: f64,
+    period: f64,
+    cap: f64,
+) -> DelayCover {
+    match Flow::new(d, &net.adjacency(), g, k, k_p) {
+        Some(f) => certify_delays(&f, period, cap),
+        None => DelayCover {
+            period,
+            tau_max: 0.0,
+            cells: Vec::new(),
+            stopped: Some("the continuous loop is singular".into()),
+        },
+    }
+}
+
+/// Evaluate one network (module documentation); `bridges` are the candidates' bridges as
+/// (i, j) pairs.
+pub fn evaluate(
+    d: &Design,
+    loads: &Loads,
+    net: &Network,
+    req: &Requirements,
+    bridges: &[(usize, usize)],
+    aspire: bool,
+) -> Evaluation {
+    let fam = Family::new(d, &net.adjacency(), &nominal_loads(d, loads));
+    let screen = |k: f64, k_p: f64| sampled_screen(d, net, loads, k, k_p, req.delay_s, aspire);
+    let choice = choose_gains(d, &fam, loads, req.settle_s, &screen);
+    let Some(c) = choice.clone() else {
+        return Evaluation {
+            network: net.clone(),
+            choice,
+            certificate: None,
+            losses: Vec::new(),
+            delays: Vec::new(),
+        };
+    };
+    let (k, k_p) = (c.candidate.k, c.candidate.k_p);
+    let certificate = Some(certify_loop(d, &fam, loads, k, k_p));
+    let delays: Vec<DelayCover> = delay_loads(d, loads)
+        .iter()
+        .map(|g| delay_cover(d, net, g, k, k_p, req.delay_s, req.delay_s))
+        .collect();
+    let nominal = nominal_loads(d, loads);
+    let losses = if req.n_minus_1 {
+        let idx: Vec<usize> = (0..net.len()).collect();
+        crate::par::map(&idx, |&kk| {
+            let rest = net.without(kk);
+            let l = net.links[kk];
+            let unprotectable = bridges.contains(&(l.i, l.j));
+            if !rest.connected() {
+                return Loss {
+                    link: kk,
+                    connected: false,
+                    unprotectable,
+                    certificate: None,
+                    delay: None,
+                };
+            }
+            let fam = Family::new(d, &rest.adjacency(), &nominal);
+            let cert = certify_loop(d, &fam, loads, k, k_p);
+            let delay = cert
+                .holds()
+                .then(|| delay_points(d, &rest, &nominal, k, k_p, req.delay_s));
+            Loss {
+                link: kk,
+                connected: true,
+                unprotectable,
+                certificate: Some(cert),
+                delay,
+            }
+        })
+    } else {
+        Vec::new()
+    };
+    Evaluation {
+        network: net.clone(),
+        choice,
+        certificate,
+        losses,
+        delays,
+    }
+}
+
+/// The outcome of [`search`].
+#[derive(Debug, Clone)]
+pub struct SearchResult {
+    pub chosen: Evaluation,
+    /// Every network tried, in order (link count, cost, number of failed tests).
+    pub tried: Vec<(usize, f64, usize)>,
+    /// Links of the candidates that are bridges (i, j).
+    pub bridges: Vec<(usize, usize)>,
+}
+
+/// The network search of the module documentation. `progress` gets one line per network.
+pub fn search(
+    d: &Design,
+    loads: &Loads,
+    candidates: &Network,
+    req: &Requirements,
+    progress: &mut dyn FnMut(&str),
+) -> SearchResult {
+    let bridges: Vec<(usize, usize)> = candidates
+        .bridges()
+        .into_iter()
+        .map(|k| (candidates.links[k].i, candidates.links[k].j))
+        .collect();
+    let first = if req.n_minus_1 {
+        reverse_delete(candidates)
+    } else {
+        super::network::reverse_delete_connected(candidates)
+    };
+    // at most this many links for the aspiration (module documentation)
+    let aspire_links = (1.5 * candidates.n as f64).floor() as usize;
+    let mut tried = Vec::new();
+    let mut best: Option<(usize, Evaluation)> = None;
+    for aspire in [true, false] {
+        let mut net = first.clone();
+        loop {
+            if aspire && net.len() > aspire_links {
+                break;
+            }
+            let start = std::time::Instant::now();
+            let eval = evaluate(d, loads, &net, req, &bridges, aspire);
+            let fails = eval.failures(req);
+            progress(&format!(
+                "{} links, cost {:.3}{}: {}{} ({:.1} s)",
+                net.len(),
+                net.cost(),
+                if aspire {
+                    format!(", aiming at {} x the delay", ASPIRATION)
+                } else {
+                    String::new()
+                },
+                match &eval.choice {
+                    Some(c) => format!(
+                        "k = {:.4}, k_p = {:.4}, settles in {:.2} s; ",
+                        c.candidate.k, c.candidate.k_p, c.candidate.settling
+                    ),
+                    None => String::new(),
+                },
+                if fails.is_empty() {
+                    "every test passes".to_string()
+                } else {
+                    format!("{} test(s) fail: {}", fails.len(), fails.join("; "))
+                },
+                start.elapsed().as_secs_f64()
+            ));
+            tried.push((net.len(), net.cost(), fails.len()));
+            let better = best.as_ref().is_none_or(|(f, b)| {
+                fails.len() < *f || (fails.len() == *f && net.cost() < b.network.cost())
+            });
+            let passed = fails.is_empty();
+            if better {
+                best = Some((fails.len(), eval));
+            }
+            if passed {
+                return SearchResult {
+                    chosen: best.expect("just set").1,
+                    tried,
+                    bridges,
+                };
+            }
+            // add the candidate with the largest λ₂ gain per unit cost
+            let base = net.algebraic_connectivity();
+            let mut pick: Option<(f64, super::network::Link)> = None;
+            for l in &candidates.links {
+                if net.links.iter().any(|m| m.joins(l.i, l.j)) {
+                    continue;
+                }
+                let mut t = net.clone();
+                t.links.push(*l);
+                let gain = (t.algebraic_connectivity() - base) / l.cost;
+                if pick.as_ref().is_none_or(|(g, _)| gain > *g) {
+                    pick = Some((gain, *l));
+                }
+            }
+            let Some((_, l)) = pick else { break };
+            net.links.push(l);
+        }
+    }
+    SearchResult {
+        chosen: best.expect("at least one network evaluated").1,
+        tried,
+        bridges,
+    }
+}
+
+/// The spectral abscissa of the chosen loop at the nominal load (1/s).
+pub fn nominal_abscissa(d: &Design, loads: &Loads, net: &Network, k: f64, k_p: f64) -> f64 {
+    let g = nominal_loads(d, loads);
+    let fam = Family::new(d, &net.adjacency(), &g);
+    abscissa(&fam.at(&g, k, k_p))
+}
+
+/// The box a `Loads` certifies (for the block writer).
+pub fn load_box(loads: &Loads) -> Option<&LoadBox> {
+    match loads {
+        Loads::Envelope(b, _) => Some(b),
+        Loads::Scaling => None,
+    }
+}
