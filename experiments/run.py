@@ -36,8 +36,9 @@ Every run except the converter-limits and load-envelope sections is on ideal con
 (`limits.enabled = false`, the paper's model): `simulate` below sets it unless a run says
 otherwise; the load-envelope runs keep the FMU's default (limits on).
 
-Metrics per phase between input events: max |V − V_r|, settling (1 % band), overshoot,
-undershoot, per-unit spread at the end, per-unit loading. Statements about the paper's
+Metrics per phase between input events (experiments/phases.py, shared with the campaign):
+max |V − V_r|, settling (1 % band), overshoot, undershoot, per-unit spread at the end,
+per-unit loading. Statements about the paper's
 claims are decided from the numbers (tests/python/test_experiments.py checks that).
 """
 
@@ -63,6 +64,7 @@ from fmusim import Event, Fmu, control_mode  # noqa: E402
 from fmusim import simulate as simulate_fmu  # noqa: E402
 import limits  # noqa: E402
 from design_inputs import base_loads, equilibrium_start, ids_of  # noqa: E402
+from phases import load_step_events, phase_metrics  # noqa: E402,F401  (also run.load_step_events, run.phase_metrics)
 
 ROOT = pathlib.Path(__file__).resolve().parents[1]
 DCMG = ROOT / "target" / "release" / "dcmg"
@@ -112,57 +114,6 @@ def record_names(design):
         + [f"{i}.u" for i in ids]
         + ["V_avg", "I_pu_spread"]
     )
-
-
-def load_step_events(design, added_current=1.0, y_factor=1.0 / 0.9):
-    """The paper's load-change sequence: +Ī at 2 s, Y_L up at 4 s, Y_L restored at 8 s."""
-    base = base_loads(design)
-    ids = ids_of(design)
-    plus_i = {f"{i}.load.I": base[f"{i}.load.I"] + added_current for i in ids}
-    more_y = {f"{i}.load.Y": base[f"{i}.load.Y"] * y_factor for i in ids}
-    back_y = {f"{i}.load.Y": base[f"{i}.load.Y"] for i in ids}
-    return [
-        Event(2.0, plus_i, f"+{added_current:g} A per DG"),
-        Event(4.0, more_y, f"Y_L x{y_factor:.3g}"),
-        Event(8.0, back_y, "Y_L restored"),
-    ]
-
-
-def phase_metrics(res, design, events, t_end):
-    """Per phase between events: peak |V - V_r|, settling (1 % band), overshoot, spread, loading."""
-    ids = ids_of(design)
-    v_ref = np.array(design["equilibrium"]["v_ref"])
-    t = res["t"]
-    V = np.stack([res[f"{i}.V"] for i in ids])
-    Ipu = np.stack([res[f"{i}.I_pu"] for i in ids])
-    events = [e for e in events if e.t < t_end]
-    bounds = [0.0] + [e.t for e in events] + [t_end]
-    labels = ["start"] + [e.label for e in events]
-    rows = []
-    for (t0, t1), label in zip(zip(bounds[:-1], bounds[1:]), labels):
-        m = (t >= t0) & (t <= t1)
-        dev = np.abs(V[:, m] - v_ref[:, None])
-        outside = dev > 0.01 * v_ref[:, None]
-        if outside.any():
-            last = np.max(np.where(outside.any(axis=0))[0])
-            settle = t[m][last] - t0 if last < m.sum() - 1 else math.inf
-        else:
-            settle = 0.0
-        over = np.max((V[:, m] - v_ref[:, None]) / v_ref[:, None]) * 100
-        under = np.max((v_ref[:, None] - V[:, m]) / v_ref[:, None]) * 100
-        rows.append(
-            dict(
-                phase=f"{label} [{t0:g}, {t1:g}) s",
-                peak_dev=float(dev.max()),
-                settle=float(settle),
-                overshoot=float(max(over, 0.0)),
-                undershoot=float(max(under, 0.0)),
-                spread_end=float(res["I_pu_spread"][m][-1]),
-                loading=float(Ipu[:, m][:, -1].mean()),
-                loading_max=float(Ipu[:, m][:, -1].max()),
-            )
-        )
-    return rows
 
 
 def metrics_table(rows):
