@@ -8,11 +8,19 @@ over the whole load envelope, the smallest certified fraction and γ_env), and s
 (every scenario ran, no fmi2Discard). γ (`certificate.gamma`, the certified bound to the
 performance output) and design time (synthesize + secondary wall time on the worker) vs N.
 Per mode and scenario variant: distributions of the worst |V − V_r| and of the settling
-time (EXPERIMENTS.md's definitions, campaign.scenarios). Every failure is listed with its
-seed and a command that reproduces it (`failures`); commands and paths in the report
-are relative to the repository root.
+time (EXPERIMENTS.md's definitions, campaign.scenarios). When the rows record them: the
+designed sharing networks per design and N (`sec_*` columns: links per DG, the share
+with every single-link loss certified, the smallest and median delay margin τ_max), and
+for runs with the converters' limits on how often a converter limits. Every failure is
+listed with its seed and a command that reproduces it (`failures`); commands and paths in
+the report are relative to the repository root.
 
-May use: campaign.store, campaign.spec, numpy, matplotlib.
+The report never fails on failed rows: a figure with no usable value (every row failed,
+or no positive value for a log scale) is not drawn and the report says so in its place.
+Figures are drawn on matplotlib `Figure`s (Agg canvas), without pyplot, so writing a
+report changes no global matplotlib state.
+
+May use: campaign.store, campaign.spec, numpy, matplotlib (not pyplot).
 """
 
 from __future__ import annotations
@@ -54,12 +62,18 @@ def one_command(spec: Spec, row: dict[str, Any]) -> str:
     return f".venv/bin/python -m campaign one {src} --dgs {row['n_dgs']} --seed {row['seed']} --mode {row['mode']}"
 
 
+# stages of the design task: their failures are the design's, listed once per microgrid and
+# design; `secondary` fails only the rows whose mode uses the layer (campaign.tasks) and is
+# listed with the design through its `secondary_error`
+DESIGN_STAGES = ("dcmg", "generate", "synthesize", "recheck", "package")
+
+
 def design_failures(row: dict[str, Any]) -> list[tuple[str, str]]:
     """(what failed, the dcmg command that reproduces it) for a row's design; [] if none.
     The commands exit non-zero on the failure they reproduce."""
     out = []
     rep = row.get("reproduce") or ""
-    if row.get("status") == "error" and row.get("stage") in ("dcmg", "generate", "synthesize", "recheck", "package"):
+    if row.get("status") == "error" and row.get("stage") in DESIGN_STAGES:
         if "no `synthesize --envelope` option" in (row.get("error") or ""):
             return [(row["error"], "dcmg synthesize --help | grep -q -- --envelope")]
         cmd = rep if row["stage"] != "package" else rep + " && dcmg secondary d.json -o d2.json && dcmg package d2.json -o g.fmu"
@@ -73,9 +87,9 @@ def design_failures(row: dict[str, Any]) -> list[tuple[str, str]]:
     if row.get("robust_present") and not row.get("box_confirms"):
         out.append(("robust certificate not confirmed over its box: "
                     f"robust.holds = {row.get('robust_holds')}, {row.get('recheck_notes')}", ""))
-    if row.get("secondary_error"):
-        out.append((f"dcmg secondary: {row['secondary_error']}", rep.replace(" -o d.json", " --allow-uncertified -o d.json")
-                    + " && dcmg secondary d.json -o d2.json"))
+    if row.get("secondary_error") or (row.get("status") == "error" and row.get("stage") == "secondary"):
+        out.append((f"dcmg secondary: {row.get('secondary_error') or row.get('error')}",
+                     rep.replace(" -o d.json", " --allow-uncertified -o d.json") + " && dcmg secondary d.json -o d2.json"))
     elif row.get("secondary_holds") is False:
         out.append(("secondary layer's certificate does not hold", ""))
     return out
@@ -84,7 +98,7 @@ def design_failures(row: dict[str, Any]) -> list[tuple[str, str]]:
 def run_failures(row: dict[str, Any], variants: list[str]) -> list[str]:
     """What failed in a row's simulations (errors, discards); [] if nothing."""
     out = []
-    if row.get("status") == "error" and not (row.get("stage") in ("dcmg", "generate", "synthesize", "recheck", "package")):
+    if row.get("status") == "error" and row.get("stage") not in (*DESIGN_STAGES, "secondary"):
         out.append(f"{row.get('stage')}: {row.get('error')}")
     bad = [v for v in variants if (row.get(f"{v}_discards") or 0) > 0]
     if bad:
@@ -98,7 +112,12 @@ def failures(spec: Spec, row: dict[str, Any]) -> list[str]:
 
 
 def variants(spec: Spec) -> list[str]:
-    return [p for sc in spec.scenarios for p, _ in sc.variants()]
+    return [v.prefix for sc in spec.scenarios for v in sc.variants()]
+
+
+def limited_variants(spec: Spec) -> list[str]:
+    """The runs with the converters' limits on."""
+    return [v.prefix for sc in spec.scenarios for v in sc.variants() if v.limits]
 
 
 def _fraction(rows: list[dict[str, Any]], test) -> float:
@@ -128,10 +147,30 @@ def _robust(r):
     return bool(r.get("box_confirms"))
 
 
-def _plot_fractions(design_rows, sizes, path):
-    import matplotlib.pyplot as plt
+def _figure(size):
+    """A matplotlib Figure drawn by the Agg canvas, without pyplot (no global backend or
+    figure registry is touched)."""
+    from matplotlib.figure import Figure
 
-    fig, ax = plt.subplots(figsize=(7.5, 3.6))
+    return Figure(figsize=size)
+
+
+def _save(fig, path) -> None:
+    fig.tight_layout()
+    fig.savefig(path, dpi=DPI, metadata={"Software": None})
+
+
+def _usable(values, log: bool) -> list[float]:
+    """The finite values (and > 0 on a log scale) among `values`."""
+    return [float(x) for x in values if x is not None and np.isfinite(x) and (x > 0 or not log)]
+
+
+def _plot_fractions(design_rows, sizes, path) -> str | None:
+    """The fractions figure; None if drawn, else why not."""
+    if not design_rows:
+        return "no design rows"
+    fig = _figure((7.5, 3.6))
+    ax = fig.subplots()
     for design, rows in sorted(_by(design_rows, "design").items()):
         by_n = _by(rows, "n_dgs")
         ns = [n for n in sizes if (n,) in by_n]
@@ -145,9 +184,8 @@ def _plot_fractions(design_rows, sizes, path):
     ax.set_ylim(-0.05, 1.05)
     ax.grid(alpha=0.3)
     ax.legend(fontsize=7)
-    fig.tight_layout()
-    fig.savefig(path, dpi=DPI, metadata={"Software": None})
-    plt.close(fig)
+    _save(fig, path)
+    return None
 
 
 def _quartiles(values):
@@ -157,15 +195,20 @@ def _quartiles(values):
     return tuple(float(q) for q in np.percentile(v, [25, 50, 75]))
 
 
-def _plot_vs_n(design_rows, sizes, path, series, ylabel, log=True):
-    import matplotlib.pyplot as plt
-
-    fig, ax = plt.subplots(figsize=(7.5, 3.4))
+def _plot_vs_n(design_rows, sizes, path, series, ylabel, log=True) -> str | None:
+    """Median and quartiles of each series vs N; None if drawn, else why not (no row has a
+    finite value of any series — positive, on the log scale)."""
+    if not any(_usable([fn(r) for r in design_rows], log) for _, fn in series):
+        return f"no row has a finite{' positive' if log else ''} value of {' or '.join(label for label, _ in series)}"
+    fig = _figure((7.5, 3.4))
+    ax = fig.subplots()
     for design, rows in sorted(_by(design_rows, "design").items()):
         by_n = _by(rows, "n_dgs")
-        ns = [n for n in sizes if (n,) in by_n]
         for label, fn in series:
-            q = [_quartiles([fn(r) for r in by_n[(n,)]]) for n in ns]
+            ns = [n for n in sizes if (n,) in by_n and _usable([fn(r) for r in by_n[(n,)]], log)]
+            if not ns:
+                continue
+            q = [_quartiles(_usable([fn(r) for r in by_n[(n,)]], log)) for n in ns]
             med = [x[1] for x in q]
             line, = ax.plot(ns, med, marker="o", label=f"{design[0]}: {label} (median, quartiles)")
             ax.fill_between(ns, [x[0] for x in q], [x[2] for x in q], color=line.get_color(), alpha=0.2)
@@ -175,33 +218,33 @@ def _plot_vs_n(design_rows, sizes, path, series, ylabel, log=True):
     ax.set_ylabel(ylabel)
     ax.grid(alpha=0.3, which="both")
     ax.legend(fontsize=7)
-    fig.tight_layout()
-    fig.savefig(path, dpi=DPI, metadata={"Software": None})
-    plt.close(fig)
+    _save(fig, path)
+    return None
 
 
-def _plot_distributions(rows, modes, vnames, metric, ylabel, path, log=False):
-    import matplotlib.pyplot as plt
-
-    fig, axes = plt.subplots(1, len(vnames), figsize=(3.2 * len(vnames), 3.4), squeeze=False)
+def _plot_distributions(rows, modes, vnames, metric, ylabel, path, log=False) -> str | None:
+    """Box plots per run and mode; None if drawn, else why not (no run has a finite value —
+    positive, on the log scale)."""
+    if not any(_usable([r.get(f"{v}_{metric}") for r in rows], log) for v in vnames):
+        return f"no run has a finite{' positive' if log else ''} `{metric}`"
+    fig = _figure((3.2 * len(vnames), 3.4))
+    axes = fig.subplots(1, len(vnames), squeeze=False)
     for ax, v in zip(axes[0], vnames):
         data, labels = [], []
         for m in modes:
-            vals = [r.get(f"{v}_{metric}") for r in rows if r["mode"] == m]
-            vals = [x for x in vals if x is not None and np.isfinite(x)]
+            vals = _usable([r.get(f"{v}_{metric}") for r in rows if r["mode"] == m], log)
             if vals:
                 data.append(vals)
                 labels.append(m)
         if data:
             ax.boxplot(data, tick_labels=labels, showfliers=True)
+            if log:
+                ax.set_yscale("log")
         ax.set_title(v, fontsize=9)
-        if log:
-            ax.set_yscale("log")
         ax.grid(alpha=0.3)
     axes[0][0].set_ylabel(ylabel)
-    fig.tight_layout()
-    fig.savefig(path, dpi=DPI, metadata={"Software": None})
-    plt.close(fig)
+    _save(fig, path)
+    return None
 
 
 def _wall_time(spec: Spec, rows: list[dict[str, Any]]) -> str:
@@ -232,18 +275,16 @@ def _wall_time(spec: Spec, rows: list[dict[str, Any]]) -> str:
 def write(spec: Spec, md_path: pathlib.Path | None = None, figures: pathlib.Path | None = None) -> pathlib.Path:
     """Write the report of `spec` (default: spec.report, figures in a `figures` folder
     beside it); returns the Markdown file's path."""
-    import matplotlib
-
-    matplotlib.use("Agg")
     md_path = pathlib.Path(md_path or spec.report or (spec.output / "REPORT.md"))
     figures = pathlib.Path(figures or md_path.parent / "figures")
     figures.mkdir(parents=True, exist_ok=True)
-    _, table = store.read_folder(spec.output, spec.fingerprint(), store.schema(spec).names)
+    _, table = store.read_folder(spec.output, spec.fingerprint(), store.schema(spec))
     if table is None:
         raise store.StoreError(f"{spec.output}: no rows yet; run the campaign first")
     rows = sorted(table.to_pylist(), key=lambda r: (r["n_dgs"], r["seed"], r["mode"]))
     modes = [m.name for m in spec.modes if any(r["mode"] == m.name for r in rows)]
     vnames = variants(spec)
+    limited = limited_variants(spec)
     sizes = sorted({r["n_dgs"] for r in rows})
     # one row per (microgrid, design): that of the first mode of the spec using the design
     order = {m: i for i, m in enumerate(modes)}
@@ -256,16 +297,30 @@ def write(spec: Spec, md_path: pathlib.Path | None = None, figures: pathlib.Path
     out_rel = _from_root(spec.output)
     name = spec.name
     fig = {k: f"{name}-{k}.png" for k in ("fractions", "gamma", "time", "deviation", "settling", "spread")}
-    _plot_fractions(real_design_rows, sizes, figures / fig["fractions"])
-    _plot_vs_n(real_design_rows, sizes, figures / fig["gamma"],
-               [("γ certified", lambda r: _f(r.get("cert_gamma")) if r.get("cert_holds") else math.nan),
-                ("H∞ re-checked", lambda r: _f(r.get("recheck_hinf_performance")))], "γ, ‖G‖∞ to V errors")
-    _plot_vs_n(real_design_rows, sizes, figures / fig["time"],
-               [("synthesize", lambda r: _f(r.get("time_synthesize_s"))),
-                ("secondary", lambda r: _f(r.get("time_secondary_s")))], "wall time on a worker [s]")
-    _plot_distributions(rows, modes, vnames, "worst_dev_v", "worst |V − V_r| [V]", figures / fig["deviation"], log=True)
-    _plot_distributions(rows, modes, vnames, "settling_s", "settling (1 % band) [s], settled runs", figures / fig["settling"])
-    _plot_distributions(rows, modes, vnames, "spread_end", "per-unit spread at phase ends", figures / fig["spread"], log=True)
+    # why a figure was not drawn (no usable value: e.g. every row failed), by key
+    skipped = {k: why for k, why in (
+        ("fractions", _plot_fractions(real_design_rows, sizes, figures / fig["fractions"])),
+        ("gamma", _plot_vs_n(real_design_rows, sizes, figures / fig["gamma"],
+                             [("γ certified", lambda r: _f(r.get("cert_gamma")) if r.get("cert_holds") else math.nan),
+                              ("H∞ re-checked", lambda r: _f(r.get("recheck_hinf_performance")))],
+                             "γ, ‖G‖∞ to V errors")),
+        ("time", _plot_vs_n(real_design_rows, sizes, figures / fig["time"],
+                            [("synthesize", lambda r: _f(r.get("time_synthesize_s"))),
+                             ("secondary", lambda r: _f(r.get("time_secondary_s")))], "wall time on a worker [s]")),
+        ("deviation", _plot_distributions(rows, modes, vnames, "worst_dev_v", "worst |V − V_r| [V]",
+                                          figures / fig["deviation"], log=True)),
+        ("settling", _plot_distributions(rows, modes, vnames, "settling_s", "settling (1 % band) [s], settled runs",
+                                         figures / fig["settling"])),
+        ("spread", _plot_distributions(rows, modes, vnames, "spread_end", "per-unit spread at phase ends",
+                                       figures / fig["spread"], log=True)),
+    ) if why is not None}
+    for key in skipped:
+        (figures / fig[key]).unlink(missing_ok=True)  # no stale figure of an earlier report
+
+    def figure(key: str, caption: str) -> str:
+        if key in skipped:
+            return f"*{caption}: not plotted — {skipped[key]}.*\n"
+        return f"![{caption}]({rel}/{fig[key]})\n\n*{caption}.*\n"
 
     versions = sorted({r.get("dcmg_version") or "?" for r in rows})
     L: list[str] = [f"# dcmg validation campaign `{name}`\n"]
@@ -295,10 +350,7 @@ def write(spec: Spec, md_path: pathlib.Path | None = None, figures: pathlib.Path
         "if still outside at the next event), spread = max − min of I_ti/I_rated,i at phase ends. Modes: "
         + "; ".join(f"`{m.name}` = design `{m.design}`, control.mode {m.control}"
                     + ("" if m.secondary_applies else " (layers.secondary does not apply)") for m in spec.modes)
-        + ". Scenarios: " + "; ".join(_describe(sc) for sc in spec.scenarios) + ". Every run is on ideal "
-        "converters (`limits.enabled = false`, the paper's model and the one the certificates are about: "
-        "a design that diverges there shows as a discard, not hidden in a converter's limit cycle); "
-        "EXPERIMENTS.md shows the converter limits.\n")
+        + ". Scenarios: " + "; ".join(_describe(sc) for sc in spec.scenarios) + ". " + _converters(limited) + "\n")
 
     L.append("## Synthesis and certificates vs N\n")
     L.append("| design | N | microgrids | designed | certified | confirmed | robust | whole envelope | smallest envelope fraction | median γ_env | median γ | median synthesize [s] | median secondary [s] |")
@@ -315,10 +367,11 @@ def write(spec: Spec, md_path: pathlib.Path | None = None, figures: pathlib.Path
                  f"{_fmt(_quartiles([_f(r.get('time_synthesize_s')) for r in rs])[1])} | "
                  f"{_fmt(_quartiles([_f(r.get('time_secondary_s')) for r in rs])[1])} |")
     L.append("")
+    L.extend(_network_table(real_design_rows))
     for key, caption in (("fractions", "Designed, certified, confirmed (and robust) fractions vs N"),
                          ("gamma", "Certified γ and re-checked H∞ norm to the voltage errors vs N"),
                          ("time", "Design time vs N (wall time of `dcmg synthesize` and `dcmg secondary` on a worker)")):
-        L.append(f"![{caption}]({rel}/{fig[key]})\n\n*{caption}.*\n")
+        L.append(figure(key, caption))
 
     L.append("## Simulations through the FMU\n")
     L.append("| mode | run | runs | worst abs(V − V_r) median / 90 % / max [V] | settling median [s] | not settled | spread at phase ends median / max [pu] | discards |")
@@ -328,22 +381,24 @@ def write(spec: Spec, md_path: pathlib.Path | None = None, figures: pathlib.Path
         for v in vnames:
             dev = [r.get(f"{v}_worst_dev_v") for r in mrows if r.get(f"{v}_worst_dev_v") is not None]
             dev = [x for x in dev if np.isfinite(x)]
-            if not dev:
-                continue
+            dis = sum(int(r.get(f"{v}_discards") or 0) for r in mrows)
+            if not dev and not dis:
+                continue  # never ran (not applicable, or every row failed before it)
             st = [r.get(f"{v}_settling_s") for r in mrows if r.get(f"{v}_settling_s") is not None]
             st = [x for x in st if not math.isnan(x)]
             sp = [x for x in (r.get(f"{v}_spread_end") for r in mrows) if x is not None and np.isfinite(x)]
-            dis = sum(int(r.get(f"{v}_discards") or 0) for r in mrows)
             finite_st = [x for x in st if np.isfinite(x)]
-            L.append(f"| {m} | {v} | {len(dev)} | {_fmt(float(np.median(dev)))} / {_fmt(float(np.percentile(dev, 90)))} / "
-                     f"{_fmt(max(dev))} | {_fmt(float(np.median(finite_st))) if finite_st else '—'} | "
+            worst = (f"{_fmt(float(np.median(dev)))} / {_fmt(float(np.percentile(dev, 90)))} / {_fmt(max(dev))}"
+                     if dev else "— / — / —")
+            L.append(f"| {m} | {v} | {len(dev)} | {worst} | {_fmt(float(np.median(finite_st))) if finite_st else '—'} | "
                      f"{sum(1 for x in st if math.isinf(x))} of {len(st)} | "
                      f"{_fmt(float(np.median(sp))) if sp else '—'} / {_fmt(max(sp)) if sp else '—'} | {dis} |")
     L.append("")
+    L.extend(_limits_table(rows, modes, limited))
     for key, caption in (("deviation", "Worst voltage deviation per mode and run (log scale)"),
                          ("settling", "Settling time per mode and run (runs that settled)"),
                          ("spread", "Per-unit current spread at phase ends per mode and run (log scale)")):
-        L.append(f"![{caption}]({rel}/{fig[key]})\n\n*{caption}.*\n")
+        L.append(figure(key, caption))
 
     L.append("## Failures\n")
     unsupported = [r for r in design_rows if "no `synthesize --envelope` option" in (r.get("error") or "")]
@@ -375,17 +430,81 @@ def write(spec: Spec, md_path: pathlib.Path | None = None, figures: pathlib.Path
     return md_path
 
 
+def _converters(limited: list[str]) -> str:
+    """The sentence on the converter model of the runs."""
+    ideal = ("converters (`limits.enabled = false`, the paper's model and the one the certificates are about: "
+             "a design that diverges there shows as a discard, not hidden in a converter's limit cycle)")
+    if not limited:
+        return f"Every run is on ideal {ideal}; EXPERIMENTS.md shows the converter limits."
+    return (f"Runs {', '.join(f'`{v}`' for v in limited)} have the converters' limits on (`limits.enabled = true`: "
+            "u ∈ [0, v_in], |I_t| ≤ i_max); *limited* = the share of the communication points after the first "
+            "event at which at least one DG's `limit` output is non-zero, *most limited* = the most DGs limited "
+            f"at one point. Every other run is on ideal {ideal}.")
+
+
+def _network_table(design_rows: list[dict[str, Any]]) -> list[str]:
+    """Per design and N, the designed sharing networks (`sec_*` columns), when any design
+    records one: median links per DG, the share whose every single-link loss is certified
+    (of those that record `n_minus_1`), the smallest and median certified delay margin."""
+    with_net = [r for r in design_rows if r.get("sec_links") is not None]
+    if not with_net:
+        return []
+    out = ["### The sharing network (secondary layer)\n",
+           "Links chosen by `dcmg secondary` / `dcmg synthesize` (DESIGN-FORMAT.md `secondary`): *links / N* the "
+           "undirected links per DG, *N−1 certified* the share of designs whose certificate holds with any one link "
+           "lost (of the designs that record `n_minus_1`), *τ_max* the certified delay margin of the sampled, "
+           "delayed exchange (`secondary.delay.tau_max_s`).\n",
+           "| design | N | networks | median links / N | median candidates | N−1 certified | τ_max min / median [ms] | certificate holds |",
+           "|---|---|---|---|---|---|---|---|"]
+    for (design, n), rs in sorted(_by(with_net, "design", "n_dgs").items()):
+        n1 = [r for r in rs if r.get("sec_n_minus_1") is not None]
+        tau = [1e3 * r["sec_tau_max_s"] for r in rs if r.get("sec_tau_max_s") is not None]
+        cand = [r["sec_candidates"] for r in rs if r.get("sec_candidates") is not None]
+        n1_share = f"{_fraction(n1, lambda r: bool(r['sec_n_minus_1'])):.0%}" if n1 else "—"
+        out.append(f"| {design} | {n} | {len(rs)} | {_fmt(float(np.median([r['sec_links'] / n for r in rs])))} | "
+                   f"{_fmt(float(np.median(cand))) if cand else '—'} | "
+                   f"{n1_share} | "
+                   f"{f'{_fmt(min(tau))} / {_fmt(float(np.median(tau)))}' if tau else '—'} | "
+                   f"{_fraction(rs, lambda r: bool(r.get('secondary_holds'))):.0%} |")
+    out.append("")
+    return out
+
+
+def _limits_table(rows: list[dict[str, Any]], modes: list[str], limited: list[str]) -> list[str]:
+    """Per mode and run with the converters' limits on: how often a converter limits."""
+    if not limited:
+        return []
+    out = ["### Converter limits\n",
+           "| mode | run | runs | limited median / max | runs that limited | most limited (max) | discards |",
+           "|---|---|---|---|---|---|---|"]
+    for m in modes:
+        mrows = [r for r in rows if r["mode"] == m]
+        for v in limited:
+            frac = [r[f"{v}_limited_fraction"] for r in mrows if r.get(f"{v}_limited_fraction") is not None]
+            most = [r[f"{v}_limited_max"] for r in mrows if r.get(f"{v}_limited_max") is not None]
+            dis = sum(int(r.get(f"{v}_discards") or 0) for r in mrows)
+            if not frac and not dis:
+                continue
+            out.append(f"| {m} | {v} | {len(frac)} | "
+                       f"{f'{_fmt(float(np.median(frac)))} / {_fmt(max(frac))}' if frac else '—'} | "
+                       f"{sum(1 for x in frac if x > 0)} of {len(frac)} | {max(most) if most else '—'} | {dis} |")
+    out.append("")
+    return out
+
+
 def _cell(text: str) -> str:
     return text.replace("|", "\\|").replace("\n", " ")
 
 
 def _describe(sc) -> str:
     on = "with and without" if len(sc.secondary) == 2 else ("with" if sc.secondary[0] else "without")
+    lim = {(False,): "", (True,): ", with the converters' limits on"}.get(
+        sc.limits, ", with and without the converters' limits (`…_lim`)")
     if sc.kind == "load_steps":
         t1, t2, t3 = sc.times
         return (f"`{sc.name}` — +{sc.added_current:g} A per DG at {t1:g} s, Y_L × {sc.y_factor:.4g} at {t2:g} s, "
-                f"restored at {t3:g} s, until {sc.t_end:g} s, {on} the secondary layer (`{sc.name}_sec`)")
+                f"restored at {t3:g} s, until {sc.t_end:g} s, {on} the secondary layer (`{sc.name}_sec`){lim}")
     return (f"`{sc.name}` — every DG's Y_L and P_L walk inside its envelope (FORMAT.md's default: Y_L from 0 to "
             f"I_rated/v_min, P_L from 0 to p_rated), a move of σ = {sc.step_fraction:g} × width every {sc.hold:g} s "
             f"from {sc.first:g} s to {sc.t_end:g} s, {on} the secondary layer (a nominal-only design assumes "
-            "P_L = 0, paper Eq. (6); an envelope design is certified for the whole box)")
+            f"P_L = 0, paper Eq. (6); an envelope design is certified for the whole box){lim}")

@@ -8,9 +8,12 @@ the scheduler re-runs them elsewhere (a design whose result was lost is recomput
 its lineage). The client is the only writer of rows (campaign.store): it writes each
 row when its future completes, once. A row task that raises (a bug, or Dask's
 KilledWorker after a task has killed `distributed.scheduler.allowed-failures` workers)
-is recorded as an error row with stage `dask`; a worker without the `dcmg` binary or
-the Python packages is a set-up problem: checked on every worker before submitting,
-and never recorded as a row.
+is recorded as an error row with stage `dask`; a scheduler that cannot import the
+`campaign` package (it deserialises the task graph, whose functions and arguments are
+campaign objects) and a worker without the `dcmg` binary or the Python packages are
+set-up problems: checked on the scheduler (`scheduler_preflight`, run there with
+`Client.run_on_scheduler`) and on every worker (`preflight`) before anything is
+submitted, they stop the run (SetupError) and are never recorded as rows.
 
 Task priorities: larger N first (the longest tasks start first), row tasks before
 design tasks, so that finished designs are simulated and released early.
@@ -38,7 +41,7 @@ from .store import Store
 
 
 class SetupError(RuntimeError):
-    """A worker cannot run campaign tasks (no dcmg binary, missing packages)."""
+    """The scheduler or a worker cannot run campaign tasks (missing packages, no dcmg binary)."""
 
 
 @dataclasses.dataclass
@@ -58,6 +61,37 @@ def preflight() -> dict[str, str]:
     from . import scenarios  # noqa: F401 - fmpy and experiments/ must import
 
     return {"dcmg": str(dcmgbin.locate()), "version": dcmgbin.version(), "python": sys.executable}
+
+
+def scheduler_preflight() -> dict[str, str]:
+    """Run on the scheduler: the modules of the task graph's functions and arguments
+    (campaign.tasks, campaign.spec) import there. The scheduler runs no task, so it needs
+    neither the dcmg binary nor fmpy."""
+    from . import spec, tasks  # noqa: F401 - what unpickling the task graph imports
+
+    return {"python": sys.executable, "version": sys.version.split()[0]}
+
+
+SCHEDULER_HELP = ("the scheduler deserialises the task graph, so it needs this repository's `campaign` package "
+                  "importable: start `dask scheduler` with PYTHONPATH=/path/to/repo and the venv of "
+                  "tests/python/requirements.txt (campaign/README.md, \"Where it runs\")")
+
+
+def check_cluster(client: Any) -> dict[str, Any]:
+    """`scheduler_preflight` on the scheduler, then `preflight` on every worker; SetupError
+    naming the first that fails (nothing has been submitted then). Returns the workers'
+    answers."""
+    try:
+        client.run_on_scheduler(scheduler_preflight)
+    except Exception as exc:  # noqa: BLE001 - whatever the scheduler raises, it cannot run the campaign
+        raise SetupError(f"the scheduler at {client.scheduler.address} cannot run campaign tasks: "
+                         f"{type(exc).__name__}: {exc}; {SCHEDULER_HELP}") from exc
+    client.wait_for_workers(1, timeout=120)
+    checks = client.run(preflight, on_error="return")
+    bad = {w: r for w, r in checks.items() if isinstance(r, BaseException)}
+    if bad:
+        raise SetupError("workers cannot run campaign tasks: " + "; ".join(f"{w}: {r}" for w, r in bad.items()))
+    return checks
 
 
 @contextlib.contextmanager
@@ -100,11 +134,7 @@ def run(spec: Spec, scheduler: str | None = None, workers: int | None = None,
         if len(todo) < len(keys):
             stream.write(f"campaign: {len(keys) - len(todo)} of {len(keys)} rows already done, skipping them\n")
         with client_for(scheduler, workers) as client:
-            client.wait_for_workers(1, timeout=120)
-            checks = client.run(preflight, on_error="return")
-            bad = {w: r for w, r in checks.items() if isinstance(r, BaseException)}
-            if bad:
-                raise SetupError("workers cannot run campaign tasks: " + "; ".join(f"{w}: {r}" for w, r in bad.items()))
+            checks = check_cluster(client)
             stream.write(f"campaign: {len(todo)} rows on {len(checks)} workers "
                          f"({', '.join(sorted({r['version'] for r in checks.values()}))})\n")
             begun, wall = time.time(), time.monotonic()

@@ -1,11 +1,13 @@
-"""The campaign's FMU experiments and their metrics, on experiments/ (fmusim, run.py).
+"""The campaign's FMU experiments and their metrics, on experiments/ (fmusim, phases).
 
 The FMU is driven call by call with fmpy (`experiments/fmusim.py`), starting at the
-design's equilibrium (`experiments/run.py: equilibrium_start`), inputs held over each
-communication step. Two kinds of scenario (campaign.spec.Scenario):
+design's equilibrium (`experiments/design_inputs.py: equilibrium_start`), inputs held over
+each communication step, with `limits.enabled` as the run's variant says (campaign.spec:
+false = ideal converters unless the spec or the scenario says otherwise). Two kinds of
+scenario (campaign.spec.Scenario):
 
 * `load_steps` — the paper's load-change sequence (EXPERIMENTS.md): +Ī A per DG at t₁,
-  Y_L × y_factor at t₂, Y_L restored at t₃ (`run.py: load_step_events`).
+  Y_L × y_factor at t₂, Y_L restored at t₃ (`phases.py: load_step_events`).
 * `walk` — a random walk of every DG's load inside its envelope: from `first` on, every
   `hold` seconds each Y_Li and P_Li moves by a normal step of standard deviation
   `step_fraction` × (envelope width), reflected at the envelope's edges. The envelope is
@@ -15,15 +17,22 @@ communication step. Two kinds of scenario (campaign.spec.Scenario):
   seed, N, scenario name), so every mode of a microgrid sees the same walk.
 
 Metrics of a run, over the phases after its first event (between consecutive events and
-to t_end), with the definitions of EXPERIMENTS.md (`run.py: phase_metrics`):
+to t_end), with the definitions of EXPERIMENTS.md (`phases.py: phase_metrics`):
 worst_dev_v = max over phases and DGs of |V_i − V_ri| (V); settling_s = the longest
 settling time, i.e. of the last instant any DG is outside the 1 % band of V_ri, measured
 from the phase start (inf if still outside at the phase's end); spread_end = the largest
 per-unit spread max_i I_ti/I_rated,i − min_i I_ti/I_rated,i at a phase end; discards = 1
 when the FMU answered fmi2Discard (a diverged step), which ends the run (its other
-metrics are then NaN).
+metrics are then NaN). With the limits on, also (from the FMU's `<DG>.limit` outputs at
+the communication points t ≥ the first event): limited_fraction = the fraction of those
+points at which at least one DG is limited (`limit` ≠ 0: voltage command saturated or
+current-limited), limited_max = the most DGs limited at one point.
 
-May use: experiments/fmusim.py and experiments/run.py (imported, not copied), numpy.
+Imports nothing with import-time effects: experiments/fmusim.py, design_inputs.py and
+phases.py (not run.py, which sets matplotlib's backend and sys.path).
+
+May use: experiments/fmusim.py, experiments/design_inputs.py, experiments/phases.py
+(imported, not copied), numpy.
 """
 
 from __future__ import annotations
@@ -37,9 +46,12 @@ from typing import Any, Mapping
 import numpy as np
 from fmpy.fmi1 import FMICallException
 
-from experiments import run as xp
+from experiments import fmusim
+from experiments.design_inputs import base_loads, equilibrium_start
+from experiments.fmusim import Event, Fmu
+from experiments.phases import load_step_events, phase_metrics
 
-from .spec import Scenario
+from .spec import Scenario, Variant
 
 FMI2_DISCARD = 2
 
@@ -52,6 +64,8 @@ class Metrics:
     settling_s: float = math.nan
     spread_end: float = math.nan
     discards: int = 0
+    limited_fraction: float | None = None  # only with the limits on
+    limited_max: int | None = None
 
 
 def envelope(design: Mapping[str, Any]) -> list[tuple[float, float, float, float]]:
@@ -81,12 +95,12 @@ def _reflect(x: float, lo: float, hi: float) -> float:
     return lo + (r if r <= width else 2.0 * width - r)
 
 
-def walk_events(design: Mapping[str, Any], sc: Scenario, seed: int) -> list[xp.Event]:
+def walk_events(design: Mapping[str, Any], sc: Scenario, seed: int) -> list[Event]:
     """The random load walk of scenario `sc` for the microgrid of `seed` (module doc)."""
     ids = [d["id"] for d in design["microgrid"]["dgs"]]
     rng = np.random.default_rng([seed, len(ids), zlib.crc32(sc.name.encode())])
     env = envelope(design)
-    base = xp.base_loads(design)
+    base = base_loads(design)
     y = np.array([base[f"{i}.load.Y"] for i in ids])
     p = np.array([float(d["load"].get("p") or 0.0) for d in design["microgrid"]["dgs"]])
     events = []
@@ -99,22 +113,22 @@ def walk_events(design: Mapping[str, Any], sc: Scenario, seed: int) -> list[xp.E
             p[i] = _reflect(p[i] + sc.step_fraction * (p_hi - p_lo) * rng.normal(), p_lo, p_hi)
             values[f"{ids[i]}.load.Y"] = float(y[i])
             values[f"{ids[i]}.load.P"] = float(p[i])
-        events.append(xp.Event(round(t, 9), values, f"move {k + 1}"))
+        events.append(Event(round(t, 9), values, f"move {k + 1}"))
     return events
 
 
-def events_of(design: Mapping[str, Any], sc: Scenario, seed: int) -> list[xp.Event]:
+def events_of(design: Mapping[str, Any], sc: Scenario, seed: int) -> list[Event]:
     """The input events of scenario `sc`."""
     if sc.kind == "load_steps":
         t1, t2, t3 = sc.times
-        ev = xp.load_step_events(design, added_current=sc.added_current, y_factor=sc.y_factor)
+        ev = load_step_events(design, added_current=sc.added_current, y_factor=sc.y_factor)
         return [dataclasses.replace(e, t=t) for e, t in zip(ev, (t1, t2, t3))]
     return walk_events(design, sc, seed)
 
 
-def metrics_of(res: Mapping[str, np.ndarray], design: Mapping[str, Any], events: list[xp.Event], t_end: float) -> Metrics:
+def metrics_of(res: Mapping[str, np.ndarray], design: Mapping[str, Any], events: list[Event], t_end: float) -> Metrics:
     """Metrics over the phases after the first event (module doc)."""
-    rows = xp.phase_metrics(res, design, events, t_end)[1:]
+    rows = phase_metrics(res, design, events, t_end)[1:]
     return Metrics(
         worst_dev_v=max(r["peak_dev"] for r in rows),
         settling_s=max(r["settle"] for r in rows),
@@ -122,26 +136,45 @@ def metrics_of(res: Mapping[str, np.ndarray], design: Mapping[str, Any], events:
     )
 
 
-def run(fmu: xp.Fmu, design: Mapping[str, Any], sc: Scenario, seed: int, control: int, secondary: bool,
+def limit_metrics(res: Mapping[str, np.ndarray], ids: list[str], events: list[Event]) -> tuple[float, int]:
+    """(limited_fraction, limited_max) over the points t ≥ the first event (module doc)."""
+    t0 = min((e.t for e in events), default=0.0)
+    m = res["t"] >= t0 - 1e-12
+    limited = np.stack([res[f"{i}.limit"][m] for i in ids]) != 0
+    return float(limited.any(axis=0).mean()), int(limited.sum(axis=0).max())
+
+
+def run(fmu: Fmu, design: Mapping[str, Any], sc: Scenario, seed: int, control: int, variant: Variant,
         step: float) -> Metrics:
-    """One run of scenario `sc` with `control.mode` = `control` and `layers.secondary`."""
+    """One run of scenario `sc` with `control.mode` = `control`, and `layers.secondary`
+    and `limits.enabled` as `variant` says."""
     ids = [d["id"] for d in design["microgrid"]["dgs"]]
-    start = xp.equilibrium_start(design)
-    start["layers.secondary"] = bool(secondary)
+    start = equilibrium_start(design)
+    start["layers.secondary"] = bool(variant.secondary)
     start["control.mode"] = int(control)  # an Integer: 1 dissipativity, 2 droop
+    if "limits.enabled" in fmu.vars:
+        start["limits.enabled"] = bool(variant.limits)
+    elif variant.limits:
+        raise ValueError("the FMU has no `limits.enabled` parameter: it cannot run with the converters' limits")
     events = events_of(design, sc, seed)
     record = [f"{i}.V" for i in ids] + [f"{i}.I_pu" for i in ids] + ["I_pu_spread"]
+    if variant.limits:
+        record += [f"{i}.limit" for i in ids]
     try:
-        res = xp.simulate(fmu, sc.t_end, step, record, start=start, events=events)
+        res = fmusim.simulate(fmu, sc.t_end, step, record, start=start, events=events)
     except FMICallException as exc:
         if getattr(exc, "status", None) == FMI2_DISCARD:
             return Metrics(discards=1)
         raise
-    return metrics_of(res, design, events, sc.t_end)
+    m = metrics_of(res, design, events, sc.t_end)
+    if variant.limits:
+        frac, most = limit_metrics(res, ids, events)
+        m = dataclasses.replace(m, limited_fraction=frac, limited_max=most)
+    return m
 
 
-def open_fmu(path: pathlib.Path) -> xp.Fmu:
+def open_fmu(path: pathlib.Path) -> Fmu:
     """The FMU archive at `path`, extracted (close it with `.close()`); its instances log
     nothing (a campaign's terminal shows its progress, not the FMUs' envelope and discard
     messages; the rows count the discards)."""
-    return xp.Fmu(path, quiet=True)
+    return Fmu(path, quiet=True)

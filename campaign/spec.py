@@ -36,7 +36,14 @@ hold = 0.5                       # s between moves
 t_end = 10.0
 step_fraction = 0.25             # std of a move, as a fraction of the envelope width
 secondary = [false, true]
+limits = [false, true]           # optional: also with the converters' limits on (default: `limits`)
 ```
+
+`limits` (top level, default false) is the converters' limit setting of every run
+(FMU `limits.enabled`; false = ideal converters, the paper's model and the one the
+certificates are about); a scenario's `limits` list overrides it for that scenario, and
+every (secondary, limits) pair of a scenario is one run. A run's columns are prefixed
+`<name>`, `<name>_sec` (secondary on), `<name>_lim` (limits on), `<name>_sec_lim`.
 
 Modes are data: a mode names a design recipe and a control law, and a design recipe is
 the `dcmg synthesize` arguments plus what the binary must support. The built-in tables
@@ -123,6 +130,7 @@ class Scenario:
     kind: str  # "load_steps" | "walk"
     t_end: float
     secondary: tuple[bool, ...] = (False, True)
+    limits: tuple[bool, ...] = (False,)
     times: tuple[float, ...] = (2.0, 4.0, 8.0)
     added_current: float = 1.0
     y_factor: float = 1.0 / 0.9
@@ -130,9 +138,26 @@ class Scenario:
     hold: float = 0.5
     step_fraction: float = 0.25
 
-    def variants(self) -> list[tuple[str, bool]]:
-        """(column prefix, secondary on) of every run of this scenario."""
-        return [(f"{self.name}_sec" if sec else self.name, sec) for sec in self.secondary]
+    def variants(self) -> list[Variant]:
+        """Every run of this scenario: one per (secondary, limits) pair (module doc)."""
+        return [Variant(self.name + ("_sec" if sec else "") + ("_lim" if lim else ""), sec, lim)
+                for sec in self.secondary for lim in self.limits]
+
+
+@dataclasses.dataclass(frozen=True)
+class Variant:
+    """One run of a scenario: the prefix of its columns, `layers.secondary`, `limits.enabled`."""
+
+    prefix: str
+    secondary: bool
+    limits: bool = False
+
+
+# Fields added after datasets were first written, with the default that is the behaviour
+# before they existed: a fingerprint leaves out such a field at its default, so the
+# datasets of specs that do not use it stay valid (see Spec.fingerprint).
+_LATER_SCENARIO_FIELDS = {"limits": (False,)}
+_LATER_SPEC_FIELDS = {"limits": False}
 
 
 @dataclasses.dataclass(frozen=True)
@@ -155,6 +180,7 @@ class Spec:
     synthesize_timeout: float = 3600.0
     provisional: bool = False
     source: pathlib.Path | None = None
+    limits: bool = False
 
     def keys(self) -> list[tuple[int, int, str]]:
         """Every (seed, N, mode) of the campaign, sizes outermost."""
@@ -174,9 +200,18 @@ class Spec:
 
     def fingerprint(self) -> str:
         """Hash of everything that decides a row's values for a given key (generator knobs,
-        design recipes, modes, scenarios, step, check settings), not of sizes or counts: a
-        dataset may be extended by a spec with more sizes or microgrids, never mixed with
-        rows computed differently."""
+        design recipes, modes, scenarios, step, check settings, the converters' limits), not
+        of sizes or counts: a dataset may be extended by a spec with more sizes or
+        microgrids, never mixed with rows computed differently. A field added later
+        (`_LATER_*`) enters only when it differs from its default, which is what every
+        spec meant before the field existed."""
+        scenarios = []
+        for s in self.scenarios:
+            d = dataclasses.asdict(s)
+            for k, default in _LATER_SCENARIO_FIELDS.items():
+                if d[k] == default:
+                    del d[k]
+            scenarios.append(d)
         payload = {
             "radius": self.radius,
             "spread": self.spread,
@@ -185,8 +220,11 @@ class Spec:
             "modes": [dataclasses.asdict(m) for m in sorted(self.modes, key=lambda m: m.name)],
             "designs": {k: dataclasses.asdict(v) for k, v in sorted(self.designs.items())
                         if k in {m.design for m in self.modes}},
-            "scenarios": [dataclasses.asdict(s) for s in self.scenarios],
+            "scenarios": scenarios,
         }
+        for k, default in _LATER_SPEC_FIELDS.items():
+            if getattr(self, k) != default:
+                payload[k] = getattr(self, k)
         return hashlib.sha256(json.dumps(payload, sort_keys=True).encode()).hexdigest()[:16]
 
 
@@ -203,7 +241,14 @@ def _get(table: Mapping[str, Any], key: str, kind: type | tuple[type, ...], wher
     return value
 
 
-def _scenario(t: Mapping[str, Any], index: int) -> Scenario:
+def _bools(t: Mapping[str, Any], key: str, where: str, default: list[bool]) -> tuple[bool, ...]:
+    values = tuple(_get(t, key, list, where, default))
+    if not values or any(not isinstance(x, bool) for x in values) or len(set(values)) != len(values):
+        raise SpecError(f"{where}{key} must be a list of distinct booleans")
+    return values
+
+
+def _scenario(t: Mapping[str, Any], index: int, limits: bool) -> Scenario:
     where = f"scenarios[{index}]."
     known = {f.name for f in dataclasses.fields(Scenario)}
     unknown = set(t) - known
@@ -215,11 +260,10 @@ def _scenario(t: Mapping[str, Any], index: int) -> Scenario:
     kind = _get(t, "kind", str, where)
     if kind not in ("load_steps", "walk"):
         raise SpecError(f"{where}kind must be 'load_steps' or 'walk', got {kind!r}")
-    sec = tuple(_get(t, "secondary", list, where, [False, True]))
-    if not sec or any(not isinstance(x, bool) for x in sec) or len(set(sec)) != len(sec):
-        raise SpecError(f"{where}secondary must be a list of distinct booleans")
+    sec = _bools(t, "secondary", where, [False, True])
+    lim = _bools(t, "limits", where, [limits])
     s = Scenario(
-        name=name, kind=kind, t_end=_get(t, "t_end", float, where), secondary=sec,
+        name=name, kind=kind, t_end=_get(t, "t_end", float, where), secondary=sec, limits=lim,
         times=tuple(float(x) for x in _get(t, "times", list, where, [2.0, 4.0, 8.0])),
         added_current=_get(t, "added_current", float, where, 1.0),
         y_factor=_get(t, "y_factor", float, where, 1.0 / 0.9),
@@ -245,7 +289,7 @@ def load(path: str | pathlib.Path) -> Spec:
 def from_dict(raw: Mapping[str, Any], base: pathlib.Path, source: pathlib.Path | None = None) -> Spec:
     """Build a Spec from parsed TOML (`base`: the directory relative paths start from)."""
     known = {"name", "output", "report", "seed", "sizes", "per_size", "modes", "step", "generate",
-             "check", "scenarios", "design", "mode", "synthesize_timeout", "provisional"}
+             "check", "scenarios", "design", "mode", "synthesize_timeout", "provisional", "limits"}
     unknown = set(raw) - known
     if unknown:
         raise SpecError(f"unknown field(s) {sorted(unknown)}")
@@ -297,10 +341,14 @@ def from_dict(raw: Mapping[str, Any], base: pathlib.Path, source: pathlib.Path |
     allowed = {f.name for f in dataclasses.fields(CheckSettings)}
     if set(check) - allowed:
         raise SpecError(f"check: unknown field(s) {sorted(set(check) - allowed)} (known: {sorted(allowed)})")
+    limits = _get(raw, "limits", bool, "", False)
     scen = _get(raw, "scenarios", list, "")
-    scenarios = tuple(_scenario(t, i) for i, t in enumerate(scen))
+    scenarios = tuple(_scenario(t, i, limits) for i, t in enumerate(scen))
     if len({s.name for s in scenarios}) != len(scenarios):
         raise SpecError("scenarios: names must be distinct")
+    prefixes = [v.prefix for s in scenarios for v in s.variants()]
+    if len(set(prefixes)) != len(prefixes):
+        raise SpecError(f"scenarios: two runs would share column names ({sorted(prefixes)}); rename a scenario")
     step = _get(raw, "step", float, "", 1e-3)
     if not step > 0:
         raise SpecError("step must be > 0")
@@ -313,4 +361,4 @@ def from_dict(raw: Mapping[str, Any], base: pathlib.Path, source: pathlib.Path |
         scenarios=scenarios, step=step, radius=_get(gen, "radius", float, "generate.", 0.6),
         spread=_get(gen, "spread", float, "generate.", 0.2), check=check,
         synthesize_timeout=_get(raw, "synthesize_timeout", float, "", 3600.0),
-        provisional=bool(raw.get("provisional", False)), source=source)
+        provisional=bool(raw.get("provisional", False)), source=source, limits=limits)

@@ -13,7 +13,9 @@ Every part carries Parquet key-value metadata `dcmg-campaign` =
 `{"format": "dcmg-campaign/1", "fingerprint": <Spec.fingerprint()>}`. Opening a folder
 reads every `*.parquet` in it completely and refuses (StoreError, nothing touched) a file
 that is not readable Parquet, has no such metadata, has another format or fingerprint, or
-has other columns, and a key that appears twice.
+has other columns, and a key that appears twice. Columns added to the row schema after
+datasets were first written (`ADDED`) may be missing from a part: they read as null there
+(a value that was not recorded then), so an older dataset stays readable and extendable.
 
 Uses pyarrow.
 """
@@ -53,6 +55,9 @@ _FIXED: list[tuple[str, pa.DataType]] = [
     ("robust_gamma", pa.float64()), ("box_points", pa.int64()), ("box_abscissa_max", pa.float64()),
     ("box_hinf_max", pa.float64()), ("box_confirms", pa.bool_()),
     ("secondary_holds", pa.bool_()), ("secondary_error", pa.string()),
+    # the designed sharing network (DESIGN-FORMAT.md `secondary`; null where the design has none)
+    ("sec_links", pa.int64()), ("sec_candidates", pa.int64()), ("sec_cost", pa.float64()),
+    ("sec_n_minus_1", pa.bool_()), ("sec_tau_max_s", pa.float64()),
     ("discards", pa.int64()),
     ("time_synthesize_s", pa.float64()), ("time_recheck_s", pa.float64()), ("time_secondary_s", pa.float64()),
     ("time_package_s", pa.float64()), ("time_design_task_s", pa.float64()), ("time_simulate_s", pa.float64()),
@@ -63,17 +68,40 @@ SCENARIO_METRICS: list[tuple[str, pa.DataType]] = [
 ]
 
 
+# metrics of a run with the converters' limits on (`<DG>.limit` outputs, campaign.scenarios)
+LIMIT_METRICS: list[tuple[str, pa.DataType]] = [("limited_fraction", pa.float64()), ("limited_max", pa.int64())]
+# fixed columns added after the first datasets (read as null from a part without them)
+ADDED = frozenset({"sec_links", "sec_candidates", "sec_cost", "sec_n_minus_1", "sec_tau_max_s"})
+
+
 class StoreError(RuntimeError):
     """The output folder cannot be used as it is; the message says which file and why."""
 
 
 def schema(spec: Spec) -> pa.Schema:
-    """The row schema of `spec`: the fixed columns, then 4 per scenario variant."""
+    """The row schema of `spec`: the fixed columns, then 4 per scenario variant (6 with the
+    converters' limits on)."""
     fields = list(_FIXED)
     for sc in spec.scenarios:
-        for prefix, _ in sc.variants():
-            fields += [(f"{prefix}_{name}", kind) for name, kind in SCENARIO_METRICS]
+        for v in sc.variants():
+            metrics = SCENARIO_METRICS + (LIMIT_METRICS if v.limits else [])
+            fields += [(f"{v.prefix}_{name}", kind) for name, kind in metrics]
     return pa.schema(fields)
+
+
+def _conform(path: pathlib.Path, table: pa.Table, schema: pa.Schema) -> pa.Table:
+    """`table` with the columns of `schema`, in its order: a column of `ADDED` that the part
+    lacks becomes nulls; any other difference is refused (StoreError)."""
+    have = table.schema.names
+    missing = [n for n in schema.names if n not in have]
+    extra = [n for n in have if n not in schema.names]
+    if extra or set(missing) - ADDED:
+        raise StoreError(f"{path}: its columns differ from the campaign's "
+                         f"(missing {sorted(set(missing) - ADDED)}, extra {sorted(extra)}); left untouched")
+    if have == schema.names:
+        return table
+    return pa.table([table.column(n) if n in have else pa.nulls(table.num_rows, schema.field(n).type)
+                     for n in schema.names], schema=schema.with_metadata(table.schema.metadata))
 
 
 def timing_columns(names: Iterable[str]) -> list[str]:
@@ -106,10 +134,12 @@ def read_part(path: pathlib.Path) -> tuple[dict[str, Any], pa.Table]:
 
 
 def read_folder(folder: pathlib.Path, fingerprint: str | None = None,
-                names: list[str] | None = None) -> tuple[str | None, pa.Table | None]:
+                schema: pa.Schema | None = None) -> tuple[str | None, pa.Table | None]:
     """(fingerprint, all rows) of a folder's parts, every file checked (module doc): against
-    `fingerprint` and the column `names` when given, else against the first file. A
-    missing or empty folder gives (None, None)."""
+    `fingerprint` and the row `schema` when given (parts without some `ADDED` columns
+    read them as null), else against the first file. A missing or empty folder gives
+    (None, None)."""
+    names = None
     if not folder.is_dir():
         return None, None
     tables, first = [], None
@@ -123,7 +153,9 @@ def read_folder(folder: pathlib.Path, fingerprint: str | None = None,
                 f"{path}: its rows were computed with other settings (fingerprint {meta.get('fingerprint')}, "
                 f"{origin} {fingerprint}: generator, designs, modes, scenarios, step or check differ); "
                 "left untouched — use another output folder")
-        if names is None:
+        if schema is not None:
+            table = _conform(path, table, schema)
+        elif names is None:
             names = table.schema.names
         elif table.schema.names != names:
             raise StoreError(f"{path}: its columns differ from the campaign's; left untouched")
@@ -166,7 +198,7 @@ class Store:
             self._lock_fd = None
             raise StoreError(f"{self.folder}: another campaign is writing this folder") from exc
         try:
-            _, table = read_folder(self.folder, self.spec.fingerprint(), self.schema.names)
+            _, table = read_folder(self.folder, self.spec.fingerprint(), self.schema)
             if table is not None:
                 self.done = set(zip(*(table.column(k).to_pylist() for k in KEY)))
             for stale in self.folder.glob(".incoming-*.tmp"):

@@ -6,10 +6,16 @@ design_task (N, seed, recipe):
     certificate is recorded, not fatal) → the independent re-check (campaign.recheck) →
     `dcmg secondary` (when the recipe asks) → `dcmg package`. Returns a DesignResult with
     the design JSON and the FMU archive as bytes; a failing stage is caught and named.
+    A failing `dcmg secondary` (non-zero exit, e.g. its certificate does not hold) is the
+    failed stage `secondary` of every row whose mode uses the layer, its stderr the row's
+    error; the primary design is packaged instead, so that the runs without the layer
+    (and droop rows) are still simulated. The designed network's columns (`sec_*`,
+    `network_fields`) are read from the packaged design.
 row_task (DesignResult, mode, scenarios):
     writes the FMU bytes to a private temporary directory, runs every scenario variant
-    (campaign.scenarios) and returns one row (a dict of the columns of campaign.store).
-    Every error becomes the row's `status = "error"`, `stage`, `error`.
+    (campaign.scenarios: one per (secondary, limits) pair of a scenario) and returns one
+    row (a dict of the columns of campaign.store). Every error becomes the row's
+    `status = "error"`, `stage`, `error`.
 
 Timing columns (`time_*_s`) are wall-clock seconds on the worker.
 
@@ -158,8 +164,15 @@ def design_task(n: int, seed: int, recipe: DesignRecipe, radius: float, spread: 
                 fields["secondary_holds"] = bool(sec.get("certificate", {}).get("holds"))
                 to_package = d / "design2.json"
             except (dcmgbin.DcmgError, OSError, ValueError) as exc:
+                # the stage failed: recorded as the error of every row whose mode uses the
+                # secondary layer (row_task); the primary design is still packaged, so the
+                # runs without the layer (and droop) are simulated
                 fields["secondary_error"] = _message(exc)
             fields["time_secondary_s"] = time.perf_counter() - t0
+        try:
+            fields.update(network_fields(json.loads(to_package.read_text())))
+        except (OSError, ValueError, TypeError) as exc:  # a malformed `secondary` block
+            return _fail(fields, "secondary", exc)
         t0 = time.perf_counter()
         try:
             dcmgbin.run(["package", to_package, "-o", d / "grid.fmu"], timeout)
@@ -176,6 +189,25 @@ def _num(x: Any) -> float:
     return math.nan if x is None else float(x)
 
 
+def network_fields(design: dict[str, Any]) -> dict[str, Any]:
+    """The designed sharing network's columns (DESIGN-FORMAT.md `secondary`): link count,
+    candidates, cost, whether every single-link loss (`n_minus_1`) is certified, the
+    certified delay margin; None where the design has no such field (older designs)."""
+    sec = design.get("secondary")
+    if not isinstance(sec, dict):
+        return {}
+    n1 = sec.get("n_minus_1")
+    delay = sec.get("delay") or {}
+    links = sec.get("links")
+    return {
+        "sec_links": None if links is None else len(links),
+        "sec_candidates": None if sec.get("candidates") is None else int(sec["candidates"]),
+        "sec_cost": None if sec.get("cost") is None else float(sec["cost"]),
+        "sec_n_minus_1": None if n1 is None else all(isinstance(e, dict) and e.get("holds") is True for e in n1),
+        "sec_tau_max_s": None if delay.get("tau_max_s") is None else float(delay["tau_max_s"]),
+    }
+
+
 def row_task(design: DesignResult, n: int, seed: int, mode: Mode, scenarios: list[Scenario],
              step: float) -> dict[str, Any]:
     """One row: the design's columns plus every scenario variant's metrics (module doc)."""
@@ -185,6 +217,9 @@ def row_task(design: DesignResult, n: int, seed: int, mode: Mode, scenarios: lis
     if not design.ok:
         row["time_task_s"] = time.perf_counter() - started
         return row
+    if mode.secondary_applies and design.fields.get("secondary_error"):
+        # `dcmg secondary` failed: this mode's stage failed; the runs without the layer go on
+        row.update(status="error", stage="secondary", error=design.fields["secondary_error"])
     from . import scenarios as sims  # fmpy and experiments/ are needed only from here on
 
     spec_design = json.loads(design.design_json)
@@ -197,17 +232,20 @@ def row_task(design: DesignResult, n: int, seed: int, mode: Mode, scenarios: lis
         fmu = sims.open_fmu(path)
         try:
             for sc in scenarios:
-                for prefix, secondary in sc.variants():
-                    if secondary and not (mode.secondary_applies and has_secondary):
+                for v in sc.variants():
+                    if v.secondary and not (mode.secondary_applies and has_secondary):
                         continue  # not applicable (droop) or no secondary block: columns stay null
                     try:
-                        m = sims.run(fmu, spec_design, sc, seed, mode.control, secondary, step)
+                        m = sims.run(fmu, spec_design, sc, seed, mode.control, v, step)
                     except Exception as exc:  # noqa: BLE001 - recorded in the row
-                        row.update(status="error", stage=f"scenario {prefix}", error=_message(exc))
+                        row.update(status="error", stage=f"scenario {v.prefix}", error=_message(exc))
                         continue
                     discards += m.discards
-                    row.update({f"{prefix}_worst_dev_v": m.worst_dev_v, f"{prefix}_settling_s": m.settling_s,
-                                f"{prefix}_spread_end": m.spread_end, f"{prefix}_discards": m.discards})
+                    row.update({f"{v.prefix}_worst_dev_v": m.worst_dev_v, f"{v.prefix}_settling_s": m.settling_s,
+                                f"{v.prefix}_spread_end": m.spread_end, f"{v.prefix}_discards": m.discards})
+                    if v.limits:
+                        row.update({f"{v.prefix}_limited_fraction": m.limited_fraction,
+                                    f"{v.prefix}_limited_max": m.limited_max})
         finally:
             fmu.close()
     row["discards"] = discards

@@ -1,6 +1,8 @@
 """The validation campaign on Dask (campaign/): a real scheduler and two workers on
-127.0.0.1, a worker killed in the middle of a task, results identical to a LocalCluster
-run; re-runs do no work; foreign or corrupt Parquet files are refused and left alone.
+127.0.0.1, a worker killed in the middle of a task, every key written exactly once and
+results identical to a LocalCluster run; a scheduler that cannot import `campaign` stops
+the run before any row; re-runs do no work; foreign or corrupt Parquet files are refused
+and left alone.
 
 The campaign is tests/python/fixtures/campaign-small.toml (12 microgrids of 2 and 3 DGs,
 modes nominal and droop, scenarios of 1.2 s).
@@ -8,6 +10,7 @@ modes nominal and droop, scenarios of 1.2 s).
 
 from __future__ import annotations
 
+import collections
 import json
 import math
 import os
@@ -76,30 +79,48 @@ def _same(a, b) -> bool:
 
 
 class _Cluster:
-    """`dask scheduler` and two `dask worker` processes (no nanny, one thread each), every
-    server on 127.0.0.1 at a free port."""
+    """`dask scheduler` and `dask worker` processes (no nanny, one thread each), every
+    server on 127.0.0.1 at a free port, started as the README says (the scheduler with the
+    repository on PYTHONPATH unless `scheduler_env` says otherwise). A context manager:
+    every process it started is stopped on exit, killed if it does not stop."""
 
-    def __init__(self, tmp: pathlib.Path):
+    def __init__(self, tmp: pathlib.Path, workers=("wA", "wB"), scheduler_env: dict[str, str] | None = None):
         self.tmp = tmp
+        self.workers = workers
+        self.scheduler_env = scheduler_env
         self.procs: dict[str, subprocess.Popen] = {}
         self.address = ""
 
-    def _start(self, name: str, args: list[str]) -> subprocess.Popen:
-        log = open(self.tmp / f"{name}.log", "w")
-        proc = subprocess.Popen([str(DASK), *args], cwd=self.tmp, env=_env(), stdout=log, stderr=subprocess.STDOUT)
+    def __enter__(self) -> "_Cluster":
+        try:
+            self.start()
+        except BaseException:
+            self.stop()
+            raise
+        return self
+
+    def __exit__(self, *exc: object) -> None:
+        self.stop()
+
+    def _start(self, name: str, args: list[str], env: dict[str, str] | None = None) -> subprocess.Popen:
+        with open(self.tmp / f"{name}.log", "w") as log:
+            proc = subprocess.Popen([str(DASK), *args], cwd=self.tmp, env=env or _env(), stdout=log,
+                                    stderr=subprocess.STDOUT)
         self.procs[name] = proc
         return proc
 
     def start(self) -> None:
         sched_file = self.tmp / "scheduler.json"
         self._start("scheduler", ["scheduler", "--host", "127.0.0.1", "--port", "0", "--no-dashboard",
-                                  "--dashboard-address", "127.0.0.1:0", "--scheduler-file", str(sched_file)])
+                                  "--dashboard-address", "127.0.0.1:0", "--scheduler-file", str(sched_file)],
+                    env=self.scheduler_env)
         deadline = time.monotonic() + 60
         while not sched_file.exists() and time.monotonic() < deadline:
+            assert self.procs["scheduler"].poll() is None, (self.tmp / "scheduler.log").read_text()
             time.sleep(0.1)
         self.address = json.loads(sched_file.read_text())["address"]
         assert self.address.startswith("tcp://127.0.0.1:")
-        for name in ("wA", "wB"):
+        for name in self.workers:
             self._start(name, ["worker", self.address, "--host", "127.0.0.1", "--no-dashboard",
                                "--dashboard-address", "127.0.0.1:0", "--no-nanny", "--nthreads", "1",
                                "--name", name])
@@ -113,6 +134,14 @@ class _Cluster:
                 proc.wait(timeout=20)
             except subprocess.TimeoutExpired:
                 proc.kill()
+                proc.wait(timeout=20)
+
+
+def _stop(proc: subprocess.Popen) -> None:
+    """End a campaign subprocess this test started, if it still runs."""
+    if proc.poll() is None:
+        proc.kill()
+        proc.wait(timeout=30)
 
 
 def _listening_ports_bind_loopback(pids: list[int]) -> bool:
@@ -124,41 +153,44 @@ def _listening_ports_bind_loopback(pids: list[int]) -> bool:
 
 
 def test_distributed_campaign_survives_a_killed_worker_and_matches_local(tmp_path):
+    """A real `dask scheduler` and two `dask worker` processes; one worker is SIGKILLed
+    while it runs a dcmg call of one of its tasks. Every key is written exactly once, by
+    the surviving worker where the killed one lost its work, with the values a
+    LocalCluster run computes. Bounded: 240 s for the cluster run."""
     spec_path = _spec_copy(tmp_path)
     spec = spec_mod.load(spec_path)
     keys = spec.keys()
     assert len(keys) == 24 and len({(s, n) for s, n, _ in keys}) == 12
-    cluster = _Cluster(tmp_path)
-    cluster.start()
-    try:
+    with _Cluster(tmp_path) as cluster:
         proc = subprocess.Popen([sys.executable, "-m", "campaign", "run", str(spec_path), "--scheduler",
                                  cluster.address, "--progress-every", "0"], cwd=tmp_path, env=_env(),
                                 stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
-        lines: list[str] = []
-        reader = threading.Thread(target=lambda: lines.extend(iter(proc.stderr.readline, "")), daemon=True)
-        reader.start()
-        victim = psutil.Process(cluster.procs["wA"].pid)
-        killed_at = None
-        deadline = time.monotonic() + 300
-        while proc.poll() is None and time.monotonic() < deadline:
-            count = _rows_done(lines)
-            busy = [c for c in victim.children() if c.name() == "dcmg"]
-            if killed_at is None and count >= 1 and busy:
-                assert _listening_ports_bind_loopback([p.pid for p in cluster.procs.values()])
-                victim.send_signal(signal.SIGKILL)  # in the middle of a dcmg call of one of its tasks
-                killed_at = count
-            time.sleep(0.05)
-        proc.wait(timeout=60)
-        reader.join(timeout=10)
-        log = "".join(lines)
-        assert proc.returncode == 0, log
-        assert killed_at is not None and killed_at < 24, f"the worker was not killed mid-way:\n{log}"
-    finally:
-        cluster.stop()
+        try:
+            lines: list[str] = []
+            reader = threading.Thread(target=lambda: lines.extend(iter(proc.stderr.readline, "")), daemon=True)
+            reader.start()
+            victim = psutil.Process(cluster.procs["wA"].pid)
+            killed_at = None
+            deadline = time.monotonic() + 240
+            while proc.poll() is None and time.monotonic() < deadline:
+                count = _rows_done(lines)
+                busy = [c for c in victim.children() if c.name() == "dcmg"] if killed_at is None else []
+                if killed_at is None and count >= 1 and busy:
+                    assert _listening_ports_bind_loopback([p.pid for p in cluster.procs.values()])
+                    victim.send_signal(signal.SIGKILL)  # in the middle of a dcmg call of one of its tasks
+                    killed_at = count
+                time.sleep(0.05)
+            assert proc.poll() is not None, "the campaign did not finish in 240 s:\n" + "".join(lines)
+            reader.join(timeout=10)
+            log = "".join(lines)
+            assert proc.returncode == 0, log
+            assert killed_at is not None and killed_at < 24, f"the worker was not killed mid-way:\n{log}"
+        finally:
+            _stop(proc)
 
     rows = _rows(spec.output)
-    got = [(r["seed"], r["n_dgs"], r["mode"]) for r in rows]
-    assert sorted(got) == sorted(keys), "every key exactly once"
+    written = collections.Counter((r["seed"], r["n_dgs"], r["mode"]) for r in rows)
+    assert set(written) == set(keys) and set(written.values()) == {1}, "every key exactly once"
     workers = {r["worker"] for r in rows}
     assert workers <= {"wA", "wB"} and "wB" in workers
     assert all(r["status"] == "ok" for r in rows), [(r["seed"], r["n_dgs"], r["mode"], r["error"]) for r in rows]
@@ -190,6 +222,24 @@ def test_distributed_campaign_survives_a_killed_worker_and_matches_local(tmp_pat
     assert again.returncode == 0, again.stderr
     assert "nothing to do" in again.stderr and time.monotonic() - t0 < 30
     assert {p.name: p.stat().st_mtime_ns for p in spec.output.iterdir()} == before
+
+
+def test_a_scheduler_that_cannot_import_campaign_stops_the_run_before_any_row(tmp_path):
+    """The scheduler deserialises the task graph, so it must import `campaign` too: a
+    `dask scheduler` started without the repository on its path (its workers have it)
+    stops `campaign run` with a message naming the scheduler and the fix, before any task
+    is submitted: no row, no part, no run logged."""
+    spec_path = _spec_copy(tmp_path)
+    spec = spec_mod.load(spec_path)
+    bare = {k: v for k, v in _env().items() if k != "PYTHONPATH"}
+    with _Cluster(tmp_path, workers=("wA",), scheduler_env=bare) as cluster:
+        r = _campaign("run", str(spec_path), "--scheduler", cluster.address, cwd=tmp_path)
+        assert cluster.procs["wA"].poll() is None  # a worker that could run the tasks was there
+    assert r.returncode == 2, r.stderr
+    assert f"the scheduler at {cluster.address} cannot run campaign tasks" in r.stderr, r.stderr
+    assert "No module named 'campaign'" in r.stderr and "PYTHONPATH" in r.stderr, r.stderr
+    assert not list(spec.output.glob("*.parquet")) and not (spec.output / "runs.jsonl").exists()
+    assert not (tmp_path / "REPORT.md").exists()
 
 
 def _small_store_spec(tmp: pathlib.Path) -> spec_mod.Spec:
@@ -234,33 +284,6 @@ def test_store_writes_each_key_once_and_refuses_duplicates(tmp_path):
     with pytest.raises(store.StoreError, match="appears twice"):
         with store.Store(spec):
             pass
-
-
-def test_envelope_mode_records_a_clear_error_row_without_an_envelope_designer(tmp_path):
-    from campaign import dcmgbin, runner
-
-    if dcmgbin.supports("synthesize", "--envelope"):
-        pytest.skip("this dcmg has --envelope: test_envelope_mode_rechecks_the_robust_block applies")
-    spec = spec_mod.from_dict({**_toml(SMALL), "modes": ["envelope"]}, base=tmp_path)
-    row = runner.run_one(spec, 3, 1, "envelope")
-    assert row["status"] == "error" and row["stage"] == "synthesize"
-    assert "--envelope" in row["error"] and "no envelope design was attempted" in row["error"]
-    assert row.get("cert_holds") is None and not any(k.endswith("_worst_dev_v") for k in row)
-
-
-def test_envelope_mode_rechecks_the_robust_block(tmp_path):
-    from campaign import dcmgbin, runner
-
-    if not dcmgbin.supports("synthesize", "--envelope"):
-        pytest.skip("this dcmg has no --envelope option yet")
-    spec = spec_mod.from_dict({**_toml(SMALL), "modes": ["envelope"]}, base=tmp_path)
-    row = runner.run_one(spec, 3, 1, "envelope")
-    assert row["status"] == "ok", row["error"]
-    assert row["robust_present"] and row["box_points"] >= 4
-    assert row["steps_worst_dev_v"] is not None and row["walk_worst_dev_v"] is not None
-    if row["robust_holds"]:  # what a holding robust certificate implies at every frozen point of its box
-        assert row["box_confirms"], row["recheck_notes"]
-        assert row["box_abscissa_max"] < 0 and row["box_hinf_max"] <= row["robust_gamma"] * (1 + 1e-9)
 
 
 def _toml(path: pathlib.Path) -> dict:
@@ -340,25 +363,32 @@ def test_a_terminated_run_keeps_its_rows_logs_itself_and_the_rerun_finishes(tmp_
     assert runs[1]["rows"] == len(rows) - len(first)
 
 
-def test_campaign_runs_are_on_ideal_converters(monkeypatch):
-    """REPORT.md says every campaign run has `limits.enabled = false` (the certificates'
-    model): what campaign.scenarios.run hands to the FMU says so too."""
+def test_campaign_runs_set_the_converter_limits_of_their_variant(monkeypatch):
+    """REPORT.md says which campaign runs have `limits.enabled` (the spec's `limits`,
+    default false: the certificates' model): what campaign.scenarios.run hands to the FMU
+    says so too, for an ideal and a limited variant, and the limited run records every
+    DG's `limit` output."""
     from campaign import scenarios
-    from experiments import run as xp
+    from campaign.spec import Variant
+    from experiments import fmusim
 
     seen = {}
 
     def fake(fmu, t_end, h, record, start=None, **kw):
-        seen.update(start)
+        seen.update(start=dict(start), record=list(record))
         raise RuntimeError("stop here")
 
-    monkeypatch.setattr(xp, "simulate_fmu", fake)
+    monkeypatch.setattr(fmusim, "simulate", fake)
 
     class FakeFmu:
         vars = {"limits.enabled": None}
 
     spec = spec_mod.load(SMALL)
+    assert spec.limits is False and all(sc.limits == (False,) for sc in spec.scenarios)
     design = json.loads((ROOT / "experiments" / "out" / "paper-4dg-certified-hard.design.json").read_text())
-    with pytest.raises(RuntimeError, match="stop here"):
-        scenarios.run(FakeFmu(), design, spec.scenarios[0], 1, 1, False, 1e-3)
-    assert seen["limits.enabled"] is False and seen["control.mode"] == 1
+    ids = [d["id"] for d in design["microgrid"]["dgs"]]
+    for variant in (Variant("steps", False), Variant("steps_lim", False, limits=True)):
+        with pytest.raises(RuntimeError, match="stop here"):
+            scenarios.run(FakeFmu(), design, spec.scenarios[0], 1, 1, variant, 1e-3)
+        assert seen["start"]["limits.enabled"] is variant.limits and seen["start"]["control.mode"] == 1
+        assert (set(f"{i}.limit" for i in ids) <= set(seen["record"])) is variant.limits

@@ -71,3 +71,83 @@ def test_listed_failures_reproduce_with_their_commands(tmp_path):
             assert first_words in r.stderr, (what, r.stderr[-2000:])
         else:
             assert "does not hold" in r.stderr or "error" in r.stderr.lower(), r.stderr[-2000:]
+
+
+def _shipped_rows(spec) -> list[dict]:
+    """The shipped dataset's rows, read with pyarrow directly (not through campaign.store)."""
+    import pyarrow as pa
+    import pyarrow.parquet as pq
+
+    tables = [pq.read_table(p) for p in sorted(spec.output.glob("*.parquet"))]
+    return pa.concat_tables([t.replace_schema_metadata(None) for t in tables]).to_pylist()
+
+
+def _table(md: str, heading: str) -> list[list[str]]:
+    """The cells of the first Markdown table after `heading`."""
+    rows, seen = [], False
+    for line in md[md.index(heading):].splitlines()[1:]:
+        if line.startswith("|"):
+            seen = True
+            rows.append([c.strip() for c in line.strip("|").split("|")])
+        elif seen:
+            break
+    return rows[2:]  # without the header and the separator
+
+
+def test_report_figures_recomputed_from_the_parquet_rows():
+    """The shipped report's numbers, recomputed here from the rows with numpy by the
+    definitions REPORT.md states (not with campaign.report): per design and N the
+    microgrids, the share certified over the whole envelope, the smallest certified
+    fraction, the median γ_env and γ; per mode and run the discards; and the number of
+    failures (per microgrid and design: a failed design stage, else an uncertified design,
+    a re-check that does not confirm it or disagrees with the file, a robust block not
+    confirmed over its box, a failing or uncertified secondary layer; per row: a failed
+    run, a run with a discard)."""
+    import numpy as np
+
+    spec = spec_mod.load(SPEC)
+    rows = _shipped_rows(spec)
+    md = SHIPPED.read_text()
+    design_of = {}
+    for r in rows:  # the design columns are the same in every mode that uses the design
+        design_of.setdefault((r["seed"], r["n_dgs"], r["design"]), r)
+    cells = {(c[0], int(c[1])): c for c in _table(md, "## Synthesis and certificates vs N")}
+    groups: dict[tuple[str, int], list[dict]] = {}
+    for (seed, n, design), r in design_of.items():
+        groups.setdefault((design, n), []).append(r)
+    assert set(cells) == set(groups)
+    for key, rs in groups.items():
+        c = cells[key]
+        assert int(c[2]) == len(rs), key
+        assert c[4] == f"{sum(bool(r['cert_holds']) for r in rs) / len(rs):.0%}", key
+        robust = [r for r in rs if r["robust_holds"]]
+        if not robust:
+            assert c[7] == c[8] == c[9] == "—", key
+        else:
+            whole = sum(r["robust_fraction"] >= 1.0 for r in robust) / len(rs)
+            assert c[7] == f"{whole:.0%}", key
+            assert c[8] == f"{min(r['robust_fraction'] for r in robust):.3g}", key
+            assert c[9] == f"{float(np.median([r['robust_gamma'] for r in robust])):.3g}", key
+        gammas = [r["cert_gamma"] for r in rs if r["cert_holds"]]
+        assert c[10] == f"{float(np.median(gammas)):.3g}", key
+
+    variants = [v.prefix for sc in spec.scenarios for v in sc.variants()]
+    sims = {(c[0], c[1]): c for c in _table(md, "## Simulations through the FMU")}
+    for (mode, v), c in sims.items():
+        assert int(c[-1]) == sum(r[f"{v}_discards"] or 0 for r in rows if r["mode"] == mode), (mode, v)
+
+    design_stages = {"dcmg", "generate", "synthesize", "recheck", "package"}
+    failures = 0
+    for r in design_of.values():
+        if r["status"] == "error" and r["stage"] in design_stages:
+            failures += 1
+            continue
+        failures += r["cert_holds"] is False
+        failures += (bool(r["cert_holds"]) and r["recheck_confirms"] is False) or r["recheck_agrees"] is False
+        failures += bool(r["robust_present"]) and not r["box_confirms"]
+        failures += bool(r["secondary_error"]) or r["secondary_holds"] is False
+    for r in rows:
+        failures += r["status"] == "error" and r["stage"] not in design_stages
+        failures += any((r.get(f"{v}_discards") or 0) > 0 for v in variants)
+    m = re.search(r"^(\d+) failures\.", md, re.M)
+    assert m and int(m.group(1)) == failures, (m and m.group(1), failures)
