@@ -44,6 +44,15 @@ def load_step_events(design, added_current=1.0, y_factor=1.0 / 0.9):
     ]
 
 
+def phase_windows(events, t_end):
+    """(t0, t1, label) of every phase: from 0 to the first event, between events, to t_end
+    (events at or after t_end start no phase)."""
+    events = [e for e in events if e.t < t_end]
+    bounds = [0.0] + [e.t for e in events] + [t_end]
+    labels = ["start"] + [e.label for e in events]
+    return [(t0, t1, label) for (t0, t1), label in zip(zip(bounds[:-1], bounds[1:]), labels)]
+
+
 def phase_metrics(res, design, events, t_end):
     """Per phase between events: peak |V - V_r|, settling (1 % band), overshoot, spread, loading."""
     ids = ids_of(design)
@@ -51,11 +60,8 @@ def phase_metrics(res, design, events, t_end):
     t = res["t"]
     V = np.stack([res[f"{i}.V"] for i in ids])
     Ipu = np.stack([res[f"{i}.I_pu"] for i in ids])
-    events = [e for e in events if e.t < t_end]
-    bounds = [0.0] + [e.t for e in events] + [t_end]
-    labels = ["start"] + [e.label for e in events]
     rows = []
-    for (t0, t1), label in zip(zip(bounds[:-1], bounds[1:]), labels):
+    for t0, t1, label in phase_windows(events, t_end):
         m = (t >= t0) & (t <= t1)
         dev = np.abs(V[:, m] - v_ref[:, None])
         outside = dev > 0.01 * v_ref[:, None]

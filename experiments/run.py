@@ -64,7 +64,7 @@ from fmusim import Event, Fmu, control_mode  # noqa: E402
 from fmusim import simulate as simulate_fmu  # noqa: E402
 import limits  # noqa: E402
 from design_inputs import base_loads, equilibrium_start, ids_of  # noqa: E402
-from phases import load_step_events, phase_metrics  # noqa: E402,F401  (also run.load_step_events, run.phase_metrics)
+from phases import load_step_events, phase_metrics, phase_windows  # noqa: E402,F401  (also run.load_step_events, run.phase_metrics)
 
 ROOT = pathlib.Path(__file__).resolve().parents[1]
 DCMG = ROOT / "target" / "release" / "dcmg"
@@ -300,11 +300,8 @@ def avg_metrics(res, design, events, t_end):
     (1 % band), overshoot above / undershoot below (%), spread at the end and its mean."""
     vr = float(np.mean(design["equilibrium"]["v_ref"]))
     t = res["t"]
-    events = [e for e in events if e.t < t_end]
-    bounds = [0.0] + [e.t for e in events] + [t_end]
-    labels = ["start"] + [e.label for e in events]
     rows = []
-    for (t0, t1), label in zip(zip(bounds[:-1], bounds[1:]), labels):
+    for t0, t1, label in phase_windows(events, t_end):
         m = (t >= t0) & (t <= t1)
         v = res["V_avg"][m]
         dev = np.abs(v - vr)
