@@ -70,7 +70,8 @@ def main(argv: list[str] | None = None) -> int:
     sub = parser.add_subparsers(dest="command", required=True)
     p = sub.add_parser("run", help="compute the missing rows of a campaign, then write its report")
     p.add_argument("spec", help="campaign spec (TOML)")
-    p.add_argument("--scheduler", help="address of an existing Dask scheduler (tcp://host:port); "
+    p.add_argument("--scheduler", help="address of an existing Dask scheduler (tcp://host:port), whose "
+                   "scheduler and workers import this repository's `campaign` (campaign/README.md); "
                    "default: a LocalCluster on this machine")
     p.add_argument("--workers", type=int, help="LocalCluster worker processes (default: one per core)")
     p.add_argument("--output", help="output folder instead of the spec's (then no report is written)")
