@@ -1,0 +1,145 @@
+use super::*;
+use crate::sharing::network::{physical_pairs, Link, Network};
+
+fn local_design() -> Design {
+    let m = crate::test_example("paper-4dg");
+    crate::baseline::local_only(&m, &Default::default()).unwrap()
+}
+
+fn physical(d: &Design) -> DMatrix<f64> {
+    let m = &d.microgrid;
+    Network::new(
+        m.n_dgs(),
+        physical_pairs(m)
+            .into_iter()
+            .map(|(i, j)| Link::new(i, j, 1.0))
+            .collect(),
+    )
+    .adjacency()
+}
+
+/// With ŷ = y the flow is the FMU crate's continuous secondary loop.
+#[test]
+fn the_flow_with_current_values_is_the_fmu_loop() {
+    let d = local_design();
+    let a = physical(&d);
+    let g = d.microgrid.load_conductance();
+    let f = Flow::new(&d, &a, &g, 3.0, 0.4).unwrap();
+    let want = fmu_reduced(&d, &a, &g, 3.0, 0.4);
+    let got = reduced_continuous(&f);
+    assert!(
+        (&got - &want).amax() <= 1e-9 * want.amax(),
+        "{}",
+        (&got - &want).amax()
+    );
+    // ν is an equilibrium direction of the continuous loop with a unit mean shift
+    let r = f.continuous() * &f.nu;
+    assert!(r.amax() <= 1e-9 * f.continuous().amax(), "{}", r.amax());
+}
+
+/// The lifted map against a brute-force simulation of the hybrid system: the same
+/// state after one period, by fine explicit integration of X' = A_h X + B_h ŷ with the
+/// jumps applied by hand.
+#[test]
+fn the_lifted_map_is_one_period_of_the_hybrid_system() {
+    let d = local_design();
+    let a = physical(&d);
+    let g = d.microgrid.load_conductance();
+    let f = Flow::new(&d, &a, &g, 2.0, 0.3).unwrap();
+    let (period, q, a0) = (0.004, 1usize, 0.0013);
+    let l = Lifted::new(&f, period, q, a0).unwrap();
+    let (nx, n) = (f.nx(), f.n_dgs());
+    let dim = Lifted::dim(&f, q);
+    let mut rng = crate::rng::SplitMix64::new(3);
+    let xi0: DVector<f64> = DVector::from_fn(dim, |_, _| rng.unit() - 0.5);
+    // brute force: x, ŷ, queue
+    let mut x = xi0.rows(0, nx).into_owned();
+    let mut yh = xi0.rows(nx, n).into_owned();
+    let queue: Vec<DVector<f64>> = (0..=q)
+        .map(|i| xi0.rows(nx + n + i * n, n).into_owned())
+        .collect();
+    let steps = 40_000;
+    let h = period / steps as f64;
+    let mut arrived = false;
+    for s in 0..steps {
+        let t = s as f64 * h;
+        if !arrived && t >= a0 - 1e-15 {
+            yh = queue[q].clone();
+            arrived = true;
+        }
+        // RK4 with ŷ held
+        let rhs = |x: &DVector<f64>| &f.A * x + &f.B * &yh;
+        let k1 = rhs(&x);
+        let k2 = rhs(&(&x + &k1 * (h / 2.0)));
+        let k3 = rhs(&(&x + &k2 * (h / 2.0)));
+        let k4 = rhs(&(&x + &k3 * h));
+        x += (k1 + k2 * 2.0 + k3 * 2.0 + k4) * (h / 6.0);
+    }
+    let mut want = DVector::zeros(dim);
+    want.rows_mut(0, nx).copy_from(&x);
+    want.rows_mut(nx, n).copy_from(&yh);
+    want.rows_mut(nx + n, n).copy_from(&(&f.S * &x));
+    for i in 1..=q {
+        want.rows_mut(nx + n + i * n, n).copy_from(&queue[i - 1]);
+    }
+    let got = &l.m * &xi0;
+    let err = (&got - &want).amax() / want.amax();
+    assert!(err < 1e-7, "relative error {err}");
+    // ν is a fixed point of the lifted map
+    let fixed = &l.m * &l.nu - &l.nu;
+    assert!(fixed.amax() < 1e-9, "{}", fixed.amax());
+}
+
+/// The Stein proof agrees with the spectral radius, and the discrete gain proof with a
+/// frequency sweep: it holds just above the swept peak and never below it.
+#[test]
+fn discrete_proofs_bracket_computed_values() {
+    let mut rng = crate::rng::SplitMix64::new(11);
+    let n = 6;
+    let raw = DMatrix::from_fn(n, n, |_, _| rng.unit() - 0.5);
+    let rho = crate::linalg::eigenvalues(&raw)
+        .iter()
+        .map(|z| z.norm())
+        .fold(0.0, f64::max);
+    let stable = &raw * (0.9 / rho);
+    let unstable = &raw * (1.05 / rho);
+    assert!(prove_schur(&stable).holds);
+    assert!(!prove_schur(&unstable).holds);
+    let b = DMatrix::from_fn(n, 2, |_, _| rng.unit() - 0.5);
+    let c = DMatrix::from_fn(3, n, |_, _| rng.unit() - 0.5);
+    let mut peak = 0.0f64;
+    for k in 0..20_000 {
+        let th = std::f64::consts::PI * k as f64 / 19_999.0;
+        let z = nalgebra::Complex::new(th.cos(), th.sin());
+        let zi = DMatrix::<nalgebra::Complex<f64>>::identity(n, n) * z
+            - stable.map(|x| nalgebra::Complex::new(x, 0.0));
+        let g = c.map(|x| nalgebra::Complex::new(x, 0.0))
+            * zi.try_inverse().unwrap()
+            * b.map(|x| nalgebra::Complex::new(x, 0.0));
+        peak = peak.max(g.singular_values()[0]);
+    }
+    assert!(
+        prove_discrete_gain(&stable, &b, &c, peak * 1.01)
+            .unwrap()
+            .holds
+    );
+    assert!(!prove_discrete_gain(&stable, &b, &c, peak * 0.99).is_some_and(|p| p.holds));
+}
+
+/// The Gramian by doubling against a fine quadrature.
+#[test]
+fn gramian_matches_quadrature() {
+    let a = DMatrix::from_row_slice(2, 2, &[-3.0, 1.0, 0.0, -400.0]);
+    let b = DMatrix::from_row_slice(2, 1, &[1.0, 2.0]);
+    let t = 0.05;
+    let w = gramian(&a, &b, t).unwrap();
+    let steps = 200_000;
+    let h = t / steps as f64;
+    let mut want = DMatrix::zeros(2, 2);
+    for s in 0..steps {
+        let u = (s as f64 + 0.5) * h;
+        let e = expm(&(&a * u)).unwrap() * &b;
+        want += &e * e.transpose() * h;
+    }
+    assert!((&w - &want).amax() < 1e-6 * want.amax(), "{w} vs {want}");
+}
