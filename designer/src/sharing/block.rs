@@ -218,7 +218,11 @@ pub fn n_minus_1_json(d: &Design, net: &Network, losses: &[Loss], delay_s: f64) 
 }
 
 /// The `secondary.delay` block: the covers at the delay load points.
-pub fn delay_json(req: &Requirements, covers: &[(DVector<f64>, DelayCover)]) -> Value {
+pub fn delay_json(
+    req: &Requirements,
+    covers: &[(DVector<f64>, DelayCover)],
+    band: Option<&super::exchange::Band>,
+) -> Value {
     // τ_max: the nominal load's cover; every load point must reach the required delay
     let tau_max = covers.first().map_or(0.0, |(_, c)| c.tau_max);
     let every_point = covers
@@ -234,7 +238,19 @@ pub fn delay_json(req: &Requirements, covers: &[(DVector<f64>, DelayCover)]) -> 
         "period_s": req.delay_s,
         "tau_max_s": tau_max,
         "required_s": req.delay_s,
-        "holds": every_point && !covers.is_empty(),
+        "holds": every_point && !covers.is_empty() && band.is_some_and(|b| b.in_band),
+        "band": band.map(|b| json!({
+            "step": "one DG's, or every DG's, constant-current load up or down by step_pu of its rating, just after a sampling instant",
+            "method": "exact lifted step responses at the nominal load, every 0.25 ms over 3 periods then 8 instants per period, 3 s (computed, not proved)",
+            "period_s": req.delay_s,
+            "delay_s": req.delay_s,
+            "peak_per_pu_v": b.peak_per_pu,
+            "step_pu": b.step_pu,
+            "required_step_pu": super::exchange::BAND_STEP,
+            "margin_v": b.margin,
+            "in_band": b.in_band,
+            "mean_shift_per_pu_v": b.mean_shift_per_pu,
+        })),
         "method": "exact lifted sampled-data model (one sampling period, samples in flight as states), \
     stability on the quotient by the equilibrium family of a uniform reference shift (Stein matrix, Cholesky), \
     delay intervals covered by jitter cells (discrete small gain of the late-arrival pulse, bilinear map, \

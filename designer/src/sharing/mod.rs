@@ -179,7 +179,7 @@ pub fn design(
             delay_cover(d, net, g, c.k, c.k_p, req.delay_s, *cap),
         )
     });
-    let delay = block::delay_json(&req, &covers);
+    let delay = block::delay_json(&req, &covers, eval.band.as_ref());
     progress(
         "delay",
         t0.elapsed().as_secs_f64(),

@@ -15,7 +15,9 @@
 //!    are bridges of the *candidate* graph, which no choice can protect (they are named);
 //! 3. **delay and sampling**: the exchange sampled every T = `delay_s` and delivered up to
 //!    `delay_s` later is proved stable ([`super::exchange`], the cover [0, delay_s]) at the
-//!    nominal load and the box's two uniform corners.
+//!    nominal load and the box's two uniform corners, and after a load step within rating
+//!    the voltages stay in the band (the exact response at the nominal load, computed:
+//!    `super::exchange::band_check`).
 //!
 //! # The search
 //!
@@ -29,7 +31,7 @@
 //! returned with its failures stated. The gains are chosen anew for each network.
 
 use super::envelope::{certify_envelope, EnvelopeCertificate};
-use super::exchange::{certify_delays, prove_schur, DelayCover, Flow, Lifted};
+use super::exchange::{band_check, certify_delays, prove_schur, Band, DelayCover, Flow, Lifted};
 use super::family::{abscissa, nominal_loads, Family, Loads};
 use super::gains::{choose_gains, Choice};
 use super::network::{reverse_delete, Network};
@@ -127,6 +129,8 @@ pub struct Evaluation {
     pub losses: Vec<Loss>,
     /// Delay covers [0, delay_s] at the load points of [`delay_loads`].
     pub delays: Vec<DelayCover>,
+    /// The voltages after a load step within rating, exchange at (delay_s, delay_s).
+    pub band: Option<Band>,
 }
 
 impl Evaluation {
@@ -155,6 +159,16 @@ impl Evaluation {
             if let Some(why) = &c.stopped {
                 out.push(format!("delay {} s: {why}", req.delay_s));
             }
+        }
+        match &self.band {
+            Some(b) if !b.in_band => out.push(format!(
+                "only load steps up to {:.3} pu keep the voltages in the band ({:.3} V/pu, margin {:.3} V; {} pu required)",
+                b.step_pu, b.peak_per_pu, b.margin, super::exchange::BAND_STEP
+            )),
+            None if self.choice.is_some() => {
+                out.push("the load-step response could not be computed".to_string())
+            }
+            _ => {}
         }
         out
     }
@@ -247,6 +261,29 @@ pub fn delay_points(
         })
 }
 
+/// The load-step band check ([`band_check`]) at load g, period and delay `delay_s`.
+pub fn band_of(
+    d: &Design,
+    net: &Network,
+    g: &DVector<f64>,
+    k: f64,
+    k_p: f64,
+    delay_s: f64,
+) -> Option<Band> {
+    let f = Flow::new(d, &net.adjacency(), g, k, k_p)?;
+    let m = &d.microgrid;
+    let rated: Vec<f64> = m.i_rated().iter().copied().collect();
+    band_check(
+        &f,
+        delay_s,
+        delay_s,
+        &rated,
+        d.equilibrium.i_s,
+        &d.equilibrium.v_ref,
+        (m.v_min, m.v_max),
+    )
+}
+
 /// The delay cover of the network `a` with gains (k, k_p) at load g up to `cap`.
 pub fn delay_cover(
     d: &Design,
@@ -288,6 +325,7 @@ pub fn evaluate(
             certificate: None,
             losses: Vec::new(),
             delays: Vec::new(),
+            band: None,
         };
     };
     let (k, k_p) = (c.candidate.k, c.candidate.k_p);
@@ -328,12 +366,14 @@ pub fn evaluate(
     } else {
         Vec::new()
     };
+    let band = band_of(d, net, &nominal, k, k_p, req.delay_s);
     Evaluation {
         network: net.clone(),
         choice,
         certificate,
         losses,
         delays,
+        band,
     }
 }
 

@@ -117,9 +117,11 @@
 
 mod cover;
 mod proofs;
+mod response;
 
 pub use cover::{certify_delays, Cell, DelayCover};
 pub use proofs::{gramian, prove_discrete_gain, prove_schur, StabilityProof};
+pub use response::{band_check, Band, BAND_STEP};
 
 use super::family::gains;
 use dcmg_fmu::design::Design;
@@ -143,6 +145,9 @@ pub struct Flow {
     pub S: DMatrix<f64>,
     /// The equilibrium direction ν_X of a uniform reference shift (σ = 1).
     pub nu: DVector<f64>,
+    /// The constant-current load step ΔĪ_i (A) of each DG: column i enters C_ti Ṽ_i' as
+    /// −ΔĪ_i (the w_v column of the error system with the opposite sign).
+    pub E: DMatrix<f64>,
     n: usize,
 }
 
@@ -153,7 +158,8 @@ impl Flow {
         let m = &d.microgrid;
         let n = m.n_dgs();
         let gn = gains(d);
-        let base = error_system_with_loads(m, g, &gn).A;
+        let sys = error_system_with_loads(m, g, &gn);
+        let base = sys.A;
         let ne = base.nrows();
         let nx = ne + n;
         let rated = m.i_rated();
@@ -201,11 +207,18 @@ impl Flow {
         if nu.iter().any(|v| !v.is_finite()) {
             return None;
         }
+        let mut e = DMatrix::zeros(nx, n);
+        for i in 0..n {
+            for r in 0..ne {
+                e[(r, i)] = -sys.E[(r, 2 * i)];
+            }
+        }
         Some(Flow {
             A: am,
             B: bm,
             S: sy,
             nu,
+            E: e,
             n,
         })
     }
