@@ -261,6 +261,7 @@ pub fn generate(options: &GenerateOptions) -> Result<Microgrid, GenerateError> {
         v_max: 50.4,
         dgs,
         lines,
+        communication: None,
     };
     microgrid
         .validate("generated")

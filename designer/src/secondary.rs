@@ -148,7 +148,9 @@ use crate::freq::Response;
 use crate::lmi::{Lmi, MatExpr};
 use crate::robust::LoadBox;
 use crate::DesignError;
-use dcmg_fmu::design::{Design, ScaleBox, ScaleBoxCertificate, Secondary, SecondaryCertificate};
+use dcmg_fmu::design::{
+    Design, ScaleBox, ScaleBoxCertificate, Secondary, SecondaryCertificate, SharingLink,
+};
 use dcmg_fmu::microgrid::Microgrid;
 use dcmg_fmu::model::equations::{
     error_system_with_loads, it_index, secondary_error_system, v_index, Gains,
@@ -269,11 +271,7 @@ pub fn closed_loop_at(
     k: f64,
     k_p: f64,
 ) -> (DMatrix<f64>, DMatrix<f64>) {
-    let sec = SecondaryGains {
-        k,
-        k_p,
-        a: a.clone(),
-    };
+    let sec = SecondaryGains::uniform(k, k_p, a);
     let sys = secondary_error_system(&d.microgrid, g, &gains(d), &sec);
     (sys.A, sys.E)
 }
@@ -1202,9 +1200,9 @@ pub fn design(d: &Design) -> Result<Secondary, DesignError> {
             }
         },
     })?;
-    let links: Vec<[String; 2]> = pairs
+    let links: Vec<SharingLink> = pairs
         .iter()
-        .map(|&(i, j)| [m.dgs[i].id.clone(), m.dgs[j].id.clone()])
+        .map(|&(i, j)| SharingLink::new(&m.dgs[i].id, &m.dgs[j].id))
         .collect();
     let nominal = abscissa(&fam.at(&nominal_loads(d, &loads), chosen.k, chosen.k_p));
     let certificate = match &loads {
@@ -1215,7 +1213,11 @@ pub fn design(d: &Design) -> Result<Secondary, DesignError> {
         k: chosen.k,
         k_p: chosen.k_p,
         links,
+        cost: None,
+        candidates: None,
         settling_s: Some(chosen.settling),
+        n_minus_1: Vec::new(),
+        delay: None,
         certificate,
         extra: Default::default(),
     })

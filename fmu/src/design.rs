@@ -7,7 +7,17 @@
 //! Producers may add fields, so every struct here keeps what it does not know in `extra`
 //! and writes it back unchanged.
 //!
+//! The `secondary` block (the sharing layer's gains, network and certificates) is
+//! [`secondary`]'s.
+//!
 //! May use: [`crate::microgrid`].
+
+mod secondary;
+
+pub use secondary::{
+    DelayCertificate, LinkLoss, ScaleBox, ScaleBoxCertificate, Secondary, SecondaryCertificate,
+    SharingLink,
+};
 
 use crate::microgrid::{Microgrid, MicrogridError};
 use nalgebra::DMatrix;
@@ -233,98 +243,6 @@ impl ConductanceEnvelope {
     }
 }
 
-/// The secondary sharing layer's block (`secondary`: the format names `k`, `k_p`, `links`
-/// and `certificate`; the rest is listed in docs/contract-extensions.md). Written by `dcmg secondary`, read by the FMU's
-/// `layers.secondary`.
-///
-/// It is read field by field ([`Secondary::from_value`]), so that a malformed block is
-/// refused with the name of its field (`secondary.k`), never replaced by a default.
-#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
-#[serde(try_from = "serde_json::Value")]
-pub struct Secondary {
-    /// Integral consensus gain k in V/(pu·s): `z_i' = −k e_i`.
-    pub k: f64,
-    /// Proportional consensus gain k_p in V/pu: `V*_ri = V_ri + z_i − k_p e_i`.
-    pub k_p: f64,
-    /// Communication links `[from, to]` (DG ids); the layer uses each in both directions.
-    pub links: Vec<[String; 2]>,
-    /// Settling time (s) of the per-unit sharing spread in the designer's step model.
-    #[serde(default, skip_serializing_if = "Option::is_none")]
-    pub settling_s: Option<f64>,
-    /// What was proved about the layer's loop.
-    pub certificate: SecondaryCertificate,
-    #[serde(flatten)]
-    pub extra: Extra,
-}
-
-/// The secondary layer's certificate: a common quadratic Lyapunov matrix over a box of load
-/// scalings × gain scalings (see the designer's `secondary` module).
-#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
-#[serde(try_from = "serde_json::Value")]
-pub struct SecondaryCertificate {
-    /// True only if one box below is certified (Cholesky re-checked).
-    pub holds: bool,
-    /// How the certificate was obtained (free text).
-    #[serde(default, skip_serializing_if = "Option::is_none")]
-    pub method: Option<String>,
-    /// The box that is certified (`null` when none is).
-    #[serde(rename = "box")]
-    pub certified_box: Option<ScaleBoxCertificate>,
-    /// Every box tried, widest first.
-    #[serde(default, skip_serializing_if = "Vec::is_empty")]
-    pub tried: Vec<ScaleBoxCertificate>,
-    /// Largest real part of the nominal loop's eigenvalues (1/s).
-    #[serde(default, skip_serializing_if = "Option::is_none")]
-    pub max_real_eig: Option<f64>,
-    /// Largest real part over a grid of `grid_box` (1/s; a check, not a proof).
-    #[serde(default, skip_serializing_if = "Option::is_none")]
-    pub grid_max_real_eig: Option<f64>,
-    /// Number of points of that grid.
-    #[serde(default, skip_serializing_if = "Option::is_none")]
-    pub grid_points: Option<u64>,
-    /// The box the grid covers.
-    #[serde(default, skip_serializing_if = "Option::is_none")]
-    pub grid_box: Option<ScaleBox>,
-    /// Largest real part of the loop without the secondary layer (1/s), for comparison.
-    #[serde(default, skip_serializing_if = "Option::is_none")]
-    pub primary_max_real_eig: Option<f64>,
-    #[serde(flatten)]
-    pub extra: Extra,
-}
-
-/// A box of load scalings s (every Y_L scaled by s) × gain scalings g ((k, k_p) scaled by g).
-#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
-#[serde(try_from = "serde_json::Value")]
-pub struct ScaleBox {
-    /// `[s₋, s₊]`.
-    pub load_scale: [f64; 2],
-    /// `[g₋, g₊]`.
-    pub gain_scale: [f64; 2],
-    #[serde(flatten)]
-    pub extra: Extra,
-}
-
-/// The outcome of the common-Lyapunov certificate on one [`ScaleBox`].
-#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
-#[serde(try_from = "serde_json::Value")]
-pub struct ScaleBoxCertificate {
-    /// `[s₋, s₊]`.
-    pub load_scale: [f64; 2],
-    /// `[g₋, g₊]`.
-    pub gain_scale: [f64; 2],
-    pub holds: bool,
-    /// λmin of the scaled Lyapunov matrix (`null` when none was found).
-    pub p_min_eig: Option<f64>,
-    /// Smallest eigenvalue of −(Aᵀ P + P A) over the vertices (`null` when none was found).
-    pub lmi_min_eig: Option<f64>,
-    /// Guaranteed decay rate of the Lyapunov function (1/s; `null` when none was found).
-    pub decay_rate: Option<f64>,
-    pub solver_seconds: f64,
-    pub status: String,
-    #[serde(flatten)]
-    pub extra: Extra,
-}
-
 /// A JSON field that does not have the type its struct needs: `field` is its path
 /// (`secondary.certificate.tried[1].status`).
 #[derive(Debug, Clone, PartialEq, thiserror::Error)]
@@ -404,108 +322,35 @@ impl Fields {
         }
     }
 
-    /// An array of nested objects (absent → empty).
-    fn nested_list<T>(
+    /// An array whose entries are read by `read` (absent or `null` → `None`).
+    fn list<T>(
         &mut self,
         key: &str,
         read: fn(serde_json::Value, &str) -> Result<T, FieldError>,
-    ) -> Result<Vec<T>, FieldError> {
+    ) -> Result<Option<Vec<T>>, FieldError> {
         let path = self.path(key);
         match self.map.remove(key) {
-            None => Ok(Vec::new()),
+            None | Some(serde_json::Value::Null) => Ok(None),
             Some(serde_json::Value::Array(items)) => items
                 .into_iter()
                 .enumerate()
                 .map(|(i, item)| read(item, &format!("{path}[{i}]")))
-                .collect(),
+                .collect::<Result<Vec<T>, _>>()
+                .map(Some),
             Some(other) => Err(FieldError {
                 field: path,
                 message: format!("must be an array, got {other}"),
             }),
         }
     }
-}
 
-impl Secondary {
-    /// Read a `secondary` block; `path` names it in messages (`secondary`).
-    pub fn from_value(value: serde_json::Value, path: &str) -> Result<Secondary, FieldError> {
-        let mut f = Fields::of(value, path)?;
-        let k = f.required("k")?;
-        let k_p = f.required("k_p")?;
-        let links = f.required("links")?;
-        let settling_s = f.optional("settling_s")?;
-        let certificate = match f.nested("certificate", SecondaryCertificate::from_value)? {
-            Some(c) => c,
-            None => {
-                return Err(FieldError {
-                    field: f.path("certificate"),
-                    message: "is missing".to_string(),
-                })
-            }
-        };
-        Ok(Secondary {
-            k,
-            k_p,
-            links,
-            settling_s,
-            certificate,
-            extra: f.map,
-        })
-    }
-}
-
-impl SecondaryCertificate {
-    /// Read a secondary certificate; `path` names it in messages.
-    pub fn from_value(
-        value: serde_json::Value,
-        path: &str,
-    ) -> Result<SecondaryCertificate, FieldError> {
-        let mut f = Fields::of(value, path)?;
-        Ok(SecondaryCertificate {
-            holds: f.required("holds")?,
-            method: f.optional("method")?,
-            certified_box: f.nested("box", ScaleBoxCertificate::from_value)?,
-            tried: f.nested_list("tried", ScaleBoxCertificate::from_value)?,
-            max_real_eig: f.optional("max_real_eig")?,
-            grid_max_real_eig: f.optional("grid_max_real_eig")?,
-            grid_points: f.optional("grid_points")?,
-            grid_box: f.nested("grid_box", ScaleBox::from_value)?,
-            primary_max_real_eig: f.optional("primary_max_real_eig")?,
-            extra: f.map,
-        })
-    }
-}
-
-impl ScaleBox {
-    /// Read a box; `path` names it in messages.
-    pub fn from_value(value: serde_json::Value, path: &str) -> Result<ScaleBox, FieldError> {
-        let mut f = Fields::of(value, path)?;
-        Ok(ScaleBox {
-            load_scale: f.required("load_scale")?,
-            gain_scale: f.required("gain_scale")?,
-            extra: f.map,
-        })
-    }
-}
-
-impl ScaleBoxCertificate {
-    /// Read one box's certificate; `path` names it in messages.
-    pub fn from_value(
-        value: serde_json::Value,
-        path: &str,
-    ) -> Result<ScaleBoxCertificate, FieldError> {
-        let mut f = Fields::of(value, path)?;
-        Ok(ScaleBoxCertificate {
-            load_scale: f.required("load_scale")?,
-            gain_scale: f.required("gain_scale")?,
-            holds: f.required("holds")?,
-            p_min_eig: f.optional("p_min_eig")?,
-            lmi_min_eig: f.optional("lmi_min_eig")?,
-            decay_rate: f.optional("decay_rate")?,
-            solver_seconds: f.required("solver_seconds")?,
-            status: f.required("status")?,
-            extra: f.map,
-        })
+    /// An array of nested objects (absent or `null` → empty).
+    fn nested_list<T>(
+        &mut self,
+        key: &str,
+        read: fn(serde_json::Value, &str) -> Result<T, FieldError>,
+    ) -> Result<Vec<T>, FieldError> {
+        self.list(key, read).map(Option::unwrap_or_default)
     }
 }
 
@@ -523,6 +368,8 @@ macro_rules! try_from_value {
 
 try_from_value! {
     Secondary => "secondary",
+    LinkLoss => "secondary.n_minus_1[]",
+    DelayCertificate => "secondary.delay",
     SecondaryCertificate => "secondary.certificate",
     ScaleBox => "secondary.certificate.grid_box",
     ScaleBoxCertificate => "secondary.certificate.box",
@@ -570,7 +417,8 @@ impl Design {
             .get("microgrid")
             .cloned()
             .unwrap_or(serde_json::Value::Null);
-        Microgrid::from_json_value(microgrid_value, &format!("{file} (microgrid)"))?;
+        let microgrid =
+            Microgrid::from_json_value(microgrid_value, &format!("{file} (microgrid)"))?;
         // The secondary block is read on its own so that its refusals name their field.
         let mut value = value;
         let secondary = match value.as_object_mut().and_then(|o| o.remove("secondary")) {
@@ -611,6 +459,7 @@ impl Design {
                 }
             }
         })?;
+        design.microgrid = microgrid;
         design.secondary = secondary;
         design.robust = robust;
         design.check(file)?;
@@ -795,75 +644,6 @@ impl Design {
         Ok(())
     }
 
-    /// The `secondary` block: finite gains and figures, links between two different DGs of
-    /// the microgrid, a certified box when the certificate claims to hold.
-    fn check_secondary(&self, s: &Secondary, file: &str) -> Result<(), DesignError> {
-        let invalid = |field: &str, message: String| DesignError::Invalid {
-            file: file.to_string(),
-            field: field.to_string(),
-            message,
-        };
-        let finite = |field: &str, value: f64| {
-            if value.is_finite() {
-                Ok(())
-            } else {
-                Err(invalid(field, format!("must be finite, got {value}")))
-            }
-        };
-        finite("secondary.k", s.k)?;
-        finite("secondary.k_p", s.k_p)?;
-        if let Some(t) = s.settling_s {
-            finite("secondary.settling_s", t)?;
-        }
-        if s.links.is_empty() {
-            return Err(invalid(
-                "secondary.links",
-                "must list at least one link (the layer's communication graph)".to_string(),
-            ));
-        }
-        for (n, [from, to]) in s.links.iter().enumerate() {
-            let field = format!("secondary.links[{n}]");
-            match (self.microgrid.dg_index(from), self.microgrid.dg_index(to)) {
-                (Some(i), Some(j)) if i != j => {}
-                (Some(_), Some(_)) => {
-                    return Err(invalid(
-                        &field,
-                        format!("[{from:?}, {to:?}] links a DG to itself"),
-                    ))
-                }
-                _ => {
-                    return Err(invalid(
-                        &field,
-                        format!("[{from:?}, {to:?}] must name two DGs of the microgrid"),
-                    ))
-                }
-            }
-        }
-        let c = &s.certificate;
-        for (field, value) in [
-            ("secondary.certificate.max_real_eig", c.max_real_eig),
-            (
-                "secondary.certificate.grid_max_real_eig",
-                c.grid_max_real_eig,
-            ),
-            (
-                "secondary.certificate.primary_max_real_eig",
-                c.primary_max_real_eig,
-            ),
-        ] {
-            if let Some(x) = value {
-                finite(field, x)?;
-            }
-        }
-        if c.holds && !c.certified_box.as_ref().is_some_and(|b| b.holds) {
-            return Err(invalid(
-                "secondary.certificate.box",
-                "must be a box that holds when the certificate holds".to_string(),
-            ));
-        }
-        Ok(())
-    }
-
     /// The consensus gains as a matrix, `K[(i, j)] = k_ij`.
     pub fn k_matrix(&self) -> DMatrix<f64> {
         let n = self.microgrid.n_dgs();
@@ -902,13 +682,13 @@ pub fn links_of(microgrid: &Microgrid, k: &DMatrix<f64>) -> Vec<[String; 2]> {
 }
 
 #[cfg(test)]
-mod tests {
+pub(super) mod tests {
     use super::*;
     use serde_json::{json, Value};
 
     /// A design document for `examples/paper-4dg.json` with placeholder numbers (the parser
     /// checks shapes and finiteness, not the equilibrium), with `secondary` as given.
-    fn document(secondary: Option<Value>) -> Value {
+    pub(super) fn document(secondary: Option<Value>) -> Value {
         let path = Path::new(env!("CARGO_MANIFEST_DIR")).join("../examples/paper-4dg.json");
         let m = Microgrid::from_path(&path).unwrap();
         let (n, l) = (m.n_dgs(), m.n_lines());
@@ -932,123 +712,8 @@ mod tests {
         doc
     }
 
-    /// A block as `dcmg secondary` writes it, plus fields no consumer knows.
-    fn block() -> Value {
-        let cube = |holds: bool| {
-            json!({"load_scale": [0.5, 2.0], "gain_scale": [0.5, 2.0], "holds": holds,
-                   "p_min_eig": if holds { json!(0.25) } else { Value::Null },
-                   "lmi_min_eig": if holds { json!(1e-3) } else { Value::Null },
-                   "decay_rate": if holds { json!(0.1) } else { Value::Null },
-                   "solver_seconds": 0.0, "status": "centre Lyapunov"})
-        };
-        json!({
-            "k": 3.0, "k_p": 0.25, "links": [["DG1", "DG2"], ["DG2", "DG3"]],
-            "settling_s": 4.2, "future_field": {"a": [1, 2]},
-            "certificate": {
-                "method": "test", "holds": true, "box": cube(true), "tried": [cube(false), cube(true)],
-                "max_real_eig": -0.5, "grid_max_real_eig": -0.4, "grid_points": 49,
-                "grid_box": {"load_scale": [0.5, 2.0], "gain_scale": [0.5, 2.0]},
-                "primary_max_real_eig": -0.3, "note": "kept"
-            }
-        })
-    }
-
-    fn parse(doc: &Value) -> Result<Design, DesignError> {
+    pub(super) fn parse(doc: &Value) -> Result<Design, DesignError> {
         Design::from_json_str(&doc.to_string(), "d.json")
-    }
-
-    /// The refusal of `doc` with `secondary` changed by `edit`, as text.
-    fn refusal(edit: impl FnOnce(&mut Value)) -> String {
-        let mut b = block();
-        edit(&mut b);
-        match parse(&document(Some(b))) {
-            Ok(d) => panic!("accepted: {:?}", d.secondary),
-            Err(e) => e.to_string(),
-        }
-    }
-
-    #[test]
-    fn a_string_gain_is_refused_naming_its_field() {
-        let e = refusal(|b| b["k"] = json!("1"));
-        assert!(e.starts_with("d.json: secondary.k "), "{e}");
-        let e = refusal(|b| b["k_p"] = json!(null));
-        assert!(e.starts_with("d.json: secondary.k_p "), "{e}");
-    }
-
-    #[test]
-    fn malformed_secondary_blocks_are_refused_with_the_field_name() {
-        type Edit = fn(&mut Value);
-        let cases: [(&str, Edit); 10] = [
-            ("secondary.k is missing", |b| {
-                b.as_object_mut().unwrap().remove("k");
-            }),
-            ("secondary.links has the wrong type", |b| {
-                b["links"] = json!([["DG1"]])
-            }),
-            ("secondary.links must list at least one link", |b| {
-                b["links"] = json!([])
-            }),
-            (
-                "secondary.links[1] [\"DG2\", \"DG9\"] must name two DGs",
-                |b| b["links"][1] = json!(["DG2", "DG9"]),
-            ),
-            (
-                "secondary.links[0] [\"DG1\", \"DG1\"] links a DG to itself",
-                |b| b["links"][0] = json!(["DG1", "DG1"]),
-            ),
-            ("secondary.settling_s has the wrong type", |b| {
-                b["settling_s"] = json!("4 s")
-            }),
-            ("secondary.certificate is missing", |b| {
-                b.as_object_mut().unwrap().remove("certificate");
-            }),
-            ("secondary.certificate.holds has the wrong type", |b| {
-                b["certificate"]["holds"] = json!("yes")
-            }),
-            ("secondary.certificate.tried[1].status is missing", |b| {
-                b["certificate"]["tried"][1]
-                    .as_object_mut()
-                    .unwrap()
-                    .remove("status");
-            }),
-            ("secondary.certificate.box must be a box that holds", |b| {
-                b["certificate"]["box"] = Value::Null
-            }),
-        ];
-        for (want, edit) in cases {
-            let e = refusal(edit);
-            assert!(
-                e.starts_with(&format!("d.json: {want}")),
-                "want {want:?}, got {e:?}"
-            );
-        }
-        let e = refusal(|b| *b = json!([1, 2]));
-        assert!(e.starts_with("d.json: secondary must be an object"), "{e}");
-    }
-
-    #[test]
-    fn a_secondary_block_round_trips_with_its_unknown_fields() {
-        let d = parse(&document(Some(block()))).unwrap();
-        let s = d.secondary.as_ref().unwrap();
-        assert_eq!((s.k, s.k_p, s.settling_s), (3.0, 0.25, Some(4.2)));
-        assert_eq!(s.links[1], ["DG2".to_string(), "DG3".to_string()]);
-        assert_eq!(s.certificate.tried.len(), 2);
-        assert_eq!(s.certificate.tried[0].p_min_eig, None);
-        let written: Value = serde_json::from_str(&d.to_json_pretty()).unwrap();
-        assert_eq!(written["secondary"], block());
-        // serde's own path (a Design deserialised directly) reads it the same way
-        let direct: Design = serde_json::from_value(document(Some(block()))).unwrap();
-        assert_eq!(direct, d);
-        let e = serde_json::from_value::<Design>(document(Some(json!({"k": "1"})))).unwrap_err();
-        assert!(e.to_string().contains("secondary.k "), "{e}");
-    }
-
-    #[test]
-    fn an_absent_or_null_secondary_block_is_none() {
-        assert_eq!(parse(&document(None)).unwrap().secondary, None);
-        assert_eq!(parse(&document(Some(Value::Null))).unwrap().secondary, None);
-        let written = parse(&document(None)).unwrap().to_json_pretty();
-        assert!(!written.contains("secondary"));
     }
 
     /// A `robust` block as DESIGN-FORMAT.md shows it, for the 4 DGs of [`document`].

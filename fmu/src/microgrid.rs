@@ -15,7 +15,16 @@
 //! Parsing rejects unknown fields; [`Microgrid::validate`] checks every rule of the format and
 //! reports the first violation as `file: element.field must be …, got …`.
 //!
+//! The optional `communication` block and the network type [`CommGraph`] are
+//! [`communication`]'s.
+//!
 //! May use: nalgebra, serde (no other module of the crate).
+
+pub mod communication;
+
+pub use communication::{
+    Candidate, CandidateRule, CommGraph, CommLink, Communication, GraphError, Resilience,
+};
 
 use nalgebra::{DMatrix, DVector};
 use serde::{Deserialize, Serialize};
@@ -133,6 +142,10 @@ pub struct Microgrid {
     pub v_max: f64,
     pub dgs: Vec<Dg>,
     pub lines: Vec<Line>,
+    /// What the sharing layer's network may use and must survive (FORMAT.md; absent:
+    /// [`Microgrid::communication`]'s defaults).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub communication: Option<Communication>,
 }
 
 /// Why a microgrid file was refused. Every variant names the file it came from.
@@ -176,6 +189,8 @@ struct RawMicrogrid {
     v_max: f64,
     dgs: Vec<serde_json::Value>,
     lines: Vec<serde_json::Value>,
+    #[serde(default)]
+    communication: Option<serde_json::Value>,
 }
 
 /// A label for array element `index` of `kind` (`DG3` when it has a string id, else `dgs[2]`).
@@ -325,6 +340,10 @@ impl Microgrid {
             v_max: raw.v_max,
             dgs: parse_elements(file, "dgs", raw.dgs)?,
             lines: parse_elements(file, "lines", raw.lines)?,
+            communication: match raw.communication {
+                None | Some(serde_json::Value::Null) => None,
+                Some(block) => Some(communication::parse(block, file)?),
+            },
         };
         microgrid.validate(file)?;
         Ok(microgrid)
@@ -488,6 +507,9 @@ impl Microgrid {
                 first: self.dgs[0].id.clone(),
                 unreachable,
             });
+        }
+        if let Some(c) = &self.communication {
+            communication::check(c, self, file)?;
         }
         Ok(())
     }

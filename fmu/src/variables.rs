@@ -21,6 +21,8 @@
 use crate::design::Design;
 use std::fmt;
 
+mod comm;
+
 /// FMI base type of a variable.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Hash)]
 pub enum VarType {
@@ -221,6 +223,8 @@ pub enum Slot {
     Wc(usize),
     WLine(usize),
     Layer(Layer),
+    /// `comm.<a>.<b>.up`: link k of the design's `secondary.links` carries values.
+    LinkUp(usize),
     // Outputs.
     V(usize),
     It(usize),
@@ -252,6 +256,10 @@ pub enum Slot {
     IMax(usize),
     /// `init.steady_state`: start in the steady state (true) or from V0, I_t0, I0.
     SteadyStart,
+    /// `comm.period`: the sharing layer's sampling period (s).
+    CommPeriod,
+    /// `comm.delay`: the sharing layer's exchange delay (s).
+    CommDelay,
     /// `envelope.inside`: the load inputs lie in the design's certified envelope.
     EnvelopeInside,
     /// Plant data: converter resistance, inductance, filter capacitance of DG i.
@@ -268,6 +276,8 @@ pub enum Slot {
     Integrator(usize),
     /// The secondary sharing layer's reference shift z_i.
     SecondaryShift(usize),
+    /// ŷ_i: DG i's per-unit current as its neighbours hold it (the exchange).
+    HeldCurrent(usize),
     /// The droop baseline's common secondary voltage shift δ.
     DroopShift,
 }
@@ -475,7 +485,8 @@ impl Builder {
 impl VariableTable {
     /// Every variable of the FMU interface for this design, plus the calculated parameters
     /// `<DG>.u_S` and, as locals, the integrator states `<DG>.v`, the secondary layer's
-    /// reference shifts `<DG>.z` and the droop baseline's shift `droop.delta`.
+    /// reference shifts `<DG>.z`, the held neighbour values `<DG>.y_hat` and the droop
+    /// baseline's shift `droop.delta`.
     pub fn from_design(design: &Design) -> Result<Self, VariablesError> {
         let m = &design.microgrid;
         let dg: Vec<String> = m
@@ -555,7 +566,7 @@ impl VariableTable {
                 Slot::WLine(l),
             );
         }
-        let defaults = crate::model::Layers::default();
+        let defaults = crate::model::Inputs::from_design(design).layers;
         for (name, layer, start, what) in [
             (
                 "layers.steady_state",
@@ -579,7 +590,7 @@ impl VariableTable {
                 "layers.secondary",
                 Layer::Secondary,
                 defaults.secondary,
-                "secondary sharing restoration on/off (off = the paper's controller)",
+                "secondary sharing restoration on/off (off = the paper's controller); starts on when the design carries a secondary block whose certificate holds",
             ),
         ] {
             b.push(
@@ -592,6 +603,7 @@ impl VariableTable {
                 Slot::Layer(layer),
             );
         }
+        comm::push_link_inputs(&mut b, design, &dg);
 
         // Outputs.
         for (i, d) in m.dgs.iter().enumerate() {
@@ -857,6 +869,7 @@ impl VariableTable {
             "start in the steady state (DC operating point) of the inputs and parameters in effect when initialization ends, so that outputs are flat under constant inputs; false = start from V0, I_t0, I0 (integrators and shifts at 0)".into(),
             Slot::SteadyStart,
         );
+        comm::push_timing(&mut b);
         let plant_note = "plant data, fixed: the simulated plant may differ from the design's model; the certificates cover the design's value";
         for (i, d) in m.dgs.iter().enumerate() {
             for (suffix, unit, value, what, slot) in [
@@ -935,6 +948,7 @@ impl VariableTable {
                 Slot::SecondaryShift(i),
             );
         }
+        comm::push_held(&mut b, design, &dg);
         b.push(
             "droop.delta".into(),
             LOCAL_REAL,

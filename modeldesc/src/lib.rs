@@ -12,7 +12,8 @@
 //! * `ModelStructure`: `Outputs` with their true direct feedthrough (FMI 2.0.4 §2.2.8: the
 //!   knowns at a communication point are the inputs; voltages and currents are states, so
 //!   they depend on no input; `u` depends on the layer switches, which select the terms of
-//!   u = s_S u_S + s_L u_L + s_G u_G); `InitialUnknowns` (outputs and calculated
+//!   u = s_S u_S + s_L u_L + s_G u_G, and on the link switches `comm.<a>.<b>.up`, which
+//!   select the terms of the sharing layer's proportional error in V*_ri); `InitialUnknowns` (outputs and calculated
 //!   parameters): the outputs depend on every known (the start state is the steady state of
 //!   all inputs and parameters, or the initial values), `u_S` on its reference and I_s.
 
@@ -235,13 +236,15 @@ fn join(indices: impl IntoIterator<Item = usize>) -> String {
 /// Direct feedthrough of an output at a communication point (knowns: the inputs).
 fn output_dependencies(table: &VariableTable, var: &Variable) -> String {
     match var.slot {
-        // the layers switch the command's terms; w_c enters the voltage that holds the
-        // current limit
+        // the layers switch the command's terms, the link switches the sharing layer's
+        // proportional term (V*_ri); w_c enters the voltage that holds the current limit
         Slot::U(i) | Slot::Limit(i) => join(
             table
                 .variables()
                 .iter()
-                .filter(|v| matches!(v.slot, Slot::Layer(_)) || v.slot == Slot::Wc(i))
+                .filter(|v| {
+                    matches!(v.slot, Slot::Layer(_) | Slot::LinkUp(_)) || v.slot == Slot::Wc(i)
+                })
                 .map(index_of),
         ),
         _ => String::new(),
@@ -423,7 +426,22 @@ mod tests {
         let path =
             std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("../examples/paper-4dg.json");
         let microgrid = dcmg_fmu::Microgrid::from_path(&path).unwrap();
-        dcmg_designer::baseline::local_only(&microgrid, &Default::default()).unwrap()
+        let mut d = dcmg_designer::baseline::local_only(&microgrid, &Default::default()).unwrap();
+        // a sharing network on the lines: one `comm.<a>.<b>.up` input per link
+        let links: Vec<[String; 2]> = microgrid
+            .lines
+            .iter()
+            .map(|l| [l.from.clone(), l.to.clone()])
+            .collect();
+        d.secondary = Some(
+            dcmg_fmu::design::Secondary::from_value(
+                serde_json::json!({"k": 1.0, "k_p": 0.5, "links": links,
+                                   "certificate": {"holds": false, "box": null}}),
+                "secondary",
+            )
+            .unwrap(),
+        );
+        d
     }
 
     /// (element name, attributes) of every start/empty element, in document order.
@@ -488,7 +506,12 @@ mod tests {
                 .map(|i| &table.variables()[i.parse::<usize>().unwrap() - 1])
                 .collect();
             if let Slot::U(i) | Slot::Limit(i) = v.slot {
-                assert_eq!(deps.len(), 5, "{}", v.name);
+                let links = table
+                    .variables()
+                    .iter()
+                    .filter(|v| matches!(v.slot, Slot::LinkUp(_)))
+                    .count();
+                assert_eq!(deps.len(), 5 + links, "{}", v.name);
                 assert!(deps.iter().all(|d| d.causality == Causality::Input
                     && (d.var_type == VarType::Boolean || d.slot == Slot::Wc(i))));
             } else {

@@ -3,7 +3,7 @@
 //! neighbour pair; the microgrid's converter limits, on (the FMU's default).
 
 use dcmg_fmu::model::{
-    ControlMode, ConverterLimits, DroopGains, Parameters, PlantData, SecondaryGains,
+    ControlMode, ConverterLimits, DroopGains, ExchangeTiming, Parameters, PlantData, SecondaryGains,
 };
 use dcmg_fmu::Microgrid;
 use nalgebra::DMatrix;
@@ -39,13 +39,14 @@ pub fn parameters(m: &Microgrid) -> Parameters {
         i_s: 0.7,
         mode: ControlMode::Dissipativity,
         cpl_v_th: 0.7 * m.v_nominal,
-        secondary: SecondaryGains {
-            k: SecondaryGains::DEFAULT_K,
-            k_p: SecondaryGains::DEFAULT_K_P,
-            a,
-        },
+        secondary: SecondaryGains::uniform(
+            SecondaryGains::DEFAULT_K,
+            SecondaryGains::DEFAULT_K_P,
+            &a,
+        ),
         droop: DroopGains::from_microgrid(m),
         limits: ConverterLimits::from_microgrid(m),
         plant: PlantData::from_microgrid(m),
+        exchange: ExchangeTiming::default(),
     }
 }

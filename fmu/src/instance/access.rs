@@ -101,6 +101,7 @@ fn needs_now(slot: Slot) -> bool {
             | Slot::SecondaryShift(_)
             | Slot::DroopShift
             | Slot::Limit(_)
+            | Slot::HeldCurrent(_)
     )
 }
 
@@ -288,8 +289,12 @@ impl Instance {
             }
             Slot::Integrator(i) => now().state.v_int[i],
             Slot::SecondaryShift(i) => now().state.z[i],
+            Slot::HeldCurrent(i) => d.inputs.y_hat.as_ref().map_or(o().i_pu[i], |v| v[i]),
+            Slot::CommPeriod => d.params.exchange.period,
+            Slot::CommDelay => d.params.exchange.delay,
             Slot::DroopShift => now().state.delta,
             Slot::Layer(_)
+            | Slot::LinkUp(_)
             | Slot::Mode
             | Slot::Limit(_)
             | Slot::LimitsEnabled
@@ -316,6 +321,7 @@ impl Instance {
             Slot::Layer(Layer::Local) => layers.local,
             Slot::Layer(Layer::Distributed) => layers.distributed,
             Slot::Layer(Layer::Secondary) => layers.secondary,
+            Slot::LinkUp(k) => self.data.inputs.links_up.get(k).copied().unwrap_or(true),
             Slot::LimitsEnabled => self.data.params.limits.enabled,
             Slot::SteadyStart => self.data.init.steady_state,
             Slot::EnvelopeInside => match self.data.phase {
@@ -459,6 +465,10 @@ fn store(d: &mut Data, slot: Slot, value: NewValue) -> bool {
         NewValue::Bool(b) => {
             let layers: &mut Layers = &mut d.inputs.layers;
             let target = match slot {
+                Slot::LinkUp(k) => match d.inputs.links_up.get_mut(k) {
+                    Some(up) => up,
+                    None => return false,
+                },
                 Slot::Layer(Layer::SteadyState) => &mut layers.steady_state,
                 Slot::Layer(Layer::Local) => &mut layers.local,
                 Slot::Layer(Layer::Distributed) => &mut layers.distributed,
@@ -504,6 +514,8 @@ fn real_slot(d: &mut Data, slot: Slot) -> Option<&mut f64> {
         Slot::LineL(l) => &mut d.params.plant.line_l[l],
         Slot::VIn(i) => &mut d.params.limits.v_in[i],
         Slot::IMax(i) => &mut d.params.limits.i_max[i],
+        Slot::CommPeriod => &mut d.params.exchange.period,
+        Slot::CommDelay => &mut d.params.exchange.delay,
         _ => return None,
     })
 }

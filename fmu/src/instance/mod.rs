@@ -18,14 +18,16 @@
 //!
 //! `doStep(t, h)` requires `h > 0` finite, `t` equal to the instance's time (to
 //! 1e-9 relative), and `t + h` not past a declared stop time (1e-12 relative slack). It
-//! steps the model's [`Simulator`] with the inputs held over the step (zero-order hold).
+//! steps the model's [`Simulator`] with the inputs held over the step (zero-order hold),
+//! through the sharing layer's exchange ([`Exchange`], started at
+//! `fmi2ExitInitializationMode`: it splits the step at its sample and arrival instants).
 //! A model failure restores the state before the step and answers fmi2Discard
 //! (`StepFailed`, `fmi2LastSuccessfulTime` = t).
 //!
 //! # FMU states
 //!
 //! A snapshot is a copy of every mutable datum (phase, time, inputs, parameters, initial
-//! values, continuous state). Handles are process-wide unique numbers, never pointers:
+//! values, continuous state, the exchange's held values, queue and history). Handles are process-wide unique numbers, never pointers:
 //! a handle that is unknown, freed or from another instance is refused. Serialization is
 //! [`snapshot`]'s pointer-free byte string (magic, format version, the GUID of the design,
 //! the data, a checksum).
@@ -44,7 +46,8 @@ pub use snapshot::{SERIAL_MAGIC, SERIAL_VERSION};
 
 use crate::design::Design;
 use crate::envelope::Envelope;
-use crate::model::{Inputs, ModelError, Parameters, Simulator, State};
+use crate::model::exchange::Stepping;
+use crate::model::{Exchange, ExchangeCache, Inputs, ModelError, Parameters, Simulator, State};
 use crate::variables::{guid, VariableTable};
 use std::collections::HashMap;
 use std::fmt;
@@ -70,6 +73,9 @@ pub(crate) struct Data {
     params: Parameters,
     init: InitialValues,
     state: State,
+    /// The sharing layer's exchange (`comm.period`, `comm.delay`): held values, queue,
+    /// grid history; started at `fmi2ExitInitializationMode`.
+    exchange: Exchange,
     /// Per DG: was the last `load.Y` set negative (and stored as 0)? A warning is logged
     /// only when this becomes true.
     negative_y: Vec<bool>,
@@ -88,6 +94,8 @@ pub struct Instance {
     table: VariableTable,
     guid: String,
     sim: Simulator,
+    /// What the exchange derives from its state and the inputs (not part of a snapshot).
+    exchange_cache: ExchangeCache,
     /// The design's certified load envelope (`None`: no robust block, always inside).
     envelope: Option<Envelope>,
     data: Data,
@@ -124,7 +132,7 @@ impl Data {
             phase: Phase::Instantiated,
             time: 0.0,
             stop_time: None,
-            inputs: Inputs::from_microgrid(m),
+            inputs: Inputs::from_design(design),
             params: Parameters::from_design(design),
             init: InitialValues {
                 steady_state: true,
@@ -133,6 +141,7 @@ impl Data {
                 i0: vec![0.0; l],
             },
             state: State::zeros(n, l),
+            exchange: Exchange::Continuous,
             negative_y: vec![false; n],
             envelope_inside: true,
         }
@@ -169,6 +178,7 @@ impl Instance {
             });
         }
         let sim = Simulator::new(&design.microgrid);
+        let exchange_cache = ExchangeCache::new(&design.microgrid);
         let data = Data::from_design(&design);
         let envelope = Envelope::from_design(&design);
         Ok(Instance {
@@ -177,6 +187,7 @@ impl Instance {
             table,
             guid,
             sim,
+            exchange_cache,
             envelope,
             data,
             held: false,
@@ -385,7 +396,18 @@ impl Instance {
         let state = self
             .start_state()
             .map_err(|e| model_error(Function::ExitInitializationMode, &e))?;
-        self.data.state = state;
+        let d = &mut self.data;
+        d.inputs.y_hat = None;
+        d.exchange = Exchange::start(
+            d.time,
+            &state,
+            &self.exchange_cache,
+            &self.sim,
+            &d.params,
+            &d.inputs,
+        );
+        d.inputs.y_hat = d.exchange.y_hat(d.time, &self.exchange_cache);
+        d.state = state;
         self.data.phase = Phase::StepComplete;
         self.data.envelope_inside = true;
         self.check_envelope();
@@ -505,14 +527,16 @@ impl Instance {
             // held parameters and inputs: the envelope test gives what it gave last step
             self.check_envelope();
         }
-        // the state is left alone on error (Simulator::step's contract)
+        // the state is left alone on error (Exchange::step's contract)
         let d = &mut self.data;
-        let again = if self.held {
-            self.sim.step_again(&mut d.state, h)
-        } else {
-            None
+        let mut stepping = Stepping {
+            w: &mut self.exchange_cache,
+            sim: &mut self.sim,
+            state: &mut d.state,
+            p: &d.params,
+            u: &mut d.inputs,
         };
-        let result = again.unwrap_or_else(|| self.sim.step(&mut d.state, &d.params, &d.inputs, h));
+        let result = d.exchange.step(&mut stepping, t, h, self.held);
         self.held = result.is_ok();
         match result {
             Ok(stats) => {
@@ -650,6 +674,9 @@ fn model_error(function: Function, e: &ModelError) -> FmiError {
         message: e.to_string(),
     }
 }
+
+#[cfg(test)]
+mod tests_exchange;
 
 #[cfg(test)]
 mod tests {

@@ -4,9 +4,15 @@
 //!   magic[8] version:u32 guid_len:u32 guid[guid_len] phase:u8 time:f64
 //!   stop_defined:u8 stop:f64 n_dgs:u32 n_lines:u32
 //!   load_y[N] load_i[N] load_p[N] w_v[N] w_c[N] w_line[L] layers:u8
+//!   links:u32 links_up[links]:u8 (0/1: comm.<a>.<b>.up)
+//!   y_hat_defined:u8 y_hat[N] (if 1: the held neighbours' values ŷ)
 //!   v_ref[N] kp[N] ki[N] kc[N] k[N*N] (row-major) i_s:f64 mode:u8 cpl_v_th:f64
 //!   limits_enabled:u8 v_in[N] i_max[N] r_t[N] l_t[N] c_t[N] line_r[L] line_l[L]
+//!   comm_period:f64 comm_delay:f64
 //!   steady_state:u8 v0[N] it0[N] i0[L] state_len:u32 state[state_len]
+//!   exchange:u8 (0 continuous, 1 sampled, 2 delayed), then
+//!     sampled: t0:f64 next:u64 pending:u32 pending_values[pending*N] held[N]
+//!     delayed: t0:f64 cell:f64 lag:u64 grid:u64 y0[N] points:u32 history[points*N]
 //!   negative_y[N]:u8 (0/1: was the last load.Y set negative)
 //!   envelope_inside:u8 (0/1: the envelope.inside output)
 //!   checksum:u64 = FNV-1a-64 of every byte before it
@@ -23,13 +29,13 @@ use super::access::{mode_from_value, mode_value};
 use super::phase::Phase;
 use super::{Data, InitialValues};
 use crate::design::Design;
-use crate::model::{Inputs, Layers, Parameters, State};
+use crate::model::{Delayed, Exchange, ExchangeTiming, Inputs, Layers, Parameters, Sampled, State};
 use crate::variables::{fnv1a_64, CONTROL_MODE_ITEMS};
 
 /// Serialized FMU states start with these bytes.
 pub const SERIAL_MAGIC: &[u8; 8] = b"DCMGFMU\x01";
 /// The serialization format this binary writes and reads.
-pub const SERIAL_VERSION: u32 = 2;
+pub const SERIAL_VERSION: u32 = 3;
 
 /// The bytes of a snapshot of the FMU with this GUID.
 pub(super) fn encode(guid: &str, d: &Data) -> Vec<u8> {
@@ -63,6 +69,12 @@ pub(super) fn encode(guid: &str, d: &Data) -> Vec<u8> {
             | u8::from(ly.distributed) << 2
             | u8::from(ly.secondary) << 3,
     );
+    b.extend_from_slice(&u32_of(u.links_up.len()).to_le_bytes());
+    b.extend(u.links_up.iter().map(|&up| u8::from(up)));
+    b.push(u8::from(u.y_hat.is_some()));
+    if let Some(y_hat) = &u.y_hat {
+        f(&mut b, y_hat);
+    }
     let p = &d.params;
     f(&mut b, &p.v_ref);
     f(&mut b, &p.kp);
@@ -83,6 +95,7 @@ pub(super) fn encode(guid: &str, d: &Data) -> Vec<u8> {
     for xs in [&pd.r_t, &pd.l_t, &pd.c_t, &pd.line_r, &pd.line_l] {
         f(&mut b, xs);
     }
+    f(&mut b, &[p.exchange.period, p.exchange.delay]);
     b.push(u8::from(d.init.steady_state));
     f(&mut b, &d.init.v0);
     f(&mut b, &d.init.it0);
@@ -90,6 +103,30 @@ pub(super) fn encode(guid: &str, d: &Data) -> Vec<u8> {
     let x = d.state.to_vec();
     b.extend_from_slice(&u32_of(x.len()).to_le_bytes());
     f(&mut b, &x);
+    match &d.exchange {
+        Exchange::Continuous => b.push(0),
+        Exchange::Sampled(s) => {
+            b.push(1);
+            f(&mut b, &[s.t0]);
+            b.extend_from_slice(&s.next.to_le_bytes());
+            b.extend_from_slice(&u32_of(s.pending.len()).to_le_bytes());
+            for v in &s.pending {
+                f(&mut b, v);
+            }
+            f(&mut b, &s.held);
+        }
+        Exchange::Delayed(e) => {
+            b.push(2);
+            f(&mut b, &[e.t0, e.cell]);
+            b.extend_from_slice(&e.lag.to_le_bytes());
+            b.extend_from_slice(&e.grid.to_le_bytes());
+            f(&mut b, &e.y0);
+            b.extend_from_slice(&u32_of(e.history.len() / n.max(1)).to_le_bytes());
+            for x in &e.history {
+                f(&mut b, &[*x]);
+            }
+        }
+    }
     b.extend(d.negative_y.iter().map(|&neg| u8::from(neg)));
     b.push(u8::from(d.envelope_inside));
     let sum = fnv1a_64(&b);
@@ -120,6 +157,19 @@ impl<'a> Reader<'a> {
     fn u32(&mut self, what: &str) -> Result<u32, String> {
         let s = self.take(4, what)?;
         Ok(u32::from_le_bytes([s[0], s[1], s[2], s[3]]))
+    }
+    fn u64(&mut self, what: &str) -> Result<u64, String> {
+        let s = self.take(8, what)?;
+        let mut a = [0u8; 8];
+        a.copy_from_slice(s);
+        Ok(u64::from_le_bytes(a))
+    }
+    fn flag(&mut self, what: &str) -> Result<bool, String> {
+        match self.u8(what)? {
+            0 => Ok(false),
+            1 => Ok(true),
+            other => Err(format!("bad {what} byte {other}")),
+        }
     }
     fn f64(&mut self, what: &str) -> Result<f64, String> {
         let s = self.take(8, what)?;
@@ -223,6 +273,21 @@ pub(super) fn decode(bytes: &[u8], guid: &str, design: &Design) -> Result<Data, 
     if load_y.iter().any(|y| *y < 0.0) {
         return Err("negative load.Y (the FMU stores a negative conductance as 0)".to_string());
     }
+    let links = r.u32("number of links")? as usize;
+    let expected_links = Inputs::from_design(design).links_up.len();
+    if links != expected_links {
+        return Err(format!(
+            "{links} communication links, this FMU has {expected_links}"
+        ));
+    }
+    let links_up = (0..links)
+        .map(|_| r.flag("comm.<a>.<b>.up"))
+        .collect::<Result<Vec<_>, _>>()?;
+    let y_hat = if r.flag("y_hat flag")? {
+        Some(r.vec(n, "y_hat")?)
+    } else {
+        None
+    };
     let mut params = Parameters::from_design(design);
     params.v_ref = r.vec(n, "V_ref")?;
     params.kp = r.vec(n, "kP")?;
@@ -262,6 +327,11 @@ pub(super) fn decode(bytes: &[u8], guid: &str, design: &Design) -> Result<Data, 
     pd.c_t = r.positive(n, "C_t")?;
     pd.line_r = r.positive(l, "line R")?;
     pd.line_l = r.positive(l, "line L")?;
+    params.exchange = ExchangeTiming {
+        period: r.finite("comm.period")?,
+        delay: r.finite("comm.delay")?,
+    };
+    params.exchange.check().map_err(|e| e.to_string())?;
     let init = InitialValues {
         steady_state: match r.u8("init.steady_state")? {
             0 => false,
@@ -275,6 +345,51 @@ pub(super) fn decode(bytes: &[u8], guid: &str, design: &Design) -> Result<Data, 
     let len = r.u32("state length")? as usize;
     let x = r.vec(len, "state")?;
     let state = State::from_slice(n, l, &x).map_err(|e| e.to_string())?;
+    let exchange = match r.u8("exchange kind")? {
+        0 => Exchange::Continuous,
+        1 => {
+            let t0 = r.finite("exchange start")?;
+            let next = r.u64("next sample")?;
+            let pending = r.u32("pending samples")? as usize;
+            if pending as u64 > next {
+                return Err(format!("{pending} samples pending of {next} taken"));
+            }
+            let pending = (0..pending)
+                .map(|_| r.vec(n, "pending sample"))
+                .collect::<Result<_, _>>()?;
+            let held = r.vec(n, "held values")?;
+            Exchange::Sampled(Sampled {
+                t0,
+                held,
+                next,
+                pending,
+            })
+        }
+        2 => {
+            let t0 = r.finite("exchange start")?;
+            let cell = r.finite("delay grid cell")?;
+            let lag = r.u64("delay grid cells")?;
+            let grid = r.u64("delay grid point")?;
+            let y0 = r.vec(n, "start values")?;
+            let points = r.u32("recorded points")? as u64;
+            if points > lag.saturating_add(4) {
+                return Err(format!(
+                    "{points} recorded points for a delay of {lag} cells"
+                ));
+            }
+            let history = r.vec(points as usize * n, "recorded values")?.into();
+            Exchange::Delayed(Delayed {
+                t0,
+                cell,
+                lag,
+                grid,
+                y0,
+                history,
+            })
+        }
+        other => return Err(format!("bad exchange kind {other}")),
+    };
+    exchange.check_restored(&params.exchange, n)?;
     let negative_y = (0..n)
         .map(|_| match r.u8("negative load.Y flag")? {
             0 => Ok(false),
@@ -302,10 +417,13 @@ pub(super) fn decode(bytes: &[u8], guid: &str, design: &Design) -> Result<Data, 
             w_c,
             w_line,
             layers,
+            links_up,
+            y_hat,
         },
         params,
         init,
         state,
+        exchange,
         negative_y,
         envelope_inside,
     })
@@ -315,13 +433,27 @@ pub(super) fn decode(bytes: &[u8], guid: &str, design: &Design) -> Result<Data, 
 mod tests {
     use super::*;
     use crate::model::tests::{design, grid};
+    use crate::model::{Delayed, ExchangeTiming, Sampled};
 
     const GUID: &str = "{00000000-0000-4000-8000-000000000000}";
 
-    /// A snapshot in which every field differs from its start value.
+    /// A snapshot in which every field differs from its start value (a design with a
+    /// sharing network, a sampled exchange with samples in flight).
     fn busy() -> (Design, Data) {
-        let d = design(&grid("paper-4dg.json"), 2.0);
+        let d = crate::model::tests_exchange::secondary_design(true);
         let mut data = Data::from_design(&d);
+        data.inputs.links_up[1] = false;
+        data.inputs.y_hat = Some(vec![0.5, 0.25, -0.125, 1.0]);
+        data.params.exchange = ExchangeTiming {
+            period: 0.01,
+            delay: 0.025,
+        };
+        data.exchange = Exchange::Sampled(Sampled {
+            t0: 0.0625,
+            held: vec![0.75, 0.5, 0.25, 0.125],
+            next: 7,
+            pending: vec![vec![1.0, 2.0, 3.0, 4.0], vec![-1.0, -2.0, -3.0, -4.0]].into(),
+        });
         data.phase = Phase::StepFailed;
         data.time = 0.125;
         data.stop_time = Some(3.5);
@@ -389,6 +521,32 @@ mod tests {
         // the start state too, without a stop time
         let start = Data::from_design(&d);
         assert_eq!(decode(&encode(GUID, &start), GUID, &d).unwrap(), start);
+        // a delayed exchange with its history
+        let mut delayed = data.clone();
+        delayed.params.exchange = ExchangeTiming {
+            period: 0.0,
+            delay: 5e-4,
+        };
+        delayed.exchange = Exchange::Delayed(Delayed {
+            t0: 0.5,
+            cell: 1e-4,
+            lag: 5,
+            grid: 7,
+            y0: vec![0.1, 0.2, 0.3, 0.4],
+            history: (0..32).map(|k| k as f64 * 0.01).collect(),
+        });
+        assert_eq!(decode(&encode(GUID, &delayed), GUID, &d).unwrap(), delayed);
+        // an exchange that cannot be one of these parameters is refused
+        let mut wrong = delayed.clone();
+        wrong.params.exchange.period = 0.01;
+        let e = decode(&encode(GUID, &wrong), GUID, &d).unwrap_err();
+        assert!(e.contains("delayed exchange with comm.period > 0"), "{e}");
+        let mut short = delayed;
+        if let Exchange::Delayed(x) = &mut short.exchange {
+            x.history.truncate(28);
+        }
+        let e = decode(&encode(GUID, &short), GUID, &d).unwrap_err();
+        assert!(e.contains("recorded values"), "{e}");
     }
 
     #[test]
@@ -419,10 +577,17 @@ mod tests {
     fn states_of_another_version_design_or_size_are_refused_with_the_reason() {
         let (d, data) = busy();
         let bytes = encode(GUID, &data);
-        let mut v1 = bytes.clone();
-        v1[8..12].copy_from_slice(&1u32.to_le_bytes());
-        let e = decode(&resealed(v1), GUID, &d).unwrap_err();
-        assert!(e.contains("format version 1"), "{e}");
+        for old in [1u32, 2] {
+            let mut v = bytes.clone();
+            v[8..12].copy_from_slice(&old.to_le_bytes());
+            let e = decode(&resealed(v), GUID, &d).unwrap_err();
+            assert!(
+                e.contains(&format!(
+                    "format version {old}, this binary reads version 3"
+                )),
+                "{e}"
+            );
+        }
         let mut other_version = bytes.clone();
         let next = SERIAL_VERSION + 1;
         other_version[8..12].copy_from_slice(&next.to_le_bytes());
@@ -434,6 +599,10 @@ mod tests {
         let ten = design(&grid("paper-10dg.json"), 0.0);
         let e = decode(&bytes, GUID, &ten).unwrap_err();
         assert!(e.contains("4 DGs"), "{e}");
+        // the same grid without the sharing network: no link switches
+        let plain = design(&grid("paper-4dg.json"), 2.0);
+        let e = decode(&bytes, GUID, &plain).unwrap_err();
+        assert!(e.contains("4 communication links, this FMU has 0"), "{e}");
         let e = decode(b"DCMGFMU", GUID, &d).unwrap_err();
         assert!(e.contains("too short"), "{e}");
         let mut magic = bytes.clone();

@@ -396,3 +396,209 @@ fn a_file_envelope_is_used_and_checked() {
     ))
     .contains("unknown field"));
 }
+
+/// `base()` with a `communication` block.
+fn with_communication(block: Value) -> Value {
+    let mut v = base();
+    v["communication"] = block;
+    v
+}
+
+#[test]
+fn the_communication_block_is_read_with_its_defaults_and_round_trips() {
+    // absent: the defaults of FORMAT.md
+    let m = parse(base()).unwrap();
+    assert_eq!(m.communication, None);
+    let c = m.communication();
+    assert_eq!(c.candidates, None);
+    assert_eq!(c.resilience, Resilience::N1);
+    assert_eq!((c.delay_s, c.settle_s), (0.01, 1.0));
+    assert!(!m.to_json_pretty().contains("communication"));
+    // partial: the others default
+    let m = parse(with_communication(json!({"resilience": "none"}))).unwrap();
+    let c = m.communication();
+    assert_eq!(c.resilience, Resilience::None);
+    assert_eq!((c.delay_s, c.settle_s, c.candidates), (0.01, 1.0, None));
+    // complete
+    let block = json!({"candidates": [["DG1", "DG2", 2.5], ["DG3", "DG1", 1.0]],
+                       "resilience": "n-1", "delay_s": 0.02, "settle_s": 0.5});
+    let m = parse(with_communication(block.clone())).unwrap();
+    let c = m.communication();
+    assert_eq!(
+        c.candidates.as_deref(),
+        Some(
+            &[
+                Candidate {
+                    a: "DG1".into(),
+                    b: "DG2".into(),
+                    cost: 2.5
+                },
+                Candidate {
+                    a: "DG3".into(),
+                    b: "DG1".into(),
+                    cost: 1.0
+                }
+            ][..]
+        )
+    );
+    assert_eq!((c.delay_s, c.settle_s), (0.02, 0.5));
+    // written back as read, and read back equal (also as a design's embedded microgrid)
+    let written: Value = serde_json::from_str(&m.to_json_pretty()).unwrap();
+    assert_eq!(written["communication"], block);
+    assert_eq!(
+        Microgrid::from_json_str(&m.to_json_pretty(), "again").unwrap(),
+        m
+    );
+    let direct: Microgrid = serde_json::from_value(written).unwrap();
+    assert_eq!(direct, m);
+}
+
+#[test]
+fn every_rule_of_the_communication_block_is_refused_by_name() {
+    let cases: [(Value, &str); 15] = [
+        (json!([1]), "t.json: communication: must be an object, got [1]"),
+        (
+            json!({"delay": 0.01}),
+            "t.json: communication.delay is not a field of the block (candidates, resilience, delay_s, settle_s), got 0.01",
+        ),
+        (
+            json!({"candidates": [["DG1", "DG2", 1.0], ["DG2", "DG1", 2.0]]}),
+            "t.json: communication.candidates[1] must not list a pair again (candidates[0], in either order), got [\"DG2\", \"DG1\", 2]",
+        ),
+        (
+            json!({"candidates": [["DG1", "DG3", 1.0], ["DG1", "DG3", 1.0]]}),
+            "t.json: communication.candidates[1] must not list a pair again (candidates[0], in either order), got [\"DG1\", \"DG3\", 1]",
+        ),
+        (
+            json!({"candidates": [["DG1", "DG9", 1.0]]}),
+            "t.json: communication.candidates[0] must name two DGs of the microgrid, got [\"DG1\", \"DG9\", 1]",
+        ),
+        (
+            json!({"candidates": [["DG1", "L1", 1.0]]}),
+            "t.json: communication.candidates[0] must name two DGs of the microgrid, got [\"DG1\", \"L1\", 1]",
+        ),
+        (
+            json!({"candidates": [["DG1", "DG2", 1.0], ["DG2", "DG2", 1.0]]}),
+            "t.json: communication.candidates[1] must join two different DGs, got [\"DG2\", \"DG2\", 1]",
+        ),
+        (
+            json!({"candidates": [["DG1", "DG2", 0.0]]}),
+            "t.json: communication.candidates[0] must have a cost that is finite and > 0, got [\"DG1\", \"DG2\", 0]",
+        ),
+        (
+            json!({"candidates": [["DG1", "DG2", -1.5]]}),
+            "t.json: communication.candidates[0] must have a cost that is finite and > 0, got [\"DG1\", \"DG2\", -1.5]",
+        ),
+        (
+            json!({"candidates": [["DG1", "DG2"]]}),
+            "t.json: communication.candidates[0] must be [a, b, cost] (two DG ids and a number), got [\"DG1\",\"DG2\"]",
+        ),
+        (
+            json!({"candidates": []}),
+            "t.json: communication.candidates must list at least one pair (omit it for the default candidates), got []",
+        ),
+        (
+            json!({"delay_s": -0.001}),
+            "t.json: communication.delay_s must be finite and >= 0, got -0.001",
+        ),
+        (
+            json!({"settle_s": 0.0}),
+            "t.json: communication.settle_s must be finite and > 0, got 0",
+        ),
+        (
+            json!({"settle_s": "1 s"}),
+            "t.json: communication.settle_s must be a number, got \"1 s\"",
+        ),
+        (
+            json!({"resilience": "n-2"}),
+            "t.json: communication.resilience must be \"n-1\" or \"none\", got \"n-2\"",
+        ),
+    ];
+    for (block, want) in cases {
+        assert_eq!(error_of(with_communication(block)), want);
+    }
+    // JSON has no NaN or infinity: a microgrid built in code is held to the same rules by
+    // validate()
+    let mut m = parse(base()).unwrap();
+    m.communication = Some(Communication {
+        candidates: Some(vec![Candidate {
+            a: "DG1".into(),
+            b: "DG2".into(),
+            cost: f64::NAN,
+        }]),
+        ..Communication::default()
+    });
+    let e = m.validate("code").unwrap_err().to_string();
+    assert!(
+        e.starts_with("code: communication.candidates[0] must have a cost"),
+        "{e}"
+    );
+}
+
+#[test]
+fn default_candidates_follow_format_md_and_the_file_overrides_them() {
+    // DG1 – DG3 – DG2 in a line
+    let m = parse(base()).unwrap();
+    let hard = m.default_candidates(CandidateRule::Hard).unwrap();
+    assert_eq!(hard.pairs(), vec![(0, 2), (1, 2)]);
+    assert!(hard.links().iter().all(|l| l.cost == 1.0));
+    let soft = m
+        .default_candidates(CandidateRule::Soft { factor: 3.0 })
+        .unwrap();
+    assert_eq!(soft.pairs(), vec![(0, 1), (0, 2), (1, 2)]);
+    let costs: Vec<f64> = soft.links().iter().map(|l| l.cost).collect();
+    assert_eq!(costs, vec![3.0, 1.0, 1.0]);
+    assert_eq!(soft.total_cost(), 5.0);
+    assert_eq!(m.candidates(CandidateRule::Hard).unwrap(), hard);
+    // the file's candidates, in its order and with its costs, whatever the rule
+    let m = parse(with_communication(
+        json!({"candidates": [["DG3", "DG2", 2.0], ["DG1", "DG2", 0.5]]}),
+    ))
+    .unwrap();
+    let c = m.candidates(CandidateRule::Hard).unwrap();
+    assert_eq!(c.pairs(), vec![(1, 2), (0, 1)]);
+    assert_eq!(c.links()[0].cost, 2.0);
+    assert_eq!(
+        c,
+        m.candidates(CandidateRule::Soft { factor: 9.0 }).unwrap()
+    );
+}
+
+#[test]
+fn the_network_type_answers_what_the_designer_asks() {
+    let g = CommGraph::new(4, [(0, 1, 1.0), (2, 1, 2.0), (3, 2, 1.0)]).unwrap();
+    assert_eq!(g.pairs(), vec![(0, 1), (1, 2), (2, 3)]);
+    assert_eq!(g.position(2, 1), Some(1));
+    assert!(g.contains(3, 2) && !g.contains(0, 3));
+    assert!(g.is_connected());
+    assert_eq!(g.neighbours(2), vec![1, 3]);
+    let cut = g.without(1);
+    assert!(!cut.is_connected());
+    assert_eq!(cut.components(), vec![0, 0, 1, 1]);
+    assert_eq!(g.subgraph(&[2, 0]).pairs(), vec![(2, 3), (0, 1)]);
+    let a = g.adjacency();
+    assert_eq!(a, a.transpose());
+    assert_eq!(a.sum(), 6.0);
+    let l = g.laplacian(&[1.0, 2.0, 3.0]);
+    assert!(l.row_sum().iter().all(|s| *s == 0.0));
+    assert_eq!((l[(1, 1)], l[(1, 2)]), (3.0, -2.0));
+    for (links, want) in [
+        (vec![(0, 0, 1.0)], GraphError::SelfLoop { k: 0, i: 0 }),
+        (
+            vec![(0, 4, 1.0)],
+            GraphError::OutOfRange { k: 0, i: 4, n: 4 },
+        ),
+        (
+            vec![(0, 1, 1.0), (1, 0, 1.0)],
+            GraphError::Duplicate {
+                k: 1,
+                i: 0,
+                j: 1,
+                first: 0,
+            },
+        ),
+        (vec![(0, 1, 0.0)], GraphError::BadCost { k: 0, cost: 0.0 }),
+    ] {
+        assert_eq!(CommGraph::new(4, links).unwrap_err(), want);
+    }
+}

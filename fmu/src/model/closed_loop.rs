@@ -92,15 +92,19 @@ impl Plant {
             .collect()
     }
 
-    /// The secondary layer's consensus error e_i = Σ_j a_ij (y_i − y_j).
-    fn sharing_error(&self, p: &Parameters, y: &[f64]) -> Vec<f64> {
+    /// The secondary layer's errors `(e_i, p_i) = (Σ_j k_ij (y_i − ŷ_j), Σ_j kp_ij (y_i − ŷ_j))`
+    /// over the links that are up, ŷ = `u.y_hat` (the held values) or y (continuous).
+    fn sharing_error(&self, p: &Parameters, u: &Inputs, y: &[f64]) -> (Vec<f64>, Vec<f64>) {
+        let (k, kp) = p.secondary.matrices(self.n, &u.links_up);
+        let y_hat = u.y_hat.as_deref().unwrap_or(y);
         (0..self.n)
             .map(|i| {
-                (0..self.n)
-                    .map(|j| p.secondary.a[(i, j)] * (y[i] - y[j]))
-                    .sum()
+                (0..self.n).fold((0.0, 0.0), |(e, q), j| {
+                    let d = y[i] - y_hat[j];
+                    (e + k[(i, j)] * d, q + kp[(i, j)] * d)
+                })
             })
-            .collect()
+            .unzip()
     }
 
     /// The voltage references the controller tracks: V*_ri (paper's mode) or the droop
@@ -109,9 +113,9 @@ impl Plant {
         match p.mode {
             ControlMode::Dissipativity => {
                 let s2 = s(u.layers.secondary);
-                let e = self.sharing_error(p, &self.per_unit(x));
+                let (_, e_p) = self.sharing_error(p, u, &self.per_unit(x));
                 (0..self.n)
-                    .map(|i| p.v_ref[i] + s2 * (x[self.iz(i)] - p.secondary.k_p * e[i]))
+                    .map(|i| p.v_ref[i] + s2 * (x[self.iz(i)] - e_p[i]))
                     .collect()
             }
             ControlMode::Droop => (0..self.n)
@@ -187,10 +191,10 @@ impl Plant {
         }
         match p.mode {
             ControlMode::Dissipativity => {
-                let e = self.sharing_error(p, &self.per_unit(x));
+                let (e, _) = self.sharing_error(p, u, &self.per_unit(x));
                 let s2 = s(u.layers.secondary);
                 for (i, e_i) in e.iter().enumerate() {
-                    dx[self.iz(i)] = -s2 * p.secondary.k * e_i;
+                    dx[self.iz(i)] = -s2 * e_i;
                 }
             }
             ControlMode::Droop => {
@@ -238,17 +242,11 @@ impl Plant {
         }
         match p.mode {
             ControlMode::Dissipativity => {
-                // e = E I_t with E_ij = Ls_ij / I_rated,j (Ls the Laplacian of a)
-                let mut e = DMatrix::<f64>::zeros(n, n);
-                for i in 0..n {
-                    for j in 0..n {
-                        if i != j {
-                            let a = p.secondary.a[(i, j)];
-                            e[(i, i)] += a / self.i_rated[i];
-                            e[(i, j)] -= a / self.i_rated[j];
-                        }
-                    }
-                }
+                // the sharing errors' coefficients on I_t: e = E I_t (+ const), p = P I_t
+                // (+ const); with the continuous exchange E_ij = L_ij / I_rated,j (L the
+                // Laplacian of the integral gains k_ij), with held values ŷ only the own
+                // diagonal d_i / I_rated,i stays (the neighbours' part is in `constant`)
+                let (e, q) = self.sharing_coefficients(p, u);
                 for i in 0..n {
                     let lt = pd.l_t[i];
                     // u_i = α_i V*_ri + s_S R I_r I_s + s_L kP V_i + s_L kI v_i + s_G (M I_t)_i
@@ -262,10 +260,10 @@ impl Plant {
                             A[(it_index(i), it_index(j))] += kij / self.i_rated[j] / lt;
                             A[(it_index(i), it_index(i))] -= kij / self.i_rated[i] / lt;
                         }
-                        let shift = s_2 * p.secondary.k_p * e[(i, j)];
+                        let shift = s_2 * q[(i, j)];
                         A[(it_index(i), it_index(j))] -= alpha * shift / lt;
                         A[(int_index(i), it_index(j))] += s_l * shift;
-                        A[(self.iz(i), it_index(j))] = -s_2 * p.secondary.k * e[(i, j)];
+                        A[(self.iz(i), it_index(j))] = -s_2 * e[(i, j)];
                     }
                     A[(it_index(i), self.iz(i))] = alpha * s_2 / lt;
                     A[(int_index(i), v_index(i))] = s_l;
@@ -293,23 +291,42 @@ impl Plant {
         A
     }
 
-    /// The constant term c (loads' constant currents, references, disturbances).
+    /// The constant term c (loads' constant currents, references, disturbances, and the
+    /// held neighbours' values ŷ of the secondary layer: `c = c₀ + B ŷ`, B of
+    /// [`Plant::exchange_matrix`]).
     pub fn constant(&self, p: &Parameters, u: &Inputs) -> DVector<f64> {
         let n = self.n;
         let mut c = DVector::zeros(self.n_states());
         let pd = &p.plant;
         let layers = u.layers;
-        let (s_s, s_l, s_g) = (
+        let (s_s, s_l, s_g, s_2) = (
             s(layers.steady_state),
             s(layers.local),
             s(layers.distributed),
+            s(layers.secondary),
         );
+        // Σ_j kp_ij ŷ_j and Σ_j k_ij ŷ_j: the held values' part of V*_ri and of z_i'
+        let held: Option<(Vec<f64>, Vec<f64>)> = match (&u.y_hat, p.mode) {
+            (Some(y_hat), ControlMode::Dissipativity) => {
+                let (k, kp) = p.secondary.matrices(n, &u.links_up);
+                Some(
+                    (0..n)
+                        .map(|i| {
+                            (0..n).fold((0.0, 0.0), |(a, b), j| {
+                                (a + kp[(i, j)] * y_hat[j], b + k[(i, j)] * y_hat[j])
+                            })
+                        })
+                        .unzip(),
+                )
+            }
+            _ => None,
+        };
         for i in 0..n {
             c[v_index(i)] = (-u.load_i[i] + u.w_v[i]) / pd.c_t[i];
             let alpha = s_s - s_l * p.kp[i];
             let (reference, feedforward) = match p.mode {
                 ControlMode::Dissipativity => (
-                    p.v_ref[i],
+                    p.v_ref[i] + held.as_ref().map_or(0.0, |(shift, _)| s_2 * shift[i]),
                     s_s * self.r_t_design[i] * self.i_rated[i] * p.i_s,
                 ),
                 ControlMode::Droop => (p.droop.v_nom, 0.0),
@@ -322,10 +339,59 @@ impl Plant {
         for l in 0..self.nl {
             c[self.iline(l)] = u.w_line[l] / pd.line_l[l];
         }
+        if let Some((_, rate)) = &held {
+            for (i, r) in rate.iter().enumerate() {
+                c[self.iz(i)] = s_2 * r;
+            }
+        }
         if p.mode == ControlMode::Droop {
             c[self.idelta()] = s_g * p.droop.k_avg * p.droop.v_nom;
         }
         c
+    }
+
+    /// The coefficients `(E, P)` of the sharing errors on the converter currents:
+    /// `e_i = Σ_j E_ij I_tj + …`, `p_i = Σ_j P_ij I_tj + …` (see [`Plant::matrix`]).
+    fn sharing_coefficients(&self, p: &Parameters, u: &Inputs) -> (DMatrix<f64>, DMatrix<f64>) {
+        let n = self.n;
+        let continuous = u.y_hat.is_none();
+        let (k, kp) = p.secondary.matrices(n, &u.links_up);
+        let coefficients = |g: &DMatrix<f64>| {
+            let mut e = DMatrix::<f64>::zeros(n, n);
+            for i in 0..n {
+                for j in (0..n).filter(|&j| j != i) {
+                    e[(i, i)] += g[(i, j)] / self.i_rated[i];
+                    if continuous {
+                        e[(i, j)] -= g[(i, j)] / self.i_rated[j];
+                    }
+                }
+            }
+            e
+        };
+        (coefficients(&k), coefficients(&kp))
+    }
+
+    /// `B = ∂c/∂ŷ` (n_states × N): how the held neighbours' values enter `x' = A x + c`
+    /// (the z_i, I_ti and v_i rows, through Σ_j k_ij ŷ_j and the reference shift
+    /// Σ_j kp_ij ŷ_j; zero in droop mode).
+    #[allow(non_snake_case)]
+    pub fn exchange_matrix(&self, p: &Parameters, u: &Inputs) -> DMatrix<f64> {
+        let n = self.n;
+        let mut B = DMatrix::zeros(self.n_states(), n);
+        if p.mode != ControlMode::Dissipativity || !u.layers.secondary {
+            return B;
+        }
+        let (s_s, s_l) = (s(u.layers.steady_state), s(u.layers.local));
+        let (k, kp) = p.secondary.matrices(n, &u.links_up);
+        for i in 0..n {
+            let alpha = s_s - s_l * p.kp[i];
+            for j in (0..n).filter(|&j| j != i) {
+                B[(it_index(i), j)] = alpha * kp[(i, j)] / p.plant.l_t[i];
+                B[(int_index(i), j)] = -s_l * kp[(i, j)];
+                B[(self.iz(i), j)] = k[(i, j)];
+            }
+        }
+        B
     }
 
     // ---- validation ---------------------------------------------------------------------
@@ -372,7 +438,20 @@ impl Plant {
         self.check_len("load.P", u.load_p.len(), n)?;
         self.check_len("w_v", u.w_v.len(), n)?;
         self.check_len("w_c", u.w_c.len(), n)?;
-        self.check_len("line w", u.w_line.len(), self.nl)
+        self.check_len("line w", u.w_line.len(), self.nl)?;
+        if let Some(y_hat) = &u.y_hat {
+            self.check_len("y_hat", y_hat.len(), n)?;
+        }
+        Ok(())
+    }
+
+    /// Refuse link switches that do not match the links: one per link of
+    /// [`super::SecondaryGains::links`], or none (every link up).
+    pub fn switch_shapes(&self, p: &Parameters, u: &Inputs) -> Result<(), ModelError> {
+        if u.links_up.is_empty() {
+            return Ok(());
+        }
+        self.check_len("comm.<a>.<b>.up", u.links_up.len(), p.secondary.links.len())
     }
 
     /// Refuse parameters of the wrong shape.
@@ -384,8 +463,6 @@ impl Plant {
         self.check_len("kC", p.kc.len(), n)?;
         self.check_len("k (rows)", p.k.nrows(), n)?;
         self.check_len("k (columns)", p.k.ncols(), n)?;
-        self.check_len("secondary.a (rows)", p.secondary.a.nrows(), n)?;
-        self.check_len("secondary.a (columns)", p.secondary.a.ncols(), n)?;
         self.check_len("droop.d", p.droop.d.len(), n)?;
         self.check_len("R_t", p.plant.r_t.len(), n)?;
         self.check_len("L_t", p.plant.l_t.len(), n)?;
@@ -420,6 +497,11 @@ impl Plant {
         for (l, id) in self.line_ids.iter().enumerate() {
             Self::finite(|| format!("{id}.w"), u.w_line[l])?;
         }
+        if let Some(y_hat) = &u.y_hat {
+            for (i, id) in self.dg_ids.iter().enumerate() {
+                Self::finite(|| format!("{id}.y_hat"), y_hat[i])?;
+            }
+        }
         Ok(())
     }
 
@@ -434,24 +516,48 @@ impl Plant {
             Self::finite(|| format!("{id}.droop.d"), p.droop.d[i])?;
             for (j, jd) in self.dg_ids.iter().enumerate() {
                 Self::finite(|| format!("{id}.k.{jd}"), p.k[(i, j)])?;
-                Self::finite(|| format!("secondary.a[{id}][{jd}]"), p.secondary.a[(i, j)])?;
-                if p.secondary.a[(i, j)] != p.secondary.a[(j, i)] {
-                    return Err(ModelError::OutOfRange {
-                        name: format!("secondary.a[{id}][{jd}]"),
-                        rule: format!("must equal secondary.a[{jd}][{id}] (symmetric graph)"),
-                        value: p.secondary.a[(i, j)],
-                    });
-                }
             }
         }
+        self.check_links(p)?;
         Self::finite(|| "I_s".to_string(), p.i_s)?;
-        Self::finite(|| "secondary.k".to_string(), p.secondary.k)?;
-        Self::finite(|| "secondary.k_p".to_string(), p.secondary.k_p)?;
+        p.exchange.check()?;
         Self::finite(|| "droop.V_nom".to_string(), p.droop.v_nom)?;
         Self::finite(|| "droop.k_avg".to_string(), p.droop.k_avg)?;
         Self::finite_positive(|| "cpl.V_th".to_string(), p.cpl_v_th)?;
         self.check_plant(&p.plant)?;
         p.limits.check(&self.dg_ids)
+    }
+
+    /// Refuse a secondary link that does not join two different DGs, a pair twice, or
+    /// gains that are not finite (named `secondary.links[k]`).
+    fn check_links(&self, p: &Parameters) -> Result<(), ModelError> {
+        let links = &p.secondary.links;
+        for (k, l) in links.iter().enumerate() {
+            let name = || format!("secondary.links[{k}]");
+            let bad = |rule: String, value: f64| ModelError::OutOfRange {
+                name: name(),
+                rule,
+                value,
+            };
+            if l.i >= self.n || l.j >= self.n || l.i == l.j {
+                return Err(bad(
+                    format!(
+                        "must join two different DGs of {} (got {} and {})",
+                        self.n, l.i, l.j
+                    ),
+                    l.i.max(l.j) as f64,
+                ));
+            }
+            if links[..k]
+                .iter()
+                .any(|m| (m.i.min(m.j), m.i.max(m.j)) == (l.i.min(l.j), l.i.max(l.j)))
+            {
+                return Err(bad("must not join a pair twice".to_string(), k as f64));
+            }
+            Self::finite(|| format!("{}.k", name()), l.k)?;
+            Self::finite(|| format!("{}.k_p", name()), l.k_p)?;
+        }
+        Ok(())
     }
 
     /// Refuse plant data that is not finite and > 0.

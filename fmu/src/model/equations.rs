@@ -172,19 +172,23 @@ pub fn error_system(microgrid: &Microgrid, gains: &Gains) -> ErrorSystem {
 }
 
 /// The error system with the secondary sharing layer on (see the `model` module
-/// documentation), every other layer on and P_L = 0, restricted to its invariant subspace
-/// Σ z_i = 0.
+/// documentation), every link up, the continuous exchange (ŷ = y), every other layer on and
+/// P_L = 0, restricted to its invariant subspace Σ z_i = 0.
 ///
-/// With e = Λ Ĩ_t, `Λ_ij = Ls_ij / P_nj` (Ls the Laplacian of the symmetric graph `a`), the
-/// rows of the error system above gain
+/// With the per-link gains k_ij = k_ji, kp_ij = kp_ji of `secondary`, the sharing errors are
+/// e = Λ Ĩ_t and p = Π Ĩ_t, `Λ_ij = Lk_ij / P_nj`, `Π_ij = Lkp_ij / P_nj` (Lk, Lkp the
+/// Laplacians of the gain graphs: `Lk_ii = Σ_j k_ij`, `Lk_ij = −k_ij`), and the rows of the
+/// error system above gain
 ///
 /// ```text
-///   L_ti Ĩ_ti' += (1 − kP_i) (z_i − k_p e_i),    ṽ_i' −= z_i − k_p e_i,    z_i' = −k e_i
+///   L_ti Ĩ_ti' += (1 − kP_i) (z_i − p_i),    ṽ_i' −= z_i − p_i,    z_i' = −e_i
 /// ```
 ///
-/// Since 1ᵀ Λ = 0, Σ z_i is conserved (a zero eigenvalue that is no instability: it only
-/// moves the mean reference, and starts at 0). The returned system uses coordinates
-/// `z = Q ζ` with `Q ∈ ℝ^{N×(N−1)}` the orthonormal Helmert basis of 1^⊥, so its state is
+/// (uniform gains k, k_p on a 0/1 graph a: Λ = k Λ_a, Π = k_p Λ_a, the former law
+/// `z' = −k e_a`, `V* = V_r + z − k_p e_a`). Since k is symmetric, 1ᵀ Λ = 0 and Σ z_i is
+/// conserved (a zero eigenvalue that is no instability: it only moves the mean reference,
+/// and starts at 0). The returned system uses coordinates `z = Q ζ` with
+/// `Q ∈ ℝ^{N×(N−1)}` the orthonormal Helmert basis of 1^⊥, so its state is
 /// `[x̃ (3N + L), ζ (N − 1)]`, its `A` is Hurwitz exactly when the secondary loop is
 /// stable, and its `E` extends [`error_system_with_loads`]'s by zero rows.
 #[allow(non_snake_case)]
@@ -199,16 +203,18 @@ pub fn secondary_error_system(
     let base = error_system_with_loads(microgrid, y_load, gains);
     let ne = 3 * n + nl;
     let rated = microgrid.i_rated();
-    let mut lambda = DMatrix::<f64>::zeros(n, n);
-    for i in 0..n {
-        for j in 0..n {
-            if i != j {
-                let a = secondary.a[(i, j)];
-                lambda[(i, i)] += a / rated[i];
-                lambda[(i, j)] -= a / rated[j];
+    let (k, kp) = secondary.matrices(n, &[]);
+    let per_unit_laplacian = |g: &DMatrix<f64>| {
+        let mut m = DMatrix::<f64>::zeros(n, n);
+        for i in 0..n {
+            for j in (0..n).filter(|&j| j != i) {
+                m[(i, i)] += g[(i, j)] / rated[i];
+                m[(i, j)] -= g[(i, j)] / rated[j];
             }
         }
-    }
+        m
+    };
+    let (lambda, pi) = (per_unit_laplacian(&k), per_unit_laplacian(&kp));
     // full matrix over [x̃, z]
     let mut full = DMatrix::zeros(ne + n, ne + n);
     full.view_mut((0, 0), (ne, ne)).copy_from(&base.A);
@@ -217,10 +223,10 @@ pub fn secondary_error_system(
         full[(it_index(i), ne + i)] += alpha / dg.l_t;
         full[(int_index(i), ne + i)] -= 1.0;
         for j in 0..n {
-            let shift = secondary.k_p * lambda[(i, j)];
+            let shift = pi[(i, j)];
             full[(it_index(i), it_index(j))] -= alpha * shift / dg.l_t;
             full[(int_index(i), it_index(j))] += shift;
-            full[(ne + i, it_index(j))] = -secondary.k * lambda[(i, j)];
+            full[(ne + i, it_index(j))] = -lambda[(i, j)];
         }
     }
     let q = helmert_basis(n);

@@ -36,18 +36,35 @@
 //! equilibrium voltage or current moves: only v_i shifts, by `−kC_i (I_ti − I_tE,i)/kI_i`.
 //!
 //! **Secondary sharing layer** (`layers.secondary`, switch s_2). A PI consensus on
-//! the per-unit currents over the communication graph `a_ij` (symmetric, 0/1):
+//! the per-unit currents over the sharing network: undirected links {i, j} with an
+//! integral gain k_ij = k_ji and a proportional gain kp_ij = kp_ji each (a link's own
+//! gains from `secondary.links`, else the block's k, k_p; [`SecondaryGains`]), and a
+//! switch σ_ij ∈ {0, 1} per link (the input `comm.<a>.<b>.up`):
 //!
 //! ```text
-//!   e_i   = Σ_j a_ij (y_i − y_j)
-//!   z_i'  = −s_2 k e_i                       (held while the layer is off)
-//!   V*_ri = V_ri + s_2 (z_i − k_p e_i)       (used everywhere above, u_iS included)
+//!   e_i   = Σ_j σ_ij k_ij  (y_i − ŷ_j)          (integral error, V/s)
+//!   p_i   = Σ_j σ_ij kp_ij (y_i − ŷ_j)          (proportional error, V)
+//!   z_i'  = −s_2 e_i                            (held while the layer is off)
+//!   V*_ri = V_ri + s_2 (z_i − p_i)              (used everywhere above, u_iS included)
 //! ```
 //!
-//! Because `a` is symmetric, Σ_i e_i = 0 and Σ_i z_i is invariant: starting from z = 0 the
-//! mean reference stays Σ V_ri / N. At an equilibrium with the layer on, z' = 0 forces e = 0,
-//! i.e. y_i = y_j on every connected component of `a`: exact proportional sharing.
-//! With s_2 = 1 and every other layer on, at P = 0, this is still an LTI system.
+//! ŷ_j is DG j's per-unit current as its neighbours hold it ([`exchange`], parameters
+//! `comm.period`, `comm.delay`): ŷ = y for the continuous exchange (the default), a
+//! sampled-and-held or delayed copy otherwise; DG i's own y_i always enters continuously.
+//! With uniform gains k, k_p on a 0/1 graph a, every link up and ŷ = y this is
+//! `e_i = k Σ_j a_ij (y_i − y_j)`, `z' = −k e_a`, `V* = V_r + z − k_p e_a`
+//! ([`SecondaryGains::uniform`]). A link that is down carries nothing in either direction:
+//! the loop is that of the graph without it.
+//!
+//! Because k is symmetric, with ŷ = y Σ_i e_i = 0 and Σ_i z_i is invariant: starting from
+//! z = 0 the mean reference stays Σ V_ri / N. With held values
+//! `Σ_i z_i' = −s_2 Σ_i d_i (y_i − ŷ_i)` (d_i = Σ_j σ_ij k_ij), which vanishes whenever the
+//! held values are current, in particular at every equilibrium. At an equilibrium with the
+//! layer on, z' = 0 forces e = 0 with ŷ = y, i.e. y_i = y_j on every connected component of
+//! the links that are up: exact proportional sharing. With s_2 = 1 and every other layer
+//! on, at P = 0, this is still an LTI system; with held values it is
+//! `x' = A_h x + c₀ + B ŷ` ([`Simulator::exchange_matrix`]), A_h without the neighbours'
+//! terms (`A = A_h + B C` with `C x = y`).
 //!
 //! # The droop baseline (`ControlMode::Droop`)
 //!
@@ -89,7 +106,10 @@
 //!
 //! # Stepping
 //!
-//! Inputs are held over a communication step of length h (zero-order hold). Then
+//! Inputs are held over a communication step of length h (zero-order hold); the exchange
+//! ([`exchange`]) splits a step at its sample and arrival instants (ŷ constant in between)
+//! or on the delay grid, and each piece is the step below with ŷ as one more held input.
+//! Then
 //! `x' = A x + c + n(x)` with `A`, `c` affine in the inputs and `n(x)` the constant-power
 //! current. With every `P_L = 0` the step is exact:
 //! `x(h) = Φ x(0) + Γ c` with `[[Φ, Γ], [0, I]] = exp([[A, I], [0, 0]] h)` (Padé 13 with
@@ -121,6 +141,7 @@
 //! false` is the ideal converter of the paper, bit for bit today's model.
 
 pub mod equations;
+pub mod exchange;
 pub mod expm;
 
 mod closed_loop;
@@ -130,6 +151,7 @@ mod margin;
 mod simulator;
 mod steady;
 
+pub use exchange::{Delayed, Exchange, ExchangeCache, ExchangeTiming, Sampled};
 pub use integrate::CPL_RTOL;
 pub use limits::{
     ConverterLimits, CURRENT_LOOP_TAU, HEADROOM_BAND, TRACKING_RATIO, TRACKING_TAU_MAX,
@@ -188,6 +210,13 @@ pub struct Inputs {
     /// Line disturbance voltage w̄ (V).
     pub w_line: Vec<f64>,
     pub layers: Layers,
+    /// `comm.<a>.<b>.up`, one per link of [`SecondaryGains::links`] (false: the link carries
+    /// nothing); empty: every link up (a design without a `secondary` block has no switch).
+    pub links_up: Vec<bool>,
+    /// ŷ: the per-unit currents the DGs' neighbours hold, one per DG (what DG j broadcast
+    /// last, as received), held over the step like the other inputs; `None`: the continuous
+    /// exchange ŷ = y. Not an FMU input: the exchange ([`exchange`]) sets it.
+    pub y_hat: Option<Vec<f64>>,
 }
 
 impl Inputs {
@@ -202,7 +231,21 @@ impl Inputs {
             w_c: vec![0.0; m.n_dgs()],
             w_line: vec![0.0; m.n_lines()],
             layers: Layers::default(),
+            links_up: Vec::new(),
+            y_hat: None,
         }
+    }
+
+    /// The FMU's start values for a design: [`Inputs::from_microgrid`], one
+    /// `comm.<a>.<b>.up` = true per link of its `secondary` block, and `layers.secondary`
+    /// on when that block's certificate holds (FMU-INTERFACE.md).
+    pub fn from_design(d: &Design) -> Inputs {
+        let mut u = Inputs::from_microgrid(&d.microgrid);
+        if let Some(block) = &d.secondary {
+            u.links_up = vec![true; block.links.len()];
+            u.layers.secondary = block.certificate.holds;
+        }
+        u
     }
 
     /// True when no constant-power load is present (the closed loop is LTI).
@@ -211,18 +254,27 @@ impl Inputs {
     }
 }
 
-/// Gains of the secondary sharing layer (`layers.secondary`).
+/// One link of the secondary layer's sharing network and its gains.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct LinkGains {
+    /// The DGs it joins (indices into `microgrid.dgs`, i ≠ j; the link is undirected).
+    pub i: usize,
+    pub j: usize,
+    /// Integral gain k_ij = k_ji in V/(pu·s).
+    pub k: f64,
+    /// Proportional gain kp_ij = kp_ji in V/pu.
+    pub k_p: f64,
+}
+
+/// Gains and network of the secondary sharing layer (`layers.secondary`): one entry per
+/// undirected link (the module documentation's k_ij, kp_ij). Link k is the design's
+/// `secondary.links[k]`, switched by the input `comm.<a>.<b>.up`.
 ///
 /// The defaults suit designs without consensus gains (K = 0); with K > 0, k and k_p must
 /// grow roughly with K (settling times in BENCHMARKS.md).
 #[derive(Debug, Clone, PartialEq)]
 pub struct SecondaryGains {
-    /// Integral consensus gain k in V/(pu·s): z_i' = −k e_i.
-    pub k: f64,
-    /// Proportional consensus gain k_p in V/pu: V*_ri = V_ri + z_i − k_p e_i.
-    pub k_p: f64,
-    /// Symmetric 0/1 communication graph a_ij (zero diagonal).
-    pub a: DMatrix<f64>,
+    pub links: Vec<LinkGains>,
 }
 
 impl SecondaryGains {
@@ -231,33 +283,54 @@ impl SecondaryGains {
     /// Default proportional gain k_p (V/pu).
     pub const DEFAULT_K_P: f64 = 0.5;
 
-    /// The gains and graph of a design's `secondary` block (checked by [`Design`]'s
-    /// parser); without one the defaults: k = 1, k_p = 0.5 and a_ij = 1 wherever the design
-    /// has a consensus link in either direction, or every pair of physical neighbours if it
-    /// has none.
+    /// The same gains on every link of a symmetric graph `a` (N×N): a link {i, j}, i < j,
+    /// wherever `a_ij ≠ 0`, with k_ij = k a_ij and kp_ij = k_p a_ij. For a 0/1 graph this is
+    /// the law `e_i = Σ_j a_ij (y_i − y_j)`, `z_i' = −k e_i`, `V*_ri = V_ri + z_i − k_p e_i`.
+    pub fn uniform(k: f64, k_p: f64, a: &DMatrix<f64>) -> SecondaryGains {
+        let n = a.nrows();
+        let links = (0..n)
+            .flat_map(|i| ((i + 1)..n).map(move |j| (i, j)))
+            .filter(|&(i, j)| a[(i, j)] != 0.0)
+            .map(|(i, j)| LinkGains {
+                i,
+                j,
+                k: k * a[(i, j)],
+                k_p: k_p * a[(i, j)],
+            })
+            .collect();
+        SecondaryGains { links }
+    }
+
+    /// The gains and links of a design's `secondary` block (checked by [`Design`]'s
+    /// parser; a link's own gains, else the block's), in the block's order; without one the
+    /// defaults: k = 1, k_p = 0.5 on every pair of DGs with a consensus link in either
+    /// direction, or every pair of physical neighbours if the design has none.
     pub fn from_design(d: &Design) -> SecondaryGains {
         let m = &d.microgrid;
-        let n = m.n_dgs();
-        let (k, k_p, links) = match &d.secondary {
-            Some(block) => (
-                block.k,
-                block.k_p,
-                block
+        match &d.secondary {
+            Some(block) => SecondaryGains {
+                links: block
                     .links
                     .iter()
-                    .filter_map(|[from, to]| Some((m.dg_index(from)?, m.dg_index(to)?)))
+                    .filter_map(|l| {
+                        let (i, j) = (m.dg_index(&l.a)?, m.dg_index(&l.b)?);
+                        let (k, k_p) = l.gains(block.k, block.k_p);
+                        (i != j).then_some(LinkGains { i, j, k, k_p })
+                    })
                     .collect(),
-            ),
-            None => (Self::DEFAULT_K, Self::DEFAULT_K_P, Self::default_links(d)),
-        };
-        let mut a = DMatrix::zeros(n, n);
-        for (i, j) in links {
-            if i != j {
-                a[(i, j)] = 1.0;
-                a[(j, i)] = 1.0;
+            },
+            None => {
+                let n = m.n_dgs();
+                let mut a = DMatrix::zeros(n, n);
+                for (i, j) in Self::default_links(d) {
+                    if i != j {
+                        a[(i, j)] = 1.0;
+                        a[(j, i)] = 1.0;
+                    }
+                }
+                Self::uniform(Self::DEFAULT_K, Self::DEFAULT_K_P, &a)
             }
         }
-        SecondaryGains { k, k_p, a }
     }
 
     /// The default graph's `(i, j)` pairs: the design's consensus links and non-zero k_ij,
@@ -282,6 +355,33 @@ impl SecondaryGains {
             links = m.physical_neighbours();
         }
         links
+    }
+
+    /// The symmetric 0/1 graph of the links on N DGs (zero diagonal).
+    pub fn adjacency(&self, n: usize) -> DMatrix<f64> {
+        let mut a = DMatrix::zeros(n, n);
+        for l in self.links.iter().filter(|l| l.i != l.j) {
+            a[(l.i, l.j)] = 1.0;
+            a[(l.j, l.i)] = 1.0;
+        }
+        a
+    }
+
+    /// The symmetric gain matrices `(K, K_p)` on N DGs, `K[(i, j)] = Σ` of the integral
+    /// gains of the links joining i and j that are up, zero diagonal; `up[k]` switches
+    /// link k (`up` empty: every link up).
+    pub fn matrices(&self, n: usize, up: &[bool]) -> (DMatrix<f64>, DMatrix<f64>) {
+        let mut k = DMatrix::zeros(n, n);
+        let mut kp = DMatrix::zeros(n, n);
+        for (l, link) in self.links.iter().enumerate() {
+            if up.get(l).copied().unwrap_or(true) && link.i != link.j {
+                for (a, b) in [(link.i, link.j), (link.j, link.i)] {
+                    k[(a, b)] += link.k;
+                    kp[(a, b)] += link.k_p;
+                }
+            }
+        }
+        (k, kp)
     }
 }
 
@@ -369,6 +469,8 @@ pub struct Parameters {
     pub limits: ConverterLimits,
     /// The simulated plant (fixed parameters).
     pub plant: PlantData,
+    /// `comm.period`, `comm.delay`: the sharing layer's exchange ([`exchange`]).
+    pub exchange: ExchangeTiming,
 }
 
 impl Parameters {
@@ -389,6 +491,7 @@ impl Parameters {
             droop: DroopGains::from_microgrid(&d.microgrid),
             limits: ConverterLimits::from_microgrid(&d.microgrid),
             plant: PlantData::from_microgrid(&d.microgrid),
+            exchange: ExchangeTiming::default(),
         }
     }
 }
@@ -522,5 +625,7 @@ pub enum ModelError {
 
 #[cfg(test)]
 pub(crate) mod tests;
+#[cfg(test)]
+pub(crate) mod tests_exchange;
 #[cfg(test)]
 mod tests_limits;

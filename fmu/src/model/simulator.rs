@@ -64,8 +64,9 @@ fn max_substeps(h: f64) -> usize {
     }
 }
 
-/// The cache key of a step matrix: h, mode, layers, then the bits of every parameter and
-/// input the matrix depends on, in the order of [`key_parts`].
+/// The cache key of a step matrix: h, mode, layers and the exchange's form (held or
+/// continuous), then the bits of every parameter and input the matrix depends on, in the
+/// order of [`key_parts`], then the secondary links and their switches ([`key_links`]).
 fn key_head(h: Option<f64>, p: &Parameters, u: &Inputs) -> [u64; 3] {
     let l = u.layers;
     [
@@ -77,20 +78,18 @@ fn key_head(h: Option<f64>, p: &Parameters, u: &Inputs) -> [u64; 3] {
         (l.steady_state as u64)
             | (l.local as u64) << 1
             | (l.distributed as u64) << 2
-            | (l.secondary as u64) << 3,
+            | (l.secondary as u64) << 3
+            | (u.y_hat.is_some() as u64) << 4,
     ]
 }
 
-fn key_parts<'a>(p: &'a Parameters, u: &'a Inputs) -> [&'a [f64]; 15] {
+fn key_parts<'a>(p: &'a Parameters, u: &'a Inputs) -> [&'a [f64]; 12] {
     [
         &p.kp,
         &p.ki,
         &p.kc,
         p.k.as_slice(),
         &u.load_y,
-        std::slice::from_ref(&p.secondary.k),
-        std::slice::from_ref(&p.secondary.k_p),
-        p.secondary.a.as_slice(),
         &p.droop.d,
         std::slice::from_ref(&p.droop.k_avg),
         &p.plant.r_t,
@@ -101,20 +100,37 @@ fn key_parts<'a>(p: &'a Parameters, u: &'a Inputs) -> [&'a [f64]; 15] {
     ]
 }
 
+/// The secondary links (ends, gains) and their switches as key words, 4 per link.
+fn key_links<'a>(p: &'a Parameters, u: &'a Inputs) -> impl Iterator<Item = u64> + 'a {
+    p.secondary.links.iter().enumerate().flat_map(|(k, l)| {
+        let up = u.links_up.get(k).copied().unwrap_or(true) as u64;
+        [
+            l.i as u64 | (l.j as u64) << 32,
+            l.k.to_bits(),
+            l.k_p.to_bits(),
+            up,
+        ]
+    })
+}
+
 fn matrix_key(h: Option<f64>, p: &Parameters, u: &Inputs) -> Vec<u64> {
     let parts = key_parts(p, u);
-    let mut key = Vec::with_capacity(3 + parts.iter().map(|s| s.len()).sum::<usize>());
+    let mut key = Vec::with_capacity(
+        3 + parts.iter().map(|s| s.len()).sum::<usize>() + 4 * p.secondary.links.len(),
+    );
     key.extend(key_head(h, p, u));
     for part in parts {
         key.extend(part.iter().map(|v| v.to_bits()));
     }
+    key.extend(key_links(p, u));
     key
 }
 
 /// Does `key` equal `matrix_key(h, p, u)`? (Compared slice by slice, without allocating.)
 fn key_matches(key: &[u64], h: Option<f64>, p: &Parameters, u: &Inputs) -> bool {
     let parts = key_parts(p, u);
-    if key.len() != 3 + parts.iter().map(|s| s.len()).sum::<usize>()
+    let links = 4 * p.secondary.links.len();
+    if key.len() != 3 + parts.iter().map(|s| s.len()).sum::<usize>() + links
         || key[..3] != key_head(h, p, u)
     {
         return false;
@@ -127,7 +143,7 @@ fn key_matches(key: &[u64], h: Option<f64>, p: &Parameters, u: &Inputs) -> bool 
         }
         off += part.len();
     }
-    true
+    key[off..].iter().copied().eq(key_links(p, u))
 }
 
 /// Position of the entry whose key is `matrix_key(h, p, u)`.
@@ -513,7 +529,8 @@ impl Simulator {
     fn shapes(&self, state: &State, p: &Parameters, u: &Inputs) -> Result<(), ModelError> {
         self.plant.state_shapes(state)?;
         self.plant.parameter_shapes(p)?;
-        self.plant.input_shapes(u)
+        self.plant.input_shapes(u)?;
+        self.plant.switch_shapes(p, u)
     }
 
     /// The plant data (for the crate's tests).
@@ -537,7 +554,8 @@ impl Simulator {
     pub fn check(&self, state: &State, p: &Parameters, u: &Inputs) -> Result<(), ModelError> {
         self.plant.check_state(state)?;
         self.plant.check_parameters(p)?;
-        self.plant.check_inputs(u)
+        self.plant.check_inputs(u)?;
+        self.plant.switch_shapes(p, u)
     }
 
     /// The right-hand side x' = f(x) at a state vector (the equations term by term).
@@ -552,6 +570,15 @@ impl Simulator {
         Ok(self.plant.rhs(p, u, x))
     }
 
+    /// `B = ∂c/∂ŷ` (n_states × N): how the held neighbours' values `u.y_hat` enter
+    /// `x' = A x + c` (the exchange's input matrix; see the module documentation).
+    pub fn exchange_matrix(&self, p: &Parameters, u: &Inputs) -> Result<DMatrix<f64>, ModelError> {
+        self.plant.parameter_shapes(p)?;
+        self.plant.input_shapes(u)?;
+        self.plant.switch_shapes(p, u)?;
+        Ok(self.plant.exchange_matrix(p, u))
+    }
+
     /// `x' = A x + c` without the constant-power loads (A is the Jacobian at P = 0), in the
     /// state order of [`State::to_vec`].
     #[allow(non_snake_case)]
@@ -562,6 +589,7 @@ impl Simulator {
     ) -> Result<(DMatrix<f64>, DVector<f64>), ModelError> {
         self.plant.parameter_shapes(p)?;
         self.plant.input_shapes(u)?;
+        self.plant.switch_shapes(p, u)?;
         Ok(self.plant.affine(p, u))
     }
 

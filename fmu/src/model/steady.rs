@@ -12,9 +12,12 @@
 //! * a row of A that is zero with c_r = 0 has no dynamics (z_i with the secondary layer off
 //!   or k = 0, δ outside droop mode or with `layers.distributed` off, v_i with `layers.local`
 //!   off): the state keeps its start value, `x_r = x0_r`;
-//! * with the secondary layer on, the z rows of one connected component C of the graph a sum
-//!   to zero (a is symmetric, Σ_{i∈C} e_i = 0), so Σ_{i∈C} z_i is conserved: the first z row
-//!   of each component is replaced by `Σ_{i∈C} z_i = Σ_{i∈C} z0_i`.
+//! * with the secondary layer on, the z rows of one connected component C of the graph of
+//!   the integral gains k_ij of the links that are up sum to zero (k is symmetric and, with
+//!   ŷ = y, Σ_{i∈C} e_i = 0), so Σ_{i∈C} z_i is conserved: the first z row of each
+//!   component is replaced by `Σ_{i∈C} z_i = Σ_{i∈C} z0_i`. The steady state is that of
+//!   the continuous exchange (`u.y_hat = None`): at rest a sampled or delayed exchange
+//!   holds ŷ = y, the same equations.
 //!
 //! That gives a square system `G(x) = M x − b − n(x) = 0`. Without constant-power loads it
 //! is linear: one LU factorisation of M, the solve and one step of iterative refinement
@@ -56,6 +59,17 @@ pub(crate) fn steady_state(
     guess: &[f64],
     scale: &[f64],
 ) -> Result<Vec<f64>, ModelError> {
+    // the continuous exchange's equations (module documentation)
+    let continuous;
+    let u = if u.y_hat.is_some() {
+        continuous = Inputs {
+            y_hat: None,
+            ..u.clone()
+        };
+        &continuous
+    } else {
+        u
+    };
     let (a, c) = plant.affine(p, u);
     let ns = a.nrows();
     let (m, b) = square_system(plant, p, u, &a, &c, start);
@@ -194,6 +208,8 @@ fn square_system(
     }
     if p.mode == ControlMode::Dissipativity && u.layers.secondary {
         let n = plant.n;
+        // the integral gains of the links that are up: their graph's components
+        let (gains, _) = p.secondary.matrices(n, &u.links_up);
         let mut seen = vec![false; n];
         for first in 0..n {
             if seen[first] || frozen[plant.iz(first)] {
@@ -206,7 +222,7 @@ fn square_system(
             while k < component.len() {
                 let i = component[k];
                 for j in 0..n {
-                    if !seen[j] && !frozen[plant.iz(j)] && p.secondary.a[(i, j)] != 0.0 {
+                    if !seen[j] && !frozen[plant.iz(j)] && gains[(i, j)] != 0.0 {
                         seen[j] = true;
                         component.push(j);
                     }

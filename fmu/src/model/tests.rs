@@ -522,8 +522,9 @@ fn switched_off_layers_hold_their_states_and_drop_their_terms() {
         let y: Vec<f64> = (0..n).map(|i| x0v[it_index(i)] / m.i_rated()[i]).collect();
         for i in 0..n {
             let shift = if layers.secondary {
-                let e: f64 = (0..n).map(|j| p.secondary.a[(i, j)] * (y[i] - y[j])).sum();
-                x0.z[i] - p.secondary.k_p * e
+                let (_, kp) = p.secondary.matrices(n, &u.links_up);
+                let e: f64 = (0..n).map(|j| kp[(i, j)] * (y[i] - y[j])).sum();
+                x0.z[i] - e
             } else {
                 0.0
             };
@@ -708,8 +709,11 @@ fn bad_values_are_refused_with_the_variable_name_and_leave_the_state_alone() {
     bp.cpl_v_th = 0.0;
     expect(&mut sim, &mut s, &bp, &u, 1e-3, "cpl.V_th");
     let mut bp = p.clone();
-    bp.secondary.a[(0, 1)] = 0.5;
-    expect(&mut sim, &mut s, &bp, &u, 1e-3, "secondary.a");
+    bp.secondary.links[0].k = f64::NAN;
+    expect(&mut sim, &mut s, &bp, &u, 1e-3, "secondary.links[0].k");
+    let mut bp = p.clone();
+    bp.secondary.links[1].j = bp.secondary.links[1].i;
+    expect(&mut sim, &mut s, &bp, &u, 1e-3, "secondary.links[1]");
     let mut bs = s.clone();
     bs.i_line[2] = f64::NAN;
     expect(&mut sim, &mut bs, &p, &u, 1e-3, "L3.I");
@@ -780,8 +784,7 @@ fn the_secondary_layer_restores_sharing_after_load_changes_and_keeps_the_mean_vo
         let d = design(&m, k_cons);
         let mut sim = Simulator::new(&m);
         let mut p = Parameters::from_design(&d);
-        p.secondary.k = k;
-        p.secondary.k_p = k_p;
+        p.secondary = SecondaryGains::uniform(k, k_p, &p.secondary.adjacency(n));
         let mut u = Inputs::from_microgrid(&m);
         // a load change the controller was not designed for: +3 A on DG1, R_L of DG2 / 1.5
         u.load_i[0] += 3.0;
@@ -1049,13 +1052,13 @@ fn secondary_graph_defaults_follow_the_design() {
     // no links: every physical neighbour pair, symmetric
     let d = design(&m, 0.0);
     let g = SecondaryGains::from_design(&d);
-    assert_eq!((g.k, g.k_p), (1.0, 0.5));
+    assert!(g.links.iter().all(|l| (l.k, l.k_p) == (1.0, 0.5)));
     let mut want = DMatrix::zeros(4, 4);
     for (a, b) in m.physical_neighbours() {
         want[(a, b)] = 1.0;
         want[(b, a)] = 1.0;
     }
-    assert_eq!(g.a, want);
+    assert_eq!(g.adjacency(4), want);
     // one directed consensus link DG4 → DG1: a is symmetric on that pair only
     let mut d = design(&m, 0.0);
     d.distributed.k[0][3] = 5.0;
@@ -1064,7 +1067,7 @@ fn secondary_graph_defaults_follow_the_design() {
     let mut want = DMatrix::zeros(4, 4);
     want[(0, 3)] = 1.0;
     want[(3, 0)] = 1.0;
-    assert_eq!(g.a, want);
+    assert_eq!(g.adjacency(4), want);
     // a `secondary` block overrides gains and links
     d.secondary = Some(
         crate::design::Secondary::from_value(
@@ -1075,10 +1078,15 @@ fn secondary_graph_defaults_follow_the_design() {
         .unwrap(),
     );
     let g = SecondaryGains::from_design(&d);
-    assert_eq!((g.k, g.k_p), (3.0, 0.25));
-    assert_eq!(g.a[(0, 1)], 1.0);
-    assert_eq!(g.a[(1, 0)], 1.0);
-    assert_eq!(g.a.sum(), 2.0);
+    assert_eq!(
+        g.links,
+        vec![LinkGains {
+            i: 0,
+            j: 1,
+            k: 3.0,
+            k_p: 0.25
+        }]
+    );
     // the rest of Parameters::from_design
     let p = Parameters::from_design(&d);
     assert_eq!(p.cpl_v_th, 0.7 * m.v_nominal);
@@ -1183,8 +1191,11 @@ fn the_secondary_error_system_is_the_simulated_loop_on_the_zero_sum_subspace() {
         let d = design(&m, k);
         let sim = Simulator::new(&m);
         let mut p = Parameters::from_design(&d);
-        p.secondary.k = 7.0;
-        p.secondary.k_p = 1.5;
+        // per-link gains, different on every link
+        for (l, link) in p.secondary.links.iter_mut().enumerate() {
+            link.k = 7.0 + l as f64;
+            link.k_p = 1.5 + 0.1 * l as f64;
+        }
         let mut u = busy_inputs(&m);
         u.layers.secondary = true;
         let gains = Gains {
