@@ -85,6 +85,44 @@ fn package_writes_a_complete_archive() {
     // the converter limits and what the certificate covers
     assert!(html.contains("<h2>Converter limits</h2>"));
     assert!(html.contains("holds for the limited model wherever no limit binds"));
+    // no secondary block: the section says so
+    assert!(html.contains("<h2>Sharing network</h2>"));
+    assert!(html.contains("carries no <code>secondary</code> block"));
+    assert!(!xml.contains("name=\"comm.DG"));
+    // a designed sharing network: links with the block's and their own gains, N-1, delay
+    let mut doc: serde_json::Value = serde_json::from_str(&shipped).unwrap();
+    doc["secondary"] = serde_json::json!({
+        "k": 100.0, "k_p": 2.0,
+        "links": [["DG1", "DG3"], ["DG3", "DG2", 150.0, 2.5], ["DG2", "DG4"], ["DG4", "DG3"]],
+        "cost": 4.0, "candidates": 4, "settling_s": 0.5,
+        "n_minus_1": [{"lost": ["DG1", "DG3"], "holds": false}, {"lost": ["DG2", "DG3"], "holds": true}],
+        "delay": {"tau_max_s": 0.06, "period_s": 0.01, "method": "lifted period map", "holds": true},
+        "certificate": {"holds": false, "box": null}
+    });
+    let shared = dir.join("shared.json");
+    std::fs::write(&shared, doc.to_string()).unwrap();
+    let fmu = dir.join("shared.fmu");
+    dcmg(&[
+        "package",
+        shared.to_str().unwrap(),
+        "-o",
+        fmu.to_str().unwrap(),
+    ]);
+    let mut zip = zip::ZipArchive::new(std::fs::File::open(&fmu).unwrap()).unwrap();
+    let html = String::from_utf8(read(&mut zip, "documentation/index.html")).unwrap();
+    let xml = String::from_utf8(read(&mut zip, "modelDescription.xml")).unwrap();
+    for want in [
+        "4 links, cost 4 (chosen from 4 candidates), sharing settles in 0.500 s",
+        "<tr><td>DG1 – DG3</td><td><code>comm.DG1.DG3.up</code></td><td>100</td><td>2</td></tr>",
+        "<tr><td>DG3 – DG2</td><td><code>comm.DG3.DG2.up</code></td><td>150 (own)</td><td>2.5 (own)</td></tr>",
+        "<tr><td>DG1 – DG3</td><td>does not hold</td></tr>",
+        "<tr><td>DG2 – DG3</td><td>holds</td></tr>",
+        "up to τ_max = 0.06 s later: certificate <b>holds</b> (lifted period map)",
+        "(<code>layers.secondary</code> starts off)",
+    ] {
+        assert!(html.contains(want), "{want}");
+    }
+    assert!(xml.contains("name=\"comm.DG3.DG2.up\""));
     std::fs::remove_dir_all(&dir).ok();
 }
 

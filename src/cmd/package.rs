@@ -15,7 +15,7 @@
 use anyhow::{bail, Context, Result};
 use dcmg_fmu::design::Design;
 use dcmg_fmu::instance::Instance;
-use dcmg_fmu::variables::VariableTable;
+use dcmg_fmu::variables::{Slot, VariableTable};
 use std::io::Write;
 use std::path::PathBuf;
 
@@ -118,7 +118,8 @@ pub fn documentation(design: &Design, table: &VariableTable, guid: &str) -> Stri
          the step is the exact matrix exponential of the augmented linear system; with them an error-controlled \
          integrator reaches t + h exactly. Results do not depend on the communication step beyond the hold of the \
          inputs. <code>control.mode = 2</code> replaces the controller by a droop baseline; \
-         <code>layers.secondary</code> adds a secondary sharing restoration.</p>\n",
+         <code>layers.secondary</code> adds a secondary sharing restoration over the sharing network \
+         below.</p>\n",
         m.n_dgs(),
         m.n_lines()
     ));
@@ -210,6 +211,8 @@ pub fn documentation(design: &Design, table: &VariableTable, guid: &str) -> Stri
         w("</table>\n".to_string());
     }
 
+    w(sharing_network(design, table));
+
     let c = &design.certificate;
     w(format!(
         "<h2>Certificate</h2>\n<table>\n<tr><td>holds</td><td><b>{}</b></td></tr>\n\
@@ -252,6 +255,94 @@ pub fn documentation(design: &Design, table: &VariableTable, guid: &str) -> Stri
         ));
     }
     w("</table>\n<p><code>control.mode</code>: 1 = dissipativity, 2 = droop.</p>\n</body>\n</html>\n".to_string());
+    h
+}
+
+/// The section "Sharing network": the secondary layer's law and exchange, its links with
+/// their gains, and the network's certificates (N−1, delay) when the design has them.
+fn sharing_network(design: &Design, table: &VariableTable) -> String {
+    let mut h = String::from(
+        "<h2>Sharing network</h2>\n<p>The secondary layer (<code>layers.secondary</code>) is a PI consensus on \
+         the per-unit currents y_i = I_ti/I_rated,i over undirected links with gains k_ij = k_ji, kp_ij = kp_ji:</p>\n\
+         <pre>\
+  e_i   = sum_j s_ij k_ij  (y_i - yhat_j)\n\
+  p_i   = sum_j s_ij kp_ij (y_i - yhat_j)\n\
+  z_i'  = -e_i,     V*_ri = V_ri + z_i - p_i\n</pre>\n\
+         <p>s_ij is the link's input <code>comm.&lt;a&gt;.&lt;b&gt;.up</code> (false: the link carries nothing in \
+         either direction). A DG's own y_i enters continuously; yhat_j, what DG j broadcasts \
+         (<code>&lt;DG&gt;.y_hat</code>), is sampled every <code>comm.period</code> from the start time \
+         (0 = continuous) and arrives <code>comm.delay</code> later (0 = at once), held until the next arrives \
+         (before the first, the value at the start time); <code>comm.period = 0</code> with \
+         <code>comm.delay &gt; 0</code> is a continuous pure delay. The sampled exchange is simulated exactly \
+         (the step is split at the sample and arrival instants), the delayed one on a grid of at most 0.1 ms \
+         (fmu/src/model/exchange.rs).</p>\n",
+    );
+    let Some(s) = &design.secondary else {
+        h.push_str(
+            "<p>This design carries no <code>secondary</code> block: the layer starts off and, switched on, uses \
+             k = 1, k_p = 0.5 on the consensus links (or every pair of DGs joined by a line); there are no \
+             <code>comm.&lt;a&gt;.&lt;b&gt;.up</code> inputs.</p>\n",
+        );
+        return h;
+    };
+    h.push_str(&format!(
+        "<p>{} links{}{}{}; block gains k = {} V/(pu s), k_p = {} V/pu; certificate <b>{}</b> \
+         (<code>layers.secondary</code> starts {}).</p>\n\
+         <table>\n<tr><th>link</th><th>input</th><th>k_ij (V/(pu s))</th><th>kp_ij (V/pu)</th></tr>\n",
+        s.links.len(),
+        s.cost.map_or(String::new(), |c| format!(", cost {c}")),
+        s.candidates
+            .map_or(String::new(), |c| format!(" (chosen from {c} candidates)")),
+        s.settling_s
+            .map_or(String::new(), |t| format!(", sharing settles in {t:.3} s")),
+        s.k,
+        s.k_p,
+        if s.certificate.holds { "holds" } else { "does not hold" },
+        if s.certificate.holds { "on" } else { "off" },
+    ));
+    for (index, link) in s.links.iter().enumerate() {
+        let (k, k_p) = link.gains(s.k, s.k_p);
+        let input = table
+            .by_slot(Slot::LinkUp(index))
+            .map_or_else(String::new, |v| v.name.clone());
+        let own = if link.k.is_some() || link.k_p.is_some() {
+            " (own)"
+        } else {
+            ""
+        };
+        h.push_str(&format!(
+            "<tr><td>{} – {}</td><td><code>{}</code></td><td>{k}{own}</td><td>{k_p}{own}</td></tr>\n",
+            esc(&link.a),
+            esc(&link.b),
+            esc(&input)
+        ));
+    }
+    h.push_str("</table>\n");
+    if !s.n_minus_1.is_empty() {
+        h.push_str("<p><b>N−1.</b> The loop with one link lost:</p>\n<table>\n<tr><th>lost link</th><th>certificate</th></tr>\n");
+        for loss in &s.n_minus_1 {
+            h.push_str(&format!(
+                "<tr><td>{} – {}</td><td>{}</td></tr>\n",
+                esc(&loss.lost[0]),
+                esc(&loss.lost[1]),
+                if loss.holds { "holds" } else { "does not hold" }
+            ));
+        }
+        h.push_str("</table>\n");
+    }
+    if let Some(d) = &s.delay {
+        h.push_str(&format!(
+            "<p><b>Delay.</b> The exchange sampled every {} s and received up to τ_max = {} s later: \
+             certificate <b>{}</b> ({}). Simulate it with <code>comm.period</code> = {} and \
+             <code>comm.delay</code> &le; {}.</p>\n",
+            d.period_s,
+            d.tau_max_s,
+            if d.holds { "holds" } else { "does not hold" },
+            esc(&d.method),
+            d.period_s,
+            d.tau_max_s
+        ));
+    }
     h
 }
 
