@@ -6,7 +6,7 @@ equations of their documentation alone (no FMU code), integrated with scipy's Ra
 State x = [V_i, I_ti, v_i per DG; I_l per line; z_i per DG; delta].
 
 Unlimited command (paper's controller, `dissipativity`):
-    V*_ri = V_ri + s2 (z_i - kp2 e_i),  e_i = sum_j a_ij (y_i - y_j),  y_i = I_ti / Ir_i
+    V*_ri = V_ri + s2 (z_i - p_i),  p_i = sum_j kp_ij (y_i - y_j),  y_i = I_ti / Ir_i
     c_i = sS (V*_ri + R_i Ir_i Is) + sL (kP_i (V_i - V*_ri) + kI_i v_i)
           + sG sum_j k_ij (y_j - y_i)
 droop:
@@ -19,7 +19,9 @@ Limits, per DG (u+- = V_i +- R_i imax_i - wc_i, Rc_i = L_i / tau_c - R_i):
     L_i I_ti' = -V_i - R_i I_ti + u_i + wc_i
 Back-calculation with excess e_i = c_i - u_i and T_i = clip(0.5 |kP_i / kI_i|, 5e-3, 1):
     v_i'   = sL (V_i - V*_ri) - sL e_i / (beta_v T_i),     beta_v = sL kI_i
-    z_i'   = -s2 k e_sh_i - (rho_i - mean rho),  rho_i = e_i / (beta_z T_i), beta_z = dc_i/dz_i
+    z_i'   = -s2 e_sh_i - (rho_i - mean rho),  e_sh_i = sum_j k_ij (y_i - y_j),
+             rho_i = e_i / (beta_z T_i), beta_z = dc_i/dz_i
+(k_ij, kp_ij the sharing layer's per-link gains, sharing_gains.py)
     delta' = sG kavg (Vnom - mean V) * mean_i phi_i,   phi_i = clip((imax_i - |I_ti|) / (eps imax_i), 0, 1)
     (eps = 0.05: droop's common restoration runs only while the converters have headroom;
     delta is not tracked)
@@ -33,6 +35,7 @@ from __future__ import annotations
 import numpy as np
 from scipy.integrate import solve_ivp
 
+from sharing_gains import sharing_gains
 from test_fmu_trajectories import Reference
 
 TAU_C = 5e-4
@@ -57,24 +60,9 @@ class LimitedLoop(Reference):
         self.vnom = vn
         self.d = 0.5 * (vn - m["v_min"]) / self.Ir
         self.kavg = 5.0
-        # the secondary layer's graph: the design's secondary block, or (FMU-INTERFACE.md's
-        # defaults, k = 1, k_p = 0.5) the consensus links and non-zero k_ij, or else every
-        # pair of physical neighbours
-        sec = secondary or design.get("secondary")
-        self.k2 = sec["k"] if sec else 1.0
-        self.kp2 = sec["k_p"] if sec else 0.5
-        if sec:
-            pairs = [(self.dgs.index(f), self.dgs.index(t)) for f, t in sec["links"]]
-        else:
-            pairs = [(self.dgs.index(f), self.dgs.index(t))
-                     for f, t in design["distributed"].get("links", [])]
-            pairs += [(i, j) for i in range(n) for j in range(n) if i != j and self.K[i, j] != 0]
-            if not pairs:
-                pairs = [(self.dgs.index(l["from"]), self.dgs.index(l["to"])) for l in m["lines"]]
-        self.a = np.zeros((n, n))
-        for i, j in pairs:
-            if i != j:
-                self.a[i, j] = self.a[j, i] = 1.0
+        # the secondary layer's gains k_ij, kp_ij (sharing_gains.py): the design's
+        # secondary block (or `secondary`), else FMU-INTERFACE.md's defaults
+        self.K2, self.KP2 = sharing_gains(design, secondary)
         self.layers = dict(steady_state=True, local=True, distributed=True, secondary=False)
         self.layers.update(layers or {})
         self.dim = 4 * n + L + 1
@@ -103,8 +91,8 @@ class LimitedLoop(Reference):
             vref = self.vnom - self.d * I + delta
             c = sS * vref + sL * (self.kp * (V - vref) + self.ki * v + fb)
         else:
-            e = (self.a * (y[:, None] - y[None, :])).sum(axis=1)
-            vref = self.Vr + s2 * (z - self.kp2 * e)
+            e = (self.KP2 * (y[:, None] - y[None, :])).sum(axis=1)
+            vref = self.Vr + s2 * (z - e)
             ug = (self.K * (y[None, :] - y[:, None])).sum(axis=1)
             c = sS * (vref + self.R * self.Ir * self.Is) + sL * (self.kp * (V - vref) + self.ki * v + fb) + sG * ug
         return c, vref
@@ -156,9 +144,9 @@ class LimitedLoop(Reference):
         dx[3 * n:3 * n + L] = (-self.Rl * Il + self.B.T @ V + wl) / self.Ll
         if not self.droop and s2:
             y = I / self.Ir
-            esh = (self.a * (y[:, None] - y[None, :])).sum(axis=1)
+            esh = (self.K2 * (y[:, None] - y[None, :])).sum(axis=1)
             rho = np.where(b_z != 0, ex / np.where(b_z != 0, b_z, 1.0) / self.T, 0.0)
-            dx[3 * n + L:4 * n + L] = -s2 * self.k2 * esh - (rho - rho.mean())
+            dx[3 * n + L:4 * n + L] = -s2 * esh - (rho - rho.mean())
         if self.droop and sG:
             dx[-1] = sG * self.kavg * (self.vnom - V.mean()) * self.headroom(I).mean()
         return dx

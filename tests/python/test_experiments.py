@@ -21,6 +21,7 @@ import limits  # noqa: E402
 import run  # noqa: E402
 from fmusim import Fmu  # noqa: E402
 from run import simulate  # noqa: E402  (ideal converters unless a run sets limits.enabled)
+from sharing_gains import sharing_gains  # noqa: E402
 
 T_END = 6.0  # load steps at 2 s and 4 s
 
@@ -90,14 +91,11 @@ def _secondary_matrix(design, g, scale):
     data = errsys.ErrorSystemData.from_design(design)
     base = errsys.build(data, g).A
     n, ne = data.n_dgs, base.shape[0]
-    sec = design["secondary"]
-    ids = [d["id"] for d in design["microgrid"]["dgs"]]
-    adj = np.zeros((n, n))
-    for a, b in sec["links"]:
-        adj[ids.index(a), ids.index(b)] = adj[ids.index(b), ids.index(a)] = 1.0
-    # e = Λ Ĩ_t: e_i = Σ_j a_ij (Ĩ_ti/I_rated,i − Ĩ_tj/I_rated,j)
-    lam = np.diag(adj.sum(axis=1) / data.i_rated) - adj / data.i_rated[None, :]
-    k, kp = scale * sec["k"], scale * sec["k_p"]
+    # per-link gains k_ij, kp_ij (sharing_gains.py), scaled
+    K2, KP2 = (scale * g for g in sharing_gains(design))
+    # e = Λ Ĩ_t, p = Π Ĩ_t: e_i = Σ_j k_ij (Ĩ_ti/I_rated,i − Ĩ_tj/I_rated,j), kp_ij for p
+    per_unit = lambda g: np.diag(g.sum(axis=1) / data.i_rated) - g / data.i_rated[None, :]
+    lam, pi = per_unit(K2), per_unit(KP2)
     It, v = 3 * np.arange(n) + 1, 3 * np.arange(n) + 2
     full = np.zeros((ne + n, ne + n))
     full[:ne, :ne] = base
@@ -105,9 +103,9 @@ def _secondary_matrix(design, g, scale):
     alpha = (1.0 - data.kp) / data.l_t
     full[It, ne + np.arange(n)] += alpha
     full[v, ne + np.arange(n)] -= 1.0
-    full[np.ix_(It, It)] -= alpha[:, None] * kp * lam
-    full[np.ix_(v, It)] += kp * lam
-    full[np.ix_(ne + np.arange(n), It)] = -k * lam
+    full[np.ix_(It, It)] -= alpha[:, None] * pi
+    full[np.ix_(v, It)] += pi
+    full[np.ix_(ne + np.arange(n), It)] = -lam
     q, _ = np.linalg.qr(np.column_stack([np.ones(n), np.eye(n)[:, : n - 1]]))
     t = np.zeros((ne + n, ne + n - 1))
     t[:ne, :ne] = np.eye(ne)

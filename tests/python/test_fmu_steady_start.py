@@ -8,10 +8,12 @@ equations solved here with scipy from resources/design.json alone:
     KCL       0 = I_t,i − Y_i V_i − Ibar_i − P_i / V_i − sum_l B_il I_l
     converter 0 = −V_i − R_ti I_t,i + u_i
               u_i = V*_i + R_ti Ir_i I_s + kP_i (V_i − V*_i) + kI_i v_i + sum_j k_ij (y_j − y_i)
-    PI        0 = V_i − V*_i,             V*_i = V_ri + z_i − k_p e_i  (z = 0 without the
-                                          secondary layer), y_i = I_t,i / Ir_i
+    PI        0 = V_i − V*_i,             V*_i = V_ri + z_i − sum_j kp_ij (y_i − y_j)  (z = 0
+                                          without the secondary layer), y_i = I_t,i / Ir_i
     line      0 = −R_l I_l + sum_i B_il V_i
-    secondary 0 = e_i = sum_j a_ij (y_i − y_j)  (i < N), 0 = sum_i z_i  (the conserved sum)
+    secondary 0 = e_i = sum_j k_ij (y_i − y_j)  (i < N), 0 = sum_i z_i  (the conserved sum)
+
+(k_ij, kp_ij the sharing layer's per-link gains, sharing_gains.py)
 """
 
 import numpy as np
@@ -19,6 +21,7 @@ import pytest
 import scipy.optimize
 from conftest import initialized_slave
 from fmpy import read_model_description
+from sharing_gains import sharing_gains
 from test_fmu_trajectories import Reference
 
 
@@ -33,26 +36,16 @@ class Dc(Reference):
         self.Ibar = np.array([g["load"]["i"] for g in m["dgs"]])
         self.kc = np.array([g.get("kc", 0.0) or 0.0 for g in design["local"]])
         n = self.n
-        # the secondary layer's graph: the design's consensus links both ways (FMU default
-        # without a `secondary` block), or the physical neighbours without links
-        sec = design.get("secondary")
-        self.k_p = sec["k_p"] if sec else 0.5
-        pairs = sec["links"] if sec else design["distributed"]["links"]
-        self.a = np.zeros((n, n))
-        for f, t in pairs:
-            i, j = self.dgs.index(f), self.dgs.index(t)
-            self.a[i, j] = self.a[j, i] = 1.0
-        if not self.a.any():
-            for l in m["lines"]:
-                i, j = self.dgs.index(l["from"]), self.dgs.index(l["to"])
-                self.a[i, j] = self.a[j, i] = 1.0
+        # the secondary layer's gains k_ij, kp_ij (sharing_gains.py)
+        self.K2, self.KP2 = sharing_gains(design)
 
     def residual(self, x, P, secondary):
         n, L = self.n, self.L
         V, It, v, Il, z = x[:n], x[n:2 * n], x[2 * n:3 * n], x[3 * n:3 * n + L], x[3 * n + L:]
         y = It / self.Ir
-        e = (self.a * (y[:, None] - y[None, :])).sum(axis=1)
-        Vs = self.Vr + (z - self.k_p * e if secondary else 0.0)
+        e = (self.K2 * (y[:, None] - y[None, :])).sum(axis=1)
+        ep = (self.KP2 * (y[:, None] - y[None, :])).sum(axis=1)
+        Vs = self.Vr + (z - ep if secondary else 0.0)
         uG = self.K @ y - self.K.sum(axis=1) * y
         u = (Vs + self.R * self.Ir * self.Is + self.kp * (V - Vs) + self.ki * v
              + self.kc * (It - self.Ir * self.Is) + uG)
