@@ -46,8 +46,9 @@
 //! `|y⁽⁶⁾| δ⁶ · 3.52/720` on a smooth stretch (`max Π_r |θ − p_r| = 3.52` on the middle
 //! cell), O(δ²) times the jump of y'' at an input step.
 //!
-//! Each piece `[a, a + ℓ]` of a cell (split at the grid points and the step ends) is the
-//! simulator's step with ŷ held at its mean `ȳ = (1/ℓ) ∫ ŷ`; when that step was the exact
+//! Each piece `[a, a + ℓ]` of a cell (split at the grid points and the step ends; ℓ taken
+//! as δ or h when within 1e-9 of it, so that aligned grids and steps reuse one exponential)
+//! is the simulator's step with ŷ held at its mean `ȳ = (1/ℓ) ∫ ŷ`; when that step was the exact
 //! one, the correction
 //!
 //! ```text
@@ -212,6 +213,17 @@ impl ExchangeCache {
             .map(|(i, r)| i / r)
             .collect()
     }
+}
+
+/// A piece's length `len`, or the one of `lengths` it is within 1e-9 (relative) of: the
+/// difference of two times carries their rounding, and a length that differs from the cell
+/// or the step in its last bits would miss the step-matrix caches (an exponential per
+/// piece) for nothing.
+fn snapped(len: f64, lengths: [f64; 2]) -> f64 {
+    lengths
+        .into_iter()
+        .find(|&l| (len - l).abs() <= 1e-9 * l)
+        .unwrap_or(len)
 }
 
 /// The event tolerance at time t: an event within it of a step end is at the step end.
@@ -607,9 +619,10 @@ impl Delayed {
             if target > now {
                 let (a, b) = ((now - start) / self.cell, (target - start) / self.cell);
                 set_y_hat(s.u, &poly.mean(a, b));
-                let stats = s.sim.step(s.state, s.p, s.u, target - now)?;
+                let len = snapped(target - now, [self.cell, h]);
+                let stats = s.sim.step(s.state, s.p, s.u, len)?;
                 if stats.exact {
-                    self.correct(s, &poly, a, target - now)?;
+                    self.correct(s, &poly, a, len)?;
                 }
                 add_stats(&mut total, stats);
             }
