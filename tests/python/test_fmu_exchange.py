@@ -36,6 +36,7 @@ import numpy as np
 import pytest
 import scipy.linalg
 from fmpy import read_model_description, simulate_fmu
+from fmpy.validation import validate_fmu
 from scipy.integrate import solve_ivp
 
 from conftest import initialized_slave, run_dcmg
@@ -66,7 +67,14 @@ def start_of(fmu, name):
 def test_layers_secondary_starts_on_for_a_certified_secondary_design(built):
     design = built["design"]
     assert design["secondary"]["certificate"]["holds"], "dcmg secondary certifies paper-4dg"
+    assert validate_fmu(str(built["fmu"]["shared"])) == []
     assert start_of(built["fmu"]["shared"], "layers.secondary") == "true"
+    md = read_model_description(str(built["fmu"]["shared"]))
+    comm = {v.name: v for v in md.modelVariables if v.name.startswith("comm.")}
+    _, switches = links_of(design)
+    assert sorted(comm) == sorted(switches + ["comm.period", "comm.delay"])
+    assert all(comm[s].causality == "input" and comm[s].type == "Boolean" for s in switches)
+    assert all(comm[p].variability == "fixed" and comm[p].unit == "s" for p in ("comm.period", "comm.delay"))
     slave, vrs = initialized_slave(built["fmu"]["shared"], "on")
     assert slave.getBoolean([vrs["layers.secondary"]]) == [True]
     slave.terminate()

@@ -482,7 +482,8 @@ impl Sampled {
                 add_stats(&mut total, s.piece(target - now, held)?);
                 held = true;
             }
-            now = target;
+            // (an event before the step's start, by the importer's time rounding: at once)
+            now = now.max(target);
             if self.process(&timing, now, &s.per_unit()) {
                 set_y_hat(s.u, &self.held);
                 s.w.dirty = true;
@@ -626,8 +627,8 @@ impl Delayed {
                 }
                 add_stats(&mut total, stats);
             }
-            now = target;
-            if (now - grid).abs() <= tol {
+            now = now.max(target);
+            if now >= grid - tol {
                 self.record(&s.per_unit());
                 poly = self.polynomial(s.w);
             }

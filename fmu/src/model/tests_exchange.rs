@@ -454,6 +454,57 @@ fn results_do_not_depend_on_the_communication_step() {
     }
 }
 
+/// An importer whose communication points carry rounding (the instance accepts a start
+/// time within 1e-9 of its own): steps that start a hair before or after an event take it
+/// once, at once, and the run stays the undisturbed one.
+#[test]
+fn communication_points_with_rounding_take_each_event_once() {
+    let l = secondary_loop();
+    let u1 = load_step(&l.u);
+    for timing in [
+        ExchangeTiming {
+            period: 0.01,
+            delay: 0.025,
+        },
+        ExchangeTiming {
+            period: 0.0,
+            delay: 5e-3,
+        },
+    ] {
+        let h = 1e-3;
+        let clean = run(&l, timing, h, 100, |_| u1.clone());
+        let mut sim = l.sim.clone();
+        let mut p = l.p.clone();
+        p.exchange = timing;
+        let mut u = u1.clone();
+        let (mut ex, mut w) = begin(&l, &p, &mut u);
+        let mut x = l.x0.clone();
+        for k in 0..100 {
+            // ±3e-12 s on every start (beyond the event tolerance), steps of h: a step may
+            // start after the event the previous one ended just before
+            let jitter = if k % 2 == 0 { 3e-12 } else { -3e-12 };
+            let t = k as f64 * h + jitter;
+            let mut s = Stepping {
+                w: &mut w,
+                sim: &mut sim,
+                state: &mut x,
+                p: &p,
+                u: &mut u,
+            };
+            ex.step(&mut s, t, h, k > 0).unwrap();
+        }
+        if let Exchange::Sampled(e) = &ex {
+            assert_eq!(
+                (e.next, e.pending.len()),
+                (10, 2),
+                "samples 0–9 taken (the last step ends 3e-12 s before 0.1 s), 8, 9 in flight"
+            );
+        }
+        let err = relative(&x, &DVector::from_vec(clean[99].to_vec()));
+        assert!(err < 1e-8, "{timing:?}: {err:e}");
+    }
+}
+
 #[test]
 fn the_steady_state_is_flat_under_every_exchange() {
     let l = secondary_loop();
