@@ -2,14 +2,15 @@
 # Install what dcmg needs on a fresh Debian machine (Rust toolchain and Python 3.11 present,
 # run as root or with sudo). Idempotent: a second run installs nothing and takes a second.
 #   - Debian packages: OpenBLAS (Clarabel's SDP support), gfortran's runtime link library,
-#     pkg-config (how openblas-src finds OpenBLAS), binutils (readelf, for the FMU tests).
+#     pkg-config (how openblas-src finds OpenBLAS), binutils (readelf, for the FMU tests),
+#     zip/unzip (FMU and SSP archives), libtbb12 (oneTBB, which libcosim's ecospy loads).
 #   - A Python venv in .venv with the pinned packages of tests/python/requirements.txt
 #     (fmpy, fmu-manipulation-toolbox, libcosimpy, numpy, scipy, matplotlib, pytest,
 #     dask[distributed], pyarrow).
 set -euo pipefail
 cd "$(dirname "$0")/.."
 
-APT_PACKAGES=(libopenblas-dev gfortran pkg-config binutils zip unzip)
+APT_PACKAGES=(libopenblas-dev gfortran pkg-config binutils zip unzip libtbb12)
 missing=()
 for p in "${APT_PACKAGES[@]}"; do
     dpkg-query -W -f='${Status}' "$p" 2>/dev/null | grep -q "install ok installed" || missing+=("$p")

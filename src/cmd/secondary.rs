@@ -42,39 +42,38 @@ pub fn refusals(s: &Secondary) -> Vec<String> {
 }
 
 /// One summary line per fact a user wants: network, gains, certificates.
-pub fn summary(d: &Design, s: &Secondary) -> String {
-    let _ = d;
-    let num = |k: &str| s.extra.get(k).and_then(|v| v.as_f64());
-    let delay = s.extra.get("delay");
-    let n1 = s.extra.get("n_minus_1").and_then(|v| v.as_array());
+pub fn summary(s: &Secondary) -> String {
+    let n1 = if s.n_minus_1.is_empty() {
+        "not required".to_string()
+    } else {
+        format!(
+            "{} of {} lost links certified",
+            s.n_minus_1.iter().filter(|e| e.holds).count(),
+            s.n_minus_1.len()
+        )
+    };
+    let delay = match &s.delay {
+        None => "not designed".to_string(),
+        Some(d) => format!(
+            "sampled every {} ms, every delay up to {:.1} ms proved ({})",
+            1e3 * d.period_s,
+            1e3 * d.tau_max_s,
+            if d.holds {
+                "meets the requirement"
+            } else {
+                "BELOW the requirement"
+            }
+        ),
+    };
     format!(
-        "  sharing network: {} links of {} candidates, cost {}\n  gains: k = {:.4} V/(pu s), k_p = {:.4} V/pu, sharing settles in {:.3} s\n  continuous exchange over the loads: {}\n  N-1: {}\n  delay: sampled every {} ms, every delay up to {} ms proved ({})\n",
+        "  sharing network: {} links of {} candidates, cost {}\n  gains: k = {:.4} V/(pu s), k_p = {:.4} V/pu, sharing settles in {:.3} s\n  continuous exchange over the loads: {}\n  N-1: {n1}\n  delay: {delay}\n",
         s.links.len(),
-        num("candidates").map_or("?".into(), |x| format!("{x}")),
-        num("cost").map_or("?".into(), |x| format!("{x:.3}")),
+        s.candidates.map_or("?".into(), |x| x.to_string()),
+        s.cost.map_or("?".into(), |x| format!("{x:.3}")),
         s.k,
         s.k_p,
         s.settling_s.unwrap_or(f64::NAN),
         if s.certificate.holds { "HOLDS" } else { "does NOT hold" },
-        match n1 {
-            None => "not required".to_string(),
-            Some(v) => format!(
-                "{} of {} lost links certified",
-                v.iter().filter(|e| e["holds"] == true).count(),
-                v.len()
-            ),
-        },
-        delay
-            .and_then(|d| d["period_s"].as_f64())
-            .map_or("?".into(), |x| format!("{}", 1e3 * x)),
-        delay
-            .and_then(|d| d["tau_max_s"].as_f64())
-            .map_or("?".into(), |x| format!("{:.1}", 1e3 * x)),
-        if delay.is_some_and(|d| d["holds"] == true) {
-            "meets the requirement"
-        } else {
-            "BELOW the requirement"
-        }
     )
 }
 
@@ -85,7 +84,7 @@ pub fn run(args: Args) -> Result<()> {
         eprintln!("[{stage:>12}] {seconds:8.3} s  {detail}");
     };
     let block = sharing::design(&design, &opts, &mut progress)?;
-    eprint!("{}", summary(&design, &block));
+    eprint!("{}", summary(&block));
     let refused = refusals(&block);
     design.secondary = Some(block);
     super::write_output(&args.output, &(design.to_json_pretty() + "\n"))?;

@@ -306,7 +306,7 @@ pub fn run(args: Args) -> Result<()> {
     super::write_output(&args.output, &(design.to_json_pretty() + "\n"))?;
     eprint!("{}", summary(&design));
     if let Some(s) = &design.secondary {
-        eprint!("{}", super::secondary::summary(&design, s));
+        eprint!("{}", super::secondary::summary(s));
     }
     eprintln!(
         "wrote {} design for {} to {} in {:.2} s",

@@ -175,7 +175,7 @@ fn finite(x: f64) -> Option<f64> {
 
 /// The ids of a link.
 fn ids(d: &Design, net: &Network, k: usize) -> [String; 2] {
-    let l = net.links[k];
+    let l = net.links()[k];
     [
         d.microgrid.dgs[l.i].id.clone(),
         d.microgrid.dgs[l.j].id.clone(),

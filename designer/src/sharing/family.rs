@@ -75,11 +75,7 @@ pub fn closed_loop_at(
     k: f64,
     k_p: f64,
 ) -> (DMatrix<f64>, DMatrix<f64>) {
-    let sec = SecondaryGains {
-        k,
-        k_p,
-        a: a.clone(),
-    };
+    let sec = SecondaryGains::uniform(k, k_p, a);
     let sys = secondary_error_system(&d.microgrid, g, &gains(d), &sec);
     (sys.A, sys.E)
 }
@@ -260,12 +256,9 @@ pub(crate) mod testing {
     /// The adjacency of the microgrid's physical links.
     pub fn physical(d: &Design) -> nalgebra::DMatrix<f64> {
         let m = &d.microgrid;
-        crate::sharing::network::Network::default_candidates(
-            m,
-            crate::sharing::network::GraphKind::Hard,
-            3.0,
-        )
-        .adjacency()
+        m.default_candidates(dcmg_fmu::microgrid::communication::CandidateRule::Hard)
+            .expect("the physical graph")
+            .adjacency()
     }
 }
 

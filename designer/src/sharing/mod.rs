@@ -38,9 +38,10 @@ pub mod search;
 pub mod block;
 
 use crate::DesignError;
-use dcmg_fmu::design::{Design, Secondary};
+use dcmg_fmu::design::{Design, Secondary, SharingLink};
+use dcmg_fmu::microgrid::communication::Resilience;
 use family::{abscissa, loads_of, nominal_loads, Family, Loads};
-use network::{GraphKind, Network};
+use network::{GraphKind, Network, NetworkFacts};
 use search::{delay_cover, delay_loads, search, Requirements};
 use serde_json::json;
 
@@ -61,7 +62,8 @@ pub struct Options {
 
 impl Options {
     /// The options a design file implies: its `settings.graph` and `settings.soft_factor`
-    /// (hard and 3 when absent) and the microgrid's defaults for the requirements.
+    /// (hard and 3 when absent) and the requirements of its microgrid's `communication`
+    /// block (FORMAT.md; its defaults when absent).
     pub fn of(d: &Design) -> Options {
         let kind = match d.settings.get("graph").and_then(|v| v.as_str()) {
             Some("soft") => GraphKind::Soft,
@@ -72,11 +74,16 @@ impl Options {
             .get("soft_factor")
             .and_then(|v| v.as_f64())
             .unwrap_or(3.0);
+        let c = d.microgrid.communication();
         Options {
             kind,
             soft_factor,
             candidates: None,
-            requirements: Requirements::default(),
+            requirements: Requirements {
+                n_minus_1: c.resilience == Resilience::N1,
+                delay_s: c.delay_s,
+                settle_s: c.settle_s,
+            },
         }
     }
 }
@@ -97,10 +104,17 @@ pub fn design(
     }
     let t0 = std::time::Instant::now();
     let req = opts.requirements;
-    let candidates = opts
-        .candidates
-        .clone()
-        .unwrap_or_else(|| Network::default_candidates(m, opts.kind, opts.soft_factor));
+    let candidates = match &opts.candidates {
+        Some(c) => c.clone(),
+        None => m
+            .candidates(opts.kind.rule(opts.soft_factor))
+            .map_err(|e| DesignError::Settings(format!("communication.candidates: {e}")))?,
+    };
+    if req.delay_s <= 0.0 {
+        return Err(DesignError::Settings(
+            "communication.delay_s must be > 0 for the sharing layer's design (it is the exchange's sampling period)".into(),
+        ));
+    }
     if !candidates.connected() {
         return Err(DesignError::Infeasible {
             stage: "sharing network",
@@ -195,14 +209,27 @@ pub fn design(
             }
         ),
     );
-    let links: Vec<[String; 2]> = net
-        .links
+    let links: Vec<SharingLink> = net
+        .links()
         .iter()
-        .map(|l| [m.dgs[l.i].id.clone(), m.dgs[l.j].id.clone()])
+        .map(|l| SharingLink::new(&m.dgs[l.i].id, &m.dgs[l.j].id))
         .collect();
+    fn typed<T: serde::de::DeserializeOwned>(
+        what: &str,
+        v: serde_json::Value,
+    ) -> Result<T, DesignError> {
+        serde_json::from_value(v).map_err(|e| DesignError::Settings(format!("{what}: {e}")))
+    }
+    let n_minus_1: Vec<dcmg_fmu::design::LinkLoss> = if req.n_minus_1 {
+        typed(
+            "secondary.n_minus_1",
+            block::n_minus_1_json(d, net, &eval.losses, req.delay_s),
+        )?
+    } else {
+        Vec::new()
+    };
+    let delay: dcmg_fmu::design::DelayCertificate = typed("secondary.delay", delay)?;
     let mut extra = serde_json::Map::new();
-    extra.insert("cost".into(), json!(net.cost()));
-    extra.insert("candidates".into(), json!(candidates.len()));
     extra.insert(
         "graph".into(),
         json!(match opts.kind {
@@ -226,13 +253,6 @@ pub fn design(
             .map(|&(i, j)| [m.dgs[i].id.clone(), m.dgs[j].id.clone()])
             .collect::<Vec<_>>()),
     );
-    if req.n_minus_1 {
-        extra.insert(
-            "n_minus_1".into(),
-            block::n_minus_1_json(d, net, &eval.losses, req.delay_s),
-        );
-    }
-    extra.insert("delay".into(), delay);
     extra.insert(
         "networks_tried".into(),
         json!(result
@@ -248,7 +268,11 @@ pub fn design(
         k: c.k,
         k_p: c.k_p,
         links,
+        cost: Some(net.cost()),
+        candidates: Some(candidates.len() as u64),
         settling_s: Some(c.settling),
+        n_minus_1,
+        delay: Some(delay),
         certificate,
         extra,
     })

@@ -29,31 +29,30 @@
 //! 1.5 N links, far cheaper than all candidates; the certificates then decide whether links
 //! must be added back ([`super::search`]).
 
+use dcmg_fmu::microgrid::communication::{CandidateRule, CommGraph, CommLink};
 use dcmg_fmu::microgrid::Microgrid;
 use nalgebra::DMatrix;
 
-/// One undirected link between DGs `i < j` with its cost.
-#[derive(Debug, Clone, Copy, PartialEq)]
-pub struct Link {
-    pub i: usize,
-    pub j: usize,
-    pub cost: f64,
+/// The network type: the FMU crate's [`CommGraph`] (the microgrid's candidates and the
+/// designed network are the same type).
+pub type Network = CommGraph;
+/// One undirected link `i < j` with its cost.
+pub type Link = CommLink;
+
+/// The link between `a` and `b` (in either order) with `cost`.
+pub fn link(a: usize, b: usize, cost: f64) -> Link {
+    CommLink {
+        i: a.min(b),
+        j: a.max(b),
+        cost,
+    }
 }
 
-impl Link {
-    /// The link between `a` and `b` (in either order) with `cost`.
-    pub fn new(a: usize, b: usize, cost: f64) -> Link {
-        Link {
-            i: a.min(b),
-            j: a.max(b),
-            cost,
-        }
-    }
-
-    /// True when the link joins `a` and `b` (in either order).
-    pub fn joins(&self, a: usize, b: usize) -> bool {
-        (self.i, self.j) == (a.min(b), a.max(b))
-    }
+/// A network of `n` DGs with these links (distinct pairs of distinct DGs, costs > 0: the
+/// callers build them so; a violation is a bug here, not an input error).
+pub fn network(n: usize, links: impl IntoIterator<Item = Link>) -> Network {
+    CommGraph::new(n, links.into_iter().map(|l| (l.i, l.j, l.cost)))
+        .expect("a network of distinct pairs with positive costs")
 }
 
 /// Whether non-physical pairs may communicate (the `--graph` option).
@@ -65,121 +64,63 @@ pub enum GraphKind {
     Soft,
 }
 
-/// A set of links on `n` DGs.
-#[derive(Debug, Clone, PartialEq)]
-pub struct Network {
-    pub n: usize,
-    pub links: Vec<Link>,
+impl GraphKind {
+    /// FORMAT.md's rule for the default candidates.
+    pub fn rule(self, soft_factor: f64) -> CandidateRule {
+        match self {
+            GraphKind::Hard => CandidateRule::Hard,
+            GraphKind::Soft => CandidateRule::Soft {
+                factor: soft_factor,
+            },
+        }
+    }
 }
 
-impl Network {
-    /// The network with these links (duplicates are the caller's concern).
-    pub fn new(n: usize, links: Vec<Link>) -> Network {
-        Network { n, links }
-    }
-
-    /// The default candidates of FORMAT.md for a hard or soft graph.
-    pub fn default_candidates(m: &Microgrid, kind: GraphKind, soft_factor: f64) -> Network {
-        let n = m.n_dgs();
-        let physical = physical_pairs(m);
-        let links = match kind {
-            GraphKind::Hard => physical
-                .iter()
-                .map(|&(i, j)| Link::new(i, j, 1.0))
-                .collect(),
-            GraphKind::Soft => (0..n)
-                .flat_map(|i| ((i + 1)..n).map(move |j| (i, j)))
-                .map(|(i, j)| {
-                    let cost = if physical.contains(&(i, j)) {
-                        1.0
-                    } else {
-                        soft_factor
-                    };
-                    Link::new(i, j, cost)
-                })
-                .collect(),
-        };
-        Network { n, links }
-    }
-
-    /// Number of links.
-    pub fn len(&self) -> usize {
-        self.links.len()
-    }
-
-    /// True when there are no links.
-    pub fn is_empty(&self) -> bool {
-        self.links.is_empty()
-    }
-
+/// What the search needs of a network beyond [`CommGraph`]'s own methods.
+pub trait NetworkFacts {
+    /// True when every DG is reachable from every other.
+    fn connected(&self) -> bool;
     /// Total cost.
-    pub fn cost(&self) -> f64 {
-        self.links.iter().map(|l| l.cost).sum()
-    }
-
-    /// The network without link `k`.
-    pub fn without(&self, k: usize) -> Network {
-        let mut links = self.links.clone();
-        links.remove(k);
-        Network { n: self.n, links }
-    }
-
-    /// The symmetric 0/1 adjacency matrix.
-    pub fn adjacency(&self) -> DMatrix<f64> {
-        let mut a = DMatrix::zeros(self.n, self.n);
-        for l in &self.links {
-            a[(l.i, l.j)] = 1.0;
-            a[(l.j, l.i)] = 1.0;
-        }
-        a
-    }
-
+    fn cost(&self) -> f64;
+    /// The network with one more link.
+    fn with_link(&self, l: Link) -> Network;
     /// Degrees of the DGs.
-    pub fn degrees(&self) -> Vec<usize> {
-        let mut d = vec![0; self.n];
-        for l in &self.links {
+    fn degrees(&self) -> Vec<usize>;
+    /// Indices of the bridges (module documentation).
+    fn bridges(&self) -> Vec<usize>;
+    /// Algebraic connectivity λ₂ of the 0/1 Laplacian (0 for a disconnected network).
+    fn algebraic_connectivity(&self) -> f64;
+}
+
+impl NetworkFacts for CommGraph {
+    fn connected(&self) -> bool {
+        self.is_connected()
+    }
+
+    fn cost(&self) -> f64 {
+        self.total_cost()
+    }
+
+    fn with_link(&self, l: Link) -> Network {
+        network(self.n_nodes(), self.links().iter().copied().chain([l]))
+    }
+
+    fn degrees(&self) -> Vec<usize> {
+        let mut d = vec![0; self.n_nodes()];
+        for l in self.links() {
             d[l.i] += 1;
             d[l.j] += 1;
         }
         d
     }
 
-    /// True when every DG is reachable from every other.
-    pub fn connected(&self) -> bool {
-        if self.n == 0 {
-            return true;
-        }
-        let adj = self.neighbours();
-        let mut seen = vec![false; self.n];
-        let mut stack = vec![0usize];
-        seen[0] = true;
-        while let Some(v) = stack.pop() {
-            for &(w, _) in &adj[v] {
-                if !seen[w] {
-                    seen[w] = true;
-                    stack.push(w);
-                }
-            }
-        }
-        seen.into_iter().all(|s| s)
-    }
-
-    /// Per DG, its neighbours and the index of the link to each.
-    fn neighbours(&self) -> Vec<Vec<(usize, usize)>> {
-        let mut adj = vec![Vec::new(); self.n];
-        for (k, l) in self.links.iter().enumerate() {
+    fn bridges(&self) -> Vec<usize> {
+        let n = self.n_nodes();
+        let mut adj = vec![Vec::new(); n];
+        for (k, l) in self.links().iter().enumerate() {
             adj[l.i].push((l.j, k));
             adj[l.j].push((l.i, k));
         }
-        adj
-    }
-
-    /// Indices (into `links`) of the bridges: links whose loss disconnects the network
-    /// (module documentation). Iterative depth-first search, so deep graphs cannot overflow
-    /// the stack.
-    pub fn bridges(&self) -> Vec<usize> {
-        let adj = self.neighbours();
-        let n = self.n;
         let mut disc = vec![usize::MAX; n];
         let mut low = vec![0usize; n];
         let mut out = Vec::new();
@@ -188,7 +129,8 @@ impl Network {
             if disc[root] != usize::MAX {
                 continue;
             }
-            // (vertex, link it was entered by, next neighbour position)
+            // (vertex, link it was entered by, next neighbour position): iterative, so deep
+            // graphs cannot overflow the stack
             let mut stack: Vec<(usize, usize, usize)> = vec![(root, usize::MAX, 0)];
             disc[root] = time;
             low[root] = time;
@@ -223,19 +165,23 @@ impl Network {
         out
     }
 
-    /// Algebraic connectivity λ₂ of the 0/1 Laplacian (0 for a disconnected network).
-    pub fn algebraic_connectivity(&self) -> f64 {
-        if self.n < 2 {
+    fn algebraic_connectivity(&self) -> f64 {
+        let n = self.n_nodes();
+        if n < 2 {
             return 0.0;
         }
         let a = self.adjacency();
-        let l = DMatrix::from_fn(self.n, self.n, |i, j| {
-            if i == j {
-                a.row(i).sum()
-            } else {
-                -a[(i, j)]
-            }
-        });
+        let l = DMatrix::from_fn(
+            n,
+            n,
+            |i, j| {
+                if i == j {
+                    a.row(i).sum()
+                } else {
+                    -a[(i, j)]
+                }
+            },
+        );
         let mut ev: Vec<f64> = l.symmetric_eigenvalues().iter().copied().collect();
         ev.sort_by(f64::total_cmp);
         ev[1].max(0.0)
@@ -270,7 +216,7 @@ pub fn reverse_delete_connected(candidates: &Network) -> Network {
 fn drop_while(candidates: &Network, bridgeless: bool) -> Network {
     let mut net = candidates.clone();
     let degree = candidates.degrees();
-    let mut order: Vec<Link> = candidates.links.clone();
+    let mut order: Vec<Link> = candidates.links().to_vec();
     order.sort_by(|x, y| {
         y.cost
             .total_cmp(&x.cost)
@@ -279,7 +225,7 @@ fn drop_while(candidates: &Network, bridgeless: bool) -> Network {
     });
     let mut allowed_bridges = net.bridges().len();
     for link in order {
-        let Some(k) = net.links.iter().position(|l| l.joins(link.i, link.j)) else {
+        let Some(k) = net.position(link.i, link.j) else {
             continue;
         };
         let trial = net.without(k);
@@ -296,23 +242,25 @@ mod tests {
     use super::*;
 
     fn ring(n: usize) -> Network {
-        Network::new(n, (0..n).map(|i| Link::new(i, (i + 1) % n, 1.0)).collect())
+        network(n, (0..n).map(|i| link(i, (i + 1) % n, 1.0)))
     }
 
     /// Number of connected components (union-find).
     fn components(net: &Network) -> usize {
-        let mut parent: Vec<usize> = (0..net.n).collect();
+        let mut parent: Vec<usize> = (0..net.n_nodes()).collect();
         fn root(p: &mut [usize], mut v: usize) -> usize {
             while p[v] != v {
                 v = p[v];
             }
             v
         }
-        for l in &net.links {
+        for l in net.links() {
             let (a, b) = (root(&mut parent, l.i), root(&mut parent, l.j));
             parent[a] = b;
         }
-        (0..net.n).filter(|&v| root(&mut parent, v) == v).count()
+        (0..net.n_nodes())
+            .filter(|&v| root(&mut parent, v) == v)
+            .count()
     }
 
     /// Bridges by brute force: a link is a bridge iff the network without it has more
@@ -333,11 +281,11 @@ mod tests {
             for i in 0..n {
                 for j in (i + 1)..n {
                     if rng.unit() < 0.35 {
-                        links.push(Link::new(i, j, 1.0));
+                        links.push(link(i, j, 1.0));
                     }
                 }
             }
-            let net = Network::new(n, links);
+            let net = network(n, links);
             assert_eq!(net.bridges(), brute_bridges(&net), "{net:?}");
         }
     }
@@ -345,7 +293,7 @@ mod tests {
     #[test]
     fn a_ring_has_no_bridge_and_a_path_is_all_bridges() {
         assert!(ring(6).bridges().is_empty());
-        let path = Network::new(5, (0..4).map(|i| Link::new(i, i + 1, 1.0)).collect());
+        let path = network(5, (0..4).map(|i| link(i, i + 1, 1.0)));
         assert_eq!(path.bridges(), vec![0, 1, 2, 3]);
         // λ₂ of the 6-ring is 2 (1 − cos(2π/6)) = 1
         assert!((ring(6).algebraic_connectivity() - 1.0).abs() < 1e-12);
@@ -354,11 +302,9 @@ mod tests {
     #[test]
     fn reverse_delete_of_a_complete_graph_is_minimal_and_resilient() {
         let n = 7;
-        let all = Network::new(
+        let all = network(
             n,
-            (0..n)
-                .flat_map(|i| ((i + 1)..n).map(move |j| Link::new(i, j, 1.0 + (i * j) as f64)))
-                .collect(),
+            (0..n).flat_map(|i| ((i + 1)..n).map(move |j| link(i, j, 1.0 + (i * j) as f64))),
         );
         let g = reverse_delete(&all);
         assert!(g.connected() && g.bridges().is_empty());
@@ -377,13 +323,13 @@ mod tests {
     fn a_candidate_bridge_is_kept() {
         // a triangle 0-1-2 with a pendant 3 on 0: the pendant link is a bridge of the
         // candidates and survives; the triangle stays whole
-        let c = Network::new(
+        let c = network(
             4,
-            vec![
-                Link::new(0, 1, 1.0),
-                Link::new(1, 2, 1.0),
-                Link::new(0, 2, 1.0),
-                Link::new(0, 3, 1.0),
+            [
+                link(0, 1, 1.0),
+                link(1, 2, 1.0),
+                link(0, 2, 1.0),
+                link(0, 3, 1.0),
             ],
         );
         let g = reverse_delete(&c);

@@ -34,7 +34,7 @@ use super::envelope::{certify_envelope, EnvelopeCertificate};
 use super::exchange::{band_check, certify_delays, prove_schur, Band, DelayCover, Flow, Lifted};
 use super::family::{abscissa, nominal_loads, Family, Loads};
 use super::gains::{choose_gains, Choice};
-use super::network::{reverse_delete, Network};
+use super::network::{reverse_delete, Network, NetworkFacts};
 use super::vertex::{certify_box, BoxCertificate};
 use crate::robust::LoadBox;
 use dcmg_fmu::design::Design;
@@ -339,7 +339,7 @@ pub fn evaluate(
         let idx: Vec<usize> = (0..net.len()).collect();
         crate::par::map(&idx, |&kk| {
             let rest = net.without(kk);
-            let l = net.links[kk];
+            let l = net.links()[kk];
             let unprotectable = bridges.contains(&(l.i, l.j));
             if !rest.connected() {
                 return Loss {
@@ -398,7 +398,7 @@ pub fn search(
     let bridges: Vec<(usize, usize)> = candidates
         .bridges()
         .into_iter()
-        .map(|k| (candidates.links[k].i, candidates.links[k].j))
+        .map(|k| (candidates.links()[k].i, candidates.links()[k].j))
         .collect();
     let first = if req.n_minus_1 {
         reverse_delete(candidates)
@@ -406,7 +406,7 @@ pub fn search(
         super::network::reverse_delete_connected(candidates)
     };
     // at most this many links for the aspiration (module documentation)
-    let aspire_links = (1.5 * candidates.n as f64).floor() as usize;
+    let aspire_links = (1.5 * candidates.n_nodes() as f64).floor() as usize;
     let mut tried = Vec::new();
     let mut best: Option<(usize, Evaluation)> = None;
     for aspire in [true, false] {
@@ -459,19 +459,18 @@ pub fn search(
             // add the candidate with the largest λ₂ gain per unit cost
             let base = net.algebraic_connectivity();
             let mut pick: Option<(f64, super::network::Link)> = None;
-            for l in &candidates.links {
-                if net.links.iter().any(|m| m.joins(l.i, l.j)) {
+            for l in candidates.links() {
+                if net.contains(l.i, l.j) {
                     continue;
                 }
-                let mut t = net.clone();
-                t.links.push(*l);
+                let t = net.with_link(*l);
                 let gain = (t.algebraic_connectivity() - base) / l.cost;
                 if pick.as_ref().is_none_or(|(g, _)| gain > *g) {
                     pick = Some((gain, *l));
                 }
             }
             let Some((_, l)) = pick else { break };
-            net.links.push(l);
+            net = net.with_link(l);
         }
     }
     SearchResult {

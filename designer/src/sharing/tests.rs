@@ -5,7 +5,7 @@
 use super::exchange::{certify_delays, Flow, Lifted};
 use super::family::testing::envelope_design;
 use super::family::{abscissa, corner_points, loads_of, Loads};
-use super::network::{GraphKind, Link, Network};
+use super::network::{link, network, GraphKind, Network, NetworkFacts};
 use super::search::Requirements;
 use super::{design, Options};
 use dcmg_fmu::design::{Design, Secondary};
@@ -15,12 +15,11 @@ use nalgebra::{DMatrix, DVector};
 
 fn network_of(d: &Design, s: &Secondary) -> Network {
     let m = &d.microgrid;
-    Network::new(
+    network(
         m.n_dgs(),
         s.links
             .iter()
-            .map(|[a, b]| Link::new(m.dg_index(a).unwrap(), m.dg_index(b).unwrap(), 1.0))
-            .collect(),
+            .map(|l| link(m.dg_index(&l.a).unwrap(), m.dg_index(&l.b).unwrap(), 1.0)),
     )
 }
 
@@ -33,11 +32,7 @@ fn worst_abscissa(d: &Design, net: &Network, k: f64, k_p: f64) -> f64 {
     let mut pts = corner_points(&b);
     pts.push(DVector::from_column_slice(&b.g_nominal));
     let gains = super::family::gains(d);
-    let sec = SecondaryGains {
-        k,
-        k_p,
-        a: net.adjacency(),
-    };
+    let sec = SecondaryGains::uniform(k, k_p, &net.adjacency());
     pts.iter()
         .map(|g| abscissa(&secondary_error_system(&d.microgrid, g, &gains, &sec).A))
         .fold(f64::NEG_INFINITY, f64::max)
@@ -59,24 +54,26 @@ fn options(kind: GraphKind) -> Options {
 fn paper_4dg_soft_network_is_cheaper_resilient_and_certified() {
     let d = envelope_design("paper-4dg");
     let s = design(&d, &options(GraphKind::Soft), &mut |_, _, _| {}).unwrap();
-    let all = Network::default_candidates(&d.microgrid, GraphKind::Soft, 3.0);
+    let all = d
+        .microgrid
+        .default_candidates(GraphKind::Soft.rule(3.0))
+        .unwrap();
     let net = network_of(&d, &s);
     assert!(net.connected() && net.bridges().is_empty(), "{:?}", s.links);
-    let cost = s.extra["cost"].as_f64().unwrap();
+    let cost = s.cost.unwrap();
     assert!(cost < all.cost(), "{cost} vs {}", all.cost());
     assert!(s.certificate.holds);
-    let n1 = s.extra["n_minus_1"].as_array().unwrap();
-    assert_eq!(n1.len(), net.len());
-    assert!(n1.iter().all(|e| e["holds"] == true), "{n1:?}");
+    assert_eq!(s.n_minus_1.len(), net.len());
+    assert!(s.n_minus_1.iter().all(|e| e.holds), "{:?}", s.n_minus_1);
     for k in 0..net.len() {
         let rest = net.without(k);
         assert!(rest.connected());
         let w = worst_abscissa(&d, &rest, s.k, s.k_p);
         assert!(w < 0.0, "without link {k}: max Re λ {w}");
     }
-    let delay = &s.extra["delay"];
-    assert_eq!(delay["holds"], true, "{delay}");
-    assert!(delay["tau_max_s"].as_f64().unwrap() >= 0.01);
+    let delay = s.delay.as_ref().unwrap();
+    assert!(delay.holds, "{delay:?}");
+    assert!(delay.tau_max_s >= 0.01);
 }
 
 /// paper-4dg, hard graph: DG1 hangs on one line, so its link is named as unprotectable,
@@ -94,18 +91,12 @@ fn paper_4dg_hard_names_its_bridge() {
         .map(|v| v.as_str().unwrap())
         .collect();
     assert!(pair.contains(&"DG1") && pair.contains(&"DG3"), "{pair:?}");
-    for e in s.extra["n_minus_1"].as_array().unwrap() {
-        let lost: Vec<&str> = e["lost"]
-            .as_array()
-            .unwrap()
-            .iter()
-            .map(|v| v.as_str().unwrap())
-            .collect();
-        if lost.contains(&"DG1") {
-            assert_eq!(e["connected"], false);
-            assert_eq!(e["unprotectable"], true);
+    for e in &s.n_minus_1 {
+        if e.lost.iter().any(|id| id == "DG1") {
+            assert_eq!(e.extra["connected"], false, "{e:?}");
+            assert_eq!(e.extra["unprotectable"], true, "{e:?}");
         } else {
-            assert_eq!(e["holds"], true, "{e}");
+            assert!(e.holds, "{e:?}");
         }
     }
     // a requirement it cannot meet is reported, not hidden
@@ -126,7 +117,11 @@ fn radius(f: &Flow, period: f64, tau: f64) -> f64 {
 #[test]
 fn the_delay_cover_stops_before_an_instability_window() {
     let d = envelope_design("paper-4dg");
-    let a = Network::default_candidates(&d.microgrid, GraphKind::Soft, 3.0).adjacency();
+    let a = d
+        .microgrid
+        .default_candidates(GraphKind::Soft.rule(3.0))
+        .unwrap()
+        .adjacency();
     let g = DVector::from_column_slice(&match loads_of(&d) {
         Loads::Envelope(b, _) => b.g_nominal,
         Loads::Scaling => unreachable!(),
@@ -179,7 +174,9 @@ fn a_proved_delay_interval_is_stable_on_a_fine_scan() {
         Loads::Scaling => unreachable!(),
     });
     let f = Flow::new(&d, &net.adjacency(), &g, s.k, s.k_p).unwrap();
-    let tau = s.extra["delay"]["nominal_tau_max_s"].as_f64().unwrap();
+    let tau = s.delay.as_ref().unwrap().extra["nominal_tau_max_s"]
+        .as_f64()
+        .unwrap();
     assert!(tau >= 0.01);
     for i in 0..=400 {
         let t = tau * i as f64 / 400.0;

@@ -389,11 +389,7 @@ pub fn fmu_reduced(
     k: f64,
     k_p: f64,
 ) -> DMatrix<f64> {
-    let sec = SecondaryGains {
-        k,
-        k_p,
-        a: a.clone(),
-    };
+    let sec = SecondaryGains::uniform(k, k_p, a);
     secondary_error_system(&d.microgrid, g, &gains(d), &sec).A
 }
 

@@ -1,5 +1,5 @@
 use super::*;
-use crate::sharing::network::{physical_pairs, Link, Network};
+use crate::sharing::network::{link, network, physical_pairs};
 
 fn local_design() -> Design {
     let m = crate::test_example("paper-4dg");
@@ -8,12 +8,9 @@ fn local_design() -> Design {
 
 fn physical(d: &Design) -> DMatrix<f64> {
     let m = &d.microgrid;
-    Network::new(
+    network(
         m.n_dgs(),
-        physical_pairs(m)
-            .into_iter()
-            .map(|(i, j)| Link::new(i, j, 1.0))
-            .collect(),
+        physical_pairs(m).into_iter().map(|(i, j)| link(i, j, 1.0)),
     )
     .adjacency()
 }
