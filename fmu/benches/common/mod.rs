@@ -4,7 +4,7 @@
 
 use dcmg_fmu::design::limits::default_tracking;
 use dcmg_fmu::model::{
-    ControlMode, ConverterLimits, DroopGains, Parameters, PlantData, SecondaryGains,
+    ControlMode, ConverterLimits, DroopGains, ExchangeTiming, Parameters, PlantData, SecondaryGains,
 };
 use dcmg_fmu::Microgrid;
 use nalgebra::DMatrix;
@@ -41,13 +41,14 @@ pub fn parameters(m: &Microgrid) -> Parameters {
         i_s: 0.7,
         mode: ControlMode::Dissipativity,
         cpl_v_th: 0.7 * m.v_nominal,
-        secondary: SecondaryGains {
-            k: SecondaryGains::DEFAULT_K,
-            k_p: SecondaryGains::DEFAULT_K_P,
-            a,
-        },
+        secondary: SecondaryGains::uniform(
+            SecondaryGains::DEFAULT_K,
+            SecondaryGains::DEFAULT_K_P,
+            &a,
+        ),
         droop: DroopGains::from_microgrid(m),
         limits,
         plant: PlantData::from_microgrid(m),
+        exchange: ExchangeTiming::default(),
     }
 }
