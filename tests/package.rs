@@ -41,6 +41,8 @@ fn package_writes_a_complete_archive() {
         "-o",
         design.to_str().unwrap(),
         "--allow-uncertified",
+        "--secondary",
+        "none",
     ]);
     dcmg(&[
         "package",
