@@ -272,6 +272,19 @@ def _wall_time(spec: Spec, rows: list[dict[str, Any]]) -> str:
             "tasks).\n")
 
 
+def stale_path(spec: Spec) -> pathlib.Path:
+    """`<spec>.stale.md` beside the spec: written by hand when the code has changed what the
+    dataset measured (a fixed failure, a new design step) and the campaign is not yet
+    re-run; deleted when it is. The report quotes it at its top."""
+    return pathlib.Path(spec.source).with_suffix(".stale.md")
+
+
+def stale_note(spec: Spec) -> str | None:
+    """The text of `stale_path(spec)`, or None when the dataset is current."""
+    p = stale_path(spec)
+    return p.read_text().strip() if p.is_file() else None
+
+
 def write(spec: Spec, md_path: pathlib.Path | None = None, figures: pathlib.Path | None = None) -> pathlib.Path:
     """Write the report of `spec` (default: spec.report, figures in a `figures` folder
     beside it); returns the Markdown file's path."""
@@ -328,6 +341,9 @@ def write(spec: Spec, md_path: pathlib.Path | None = None, figures: pathlib.Path
         L.append("> **Provisional.** A small campaign on small N (the envelope design, the nominal-only design "
                  "and droop). The default campaign (`campaign/default.toml`, ≥ 300 microgrids up to N = 30) "
                  "replaces this report when it is run.\n")
+    stale = stale_note(spec)
+    if stale:
+        L.append("> **Stale.** " + " ".join(stale.split()) + "\n")
     L.append(f"Regenerate this file and its figures from the dataset: `.venv/bin/python -m campaign report {src}`; "
              f"compute missing rows and regenerate: `.venv/bin/python -m campaign run {src}`.\n")
     L.append(f"Dataset `{out_rel}`: {len(rows)} rows, {len({(r['seed'], r['n_dgs']) for r in rows})} microgrids "

@@ -58,12 +58,20 @@ def generate_args(n: int, seed: int, radius: float, spread: float) -> list[str]:
     return ["generate", "--dgs", str(n), "--seed", str(seed), "--radius", repr(radius), "--spread", repr(spread)]
 
 
-def synthesize_args(recipe: DesignRecipe, has_envelope_flag: bool) -> list[str]:
+def synthesize_args(recipe: DesignRecipe, has_envelope_flag: bool, has_secondary_flag: bool = False) -> list[str]:
     """`dcmg synthesize` arguments after the microgrid file, for a binary with or without
-    the `--envelope` option (without the output and `--allow-uncertified`)."""
+    the `--envelope` option (without the output and `--allow-uncertified`). A binary whose
+    `synthesize` designs the sharing layer itself (`--primary-consensus`) is asked for the
+    primary design alone (`--secondary none`): the campaign designs the layer in its own,
+    timed stage (`dcmg secondary`) when the recipe asks, on the primary design the product
+    ships with it (`--primary-consensus off`), else keeps the paper's controller."""
     args = list(recipe.synthesize)
     if has_envelope_flag and recipe.envelope is not None:
         args += ["--envelope", recipe.envelope]
+    if has_secondary_flag and "--secondary" not in args:
+        args += ["--secondary", "none"]
+        if recipe.secondary and "--primary-consensus" not in args:
+            args += ["--primary-consensus", "off"]
     return args
 
 
@@ -109,9 +117,10 @@ def design_task(n: int, seed: int, recipe: DesignRecipe, radius: float, spread: 
     try:
         fields["dcmg_version"] = dcmgbin.version()
         has_flag = dcmgbin.supports("synthesize", "--envelope")
+        has_secondary = dcmgbin.supports("synthesize", "--primary-consensus")
     except dcmgbin.DcmgError as exc:
         return _fail(fields, "dcmg", exc)
-    synth = synthesize_args(recipe, has_flag)
+    synth = synthesize_args(recipe, has_flag, has_secondary)
     fields["reproduce"] = reproduce_command(n, seed, radius, spread, synth)
     if recipe.needs_envelope and not has_flag:
         return _fail(fields, "synthesize", RuntimeError(

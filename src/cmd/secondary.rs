@@ -55,9 +55,13 @@ pub fn summary(s: &Secondary) -> String {
     let delay = match &s.delay {
         None => "not designed".to_string(),
         Some(d) => format!(
-            "sampled every {} ms, every delay up to {:.1} ms proved ({})",
+            "sampled every {} ms, every delay up to {:.1} ms proved at every load point{} ({})",
             1e3 * d.period_s,
             1e3 * d.tau_max_s,
+            match d.extra.get("nominal_tau_max_s").and_then(|v| v.as_f64()) {
+                Some(t) => format!(", up to {:.1} ms at the nominal load", 1e3 * t),
+                None => String::new(),
+            },
             if d.holds {
                 "meets the requirement"
             } else {

@@ -39,6 +39,17 @@ pub enum SecondaryArg {
 }
 
 #[derive(Clone, Copy, PartialEq, Eq, clap::ValueEnum)]
+pub enum ConsensusArg {
+    /// Off when the sharing layer is designed (its network is then the only
+    /// communication), on with `--secondary none`.
+    Auto,
+    /// Co-design the primary consensus gains and links (the paper's u_iG).
+    On,
+    /// No primary consensus links (K = 0).
+    Off,
+}
+
+#[derive(Clone, Copy, PartialEq, Eq, clap::ValueEnum)]
 pub enum GraphArg {
     /// Only DGs joined by a line may communicate.
     Hard,
@@ -117,6 +128,12 @@ pub struct Args {
     /// The secondary sharing layer: designed with its network (`auto`) or left out.
     #[arg(long, value_enum, default_value_t = SecondaryArg::Auto)]
     secondary: SecondaryArg,
+    /// Certified mode: the primary consensus term u_iG over its own links. With integral
+    /// voltage control it cannot move the DC sharing (the secondary layer restores it), and
+    /// its gains change the certified bounds by ~1e-4 on the paper's grids, so by default
+    /// (`auto`) it is left out when the sharing layer is designed.
+    #[arg(long, value_enum, default_value_t = ConsensusArg::Auto)]
+    primary_consensus: ConsensusArg,
     /// Write the design even if its certificate does not hold.
     #[arg(long)]
     allow_uncertified: bool,
@@ -262,6 +279,11 @@ pub fn run(args: Args) -> Result<()> {
             },
             max_bandwidth_hz: args.max_bandwidth,
             graph,
+            consensus: match args.primary_consensus {
+                ConsensusArg::Auto => args.secondary == SecondaryArg::None,
+                ConsensusArg::On => true,
+                ConsensusArg::Off => false,
+            },
             link_weight: args.link_weight,
             soft_factor: args.soft_factor,
             decay_fraction: args.decay_fraction,

@@ -71,13 +71,14 @@ def initialized_slave(fmu, name, start=None):
 
 
 def synthesize(dcmg_bin, microgrid, out, modes=("certified", "paper", "local")) -> str:
-    """Synthesise a design with the first mode the CLI accepts (certified designs have
-    consensus links, so they exercise the most of the FMU); returns the mode used."""
+    """Synthesise the paper's controller (no sharing layer: `--secondary none`, so the
+    certified design co-designs its consensus links and exercises the most of the primary
+    loop) with the first mode the CLI accepts; returns the mode used."""
     errors = []
     for mode in modes:
         proc = subprocess.run(
             [str(dcmg_bin), "synthesize", str(microgrid), "-o", str(out),
-             "--mode", mode, "--allow-uncertified"],
+             "--mode", mode, "--allow-uncertified", "--secondary", "none"],
             capture_output=True, text=True)
         if proc.returncode == 0:
             return mode

@@ -27,7 +27,7 @@ pytestmark = pytest.mark.skipif(not DCMG.exists(), reason="build target/release/
 def design(tmp_path_factory) -> dict:
     out = tmp_path_factory.mktemp("recheck") / "d.json"
     subprocess.run([str(DCMG), "synthesize", str(ROOT / "examples" / "paper-4dg.json"), "--mode", "certified",
-                    "--envelope", "none", "--graph", "hard", "-o", str(out)], check=True, capture_output=True, timeout=300)
+                    "--envelope", "none", "--graph", "hard", "--secondary", "none", "-o", str(out)], check=True, capture_output=True, timeout=300)
     return json.loads(out.read_text())
 
 

@@ -65,7 +65,15 @@ def test_listed_failures_reproduce_with_their_commands(tmp_path):
         cmd = cmd.replace(".venv/bin/python", sys.executable) if cmd.startswith(".venv") else cmd
         cwd = ROOT if cmd.startswith(sys.executable) else tmp_path
         r = subprocess.run(cmd, shell=True, cwd=cwd, env=env, capture_output=True, text=True, timeout=900)
-        assert r.returncode != 0, (cmd, r.stderr[-2000:])
+        if r.returncode == 0:
+            # fixed since the campaign ran: the report must say so (its stale note names
+            # the kind of failure), until the campaign is re-run
+            kind = what.split(" in ")[0].split(":")[0].replace("\\|", "|")
+            stale = report.stale_note(spec_mod.load(SPEC))
+            assert stale is not None and kind in " ".join(stale.split()), (
+                f"{cmd} no longer fails ({kind}) but {report.stale_path(spec_mod.load(SPEC))} does not say so")
+            assert "> **Stale.**" in SHIPPED.read_text()
+            continue
         if "campaign one" in cmd:
             first_words = what.split(":")[0].replace("\\|", "|")
             assert first_words in r.stderr, (what, r.stderr[-2000:])

@@ -27,7 +27,7 @@ DCMG = ROOT / "target" / "release" / "dcmg"
 def synthesize(tmp_path, grid, *extra):
     out = tmp_path / f"{grid}-{'-'.join(extra)}.json"
     cmd = [str(DCMG), "synthesize", str(ROOT / "examples" / f"{grid}.json"), "-o", str(out),
-           "--allow-uncertified", *extra]
+           "--allow-uncertified", "--secondary", "none", *extra]
     subprocess.run(cmd, check=True, capture_output=True, text=True, timeout=300)
     return json.loads(out.read_text())
 

@@ -35,7 +35,9 @@ pytestmark = pytest.mark.skipif(not DCMG.exists(), reason="build target/release/
 
 def _synthesize(tmp: pathlib.Path, microgrid: pathlib.Path, *args: str) -> subprocess.CompletedProcess:
     out = tmp / f"{microgrid.stem}-{'-'.join(a.strip('-') for a in args) or 'default'}.json"
-    proc = subprocess.run([str(DCMG), "synthesize", str(microgrid), "-o", str(out), *args],
+    # the primary design only: the sharing layer is tested in test_sharing_design.py
+    sec = [] if "--secondary" in args else ["--secondary", "none"]
+    proc = subprocess.run([str(DCMG), "synthesize", str(microgrid), "-o", str(out), *sec, *args],
                           capture_output=True, text=True, timeout=600)
     proc.design_path = out  # type: ignore[attr-defined]
     return proc

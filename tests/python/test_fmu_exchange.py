@@ -50,7 +50,7 @@ def built(tmp_path_factory, dcmg_bin, examples):
     secondary`'s block, and their FMUs."""
     out = tmp_path_factory.mktemp("exchange")
     primary, shared = out / "primary.json", out / "shared.json"
-    run_dcmg(dcmg_bin, "synthesize", examples["paper-4dg"], "-o", primary)
+    run_dcmg(dcmg_bin, "synthesize", examples["paper-4dg"], "-o", primary, "--secondary", "none")
     run_dcmg(dcmg_bin, "secondary", primary, "-o", shared)
     fmus = {}
     for name, design in [("primary", primary), ("shared", shared)]:

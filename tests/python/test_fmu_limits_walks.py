@@ -100,7 +100,7 @@ def walk_fmus(tmp_path_factory, dcmg_bin, examples, built_fmus):
     for name, grid in sources.items():
         design = out / f"{name}.design.json"
         if name.startswith("generated"):
-            run_dcmg(dcmg_bin, "synthesize", grid, "-o", design, "--iterations", 3)
+            run_dcmg(dcmg_bin, "synthesize", grid, "-o", design, "--iterations", 3, "--secondary", "none")
         else:
             synthesize(dcmg_bin, grid, design, modes=("certified",))
         fmu = out / f"{name}.fmu"

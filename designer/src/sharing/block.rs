@@ -223,8 +223,13 @@ pub fn delay_json(
     covers: &[(DVector<f64>, DelayCover)],
     band: Option<&super::exchange::Band>,
 ) -> Value {
-    // τ_max: the nominal load's cover; every load point must reach the required delay
-    let tau_max = covers.first().map_or(0.0, |(_, c)| c.tau_max);
+    // τ_max: what every load point's cover reaches (the nominal one is covered further,
+    // `nominal_tau_max_s`); every load point must reach the required delay
+    let tau_max = covers
+        .iter()
+        .map(|(_, c)| c.tau_max)
+        .reduce(f64::min)
+        .unwrap_or(0.0);
     let every_point = covers
         .iter()
         .all(|(_, c)| c.tau_max >= req.delay_s * (1.0 - 1e-9));

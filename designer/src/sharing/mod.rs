@@ -19,8 +19,8 @@
 //! FORMAT.md's defaults for the design's graph kind), the search, then the records of the
 //! chosen network: its loop certificate with the gain-scale intervals tried widest first,
 //! one entry per lost link, and the delay cover from 0 up to the aspiration
-//! ([`search::ASPIRATION`] × `delay_s`, at most [`TAU_CAP`]) at the nominal load and up to
-//! `delay_s` at the box's uniform corners.
+//! ([`search::ASPIRATION`] × `delay_s`, at most [`TAU_CAP`]) at the nominal load and at the
+//! box's uniform corners; `tau_max_s` is the smallest of the three covers' ends.
 
 pub mod network;
 
@@ -172,20 +172,14 @@ pub fn design(
             }
         ),
     );
-    // the nominal load up to the aspiration (within TAU_CAP), the corners up to delay_s
+    // every load point up to the aspiration (within TAU_CAP): τ_max is what all of them
+    // reach, the nominal load's own cover is recorded beside it
+    let cap = (search::ASPIRATION * req.delay_s)
+        .min(TAU_CAP)
+        .max(req.delay_s);
     let points: Vec<(nalgebra::DVector<f64>, f64)> = delay_loads(d, &loads)
         .into_iter()
-        .enumerate()
-        .map(|(i, g)| {
-            let cap = if i == 0 {
-                (search::ASPIRATION * req.delay_s)
-                    .min(TAU_CAP)
-                    .max(req.delay_s)
-            } else {
-                req.delay_s
-            };
-            (g, cap)
-        })
+        .map(|g| (g, cap))
         .collect();
     let covers: Vec<_> = crate::par::map(&points, |(g, cap)| {
         (
@@ -198,10 +192,12 @@ pub fn design(
         "delay",
         t0.elapsed().as_secs_f64(),
         &format!(
-            "sampled every {} ms: every delay up to tau_max = {:.1} ms proved at {} load points ({})",
+            "sampled every {} ms: every delay up to tau_max = {:.1} ms proved at all {} load points, \
+             up to {:.1} ms at the nominal one ({})",
             1e3 * req.delay_s,
             1e3 * delay["tau_max_s"].as_f64().unwrap_or(0.0),
             covers.len(),
+            1e3 * delay["nominal_tau_max_s"].as_f64().unwrap_or(0.0),
             if delay["holds"].as_bool() == Some(true) {
                 "meets the required delay"
             } else {

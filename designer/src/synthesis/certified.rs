@@ -98,6 +98,12 @@ pub struct CertifiedSettings {
     /// `2π · max_bandwidth_hz` (rad/s).
     pub max_bandwidth_hz: f64,
     pub graph: Graph,
+    /// The primary consensus term u_iG is designed (the paper's co-design). Off: K = 0 and
+    /// no links, the sharing layer's network being the only communication (`dcmg
+    /// synthesize` with the sharing layer; on paper-10dg the 26 consensus links moved
+    /// γ_env by 1e-4).
+    #[serde(default = "consensus_default")]
+    pub consensus: bool,
     /// L1 weight per unit of scaled gain, relative to the K = 0 norm γ_0.
     pub link_weight: f64,
     /// Extra cost factor of a non-physical link (soft graph).
@@ -118,12 +124,17 @@ pub struct CertifiedSettings {
     pub seed: u64,
 }
 
+fn consensus_default() -> bool {
+    true
+}
+
 impl Default for CertifiedSettings {
     fn default() -> Self {
         Self {
             envelope: Envelope::Auto,
             max_bandwidth_hz: 500.0,
             graph: Graph::Hard,
+            consensus: true,
             link_weight: 0.01,
             soft_factor: 3.0,
             decay_fraction: 0.9,
@@ -206,7 +217,7 @@ impl Structure {
         let mut pairs = Vec::new();
         for i in 0..n {
             for j in 0..n {
-                if i == j {
+                if i == j || !settings.consensus {
                     continue;
                 }
                 let phys = is_physical(&physical, i, j);

@@ -1,0 +1,122 @@
+"""The controller `dcmg synthesize` ships by default: the primary loop *and* the sharing
+layer with its designed communication network (issue 20), checked from the outside.
+
+* the network: fewer links and less cost than the candidates (FORMAT.md's default soft
+  candidate set and costs, rebuilt here from the microgrid), at most 1.5 N links, every
+  lost link recorded; a loss that keeps the graph connected (λ₂ of its Laplacian, numpy)
+  is certified, and the continuous loop without that link has every mode but the uniform
+  reference shift's in the open left half-plane (numpy's eigenvalues of the loop rebuilt
+  from the design file by test_fmu_exchange's independent reference);
+* the primary loop has no consensus links of its own (the sharing network is the only
+  communication);
+* the FMU starts with the layer on, and with the exchange sampled at the design's period and
+  delayed by 0.9 τ_max, a +1 A per DG load step keeps every voltage in the band and ends
+  with the per-unit currents shared (spread < 1e-3).
+"""
+
+from __future__ import annotations
+
+import itertools
+import json
+
+import numpy as np
+import pytest
+from fmpy import read_model_description, simulate_fmu
+
+from conftest import run_dcmg
+from test_fmu_exchange import SharingReference, links_of
+
+SOFT_FACTOR = 3.0  # `dcmg synthesize --soft-factor` default (FORMAT.md: the soft factor)
+
+
+@pytest.fixture(scope="module")
+def shipped(tmp_path_factory, dcmg_bin, examples):
+    out = tmp_path_factory.mktemp("sharing")
+    design, fmu = out / "design.json", out / "design.fmu"
+    proc = run_dcmg(dcmg_bin, "synthesize", examples["paper-4dg"], "--graph", "soft", "-o", design)
+    run_dcmg(dcmg_bin, "package", design, "-o", fmu)
+    return {"design": json.loads(design.read_text()), "fmu": fmu, "stderr": proc.stderr}
+
+
+def laplacian_lambda2(n, pairs):
+    lap = np.zeros((n, n))
+    for a, b in pairs:
+        lap[a, a] += 1
+        lap[b, b] += 1
+        lap[a, b] -= 1
+        lap[b, a] -= 1
+    return np.sort(np.linalg.eigvalsh(lap))[1]
+
+
+def test_the_network_is_sparse_cheaper_and_resilient(shipped):
+    d = shipped["design"]
+    sec = d["secondary"]
+    mg = d["microgrid"]
+    n = len(mg["dgs"])
+    ids = [g["id"] for g in mg["dgs"]]
+    physical = {frozenset((l["from"], l["to"])) for l in mg["lines"]}
+    cost = {frozenset(p): (1.0 if frozenset(p) in physical else SOFT_FACTOR)
+            for p in itertools.combinations(ids, 2)}
+    pairs, _ = links_of(d)
+    chosen = [frozenset((ids[a], ids[b])) for a, b in pairs]
+    assert len(set(chosen)) == len(chosen) and all(c in cost for c in chosen)
+    assert sec["candidates"] == len(cost)
+    assert sec["cost"] == pytest.approx(sum(cost[c] for c in chosen))
+    assert sec["cost"] < sum(cost.values())
+    assert len(pairs) <= 1.5 * n
+    assert laplacian_lambda2(n, pairs) > 1e-9
+    assert sec["certificate"]["holds"]
+    # one entry per link; a loss that keeps the graph connected is certified
+    lost = [frozenset(e["lost"]) for e in sec["n_minus_1"]]
+    assert sorted(map(sorted, lost)) == sorted(map(sorted, chosen))
+    ref = SharingReference(d)
+    assert all(g["load"]["p"] == 0 for g in mg["dgs"]), "the reference is linear"
+    y = np.array([0.0 if g["load"]["r"] is None else 1 / g["load"]["r"] for g in mg["dgs"]])
+    for e in sec["n_minus_1"]:
+        a, b = (ids.index(x) for x in e["lost"])
+        rest = [p for p in pairs if set(p) != {a, b}]
+        if laplacian_lambda2(n, rest) <= 1e-9:
+            assert not e["holds"], e
+            continue
+        assert e["holds"], e
+        # the continuous loop without the link, rebuilt independently: one zero mode (the
+        # uniform reference shift, Σ z conserved), every other one stable
+        ref.k2[a, b] = ref.k2[b, a] = ref.kp2[a, b] = ref.kp2[b, a] = 0.0
+        A, _, Bh, C = ref.system(y, np.zeros(n))
+        eig = np.linalg.eigvals(A + Bh @ C)
+        ref.k2, ref.kp2 = SharingReference(d).k2, SharingReference(d).kp2
+        near_zero = np.abs(eig) < 1e-7
+        assert near_zero.sum() == 1, np.sort_complex(eig)[-3:]
+        assert eig[~near_zero].real.max() < 0, eig[~near_zero].real.max()
+
+
+def test_one_network_the_primary_has_no_consensus_links(shipped):
+    d = shipped["design"]
+    assert d["distributed"]["links"] == []
+    assert not np.any(np.array(d["distributed"]["k"]))
+    assert d["settings"]["consensus"] is False
+    assert "sharing network:" in shipped["stderr"]
+
+
+def test_the_fmu_starts_shared_and_holds_the_band_at_0_9_tau_max(shipped):
+    d = shipped["design"]
+    sec, mg = d["secondary"], d["microgrid"]
+    delay = sec["delay"]
+    assert delay["holds"] and delay["tau_max_s"] >= 0.05, delay  # issue 20: ≥ 50 ms on paper-4dg soft
+    md = read_model_description(str(shipped["fmu"]))
+    start = {v.name: v.start for v in md.modelVariables}
+    assert start["layers.secondary"] == "true"
+    dgs = [g["id"] for g in mg["dgs"]]
+    loads = [g["load"]["i"] for g in mg["dgs"]]
+    names = [f"{g}.load.I" for g in dgs]
+    signal = np.array(
+        [(0.0, *loads), (0.5, *loads), (0.5, *[x + 1.0 for x in loads]), (6.0, *[x + 1.0 for x in loads])],
+        dtype=[("time", np.float64)] + [(k, np.float64) for k in names])
+    res = simulate_fmu(str(shipped["fmu"]), fmi_type="CoSimulation", start_time=0.0, stop_time=6.0,
+                       step_size=1e-3, output_interval=1e-3, input=signal,
+                       start_values={"comm.period": delay["period_s"], "comm.delay": 0.9 * delay["tau_max_s"]},
+                       output=["I_pu_spread", *[f"{g}.V" for g in dgs]])
+    v = np.stack([res[f"{g}.V"] for g in dgs])
+    print(f"V in [{v.min():.3f}, {v.max():.3f}] V, spread at the end {res['I_pu_spread'][-1]:.2e}")
+    assert v.min() >= mg["v_min"] and v.max() <= mg["v_max"]
+    assert res["I_pu_spread"][-1] < 1e-3
