@@ -63,6 +63,7 @@ import envelope  # noqa: E402
 from fmusim import Event, Fmu, control_mode  # noqa: E402
 from fmusim import simulate as simulate_fmu  # noqa: E402
 import limits  # noqa: E402
+import sharing  # noqa: E402
 from design_inputs import base_loads, equilibrium_start, ids_of  # noqa: E402
 from phases import load_step_events, phase_metrics, phase_windows  # noqa: E402,F401  (also run.load_step_events, run.phase_metrics)
 
@@ -88,15 +89,17 @@ def dcmg(*args):
 
 
 def build(grid: str, mode: str, graph: str, out: pathlib.Path, extra=(), tag=None) -> tuple[pathlib.Path, dict]:
-    """`dcmg synthesize` (certificate reported, not required), `dcmg secondary` (chooses
-    and certifies the secondary layer's gains, writes the `secondary` block), `dcmg package`.
+    """`dcmg synthesize --secondary none` (the paper's controller, its consensus links
+    co-designed; certificate reported, not required), `dcmg secondary` (the sharing layer
+    and its network on top, the `secondary` block), `dcmg package`. The shipped default
+    (no primary consensus links) is the section of experiments/sharing.py.
     Returns (fmu path, design)."""
     tag = tag or f"{grid}-{mode}-{graph}"
     raw = out / f"{tag}.raw.json"
     design = out / f"{tag}.design.json"
     fmu = out / f"{tag}.fmu"
     dcmg("synthesize", ROOT / "examples" / f"{grid}.json", "--mode", mode, "--graph", graph, *extra,
-         "--allow-uncertified", "-o", raw)
+         "--allow-uncertified", "--secondary", "none", "-o", raw)
     dcmg("secondary", raw, "-o", design)
     raw.unlink()
     dcmg("package", design, "-o", fmu)
@@ -553,7 +556,7 @@ def summary_text(summary):
     """Key numbers up front."""
     lines = ["## Summary\n"]
     for grid, s in summary.items():
-        if grid in ("links", "envelope"):
+        if grid in ("links", "envelope", "sharing"):
             continue
         sec_end = max(r["spread_end"] for r in s["secondary"])
         pap_end = max(r["spread_end"] for r in s["paper"])
@@ -583,6 +586,18 @@ def summary_text(summary):
         pts = summary["links"]
         lines.append("- paper-4dg links sweep: " + "; ".join(
             f"{p['links']} links → mean abs(V−V_r) {p['v_err']:.3e} V, spread {p['spread']:.3e}" for p in pts))
+    for case, r in summary.get("sharing", {}).items():
+        if case in ("lost_link", "delay_sweep"):
+            continue
+        d, a = r["designed"], r["all"]
+        brk = lambda x: "stable to 400 ms" if x is None else f"breaks at {1e3 * x:.0f} ms"  # noqa: E731
+        lines.append(f"- {case}, shipped sharing network: {d['links']} links (all candidates: {a['links']}), settles in "
+                     f"{d['settling']:.2f} s ({a['settling']:.2f} s), certified τ_max {1e3 * d['tau_max']:.0f} ms, "
+                     f"simulated {brk(d['breaks'])} ({brk(a['breaks'])} with all candidates).")
+    if "lost_link" in summary.get("sharing", {}):
+        ll = summary["sharing"]["lost_link"]
+        lines.append(f"- lost links {', '.join('–'.join(x) for x in ll['lost'])} during a load step: per-unit spread "
+                     f"{ll['spread_end']:.1e} at the end.")
     return "\n".join(lines) + "\n\n"
 
 
@@ -645,6 +660,9 @@ def main():
     log("links vs performance")
     weights = [0.1, 0.01, 3e-3, 1e-3, 1e-4, 0.0] if not args.quick else [0.1, 0.0]
     summary["links"] = experiment_links(report, "paper-4dg", weights, out, t_end)
+    log("the sharing network")
+    text, summary["sharing"] = sharing.run_section(out, plt, DPI, report.relative, log, quick=args.quick)
+    report.add(text)
 
     for f in out.glob("*.fmu"):
         f.unlink()  # rebuilt on every run; the design files stay as the record
@@ -660,14 +678,14 @@ def main():
         "overshoot / undershoot = largest excursion above / below V_ri in %, per-unit spread = max − min of "
         "I_ti/I_rated,i. Numbers are as they came out; nothing was tuned to the result.\n\n"
         f"Run time: {time.time() - started:.0f} s.\n\n"
-        "**Secondary sharing layer.** `dcmg secondary` (designer/src/secondary.rs) chooses k, k_p on a grid "
-        "(k ∈ 10^-1…10^4, k_p ∈ {0} ∪ 10^-2…10^3, coarse to fine) by exact step responses of the LTI error system "
-        "with the layer on (equations::secondary_error_system, reduced by the conserved Σz mode): a pair must have "
-        "max Re λ ≤ −0.1 1/s at the corners of the design's certified load-envelope box (all of them up to 6 DGs) "
-        "and its nominal point, and the fastest settling of spread (10⁻⁴ pu) and voltages (1 mV) after three "
-        "current steps wins. The certificate covers the same box times a gain-scale interval: a D-scaled "
-        "robust-stability Riccati inequality for the norm-bounded uncertainty (loads and gain scale, time-varying), "
-        "which holds only if Cholesky factorisations of P and of −R(P) succeed (docs/derivation.md §7).\n\n"
+        "**Secondary sharing layer.** `dcmg secondary` (designer/src/sharing, docs/sharing.md) designs the "
+        "communication network with the layer: from the candidate links, a minimal graph without avoidable bridges, "
+        "links added by algebraic connectivity per cost until the loop is certified over the design's load box "
+        "(D-scaled Riccati inequality, Cholesky-checked), certified again with any one link lost, and the exchange "
+        "sampled every 10 ms is proved stable for every delay up to τ_max ≥ 10 ms (exact lifted model, jitter cells). "
+        "Its gains (k, k_p) are the smallest on a quarter-decade grid that settle the per-unit sharing within 1 s. "
+        "The sections per grid below run the paper's controller (consensus links co-designed) with that layer on "
+        "top; the section *The sharing network (designed)* runs the controller `dcmg synthesize` ships.\n\n"
         + summary_text(summary)
     )
     pathlib.Path(args.md).write_text(header + "\n".join(report.parts))

@@ -314,6 +314,7 @@ pub fn run(args: Args) -> Result<()> {
     };
     let mut design = synthesis::design(&microgrid, &settings, &mut progress)?;
     let mut refused_secondary = Vec::new();
+    let mut sharing_error = None;
     if args.secondary == SecondaryArg::Auto {
         let mut opts = dcmg_designer::sharing::Options::of(&design);
         opts.kind = match args.graph {
@@ -321,9 +322,17 @@ pub fn run(args: Args) -> Result<()> {
             GraphArg::Soft => dcmg_designer::sharing::network::GraphKind::Soft,
         };
         opts.soft_factor = args.soft_factor;
-        let block = dcmg_designer::sharing::design(&design, &opts, &mut progress)?;
-        refused_secondary = super::secondary::refusals(&block);
-        design.secondary = Some(block);
+        // a primary loop the layer cannot be designed on (e.g. an uncertified paper-mode
+        // design) still gets its design file; the reason is one of the refusals
+        match dcmg_designer::sharing::design(&design, &opts, &mut progress) {
+            Ok(block) => {
+                refused_secondary = super::secondary::refusals(&block);
+                design.secondary = Some(block);
+            }
+            Err(e) => sharing_error = Some(format!(
+                "the sharing layer could not be designed on this primary loop ({e}); the design has no `secondary` block"
+            )),
+        }
     }
     super::write_output(&args.output, &(design.to_json_pretty() + "\n"))?;
     eprint!("{}", summary(&design));
@@ -345,6 +354,7 @@ pub fn run(args: Args) -> Result<()> {
     if !args.allow_partial {
         refused.extend(refused_secondary);
     }
+    refused.extend(sharing_error);
     if !refused.is_empty() {
         eprintln!("warning: {}", refused.join("\n"));
         if !args.allow_uncertified {
