@@ -17,7 +17,10 @@ use dcmg_fmu::design::{Design, ScaleBox, ScaleBoxCertificate, SecondaryCertifica
 use nalgebra::DVector;
 use serde_json::{json, Value};
 
-/// The `secondary.certificate` block of a design without a `robust` block.
+/// The `secondary.certificate` block of a design without a `robust` block: the boxes of
+/// [`BOXES`] widest first; it holds only on the widest box's whole load scaling (with the
+/// gain scale of the first box that holds, else θ ≡ 1), a narrower one being recorded as
+/// `box` with `holds` false.
 pub fn scaling_certificate(
     d: &Design,
     fam: &Family,
@@ -35,6 +38,17 @@ pub fn scaling_certificate(
             break;
         }
     }
+    // the requirement is the whole load scaling of the widest box (the search's test,
+    // `search::certify_loop`); a narrower load range is recorded, not called holding
+    let full = BOXES[0].0;
+    if certified.as_ref().is_none_or(|c| c.load_scale != full) {
+        let c = certify_box(d, fam, chosen.k, chosen.k_p, full, (1.0, 1.0));
+        if c.holds {
+            certified = Some(c.clone());
+        }
+        boxes.push(c);
+    }
+    let whole = certified.as_ref().is_some_and(|c| c.load_scale == full);
     let (grid_max, grid_points) = eigenvalue_grid(d, fam, chosen.k, chosen.k_p);
     let box_block = |c: &BoxCertificate| ScaleBoxCertificate {
         load_scale: [c.load_scale.0, c.load_scale.1],
@@ -49,7 +63,7 @@ pub fn scaling_certificate(
     };
     SecondaryCertificate {
         method: Some("common quadratic Lyapunov matrix over the 4 vertices of a load-scale x gain-scale box (Clarabel LMI, Cholesky re-check), reduced by the conserved sum of z".into()),
-        holds: certified.is_some(),
+        holds: whole,
         certified_box: certified.as_ref().map(box_block),
         tried: boxes.iter().map(box_block).collect(),
         max_real_eig: Some(nominal),

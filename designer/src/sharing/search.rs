@@ -28,7 +28,10 @@
 //! on the graph can be, and more λ₂ per cost is the cheapest way to speed up sharing and
 //! to give every lost link a detour) and test again. The first network that passes is the
 //! design; if none does, the one that failed least (fewest failed tests, then cheapest) is
-//! returned with its failures stated. The gains are chosen anew for each network.
+//! returned with its failures stated, evaluated in full. The gains are chosen anew for each
+//! network. The N−1 certificates, the costliest test, come last and stop at the first
+//! failure (a failing network is not worth its remaining certificates; the ones not
+//! evaluated count as one failed test in the ranking).
 
 use super::envelope::{certify_envelope, EnvelopeCertificate};
 use super::exchange::{band_check, certify_delays, prove_schur, Band, DelayCover, Flow, Lifted};
@@ -131,6 +134,9 @@ pub struct Evaluation {
     pub delays: Vec<DelayCover>,
     /// The voltages after a load step within rating, exchange at (delay_s, delay_s).
     pub band: Option<Band>,
+    /// Lost links whose certificates were not computed: a quick evaluation
+    /// ([`evaluate`] with `full` false) stops at the first failed test.
+    pub losses_skipped: usize,
 }
 
 impl Evaluation {
@@ -153,6 +159,12 @@ impl Evaluation {
                 if !l.unprotectable && !l.holds() {
                     out.push(format!("not certified without link {}", l.link));
                 }
+            }
+            if self.losses_skipped > 0 {
+                out.push(format!(
+                    "N-1: {} lost link(s) not evaluated after a failed test",
+                    self.losses_skipped
+                ));
             }
         }
         for c in &self.delays {
@@ -305,8 +317,15 @@ pub fn delay_cover(
     }
 }
 
+/// Lost links per batch of a quick evaluation (two per core on this 2-core target; the
+/// batch is proved in parallel, and the evaluation stops after a batch with a failure).
+const LOSS_BATCH: usize = 4;
+
 /// Evaluate one network (module documentation); `bridges` are the candidates' bridges as
-/// (i, j) pairs.
+/// (i, j) pairs. The N−1 certificates, the costliest test (one loop certificate and two
+/// delay proofs per link), come last. With `full` false they are skipped when an earlier
+/// test failed and stop after the first batch with a failed loss ([`Evaluation::losses_skipped`]
+/// counts the rest): a network that passes is always evaluated in full.
 pub fn evaluate(
     d: &Design,
     loads: &Loads,
@@ -314,6 +333,7 @@ pub fn evaluate(
     req: &Requirements,
     bridges: &[(usize, usize)],
     aspire: bool,
+    full: bool,
 ) -> Evaluation {
     let fam = Family::new(d, &net.adjacency(), &nominal_loads(d, loads));
     let screen = |k: f64, k_p: f64| sampled_screen(d, net, loads, k, k_p, req.delay_s, aspire);
@@ -326,6 +346,7 @@ pub fn evaluate(
             losses: Vec::new(),
             delays: Vec::new(),
             band: None,
+            losses_skipped: 0,
         };
     };
     let (k, k_p) = (c.candidate.k, c.candidate.k_p);
@@ -335,42 +356,61 @@ pub fn evaluate(
         .map(|g| delay_cover(d, net, g, k, k_p, req.delay_s, req.delay_s))
         .collect();
     let nominal = nominal_loads(d, loads);
-    let losses = if req.n_minus_1 {
-        let idx: Vec<usize> = (0..net.len()).collect();
-        crate::par::map(&idx, |&kk| {
-            let rest = net.without(kk);
-            let l = net.links()[kk];
-            let unprotectable = bridges.contains(&(l.i, l.j));
-            if !rest.connected() {
-                return Loss {
-                    link: kk,
-                    connected: false,
-                    unprotectable,
-                    certificate: None,
-                    delay: None,
-                };
-            }
-            let fam = Family::new(d, &rest.adjacency(), &nominal);
-            let cert = certify_loop(d, &fam, loads, k, k_p);
-            let delay = cert
-                .holds()
-                .then(|| delay_points(d, &rest, &nominal, k, k_p, req.delay_s));
-            Loss {
+    let band = band_of(d, net, &nominal, k, k_p, req.delay_s);
+    let earlier_pass = c.meets_target
+        && certificate.as_ref().is_some_and(|c| c.holds())
+        && delays.iter().all(|c| c.stopped.is_none())
+        && band.as_ref().is_some_and(|b| b.in_band);
+    let loss = |kk: &usize| {
+        let kk = *kk;
+        let rest = net.without(kk);
+        let l = net.links()[kk];
+        let unprotectable = bridges.contains(&(l.i, l.j));
+        if !rest.connected() {
+            return Loss {
                 link: kk,
-                connected: true,
+                connected: false,
                 unprotectable,
-                certificate: Some(cert),
-                delay,
-            }
-        })
+                certificate: None,
+                delay: None,
+            };
+        }
+        let fam = Family::new(d, &rest.adjacency(), &nominal);
+        let cert = certify_loop(d, &fam, loads, k, k_p);
+        let delay = cert
+            .holds()
+            .then(|| delay_points(d, &rest, &nominal, k, k_p, req.delay_s));
+        Loss {
+            link: kk,
+            connected: true,
+            unprotectable,
+            certificate: Some(cert),
+            delay,
+        }
+    };
+    let idx: Vec<usize> = if req.n_minus_1 {
+        (0..net.len()).collect()
     } else {
         Vec::new()
     };
-    let band = band_of(d, net, &nominal, k, k_p, req.delay_s);
+    let mut losses = Vec::new();
+    if full {
+        losses = crate::par::map(&idx, loss);
+    } else if earlier_pass {
+        for batch in idx.chunks(LOSS_BATCH) {
+            let part = crate::par::map(batch, loss);
+            let failed = part.iter().any(|l| !l.unprotectable && !l.holds());
+            losses.extend(part);
+            if failed {
+                break;
+            }
+        }
+    }
     Evaluation {
         network: net.clone(),
         choice,
         certificate,
+        losses_skipped: idx.len() - losses.len(),
         losses,
         delays,
         band,
@@ -408,7 +448,7 @@ pub fn search(
     // at most this many links for the aspiration (module documentation)
     let aspire_links = (1.5 * candidates.n_nodes() as f64).floor() as usize;
     let mut tried = Vec::new();
-    let mut best: Option<(usize, Evaluation)> = None;
+    let mut best: Option<(usize, bool, Evaluation)> = None;
     for aspire in [true, false] {
         let mut net = first.clone();
         loop {
@@ -416,7 +456,7 @@ pub fn search(
                 break;
             }
             let start = std::time::Instant::now();
-            let eval = evaluate(d, loads, &net, req, &bridges, aspire);
+            let eval = evaluate(d, loads, &net, req, &bridges, aspire, false);
             let fails = eval.failures(req);
             progress(&format!(
                 "{} links, cost {:.3}{}: {}{} ({:.1} s)",
@@ -442,16 +482,16 @@ pub fn search(
                 start.elapsed().as_secs_f64()
             ));
             tried.push((net.len(), net.cost(), fails.len()));
-            let better = best.as_ref().is_none_or(|(f, b)| {
+            let better = best.as_ref().is_none_or(|(f, _, b)| {
                 fails.len() < *f || (fails.len() == *f && net.cost() < b.network.cost())
             });
             let passed = fails.is_empty();
             if better {
-                best = Some((fails.len(), eval));
+                best = Some((fails.len(), aspire, eval));
             }
             if passed {
                 return SearchResult {
-                    chosen: best.expect("just set").1,
+                    chosen: best.expect("just set").2,
                     tried,
                     bridges,
                 };
@@ -473,8 +513,15 @@ pub fn search(
             net = net.with_link(l);
         }
     }
+    // no network passed: the least-failing one, evaluated in full for its record
+    let (_, aspire, quick) = best.expect("at least one network evaluated");
+    let chosen = if quick.losses_skipped > 0 {
+        evaluate(d, loads, &quick.network, req, &bridges, aspire, true)
+    } else {
+        quick
+    };
     SearchResult {
-        chosen: best.expect("at least one network evaluated").1,
+        chosen,
         tried,
         bridges,
     }
