@@ -11,16 +11,16 @@ use super::family::{abscissa, corner_points, primary_abscissa, Family};
 use super::gains::Candidate;
 use super::network::Network;
 use super::search::{LoopCertificate, Loss, Requirements};
-use super::vertex::{certify_box, eigenvalue_grid, BoxCertificate, BOXES};
+use super::vertex::{certify_box, eigenvalue_grid, BoxCertificate, BOXES, NOMINAL};
 use crate::robust::LoadBox;
 use dcmg_fmu::design::{Design, ScaleBox, ScaleBoxCertificate, SecondaryCertificate};
 use nalgebra::DVector;
 use serde_json::{json, Value};
 
 /// The `secondary.certificate` block of a design without a `robust` block: the boxes of
-/// [`BOXES`] widest first; it holds only on the widest box's whole load scaling (with the
-/// gain scale of the first box that holds, else θ ≡ 1), a narrower one being recorded as
-/// `box` with `holds` false.
+/// [`BOXES`] widest first, then the nominal point alone ([`NOMINAL`], the requirement: the
+/// primary loop of such a design is certified for its nominal loads only); `box` is the
+/// first that holds.
 pub fn scaling_certificate(
     d: &Design,
     fam: &Family,
@@ -38,17 +38,17 @@ pub fn scaling_certificate(
             break;
         }
     }
-    // the requirement is the whole load scaling of the widest box (the search's test,
-    // `search::certify_loop`); a narrower load range is recorded, not called holding
-    let full = BOXES[0].0;
-    if certified.as_ref().is_none_or(|c| c.load_scale != full) {
-        let c = certify_box(d, fam, chosen.k, chosen.k_p, full, (1.0, 1.0));
+    // the requirement is the nominal point (the search's test, `search::certify_loop`);
+    // the widest box that holds is recorded beyond it
+    if certified.is_none() {
+        let (ls, gs) = NOMINAL;
+        let c = certify_box(d, fam, chosen.k, chosen.k_p, ls, gs);
         if c.holds {
             certified = Some(c.clone());
         }
         boxes.push(c);
     }
-    let whole = certified.as_ref().is_some_and(|c| c.load_scale == full);
+    let whole = certified.is_some();
     let (grid_max, grid_points) = eigenvalue_grid(d, fam, chosen.k, chosen.k_p);
     let box_block = |c: &BoxCertificate| ScaleBoxCertificate {
         load_scale: [c.load_scale.0, c.load_scale.1],

@@ -88,14 +88,10 @@ pub fn certify_loop(d: &Design, fam: &Family, loads: &Loads, k: f64, k_p: f64) -
         Loads::Envelope(b, _) => {
             LoopCertificate::Envelope(certify_envelope(fam, b, 1.0, k, k_p, (1.0, 1.0)))
         }
-        Loads::Scaling => LoopCertificate::Scaling(certify_box(
-            d,
-            fam,
-            k,
-            k_p,
-            super::vertex::BOXES[0].0,
-            (1.0, 1.0),
-        )),
+        Loads::Scaling => {
+            let (ls, gs) = super::vertex::NOMINAL;
+            LoopCertificate::Scaling(certify_box(d, fam, k, k_p, ls, gs))
+        }
     }
 }
 

@@ -34,6 +34,10 @@ use crate::lmi::{Lmi, MatExpr};
 use dcmg_fmu::design::Design;
 use nalgebra::{DMatrix, DVector};
 
+/// The nominal point alone: what a design without a `robust` block is certified for (its
+/// primary loop's certificate is about its nominal loads), the requirement of the search.
+pub const NOMINAL: ((f64, f64), (f64, f64)) = ((1.0, 1.0), (1.0, 1.0));
+
 /// Load-scale × gain-scale boxes tried by the load-scaling certificate, widest first:
 /// `((s₋, s₊), (θ₋, θ₊))`.
 pub const BOXES: [((f64, f64), (f64, f64)); 4] = [
