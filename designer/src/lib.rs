@@ -43,6 +43,7 @@ pub mod robust;
 
 pub mod equilibrium;
 pub mod lmi;
+pub mod saturation;
 pub mod tuning;
 
 pub mod synthesis;

@@ -22,7 +22,7 @@ pub use secondary::{
 };
 
 use crate::microgrid::{Microgrid, MicrogridError};
-pub use limits::{AntiWindup, AntiWindupMethod, Limits};
+pub use limits::{AntiWindup, AntiWindupMethod, Limits, Region, RegionKind};
 use nalgebra::DMatrix;
 use serde::{Deserialize, Serialize};
 use std::path::Path;

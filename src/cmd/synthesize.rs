@@ -196,6 +196,21 @@ fn summary(d: &Design) -> String {
             if r.holds { "HOLDS" } else { "does NOT hold" }
         ));
     }
+    if let Some(l) = &d.limits {
+        let r = l.region.as_ref();
+        let semi = |k: &str| {
+            r.and_then(|r| r.min_semi_axis.as_ref())
+                .and_then(|m| m.get(k))
+                .and_then(|v| v.as_f64())
+        };
+        s.push_str(&format!(
+            "  converter limits: overload factor {} x rating, voltage-error radius {} V, current-error radius {} A, certificate {}\n",
+            f(l.overload_factor),
+            f(semi("voltage_v")),
+            f(semi("current_a")),
+            if l.holds { "HOLDS" } else { "does NOT hold" }
+        ));
+    }
     s
 }
 
@@ -291,6 +306,13 @@ pub fn run(args: Args) -> Result<()> {
         mode,
     };
     let mut design = synthesis::design(&microgrid, &settings, &mut progress)?;
+    let t_limits = std::time::Instant::now();
+    design.limits = Some(dcmg_designer::saturation::design_block(&design));
+    progress(
+        "limits",
+        t_limits.elapsed().as_secs_f64(),
+        "the certificate with the converter limits",
+    );
     let mut refused_secondary = Vec::new();
     if args.secondary == SecondaryArg::Auto {
         let mut opts = dcmg_designer::sharing::Options::of(&design);

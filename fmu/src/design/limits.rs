@@ -67,12 +67,88 @@ pub struct Limits {
     pub anti_windup: Option<AntiWindup>,
     /// The certified region of the error state (the certificate's; not read by the FMU).
     #[serde(default, skip_serializing_if = "Option::is_none")]
-    pub region: Option<serde_json::Map<String, serde_json::Value>>,
-    /// The certified overload level, as a multiple of rating.
+    pub region: Option<Region>,
+    /// The certified overload level: the load, as a multiple of every DG's rating, to and
+    /// from which a step from the steady state returns to the equilibrium
+    /// (designer/src/saturation.rs, (C9)).
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub overload_factor: Option<f64>,
     #[serde(flatten)]
     pub extra: Extra,
+}
+
+/// The shape of a certified region.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+pub enum RegionKind {
+    /// `{x̃ : x̃ᵀ P x̃ ≤ 1}` in the error coordinates of docs/derivation.md §1.
+    #[serde(rename = "ellipsoid")]
+    Ellipsoid,
+}
+
+/// The `limits.region` block: the certified ellipsoid of the error state
+/// (designer/src/saturation.rs). Every number but `kind` is optional for readers; the
+/// designer writes all of them.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(try_from = "serde_json::Value")]
+pub struct Region {
+    pub kind: RegionKind,
+    /// P (n × n, rows; the error state's order: Ṽ_i (V), Ĩ_ti (A), ṽ_i (V·s) per DG, then
+    /// Ĩ_l (A) per line).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub p: Option<Vec<Vec<f64>>>,
+    /// Per state group (`voltage` V, `current` A, `integrator` V·s, `line_current` A): the
+    /// smallest semi-axis of the region's section with that group's subspace (every
+    /// other error 0), i.e. 1/√λmax(P_gg): every such error of 2-norm up to it is inside.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub min_semi_axis: Option<serde_json::Map<String, serde_json::Value>>,
+    /// Per state group: the largest |x̃_k| over the region, max_k √(P⁻¹)_kk (same units).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub extent: Option<serde_json::Map<String, serde_json::Value>>,
+    /// λmin(P) and λmin of −(the decrease LMI) (balanced coordinates), the multipliers' T.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub p_min_eig: Option<f64>,
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub lmi_min_eig: Option<f64>,
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub t_min: Option<f64>,
+    /// max_i √(h_i P⁻¹ h_iᵀ) / ū_i over the sector rows and the current rows (≤ 1: inside).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub inclusion_max: Option<f64>,
+    /// ū_i (V): the command deviation's certified half-range per DG.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub command_bound: Option<Vec<f64>>,
+    /// ī_i (A): the current deviation's certified half-range per DG.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub current_bound: Option<Vec<f64>>,
+    #[serde(flatten)]
+    pub extra: Extra,
+}
+
+impl Region {
+    /// Read a `region` block; `path` names it in messages.
+    pub fn from_value(value: serde_json::Value, path: &str) -> Result<Region, FieldError> {
+        let mut f = Fields::of(value, path)?;
+        Ok(Region {
+            kind: f.required("kind")?,
+            p: f.optional("p")?,
+            min_semi_axis: f.optional("min_semi_axis")?,
+            extent: f.optional("extent")?,
+            p_min_eig: f.optional("p_min_eig")?,
+            lmi_min_eig: f.optional("lmi_min_eig")?,
+            t_min: f.optional("t_min")?,
+            inclusion_max: f.optional("inclusion_max")?,
+            command_bound: f.optional("command_bound")?,
+            current_bound: f.optional("current_bound")?,
+            extra: f.map,
+        })
+    }
+}
+
+impl TryFrom<serde_json::Value> for Region {
+    type Error = FieldError;
+    fn try_from(value: serde_json::Value) -> Result<Self, FieldError> {
+        Region::from_value(value, "limits.region")
+    }
 }
 
 /// The anti-windup's structure (the FMU implements back-calculation only).
@@ -103,7 +179,7 @@ impl Limits {
             method: f.required("method")?,
             holds: f.required("holds")?,
             anti_windup: f.nested("anti_windup", AntiWindup::from_value)?,
-            region: f.optional("region")?,
+            region: f.nested("region", Region::from_value)?,
             overload_factor: f.optional("overload_factor")?,
             extra: f.map,
         })
@@ -179,7 +255,7 @@ mod tests {
             "method": "dead-zone sector condition (test)", "holds": true,
             "anti_windup": {"method": "back-calculation", "t_aw": [1e-3, 2e-3, 3e-3, 4e-3],
                             "note": "kept"},
-            "region": {"kind": "ellipsoid", "level": 2.5},
+            "region": {"kind": "ellipsoid", "p": [[2.0, 0.0], [0.0, 3.0]], "level": 2.5},
             "overload_factor": 1.4,
             "future_field": [1]
         })
@@ -225,7 +301,7 @@ mod tests {
     #[test]
     fn malformed_limits_blocks_are_refused_with_the_field_name() {
         type Edit = fn(&mut Value);
-        let cases: [(&str, Edit); 6] = [
+        let cases: [(&str, Edit); 7] = [
             ("limits.holds is missing", |b| {
                 b.as_object_mut().unwrap().remove("holds");
             }),
@@ -243,6 +319,9 @@ mod tests {
             }),
             ("limits.overload_factor has the wrong type", |b| {
                 b["overload_factor"] = json!("x")
+            }),
+            ("limits.region.kind has the wrong type", |b| {
+                b["region"]["kind"] = json!("box")
             }),
         ];
         for (want, edit) in cases {
