@@ -137,8 +137,9 @@ pub fn documentation(design: &Design, table: &VariableTable, guid: &str) -> Stri
        <code>&lt;DG&gt;.limit</code> = 0 at every DG, and for the plant data of the design file; the design's own \
        equilibrium is checked to lie within the limits (Theorem 1 refuses one that needs u_S &gt; v_in or \
        I_t &gt; i_max). While a limit binds (start-up from 0 V, overloads, short circuits) the model is a \
-       well-posed switched system, but no stability or performance bound of the design applies to it.</p>\n"
+       well-posed switched system, and only the certificate with the limits below applies to it.</p>\n"
         .to_string());
+    w(limits_certificate(design));
 
     w("<h2>Topology</h2>\n<table>\n<tr><th>DG</th><th>p_rated (W)</th><th>R_t (Ohm)</th><th>L_t (H)</th><th>C_t (F)</th>\
        <th>load R (Ohm)</th><th>load I (A)</th><th>load P (W)</th><th>v_in (V)</th><th>i_max (A)</th></tr>\n".to_string());
@@ -260,6 +261,38 @@ pub fn documentation(design: &Design, table: &VariableTable, guid: &str) -> Stri
 
 /// The section "Sharing network": the secondary layer's law and exchange, its links with
 /// their gains, and the network's certificates (N−1, delay) when the design has them.
+/// The certificate with the converter limits (the design's `limits` block,
+/// designer/src/saturation.rs): what it proves, in words and numbers.
+fn limits_certificate(design: &Design) -> String {
+    let Some(l) = &design.limits else {
+        return "<p><b>Certificate with the limits:</b> none in this design.</p>\n".to_string();
+    };
+    let num = |x: Option<f64>| x.map_or("-".to_string(), |v| format!("{v:.3}"));
+    let semi = |k: &str| {
+        l.region
+            .as_ref()
+            .and_then(|r| r.min_semi_axis.as_ref())
+            .and_then(|m| m.get(k))
+            .and_then(|v| v.as_f64())
+    };
+    format!(
+        "<p><b>Certificate with the limits</b> ({}): {}. Method: {}. From every error state in the certified \
+         ellipsoid x&#771;<sup>T</sup>Px&#771; &le; 1 (the design file's <code>limits.region.p</code>; it contains \
+         every voltage error of 2-norm up to {} V with the other errors 0, every converter-current error up to {} A) \
+         the limited loop returns to its equilibrium, voltage saturation binding or not, without reaching a current \
+         limit; a constant-current load step of every DG to {} &times; its rating from the steady state, and its \
+         release, return to the equilibrium. This covers the primary loop (<code>layers.secondary</code> off, \
+         <code>control.mode</code> 1) without disturbances at the design's loads; nothing is proved from states \
+         outside the region or once a current limit binds.</p>\n",
+        if l.holds { "holds" } else { "does NOT hold" },
+        if l.holds { "proved" } else { "not proved" },
+        esc(&l.method),
+        num(semi("voltage_v")),
+        num(semi("current_a")),
+        num(l.overload_factor),
+    )
+}
+
 fn sharing_network(design: &Design, table: &VariableTable) -> String {
     let mut h = String::from(
         "<h2>Sharing network</h2>\n<p>The secondary layer (<code>layers.secondary</code>) is a PI consensus on \
