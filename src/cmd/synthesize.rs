@@ -128,6 +128,11 @@ pub struct Args {
     /// The secondary sharing layer: designed with its network (`auto`) or left out.
     #[arg(long, value_enum, default_value_t = SecondaryArg::Auto)]
     secondary: SecondaryArg,
+    /// Certify the loop with the converter limits too (the design file's `limits` block:
+    /// generalised sector condition with the anti-windup, docs/derivation.md §6). Opt-in
+    /// for its cost: 17 s at 4 DGs, over 10 min at 10 DGs (measured on 2 loaded cores).
+    #[arg(long)]
+    limits_certificate: bool,
     /// Certified mode: the primary consensus term u_iG over its own links. With integral
     /// voltage control it cannot move the DC sharing (the secondary layer restores it), and
     /// its gains change the certified bounds by ~1e-4 on the paper's grids, so by default
@@ -211,6 +216,21 @@ fn summary(d: &Design) -> String {
             f(r.max_real_eig_checked),
             f(r.hinf_checked_max),
             if r.holds { "HOLDS" } else { "does NOT hold" }
+        ));
+    }
+    if let Some(l) = &d.limits {
+        let r = l.region.as_ref();
+        let semi = |k: &str| {
+            r.and_then(|r| r.min_semi_axis.as_ref())
+                .and_then(|m| m.get(k))
+                .and_then(|v| v.as_f64())
+        };
+        s.push_str(&format!(
+            "  converter limits: overload factor {} x rating, voltage-error radius {} V, current-error radius {} A, certificate {}\n",
+            f(l.overload_factor),
+            f(semi("voltage_v")),
+            f(semi("current_a")),
+            if l.holds { "HOLDS" } else { "does NOT hold" }
         ));
     }
     s
@@ -313,6 +333,15 @@ pub fn run(args: Args) -> Result<()> {
         mode,
     };
     let mut design = synthesis::design(&microgrid, &settings, &mut progress)?;
+    if args.limits_certificate {
+        let t_limits = std::time::Instant::now();
+        design.limits = Some(dcmg_designer::saturation::design_block(&design));
+        progress(
+            "limits",
+            t_limits.elapsed().as_secs_f64(),
+            "the certificate with the converter limits",
+        );
+    }
     let mut refused_secondary = Vec::new();
     let mut sharing_error = None;
     if args.secondary == SecondaryArg::Auto {
