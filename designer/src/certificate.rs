@@ -58,22 +58,116 @@ pub enum CertificateError {
     NonFinite,
 }
 
-/// The H∞ norm with the bracket the iteration proved.
+/// A bracket `[lower, upper]` of `sup_ω f(ω)` proved by [`level_set_iteration`]: the H∞
+/// norm ([`hinf_norm`]) or the robust bound `γ_env(D)` ([`crate::robust::robust_bound`]).
 #[derive(Debug, Clone, Copy, PartialEq)]
-pub struct HinfNorm {
-    /// Lower bound (a σ_max actually attained): the reported norm.
+pub struct LevelBracket {
+    /// Lower bound (a value f(ω) actually attained): the reported value.
     pub lower: f64,
-    /// Upper bound: H(upper) has no imaginary-axis eigenvalue.
+    /// Upper bound: the level-`upper` Hamiltonian has no confirmed imaginary-axis
+    /// eigenvalue (+∞ if the iteration did not converge).
     pub upper: f64,
     /// Frequency (rad/s) where the lower bound is attained.
     pub omega: f64,
     pub iterations: usize,
 }
 
-impl HinfNorm {
+impl LevelBracket {
     pub fn value(&self) -> f64 {
         self.lower
     }
+}
+
+/// The H∞ norm with the bracket the iteration proved.
+pub type HinfNorm = LevelBracket;
+
+/// Iterations of [`level_set_iteration`] before it gives up (upper = +∞).
+pub const LEVEL_SET_ITERATIONS: usize = 60;
+
+/// The Boyd–Balakrishnan–Kabamba level-set iteration for `sup_ω f(ω)` of a continuous
+/// frequency function f ≥ 0 that vanishes as ω → ∞ (σ_max(G(jω)) of [`hinf_norm`], the
+/// robust level γ*(ω) of [`crate::robust::robust_bound`]).
+///
+/// `value(ω)` is f(ω) (an `Err` aborts the iteration and is returned); `crossings(γ)` are
+/// the frequencies ω ≥ 0 where a level-γ Hamiltonian has an imaginary eigenvalue jω, i.e.
+/// where f(ω) = γ ([`imaginary_frequencies`]). From the largest f at `candidates`, each
+/// step takes γ = (1 + 2 tol) γ_lb; without a crossing, or without one that f confirms
+/// (f(ω) ≥ (1 − 10⁻⁶) γ, so that rounding-level real parts are not taken for crossings),
+/// `sup f ∈ [γ_lb, γ]` and it stops; otherwise the crossings jω_1 < … < jω_k bound the
+/// intervals where f ≥ γ, and γ_lb becomes the largest f at their midpoints and at the
+/// crossings themselves (at least γ: a confirmed crossing at γ proves sup f ≥ γ). Values at
+/// a set of frequencies are computed in parallel ([`crate::par::map`]).
+pub fn level_set_iteration<E: Send>(
+    candidates: &[f64],
+    value: impl Fn(f64) -> Result<f64, E> + Sync,
+    crossings: impl Fn(f64) -> Vec<f64>,
+    tol: f64,
+) -> Result<LevelBracket, E> {
+    let values_at = |ws: &[f64]| -> Result<Vec<f64>, E> {
+        crate::par::map(ws, |&w| value(w)).into_iter().collect()
+    };
+    let (mut lower, mut omega) = (0.0, 0.0);
+    for (&w, s) in candidates.iter().zip(values_at(candidates)?) {
+        if s > lower {
+            (lower, omega) = (s, w);
+        }
+    }
+    if lower == 0.0 {
+        return Ok(LevelBracket {
+            lower: 0.0,
+            upper: 0.0,
+            omega: 0.0,
+            iterations: 0,
+        });
+    }
+    let at_zero = value(0.0)?;
+    for it in 1..=LEVEL_SET_ITERATIONS {
+        let gamma = (1.0 + 2.0 * tol) * lower;
+        let mut ws = crossings(gamma);
+        ws.sort_by(|x, y| x.total_cmp(y));
+        let at_crossings = values_at(&ws)?;
+        if !at_crossings.iter().any(|&s| s >= (1.0 - 1e-6) * gamma) {
+            return Ok(LevelBracket {
+                lower,
+                upper: gamma,
+                omega,
+                iterations: it,
+            });
+        }
+        // the intervals between 0 and the crossings: their midpoints, then the crossings
+        let bounds: Vec<f64> = std::iter::once(0.0).chain(ws.iter().copied()).collect();
+        let mids: Vec<f64> = bounds.windows(2).map(|p| 0.5 * (p[0] + p[1])).collect();
+        let at_mids = values_at(&mids)?;
+        let mut best = (lower, omega);
+        let at_bounds = std::iter::once(&at_zero).chain(&at_crossings);
+        for (&w, &s) in mids
+            .iter()
+            .zip(&at_mids)
+            .chain(bounds.iter().zip(at_bounds))
+        {
+            if s > best.0 {
+                best = (s, w);
+            }
+        }
+        (lower, omega) = (best.0.max(gamma), best.1);
+    }
+    Ok(LevelBracket {
+        lower,
+        upper: f64::INFINITY,
+        omega,
+        iterations: LEVEL_SET_ITERATIONS,
+    })
+}
+
+/// The frequencies ω ≥ 0 of the (numerically) imaginary eigenvalues jω of a Hamiltonian
+/// matrix: `|Re z| ≤ 10⁻¹⁰ max(‖H‖_max, |z|)`.
+pub fn imaginary_frequencies(h: &DMatrix<f64>) -> Vec<f64> {
+    let hscale = h.amax();
+    eigenvalues(h)
+        .iter()
+        .filter(|z| z.im >= 0.0 && z.re.abs() <= 1e-10 * hscale.max(z.norm()))
+        .map(|z| z.im)
+        .collect()
 }
 
 /// Points of the log grid that seeds the H∞ iteration.
@@ -126,76 +220,16 @@ pub fn hinf_norm_with_eigenvalues(
         return Err(CertificateError::Unstable(re));
     }
     let response = Response::new(a, e, c);
-    let (mut lower, mut omega) = (0.0, 0.0);
-    let candidates = candidates_from_eigenvalues(eig);
-    let values = crate::par::map(&candidates, |&w| response.sigma_max(w));
-    for (&w, &s) in candidates.iter().zip(&values) {
-        if s > lower {
-            lower = s;
-            omega = w;
-        }
-    }
-    if lower == 0.0 {
-        return Ok(HinfNorm {
-            lower: 0.0,
-            upper: 0.0,
-            omega: 0.0,
-            iterations: 0,
-        });
-    }
     let eet = e * e.transpose();
     let ctc = c.transpose() * c;
-    for it in 1..=60 {
-        let gamma = (1.0 + 2.0 * tol) * lower;
-        let h = hamiltonian(a, &(&eet / (gamma * gamma)), &ctc);
-        let hscale = h.amax();
-        let mut ws: Vec<f64> = eigenvalues(&h)
-            .iter()
-            .filter(|z| z.im >= 0.0 && z.re.abs() <= 1e-10 * hscale.max(z.norm()))
-            .map(|z| z.im)
-            .collect();
-        // an imaginary eigenvalue jω means σ_i(G(jω)) = γ exactly: confirm it, so that
-        // rounding-level real parts are not mistaken for crossings
-        let confirmed = ws
-            .iter()
-            .any(|&w| response.sigma_max(w) >= (1.0 - 1e-6) * gamma);
-        if ws.is_empty() || !confirmed {
-            return Ok(HinfNorm {
-                lower,
-                upper: gamma,
-                omega,
-                iterations: it,
-            });
-        }
-        ws.push(0.0);
-        ws.sort_by(|x, y| x.total_cmp(y));
-        let mut best = (lower, omega);
-        for pair in ws.windows(2) {
-            let m = 0.5 * (pair[0] + pair[1]);
-            let s = response.sigma_max(m);
-            if s > best.0 {
-                best = (s, m);
-            }
-        }
-        for &w in &ws {
-            let s = response.sigma_max(w);
-            if s > best.0 {
-                best = (s, w);
-            }
-        }
-        if best.0 < gamma {
-            // a confirmed crossing at γ: the norm is at least γ
-            best.0 = gamma;
-        }
-        lower = best.0;
-        omega = best.1;
-    }
-    Ok(HinfNorm {
-        lower,
-        upper: f64::INFINITY,
-        omega,
-        iterations: 60,
-    })
+    let crossings =
+        |gamma: f64| imaginary_frequencies(&hamiltonian(a, &(&eet / (gamma * gamma)), &ctc));
+    level_set_iteration(
+        &candidates_from_eigenvalues(eig),
+        |w| Ok(response.sigma_max(w)),
+        crossings,
+        tol,
+    )
 }
 
 /// A bounded-real (L2-gain) certificate.

@@ -339,17 +339,9 @@ pub enum RobustError {
     NoConvergence,
 }
 
-/// The bound `γ_env(D) = sup_ω γ*(ω)` with the bracket the iteration proved.
-#[derive(Debug, Clone, Copy, PartialEq)]
-pub struct RobustBound {
-    /// The largest γ* attained at a frequency (a lower bound of γ_env(D)).
-    pub lower: f64,
-    /// σ_max(Σ_γ(jω)) < 1 at every ω for γ = `upper`.
-    pub upper: f64,
-    /// The frequency (rad/s) where `lower` is attained.
-    pub omega: f64,
-    pub iterations: usize,
-}
+/// The bound `γ_env(D) = sup_ω γ*(ω)` with the bracket the iteration proved (`lower` the
+/// largest γ* attained, at `omega`; σ_max(Σ_γ(jω)) < 1 at every ω for γ = `upper`).
+pub type RobustBound = certificate::LevelBracket;
 
 /// The level at one frequency through the reduced frequency response; `Err(ω)` if robust
 /// stability fails there.
@@ -383,58 +375,21 @@ pub fn robust_bound(
         return Err(RobustError::Unstable(re));
     }
     let response = Response::new(a, e, cv);
-    let candidates = certificate::candidates_from_eigenvalues(eig);
-    let values = crate::par::map(&candidates, |&w| level_at(&response, r, d, w));
-    let (mut lower, mut omega) = (0.0, 0.0);
-    for (&w, v) in candidates.iter().zip(&values) {
-        match *v {
-            Ok(s) if s > lower => (lower, omega) = (s, w),
-            Ok(_) => {}
-            Err(w) => return Err(RobustError::NotRobustlyStable { omega: w }),
-        }
-    }
-    for it in 1..=60 {
-        let gamma = (1.0 + 2.0 * tol) * lower.max(f64::MIN_POSITIVE);
+    let crossings = |gamma: f64| {
         let (bb, cc) = augmented_grams(e, cv, r, d, gamma);
-        let h = hamiltonian(a, &bb, &cc);
-        let hscale = h.amax();
-        let mut ws: Vec<f64> = eigenvalues(&h)
-            .iter()
-            .filter(|z| z.im >= 0.0 && z.re.abs() <= 1e-10 * hscale.max(z.norm()))
-            .map(|z| z.im)
-            .collect();
-        // a crossing at jω means γ*(ω) ≥ γ: confirm it at the level itself
-        let mut confirmed = false;
-        for &w in &ws {
-            match level_at(&response, r, d, w) {
-                Ok(s) if s >= (1.0 - 1e-6) * gamma => confirmed = true,
-                Ok(_) => {}
-                Err(w) => return Err(RobustError::NotRobustlyStable { omega: w }),
-            }
-        }
-        if ws.is_empty() || !confirmed {
-            return Ok(RobustBound {
-                lower,
-                upper: gamma,
-                omega,
-                iterations: it,
-            });
-        }
-        ws.push(0.0);
-        ws.sort_by(|x, y| x.total_cmp(y));
-        let mut probes: Vec<f64> = ws.windows(2).map(|p| 0.5 * (p[0] + p[1])).collect();
-        probes.extend(&ws);
-        let mut best = (lower, omega);
-        for w in probes {
-            match level_at(&response, r, d, w) {
-                Ok(s) if s > best.0 => best = (s, w),
-                Ok(_) => {}
-                Err(w) => return Err(RobustError::NotRobustlyStable { omega: w }),
-            }
-        }
-        (lower, omega) = (best.0.max(gamma), best.1);
+        certificate::imaginary_frequencies(&hamiltonian(a, &bb, &cc))
+    };
+    let bound = certificate::level_set_iteration(
+        &certificate::candidates_from_eigenvalues(eig),
+        |w| level_at(&response, r, d, w).map_err(|omega| RobustError::NotRobustlyStable { omega }),
+        crossings,
+        tol,
+    )?;
+    if bound.upper.is_finite() {
+        Ok(bound)
+    } else {
+        Err(RobustError::NoConvergence)
     }
-    Err(RobustError::NoConvergence)
 }
 
 /// The certificate of the module documentation for one box and scaling.
