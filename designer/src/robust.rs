@@ -83,7 +83,7 @@
 use crate::certificate::{self, BoundedReal};
 use crate::freq::{self, Response};
 use crate::linalg::{
-    eigenvalues, hamiltonian, is_hurwitz, spectral_abscissa, top_generalised_gram, ComplexLu,
+    eigenvalues, hamiltonian, is_hurwitz, mul_c, spectral_abscissa, top_generalised_gram, ComplexLu,
 };
 use dcmg_fmu::Microgrid;
 use nalgebra::{Complex, DMatrix, DVector};
@@ -152,13 +152,42 @@ impl LoadBox {
 
     /// Corner `k` of the box (bit i of k set: DG i at g_hi).
     pub fn corner(&self, k: u64) -> DVector<f64> {
-        DVector::from_fn(self.len(), |i, _| {
-            if i < 64 && (k >> i) & 1 == 1 {
-                self.g_hi[i]
-            } else {
-                self.g_lo[i]
+        self.vertex(|i| i < 64 && (k >> i) & 1 == 1)
+    }
+
+    /// The corner with DG i at g_hi where `hi(i)`, else at g_lo (exactly those values).
+    pub fn vertex(&self, hi: impl Fn(usize) -> bool) -> DVector<f64> {
+        DVector::from_fn(
+            self.len(),
+            |i, _| {
+                if hi(i) {
+                    self.g_hi[i]
+                } else {
+                    self.g_lo[i]
+                }
+            },
+        )
+    }
+
+    /// Corners that put every pair of DGs at all four combinations of their bounds (a
+    /// covering array of strength 2): all DGs at g_lo, all at g_hi, and for each bit b of
+    /// the DG index (b < ⌈log₂ N⌉) the corner with DG i at g_hi iff bit b of i is set, and
+    /// its complement; 2 + 2⌈log₂ N⌉ corners (all of them, without repeats, for N ≤ 2).
+    /// Any two DGs differ in some bit of their index, which gives (hi, lo) and its
+    /// complement (lo, hi); the uniform corners give (lo, lo) and (hi, hi).
+    pub fn pairwise_corners(&self) -> Vec<DVector<f64>> {
+        let n = self.len();
+        let mut points = vec![self.vertex(|_| false), self.vertex(|_| true)];
+        let bits = usize::BITS - n.saturating_sub(1).leading_zeros();
+        for b in 0..bits {
+            for set in [true, false] {
+                let p = self.vertex(|i| ((i >> b) & 1 == 1) == set);
+                if !points.contains(&p) {
+                    points.push(p);
+                }
             }
-        })
+        }
+        points
     }
 
     /// Both uniform corners (all g_lo, all g_hi), then `count` further distinct corners
@@ -170,12 +199,10 @@ impl LoadBox {
         rng: &mut crate::rng::SplitMix64,
     ) -> Vec<DVector<f64>> {
         let n = self.len();
-        let mut points = vec![self.point(&vec![0.0; n]), self.point(&vec![1.0; n])];
+        let mut points = vec![self.vertex(|_| false), self.vertex(|_| true)];
         while points.len() < count + 2 {
-            let t: Vec<f64> = (0..n)
-                .map(|_| if rng.unit() < 0.5 { 0.0 } else { 1.0 })
-                .collect();
-            let p = self.point(&t);
+            let hi: Vec<bool> = (0..n).map(|_| rng.unit() >= 0.5).collect();
+            let p = self.vertex(|i| hi[i]);
             if !points.contains(&p) {
                 points.push(p);
             }
@@ -189,6 +216,44 @@ impl LoadBox {
             self.g_lo[i] + t[i] * (self.g_hi[i] - self.g_lo[i])
         })
     }
+}
+
+/// The largest homothetic shrink `f ∈ [0, 1]` of `lbox` about its nominal point on which
+/// `holds(lbox.shrunk(f), f)` returns an outcome, and that outcome.
+///
+/// The whole box (f = 1) is tried first; then `guess` (a fraction in (0, 1) expected to
+/// hold, e.g. the one a search ran on; skipped if `None`), then `steps` bisection steps
+/// on the bracket `[lo, hi]` (lo the largest fraction that held so far, or 0; hi the
+/// smallest that failed): the result is within `2^-steps` of the bracket's width of the
+/// edge, *if* holding is monotone in f (it is for a certificate: a bound on a box holds
+/// on every box inside it; the test itself need not be monotone, the result is then one
+/// fraction that held). `None` if no fraction tried held. Every fraction tried is passed
+/// to `holds` once, in order; a caller that needs the failed attempts records them there.
+pub fn largest_certified_shrink<T>(
+    lbox: &LoadBox,
+    steps: usize,
+    guess: Option<f64>,
+    mut holds: impl FnMut(&LoadBox, f64) -> Option<T>,
+) -> Option<(f64, T)> {
+    if let Some(t) = holds(lbox, 1.0) {
+        return Some((1.0, t));
+    }
+    let (mut lo, mut hi) = (0.0, 1.0);
+    let mut best = None;
+    let mut try_at = |f: f64, lo: &mut f64, hi: &mut f64| match holds(&lbox.shrunk(f), f) {
+        Some(t) => {
+            *lo = f;
+            best = Some((f, t));
+        }
+        None => *hi = f,
+    };
+    if let Some(g) = guess.filter(|g| *g > 0.0 && *g < 1.0) {
+        try_at(g, &mut lo, &mut hi);
+    }
+    for _ in 0..steps {
+        try_at(0.5 * (lo + hi), &mut lo, &mut hi);
+    }
+    best
 }
 
 /// γ*(ω)² with what its gradient needs.
@@ -222,16 +287,11 @@ fn uncertain_columns(g: &DMatrix<C64>, r: &[f64]) -> DMatrix<C64> {
 /// (robust stability fails at this ω).
 pub fn level(g: &DMatrix<C64>, r: &[f64], d: &[f64], vector: bool) -> Option<Level> {
     let n = r.len();
-    let gp = uncertain_columns(g, r);
-    let mut m = DMatrix::<C64>::zeros(n, n);
+    // W⁻¹ − G_p D⁻¹ G_pᴴ with H = G_p D^{-1/2}
+    let h = DMatrix::from_fn(n, n, |p, i| g[(p, wv(i))] * (-r[i] / d[i].sqrt()));
+    let mut m = -mul_c(&h, &h.adjoint());
     for i in 0..n {
-        m[(i, i)] = C64::new(1.0 / (1.0 + d[i]), 0.0);
-    }
-    for i in 0..n {
-        for j in 0..n {
-            let y: C64 = (0..n).map(|k| gp[(i, k)] * gp[(j, k)].conj() / d[k]).sum();
-            m[(i, j)] -= y;
-        }
+        m[(i, i)] += C64::new(1.0 / (1.0 + d[i]), 0.0);
     }
     let (lambda, v) = top_generalised_gram(g, &m, vector)?;
     Some(Level {
@@ -491,9 +551,12 @@ pub struct PointChecks {
 /// they are the sampled peak of σ_max over [`frequencies_of`] (a lower bound of the norm).
 const EXACT_CHECK_STATES: usize = 250;
 
-/// Check `gains` at points of `lbox`: every corner when there are at most 2⁸, else random
-/// distinct corners (32 up to 20 DGs, 16 up to 50, 8 beyond) and the two uniform ones; plus
-/// half as many uniform interior points and the nominal point. `seed` fixes the draw.
+/// Check `gains` at points of `lbox`: every corner when there are at most 2⁸; else the
+/// pairwise covering set ([`LoadBox::pairwise_corners`]: both uniform corners, and every
+/// pair of DGs at all four combinations of their bounds) topped up with random distinct
+/// corners to 32 corners up to 20 DGs, 16 up to 50, 8 beyond (the covering set alone when
+/// it is larger); plus half as many uniform interior points (at most 32) and the nominal
+/// point. `seed` fixes the draw.
 pub fn check_points(
     microgrid: &Microgrid,
     gains: &dcmg_fmu::model::equations::Gains,
@@ -503,23 +566,31 @@ pub fn check_points(
     use dcmg_fmu::model::equations::{error_system_with_loads, voltage_output};
     let n = lbox.len();
     let mut rng = crate::rng::SplitMix64::new(seed ^ 0x5EED_B0C5);
-    let mut points: Vec<DVector<f64>> = Vec::new();
     let all_corners = n <= 8;
-    let corners = if all_corners {
-        1usize << n
-    } else if n <= 20 {
-        32
-    } else if n <= 50 {
-        16
+    let mut points: Vec<DVector<f64>> = if all_corners {
+        (0..1u64 << n).map(|k| lbox.corner(k)).collect()
     } else {
-        8
+        let target = if n <= 20 {
+            32
+        } else if n <= 50 {
+            16
+        } else {
+            8
+        };
+        let mut corners = lbox.pairwise_corners();
+        let pairwise = corners.len();
+        if pairwise < target {
+            for c in lbox.random_corners(target, &mut rng) {
+                if corners.len() < target && !corners.contains(&c) {
+                    corners.push(c);
+                }
+            }
+        }
+        corners
     };
-    if all_corners {
-        points.extend((0..corners as u64).map(|k| lbox.corner(k)));
-    } else {
-        points.extend(lbox.random_corners(corners, &mut rng));
-    }
-    for _ in 0..corners.div_ceil(2).min(32) {
+    let corners = points.len();
+    let interior = corners.div_ceil(2).min(32);
+    for _ in 0..interior {
         let t: Vec<f64> = (0..n).map(|_| rng.unit()).collect();
         points.push(lbox.point(&t));
     }
@@ -552,14 +623,12 @@ pub fn check_points(
         max_real_eig: max_re,
         hinf_max,
         method: format!(
-            "{} corners{}, {} uniform interior points and the nominal point; H-inf by {}",
-            corners.min(points.len()),
+            "{corners} corners{}, {interior} uniform interior points and the nominal point; H-inf by {}",
             if all_corners {
                 " (all)"
             } else {
-                " (random, with both uniform corners)"
+                " (every pair of DGs at all four combinations of bounds, then random)"
             },
-            corners.div_ceil(2).min(32),
             if exact {
                 "the Hamiltonian iteration"
             } else {
@@ -754,6 +823,92 @@ mod tests {
                 cert.gamma
             );
         }
+    }
+
+    /// Brute force over every pair of DGs and every combination of their bounds, for box
+    /// sizes 1–40: some corner of the set has it; every point is a corner; the count is
+    /// 2 + 2⌈log₂ N⌉ (N ≥ 3).
+    #[test]
+    fn pairwise_corners_cover_every_pair_of_bounds() {
+        for n in 1..=40usize {
+            let b = LoadBox {
+                g_lo: (0..n).map(|i| -(i as f64) - 1.0).collect(),
+                g_hi: (0..n).map(|i| i as f64 + 1.0).collect(),
+                g_nominal: vec![0.0; n],
+            };
+            let corners = b.pairwise_corners();
+            for c in &corners {
+                assert!((0..n).all(|i| c[i] == b.g_lo[i] || c[i] == b.g_hi[i]));
+            }
+            for i in 0..n {
+                for j in 0..n {
+                    for (hi_i, hi_j) in [(false, false), (false, true), (true, false), (true, true)]
+                    {
+                        if i == j && hi_i != hi_j {
+                            continue;
+                        }
+                        let at = |k: usize, hi: bool| if hi { b.g_hi[k] } else { b.g_lo[k] };
+                        assert!(
+                            corners
+                                .iter()
+                                .any(|c| c[i] == at(i, hi_i) && c[j] == at(j, hi_j)),
+                            "N = {n}: DG{i} {hi_i}, DG{j} {hi_j}"
+                        );
+                    }
+                }
+            }
+            if n >= 3 {
+                let bits = (n as f64).log2().ceil() as usize;
+                assert_eq!(corners.len(), 2 + 2 * bits, "N = {n}");
+            }
+        }
+    }
+
+    /// With a monotone test (holds iff f ≤ f*) the bisection ends within 2^-steps of f*
+    /// from below, tries the whole box first and the guess second, each once; the whole box
+    /// returns 1 at once and a test that never holds returns None.
+    #[test]
+    fn the_largest_shrink_brackets_the_edge() {
+        let b = LoadBox::of(&example("paper-4dg"));
+        for (edge, guess) in [
+            (0.3, None),
+            (0.77, Some(0.5)),
+            (0.05, Some(0.9)),
+            (0.999, Some(0.2)),
+        ] {
+            let mut tried = Vec::new();
+            let (f, g) = largest_certified_shrink(&b, 10, guess, |bx, f| {
+                tried.push(f);
+                assert_eq!(bx, &b.shrunk(f));
+                (f <= edge).then_some(2.0 * f)
+            })
+            .unwrap();
+            assert!(f <= edge && edge - f <= 1.0 / 1024.0, "{edge}: {f}");
+            assert_eq!(g, 2.0 * f);
+            assert_eq!(tried[0], 1.0);
+            if let Some(x) = guess {
+                assert_eq!(tried[1], x);
+            }
+            assert_eq!(tried.len(), 1 + guess.is_some() as usize + 10);
+            let mut sorted = tried.clone();
+            sorted.dedup();
+            assert_eq!(
+                sorted.len(),
+                tried.len(),
+                "a fraction tried twice: {tried:?}"
+            );
+        }
+        assert_eq!(
+            largest_certified_shrink(&b, 10, None, |_, _| Some(())),
+            Some((1.0, ()))
+        );
+        let mut count = 0;
+        assert!(largest_certified_shrink(&b, 6, Some(0.5), |_, _| {
+            count += 1;
+            None::<()>
+        })
+        .is_none());
+        assert_eq!(count, 8);
     }
 
     #[test]

@@ -3,6 +3,10 @@
 
 use super::objective::{evaluate_envelope, EnvelopeObjective};
 use super::start::Search;
+use crate::robust::{self, LoadBox};
+
+/// Bisection steps of the box growth (resolution 2⁻⁶ of the bracket).
+const GROWTH_STEPS: usize = 6;
 
 impl Search<'_> {
     /// The envelope objective on the requested box shrunk by `f`.
@@ -16,31 +20,23 @@ impl Search<'_> {
     }
 
     /// Continuation of an envelope search that runs on a shrink of the box: the largest
-    /// shrink `f` in (current, 1] (1 itself, else bisection, 6 steps) on which `theta` is
-    /// feasible, if it grows the box by at least 2 %; `None` when the box is whole or
-    /// cannot grow.
+    /// shrink `f` in (current, 1] (1 itself, else bisection, [`GROWTH_STEPS`] steps, by
+    /// [`robust::largest_certified_shrink`]) on which `theta` is feasible, if it grows the
+    /// box by at least 2 %; `None` when the box is whole or cannot grow.
     pub(super) fn growth(&self, theta: &[f64]) -> Option<f64> {
         let current = self.envelope.as_ref()?.fraction;
+        let requested = self.requested.as_ref()?;
         if current >= 1.0 {
             return None;
         }
-        let feasible_at = |f: f64| {
-            let env = self.objective_at(f).expect("an envelope search");
+        let feasible_at = |_: &LoadBox, f: f64| {
+            let env = self.objective_at(f)?;
             evaluate_envelope(self.microgrid, &self.structure, theta, &self.c, &env)
-                .is_some_and(|e| self.feasible(&e))
+                .filter(|e| self.feasible(e))
+                .map(|_| ())
         };
-        if feasible_at(1.0) {
-            return Some(1.0);
-        }
-        let (mut lo, mut hi) = (current, 1.0);
-        for _ in 0..6 {
-            let mid = 0.5 * (lo + hi);
-            if feasible_at(mid) {
-                lo = mid;
-            } else {
-                hi = mid;
-            }
-        }
-        (lo >= current * 1.02).then_some(lo)
+        let (f, ()) =
+            robust::largest_certified_shrink(requested, GROWTH_STEPS, Some(current), feasible_at)?;
+        (f >= current * 1.02).then_some(f)
     }
 }
