@@ -42,13 +42,24 @@
 //! whose s² coefficient contains no voltage gain: with kC = 0 any g < −R C/L (a
 //! constant-power load above R C V²/L, ≈ 25 W for Table I's values) makes it negative, and
 //! the loop is unstable for every (kP, kI). A virtual resistance −kC restores it. The start
-//! of the envelope search ([`envelope_start`]) is the common triple on the grid
-//! `kC ∈ {−1, −2, −4, −8}·Z₀` (Z₀ = mean √(L_t/C_t), the filters' characteristic
-//! impedance), `kP ∈ {−2, −8, −32, −128}`, `kI ∈ {−32, −128, −512, −2048, −8192}` that
-//! minimises the sampled robust bound γ_env (D = I, [`crate::robust`]) among the points whose
-//! nominal loop has a spectral radius within the bandwidth cap and a decay rate of at least
-//! half the best one among those (the voltage norm keeps falling as the gains grow, so the
-//! cap and the decay rate, not γ, bound the choice).
+//! of the envelope search ([`envelope_start`]) is the common triple on a grid of factor-2
+//! (kC) and factor-4 (kP, kI) steps that minimises the sampled robust bound γ_env (D = I,
+//! [`crate::robust`]) among the points whose nominal loop has a spectral radius within the
+//! bandwidth cap and a decay rate of at least half the best one among those (the voltage
+//! norm keeps falling as the gains grow, so the cap and the decay rate, not γ, bound the
+//! choice).
+//!
+//! The grid *grows* while the best point sits on its edge: it starts at
+//! `kC ∈ −{1, 2, 4, 8}·Z₀` (Z₀ = mean √(L_t/C_t), the filters' characteristic impedance),
+//! `kP ∈ −{2, 8, 32, 128}`, `kI ∈ −{32, 128, 512, 2048, 8192}`; whenever the chosen point
+//! has an extreme value of an axis, that axis gets one more value past it (and the new
+//! points are evaluated: their nominal loops, and the robust bound of those that pass the
+//! filters), until the choice is inside the grid on every axis. Points past the cap never
+//! win, so the cap stops the growth towards large gains; the axes are limited to
+//! `kC ∈ −Z₀·[2⁻⁴, 2⁶]`, `kP ∈ −[2⁻⁵, 2¹³]`, `kI ∈ −[2⁻¹, 2²¹]` 1/s. A fixed grid left the
+//! start on its edge (kI = −8192 1/s on paper-4dg, paper-10dg and every generated grid
+//! tried; on a 30-DG, 260-line grid it then held over 63 % of the envelope only, and the
+//! search never recovered).
 //!
 //! Uses: `linalg`, `par`, `freq`, `robust`. Used by: `synthesis::local`,
 //! `synthesis::certified` (and `freq`'s tests, for a stable closed loop).
@@ -180,12 +191,56 @@ pub struct EnvelopeStart {
     pub radius: f64,
     /// Sampled robust bound over the box with D = I.
     pub gamma_env: f64,
+    /// The best nominal decay rate among the grid points within the cap (1/s); points
+    /// slower than half of it are not considered.
+    pub best_decay: f64,
+    /// Grid points whose nominal loop was evaluated.
+    pub points: usize,
+    /// The grid searched in the end: the (most negative, least negative) values of kC (Ω),
+    /// kP (V/V) and kI (1/s).
+    pub grid: [(f64, f64); 3],
 }
 
-/// The grid of [`envelope_start`] in units of Z₀ (kC), V/V (kP) and 1/s (kI).
-const KC_PER_Z0: [f64; 4] = [-1.0, -2.0, -4.0, -8.0];
-const KP_START: [f64; 4] = [-2.0, -8.0, -32.0, -128.0];
-const KI_START: [f64; 5] = [-32.0, -128.0, -512.0, -2048.0, -8192.0];
+/// One axis of the start grid: the values `unit · step^k` for k ∈ `lo..=hi`, which may
+/// grow to `min..=max`.
+#[derive(Debug, Clone, Copy)]
+struct Axis {
+    unit: f64,
+    step: f64,
+    lo: i32,
+    hi: i32,
+    min: i32,
+    max: i32,
+}
+
+impl Axis {
+    fn value(&self, k: i32) -> f64 {
+        self.unit * self.step.powi(k)
+    }
+
+    /// (most negative, least negative) value.
+    fn range(&self) -> (f64, f64) {
+        (self.value(self.hi), self.value(self.lo))
+    }
+}
+
+/// The start grid, kC (in units of Z₀), kP (V/V) and kI (1/s): the initial values and the
+/// limits the grid may grow to (see the module documentation).
+fn start_axes(z0: f64) -> [Axis; 3] {
+    let axis = |unit: f64, step: f64, hi: i32, min: i32, max: i32| Axis {
+        unit,
+        step,
+        lo: 0,
+        hi,
+        min,
+        max,
+    };
+    [
+        axis(-z0, 2.0, 3, -4, 6),
+        axis(-2.0, 4.0, 3, -3, 6),
+        axis(-32.0, 4.0, 4, -3, 8),
+    ]
+}
 
 /// Common gains with the same value at every DG and no consensus.
 fn common(n: usize, kp: f64, ki: f64, kc: f64) -> Gains {
@@ -197,6 +252,15 @@ fn common(n: usize, kp: f64, ki: f64, kc: f64) -> Gains {
     }
 }
 
+/// What [`envelope_start`] knows of one grid point: the nominal loop's decay rate and
+/// spectral radius, and (once asked) the sampled robust bound (+∞ if not robustly stable).
+#[derive(Debug, Clone, Copy)]
+struct Point {
+    decay: f64,
+    radius: f64,
+    gamma: Option<f64>,
+}
+
 /// Choose the start of the envelope search by the rule of the module documentation;
 /// `max_radius` (rad/s) is the bandwidth cap. `None` if no grid point has a finite robust
 /// bound over `lbox` (the caller then shrinks the box).
@@ -205,6 +269,7 @@ pub fn envelope_start(
     lbox: &LoadBox,
     max_radius: f64,
 ) -> Option<EnvelopeStart> {
+    use std::collections::BTreeMap;
     let n = microgrid.n_dgs();
     let z0 = microgrid
         .dgs
@@ -212,65 +277,102 @@ pub fn envelope_start(
         .map(|d| (d.l_t / d.c_t).sqrt())
         .sum::<f64>()
         / n as f64;
-    let points: Vec<(f64, f64, f64)> = KC_PER_Z0
-        .iter()
-        .flat_map(|&c| {
-            KP_START
-                .iter()
-                .flat_map(move |&kp| KI_START.iter().map(move |&ki| (kp, ki, c * z0)))
-        })
-        .collect();
-    // nominal decay rate and spectral radius of every point
-    let nominal = crate::par::map(&points, |&(kp, ki, kc)| {
-        let eig = eigenvalues(&error_system(microgrid, &common(n, kp, ki, kc)).A);
-        let decay = -spectral_abscissa(eig.as_slice());
-        let radius = eig.iter().map(|z| z.norm()).fold(0.0, f64::max);
-        (decay, radius)
-    });
-    let within: Vec<usize> = (0..points.len())
-        .filter(|&k| nominal[k].1 <= max_radius && nominal[k].0 > 0.0)
-        .collect();
-    let best_decay = within.iter().map(|&k| nominal[k].0).fold(0.0, f64::max);
+    let mut axes = start_axes(z0);
+    // grid index (kC, kP, kI) -> gains (kP, kI, kC)
+    let gains_of = |axes: &[Axis; 3], k: [i32; 3]| {
+        (
+            axes[1].value(k[1]),
+            axes[2].value(k[2]),
+            axes[0].value(k[0]),
+        )
+    };
     let (centre, radius) = (lbox.centre(), lbox.radius());
     let c = voltage_output(microgrid);
-    let mut choice: Option<(f64, f64, EnvelopeStart)> = None;
-    for k in within {
-        let (decay, spectral_radius) = nominal[k];
-        if decay < 0.5 * best_decay {
-            continue;
-        }
-        let (kp, ki, kc) = points[k];
-        let sys = error_system_with_loads(microgrid, &centre, &common(n, kp, ki, kc));
-        let eig: Vec<_> = eigenvalues(&sys.A).iter().copied().collect();
-        if !is_hurwitz(spectral_abscissa(&eig)) {
-            continue;
-        }
-        let response = Response::new(&sys.A, &sys.E, &c);
-        let (gamma_env, _) =
-            sampled_level(&response, &radius, &vec![1.0; n], &frequencies_of(&eig));
-        if !gamma_env.is_finite() {
-            continue;
-        }
-        let effort = kp.abs() + ki.abs() / best_decay + kc.abs() / z0;
-        let better = choice.as_ref().is_none_or(|(g, e, _)| {
-            gamma_env < *g * (1.0 - 1e-9) || (gamma_env <= *g * (1.0 + 1e-9) && effort < *e)
+    let within = |p: &Point| p.radius <= max_radius && p.decay > 0.0;
+    let mut known: BTreeMap<[i32; 3], Point> = BTreeMap::new();
+    loop {
+        // the nominal decay rate and spectral radius of every grid point not yet known
+        let new: Vec<[i32; 3]> = (axes[0].lo..=axes[0].hi)
+            .flat_map(|a| {
+                (axes[1].lo..=axes[1].hi)
+                    .flat_map(move |b| (axes[2].lo..=axes[2].hi).map(move |c| [a, b, c]))
+            })
+            .filter(|k| !known.contains_key(k))
+            .collect();
+        let nominal = crate::par::map(&new, |&k| {
+            let (kp, ki, kc) = gains_of(&axes, k);
+            let eig = eigenvalues(&error_system(microgrid, &common(n, kp, ki, kc)).A);
+            let decay = -spectral_abscissa(eig.as_slice());
+            let radius = eig.iter().map(|z| z.norm()).fold(0.0, f64::max);
+            Point {
+                decay,
+                radius,
+                gamma: None,
+            }
         });
-        if better {
-            choice = Some((
+        known.extend(new.into_iter().zip(nominal));
+        let best_decay = known
+            .values()
+            .filter(|p| within(p))
+            .map(|p| p.decay)
+            .fold(0.0, f64::max);
+        // the sampled robust bound of every point fast enough (computed once per point)
+        let mut choice: Option<(f64, f64, [i32; 3])> = None;
+        for (k, p) in known.iter_mut() {
+            if !within(p) || p.decay < 0.5 * best_decay {
+                continue;
+            }
+            let (kp, ki, kc) = gains_of(&axes, *k);
+            let gamma_env = *p.gamma.get_or_insert_with(|| {
+                let sys = error_system_with_loads(microgrid, &centre, &common(n, kp, ki, kc));
+                let eig: Vec<_> = eigenvalues(&sys.A).iter().copied().collect();
+                if !is_hurwitz(spectral_abscissa(&eig)) {
+                    return f64::INFINITY;
+                }
+                let response = Response::new(&sys.A, &sys.E, &c);
+                sampled_level(&response, &radius, &vec![1.0; n], &frequencies_of(&eig)).0
+            });
+            if !gamma_env.is_finite() {
+                continue;
+            }
+            let effort = kp.abs() + ki.abs() / best_decay + kc.abs() / z0;
+            let better = choice.as_ref().is_none_or(|(g, e, _)| {
+                gamma_env < *g * (1.0 - 1e-9) || (gamma_env <= *g * (1.0 + 1e-9) && effort < *e)
+            });
+            if better {
+                choice = Some((gamma_env, effort, *k));
+            }
+        }
+        let (gamma_env, _, k) = choice?;
+        // the best point on an edge of the grid: grow the grid one step past that edge
+        // (a grown layer without a better point leaves the best inside, which ends it)
+        let mut grown = false;
+        for (axis, &ka) in axes.iter_mut().zip(&k) {
+            if ka == axis.lo && axis.lo > axis.min {
+                axis.lo -= 1;
+                grown = true;
+            }
+            if ka == axis.hi && axis.hi < axis.max {
+                axis.hi += 1;
+                grown = true;
+            }
+        }
+        if !grown {
+            let p = known[&k];
+            let (kp, ki, kc) = gains_of(&axes, k);
+            return Some(EnvelopeStart {
+                kp,
+                ki,
+                kc,
+                decay: p.decay,
+                radius: p.radius,
                 gamma_env,
-                effort,
-                EnvelopeStart {
-                    kp,
-                    ki,
-                    kc,
-                    decay,
-                    radius: spectral_radius,
-                    gamma_env,
-                },
-            ));
+                best_decay,
+                points: known.len(),
+                grid: [axes[0].range(), axes[1].range(), axes[2].range()],
+            });
         }
     }
-    choice.map(|c| c.2)
 }
 
 #[cfg(test)]
@@ -339,9 +441,37 @@ mod tests {
         assert!(decay_rate(&m, kp, ki) < 0.1 * c.decay);
     }
 
+    /// The corners a test of the whole box checks: all of them up to 6 DGs, else the
+    /// pairwise covering set (every pair of DGs at all four combinations of bounds) and 16
+    /// random ones; every DG is at both of its bounds in some corner.
+    fn test_corners(b: &LoadBox) -> Vec<nalgebra::DVector<f64>> {
+        let n = b.len();
+        let corners: Vec<_> = if n <= 6 {
+            (0..1u64 << n).map(|k| b.corner(k)).collect()
+        } else {
+            let mut rng = crate::rng::SplitMix64::new(7);
+            let mut c = b.pairwise_corners();
+            c.extend(b.random_corners(16, &mut rng));
+            c
+        };
+        for i in 0..n {
+            assert!(
+                corners.iter().any(|g| g[i] == b.g_lo[i]),
+                "DG{} at g_lo",
+                i + 1
+            );
+            assert!(
+                corners.iter().any(|g| g[i] == b.g_hi[i]),
+                "DG{} at g_hi",
+                i + 1
+            );
+        }
+        corners
+    }
+
     /// The envelope start is stable over the whole default envelope of the shipped grids
-    /// (every corner of the 4-DG box, an independent eigenvalue check), within the cap, and
-    /// its current feedback is a virtual resistance.
+    /// (at corners that vary every DG, an independent eigenvalue check), within the cap,
+    /// and its current feedback is a virtual resistance.
     #[test]
     fn the_envelope_start_holds_over_the_box() {
         for name in ["paper-4dg", "paper-10dg"] {
@@ -355,10 +485,61 @@ mod tests {
             );
             assert!(s.gamma_env.is_finite());
             let n = m.n_dgs();
-            let corners = if n <= 6 { 1u64 << n } else { 16 };
-            for k in 0..corners {
-                let a = error_system_with_loads(&m, &b.corner(k), &common(n, s.kp, s.ki, s.kc)).A;
+            for (k, g) in test_corners(&b).iter().enumerate() {
+                let a = error_system_with_loads(&m, g, &common(n, s.kp, s.ki, s.kc)).A;
                 assert!(max_real_eig(&a) < 0.0, "{name}: corner {k}");
+            }
+        }
+    }
+
+    /// The grown grid leaves the start at a local minimum of the rule: each grid neighbour
+    /// one step away along an axis (kC ×2, ×½; kP and kI ×4, ×¼), evaluated here from the
+    /// error system, is outside the cap, slower than half the best decay rate, or has a
+    /// sampled γ_env no lower; and the start is inside the grid it reports.
+    #[test]
+    fn the_envelope_start_is_not_on_an_edge() {
+        for name in ["paper-4dg", "paper-10dg"] {
+            let m = example(name);
+            let n = m.n_dgs();
+            let b = LoadBox::of(&m);
+            let cap = 2.0 * std::f64::consts::PI * 500.0;
+            let s = envelope_start(&m, &b, cap).expect("a start");
+            let [c, p, i] = s.grid;
+            for (v, (most, least)) in [(s.kc, c), (s.kp, p), (s.ki, i)] {
+                assert!(
+                    most < v && v < least,
+                    "{name}: {v} on the edge of {most}..{least}"
+                );
+            }
+            let cv = voltage_output(&m);
+            let gamma = |kp: f64, ki: f64, kc: f64| -> Option<f64> {
+                let gains = common(n, kp, ki, kc);
+                let eig = eigenvalues(&error_system(&m, &gains).A);
+                let radius = eig.iter().map(|z| z.norm()).fold(0.0, f64::max);
+                let decay = -spectral_abscissa(eig.as_slice());
+                if radius > cap || decay < 0.5 * s.best_decay {
+                    return None;
+                }
+                let sys = error_system_with_loads(&m, &b.centre(), &gains);
+                let eig: Vec<_> = eigenvalues(&sys.A).iter().copied().collect();
+                let r = Response::new(&sys.A, &sys.E, &cv);
+                Some(sampled_level(&r, &b.radius(), &vec![1.0; n], &frequencies_of(&eig)).0)
+            };
+            for (kp, ki, kc) in [
+                (s.kp, s.ki, 2.0 * s.kc),
+                (s.kp, s.ki, 0.5 * s.kc),
+                (4.0 * s.kp, s.ki, s.kc),
+                (0.25 * s.kp, s.ki, s.kc),
+                (s.kp, 4.0 * s.ki, s.kc),
+                (s.kp, 0.25 * s.ki, s.kc),
+            ] {
+                if let Some(g) = gamma(kp, ki, kc) {
+                    assert!(
+                        g >= s.gamma_env * (1.0 - 1e-9),
+                        "{name}: ({kp}, {ki}, {kc}) has {g} < {}",
+                        s.gamma_env
+                    );
+                }
             }
         }
     }

@@ -25,6 +25,14 @@ fn robust_block(e: &EnvelopeOutcome) -> Robust {
     let mut extra = Extra::new();
     extra.insert("g_nominal".into(), json!(e.requested.g_nominal));
     extra.insert("check_method".into(), json!(e.checks.method));
+    if e.fraction < 1.0 {
+        // the bound a shrunk box had to meet (MODERATE_FACTOR x the nominal gain) and why
+        // the whole box is not certified
+        extra.insert("moderate_gamma_cap".into(), num(e.gamma_cap));
+        if let Some(why) = &e.whole_box_failure {
+            extra.insert("whole_envelope".into(), json!(why));
+        }
+    }
     match &e.certificate {
         Ok(c) => {
             extra.insert(
@@ -82,12 +90,19 @@ pub fn certified_design(
     let objective = if envelope { "gamma_env" } else { "gamma_v" };
     progress(
         "local",
-        0.0,
+        r.start_seconds,
         &format!(
             "start: common {} with K = 0 ({objective} = {:.4}, decay rate {:.4} 1/s); {}",
             if envelope {
+                let grid = r.envelope_start.map_or(String::new(), |s| {
+                    let [c, p, i] = s.grid;
+                    format!(
+                        " (start grid of {} points: kC {:.3}..{:.3} Ohm, kP {}..{}, kI {}..{})",
+                        s.points, c.0, c.1, p.0, p.1, i.0, i.1
+                    )
+                });
                 format!(
-                    "(kP, kI, kC) = ({:.4}, {:.4}, {:.4} Ohm) over {:.1} % of the load envelope",
+                    "(kP, kI, kC) = ({:.4}, {:.4}, {:.4} Ohm) over {:.1} % of the load envelope{grid}",
                     r.start[0],
                     r.start[1],
                     r.start[2],
@@ -115,7 +130,7 @@ pub fn certified_design(
     };
     progress(
         "global",
-        r.search_seconds,
+        r.search_seconds - r.start_seconds,
         &format!(
             "structured H-inf search: {} iterations, {objective} {:.4} (start) -> {:.4}, {} links kept of {}",
             r.iterations,

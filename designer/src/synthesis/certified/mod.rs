@@ -18,8 +18,10 @@
 //! [`crate::tuning::envelope_start`] with D = I; if no grid point holds over the whole box,
 //! the search runs on the largest of the boxes shrunk by 1/2, 1/4, … about the nominal
 //! point that its start holds on. After the search, [`certify_envelope`] proves the bound
-//! on the requested box, or on the largest homothetic shrink of it that it can
-//! (`robust.fraction`), and checks it at corners and interior points.
+//! on the requested box, or else on the largest homothetic shrink of it on which the bound
+//! is *moderate*, γ_env ≤ [`verification::MODERATE_FACTOR`] · γ_v with γ_v the design's
+//! certified nominal gain (`robust.fraction`; the edge of certifiability itself comes with
+//! bounds of several hundred), and checks it at corners and interior points.
 //!
 //! The controller keeps the paper's structure: PI loops `u_iL = kP_i Ṽ_i + kI_i ṽ_i`
 //! (paper Eq. (10)) and consensus on per-unit currents
@@ -207,6 +209,10 @@ pub struct CertifiedResult {
     pub scaling: Vec<f64>,
     /// The common start gains (kP, kI, kC).
     pub start: [f64; 3],
+    /// Over an envelope: the start grid's choice and extent.
+    pub envelope_start: Option<crate::tuning::EnvelopeStart>,
+    /// Wall-clock seconds of the start (the envelope start's grid, γ₀, the references).
+    pub start_seconds: f64,
     /// Wall-clock seconds of the search and of the verification.
     pub search_seconds: f64,
     pub verify_seconds: f64,
@@ -280,9 +286,13 @@ impl CertifiedResult {
                     "envelope certificate: the Riccati check fails at gamma_env = {:.6} (lambda_min(P) = {:.3e}, lambda_min(-R(P)) = {:.3e})",
                     c.gamma, c.check.p_min_eig, c.check.lmi_min_eig
                 )),
-                Ok(_) if e.fraction < 1.0 => out.push(format!(
-                    "envelope certificate: holds on {:.1} % of the envelope only (the box shrunk about the nominal loads)",
-                    100.0 * e.fraction
+                Ok(c) if e.fraction < 1.0 => out.push(format!(
+                    "envelope certificate: holds on {:.1} % of the envelope only (the largest box shrunk about the nominal loads with a moderate bound, gamma_env = {:.6} <= {:.6} = {} x the nominal gain; the whole envelope: {})",
+                    100.0 * e.fraction,
+                    c.gamma,
+                    e.gamma_cap,
+                    verification::MODERATE_FACTOR,
+                    e.whole_box_failure.as_deref().unwrap_or("not certified")
                 )),
                 Ok(_) => {}
             }
@@ -301,6 +311,7 @@ pub fn synthesize(
 ) -> Result<CertifiedResult, DesignError> {
     let clock = Instant::now();
     let mut search = Search::start(microgrid, settings)?;
+    let start_seconds = clock.elapsed().as_secs_f64();
     let (mut theta, mut iterations) = search.restarts(settings);
     // an envelope search that started on a shrink of the box grows it while the gains it
     // reached hold on a larger one, and descends again there
@@ -325,8 +336,25 @@ pub fn synthesize(
         (None, None) => 1.0,
     };
     let verify_seconds = clock.elapsed().as_secs_f64() - search_seconds;
-    let envelope = (search.envelope.is_some() || search.fallback.is_some())
-        .then(|| certify_envelope(microgrid, &gains, &scaling, search_fraction, settings.seed));
+    let envelope = (search.envelope.is_some() || search.fallback.is_some()).then(|| {
+        // the moderate cap of a shrunk box: relative to the certified nominal gain
+        let gamma_v = verification
+            .performance
+            .as_ref()
+            .map_or(
+                f64::INFINITY,
+                |(h, c)| if c.holds { c.gamma } else { h.value() },
+            );
+        let cap = verification::MODERATE_FACTOR * gamma_v;
+        certify_envelope(
+            microgrid,
+            &gains,
+            &scaling,
+            search_fraction,
+            cap,
+            settings.seed,
+        )
+    });
     Ok(CertifiedResult {
         gains,
         verification,
@@ -347,6 +375,8 @@ pub fn synthesize(
             search.structure.ki0[0],
             search.structure.kc0[0],
         ],
+        envelope_start: search.envelope_start,
+        start_seconds,
         search_seconds,
         verify_seconds,
         envelope_seconds: clock.elapsed().as_secs_f64() - search_seconds - verify_seconds,

@@ -38,6 +38,8 @@ pub(super) struct Search<'a> {
     pub(super) all_cap: f64,
     /// The L1 weight λ.
     pub(super) lambda: f64,
+    /// Over an envelope: the start [`crate::tuning::envelope_start`] chose.
+    pub(super) envelope_start: Option<crate::tuning::EnvelopeStart>,
 }
 
 impl<'a> Search<'a> {
@@ -58,6 +60,7 @@ impl<'a> Search<'a> {
             Structure::new(microgrid, settings, gains, false)
         };
         let mut fallback = None;
+        let mut envelope_start = None;
         let (structure, envelope) = match settings.envelope {
             Envelope::None => (nominal(), None),
             Envelope::Auto => {
@@ -76,6 +79,7 @@ impl<'a> Search<'a> {
                 };
                 match start {
                     Some(start) => {
+                        envelope_start = Some(start);
                         let gains = (vec![start.kp; n], vec![start.ki; n], vec![start.kc; n]);
                         let env = EnvelopeObjective::new(
                             &requested.shrunk(fraction),
@@ -151,6 +155,7 @@ impl<'a> Search<'a> {
             all_cap,
             lambda,
             fallback,
+            envelope_start,
         })
     }
 }

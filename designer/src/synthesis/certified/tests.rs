@@ -69,18 +69,33 @@ fn at_conductance(m: &Microgrid, g: &DVector<f64>) -> Microgrid {
 }
 
 /// Over the whole requested envelope (certified fully): at the corners of the box (its
-/// extreme points; all of them up to 6 DGs, else the 64 that vary DGs 1–6) the closed loop
-/// is Hurwitz and a dense sweep of the voltage output stays below γ_env; the error
-/// system is rebuilt from the microgrid file, not from the robust module.
+/// extreme points; all of them up to 6 DGs, else the pairwise covering set of
+/// `LoadBox::pairwise_corners`, which puts every DG at both bounds against every other,
+/// and 8 random ones) the closed loop is Hurwitz and a dense sweep of the voltage output
+/// stays below γ_env; the error system is rebuilt from the microgrid file, not from the
+/// robust module.
 fn check_envelope(m: &Microgrid, r: &CertifiedResult, env: &EnvelopeOutcome) {
     assert!(env.holds_fully(), "{}: fraction {}", m.name, env.fraction);
     let gamma = env.certificate.as_ref().unwrap().gamma;
     let b = env.certified_box();
-    let n = m.n_dgs().min(6);
-    for k in 0..(1u64 << n) {
-        let mg = at_conductance(m, &b.corner(k));
+    let n = m.n_dgs();
+    let corners: Vec<DVector<f64>> = if n <= 6 {
+        (0..1u64 << n).map(|k| b.corner(k)).collect()
+    } else {
+        let mut rng = crate::rng::SplitMix64::new(3);
+        let mut c = b.pairwise_corners();
+        c.extend(b.random_corners(8, &mut rng));
+        c
+    };
+    for i in 0..n {
         assert!(
-            (mg.incremental_conductance() - b.corner(k)).amax() < 1e-9,
+            corners.iter().any(|g| g[i] == b.g_lo[i]) && corners.iter().any(|g| g[i] == b.g_hi[i])
+        );
+    }
+    for (k, g) in corners.iter().enumerate() {
+        let mg = at_conductance(m, g);
+        assert!(
+            (mg.incremental_conductance() - g).amax() < 1e-9,
             "the corner's loads reproduce its conductances"
         );
         let sys = error_system(&mg, &r.gains);

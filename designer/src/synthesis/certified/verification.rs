@@ -14,9 +14,15 @@ pub struct EnvelopeOutcome {
     /// Where it came from: `file` (the microgrid's `envelope` entries) or `default`.
     pub source: &'static str,
     /// The largest homothetic shrink of `requested` about the nominal point that is
-    /// certified (1 = all of it; 0 = none, then `certificate` is the nominal point's try).
+    /// certified (1 = all of it; else the largest shrink with a moderate bound; 0 = none).
     pub fraction: f64,
-    /// The certificate on `requested.shrunk(fraction)`, or why there is none.
+    /// The cap on the bound of a shrunk box (`MODERATE_FACTOR · γ_v`; +∞ if γ_v is not
+    /// known).
+    pub gamma_cap: f64,
+    /// Why the whole box is not certified (when `fraction < 1`).
+    pub whole_box_failure: Option<String>,
+    /// The certificate on `requested.shrunk(fraction)` (with fraction 0: the whole box's
+    /// failed try), or why there is none.
     pub certificate: Result<RobustCertificate, String>,
     /// The a-posteriori check at corners and interior points of the certified box.
     pub checks: robust::PointChecks,
@@ -45,16 +51,24 @@ pub(super) const ROBUST_TOL: f64 = 1e-7;
 /// Bisection steps of the largest certified shrink of the envelope (resolution 2⁻¹⁰).
 pub(super) const FRACTION_STEPS: usize = 10;
 
-/// The robust certificate of `gains` with scaling `d` on the box `lbox.shrunk(f)`, or why
-/// there is none.
+/// A shrink of the envelope counts as certified only with a *moderate* bound:
+/// `γ_env ≤ MODERATE_FACTOR · γ_v`, γ_v the certified voltage gain of the same gains at
+/// the nominal loads (the limit of the bound as the box shrinks onto the nominal point, see
+/// [`certify_envelope`]). Near the edge of certifiability the bound grows without limit
+/// (γ_env of several hundred where the sampled worst case over the box is below 10), and a
+/// larger box with such a bound says less than a smaller one with a bound near γ_v.
+/// Designs certified over the whole envelope have γ_env/γ_v ≈ 1.4–1.6 (paper-4dg,
+/// paper-10dg, 100 DGs); the whole box itself is accepted with any bound (it is what was
+/// asked for).
+pub const MODERATE_FACTOR: f64 = 4.0;
+
+/// The robust certificate of `gains` with scaling `d` on the box `b`, or why there is none.
 pub(super) fn certify_box(
     microgrid: &Microgrid,
     gains: &Gains,
     d: &[f64],
-    lbox: &LoadBox,
-    f: f64,
+    b: &LoadBox,
 ) -> Result<RobustCertificate, String> {
-    let b = lbox.shrunk(f);
     let sys = error_system_with_loads(microgrid, &b.centre(), gains);
     let eig: Vec<_> = eigenvalues(&sys.A).iter().copied().collect();
     let cv = voltage_output(microgrid);
@@ -64,15 +78,24 @@ pub(super) fn certify_box(
     Ok(robust::certify(&sys.A, &sys.E, &cv, &r, d, bound))
 }
 
-/// Prove the robust bound of `gains` (scaling `d`) on the requested envelope, or on the
-/// largest homothetic shrink of it about the nominal point that holds (bisection from the
-/// shrink `known` the search ran on, [`FRACTION_STEPS`] steps), then check it at corners and
-/// interior points ([`robust::check_points`]).
+/// Prove the robust bound of `gains` on the requested envelope, or on the largest
+/// homothetic shrink of it about the nominal point on which it holds with a moderate bound
+/// (`γ_env ≤ gamma_cap`, see [`MODERATE_FACTOR`]; [`robust::largest_certified_shrink`]:
+/// the whole box, then the shrink `known` the search ran on, then [`FRACTION_STEPS`]
+/// bisection steps), then check it at corners and interior points
+/// ([`robust::check_points`]).
+///
+/// The scaling: `d` is the search's, optimised on the box shrunk by `known`; on the box
+/// shrunk by f it is `d · f/known`. The uncertainty channel's terms of the Riccati
+/// inequality scale as `B_p D⁻¹ B_pᵀ ∝ f²/t` and `C_qᵀ D C_q ∝ t` under `r → f r`,
+/// `D → t D`, so `t ∝ f` keeps their balance, and the bound tends to the nominal gain γ_v
+/// as f → 0 (with a fixed D it would tend to `‖(I + D)^{1/2} G‖∞`).
 pub(super) fn certify_envelope(
     microgrid: &Microgrid,
     gains: &Gains,
     d: &[f64],
     known: f64,
+    gamma_cap: f64,
     seed: u64,
 ) -> EnvelopeOutcome {
     let requested = LoadBox::of(microgrid);
@@ -81,45 +104,38 @@ pub(super) fn certify_envelope(
     } else {
         "file"
     };
-    let holds = |f: f64| {
-        let c = certify_box(microgrid, gains, d, &requested, f);
-        let ok = c.as_ref().is_ok_and(|c| c.holds());
-        (ok, c)
+    let known = if known > 0.0 { known } else { 1.0 };
+    let mut whole = None;
+    let found =
+        robust::largest_certified_shrink(&requested, FRACTION_STEPS, Some(known), |b, f| {
+            let scaled: Vec<f64> = d.iter().map(|x| x * f / known).collect();
+            let c = certify_box(microgrid, gains, &scaled, b);
+            let moderate = f >= 1.0 || c.as_ref().is_ok_and(|c| c.gamma <= gamma_cap);
+            if f >= 1.0 {
+                whole = Some(c.clone());
+            }
+            c.ok().filter(|c| c.holds() && moderate)
+        });
+    let whole = whole.expect("the whole box is tried first");
+    let whole_box_failure = match &whole {
+        Ok(c) if c.holds() => None,
+        Ok(c) => Some(format!(
+            "the Riccati check fails at gamma_env = {:.6} (lambda_min(P) = {:.3e}, lambda_min(-R(P)) = {:.3e})",
+            c.gamma, c.check.p_min_eig, c.check.lmi_min_eig
+        )),
+        Err(why) => Some(why.clone()),
     };
-    let (mut fraction, mut certificate) = (1.0, holds(1.0).1);
-    if !certificate.as_ref().is_ok_and(|c| c.holds()) {
-        // bisection on [lo, hi]: lo holds (or is 0), hi does not
-        let (mut lo, mut hi) = (0.0, 1.0);
-        let mut best: Option<(f64, Result<RobustCertificate, String>)> = None;
-        if known < 1.0 {
-            let (ok, c) = holds(known);
-            if ok {
-                lo = known;
-                best = Some((known, c));
-            } else {
-                hi = known;
-            }
-        }
-        for _ in 0..FRACTION_STEPS {
-            let mid = 0.5 * (lo + hi);
-            let (ok, c) = holds(mid);
-            if ok {
-                lo = mid;
-                best = Some((mid, c));
-            } else {
-                hi = mid;
-            }
-        }
-        match best {
-            Some((f, c)) => (fraction, certificate) = (f, c),
-            None => fraction = 0.0,
-        }
-    }
+    let (fraction, certificate) = match found {
+        Some((f, c)) => (f, Ok(c)),
+        None => (0.0, whole),
+    };
     let checks = robust::check_points(microgrid, gains, &requested.shrunk(fraction), seed);
     EnvelopeOutcome {
         requested,
         source,
         fraction,
+        gamma_cap,
+        whole_box_failure,
         certificate,
         checks,
     }
