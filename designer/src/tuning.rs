@@ -56,7 +56,8 @@
 //! points are evaluated: their nominal loops, and the robust bound of those that pass the
 //! filters), until the choice is inside the grid on every axis. Points past the cap never
 //! win, so the cap stops the growth towards large gains; the axes are limited to
-//! `kC ∈ −Z₀·[2⁻⁴, 2⁶]`, `kP ∈ −[2⁻⁵, 2¹³]`, `kI ∈ −[2⁻¹, 2²¹]` 1/s. A fixed grid left the
+//! `kC ∈ −Z₀·[2⁻⁴, 2³]` (the virtual resistance stays within 8 Z₀, [`KC_LIMIT_PER_Z0`]),
+//! `kP ∈ −[2⁻⁵, 2¹³]`, `kI ∈ −[2⁻¹, 2²¹]` 1/s. A fixed grid left the
 //! start on its edge (kI = −8192 1/s on paper-4dg, paper-10dg and every generated grid
 //! tried; on a 30-DG, 260-line grid it then held over 63 % of the envelope only, and the
 //! search never recovered).
@@ -224,6 +225,12 @@ impl Axis {
     }
 }
 
+/// The largest virtual resistance of the start, |kC| ≤ 8 Z₀ (the filter damped with
+/// ζ = |kC|/(2 Z₀) ≤ 4; the initial grid's extreme). Past it the start's γ_env still falls
+/// on paper-10dg (−16 Z₀: 0.52 against 0.72), but the secondary layer's envelope
+/// certificate (`secondary`) then holds on 98.4 % of its box only.
+pub const KC_LIMIT_PER_Z0: f64 = 8.0;
+
 /// The start grid, kC (in units of Z₀), kP (V/V) and kI (1/s): the initial values and the
 /// limits the grid may grow to (see the module documentation).
 fn start_axes(z0: f64) -> [Axis; 3] {
@@ -236,7 +243,7 @@ fn start_axes(z0: f64) -> [Axis; 3] {
         max,
     };
     [
-        axis(-z0, 2.0, 3, -4, 6),
+        axis(-z0, 2.0, 3, -4, KC_LIMIT_PER_Z0.log2() as i32),
         axis(-2.0, 4.0, 3, -3, 6),
         axis(-32.0, 4.0, 4, -3, 8),
     ]
@@ -493,9 +500,10 @@ mod tests {
     }
 
     /// The grown grid leaves the start at a local minimum of the rule: each grid neighbour
-    /// one step away along an axis (kC ×2, ×½; kP and kI ×4, ×¼), evaluated here from the
-    /// error system, is outside the cap, slower than half the best decay rate, or has a
-    /// sampled γ_env no lower; and the start is inside the grid it reports.
+    /// one step away along an axis (kC ×2, ×½; kP and kI ×4, ×¼; kC not past its limit),
+    /// evaluated here from the error system, is outside the cap, slower than half the best
+    /// decay rate, or has a sampled γ_env no lower; and the start is inside the grid it
+    /// reports (or at the kC limit).
     #[test]
     fn the_envelope_start_is_not_on_an_edge() {
         for name in ["paper-4dg", "paper-10dg"] {
@@ -505,9 +513,12 @@ mod tests {
             let cap = 2.0 * std::f64::consts::PI * 500.0;
             let s = envelope_start(&m, &b, cap).expect("a start");
             let [c, p, i] = s.grid;
+            let z0 = m.dgs.iter().map(|d| (d.l_t / d.c_t).sqrt()).sum::<f64>() / n as f64;
+            let kc_limit = -KC_LIMIT_PER_Z0 * z0;
+            let at_limit = |v: f64| (v - kc_limit).abs() <= 1e-9 * kc_limit.abs();
             for (v, (most, least)) in [(s.kc, c), (s.kp, p), (s.ki, i)] {
                 assert!(
-                    most < v && v < least,
+                    (most < v || at_limit(v)) && v < least,
                     "{name}: {v} on the edge of {most}..{least}"
                 );
             }
@@ -533,6 +544,9 @@ mod tests {
                 (s.kp, 4.0 * s.ki, s.kc),
                 (s.kp, 0.25 * s.ki, s.kc),
             ] {
+                if kc < kc_limit * (1.0 + 1e-9) {
+                    continue;
+                }
                 if let Some(g) = gamma(kp, ki, kc) {
                     assert!(
                         g >= s.gamma_env * (1.0 - 1e-9),
