@@ -37,15 +37,16 @@
 //!    Both checks run on the state scaled by A's balancing diagonal (powers of two, an exact
 //!    similarity; [`bounded_real`]), where rounding in R(P) stays far below the margin.
 //! 4. **Decay-rate floor**: `max Re λ(A) ≤ −σ` is proved by the Lyapunov certificate of
-//!    `A + σI`: the same solver with `E = 0` gives `P` with `(A+σI)ᵀP + P(A+σI) = −I`,
-//!    then Cholesky of P and of `−((A+σI)ᵀP + P(A+σI))`.
+//!    `A + σI`: the Lyapunov solver ([`crate::linalg::lyapunov`], the sign iteration of the
+//!    Riccati solver with R = 0 on blocks of order n) gives `P` with
+//!    `(A+σI)ᵀP + P(A+σI) = −I`, then Cholesky of P and of `−((A+σI)ᵀP + P(A+σI))`.
 //!
 //! All of this is O(n³) dense linear algebra (n = 3N + L states).
 
 use crate::freq::{self, Response};
 use crate::linalg::{
-    self, balancing, eigenvalues, hamiltonian, is_positive_definite, max_real_eig, min_eig,
-    riccati, spectral_abscissa,
+    self, balancing, eigenvalues, hamiltonian, is_positive_definite, min_eig, riccati,
+    spectral_abscissa,
 };
 use nalgebra::{Complex, DMatrix};
 
@@ -267,6 +268,26 @@ pub struct BoundedReal {
     pub holds: bool,
 }
 
+/// The relative perturbations ε/‖Q̂‖ of [`bounded_real`], tried from the largest (the
+/// widest margin against rounding in R(P)).
+const EPSILONS: [f64; 4] = [1e-4, 1e-6, 1e-8, 1e-10];
+
+/// The largest share ε·κ of the perturbed inequality's unit budget that an ε may take at
+/// ω = 0 to be tried (see [`bounded_real`]): the smallest relative excess δ of a certified
+/// bound over the norm ([`DELTAS`]) leaves a budget of about 2δ = 2·10⁻⁴ to the ε-term.
+const EPSILON_BUDGET: f64 = 1e-4;
+
+/// `λmax(A⁻¹ R A⁻ᵀ)` for R ⪰ 0 (the squared norm at ω = 0 of `(sI − A)⁻¹ R^{1/2}`);
+/// `None` if A is singular.
+fn dc_input_gram(a: &DMatrix<f64>, r: &DMatrix<f64>) -> Option<f64> {
+    let x = linalg::solve(a, r)?;
+    let y = linalg::solve(a, &x.transpose())?;
+    let sym = (&y + y.transpose()) * 0.5;
+    linalg::symmetric_eigenvalues(&sym)?
+        .into_iter()
+        .reduce(f64::max)
+}
+
 /// Prove `AᵀP + PA + P R P + Q ≺ 0` for some `P ≻ 0`.
 ///
 /// The state is first scaled by the diagonal D of A's balancing (powers of two, so the
@@ -278,6 +299,15 @@ pub struct BoundedReal {
 /// ε/‖Q̂‖ ∈ {10⁻⁴, 10⁻⁶, 10⁻⁸, 10⁻¹⁰} tried in order; R̂(P̂) is recomputed and P̂, −R̂(P̂) are
 /// Cholesky-checked (λmin are those of the scaled matrices). The first passing ε gives the
 /// result; else the last one computed (`None` if the Riccati solver failed for every ε).
+///
+/// An ε is tried only if it can fit: the perturbed equation has a stabilising solution iff
+/// `‖(Q̂ + εI)^{1/2} (sI − Â)⁻¹ R̂^{1/2}‖∞ < 1`, and at ω = 0 the ε-term alone takes
+/// `ε κ`, κ = λmax(Â⁻¹ R̂ Â⁻ᵀ), of that unit budget, of which a bound γ = (1 + δ)‖G‖
+/// leaves about 2δ to it. So ε with `ε κ > 10⁻⁴` ([`EPSILON_BUDGET`]) are skipped (the
+/// smallest ε is always tried): on a 100-DG grid the voltage certificate's ε = 10⁻⁴‖Q̂‖
+/// has ε κ ≫ 1, and its Riccati solve (a matrix-sign iteration that cannot converge with
+/// eigenvalues on the imaginary axis) took six times as long as the one that holds. The
+/// filter only saves time: whatever is tried is still proved by Cholesky or refused.
 pub fn bounded_real(a: &DMatrix<f64>, r: &DMatrix<f64>, q: &DMatrix<f64>) -> Option<BoundedReal> {
     let d = balancing(a);
     let n = a.nrows();
@@ -286,8 +316,21 @@ pub fn bounded_real(a: &DMatrix<f64>, r: &DMatrix<f64>, q: &DMatrix<f64>) -> Opt
     let q = DMatrix::from_fn(n, n, |i, j| q[(i, j)] * (d[i] * d[j]));
     let (a, r, q) = (&a, &r, &q);
     let qscale = q.amax().max(1e-12);
+    // κ = λmax(Â⁻¹ R̂ Â⁻ᵀ): the ε-term's share at ω = 0 of the unit budget of the
+    // perturbed inequality (see below); +∞ filters nothing out if it cannot be computed
+    let kappa = dc_input_gram(a, r).unwrap_or(0.0);
     let mut last = None;
-    for &eps_rel in &[1e-4, 1e-6, 1e-8, 1e-10] {
+    let tried: Vec<f64> = EPSILONS
+        .iter()
+        .copied()
+        .filter(|&e| e * qscale * kappa <= EPSILON_BUDGET)
+        .collect();
+    let tried = if tried.is_empty() {
+        vec![EPSILONS[EPSILONS.len() - 1]]
+    } else {
+        tried
+    };
+    for eps_rel in tried {
         let eps = eps_rel * qscale;
         let perturbed = q + DMatrix::identity(n, n) * eps;
         let Some(p) = riccati(a, r, &perturbed) else {
@@ -363,7 +406,8 @@ pub struct DecayCertificate {
 }
 
 /// Prove `A + σI` Hurwitz with a Lyapunov matrix (Cholesky-checked), on the balanced
-/// `D⁻¹(A + σI)D` (an exact similarity; see [`bounded_real`]).
+/// `D⁻¹(A + σI)D` (an exact similarity; see [`bounded_real`]); P from
+/// [`crate::linalg::lyapunov`].
 pub fn certify_decay(a: &DMatrix<f64>, sigma: f64) -> DecayCertificate {
     let n = a.nrows();
     let shifted = linalg::balance(&(a + DMatrix::identity(n, n) * sigma));
@@ -373,10 +417,8 @@ pub fn certify_decay(a: &DMatrix<f64>, sigma: f64) -> DecayCertificate {
         lmi_min_eig: f64::NAN,
         holds: false,
     };
-    if max_real_eig(&shifted) >= 0.0 {
-        return fail;
-    }
-    let Some(p) = riccati(&shifted, &DMatrix::zeros(n, n), &DMatrix::identity(n, n)) else {
+    // the Lyapunov solver refuses a shifted matrix that is not Hurwitz
+    let Some(p) = linalg::lyapunov(&shifted, &DMatrix::identity(n, n)) else {
         return fail;
     };
     let neg = -(shifted.transpose() * &p + &p * &shifted);

@@ -26,7 +26,8 @@
 //!   `Z ← (c Z + (c Z)⁻¹)/2` with determinant scaling `c = |det Z|^(−1/n)` (first ten
 //!   steps) gives `S = sign(H)`, and `(S + I)[I; P] = 0`, i.e.
 //!   `[S₁₂; S₂₂ + I] P = −[S₁₁ + I; S₂₁]`, is solved by Householder-QR least squares.
-//!   With R = 0 it is the Lyapunov equation `AᵀP + PA + Q = 0`.
+//!   With R = 0 it is the Lyapunov equation `AᵀP + PA + Q = 0`, which [`lyapunov`] solves
+//!   by the same iteration on blocks of order n.
 //!
 //! nalgebra's own decompositions are unblocked; faer's are used for every operation whose
 //! cost grows with n³. Every function reports a failed factorisation (singular matrix,
@@ -160,6 +161,21 @@ pub fn inverse_and_log_det(a: &DMatrix<f64>) -> Option<(DMatrix<f64>, f64)> {
     }
     let inv = to_nalgebra(&lu.inverse());
     (finite(&inv) && log_det.is_finite()).then_some((inv, log_det))
+}
+
+/// `A⁻¹ B` for a real square A by LU with partial pivoting; `None` if A is singular or a
+/// result is not finite.
+pub fn solve(a: &DMatrix<f64>, b: &DMatrix<f64>) -> Option<DMatrix<f64>> {
+    if !(finite(a) && finite(b)) {
+        return None;
+    }
+    let lu = to_faer(a).partial_piv_lu();
+    let u = lu.U();
+    if (0..u.nrows()).any(|k| u[(k, k)] == 0.0) {
+        return None;
+    }
+    let x = to_nalgebra(&lu.solve(to_faer(b)));
+    finite(&x).then_some(x)
 }
 
 /// An LU factorisation (partial pivoting) of a complex square matrix.
@@ -450,6 +466,13 @@ pub fn hamiltonian(a: &DMatrix<f64>, r: &DMatrix<f64>, q: &DMatrix<f64>) -> DMat
     h
 }
 
+/// Iterations after which a matrix-sign iteration that has not come within 10⁻⁶ (relative
+/// step) of convergence is abandoned: with determinant scaling a matrix whose eigenvalues
+/// keep off the imaginary axis converges in 10–15 (a 1080-state Hamiltonian of a 100-DG
+/// grid: 13); one with imaginary-axis eigenvalues (an infeasible Riccati equation) wanders
+/// with relative steps near 1 for as long as it is allowed to.
+const SIGN_STALL: usize = 40;
+
 /// Matrix sign function by the scaled Newton iteration.
 fn matrix_sign(h: &DMatrix<f64>) -> Option<DMatrix<f64>> {
     // The result only seeds a candidate P that is then checked by Cholesky, so an
@@ -480,6 +503,10 @@ fn matrix_sign(h: &DMatrix<f64>) -> Option<DMatrix<f64>> {
             return Some(z);
         }
         best_diff = best_diff.min(rel);
+        if it >= SIGN_STALL && best_diff > 1e-6 {
+            // eigenvalues on (or within rounding of) the imaginary axis: no sign exists
+            return None;
+        }
     }
     if best_diff <= 1e-7 {
         return Some(z);
@@ -510,6 +537,50 @@ pub fn riccati(a: &DMatrix<f64>, r: &DMatrix<f64>, q: &DMatrix<f64>) -> Option<D
         return None;
     }
     Some(p)
+}
+
+/// The solution P of the Lyapunov equation `AᵀP + PA + Q = 0` for a Hurwitz A, by the sign
+/// iteration on A alone: the Newton iteration `Z ← (cZ + (cZ)⁻¹)/2` of [`riccati`] on the
+/// block-triangular `Z = [A_k 0; −Q_k −A_kᵀ]` (R = 0) keeps its form, since
+/// `Z⁻¹ = [A_k⁻¹ 0; −A_k⁻ᵀ Q_k A_k⁻¹ −A_k⁻ᵀ]`, so it is
+/// `A_{k+1} = (c A_k + (c A_k)⁻¹)/2`, `Q_{k+1} = (c Q_k + c⁻¹ A_k⁻ᵀ Q_k A_k⁻¹)/2` with
+/// `c = |det A_k|^(−1/n)` (first ten steps). For A Hurwitz `A_k → sign(A) = −I` and
+/// `sign(H) = [−I 0; −Q_∞ I]`, whose `(S + I)[I; P] = 0` gives `P = Q_∞/2`: one inversion of
+/// order n per step instead of order 2n. `None` if the iteration does not converge, A_k
+/// does not tend to −I (A not Hurwitz) or the result is not finite.
+pub fn lyapunov(a: &DMatrix<f64>, q: &DMatrix<f64>) -> Option<DMatrix<f64>> {
+    let n = a.nrows();
+    let (mut ak, mut qk) = (a.clone(), q.clone());
+    let mut best_diff = f64::INFINITY;
+    for it in 0..100 {
+        let (inv, logdet) = inverse_and_log_det(&ak)?;
+        let c = if it < 10 {
+            (-logdet / n as f64).exp()
+        } else {
+            1.0
+        };
+        let next = (&ak * c + &inv / c) * 0.5;
+        let inv_t = inv.transpose();
+        qk = (&qk * c + (&inv_t * &qk * &inv) / c) * 0.5;
+        let diff = (&next - &ak).amax() / next.amax();
+        ak = next;
+        if !diff.is_finite() {
+            return None;
+        }
+        let converged =
+            (diff <= 1e-13 && it > 2) || (it > 12 && diff >= 0.5 * best_diff && diff <= 1e-7);
+        best_diff = best_diff.min(diff);
+        if converged {
+            let minus_identity = (&ak + DMatrix::identity(n, n)).amax() <= 1e-6;
+            let p = &qk * 0.5;
+            let p = (&p + p.transpose()) * 0.5;
+            return (minus_identity && finite(&p)).then_some(p);
+        }
+        if it >= SIGN_STALL && best_diff > 1e-6 {
+            return None;
+        }
+    }
+    None
 }
 
 #[cfg(test)]
@@ -636,6 +707,23 @@ mod tests {
         assert!(res.amax() < 1e-10, "{res}");
         // stabilising: A + R P Hurwitz
         assert!(max_real_eig(&(&a + &r * &p)) < 0.0);
+    }
+
+    /// The Lyapunov solution satisfies its equation (residual relative to ‖Q‖) and agrees
+    /// with the Riccati route at R = 0; an unstable A is refused.
+    #[test]
+    fn lyapunov_solves_its_equation() {
+        let n = 9;
+        let a = pseudo_random(n, n, 21) - DMatrix::identity(n, n) * 3.0;
+        assert!(max_real_eig(&a) < 0.0);
+        let b = pseudo_random(n, n, 22);
+        let q = &b * b.transpose() + DMatrix::identity(n, n);
+        let p = lyapunov(&a, &q).unwrap();
+        let res = a.transpose() * &p + &p * &a + &q;
+        assert!(res.amax() < 1e-10 * q.amax(), "{res}");
+        let r = riccati(&a, &DMatrix::zeros(n, n), &q).unwrap();
+        assert!((&p - r).amax() < 1e-9 * p.amax());
+        assert!(lyapunov(&(a + DMatrix::identity(n, n) * 10.0), &q).is_none());
     }
 
     #[test]
