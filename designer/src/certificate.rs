@@ -272,17 +272,20 @@ pub struct BoundedReal {
 /// widest margin against rounding in R(P)).
 const EPSILONS: [f64; 4] = [1e-4, 1e-6, 1e-8, 1e-10];
 
-/// The largest share ε·κ of the perturbed inequality's unit budget that an ε may take at
-/// ω = 0 to be tried (see [`bounded_real`]): the smallest relative excess δ of a certified
-/// bound over the norm ([`DELTAS`]) leaves a budget of about 2δ = 2·10⁻⁴ to the ε-term.
-const EPSILON_BUDGET: f64 = 1e-4;
-
-/// `λmax(A⁻¹ R A⁻ᵀ)` for R ⪰ 0 (the squared norm at ω = 0 of `(sI − A)⁻¹ R^{1/2}`);
-/// `None` if A is singular.
-fn dc_input_gram(a: &DMatrix<f64>, r: &DMatrix<f64>) -> Option<f64> {
+/// `Y = A⁻¹ R A⁻ᵀ` (the input Gram of `(sI − A)⁻¹ R^{1/2}` at ω = 0); `None` if A is
+/// singular.
+fn dc_input_gram(a: &DMatrix<f64>, r: &DMatrix<f64>) -> Option<DMatrix<f64>> {
     let x = linalg::solve(a, r)?;
     let y = linalg::solve(a, &x.transpose())?;
-    let sym = (&y + y.transpose()) * 0.5;
+    Some((&y + y.transpose()) * 0.5)
+}
+
+/// `λmax(Y Q) = λmax(Lᵀ Y L)` (Q = L Lᵀ ≻ 0): the squared norm at ω = 0 of
+/// `Q^{1/2} (sI − A)⁻¹ R^{1/2}`; `None` if it cannot be computed.
+fn dc_level(y: &DMatrix<f64>, q: &DMatrix<f64>) -> Option<f64> {
+    let l = linalg::cholesky_factor(q)?;
+    let m = l.transpose() * y * &l;
+    let sym = (&m + m.transpose()) * 0.5;
     linalg::symmetric_eigenvalues(&sym)?
         .into_iter()
         .reduce(f64::max)
@@ -300,14 +303,14 @@ fn dc_input_gram(a: &DMatrix<f64>, r: &DMatrix<f64>) -> Option<f64> {
 /// Cholesky-checked (λmin are those of the scaled matrices). The first passing ε gives the
 /// result; else the last one computed (`None` if the Riccati solver failed for every ε).
 ///
-/// An ε is tried only if it can fit: the perturbed equation has a stabilising solution iff
-/// `‖(Q̂ + εI)^{1/2} (sI − Â)⁻¹ R̂^{1/2}‖∞ < 1`, and at ω = 0 the ε-term alone takes
-/// `ε κ`, κ = λmax(Â⁻¹ R̂ Â⁻ᵀ), of that unit budget, of which a bound γ = (1 + δ)‖G‖
-/// leaves about 2δ to it. So ε with `ε κ > 10⁻⁴` ([`EPSILON_BUDGET`]) are skipped (the
-/// smallest ε is always tried): on a 100-DG grid the voltage certificate's ε = 10⁻⁴‖Q̂‖
-/// has ε κ ≫ 1, and its Riccati solve (a matrix-sign iteration that cannot converge with
+/// An ε is tried only if it can fit: the perturbed equation has a stabilising solution
+/// only if `‖(Q̂ + εI)^{1/2} (sI − Â)⁻¹ R̂^{1/2}‖∞ < 1` (for R̂ = B̃B̃ᵀ, Q̂ = C̃ᵀC̃ the
+/// bounded-real lemma at level 1), so in particular at ω = 0:
+/// `λmax(Â⁻¹ R̂ Â⁻ᵀ (Q̂ + εI)) < 1`. ε that fail this are skipped (the smallest ε is always
+/// tried): on a 100-DG grid the voltage certificate's ε = 10⁻⁴‖Q̂‖ fails it by orders of
+/// magnitude, and its Riccati solve (a matrix-sign iteration that cannot converge with
 /// eigenvalues on the imaginary axis) took six times as long as the one that holds. The
-/// filter only saves time: whatever is tried is still proved by Cholesky or refused.
+/// test only saves time: whatever is tried is still proved by Cholesky or refused.
 pub fn bounded_real(a: &DMatrix<f64>, r: &DMatrix<f64>, q: &DMatrix<f64>) -> Option<BoundedReal> {
     let d = balancing(a);
     let n = a.nrows();
@@ -316,20 +319,19 @@ pub fn bounded_real(a: &DMatrix<f64>, r: &DMatrix<f64>, q: &DMatrix<f64>) -> Opt
     let q = DMatrix::from_fn(n, n, |i, j| q[(i, j)] * (d[i] * d[j]));
     let (a, r, q) = (&a, &r, &q);
     let qscale = q.amax().max(1e-12);
-    // κ = λmax(Â⁻¹ R̂ Â⁻ᵀ): the ε-term's share at ω = 0 of the unit budget of the
-    // perturbed inequality (see below); +∞ filters nothing out if it cannot be computed
-    let kappa = dc_input_gram(a, r).unwrap_or(0.0);
+    // skip the ε for which the perturbed equation already fails at ω = 0 (see above)
+    let y = dc_input_gram(a, r);
     let mut last = None;
-    let tried: Vec<f64> = EPSILONS
-        .iter()
-        .copied()
-        .filter(|&e| e * qscale * kappa <= EPSILON_BUDGET)
-        .collect();
-    let tried = if tried.is_empty() {
-        vec![EPSILONS[EPSILONS.len() - 1]]
-    } else {
-        tried
+    let fits = |eps_rel: f64| {
+        y.as_ref().is_none_or(|y| {
+            let shifted = q + DMatrix::identity(n, n) * (eps_rel * qscale);
+            dc_level(y, &shifted).is_none_or(|l| l < 1.0)
+        })
     };
+    let mut tried: Vec<f64> = EPSILONS.iter().copied().filter(|&e| fits(e)).collect();
+    if tried.is_empty() {
+        tried.push(EPSILONS[EPSILONS.len() - 1]);
+    }
     for eps_rel in tried {
         let eps = eps_rel * qscale;
         let perturbed = q + DMatrix::identity(n, n) * eps;

@@ -335,6 +335,16 @@ pub fn cholesky_succeeds(m: &DMatrix<f64>) -> bool {
     finite(m) && to_faer(m).llt(faer::Side::Lower).is_ok()
 }
 
+/// The lower Cholesky factor L (M = L Lᵀ) of a real symmetric positive definite matrix
+/// (lower triangle read); `None` if the factorisation fails.
+pub fn cholesky_factor(m: &DMatrix<f64>) -> Option<DMatrix<f64>> {
+    if !finite(m) {
+        return None;
+    }
+    let llt = to_faer(m).llt(faer::Side::Lower).ok()?;
+    Some(to_nalgebra(&llt.L().to_owned()))
+}
+
 /// λmin of the symmetric part `(M + Mᵀ)/2`; NaN if it cannot be computed.
 pub fn min_eig(m: &DMatrix<f64>) -> f64 {
     let sym = (m + m.transpose()) * 0.5;

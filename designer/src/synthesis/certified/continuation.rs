@@ -31,9 +31,8 @@ impl Search<'_> {
         }
         let feasible_at = |_: &LoadBox, f: f64| {
             let env = self.objective_at(f)?;
-            evaluate_envelope(self.microgrid, &self.structure, theta, &self.c, &env)
-                .filter(|e| self.feasible(e))
-                .map(|_| ())
+            let e = evaluate_envelope(self.microgrid, &self.structure, theta, &self.c, &env);
+            self.feasible(theta, &e).then_some(())
         };
         let (f, ()) =
             robust::largest_certified_shrink(requested, GROWTH_STEPS, Some(current), feasible_at)?;

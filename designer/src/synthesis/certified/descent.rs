@@ -1,19 +1,31 @@
 //! The proximal-gradient descent of the certified search, its restarts and the pruning of
 //! small links.
 
-use super::objective::{all_states_estimate, evaluate, evaluate_envelope, Eval};
+use super::objective::{all_states_estimate, evaluate, evaluate_envelope, gradient, Eval};
 use super::start::Search;
 use super::structure::Structure;
 use super::CertifiedSettings;
 use crate::rng::SplitMix64;
 
 impl Search<'_> {
-    /// The objective's norm term and gradient at θ.
-    pub(super) fn evaluate(&self, theta: &[f64]) -> Option<Eval> {
+    /// The objective's norm term at θ.
+    pub(super) fn evaluate(&self, theta: &[f64]) -> Eval {
         match &self.envelope {
             None => evaluate(self.microgrid, &self.structure, theta, &self.c),
             Some(env) => evaluate_envelope(self.microgrid, &self.structure, theta, &self.c, env),
         }
+    }
+
+    /// The descent direction at an evaluated point θ.
+    pub(super) fn gradient(&self, theta: &[f64], e: &Eval) -> Option<Vec<f64>> {
+        gradient(
+            self.microgrid,
+            &self.structure,
+            theta,
+            &self.c,
+            self.envelope.as_ref(),
+            e,
+        )
     }
 
     /// The L1 term `λ Σ c_ij |θ_ij|`.
@@ -28,14 +40,18 @@ impl Search<'_> {
             * self.lambda
     }
 
-    /// The constraints: a finite peak, the decay floor (with a 1 % margin), and the
-    /// all-states cap (nominal designs) or the bandwidth cap (envelope designs).
-    pub(super) fn feasible(&self, e: &Eval) -> bool {
-        e.sigma.is_finite()
-            && e.max_re <= -(1.0 + 1e-2) * self.decay_floor
+    /// The constraints at θ (evaluated as `e`): a finite peak, the decay floor (with a 1 %
+    /// margin), and the all-states cap (nominal designs) or the bandwidth cap (envelope
+    /// designs), all on the nominal loop.
+    pub(super) fn feasible(&self, theta: &[f64], e: &Eval) -> bool {
+        if !e.sigma.is_finite() {
+            return false;
+        }
+        let nominal = e.nominal(self.microgrid, &self.structure, theta);
+        nominal.max_re <= -(1.0 + 1e-2) * self.decay_floor
             && match &self.envelope {
-                None => all_states_estimate(self.microgrid, e) <= self.all_cap,
-                Some(env) => e.radius <= env.max_radius,
+                None => all_states_estimate(self.microgrid, nominal) <= self.all_cap,
+                Some(env) => nominal.radius <= env.max_radius,
             }
     }
 
@@ -63,42 +79,44 @@ impl Search<'_> {
         iterations: usize,
         used: &mut usize,
     ) -> Option<(f64, Vec<f64>)> {
-        let mut cur = self.evaluate(&theta)?;
-        if !self.feasible(&cur) {
+        let cur = self.evaluate(&theta);
+        if !self.feasible(&theta, &cur) {
             return None;
         }
         let mut f_cur = cur.sigma + self.l1(&theta);
-        let gnorm = cur
-            .grad
-            .iter()
-            .map(|g| g * g)
-            .sum::<f64>()
-            .sqrt()
-            .max(1e-12);
+        let Some(mut grad) = self.gradient(&theta, &cur) else {
+            return Some((f_cur, theta));
+        };
+        let gnorm = grad.iter().map(|g| g * g).sum::<f64>().sqrt().max(1e-12);
         let mut t = 0.05 / gnorm * cur.sigma.max(1e-9);
         let mut stall = 0;
         for _ in 0..iterations {
             *used += 1;
-            let mut accepted = false;
+            let mut accepted = None;
             for _ in 0..12 {
-                let trial = self.proximal_step(&theta, &cur.grad, t);
-                if let Some(e) = self.evaluate(&trial) {
-                    let f = e.sigma + self.l1(&trial);
-                    if f < f_cur && self.feasible(&e) {
-                        let gain = (f_cur - f) / f_cur;
-                        stall = if gain < 1e-5 { stall + 1 } else { 0 };
-                        theta = trial;
-                        cur = e;
-                        f_cur = f;
-                        accepted = true;
-                        t *= 1.6;
-                        break;
-                    }
+                let trial = self.proximal_step(&theta, &grad, t);
+                let e = self.evaluate(&trial);
+                let f = e.sigma + self.l1(&trial);
+                if f < f_cur && self.feasible(&trial, &e) {
+                    accepted = Some((trial, e, f));
+                    t *= 1.6;
+                    break;
                 }
                 t *= 0.35;
             }
-            if !accepted || stall >= 8 {
+            let Some((trial, e, f)) = accepted else {
                 break;
+            };
+            let gain = (f_cur - f) / f_cur;
+            stall = if gain < 1e-5 { stall + 1 } else { 0 };
+            theta = trial;
+            f_cur = f;
+            if stall >= 8 {
+                break;
+            }
+            match self.gradient(&theta, &e) {
+                Some(g) => grad = g,
+                None => break,
             }
         }
         Some((f_cur, theta))

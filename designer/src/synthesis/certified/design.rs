@@ -102,11 +102,16 @@ pub fn certified_design(
                     )
                 });
                 format!(
-                    "(kP, kI, kC) = ({:.4}, {:.4}, {:.4} Ohm) over {:.1} % of the load envelope{grid}",
+                    "(kP, kI, kC) = ({:.4}, {:.4}, {:.4} Ohm) over {:.1} % of the load envelope{grid}{}",
                     r.start[0],
                     r.start[1],
                     r.start[2],
-                    100.0 * r.search_fraction
+                    100.0 * r.start_fraction,
+                    if r.search_fraction > r.start_fraction {
+                        format!(", the search's box grown to {:.1} %", 100.0 * r.search_fraction)
+                    } else {
+                        String::new()
+                    }
                 )
             } else {
                 "networked PI gains".to_string()

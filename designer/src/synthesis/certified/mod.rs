@@ -201,8 +201,10 @@ pub struct CertifiedResult {
     pub all_gain_tolerance: f64,
     /// The envelope certificate (envelope designs).
     pub envelope: Option<EnvelopeOutcome>,
-    /// The shrink of the envelope the search ran on (1 = all of it).
+    /// The shrink of the envelope the search ran on in the end (1 = all of it).
     pub search_fraction: f64,
+    /// The shrink of the envelope the search started on.
+    pub start_fraction: f64,
     /// Over an envelope: why the nominal-only search ran instead (no robustly stable start).
     pub envelope_fallback: Option<String>,
     /// The scaling D the search ended with (all ones for nominal designs).
@@ -312,6 +314,11 @@ pub fn synthesize(
     let clock = Instant::now();
     let mut search = Search::start(microgrid, settings)?;
     let start_seconds = clock.elapsed().as_secs_f64();
+    let start_fraction = match (&search.envelope, &search.fallback) {
+        (Some(e), _) => e.fraction,
+        (None, Some(_)) => 0.0,
+        (None, None) => 1.0,
+    };
     let (mut theta, mut iterations) = search.restarts(settings);
     // an envelope search that started on a shrink of the box grows it while the gains it
     // reached hold on a larger one, and descends again there
@@ -368,6 +375,7 @@ pub fn synthesize(
         all_gain_tolerance: settings.all_gain_tolerance,
         envelope,
         search_fraction,
+        start_fraction,
         envelope_fallback: search.fallback.clone(),
         scaling,
         start: [

@@ -5,6 +5,7 @@ use super::objective::{evaluate, evaluate_envelope, EnvelopeObjective};
 use super::structure::Structure;
 use super::{CertifiedSettings, Envelope};
 use crate::error::DesignError;
+use crate::linalg::is_hurwitz;
 use crate::robust::LoadBox;
 use crate::verify;
 use dcmg_fmu::model::equations::voltage_output;
@@ -112,20 +113,22 @@ impl<'a> Search<'a> {
             None => evaluate(microgrid, &structure, &theta0, &c),
             Some(env) => evaluate_envelope(microgrid, &structure, &theta0, &c, env),
         };
-        let start = match evaluated {
-            Some(e) if e.sigma.is_finite() => e,
-            other => {
-                return Err(DesignError::Infeasible {
-                    stage: "local",
-                    reason: format!(
-                    "the start gains (see tuning.rs) are not a stable loop (max Re λ = {:.4e} 1/s)",
-                    other.map_or(f64::NAN, |e| e.max_re)
+        let max_re = evaluated.nominal(microgrid, &structure, &theta0).max_re;
+        if !evaluated.sigma.is_finite() || !is_hurwitz(max_re) {
+            return Err(DesignError::Infeasible {
+                stage: "local",
+                reason: format!(
+                    "the start gains (see tuning.rs) are not a stable loop (max Re λ = {max_re:.4e} 1/s{})",
+                    if is_hurwitz(max_re) {
+                        ", and not robustly stable over the search's box"
+                    } else {
+                        ""
+                    }
                 ),
-                })
-            }
-        };
-        let gamma_start = start.sigma;
-        let decay_start = -start.max_re;
+            });
+        }
+        let gamma_start = evaluated.sigma;
+        let decay_start = -max_re;
         let decay_floor = settings.decay_fraction * decay_start;
         let all_reference = verify::all_states_norm_without_consensus(
             microgrid,
