@@ -7,6 +7,17 @@ use super::structure::Structure;
 use super::CertifiedSettings;
 use crate::rng::SplitMix64;
 
+/// A step whose relative gain in F is below this counts as a stall.
+///
+/// At a non-smooth point (several active peaks) the min-norm direction shrinks and the
+/// accepted steps become tiny: on the 100-DG, 240-line grid the last 12 of 48 iterations of
+/// a run gained 10⁻⁵ of F together, at a second each. Three steps below 10⁻⁴ in a row end
+/// the run (F is then within ~10⁻⁴ of where the old rule, 10⁻⁵ eight times, stopped).
+const STALL_GAIN: f64 = 1e-4;
+
+/// Stalled steps in a row that end a run.
+const STALL_STEPS: usize = 3;
+
 impl Search<'_> {
     /// The objective's norm term at θ.
     pub(super) fn evaluate(&self, theta: &[f64]) -> Eval {
@@ -70,8 +81,8 @@ impl Search<'_> {
 
     /// One proximal-gradient run from θ with a backtracking line search (a step is
     /// accepted only if F decreases and the constraints hold), at most `iterations` steps;
-    /// it stops when no step is accepted or F stalls (relative gain < 10⁻⁵ eight times in a
-    /// row). Returns F and θ at its end, `None` if θ itself is not feasible; `used` counts
+    /// it stops when no step is accepted or F stalls (relative gain below [`STALL_GAIN`]
+    /// [`STALL_STEPS`] times in a row). Returns F and θ at its end, `None` if θ itself is not feasible; `used` counts
     /// the iterations.
     pub(super) fn descend(
         &self,
@@ -108,10 +119,10 @@ impl Search<'_> {
                 break;
             };
             let gain = (f_cur - f) / f_cur;
-            stall = if gain < 1e-5 { stall + 1 } else { 0 };
+            stall = if gain < STALL_GAIN { stall + 1 } else { 0 };
             theta = trial;
             f_cur = f;
-            if stall >= 8 {
+            if stall >= STALL_STEPS {
                 break;
             }
             match self.gradient(&theta, &e) {

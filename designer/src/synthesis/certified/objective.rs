@@ -96,11 +96,11 @@ impl Eval {
 }
 
 /// Evaluations of Brent's method per refined peak at most.
-const BRENT_EVALUATIONS: usize = 12;
+const BRENT_EVALUATIONS: usize = 8;
 
 /// Relative tolerance on ω of the peak refinement: σ is smooth at a peak, so the value is
-/// off by O(10⁻¹⁰) relative.
-const BRENT_TOLERANCE: f64 = 1e-5;
+/// off by O(10⁻⁸) relative, far below the descent's stall threshold (10⁻⁴).
+const BRENT_TOLERANCE: f64 = 1e-4;
 
 /// The maximum of f on `[a, b]` near `x` (f(x) = `fx` given, `a ≤ x < b`) by Brent's
 /// method (parabolic interpolation with golden-section safeguards; R. P. Brent,
@@ -280,22 +280,39 @@ pub(super) struct EnvelopeObjective {
     pub(super) radius: Vec<f64>,
     /// The bandwidth cap on the nominal spectral radius (rad/s).
     pub(super) max_radius: f64,
+    /// Whether the nominal loads lie in the box (see [`evaluate_envelope`]).
+    nominal_inside: bool,
 }
 
 impl EnvelopeObjective {
     pub(super) fn new(lbox: &LoadBox, fraction: f64, max_radius: f64) -> Self {
+        let nominal_inside = (0..lbox.len())
+            .all(|i| lbox.g_lo[i] <= lbox.g_nominal[i] && lbox.g_nominal[i] <= lbox.g_hi[i]);
         Self {
             centre: lbox.centre(),
             radius: lbox.radius(),
             fraction,
             max_radius,
+            nominal_inside,
         }
     }
 }
 
 /// The robust level γ_env(θ, D) over the box (sampled + refined peaks of γ*(ω) of the
-/// loop at the box's centre); +∞ if that loop is not Hurwitz or robust stability fails at a
-/// peak. The nominal loop is left to [`Eval::nominal`].
+/// loop at the box's centre); +∞ if the loop is not stable or robust stability fails at a
+/// sampled frequency.
+///
+/// Stability: when the nominal loads lie in the box (always for the default envelope, and
+/// for every shrink of a box about them), the nominal loop's eigenvalues stand in for the
+/// centre loop's: a finite γ*(ω) means no load of the box puts an eigenvalue at jω
+/// ([`crate::robust`]), so the eigenvalues of the loop cannot cross the imaginary axis
+/// between the nominal point and the centre, and a Hurwitz nominal loop makes the centre's
+/// Hurwitz too (at the sampled frequencies: this is the search's estimate; the certificate
+/// computes the centre's eigenvalues and the exact bound). The nominal loop is needed for
+/// the constraints anyway, so an evaluation costs one eigenvalue decomposition instead of
+/// two, and its eigenvalues also place the frequency samples ([`peaks`]). A box without
+/// the nominal point uses the centre loop's eigenvalues, and the nominal loop is computed
+/// on demand ([`Eval::nominal`]).
 pub(super) fn evaluate_envelope(
     microgrid: &Microgrid,
     structure: &Structure,
@@ -303,16 +320,26 @@ pub(super) fn evaluate_envelope(
     c: &DMatrix<f64>,
     env: &EnvelopeObjective,
 ) -> Eval {
-    let centre = error_system_with_loads(microgrid, &env.centre, &structure.gains(theta));
-    let eig_c: Vec<_> = eigenvalues(&centre.A).iter().copied().collect();
-    if !is_hurwitz(spectral_abscissa(&eig_c)) {
-        return Eval::infeasible(None);
-    }
+    let gains = structure.gains(theta);
+    let centre = error_system_with_loads(microgrid, &env.centre, &gains);
+    let (eig, nominal) = if env.nominal_inside {
+        let nominal = NominalLoop::of(microgrid, structure, theta);
+        if !is_hurwitz(nominal.max_re) {
+            return Eval::infeasible(Some(nominal));
+        }
+        (nominal.eig.clone(), Some(nominal))
+    } else {
+        let eig_c: Vec<_> = eigenvalues(&centre.A).iter().copied().collect();
+        if !is_hurwitz(spectral_abscissa(&eig_c)) {
+            return Eval::infeasible(None);
+        }
+        (eig_c, None)
+    };
     let d = structure.scaling_of(theta);
     let response = Response::new(&centre.A, &centre.E, c);
     let level = |w: f64| robust::level_value(&response, &env.radius, &d, w);
-    let pk = peaks(&level, &eig_c, 32, 3);
-    Eval::at_peaks(&pk, None)
+    let pk = peaks(&level, &eig, 32, 3);
+    Eval::at_peaks(&pk, nominal)
 }
 
 /// The descent direction at an evaluated point: the min-norm element of the convex hull of
@@ -388,8 +415,8 @@ mod tests {
             let x = 0.9 * w0;
             let (w, v) = brent_max(&f, a, b, x, f(x));
             assert!(v >= f(x));
-            assert!((w - w0).abs() <= 1e-3 * w0, "{w} vs {w0}");
-            assert!((v - f(w0)).abs() <= 1e-5 * f(w0), "{v} vs {}", f(w0));
+            assert!((w - w0).abs() <= 1e-2 * w0, "{w} vs {w0}");
+            assert!((v - f(w0)).abs() <= 1e-4 * f(w0), "{v} vs {}", f(w0));
         }
         // a quadratic: parabolic steps land on it at once
         let q = |w: f64| 2.0 - (w - 0.3) * (w - 0.3);
