@@ -158,6 +158,12 @@ use dcmg_fmu::model::SecondaryGains;
 use nalgebra::{Complex, DMatrix, DVector};
 use std::collections::HashMap;
 
+mod envelope;
+pub use envelope::{
+    certify_envelope, certify_envelope_with_fallback, scaling_for, EnvelopeCertificate,
+    EnvelopeStatus,
+};
+
 type C64 = Complex<f64>;
 
 /// Load-scale × gain-scale boxes tried by the load-scaling certificate, widest first:
@@ -697,286 +703,6 @@ pub fn choose_gains(d: &Design, fam: &Family, loads: &Loads) -> Option<Candidate
     chosen.map(|(_, c)| c)
 }
 
-/// The outcome of the envelope certificate on one (shrunk) box and gain-scale interval.
-#[derive(Debug, Clone, PartialEq)]
-pub struct EnvelopeCertificate {
-    /// The conductance box (S) this attempt is about.
-    pub lbox: LoadBox,
-    /// Its shrink factor relative to the design's box (1: the whole box).
-    pub fraction: f64,
-    /// `(θ₋, θ₊)`.
-    pub gain_scale: (f64, f64),
-    /// The scaling, one d_i per DG, then d_θ (absent when θ₋ = θ₊).
-    pub d: Vec<f64>,
-    /// Sampled peak of σ_max(D^{1/2} M(jω) D^{-1/2}) (a lower bound of the scaled norm;
-    /// ≥ 1 refutes the scaling).
-    pub sampled_norm: f64,
-    /// The Riccati inequality's checks (`None` when it was not tried).
-    pub check: Option<BoundedReal>,
-    pub holds: bool,
-    pub status: String,
-}
-
-/// The uncertainty channel `(B_p, C_q)` of the module documentation at gain scales of
-/// radius θ_r, and the group (scaling index) of each channel.
-fn channel(
-    fam: &Family,
-    r: &[f64],
-    k: f64,
-    k_p: f64,
-    theta_r: f64,
-) -> (DMatrix<f64>, DMatrix<f64>, Vec<usize>) {
-    let n = fam.n_dgs();
-    let ns = fam.a00.nrows();
-    let with_gain = theta_r > 0.0;
-    let m = if with_gain { 2 * n } else { n };
-    let mut bp = DMatrix::zeros(ns, m);
-    let mut cq = DMatrix::zeros(m, ns);
-    let mut groups = Vec::with_capacity(m);
-    for i in 0..n {
-        bp[(v_index(i), i)] = -r[i] / fam.c_t[i];
-        cq[(i, v_index(i))] = 1.0;
-        groups.push(i);
-    }
-    if with_gain {
-        let ak = fam.gain_part(k, k_p);
-        for j in 0..n {
-            bp.column_mut(n + j)
-                .copy_from(&(ak.column(it_index(j)) * theta_r));
-            cq[(n + j, it_index(j))] = 1.0;
-            groups.push(n);
-        }
-    }
-    (bp, cq, groups)
-}
-
-/// Largest singular value with its singular vectors.
-fn top_singular(m: &DMatrix<C64>) -> Option<(f64, DVector<C64>, DVector<C64>)> {
-    let svd = m.clone().svd(true, true);
-    let (i, s) = svd
-        .singular_values
-        .iter()
-        .enumerate()
-        .max_by(|x, y| x.1.total_cmp(y.1))?;
-    let u = svd.u?.column(i).into_owned();
-    let v = svd.v_t?.row(i).adjoint();
-    Some((*s, u, v))
-}
-
-fn scaled(m: &DMatrix<C64>, d: &[f64], groups: &[usize]) -> DMatrix<C64> {
-    DMatrix::from_fn(m.nrows(), m.ncols(), |a, b| {
-        m[(a, b)] * (d[groups[a]] / d[groups[b]]).sqrt()
-    })
-}
-
-/// The scaling D of the module documentation for the sampled responses `ms`: Osborne
-/// balancing of the entrywise maximum, then descent on the peak over an active set of
-/// frequencies that grows by the full set's peak frequency until both agree. Returns the
-/// scaling per group and the peak over all of `ms` it reaches.
-pub fn scaling_for(ms: &[DMatrix<C64>], groups: &[usize]) -> (Vec<f64>, f64) {
-    let ng = groups.iter().max().map_or(0, |g| g + 1);
-    let m = groups.len();
-    let envelope = DMatrix::from_fn(m, m, |a, b| {
-        ms.iter().map(|x| x[(a, b)].norm()).fold(0.0, f64::max)
-    });
-    let mut d = vec![1.0; ng];
-    for _ in 0..20 {
-        for j in 0..ng {
-            let (mut row, mut col) = (0.0, 0.0);
-            for a in 0..m {
-                for b in 0..m {
-                    if groups[a] == groups[b] {
-                        continue;
-                    }
-                    let x = envelope[(a, b)].powi(2) * d[groups[a]] / d[groups[b]];
-                    if groups[a] == j {
-                        row += x;
-                    }
-                    if groups[b] == j {
-                        col += x;
-                    }
-                }
-            }
-            if row > 0.0 && col > 0.0 {
-                d[j] *= (col / row).sqrt();
-            }
-        }
-    }
-    // value and the softmax-weighted gradient in ln d over the responses `set`
-    let peak = |d: &[f64], set: &[usize]| -> (f64, Vec<f64>) {
-        let tops: Vec<_> = crate::par::map(set, |&i| top_singular(&scaled(&ms[i], d, groups)))
-            .into_iter()
-            .flatten()
-            .collect();
-        let smax = tops.iter().map(|t| t.0).fold(0.0, f64::max);
-        let mut grad = vec![0.0; ng];
-        if smax > 0.0 {
-            let wsum: f64 = tops.iter().map(|t| (t.0 / smax).powi(40)).sum();
-            for (s, u, v) in &tops {
-                let w = (s / smax).powi(40) / wsum;
-                for a in 0..m {
-                    grad[groups[a]] += w * 0.5 * s * (u[a].norm_sqr() - v[a].norm_sqr());
-                }
-            }
-        }
-        (smax, grad)
-    };
-    let sigmas = |d: &[f64]| -> Vec<f64> {
-        crate::par::map(ms, |x| {
-            top_singular(&scaled(x, d, groups)).map_or(f64::INFINITY, |t| t.0)
-        })
-    };
-    // the descent runs on an active set of frequencies (the 8 largest at the start); the
-    // frequency where the full set peaks joins it until the active peak is the full one
-    let mut order: Vec<usize> = (0..ms.len()).collect();
-    let start = sigmas(&d);
-    order.sort_by(|&x, &y| start[y].total_cmp(&start[x]));
-    let mut active: Vec<usize> = order.into_iter().take(8).collect();
-    let mut value = f64::INFINITY;
-    for _ in 0..6 {
-        let (mut v_act, mut grad) = peak(&d, &active);
-        let mut step = 0.5;
-        for _ in 0..40 {
-            let norm = grad.iter().map(|g| g * g).sum::<f64>().sqrt();
-            if norm == 0.0 || step < 1e-3 {
-                break;
-            }
-            let trial: Vec<f64> = d
-                .iter()
-                .zip(&grad)
-                .map(|(di, g)| di * (-step * g / norm).exp())
-                .collect();
-            let (v, g) = peak(&trial, &active);
-            if v < v_act {
-                (d, v_act, grad) = (trial, v, g);
-                step *= 1.5;
-            } else {
-                step *= 0.5;
-            }
-        }
-        let all = sigmas(&d);
-        let (i, &full) = all
-            .iter()
-            .enumerate()
-            .max_by(|x, y| x.1.total_cmp(y.1))
-            .expect("at least one frequency");
-        value = full;
-        if full <= v_act * (1.0 + 1e-3) || active.contains(&i) {
-            break;
-        }
-        active.push(i);
-    }
-    // normalise (only ratios matter): the largest d is 1
-    let top = d.iter().copied().fold(0.0, f64::max);
-    (d.iter().map(|x| x / top).collect(), value)
-}
-
-/// The envelope certificate of the module documentation for one box and interval.
-pub fn certify_envelope(
-    fam: &Family,
-    lbox: &LoadBox,
-    fraction: f64,
-    k: f64,
-    k_p: f64,
-    gain_scale: (f64, f64),
-) -> EnvelopeCertificate {
-    let theta_c = 0.5 * (gain_scale.0 + gain_scale.1);
-    let theta_r = 0.5 * (gain_scale.1 - gain_scale.0);
-    let r = lbox.radius();
-    let ac = fam.at(&lbox.centre(), theta_c * k, theta_c * k_p);
-    let (bp, cq, groups) = channel(fam, &r, theta_c * k, theta_c * k_p, theta_r / theta_c);
-    let out = |d: Vec<f64>, sampled: f64, check: Option<BoundedReal>, status: String| {
-        EnvelopeCertificate {
-            lbox: lbox.clone(),
-            fraction,
-            gain_scale,
-            holds: check.is_some_and(|c| c.holds),
-            d,
-            sampled_norm: sampled,
-            check,
-            status,
-        }
-    };
-    let eig: Vec<C64> = crate::linalg::eigenvalues(&ac).iter().copied().collect();
-    let re = crate::linalg::spectral_abscissa(&eig);
-    if re.is_nan() || re >= 0.0 {
-        return out(
-            Vec::new(),
-            f64::INFINITY,
-            None,
-            format!("the loop at the box's centre is not Hurwitz (max Re λ = {re:.4e} 1/s)"),
-        );
-    }
-    let response = Response::new(&ac, &bp, &cq);
-    let freqs = crate::robust::frequencies_of(&eig);
-    let ms: Vec<DMatrix<C64>> = crate::par::map(&freqs, |&w| response.transfer(w))
-        .into_iter()
-        .flatten()
-        .collect();
-    if ms.len() < freqs.len() {
-        return out(
-            Vec::new(),
-            f64::INFINITY,
-            None,
-            "jωI − A_c is singular".into(),
-        );
-    }
-    let (d, sampled) = scaling_for(&ms, &groups);
-    if sampled.is_nan() || sampled >= 1.0 {
-        return out(
-            d,
-            sampled,
-            None,
-            format!("sampled scaled norm {sampled:.4} ≥ 1: robust stability not shown"),
-        );
-    }
-    let sqrt_d: Vec<f64> = groups.iter().map(|&g| d[g].sqrt()).collect();
-    let e = DMatrix::from_fn(bp.nrows(), bp.ncols(), |p, c| bp[(p, c)] / sqrt_d[c]);
-    let c = DMatrix::from_fn(cq.nrows(), cq.ncols(), |p, q| cq[(p, q)] * sqrt_d[p]);
-    let check = certificate::bounded_real(&ac, &(&e * e.transpose()), &(c.transpose() * &c));
-    let status = match &check {
-        Some(c) if c.holds => "Riccati inequality holds (Cholesky)".to_string(),
-        Some(_) => "Riccati inequality not confirmed by Cholesky".to_string(),
-        None => "no stabilising Riccati solution".to_string(),
-    };
-    out(d, sampled, check, status)
-}
-
-/// The envelope certificate with its fallback: gain-scale intervals from wide to narrow on
-/// the whole box, then the largest shrink of the box with θ ≡ 1. Returns every attempt
-/// (in order) and the index of the one recorded as certified (the whole box) or, when
-/// none holds on the whole box, the largest shrink that holds.
-pub fn certify_envelope_with_fallback(
-    fam: &Family,
-    lbox: &LoadBox,
-    k: f64,
-    k_p: f64,
-) -> (Vec<EnvelopeCertificate>, Option<usize>) {
-    let mut tried = Vec::new();
-    for &gs in &GAIN_BOXES {
-        let c = certify_envelope(fam, lbox, 1.0, k, k_p, gs);
-        let holds = c.holds;
-        tried.push(c);
-        if holds {
-            return (tried.clone(), Some(tried.len() - 1));
-        }
-    }
-    let (mut lo, mut hi) = (0.0, 1.0);
-    let mut best = None;
-    for _ in 0..SHRINK_STEPS {
-        let f = 0.5 * (lo + hi);
-        let c = certify_envelope(fam, &lbox.shrunk(f), f, k, k_p, (1.0, 1.0));
-        let holds = c.holds;
-        tried.push(c);
-        if holds {
-            best = Some(tried.len() - 1);
-            lo = f;
-        } else {
-            hi = f;
-        }
-    }
-    (tried, best)
-}
 /// The outcome of the common-Lyapunov certificate on one box.
 #[derive(Debug, Clone, PartialEq)]
 pub struct BoxCertificate {
@@ -990,7 +716,34 @@ pub struct BoxCertificate {
     /// Guaranteed decay rate of V = x̂ᵀ P̂ x̂ (1/s), see the module documentation.
     pub decay_rate: f64,
     pub solver_seconds: f64,
-    pub status: String,
+    pub status: BoxStatus,
+}
+
+/// How [`certify_box`] ended (written into the design file as its `Display` text).
+#[derive(Debug, Clone, PartialEq)]
+pub enum BoxStatus {
+    /// A vertex of the box is not Hurwitz (no common Lyapunov matrix can exist).
+    VertexNotHurwitz,
+    /// The centre's Lyapunov equation had no solution (and the LMI is too large to try).
+    CentreLyapunovFailed,
+    /// The LMI solver failed (its message).
+    SolverFailed(String),
+    /// The candidate was the centre's Lyapunov matrix.
+    CentreLyapunov,
+    /// The candidate came from the vertex LMI (the solver's status).
+    Lmi(clarabel::solver::SolverStatus),
+}
+
+impl std::fmt::Display for BoxStatus {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        match self {
+            Self::VertexNotHurwitz => write!(f, "a vertex is not Hurwitz"),
+            Self::CentreLyapunovFailed => write!(f, "centre Lyapunov equation failed"),
+            Self::SolverFailed(e) => write!(f, "{e}"),
+            Self::CentreLyapunov => write!(f, "centre Lyapunov"),
+            Self::Lmi(s) => write!(f, "LMI {s:?}"),
+        }
+    }
 }
 
 /// Diagonal state scaling D (x = D x̂): the reciprocal row norms of the nominal matrix,
@@ -1045,7 +798,7 @@ pub fn certify_box(
             DMatrix::from_fn(n, n, |i, j| m[(i, j)] * dscale[j] / dscale[i])
         })
         .collect();
-    let fail = |status: String, secs: f64| BoxCertificate {
+    let fail = |status: BoxStatus, secs: f64| BoxCertificate {
         load_scale,
         gain_scale,
         holds: false,
@@ -1056,7 +809,7 @@ pub fn certify_box(
         status,
     };
     if vertices.iter().any(|v| abscissa(v) >= 0.0) {
-        return fail("a vertex is not Hurwitz".into(), 0.0);
+        return fail(BoxStatus::VertexNotHurwitz, 0.0);
     }
     // First candidate: the Lyapunov matrix of the box's centre, AcᵀP + PAc = −I (cheap);
     // it is a proof for the whole box if the vertex checks pass. Otherwise the LMI.
@@ -1075,13 +828,13 @@ pub fn certify_box(
             load_scale,
             gain_scale,
             0.0,
-            "centre Lyapunov".into(),
+            BoxStatus::CentreLyapunov,
         );
         if c.holds || n > MAX_LMI_STATES {
             return c;
         }
     } else if n > MAX_LMI_STATES {
-        return fail("centre Lyapunov equation failed".into(), 0.0);
+        return fail(BoxStatus::CentreLyapunovFailed, 0.0);
     }
     let scale = vertices.iter().map(|v| v.amax()).fold(0.0, f64::max);
     let eps = 1e-6 * scale;
@@ -1105,7 +858,7 @@ pub fn certify_box(
     lmi.minimize(&tr, 1.0 / n as f64);
     let sol = match lmi.solve(1e-8, 200) {
         Ok(s) => s,
-        Err(e) => return fail(e, 0.0),
+        Err(e) => return fail(BoxStatus::SolverFailed(e), 0.0),
     };
     let pv = p.eval(&sol.x);
     check(
@@ -1114,7 +867,7 @@ pub fn certify_box(
         load_scale,
         gain_scale,
         sol.seconds,
-        format!("LMI {:?}", sol.status),
+        BoxStatus::Lmi(sol.status),
     )
 }
 
@@ -1129,7 +882,7 @@ fn check(
     load_scale: (f64, f64),
     gain_scale: (f64, f64),
     solver_seconds: f64,
-    status: String,
+    status: BoxStatus,
 ) -> BoxCertificate {
     let pv = (pv + pv.transpose()) * 0.5;
     let p_min = crate::linalg::min_eig(&pv);
@@ -1248,7 +1001,7 @@ fn scaling_certificate(
         lmi_min_eig: finite(c.lmi_min_eig),
         decay_rate: finite(c.decay_rate),
         solver_seconds: c.solver_seconds,
-        status: c.status.clone(),
+        status: c.status.to_string(),
         extra: Default::default(),
     };
     SecondaryCertificate {
@@ -1305,7 +1058,7 @@ fn envelope_certificate(
             lmi_min_eig: c.check.and_then(|x| finite(x.lmi_min_eig)),
             decay_rate: None,
             solver_seconds: 0.0,
-            status: c.status.clone(),
+            status: c.status.to_string(),
             extra,
         }
     };
@@ -1378,281 +1131,4 @@ fn finite(x: f64) -> Option<f64> {
 }
 
 #[cfg(test)]
-mod tests {
-    use super::*;
-    use crate::settings::Validated;
-    use crate::synthesis::{Mode, Settings};
-    use dcmg_fmu::model::equations::helmert_basis;
-
-    fn example(name: &str) -> Microgrid {
-        crate::test_example(name)
-    }
-
-    fn local_design() -> Design {
-        crate::baseline::local_only(&example("paper-4dg"), &Default::default()).unwrap()
-    }
-
-    /// A design made by `synthesize` in its default (certified, envelope) mode.
-    fn envelope_design(name: &str) -> Design {
-        let settings = Settings {
-            equilibrium: Validated::default(),
-            mode: Mode::Certified(Validated::default()),
-        };
-        let d = crate::synthesis::design(&example(name), &settings, &mut |_, _, _| {}).unwrap();
-        assert!(
-            d.robust.is_some(),
-            "the default mode designs for the envelope"
-        );
-        d
-    }
-
-    /// The loop assembled by the FMU crate's equations at box point g and gain scale t.
-    fn assembled(d: &Design, a: &DMatrix<f64>, g: &DVector<f64>, k: f64, k_p: f64) -> DMatrix<f64> {
-        closed_loop_at(d, a, g, k, k_p).0
-    }
-
-    /// A(s, θ) is affine in (s, θ): the midpoint matrix is the mean of the vertices, which is
-    /// what lets the vertex LMI cover the whole box.
-    #[test]
-    fn closed_loop_is_affine_in_load_and_gain_scale() {
-        let d = local_design();
-        let a = adjacency(d.microgrid.n_dgs(), &graph(&d));
-        let (k, kp) = (3.0, 0.7);
-        let mid = closed_loop(&d, &a, 1.0, 1.25 * k, 1.25 * kp).0;
-        let mut mean = DMatrix::zeros(mid.nrows(), mid.ncols());
-        for s in [0.5, 1.5] {
-            for g in [0.5, 2.0] {
-                mean += closed_loop(&d, &a, s, g * k, g * kp).0 * 0.25;
-            }
-        }
-        assert!((mid - mean).amax() < 1e-9);
-        assert_eq!(helmert_basis(4).ncols(), 3);
-    }
-
-    /// The family (assembled once) is the FMU crate's loop at other loads and gains, and the
-    /// gain part lives in the converter-current columns only (what the channel S_t needs).
-    #[test]
-    fn the_family_is_the_assembled_loop() {
-        let d = local_design();
-        let n = d.microgrid.n_dgs();
-        let a = adjacency(n, &graph(&d));
-        let fam = Family::new(&d, &a, &d.microgrid.load_conductance());
-        for (g, k, kp) in [
-            (DVector::from_vec(vec![-0.3, 0.1, 0.25, 0.0]), 7.0, 0.3),
-            (DVector::from_vec(vec![0.4, -0.2, 0.05, 0.33]), 0.2, 11.0),
-        ] {
-            let want = assembled(&d, &a, &g, k, kp);
-            assert!((fam.at(&g, k, kp) - &want).amax() <= 1e-12 * want.amax());
-        }
-        let ak = fam.gain_part(2.0, 0.5);
-        for c in 0..ak.ncols() {
-            if !(0..n).any(|j| it_index(j) == c) {
-                assert_eq!(ak.column(c).amax(), 0.0, "column {c}");
-            }
-        }
-    }
-
-    /// The certificate's claim re-checked independently: the box certified for the chosen
-    /// gains has Hurwitz matrices at random interior points.
-    #[test]
-    fn chosen_gains_are_certified_and_interior_points_are_stable() {
-        let d = local_design();
-        assert_eq!(loads_of(&d), Loads::Scaling);
-        let block = design(&d).unwrap();
-        let (k, kp) = (block.k, block.k_p);
-        let cert = &block.certificate;
-        assert!(cert.holds, "{cert:?}");
-        let b = cert.certified_box.as_ref().unwrap();
-        let (s, g) = (b.load_scale, b.gain_scale);
-        let a = adjacency(d.microgrid.n_dgs(), &graph(&d));
-        for t in [0.13, 0.5, 0.91] {
-            let ss = s[0] + t * (s[1] - s[0]);
-            let gg = g[0] + (1.0 - t) * (g[1] - g[0]);
-            assert!(abscissa(&closed_loop(&d, &a, ss, gg * k, gg * kp).0) < 0.0);
-        }
-        assert!(block.settling_s.unwrap() < 30.0);
-    }
-
-    /// The settling time re-measured by matrix exponentials at the reported instant and one
-    /// step before it (not by the stepping recursion): inside the tolerances from it on at
-    /// the sampled instants after it, outside just before.
-    #[test]
-    fn settling_time_matches_direct_exponentials() {
-        let d = local_design();
-        let m = &d.microgrid;
-        let n = m.n_dgs();
-        let a = adjacency(n, &graph(&d));
-        let (am, em) = closed_loop(&d, &a, 1.0, 3.0, 0.5);
-        let ts = sharing_settling_time(m, &am, &em);
-        assert!(ts.is_finite() && ts > DT, "{ts}");
-        let rated = m.i_rated();
-        let step = 0.1 * rated.mean();
-        let outside = |t: f64| {
-            (0..3).any(|c| {
-                let mut w = DVector::zeros(em.ncols());
-                for i in 0..n {
-                    if c == 0 || (c == 1 && i == 0) || (c == 2 && i == n - 1) {
-                        w[2 * i] = -step;
-                    }
-                }
-                let xinf = am.clone().lu().solve(&(-(&em * w))).unwrap();
-                let x = &xinf - expm(&(&am * t)).unwrap() * &xinf;
-                let y: Vec<f64> = (0..n).map(|i| x[it_index(i)] / rated[i]).collect();
-                let spread = y.iter().copied().fold(f64::NEG_INFINITY, f64::max)
-                    - y.iter().copied().fold(f64::INFINITY, f64::min);
-                let volt = (0..n)
-                    .map(|i| (x[v_index(i)] - xinf[v_index(i)]).abs())
-                    .fold(0.0, f64::max);
-                spread > SHARE_TOL || volt > VOLT_TOL
-            })
-        };
-        assert!(outside(ts), "{ts}");
-        for j in 1..=20 {
-            assert!(!outside(ts + j as f64 * DT), "{ts} + {j} steps");
-        }
-    }
-
-    /// The coarse-to-fine search against the whole quarter-decade grid: its pair settles
-    /// within the selection window of the exhaustive best, and is admissible.
-    #[test]
-    fn coarse_to_fine_matches_the_exhaustive_grid() {
-        let d = local_design();
-        let n = d.microgrid.n_dgs();
-        let a = adjacency(n, &graph(&d));
-        let loads = Loads::Scaling;
-        let fam = Family::new(&d, &a, &d.microgrid.load_conductance());
-        let chosen = choose_gains(&d, &fam, &loads).unwrap();
-        let points = check_loads(&d, &loads);
-        let mut best = f64::INFINITY;
-        for qk in K_Q.0..=K_Q.1 {
-            for qp in KP_Q.0..=KP_Q.1 {
-                let (k, kp) = (k_of(qk), kp_of(qp));
-                let worst = points
-                    .iter()
-                    .map(|g| abscissa(&closed_loop_at(&d, &a, g, k, kp).0))
-                    .fold(f64::NEG_INFINITY, f64::max);
-                if worst > -MIN_DECAY {
-                    continue;
-                }
-                let (am, em) = closed_loop(&d, &a, 1.0, k, kp);
-                best = best.min(sharing_settling_time(&d.microgrid, &am, &em));
-            }
-        }
-        assert!(
-            chosen.settling <= (best * 1.05).max(best + DT),
-            "{chosen:?} vs {best}"
-        );
-        assert!(chosen.abscissa <= -MIN_DECAY);
-    }
-
-    /// Corners of the box and gain-scale ends, by the FMU crate's assembly: (number of
-    /// points, worst max Re λ).
-    fn corners_abscissa(
-        d: &Design,
-        lbox: &LoadBox,
-        k: f64,
-        kp: f64,
-        gs: (f64, f64),
-    ) -> (usize, f64) {
-        let a = adjacency(d.microgrid.n_dgs(), &graph(d));
-        let n = lbox.len();
-        let mut pts: Vec<DVector<f64>> = if n <= 8 {
-            (0..1u64 << n).map(|c| lbox.corner(c)).collect()
-        } else {
-            let mut s = 99u64;
-            (0..24)
-                .map(|_| {
-                    let t: Vec<f64> = (0..n)
-                        .map(|_| {
-                            s = s
-                                .wrapping_mul(6364136223846793005)
-                                .wrapping_add(1442695040888963407);
-                            ((s >> 33) & 1) as f64
-                        })
-                        .collect();
-                    lbox.point(&t)
-                })
-                .collect()
-        };
-        pts.push(lbox.centre());
-        let worst = pts
-            .iter()
-            .flat_map(|g| [gs.0, gs.1].map(|t| abscissa(&assembled(d, &a, g, t * k, t * kp))))
-            .fold(f64::NEG_INFINITY, |w, x| {
-                if x.is_nan() {
-                    f64::INFINITY
-                } else {
-                    w.max(x)
-                }
-            });
-        (pts.len() * 2, worst)
-    }
-
-    fn envelope_holds_and_corners_confirm(name: &str) {
-        let d = envelope_design(name);
-        let Loads::Envelope(lbox, _) = loads_of(&d) else {
-            panic!("a robust block")
-        };
-        let block = design(&d).unwrap();
-        let cert = &block.certificate;
-        assert!(cert.holds, "{name}: {cert:?}");
-        let b = cert.certified_box.as_ref().unwrap();
-        assert!(b.holds && b.extra["fraction"] == 1.0, "{b:?}");
-        assert_eq!(cert.extra["envelope"]["g_lo"], serde_json::json!(lbox.g_lo));
-        let gs = (b.gain_scale[0], b.gain_scale[1]);
-        let (points, worst) = corners_abscissa(&d, &lbox, block.k, block.k_p, gs);
-        assert!(
-            worst < 0.0,
-            "{name}: max Re λ {worst} over {points} corner points"
-        );
-        assert!(cert.grid_max_real_eig.unwrap() < 0.0);
-    }
-
-    #[test]
-    fn envelope_certificate_holds_on_paper_4dg() {
-        envelope_holds_and_corners_confirm("paper-4dg");
-    }
-
-    #[test]
-    fn envelope_certificate_holds_on_paper_10dg() {
-        envelope_holds_and_corners_confirm("paper-10dg");
-    }
-
-    /// A box far beyond the envelope (its radius ×40 about the nominal point, so the
-    /// corners include strongly negative conductances) is never claimed: no attempt on it
-    /// holds, and if a shrink does, the corners of that shrink are Hurwitz.
-    #[test]
-    fn a_huge_box_is_reported_as_not_certified() {
-        let d = envelope_design("paper-4dg");
-        let Loads::Envelope(lbox, _) = loads_of(&d) else {
-            panic!("a robust block")
-        };
-        let big = |edge: f64, nom: f64| nom + 40.0 * (edge - nom);
-        let huge = LoadBox {
-            g_lo: (0..4)
-                .map(|i| big(lbox.g_lo[i], lbox.g_nominal[i]))
-                .collect(),
-            g_hi: (0..4)
-                .map(|i| big(lbox.g_hi[i], lbox.g_nominal[i]))
-                .collect(),
-            g_nominal: lbox.g_nominal.clone(),
-        };
-        let a = adjacency(4, &graph(&d));
-        let fam = Family::new(&d, &a, &DVector::from_column_slice(&huge.g_nominal));
-        let chosen = choose_gains(&d, &fam, &Loads::Envelope(lbox.clone(), "test")).unwrap();
-        // the huge box is genuinely not stable at some corner
-        let (_, worst) = corners_abscissa(&d, &huge, chosen.k, chosen.k_p, (1.0, 1.0));
-        assert!(worst >= 0.0, "{worst}");
-        let (tried, rec) = certify_envelope_with_fallback(&fam, &huge, chosen.k, chosen.k_p);
-        assert!(
-            tried.iter().filter(|c| c.fraction >= 1.0).all(|c| !c.holds),
-            "{tried:?}"
-        );
-        if let Some(i) = rec {
-            let c = &tried[i];
-            assert!(c.fraction < 1.0 && c.holds);
-            let (_, w) = corners_abscissa(&d, &c.lbox, chosen.k, chosen.k_p, (1.0, 1.0));
-            assert!(w < 0.0, "shrink {} certified but max Re λ {w}", c.fraction);
-        }
-    }
-}
+mod tests;
