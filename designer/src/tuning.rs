@@ -195,7 +195,8 @@ pub struct EnvelopeStart {
     /// The best nominal decay rate among the grid points within the cap (1/s); points
     /// slower than half of it are not considered.
     pub best_decay: f64,
-    /// Grid points whose nominal loop was evaluated.
+    /// Grid points considered (their nominal loops evaluated by this call or found in the
+    /// [`StartCache`]).
     pub points: usize,
     /// The grid searched in the end: the (most negative, least negative) values of kC (Ω),
     /// kP (V/V) and kI (1/s).
@@ -268,6 +269,14 @@ struct Point {
     gamma: Option<f64>,
 }
 
+/// The nominal loops (decay rate, spectral radius) of the start grid's points evaluated so
+/// far, by grid index: they do not depend on the box, so a caller that tries
+/// [`envelope_start_with`] on several shrinks of a box computes each once.
+#[derive(Debug, Clone, Default)]
+pub struct StartCache {
+    nominal: std::collections::BTreeMap<[i32; 3], (f64, f64)>,
+}
+
 /// Choose the start of the envelope search by the rule of the module documentation;
 /// `max_radius` (rad/s) is the bandwidth cap. `None` if no grid point has a finite robust
 /// bound over `lbox` (the caller then shrinks the box).
@@ -275,6 +284,16 @@ pub fn envelope_start(
     microgrid: &Microgrid,
     lbox: &LoadBox,
     max_radius: f64,
+) -> Option<EnvelopeStart> {
+    envelope_start_with(microgrid, lbox, max_radius, &mut StartCache::default())
+}
+
+/// [`envelope_start`] reusing (and filling) the nominal loops of `cache`.
+pub fn envelope_start_with(
+    microgrid: &Microgrid,
+    lbox: &LoadBox,
+    max_radius: f64,
+    cache: &mut StartCache,
 ) -> Option<EnvelopeStart> {
     use std::collections::BTreeMap;
     let n = microgrid.n_dgs();
@@ -306,18 +325,30 @@ pub fn envelope_start(
             })
             .filter(|k| !known.contains_key(k))
             .collect();
-        let nominal = crate::par::map(&new, |&k| {
+        let missing: Vec<[i32; 3]> = new
+            .iter()
+            .copied()
+            .filter(|k| !cache.nominal.contains_key(k))
+            .collect();
+        let nominal = crate::par::map(&missing, |&k| {
             let (kp, ki, kc) = gains_of(&axes, k);
             let eig = eigenvalues(&error_system(microgrid, &common(n, kp, ki, kc)).A);
             let decay = -spectral_abscissa(eig.as_slice());
             let radius = eig.iter().map(|z| z.norm()).fold(0.0, f64::max);
-            Point {
-                decay,
-                radius,
-                gamma: None,
-            }
+            (decay, radius)
         });
-        known.extend(new.into_iter().zip(nominal));
+        cache.nominal.extend(missing.into_iter().zip(nominal));
+        known.extend(new.into_iter().map(|k| {
+            let (decay, radius) = cache.nominal[&k];
+            (
+                k,
+                Point {
+                    decay,
+                    radius,
+                    gamma: None,
+                },
+            )
+        }));
         let best_decay = known
             .values()
             .filter(|p| within(p))
@@ -474,6 +505,24 @@ mod tests {
             );
         }
         corners
+    }
+
+    /// A cache filled on one box gives the same start on another as a fresh search (the
+    /// nominal loops do not depend on the box), and it is what fills it.
+    #[test]
+    fn the_start_cache_changes_nothing_but_the_work() {
+        let m = example("paper-4dg");
+        let b = LoadBox::of(&m);
+        let cap = 2.0 * std::f64::consts::PI * 500.0;
+        let mut cache = StartCache::default();
+        let whole = envelope_start_with(&m, &b, cap, &mut cache).expect("a start");
+        assert_eq!(cache.nominal.len(), whole.points);
+        assert_eq!(Some(whole), envelope_start(&m, &b, cap));
+        for f in [0.5, 0.25] {
+            let shrunk = b.shrunk(f);
+            let cached = envelope_start_with(&m, &shrunk, cap, &mut cache);
+            assert_eq!(cached, envelope_start(&m, &shrunk, cap), "fraction {f}");
+        }
     }
 
     /// The envelope start is stable over the whole default envelope of the shipped grids

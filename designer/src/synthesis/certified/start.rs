@@ -68,9 +68,13 @@ impl<'a> Search<'a> {
                 let requested = LoadBox::of(microgrid);
                 let max_radius = 2.0 * std::f64::consts::PI * settings.max_bandwidth_hz;
                 let mut fraction = 1.0;
+                // the grid's nominal loops do not depend on the box: computed once
+                let mut cache = crate::tuning::StartCache::default();
                 let start = loop {
                     let lbox = requested.shrunk(fraction);
-                    if let Some(s) = crate::tuning::envelope_start(microgrid, &lbox, max_radius) {
+                    if let Some(s) =
+                        crate::tuning::envelope_start_with(microgrid, &lbox, max_radius, &mut cache)
+                    {
                         break Some(s);
                     }
                     fraction *= 0.5;
