@@ -83,7 +83,7 @@
 use crate::certificate::{self, BoundedReal};
 use crate::freq::{self, Response};
 use crate::linalg::{
-    eigenvalues, hamiltonian, is_hurwitz, spectral_abscissa, top_generalised_gram, ComplexLu,
+    eigenvalues, hamiltonian, is_hurwitz, mul_c, spectral_abscissa, top_generalised_gram, ComplexLu,
 };
 use dcmg_fmu::Microgrid;
 use nalgebra::{Complex, DMatrix, DVector};
@@ -152,13 +152,42 @@ impl LoadBox {
 
     /// Corner `k` of the box (bit i of k set: DG i at g_hi).
     pub fn corner(&self, k: u64) -> DVector<f64> {
-        DVector::from_fn(self.len(), |i, _| {
-            if i < 64 && (k >> i) & 1 == 1 {
-                self.g_hi[i]
-            } else {
-                self.g_lo[i]
+        self.vertex(|i| i < 64 && (k >> i) & 1 == 1)
+    }
+
+    /// The corner with DG i at g_hi where `hi(i)`, else at g_lo (exactly those values).
+    pub fn vertex(&self, hi: impl Fn(usize) -> bool) -> DVector<f64> {
+        DVector::from_fn(
+            self.len(),
+            |i, _| {
+                if hi(i) {
+                    self.g_hi[i]
+                } else {
+                    self.g_lo[i]
+                }
+            },
+        )
+    }
+
+    /// Corners that put every pair of DGs at all four combinations of their bounds (a
+    /// covering array of strength 2): all DGs at g_lo, all at g_hi, and for each bit b of
+    /// the DG index (b < ⌈log₂ N⌉) the corner with DG i at g_hi iff bit b of i is set, and
+    /// its complement; 2 + 2⌈log₂ N⌉ corners (all of them, without repeats, for N ≤ 2).
+    /// Any two DGs differ in some bit of their index, which gives (hi, lo) and its
+    /// complement (lo, hi); the uniform corners give (lo, lo) and (hi, hi).
+    pub fn pairwise_corners(&self) -> Vec<DVector<f64>> {
+        let n = self.len();
+        let mut points = vec![self.vertex(|_| false), self.vertex(|_| true)];
+        let bits = usize::BITS - n.saturating_sub(1).leading_zeros();
+        for b in 0..bits {
+            for set in [true, false] {
+                let p = self.vertex(|i| ((i >> b) & 1 == 1) == set);
+                if !points.contains(&p) {
+                    points.push(p);
+                }
             }
-        })
+        }
+        points
     }
 
     /// Both uniform corners (all g_lo, all g_hi), then `count` further distinct corners
@@ -170,12 +199,10 @@ impl LoadBox {
         rng: &mut crate::rng::SplitMix64,
     ) -> Vec<DVector<f64>> {
         let n = self.len();
-        let mut points = vec![self.point(&vec![0.0; n]), self.point(&vec![1.0; n])];
+        let mut points = vec![self.vertex(|_| false), self.vertex(|_| true)];
         while points.len() < count + 2 {
-            let t: Vec<f64> = (0..n)
-                .map(|_| if rng.unit() < 0.5 { 0.0 } else { 1.0 })
-                .collect();
-            let p = self.point(&t);
+            let hi: Vec<bool> = (0..n).map(|_| rng.unit() >= 0.5).collect();
+            let p = self.vertex(|i| hi[i]);
             if !points.contains(&p) {
                 points.push(p);
             }
@@ -189,6 +216,44 @@ impl LoadBox {
             self.g_lo[i] + t[i] * (self.g_hi[i] - self.g_lo[i])
         })
     }
+}
+
+/// The largest homothetic shrink `f ∈ [0, 1]` of `lbox` about its nominal point on which
+/// `holds(lbox.shrunk(f), f)` returns an outcome, and that outcome.
+///
+/// The whole box (f = 1) is tried first; then `guess` (a fraction in (0, 1) expected to
+/// hold, e.g. the one a search ran on; skipped if `None`), then `steps` bisection steps
+/// on the bracket `[lo, hi]` (lo the largest fraction that held so far, or 0; hi the
+/// smallest that failed): the result is within `2^-steps` of the bracket's width of the
+/// edge, *if* holding is monotone in f (it is for a certificate: a bound on a box holds
+/// on every box inside it; the test itself need not be monotone, the result is then one
+/// fraction that held). `None` if no fraction tried held. Every fraction tried is passed
+/// to `holds` once, in order; a caller that needs the failed attempts records them there.
+pub fn largest_certified_shrink<T>(
+    lbox: &LoadBox,
+    steps: usize,
+    guess: Option<f64>,
+    mut holds: impl FnMut(&LoadBox, f64) -> Option<T>,
+) -> Option<(f64, T)> {
+    if let Some(t) = holds(lbox, 1.0) {
+        return Some((1.0, t));
+    }
+    let (mut lo, mut hi) = (0.0, 1.0);
+    let mut best = None;
+    let mut try_at = |f: f64, lo: &mut f64, hi: &mut f64| match holds(&lbox.shrunk(f), f) {
+        Some(t) => {
+            *lo = f;
+            best = Some((f, t));
+        }
+        None => *hi = f,
+    };
+    if let Some(g) = guess.filter(|g| *g > 0.0 && *g < 1.0) {
+        try_at(g, &mut lo, &mut hi);
+    }
+    for _ in 0..steps {
+        try_at(0.5 * (lo + hi), &mut lo, &mut hi);
+    }
+    best
 }
 
 /// γ*(ω)² with what its gradient needs.
@@ -222,16 +287,11 @@ fn uncertain_columns(g: &DMatrix<C64>, r: &[f64]) -> DMatrix<C64> {
 /// (robust stability fails at this ω).
 pub fn level(g: &DMatrix<C64>, r: &[f64], d: &[f64], vector: bool) -> Option<Level> {
     let n = r.len();
-    let gp = uncertain_columns(g, r);
-    let mut m = DMatrix::<C64>::zeros(n, n);
+    // W⁻¹ − G_p D⁻¹ G_pᴴ with H = G_p D^{-1/2}
+    let h = DMatrix::from_fn(n, n, |p, i| g[(p, wv(i))] * (-r[i] / d[i].sqrt()));
+    let mut m = -mul_c(&h, &h.adjoint());
     for i in 0..n {
-        m[(i, i)] = C64::new(1.0 / (1.0 + d[i]), 0.0);
-    }
-    for i in 0..n {
-        for j in 0..n {
-            let y: C64 = (0..n).map(|k| gp[(i, k)] * gp[(j, k)].conj() / d[k]).sum();
-            m[(i, j)] -= y;
-        }
+        m[(i, i)] += C64::new(1.0 / (1.0 + d[i]), 0.0);
     }
     let (lambda, v) = top_generalised_gram(g, &m, vector)?;
     Some(Level {
@@ -339,17 +399,9 @@ pub enum RobustError {
     NoConvergence,
 }
 
-/// The bound `γ_env(D) = sup_ω γ*(ω)` with the bracket the iteration proved.
-#[derive(Debug, Clone, Copy, PartialEq)]
-pub struct RobustBound {
-    /// The largest γ* attained at a frequency (a lower bound of γ_env(D)).
-    pub lower: f64,
-    /// σ_max(Σ_γ(jω)) < 1 at every ω for γ = `upper`.
-    pub upper: f64,
-    /// The frequency (rad/s) where `lower` is attained.
-    pub omega: f64,
-    pub iterations: usize,
-}
+/// The bound `γ_env(D) = sup_ω γ*(ω)` with the bracket the iteration proved (`lower` the
+/// largest γ* attained, at `omega`; σ_max(Σ_γ(jω)) < 1 at every ω for γ = `upper`).
+pub type RobustBound = certificate::LevelBracket;
 
 /// The level at one frequency through the reduced frequency response; `Err(ω)` if robust
 /// stability fails there.
@@ -383,58 +435,21 @@ pub fn robust_bound(
         return Err(RobustError::Unstable(re));
     }
     let response = Response::new(a, e, cv);
-    let candidates = certificate::candidates_from_eigenvalues(eig);
-    let values = crate::par::map(&candidates, |&w| level_at(&response, r, d, w));
-    let (mut lower, mut omega) = (0.0, 0.0);
-    for (&w, v) in candidates.iter().zip(&values) {
-        match *v {
-            Ok(s) if s > lower => (lower, omega) = (s, w),
-            Ok(_) => {}
-            Err(w) => return Err(RobustError::NotRobustlyStable { omega: w }),
-        }
-    }
-    for it in 1..=60 {
-        let gamma = (1.0 + 2.0 * tol) * lower.max(f64::MIN_POSITIVE);
+    let crossings = |gamma: f64| {
         let (bb, cc) = augmented_grams(e, cv, r, d, gamma);
-        let h = hamiltonian(a, &bb, &cc);
-        let hscale = h.amax();
-        let mut ws: Vec<f64> = eigenvalues(&h)
-            .iter()
-            .filter(|z| z.im >= 0.0 && z.re.abs() <= 1e-10 * hscale.max(z.norm()))
-            .map(|z| z.im)
-            .collect();
-        // a crossing at jω means γ*(ω) ≥ γ: confirm it at the level itself
-        let mut confirmed = false;
-        for &w in &ws {
-            match level_at(&response, r, d, w) {
-                Ok(s) if s >= (1.0 - 1e-6) * gamma => confirmed = true,
-                Ok(_) => {}
-                Err(w) => return Err(RobustError::NotRobustlyStable { omega: w }),
-            }
-        }
-        if ws.is_empty() || !confirmed {
-            return Ok(RobustBound {
-                lower,
-                upper: gamma,
-                omega,
-                iterations: it,
-            });
-        }
-        ws.push(0.0);
-        ws.sort_by(|x, y| x.total_cmp(y));
-        let mut probes: Vec<f64> = ws.windows(2).map(|p| 0.5 * (p[0] + p[1])).collect();
-        probes.extend(&ws);
-        let mut best = (lower, omega);
-        for w in probes {
-            match level_at(&response, r, d, w) {
-                Ok(s) if s > best.0 => best = (s, w),
-                Ok(_) => {}
-                Err(w) => return Err(RobustError::NotRobustlyStable { omega: w }),
-            }
-        }
-        (lower, omega) = (best.0.max(gamma), best.1);
+        certificate::imaginary_frequencies(&hamiltonian(a, &bb, &cc))
+    };
+    let bound = certificate::level_set_iteration(
+        &certificate::candidates_from_eigenvalues(eig),
+        |w| level_at(&response, r, d, w).map_err(|omega| RobustError::NotRobustlyStable { omega }),
+        crossings,
+        tol,
+    )?;
+    if bound.upper.is_finite() {
+        Ok(bound)
+    } else {
+        Err(RobustError::NoConvergence)
     }
-    Err(RobustError::NoConvergence)
 }
 
 /// The certificate of the module documentation for one box and scaling.
@@ -536,9 +551,12 @@ pub struct PointChecks {
 /// they are the sampled peak of σ_max over [`frequencies_of`] (a lower bound of the norm).
 const EXACT_CHECK_STATES: usize = 250;
 
-/// Check `gains` at points of `lbox`: every corner when there are at most 2⁸, else random
-/// distinct corners (32 up to 20 DGs, 16 up to 50, 8 beyond) and the two uniform ones; plus
-/// half as many uniform interior points and the nominal point. `seed` fixes the draw.
+/// Check `gains` at points of `lbox`: every corner when there are at most 2⁸; else the
+/// pairwise covering set ([`LoadBox::pairwise_corners`]: both uniform corners, and every
+/// pair of DGs at all four combinations of their bounds) topped up with random distinct
+/// corners to 32 corners up to 20 DGs, 16 up to 50, 8 beyond (the covering set alone when
+/// it is larger); plus half as many uniform interior points (at most 32) and the nominal
+/// point. `seed` fixes the draw.
 pub fn check_points(
     microgrid: &Microgrid,
     gains: &dcmg_fmu::model::equations::Gains,
@@ -548,23 +566,31 @@ pub fn check_points(
     use dcmg_fmu::model::equations::{error_system_with_loads, voltage_output};
     let n = lbox.len();
     let mut rng = crate::rng::SplitMix64::new(seed ^ 0x5EED_B0C5);
-    let mut points: Vec<DVector<f64>> = Vec::new();
     let all_corners = n <= 8;
-    let corners = if all_corners {
-        1usize << n
-    } else if n <= 20 {
-        32
-    } else if n <= 50 {
-        16
+    let mut points: Vec<DVector<f64>> = if all_corners {
+        (0..1u64 << n).map(|k| lbox.corner(k)).collect()
     } else {
-        8
+        let target = if n <= 20 {
+            32
+        } else if n <= 50 {
+            16
+        } else {
+            8
+        };
+        let mut corners = lbox.pairwise_corners();
+        let pairwise = corners.len();
+        if pairwise < target {
+            for c in lbox.random_corners(target, &mut rng) {
+                if corners.len() < target && !corners.contains(&c) {
+                    corners.push(c);
+                }
+            }
+        }
+        corners
     };
-    if all_corners {
-        points.extend((0..corners as u64).map(|k| lbox.corner(k)));
-    } else {
-        points.extend(lbox.random_corners(corners, &mut rng));
-    }
-    for _ in 0..corners.div_ceil(2).min(32) {
+    let corners = points.len();
+    let interior = corners.div_ceil(2).min(32);
+    for _ in 0..interior {
         let t: Vec<f64> = (0..n).map(|_| rng.unit()).collect();
         points.push(lbox.point(&t));
     }
@@ -597,14 +623,12 @@ pub fn check_points(
         max_real_eig: max_re,
         hinf_max,
         method: format!(
-            "{} corners{}, {} uniform interior points and the nominal point; H-inf by {}",
-            corners.min(points.len()),
+            "{corners} corners{}, {interior} uniform interior points and the nominal point; H-inf by {}",
             if all_corners {
                 " (all)"
             } else {
-                " (random, with both uniform corners)"
+                " (every pair of DGs at all four combinations of bounds, then random)"
             },
-            corners.div_ceil(2).min(32),
             if exact {
                 "the Hamiltonian iteration"
             } else {
@@ -615,202 +639,4 @@ pub fn check_points(
 }
 
 #[cfg(test)]
-mod tests {
-    use super::*;
-    use crate::test_example as example;
-    use dcmg_fmu::model::equations::{error_system_with_loads, voltage_output, Gains};
-
-    /// The paper-4dg loop with common gains kP = −100, kI = −3000 and current feedback
-    /// kC = −5 Ω, no consensus, at incremental conductances g.
-    fn loop_at(m: &Microgrid, g: &DVector<f64>) -> (DMatrix<f64>, DMatrix<f64>, DMatrix<f64>) {
-        let n = m.n_dgs();
-        let gains = Gains {
-            kp: vec![-100.0; n],
-            ki: vec![-3000.0; n],
-            kc: vec![-5.0; n],
-            k: DMatrix::zeros(n, n),
-        };
-        let sys = error_system_with_loads(m, g, &gains);
-        (sys.A, sys.E, voltage_output(m))
-    }
-
-    fn to_c(m: &DMatrix<f64>) -> DMatrix<C64> {
-        m.map(|x| C64::new(x, 0.0))
-    }
-
-    /// G(jω) by a plain dense solve.
-    fn transfer(a: &DMatrix<f64>, e: &DMatrix<f64>, c: &DMatrix<f64>, w: f64) -> DMatrix<C64> {
-        let n = a.nrows();
-        let mut z = to_c(&(-a));
-        for i in 0..n {
-            z[(i, i)] += C64::new(0.0, w);
-        }
-        let x = ComplexLu::new(z).unwrap().solve(&to_c(e)).unwrap();
-        to_c(c) * x
-    }
-
-    /// σ_max of the augmented system Σ_γ at one frequency, written out as a matrix:
-    /// `[D^{1/2}; I] G [J D^{-1/2}, I/γ]` with J the w_v columns times −r.
-    fn augmented_sigma(g: &DMatrix<C64>, r: &[f64], d: &[f64], gamma: f64) -> f64 {
-        let (p, m) = (g.nrows(), g.ncols());
-        let n = r.len();
-        let mut right = DMatrix::<C64>::zeros(m, n + m);
-        for i in 0..n {
-            right[(wv(i), i)] = C64::new(-r[i] / d[i].sqrt(), 0.0);
-        }
-        for j in 0..m {
-            right[(j, n + j)] = C64::new(1.0 / gamma, 0.0);
-        }
-        let mut left = DMatrix::<C64>::zeros(2 * p, p);
-        for i in 0..p {
-            left[(i, i)] = C64::new(d[i].sqrt(), 0.0);
-            left[(p + i, i)] = C64::new(1.0, 0.0);
-        }
-        (left * g * right).singular_values().max()
-    }
-
-    fn setup() -> (Microgrid, LoadBox, DMatrix<f64>, DMatrix<f64>, DMatrix<f64>) {
-        let m = example("paper-4dg");
-        let b = LoadBox::of(&m);
-        let (a, e, c) = loop_at(&m, &b.centre());
-        (m, b, a, e, c)
-    }
-
-    #[test]
-    fn the_level_is_the_smallest_gamma_the_augmented_system_allows() {
-        let (_, b, a, e, c) = setup();
-        let r = b.radius();
-        let d = [0.5, 0.7, 1.3, 0.9];
-        for w in [0.0, 3.0, 37.0, 400.0] {
-            let g = transfer(&a, &e, &c, w);
-            let lv = level(&g, &r, &d, false).unwrap();
-            let s = lv.gamma();
-            assert!(augmented_sigma(&g, &r, &d, s * (1.0 + 1e-6)) < 1.0, "{w}");
-            assert!(augmented_sigma(&g, &r, &d, s * (1.0 - 1e-6)) > 1.0, "{w}");
-        }
-        // a radius so large that no γ works: the level says so
-        let g = transfer(&a, &e, &c, 37.0);
-        let huge: Vec<f64> = r.iter().map(|x| 1e3 * x).collect();
-        assert!(level(&g, &huge, &d, false).is_none());
-    }
-
-    #[test]
-    fn the_gradient_matches_finite_differences() {
-        let (_, b, a, e, c) = setup();
-        let r = b.radius();
-        let d = vec![0.5, 0.7, 1.3, 0.9];
-        let w = 37.0;
-        let value = |a: &DMatrix<f64>, d: &[f64]| {
-            level(&transfer(a, &e, &c, w), &r, d, false)
-                .unwrap()
-                .gamma()
-        };
-        let g = transfer(&a, &e, &c, w);
-        let lv = level(&g, &r, &d, true).unwrap();
-        let grad = level_gradient(&a, &e, &c, w, &g, &r, &d, &lv).unwrap();
-        // central differences with a step relative to the entry; the error allowed is the
-        // truncation O(h²) plus the rounding of γ* (≈ 1e-15 γ*) amplified by 1/h
-        for (p, q) in [(1, 0), (1, 1), (1, 4), (0, 12), (4, 5)] {
-            let h = 1e-4 * a[(p, q)].abs().max(1.0);
-            let (mut ap, mut am) = (a.clone(), a.clone());
-            ap[(p, q)] += h;
-            am[(p, q)] -= h;
-            let fd = (value(&ap, &d) - value(&am, &d)) / (2.0 * h);
-            let an = grad.d_a(p, q);
-            let tol = 1e-5 * an.abs() + 1e-13 / h;
-            assert!((an - fd).abs() <= tol, "A[{p},{q}]: {an} vs {fd}");
-        }
-        for i in 0..4 {
-            let h: f64 = 1e-5;
-            let (mut dp, mut dm) = (d.clone(), d.clone());
-            dp[i] *= h.exp();
-            dm[i] *= (-h).exp();
-            let fd = (value(&a, &dp) - value(&a, &dm)) / (2.0 * h);
-            let an = grad.log_d[i];
-            assert!(
-                (an - fd).abs() <= 1e-5 * an.abs() + 1e-10,
-                "ln d[{i}]: {an} vs {fd}"
-            );
-        }
-    }
-
-    #[test]
-    fn the_bound_brackets_a_dense_sweep_and_its_certificate_is_tight() {
-        let (_, b, a, e, c) = setup();
-        let r = b.radius();
-        let d = vec![1.0; 4];
-        let eig: Vec<C64> = eigenvalues(&a).iter().copied().collect();
-        let bound = robust_bound(&a, &e, &c, &r, &d, &eig, 1e-7).unwrap();
-        let sweep = freq::log_grid(1e-2, 1e5, 3000)
-            .into_iter()
-            .chain([0.0])
-            .map(|w| {
-                level(&transfer(&a, &e, &c, w), &r, &d, false)
-                    .unwrap()
-                    .gamma()
-            })
-            .fold(0.0, f64::max);
-        assert!(sweep <= bound.upper, "{sweep} > {bound:?}");
-        assert!(bound.lower >= (1.0 - 1e-4) * sweep, "{sweep} vs {bound:?}");
-        let cert = certify(&a, &e, &c, &r, &d, bound);
-        assert!(cert.holds(), "{cert:?}");
-        assert!(cert.gamma <= 1.001 * bound.upper);
-        // below the bound no P can exist: the Riccati route (which tries up to 5 % above
-        // the given bound) must not claim it
-        let below = RobustBound {
-            upper: 0.9 * bound.lower,
-            ..bound
-        };
-        let wrong = certify(&a, &e, &c, &r, &d, below);
-        assert!(!wrong.holds(), "{bound:?} {wrong:?}");
-    }
-
-    /// What the certificate claims, checked on its own terms at every corner of the box and
-    /// at random interior points: a Hurwitz loop whose voltage H∞ norm is at most γ.
-    #[test]
-    fn the_certificate_covers_every_corner() {
-        let (m, b, a, e, c) = setup();
-        let r = b.radius();
-        let d = vec![1.0; 4];
-        let eig: Vec<C64> = eigenvalues(&a).iter().copied().collect();
-        let bound = robust_bound(&a, &e, &c, &r, &d, &eig, 1e-7).unwrap();
-        let cert = certify(&a, &e, &c, &r, &d, bound);
-        assert!(cert.holds());
-        let mut points: Vec<DVector<f64>> = (0..16).map(|k| b.corner(k)).collect();
-        let mut s = 5u64;
-        for _ in 0..8 {
-            let t: Vec<f64> = (0..4)
-                .map(|_| {
-                    s = s
-                        .wrapping_mul(6364136223846793005)
-                        .wrapping_add(1442695040888963407);
-                    (s >> 11) as f64 / (1u64 << 53) as f64
-                })
-                .collect();
-            points.push(b.point(&t));
-        }
-        for g in &points {
-            let (ag, eg, cg) = loop_at(&m, g);
-            let h = certificate::hinf_norm(&ag, &eg, &cg, 1e-7).unwrap();
-            assert!(
-                h.value() <= cert.gamma,
-                "{g}: {} > {}",
-                h.value(),
-                cert.gamma
-            );
-        }
-    }
-
-    #[test]
-    fn shrinking_moves_the_box_onto_the_nominal_point() {
-        let m = example("paper-4dg");
-        let b = LoadBox::of(&m);
-        assert_eq!(b.shrunk(1.0), b);
-        let p = b.shrunk(0.0);
-        for i in 0..4 {
-            assert!((p.g_lo[i] - b.g_nominal[i]).abs() < 1e-15);
-            assert!((p.g_hi[i] - b.g_nominal[i]).abs() < 1e-15);
-            assert!(b.g_lo[i] <= b.g_nominal[i] && b.g_nominal[i] <= b.g_hi[i]);
-        }
-    }
-}
+mod tests;
