@@ -152,11 +152,14 @@ def run_section(out, plt, dpi, rel, log, quick=False):
           "sharing layer with its designed network (docs/sharing.md). Converter limits on (the FMU's default), "
           f"h = {H:g} s. *All candidates*: the same gains on every candidate link (uncertified, for comparison). "
           "Settling: last time the per-unit spread exceeds 1e-3 after a +1 A per DG step at 1 s (continuous "
-          "exchange). Breaks at: the smallest `comm.delay` (exchange sampled every `delay_s`) at which the FMU's "
-          "loop is unstable, by bisection (simulated, not proved).\n",
+          "exchange). Certified τ_max: every delay up to it is proved at all three load points (nominal and the "
+          "box's two uniform corners; the smallest of their covers), in brackets the nominal load's own cover. "
+          "Breaks at: the smallest `comm.delay` (exchange sampled every `delay_s`) at which the FMU's loop at the "
+          "nominal load is found unstable by doubling from 10 ms, then bisection (simulated, not proved; a window "
+          "of instability narrower than the doubling's steps is missed, which the proofs do not miss).\n",
           "| grid | candidates | network | links | cost | settling [s] | certified τ_max [ms] | breaks at [ms] | band step [pu] | design [s] |",
           "|---|---|---|---|---|---|---|---|---|---|"]
-    summary, md_after = {}, []
+    summary, md_after, notes = {}, [], []
     for grid, graph in cases:
         log(f"sharing: {grid} {graph}")
         fmu_path, design, seconds = build(grid, graph, out)
@@ -164,8 +167,10 @@ def run_section(out, plt, dpi, rel, log, quick=False):
         fmu = Fmu(fmu_path, quiet=True)
         period = sec["delay"]["period_s"]
         tau = sec["delay"]["tau_max_s"]
+        tau_nominal = sec["delay"].get("nominal_tau_max_s", tau)
         res = run(fmu, design, t_end)
         row = dict(links=len(sec["links"]), cost=sec.get("cost"), settling=settling(res), tau_max=tau,
+                   tau_max_nominal=tau_nominal, stopped=[c["stopped"] for c in sec["delay"].get("loads", [])],
                    breaks=None if quick else breaking_delay(fmu, design, period),
                    band=sec["delay"].get("band", {}).get("step_pu"), seconds=seconds)
         all_path, all_design = all_links_variant(design, out, f"{grid}-{graph}")
@@ -177,14 +182,23 @@ def run_section(out, plt, dpi, rel, log, quick=False):
         summary[f"{grid}-{graph}"] = dict(designed=row, all=row_all)
         ms = lambda x: "stable to 400" if x is None else f"{1e3 * x:.1f}"  # noqa: E731
         md.append(f"| {grid} | {graph} | designed | {row['links']} of {sec['candidates']} | {row['cost']:g} | "
-                  f"{row['settling']:.3f} | {1e3 * tau:.1f} | {ms(row['breaks'])} | {row['band']:.2f} | {seconds:.1f} |")
+                  f"{row['settling']:.3f} | {1e3 * tau:.1f} ({1e3 * tau_nominal:.1f}) | {ms(row['breaks'])} | {row['band']:.2f} | {seconds:.1f} |")
         md.append(f"| {grid} | {graph} | all candidates | {row_all['links']} | — | {row_all['settling']:.3f} | — | "
                   f"{ms(row_all['breaks'])} | — | — |")
+        names = ["the nominal load", "the box's lower uniform corner", "the box's upper uniform corner"]
+        for i, c in enumerate(sec["delay"].get("loads", [])):
+            if c["stopped"]:
+                notes.append(f"{grid} ({graph}): the delay cover at {names[min(i, 2)]} stopped at "
+                             f"{1e3 * c['tau_max_s']:.1f} ms ({c['stopped']}).")
         if grid == cases[-1][0] and graph == cases[-1][1]:
             summary["lost_link"] = lost_link(fmu, design, out, plt, dpi, rel, md_after)
             summary["delay_sweep"] = delay_sweep(fmu, design, row["breaks"], out, plt, dpi, rel, md_after, quick)
         fmu.close()
     md.append("")
+    if notes:
+        md.append("Where a cover stopped below its aspiration: " + " ".join(notes)
+                  + " A cover stops where no cell of 1/1024 of the period can be proved: at or next to a delay "
+                  "where the loop is not stable, or where the proof is too conservative.\n")
     md.extend(md_after)
     return "\n".join(md) + "\n", summary
 
@@ -243,7 +257,9 @@ def lost_link(fmu, design, out, plt, dpi, rel, md):
 
 def delay_sweep(fmu, design, breaks, out, plt, dpi, rel, md, quick):
     sec, mg = design["secondary"], design["microgrid"]
-    period, tau = sec["delay"]["period_s"], sec["delay"]["tau_max_s"]
+    # the sweep is at the nominal load: its own certified cover
+    period = sec["delay"]["period_s"]
+    tau = sec["delay"].get("nominal_tau_max_s", sec["delay"]["tau_max_s"])
     delays = [0.0, 0.5 * tau, 0.9 * tau, tau]
     if breaks is not None:
         delays += [0.5 * (tau + breaks), 0.98 * breaks, 1.1 * breaks]
@@ -269,7 +285,8 @@ def delay_sweep(fmu, design, breaks, out, plt, dpi, rel, md, quick):
     fname = "sharing-delay-sweep.png"
     fig.savefig(out / fname, dpi=dpi)
     plt.close(fig)
-    md.append(f"**The delay raised to and past the certified margin** (τ_max = {1e3 * tau:.1f} ms, sampled every "
+    md.append(f"**The delay raised to and past the certified margin** (nominal load, its certified τ_max = "
+              f"{1e3 * tau:.1f} ms, sampled every "
               f"{1e3 * period:g} ms, +1 A per DG at {STEP_AT:g} s):\n")
     md.append("| comm.delay [ms] | worst abs(V − V_r) [V] | in band | spread at 6 s | unstable |\n|---|---|---|---|---|")
     for r in rows:
