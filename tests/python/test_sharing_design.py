@@ -11,7 +11,11 @@ layer with its designed communication network (issue 20), checked from the outsi
   communication);
 * the FMU starts with the layer on, and with the exchange sampled at the design's period and
   delayed by 0.9 τ_max, a +1 A per DG load step keeps every voltage in the band and ends
-  with the per-unit currents shared (spread < 1e-3).
+  with the per-unit currents shared (spread < 1e-3);
+* the delay certificate against an independent lifted model: at each of its load points,
+  every constant delay on a 0.5 ms grid of [0, τ_max] gives a period map (built here with
+  scipy's expm from test_fmu_exchange's reference loop) whose spectral radius, without the
+  eigenvalue 1 of the uniform reference shift, is below 1.
 """
 
 from __future__ import annotations
@@ -21,6 +25,7 @@ import json
 
 import numpy as np
 import pytest
+import scipy.linalg
 from fmpy import read_model_description, simulate_fmu
 
 from conftest import run_dcmg
@@ -120,3 +125,42 @@ def test_the_fmu_starts_shared_and_holds_the_band_at_0_9_tau_max(shipped):
     print(f"V in [{v.min():.3f}, {v.max():.3f}] V, spread at the end {res['I_pu_spread'][-1]:.2e}")
     assert v.min() >= mg["v_min"] and v.max() <= mg["v_max"]
     assert res["I_pu_spread"][-1] < 1e-3
+
+
+def lifted_radius(A, Bh, C, period, tau):
+    """Spectral radius of the period map of x' = A x + Bh ŷ with the neighbours' values
+    sampled every `period` and received `tau` later (samples in flight as states), without
+    its eigenvalue closest to 1 (the uniform reference shift's equilibrium family)."""
+    D, n = A.shape[0], C.shape[0]
+    q = int(np.floor(tau / period + 1e-9))
+    a = tau - q * period
+    size = D + n + (q + 1) * n
+    queue = lambda i: slice(D + n + i * n, D + n + (i + 1) * n)  # noqa: E731
+    F = np.zeros((size, size))
+    F[:D, :D], F[:D, D:D + n] = A, Bh
+    arrive = np.eye(size)
+    arrive[D:D + n, :] = 0
+    arrive[D:D + n, queue(q)] = np.eye(n)
+    sample = np.eye(size)
+    for i in range(q, 0, -1):
+        sample[queue(i), :] = 0
+        sample[queue(i), queue(i - 1)] = np.eye(n)
+    sample[queue(0), :] = 0
+    sample[queue(0), :D] = C
+    M = sample @ scipy.linalg.expm(F * (period - a)) @ arrive @ scipy.linalg.expm(F * a)
+    lam = np.linalg.eigvals(M)
+    return np.abs(np.delete(lam, np.argmin(np.abs(lam - 1)))).max()
+
+
+def test_the_delay_certificate_holds_in_an_independent_lifted_model(shipped):
+    d = shipped["design"]
+    delay = d["secondary"]["delay"]
+    ref = SharingReference(d)
+    n = ref.n
+    assert len(delay["loads"]) == 3
+    for point in delay["loads"]:
+        A, _, Bh, C = ref.system(np.array(point["g"]), np.zeros(n))
+        taus = np.arange(0.0, point["tau_max_s"] + 1e-12, 5e-4)
+        worst = max(lifted_radius(A, Bh, C, delay["period_s"], t) for t in taus)
+        assert point["tau_max_s"] >= delay["tau_max_s"] - 1e-12
+        assert worst < 1.0, (point["g"], worst)
