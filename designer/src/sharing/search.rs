@@ -213,9 +213,10 @@ fn radius_below_one(f: &Flow, period: f64, tau: f64) -> bool {
 /// The sampled exchange's screen of a gain pair (a necessary condition, computed, not
 /// proved; sampling period `delay_s`): ρ(M₂₂) < 1 at [`SCREEN_DELAYS`] × `delay_s` at
 /// every load point of [`delay_loads`], and, with `aspire`, also on a grid of
-/// [`FINE_POINTS_PER_PERIOD`] points per period up to [`ASPIRATION`] × `delay_s` at the
-/// nominal load (instability windows a period wide or less exist: the proof, not this
-/// screen, decides).
+/// [`FINE_POINTS_PER_PERIOD`] points per period up to [`ASPIRATION`] × `delay_s` at every
+/// one of them (instability windows a period wide or less exist — 0.3 ms wide at
+/// paper-10dg's lower corner with k = 10, k_p = 1.78, which a grid at the nominal load
+/// alone let through —: the proof, not this screen, decides).
 pub fn sampled_screen(
     d: &Design,
     net: &Network,
@@ -232,8 +233,9 @@ pub fn sampled_screen(
         .collect();
     if aspire {
         let m = (ASPIRATION * FINE_POINTS_PER_PERIOD as f64).round() as usize;
-        points
-            .extend((1..=m).map(|j| (0usize, j as f64 * delay_s / FINE_POINTS_PER_PERIOD as f64)));
+        for i in 0..loads_pts.len() {
+            points.extend((1..=m).map(|j| (i, j as f64 * delay_s / FINE_POINTS_PER_PERIOD as f64)));
+        }
     }
     let flows: Vec<Option<Flow>> = loads_pts
         .iter()
