@@ -4,6 +4,7 @@ use anyhow::Result;
 use clap::{Parser, Subcommand};
 use std::process::ExitCode;
 
+mod blas;
 mod cmd;
 
 mod build_info {
@@ -46,6 +47,7 @@ fn run(cli: Cli) -> Result<()> {
 }
 
 fn main() -> ExitCode {
+    blas::single_threaded();
     let _ = build_info::PROFILE;
     match run(Cli::parse()) {
         Ok(()) => ExitCode::SUCCESS,
