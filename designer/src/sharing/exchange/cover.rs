@@ -1,7 +1,7 @@
 //! The cover of a delay interval by jitter cells (the parent module's documentation).
 
-use super::proofs::{prove_discrete_gain, psd_sqrt};
-use super::{flow_blocks, gramian, Flow, Lifted};
+use super::proofs::prove_discrete_gain;
+use super::{gramian_root, Flow, Lifted};
 use crate::certificate::BoundedReal;
 use nalgebra::DMatrix;
 
@@ -49,14 +49,12 @@ fn cell_gain(f: &Flow, l: &Lifted, period: f64, width: f64) -> Option<BoundedRea
     let (nx, n) = (f.nx(), f.n);
     let dim = l.m.nrows();
     let start = period - l.a0 - width;
-    let w0 = gramian(&f.A, &f.B, width)?;
-    let (phi, _) = flow_blocks(f, start.max(0.0))?;
-    let w = &phi * w0 * phi.transpose();
-    let root = psd_sqrt(&w);
+    let root = gramian_root(f, start.max(0.0), width)?;
+    let root: &DMatrix<f64> = root.as_ref();
     // 𝔅 = S E_X W^{1/2}: the x rows, and Q_0 = S_y x of them
     let mut b = DMatrix::zeros(dim, nx);
-    b.view_mut((0, 0), (nx, nx)).copy_from(&root);
-    b.view_mut((nx + n, 0), (n, nx)).copy_from(&(&f.S * &root));
+    b.view_mut((0, 0), (nx, nx)).copy_from(root);
+    b.view_mut((nx + n, 0), (n, nx)).copy_from(&(&f.S * root));
     // w = ŷ − Q_q
     let mut c = DMatrix::zeros(n, dim);
     c.view_mut((0, nx), (n, n)).fill_with_identity();

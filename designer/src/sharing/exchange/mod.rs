@@ -131,6 +131,8 @@ use dcmg_fmu::model::equations::{
 use dcmg_fmu::model::expm::expm;
 use dcmg_fmu::model::SecondaryGains;
 use nalgebra::{DMatrix, DVector};
+use std::collections::HashMap;
+use std::sync::{Arc, Mutex};
 
 /// The flow of the full loop with the neighbours' values as an input (module
 /// documentation).
@@ -149,6 +151,45 @@ pub struct Flow {
     /// −ΔĪ_i (the w_v column of the error system with the opposite sign).
     pub E: DMatrix<f64>,
     n: usize,
+    memo: Memo,
+}
+
+/// The flows and Gramians a [`Flow`] has computed, by the bits of their interval: a delay
+/// cover and a screen ask for the same few intervals (the arrival offsets of one period)
+/// at every delay, and each costs a matrix exponential of the loop's size. A clone starts
+/// empty.
+#[derive(Default)]
+#[allow(clippy::type_complexity)]
+struct Memo {
+    flows: Mutex<HashMap<u64, Arc<(DMatrix<f64>, DMatrix<f64>)>>>,
+    roots: Mutex<HashMap<(u64, u64), Arc<DMatrix<f64>>>>,
+    gramians: Mutex<HashMap<u64, Arc<DMatrix<f64>>>>,
+}
+
+impl Clone for Memo {
+    fn clone(&self) -> Self {
+        Memo::default()
+    }
+}
+
+impl std::fmt::Debug for Memo {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        f.write_str("Memo")
+    }
+}
+
+/// The value of `key` in `map`, computed by `make` (outside the lock) when missing.
+fn memoised<K: std::hash::Hash + Eq, V>(
+    map: &Mutex<HashMap<K, Arc<V>>>,
+    key: K,
+    make: impl FnOnce() -> Option<V>,
+) -> Option<Arc<V>> {
+    if let Some(v) = map.lock().ok()?.get(&key) {
+        return Some(v.clone());
+    }
+    let v = Arc::new(make()?);
+    map.lock().ok()?.insert(key, v.clone());
+    Some(v)
 }
 
 impl Flow {
@@ -220,6 +261,7 @@ impl Flow {
             nu,
             E: e,
             n,
+            memo: Memo::default(),
         })
     }
 
@@ -239,17 +281,34 @@ impl Flow {
     }
 }
 
-/// `[e^{A_h t}, Γ(t) B_h]`: the flow over t acting on (X, ŷ), Γ(t) = ∫₀ᵗ e^{A_h r} dr.
-pub(crate) fn flow_blocks(f: &Flow, t: f64) -> Option<(DMatrix<f64>, DMatrix<f64>)> {
-    let (nx, n) = (f.nx(), f.n);
-    let mut big = DMatrix::zeros(nx + n, nx + n);
-    big.view_mut((0, 0), (nx, nx)).copy_from(&(&f.A * t));
-    big.view_mut((0, nx), (nx, n)).copy_from(&(&f.B * t));
-    let e = expm(&big)?;
-    Some((
-        e.view((0, 0), (nx, nx)).into_owned(),
-        e.view((0, nx), (nx, n)).into_owned(),
-    ))
+/// `[e^{A_h t}, Γ(t) B_h]`: the flow over t acting on (X, ŷ), Γ(t) = ∫₀ᵗ e^{A_h r} dr
+/// (one matrix exponential per t and flow, memoised).
+#[allow(clippy::type_complexity)]
+pub(crate) fn flow_blocks(f: &Flow, t: f64) -> Option<Arc<(DMatrix<f64>, DMatrix<f64>)>> {
+    memoised(&f.memo.flows, t.to_bits(), || {
+        let (nx, n) = (f.nx(), f.n);
+        let mut big = DMatrix::zeros(nx + n, nx + n);
+        big.view_mut((0, 0), (nx, nx)).copy_from(&(&f.A * t));
+        big.view_mut((0, nx), (nx, n)).copy_from(&(&f.B * t));
+        let e = expm(&big)?;
+        Some((
+            e.view((0, 0), (nx, nx)).into_owned(),
+            e.view((0, nx), (nx, n)).into_owned(),
+        ))
+    })
+}
+
+/// `W^{1/2}` of the Gramian `W = e^{A_h s} W(ε) e^{A_hᵀ s}` over [s, s + ε] (the jitter
+/// cell's input, [`cover`]), memoised by (s, ε).
+pub(crate) fn gramian_root(f: &Flow, start: f64, width: f64) -> Option<Arc<DMatrix<f64>>> {
+    memoised(&f.memo.roots, (start.to_bits(), width.to_bits()), || {
+        let w0 = memoised(&f.memo.gramians, width.to_bits(), || {
+            gramian(&f.A, &f.B, width)
+        })?;
+        let phi = &flow_blocks(f, start)?.0;
+        let w = phi * &*w0 * phi.transpose();
+        Some(proofs::psd_sqrt(&w))
+    })
 }
 
 /// The lifted model at one arrival offset: layout, map and the quotient.
@@ -271,33 +330,28 @@ impl Lifted {
         f.nx() + f.n * (q + 2)
     }
 
-    /// M(a₀) for period T with q + 1 samples in flight.
+    /// M(a₀) for period T with q + 1 samples in flight: `S e^{F(T − a₀)} J e^{F a₀}` by
+    /// its blocks (X' = Φ(T) X + Φ(T − a₀) Γ(a₀) ŷ + Γ(T − a₀) Q_q, ŷ' = Q_q,
+    /// Q₀' = S_y X', Q_i' = Q_{i−1}; Φ(T) = Φ(T − a₀) Φ(a₀) taken as one exponential).
     pub fn new(f: &Flow, period: f64, q: usize, a0: f64) -> Option<Lifted> {
         let (nx, n) = (f.nx(), f.n);
         let dim = Self::dim(f, q);
         let yh = nx; // ŷ block
         let qi = |i: usize| nx + n + i * n; // queue slot i
-        let flow = |t: f64| -> Option<DMatrix<f64>> {
-            let (phi, gam) = flow_blocks(f, t)?;
-            let mut e = DMatrix::identity(dim, dim);
-            e.view_mut((0, 0), (nx, nx)).copy_from(&phi);
-            e.view_mut((0, yh), (nx, n)).copy_from(&gam);
-            Some(e)
-        };
-        let mut arrive = DMatrix::identity(dim, dim);
-        arrive.view_mut((yh, yh), (n, n)).fill(0.0);
-        arrive.view_mut((yh, qi(q)), (n, n)).fill_with_identity();
-        let mut sample = DMatrix::zeros(dim, dim);
-        sample
-            .view_mut((0, 0), (nx + n, nx + n))
-            .fill_with_identity();
-        sample.view_mut((qi(0), 0), (n, nx)).copy_from(&f.S);
+        let whole = flow_blocks(f, period)?;
+        let first = flow_blocks(f, a0)?;
+        let rest = flow_blocks(f, period - a0)?;
+        let mut m = DMatrix::zeros(dim, dim);
+        m.view_mut((0, 0), (nx, nx)).copy_from(&whole.0);
+        m.view_mut((0, yh), (nx, n))
+            .copy_from(&(&rest.0 * &first.1));
+        m.view_mut((0, qi(q)), (nx, n)).copy_from(&rest.1);
+        m.view_mut((yh, qi(q)), (n, n)).fill_with_identity();
+        let x_rows = m.rows(0, nx).into_owned();
+        m.view_mut((qi(0), 0), (n, dim)).copy_from(&(&f.S * x_rows));
         for i in 1..=q {
-            sample
-                .view_mut((qi(i), qi(i - 1)), (n, n))
-                .fill_with_identity();
+            m.view_mut((qi(i), qi(i - 1)), (n, n)).fill_with_identity();
         }
-        let m = sample * flow(period - a0)? * arrive * flow(a0)?;
         let mut nu = DVector::zeros(dim);
         nu.rows_mut(0, nx).copy_from(&f.nu);
         let y = &f.S * &f.nu;
