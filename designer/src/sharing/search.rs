@@ -323,7 +323,9 @@ const LOSS_BATCH: usize = 4;
 /// (i, j) pairs. The N−1 certificates, the costliest test (one loop certificate and two
 /// delay proofs per link), come last. With `full` false they are skipped when an earlier
 /// test failed and stop after the first batch with a failed loss ([`Evaluation::losses_skipped`]
-/// counts the rest): a network that passes is always evaluated in full.
+/// counts the rest): a network that passes is always evaluated in full. `progress` gets a
+/// line after each test (they take minutes each at 30 DGs).
+#[allow(clippy::too_many_arguments)]
 pub fn evaluate(
     d: &Design,
     loads: &Loads,
@@ -332,10 +334,32 @@ pub fn evaluate(
     bridges: &[(usize, usize)],
     aspire: bool,
     full: bool,
+    progress: &mut dyn FnMut(&str),
 ) -> Evaluation {
+    let t0 = std::time::Instant::now();
+    let mut tell = |what: String| {
+        progress(&format!(
+            "  {} links: {what} ({:.1} s)",
+            net.len(),
+            t0.elapsed().as_secs_f64()
+        ))
+    };
     let fam = Family::new(d, &net.adjacency(), &nominal_loads(d, loads));
     let screen = |k: f64, k_p: f64| sampled_screen(d, net, loads, k, k_p, req.delay_s, aspire);
     let choice = choose_gains(d, &fam, loads, req.settle_s, &screen);
+    tell(match &choice {
+        Some(c) => format!(
+            "gains k = {:.4}, k_p = {:.4} chosen{}",
+            c.candidate.k,
+            c.candidate.k_p,
+            if c.meets_target {
+                ""
+            } else {
+                " (settling target missed)"
+            }
+        ),
+        None => "no admissible gains".into(),
+    });
     let Some(c) = choice.clone() else {
         return Evaluation {
             network: net.clone(),
@@ -349,10 +373,24 @@ pub fn evaluate(
     };
     let (k, k_p) = (c.candidate.k, c.candidate.k_p);
     let certificate = Some(certify_loop(d, &fam, loads, k, k_p));
+    tell(format!(
+        "loop certificate over the loads {}",
+        if certificate.as_ref().is_some_and(|c| c.holds()) {
+            "holds"
+        } else {
+            "does not hold"
+        }
+    ));
     let delays: Vec<DelayCover> = delay_loads(d, loads)
         .iter()
         .map(|g| delay_cover(d, net, g, k, k_p, req.delay_s, req.delay_s))
         .collect();
+    tell(format!(
+        "delays up to {} ms covered at {} of {} load points",
+        1e3 * req.delay_s,
+        delays.iter().filter(|c| c.stopped.is_none()).count(),
+        delays.len()
+    ));
     let nominal = nominal_loads(d, loads);
     let band = band_of(d, net, &nominal, k, k_p, req.delay_s);
     let earlier_pass = c.meets_target
@@ -391,15 +429,19 @@ pub fn evaluate(
     } else {
         Vec::new()
     };
-    let mut losses = Vec::new();
-    if full {
-        losses = crate::par::map(&idx, loss);
-    } else if earlier_pass {
+    let mut losses: Vec<Loss> = Vec::new();
+    if full || earlier_pass {
         for batch in idx.chunks(LOSS_BATCH) {
             let part = crate::par::map(batch, loss);
             let failed = part.iter().any(|l| !l.unprotectable && !l.holds());
             losses.extend(part);
-            if failed {
+            tell(format!(
+                "N-1: {} of {} lost links tried, {} certified",
+                losses.len(),
+                idx.len(),
+                losses.iter().filter(|l| l.holds()).count()
+            ));
+            if failed && !full {
                 break;
             }
         }
@@ -454,7 +496,7 @@ pub fn search(
                 break;
             }
             let start = std::time::Instant::now();
-            let eval = evaluate(d, loads, &net, req, &bridges, aspire, false);
+            let eval = evaluate(d, loads, &net, req, &bridges, aspire, false, progress);
             let fails = eval.failures(req);
             progress(&format!(
                 "{} links, cost {:.3}{}: {}{} ({:.1} s)",
@@ -514,7 +556,16 @@ pub fn search(
     // no network passed: the least-failing one, evaluated in full for its record
     let (_, aspire, quick) = best.expect("at least one network evaluated");
     let chosen = if quick.losses_skipped > 0 {
-        evaluate(d, loads, &quick.network, req, &bridges, aspire, true)
+        evaluate(
+            d,
+            loads,
+            &quick.network,
+            req,
+            &bridges,
+            aspire,
+            true,
+            progress,
+        )
     } else {
         quick
     };
