@@ -178,7 +178,13 @@ impl std::fmt::Debug for Memo {
     }
 }
 
-/// The value of `key` in `map`, computed by `make` (outside the lock) when missing.
+/// Entries kept per map of a [`Memo`]: a cover's first pass needs the 9 offsets of its 8
+/// cells per period, the screen 21; the halved cells of a hard cover are computed but not
+/// kept (at 30 DGs one entry is about 1.3 MB).
+const MEMO_CAP: usize = 32;
+
+/// The value of `key` in `map`, computed by `make` (outside the lock) when missing, and
+/// kept while the map holds fewer than [`MEMO_CAP`] entries.
 fn memoised<K: std::hash::Hash + Eq, V>(
     map: &Mutex<HashMap<K, Arc<V>>>,
     key: K,
@@ -188,7 +194,10 @@ fn memoised<K: std::hash::Hash + Eq, V>(
         return Some(v.clone());
     }
     let v = Arc::new(make()?);
-    map.lock().ok()?.insert(key, v.clone());
+    let mut kept = map.lock().ok()?;
+    if kept.len() < MEMO_CAP {
+        kept.insert(key, v.clone());
+    }
     Some(v)
 }
 
