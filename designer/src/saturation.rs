@@ -99,6 +99,23 @@
 //! the DGs' load at the loaded equilibrium as a multiple of their rating. The SDP maximises
 //! it: minimise t with [[t, ξᵀ], [ξ, Q]] ⪰ 0 (t ≥ ξᵀPξ), δ by bisection on δ ≤ 1/√t(δ).
 //!
+//! # One cone for (C5) and the objective
+//!
+//! The N cones of (C5) and the objective's each hold all of Q, and Clarabel's KKT system
+//! carries one dense block per cone. They are posed as one: with H = [KQ − Y; ξᵀ]
+//! ((N+1) × n) and Λ a free symmetric (N+1) × (N+1) variable,
+//!
+//! ```text
+//!   [[Λ, H], [Hᵀ, Q]] ⪰ 0,    Λ_ii ≤ ū_i² (i ≤ N),    minimise t = Λ_{N+1,N+1}             (C5'')
+//! ```
+//!
+//! which is (C5) with t ≥ ξᵀPξ exactly: (C5'') is Λ ⪰ H Q⁻¹ Hᵀ, whose diagonal is the
+//! rows' h Q⁻¹ hᵀ; conversely Λ = H Q⁻¹ Hᵀ satisfies it when every row does. On paper-4dg
+//! a solve takes 0.34 s instead of 1.5 s, the same optimum to the solver's tolerance. At 10
+//! DGs (n = 54) it is still an SDP in a 54 × 54 matrix whose KKT factor is dense: 700 s for
+//! the first solve on paper-10dg (2 loaded cores; it re-checks, reach 0.29 pu), so the
+//! certificate stays opt-in (`--limits-certificate`).
+//!
 //! # The re-check (no solver)
 //!
 //! [`recheck`] takes P, G, T and proves, in the balanced coordinates: P ≻ 0 and −M ≻ 0 by
@@ -356,42 +373,34 @@ pub fn solve(pr: &Problem, delta: f64) -> Result<Candidate, DesignError> {
     for v in &s {
         lmi.nonneg(Affine::var(*v).add(&Affine::constant(-eps)));
     }
-    for i in 0..m {
-        let kq = MatExpr::left_mul(&k.rows(i, 1).into_owned(), &q);
-        let h = kq.add(&MatExpr::blocks(&[1], &[n], &[vec![Some(rowexpr(&y, i))]]).scale(-1.0));
-        lmi.psd(MatExpr::blocks(
-            &[1, n],
-            &[1, n],
-            &[
-                vec![
-                    Some(MatExpr::from_const(&DMatrix::from_element(
-                        1,
-                        1,
-                        command_bound[i].powi(2),
-                    ))),
-                    Some(h.clone()),
-                ],
-                vec![Some(h.transpose()), Some(q.clone())],
-            ],
-        ));
-        let r = pr.current_rows[i];
-        let bound = (current_bound[i] / d[r]).powi(2);
+    for (&r, &c) in pr.current_rows.iter().zip(&current_bound) {
+        let bound = (c / d[r]).powi(2);
         lmi.nonneg(Affine::constant(bound).add(&q.get(r, r).scale(-1.0)));
     }
-    let t = lmi.scalar();
+    // (C5) and t ≥ ξᵀPξ as one cone (C5''): H = [KQ − Y; ξᵀ], Λ free symmetric with
+    // Λ_ii ≤ ū_i² (i < N) and Λ_NN = t
+    let lam = lmi.symmetric(m + 1);
+    for (i, u) in command_bound.iter().enumerate() {
+        lmi.nonneg(Affine::constant(u.powi(2)).add(&lam.get(i, i).scale(-1.0)));
+    }
     let xi = DMatrix::from_fn(n, 1, |i, _| pr.xi[i] / d[i]);
-    let xi_e = MatExpr::from_const(&xi);
-    let mut tt = MatExpr::zeros(1, 1);
-    *tt.get_mut(0, 0) = Affine::var(t);
-    lmi.psd(MatExpr::blocks(
-        &[1, n],
-        &[1, n],
+    let h = MatExpr::blocks(
+        &[m, 1],
+        &[n],
         &[
-            vec![Some(tt), Some(xi_e.transpose())],
-            vec![Some(xi_e), Some(q.clone())],
+            vec![Some(MatExpr::left_mul(&k, &q).add(&y.scale(-1.0)))],
+            vec![Some(MatExpr::from_const(&xi.transpose()))],
+        ],
+    );
+    lmi.psd(MatExpr::blocks(
+        &[m + 1, n],
+        &[m + 1, n],
+        &[
+            vec![Some(lam.clone()), Some(h.clone())],
+            vec![Some(h.transpose()), Some(q.clone())],
         ],
     ));
-    lmi.minimize(&Affine::var(t), 1.0);
+    lmi.minimize(lam.get(m, m), 1.0);
     let sol = lmi.solve_stage(STAGE, &SolveOptions::new(1e-7, 200), || {
         format!("the sector LMIs (C4), (C5) at the load step {delta:.3} pu")
     })?;
@@ -420,15 +429,6 @@ pub fn solve(pr: &Problem, delta: f64) -> Result<Candidate, DesignError> {
         cand.t.iter_mut().for_each(|t| *t *= f);
     }
     Ok(cand)
-}
-
-/// The MatExpr of row i of y (1 × n).
-fn rowexpr(y: &MatExpr, i: usize) -> MatExpr {
-    let mut out = MatExpr::zeros(1, y.cols);
-    for j in 0..y.cols {
-        *out.get_mut(0, j) = y.get(i, j).clone();
-    }
-    out
 }
 
 /// The certified step δ_c = min(δ, 1/√(ξᵀPξ)) of (C9).
