@@ -40,6 +40,7 @@ from fmpy.validation import validate_fmu
 from scipy.integrate import solve_ivp
 
 from conftest import initialized_slave, run_dcmg
+from experiments.lost_links import spread_after_load_step
 from sharing_gains import sharing_gains
 from test_fmu_trajectories import Reference
 
@@ -108,23 +109,6 @@ def connected(n, pairs):
                     seen.add(q)
                     stack.append(q)
     return len(seen) == n
-
-
-def spread_after_load_step(fmu, design, down):
-    """I_pu_spread through a +1 A per DG load step at 0.5 s, with the links `down` off
-    from the start; (before the step, at 5 s, at the end: 10 s)."""
-    dgs = [g["id"] for g in design["microgrid"]["dgs"]]
-    loads = [g["load"]["i"] for g in design["microgrid"]["dgs"]]
-    names = [f"{g}.load.I" for g in dgs]
-    signal = np.array(
-        [(0.0, *loads), (0.5, *loads), (0.5, *[x + 1.0 for x in loads]), (10.0, *[x + 1.0 for x in loads])],
-        dtype=[("time", np.float64)] + [(n, np.float64) for n in names])
-    res = simulate_fmu(str(fmu), fmi_type="CoSimulation", start_time=0.0, stop_time=10.0,
-                       step_size=1e-3, output_interval=1e-2, input=signal,
-                       start_values={name: False for name in down},
-                       output=["I_pu_spread"])
-    at = lambda t: res["I_pu_spread"][np.searchsorted(res["time"], t - 1e-9)]
-    return at(0.49), at(5.0), res["I_pu_spread"][-1]
 
 
 def test_a_lost_link_still_shares_on_the_remaining_graph_and_a_cut_does_not(built):
