@@ -69,8 +69,17 @@ pub fn summary(s: &Secondary) -> String {
             }
         ),
     };
+    let unattainable: String = s
+        .extra
+        .get("unattainable")
+        .and_then(|v| v.as_array())
+        .into_iter()
+        .flatten()
+        .filter_map(|u| u.get("reason").and_then(|r| r.as_str()))
+        .map(|r| format!("  not attainable with these candidates: {r}\n"))
+        .collect();
     format!(
-        "  sharing network: {} links of {} candidates, cost {}\n  gains: k = {:.4} V/(pu s), k_p = {:.4} V/pu, sharing settles in {:.3} s\n  continuous exchange over the loads: {}\n  N-1: {n1}\n  delay: {delay}\n",
+        "  sharing network: {} links of {} candidates, cost {}\n  gains: k = {:.4} V/(pu s), k_p = {:.4} V/pu, sharing settles in {:.3} s\n  continuous exchange over the loads: {}\n  N-1: {n1}\n  delay: {delay}\n{unattainable}",
         s.links.len(),
         s.candidates.map_or("?".into(), |x| x.to_string()),
         s.cost.map_or("?".into(), |x| format!("{x:.3}")),

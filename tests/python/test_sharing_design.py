@@ -164,3 +164,74 @@ def test_the_delay_certificate_holds_in_an_independent_lifted_model(shipped):
         worst = max(lifted_radius(A, Bh, C, delay["period_s"], t) for t in taus)
         assert point["tau_max_s"] >= delay["tau_max_s"] - 1e-12
         assert worst < 1.0, (point["g"], worst)
+
+
+def bridges(n, pairs):
+    """The pairs whose removal disconnects the graph (λ₂ of the Laplacian, numpy)."""
+    return [p for p in pairs if laplacian_lambda2(n, [q for q in pairs if q != p]) <= 1e-9]
+
+
+def sharing_settling(ref, y, dt=0.02, horizon=30.0, tol=1e-3):
+    """The sharing settling time of DESIGN-FORMAT.md's `settling_s` recomputed from the
+    reference loop (continuous exchange): after a constant-current step of 0.1 · mean
+    rating on every DG, on the first and on the last, the last instant of a dt grid at
+    which the per-unit current spread exceeds `tol`; the worst of the three steps."""
+    n = ref.n
+    A, _, Bh, C = ref.system(y, np.zeros(n))
+    Acl = A + Bh @ C
+    worst = 0.0
+    for who in (range(n), [0], [n - 1]):
+        ibar = np.zeros(n)
+        ibar[list(who)] = 0.1 * np.mean(ref.Ir)
+        _, c, _, _ = ref.system(y, ibar)
+        _, c0, _, _ = ref.system(y, np.zeros(n))
+        # one step of the deviation from the pre-step equilibrium (exact, augmented expm)
+        M = np.zeros((ref.dim + 1, ref.dim + 1))
+        M[:-1, :-1], M[:-1, -1] = Acl, c - c0
+        step = scipy.linalg.expm(M * dt)
+        x, last = np.append(np.zeros(ref.dim), 1.0), 0.0
+        for k in range(1, int(round(horizon / dt)) + 1):
+            x = step @ x
+            pu = C @ x[:-1]
+            if pu.max() - pu.min() > tol:
+                last = k * dt
+        worst = max(worst, last)
+    return worst
+
+
+def test_a_settling_target_the_candidates_cannot_meet_is_named_not_refused(tmp_path, dcmg_bin):
+    """A tree-like grid (a chain of bridges, campaign grid N = 6 seed 12): even with every
+    candidate link no admissible gains settle within settle_s = 1 s. `dcmg synthesize` ships
+    the certified layer on every candidate link and names the miss (`unattainable`) instead
+    of refusing it; the settling time it states is the reference loop's."""
+    grid, design = tmp_path / "grid.json", tmp_path / "design.json"
+    run_dcmg(dcmg_bin, "generate", "--dgs", "6", "--seed", "12", "--radius", "0.6", "--spread", "0.2",
+             "-o", grid)
+    proc = run_dcmg(dcmg_bin, "synthesize", grid, "--graph", "hard", "-o", design)
+    d = json.loads(design.read_text())
+    mg, sec = d["microgrid"], d["secondary"]
+    ids = [g["id"] for g in mg["dgs"]]
+    n = len(ids)
+    physical = sorted({tuple(sorted((ids.index(l["from"]), ids.index(l["to"])))) for l in mg["lines"]})
+    assert len(bridges(n, physical)) >= 3, "premise: a chain of bridges"
+    pairs, _ = links_of(d)
+    assert sorted(tuple(sorted(p)) for p in pairs) == physical  # every candidate
+    assert sec["certificate"]["holds"] and sec["delay"]["holds"]
+    assert sec["failures"] == []
+    (miss,) = sec["unattainable"]
+    assert miss["requirement"] == "settle_s" and "not attainable with these candidates" in proc.stderr
+    settle = sec["requirements"]["settle_s"]
+    assert sec["settling_s"] > settle
+    if miss["fastest_s"] is not None:
+        assert settle < miss["fastest_s"] <= sec["settling_s"]
+    assert all(g["load"]["p"] == 0 for g in mg["dgs"]), "the reference is linear"
+    ref = SharingReference(d)
+    measured = sharing_settling(ref, np.array(d["robust"]["g_nominal"]))
+    print(f"settling: stated {sec['settling_s']:.3f} s, reference {measured:.3f} s")
+    assert measured == pytest.approx(sec["settling_s"], abs=0.021)
+    # lost links: the bridges are named, every other loss certified
+    named = sorted(tuple(sorted((ids.index(a), ids.index(b)))) for a, b in sec["unprotectable"])
+    assert named == sorted(bridges(n, physical))
+    for e in sec["n_minus_1"]:
+        lost = tuple(sorted(ids.index(x) for x in e["lost"]))
+        assert e["holds"] == (lost not in named), e

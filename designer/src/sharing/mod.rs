@@ -42,7 +42,7 @@ use dcmg_fmu::design::{Design, Secondary, SharingLink};
 use dcmg_fmu::microgrid::communication::Resilience;
 use family::{abscissa, loads_of, nominal_loads, Family, Loads};
 use network::{GraphKind, Network, NetworkFacts};
-use search::{delay_cover, delay_loads, search, Requirements};
+use search::{delay_cover, delay_loads, search, Requirements, Unattainable};
 use serde_json::json;
 
 /// The delay cover of the chosen network stops here (s): a margin beyond is not needed by
@@ -259,7 +259,39 @@ pub fn design(
             )
             .collect::<Vec<_>>()),
     );
-    extra.insert("failures".into(), json!(eval.failures(&req)));
+    // a settling target no network of the candidates can meet is named, not a failure
+    let mut failures = eval.failures(&req);
+    let miss = eval.settling_failure(&req);
+    if let (Some(why), Some(miss)) = (&result.settle_unattainable, &miss) {
+        failures.retain(|f| f != miss);
+        let reason = match why {
+            Unattainable::Fastest(t) => format!(
+                "with every candidate link the fastest admissible gains settle in {t:.3} s > settle_s = {} s: \
+                 no network of these candidates meets settle_s",
+                req.settle_s
+            ),
+            Unattainable::Conflict { k, k_p, settling, fails } => format!(
+                "with every candidate link the smallest admissible gains that settle within settle_s = {} s \
+                 (k = {k:.4}, k_p = {k_p:.4}, {settling:.3} s) fail: {}",
+                req.settle_s,
+                fails.join("; ")
+            ),
+        };
+        let reason = format!(
+            "{reason}; the design keeps the other requirements and settles in {:.3} s",
+            c.settling
+        );
+        progress("settling", t0.elapsed().as_secs_f64(), &reason);
+        let fastest = match why {
+            Unattainable::Fastest(t) => json!(t),
+            Unattainable::Conflict { .. } => json!(null),
+        };
+        extra.insert(
+            "unattainable".into(),
+            json!([{ "requirement": "settle_s", "fastest_s": fastest, "reason": reason }]),
+        );
+    }
+    extra.insert("failures".into(), json!(failures));
     Ok(Secondary {
         k: c.k,
         k_p: c.k_p,

@@ -27,11 +27,27 @@
 //! largest gain of algebraic connectivity λ₂ per unit cost (λ₂ bounds how fast consensus
 //! on the graph can be, and more λ₂ per cost is the cheapest way to speed up sharing and
 //! to give every lost link a detour) and test again. The first network that passes is the
-//! design; if none does, the one that failed least (fewest failed tests, then cheapest) is
-//! returned with its failures stated, evaluated in full. The gains are chosen anew for each
+//! design; if none does, the one that failed least is returned with its failures stated,
+//! evaluated in full: fewest failed requirements other than the settling target (a
+//! performance target, where the others are proofs), then meeting that target, then
+//! cheapest, then fastest settling. The gains are chosen anew for each
 //! network. The N−1 certificates, the costliest test, come last and stop at the first
 //! failure (a failing network is not worth its remaining certificates; the ones not
 //! evaluated count as one failed test in the ranking).
+//!
+//! A settling target can be out of reach of the candidates themselves: on a grid whose
+//! lines form long chains (a hard graph of a tree-like grid) even the network of every
+//! candidate has no admissible gain pair ([`super::gains`]: decay ≥ 0.1 1/s at every check
+//! point, and the sampled screen at 0 … 2 × `delay_s`) that settles within `settle_s`.
+//! Or the smallest admissible pair that settles in time on it fails another test (the
+//! delay cover, the band, the loop certificate): settling and the exchange's delay pull
+//! the gains apart. More links than all the candidates there are not, so the search
+//! records which of the two it found ([`SearchResult::settle_unattainable`]) and the
+//! design names the miss with that evidence, as it names a bridge of the candidates,
+//! instead of counting it as a failure: the network written is the one that failed least,
+//! its other tests all passed or stated. (The conflict is found for that one pair, the
+//! smallest; a larger one that settles in time and passes every test is not searched
+//! for.)
 
 use super::envelope::{certify_envelope, EnvelopeCertificate};
 use super::exchange::{band_check, certify_delays, prove_schur, Band, DelayCover, Flow, Lifted};
@@ -139,14 +155,10 @@ impl Evaluation {
     /// The tests that failed, as text (empty: all passed).
     pub fn failures(&self, req: &Requirements) -> Vec<String> {
         let mut out = Vec::new();
-        match &self.choice {
-            None => out.push("no stable gain pair on the grid".to_string()),
-            Some(c) if !c.meets_target => out.push(format!(
-                "sharing settles in {:.3} s > settle_s = {} s",
-                c.candidate.settling, req.settle_s
-            )),
-            _ => {}
+        if self.choice.is_none() {
+            out.push("no stable gain pair on the grid".to_string());
         }
+        out.extend(self.settling_failure(req));
         if !self.certificate.as_ref().is_some_and(|c| c.holds()) {
             out.push("the loop is not certified over the loads".to_string());
         }
@@ -179,6 +191,20 @@ impl Evaluation {
             _ => {}
         }
         out
+    }
+}
+
+impl Evaluation {
+    /// The settling test's failure, as [`Evaluation::failures`] states it (`None`: the gains
+    /// settle within `settle_s`, or there are none).
+    pub fn settling_failure(&self, req: &Requirements) -> Option<String> {
+        match &self.choice {
+            Some(c) if !c.meets_target => Some(format!(
+                "sharing settles in {:.3} s > settle_s = {} s",
+                c.candidate.settling, req.settle_s
+            )),
+            _ => None,
+        }
     }
 }
 
@@ -465,6 +491,25 @@ pub struct SearchResult {
     pub tried: Vec<(usize, f64, usize)>,
     /// Links of the candidates that are bridges (i, j).
     pub bridges: Vec<(usize, usize)>,
+    /// When no network passed and even the network of every candidate link misses
+    /// `settle_s`: why (module documentation), a limit of the candidates named like a
+    /// bridge.
+    pub settle_unattainable: Option<Unattainable>,
+}
+
+/// Why the network of every candidate link cannot meet `settle_s` (module documentation).
+#[derive(Debug, Clone, PartialEq)]
+pub enum Unattainable {
+    /// No admissible gain pair settles within `settle_s`; the fastest settles in this (s).
+    Fastest(f64),
+    /// The smallest admissible pair that settles in time (k, k_p, settling time in s)
+    /// fails these tests other than N−1.
+    Conflict {
+        k: f64,
+        k_p: f64,
+        settling: f64,
+        fails: Vec<String>,
+    },
 }
 
 /// The network search of the module documentation. `progress` gets one line per network.
@@ -489,6 +534,8 @@ pub fn search(
     let aspire_links = (1.5 * candidates.n_nodes() as f64).floor() as usize;
     let mut tried = Vec::new();
     let mut best: Option<(usize, bool, Evaluation)> = None;
+    // the whole candidate network without the aspiration: its gains and failures
+    let mut whole: Option<(Choice, Vec<String>)> = None;
     for aspire in [true, false] {
         let mut net = first.clone();
         loop {
@@ -522,9 +569,11 @@ pub fn search(
                 start.elapsed().as_secs_f64()
             ));
             tried.push((net.len(), net.cost(), fails.len()));
-            let better = best.as_ref().is_none_or(|(f, _, b)| {
-                fails.len() < *f || (fails.len() == *f && net.cost() < b.network.cost())
-            });
+            if !aspire && net.len() == candidates.len() {
+                whole = eval.choice.clone().map(|c| (c, fails.clone()));
+            }
+            let key = rank(&eval, req);
+            let better = best.as_ref().is_none_or(|(_, _, b)| key < rank(b, req));
             let passed = fails.is_empty();
             if better {
                 best = Some((fails.len(), aspire, eval));
@@ -534,6 +583,7 @@ pub fn search(
                     chosen: best.expect("just set").2,
                     tried,
                     bridges,
+                    settle_unattainable: None,
                 };
             }
             // add the candidate with the largest λ₂ gain per unit cost
@@ -573,7 +623,41 @@ pub fn search(
         chosen,
         tried,
         bridges,
+        settle_unattainable: whole.and_then(|(c, fails)| unattainable(&c, &fails)),
     }
+}
+
+/// The ranking of the networks that fail (smallest first): the failed requirements other
+/// than the settling target, the settling target, the cost, the settling time.
+fn rank(e: &Evaluation, req: &Requirements) -> (usize, bool, f64, f64) {
+    let settle = e.settling_failure(req).is_some();
+    (
+        e.failures(req).len() - usize::from(settle),
+        settle,
+        e.network.cost(),
+        e.choice
+            .as_ref()
+            .map_or(f64::INFINITY, |c| c.candidate.settling),
+    )
+}
+
+/// [`Unattainable`] from the whole candidate network's choice and failed tests (`None`:
+/// it settles in time and nothing but N−1 fails, so a network can meet `settle_s`).
+fn unattainable(c: &Choice, fails: &[String]) -> Option<Unattainable> {
+    if !c.meets_target {
+        return Some(Unattainable::Fastest(c.candidate.settling));
+    }
+    let other: Vec<String> = fails
+        .iter()
+        .filter(|f| !f.starts_with("N-1") && !f.starts_with("not certified without link"))
+        .cloned()
+        .collect();
+    (!other.is_empty()).then_some(Unattainable::Conflict {
+        k: c.candidate.k,
+        k_p: c.candidate.k_p,
+        settling: c.candidate.settling,
+        fails: other,
+    })
 }
 
 /// The spectral abscissa of the chosen loop at the nominal load (1/s).
@@ -588,5 +672,48 @@ pub fn load_box(loads: &Loads) -> Option<&LoadBox> {
     match loads {
         Loads::Envelope(b, _) => Some(b),
         Loads::Scaling => None,
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::super::gains::Candidate;
+    use super::*;
+
+    fn choice(meets_target: bool) -> Choice {
+        Choice {
+            candidate: Candidate {
+                k: 100.0,
+                k_p: 3.0,
+                settling: if meets_target { 0.9 } else { 1.4 },
+                abscissa: -1.0,
+            },
+            meets_target,
+        }
+    }
+
+    #[test]
+    fn a_settling_target_is_unattainable_only_by_what_the_whole_network_shows() {
+        // too slow even with every candidate: the fastest settling time is the evidence
+        assert_eq!(
+            unattainable(&choice(false), &["sharing settles …".into()]),
+            Some(Unattainable::Fastest(1.4))
+        );
+        // settles in time and only N−1 fails: a network could still meet everything
+        let n1 = [
+            "not certified without link 2".to_string(),
+            "N-1: 3 lost link(s) not evaluated after a failed test".to_string(),
+        ];
+        assert_eq!(unattainable(&choice(true), &n1), None);
+        assert_eq!(unattainable(&choice(true), &[]), None);
+        // settles in time but the delay cover fails: the conflict is named with its test
+        let delay = "delay 0.01 s: no jitter cell proved".to_string();
+        match unattainable(&choice(true), &[n1[0].clone(), delay.clone()]) {
+            Some(Unattainable::Conflict { fails, k, .. }) => {
+                assert_eq!(fails, vec![delay]);
+                assert_eq!(k, 100.0);
+            }
+            other => panic!("{other:?}"),
+        }
     }
 }
