@@ -135,12 +135,19 @@ impl Search<'_> {
 
     /// The restarts: one run from θ₀, then one from each of `restarts` random consensus
     /// gains (θ_ij uniform in ±0.15, local gains at the start); the least F wins, θ₀ if no
-    /// run was feasible. Returns θ and the iterations used over all runs.
+    /// run was feasible. Without consensus links (`--primary-consensus off`, the default
+    /// beside the sharing layer) a restart would start from θ₀ again and repeat the first
+    /// run step for step, so there is none. Returns θ and the iterations used over all runs.
     pub(super) fn restarts(&self, settings: &CertifiedSettings) -> (Vec<f64>, usize) {
         let mut rng = SplitMix64::new(settings.seed);
         let mut best: Option<(f64, Vec<f64>)> = None;
         let mut iterations = 0;
-        for restart in 0..=settings.restarts {
+        let restarts = if self.structure.links().next().is_some() {
+            settings.restarts
+        } else {
+            0
+        };
+        for restart in 0..=restarts {
             let mut theta = self.theta0.clone();
             if restart > 0 {
                 for k in self.structure.links() {
