@@ -419,10 +419,22 @@ pub fn evaluate(
     ));
     let nominal = nominal_loads(d, loads);
     let band = band_of(d, net, &nominal, k, k_p, req.delay_s);
-    let earlier_pass = c.meets_target
-        && certificate.as_ref().is_some_and(|c| c.holds())
-        && delays.iter().all(|c| c.stopped.is_none())
-        && band.as_ref().is_some_and(|b| b.in_band);
+    // the evaluation without its N−1 certificates, which come last
+    let mut eval = Evaluation {
+        network: net.clone(),
+        choice,
+        certificate,
+        losses: Vec::new(),
+        delays,
+        band,
+        losses_skipped: 0,
+    };
+    let earlier_pass = eval
+        .failures(&Requirements {
+            n_minus_1: false,
+            ..*req
+        })
+        .is_empty();
     let loss = |kk: &usize| {
         let kk = *kk;
         let rest = net.without(kk);
@@ -455,7 +467,7 @@ pub fn evaluate(
     } else {
         Vec::new()
     };
-    let mut losses: Vec<Loss> = Vec::new();
+    let losses = &mut eval.losses;
     if full || earlier_pass {
         for batch in idx.chunks(LOSS_BATCH) {
             let part = crate::par::map(batch, loss);
@@ -472,15 +484,8 @@ pub fn evaluate(
             }
         }
     }
-    Evaluation {
-        network: net.clone(),
-        choice,
-        certificate,
-        losses_skipped: idx.len() - losses.len(),
-        losses,
-        delays,
-        band,
-    }
+    eval.losses_skipped = idx.len() - eval.losses.len();
+    eval
 }
 
 /// The outcome of [`search`].
