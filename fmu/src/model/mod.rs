@@ -126,7 +126,7 @@
 //! to the crossing, so the kink of g costs no accuracy. The first substep size depends on
 //! (x, inputs, h) only, so a restored state reproduces a run bit for bit.
 //!
-//! The tests (`tests.rs`) hold every stepping path against an independent RK4 run of the
+//! The tests (`tests/`) hold every stepping path against an independent RK4 run of the
 //! term-by-term equations, against other step sizes and against scipy (Python tests); the
 //! accuracy they measure is listed in BENCHMARKS.md.
 //!
