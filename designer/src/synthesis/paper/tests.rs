@@ -1,6 +1,10 @@
 //! Tests of the paper's pipeline.
 
+use super::local::dg_matrices;
 use super::*;
+use crate::lmi::{Affine, Lmi, MatExpr};
+use crate::settings::Validate;
+use nalgebra::DMatrix;
 
 use crate::test_example as example;
 
