@@ -5,16 +5,16 @@
 //! `synthesis::shared`. Used by: `synthesis`.
 //!
 //! The stages, each module with its maths at its top:
-//! 1. **Lines** ([`lines`], Lemma "LineDissipativityStep"): the line indices (ν̄_l, ρ̄_l)
+//! 1. **Lines** (`lines`, Lemma "LineDissipativityStep"): the line indices (ν̄_l, ρ̄_l)
 //!    with ν̄_l = `nu_line` < 0 fixed.
-//! 2. **Local** ([`local`], Theorem 4 / Corollary 1): the PI gains and indices (ν_i, ρ_i)
+//! 2. **Local** (`local`, Theorem 4 / Corollary 1): the PI gains and indices (ν_i, ρ_i)
 //!    of every DG.
-//! 3. **Global** ([`global`], Theorem 3): the consensus gains and topology from W of
-//!    Eq. (46) ([`w_matrix`]), Schur-reduced above `max_sdp_dim` ([`schur`]).
+//! 3. **Global** (`global`, Theorem 3): the consensus gains and topology from W of
+//!    Eq. (46) (`w_matrix`), Schur-reduced above `max_sdp_dim` (`schur`).
 //! 4. **Verification**: λmin(W) at the solution without slack, tr(s_W), the true H∞ norm
 //!    to all error states vs the reported γ = √γ̃, eigenvalues; `holds` only if all agree.
 //!
-//! [`PaperSettings`] ([`settings`]) holds the knobs; [`paper_design`] runs the stages and
+//! [`PaperSettings`] (`settings`) holds the knobs; [`paper_design`] runs the stages and
 //! writes the design file.
 
 #![allow(clippy::needless_range_loop)] // index loops mirror the paper's subscripts
