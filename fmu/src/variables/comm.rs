@@ -6,7 +6,8 @@
 //!
 //! May use: the parent's builder and shapes, [`crate::design`].
 
-use super::{Builder, Shape, Slot, Start, Unit, FIXED_REAL, INPUT_BOOLEAN, LOCAL_REAL};
+use super::builder::{Builder, Shape, FIXED_REAL, INPUT_BOOLEAN, LOCAL_REAL};
+use super::{Slot, Start, Unit};
 use crate::design::Design;
 
 /// `comm.<a>.<b>.up` for every link of the design's `secondary` block (`dg`: the DGs'
