@@ -15,7 +15,7 @@
 //! * `file` — parsing and checking a design file, and writing it back;
 //! * `fields` — the field-naming reader ([`FieldError`]) every block is read with;
 //! * `robust` — the `robust` block (the certified load envelope);
-//! * [`secondary`], [`limits`] — the `secondary` and `limits` blocks.
+//! * `secondary`, [`limits`] — the `secondary` and `limits` blocks.
 //!
 //! May use: [`crate::microgrid`].
 
