@@ -354,22 +354,34 @@ pub fn envelope_start_with(
             .filter(|p| within(p))
             .map(|p| p.decay)
             .fold(0.0, f64::max);
-        // the sampled robust bound of every point fast enough (computed once per point)
+        // the sampled robust bound of every point fast enough (computed once per point, the
+        // new ones on all cores: each needs a dense eigen-decomposition of the loop)
+        let fast = |p: &Point| within(p) && p.decay >= 0.5 * best_decay;
+        let todo: Vec<[i32; 3]> = known
+            .iter()
+            .filter(|(_, p)| fast(p) && p.gamma.is_none())
+            .map(|(k, _)| *k)
+            .collect();
+        let levels = crate::par::map(&todo, |k| {
+            let (kp, ki, kc) = gains_of(&axes, *k);
+            let sys = error_system_with_loads(microgrid, &centre, &common(n, kp, ki, kc));
+            let eig: Vec<_> = eigenvalues(&sys.A).iter().copied().collect();
+            if !is_hurwitz(spectral_abscissa(&eig)) {
+                return f64::INFINITY;
+            }
+            let response = Response::new(&sys.A, &sys.E, &c);
+            sampled_level(&response, &radius, &vec![1.0; n], &frequencies_of(&eig)).0
+        });
+        for (k, g) in todo.iter().zip(levels) {
+            known.get_mut(k).expect("a known point").gamma = Some(g);
+        }
         let mut choice: Option<(f64, f64, [i32; 3])> = None;
-        for (k, p) in known.iter_mut() {
-            if !within(p) || p.decay < 0.5 * best_decay {
+        for (k, p) in known.iter() {
+            if !fast(p) {
                 continue;
             }
             let (kp, ki, kc) = gains_of(&axes, *k);
-            let gamma_env = *p.gamma.get_or_insert_with(|| {
-                let sys = error_system_with_loads(microgrid, &centre, &common(n, kp, ki, kc));
-                let eig: Vec<_> = eigenvalues(&sys.A).iter().copied().collect();
-                if !is_hurwitz(spectral_abscissa(&eig)) {
-                    return f64::INFINITY;
-                }
-                let response = Response::new(&sys.A, &sys.E, &c);
-                sampled_level(&response, &radius, &vec![1.0; n], &frequencies_of(&eig)).0
-            });
+            let gamma_env = p.gamma.expect("computed above");
             if !gamma_env.is_finite() {
                 continue;
             }

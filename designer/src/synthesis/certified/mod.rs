@@ -343,36 +343,62 @@ pub fn synthesize(
     let gains = search.structure.gains(&theta);
     let scaling = search.structure.scaling_of(&theta);
     let search_seconds = clock.elapsed().as_secs_f64();
-    let verification = verify::verify(microgrid, &gains, Output::Voltage, Some(search.decay_floor));
-    // the computed norm, not its certified bound (which may sit a few % above it)
-    let all_within_reference = verification.all.as_ref().is_some_and(|(h, _)| {
-        h.value() <= (1.0 + settings.all_gain_tolerance) * search.all_reference
-    });
     let search_fraction = match (&search.envelope, &search.fallback) {
         (Some(e), _) => e.fraction,
         (None, Some(_)) => 0.0,
         (None, None) => 1.0,
     };
-    let verify_seconds = clock.elapsed().as_secs_f64() - search_seconds;
-    let envelope = (search.envelope.is_some() || search.fallback.is_some()).then(|| {
-        // the moderate cap of a shrunk box: relative to the certified nominal gain
-        let gamma_v = verification
-            .performance
-            .as_ref()
-            .map_or(
-                f64::INFINITY,
-                |(h, c)| if c.holds { c.gamma } else { h.value() },
-            );
-        let cap = verification::MODERATE_FACTOR * gamma_v;
-        certify_envelope(
+    let wants_envelope = search.envelope.is_some() || search.fallback.is_some();
+    // The verification and the envelope certificate run side by side (each leaves a core
+    // idle in its dense eigen-decompositions and Riccati solutions). The envelope needs the
+    // verified nominal gain only as the moderate cap of a *shrunk* box (the whole box is
+    // accepted with any bound): it runs first without a cap, and only when it does not
+    // hold on the whole box is it run again with the cap, so the outcome is the same as
+    // run one after the other.
+    let envelope_run = |cap: f64| {
+        let t = Instant::now();
+        let e = certify_envelope(
             microgrid,
             &gains,
             &scaling,
             search_fraction,
             cap,
             settings.seed,
-        )
+        );
+        (e, t.elapsed().as_secs_f64())
+    };
+    let (verification, verify_seconds, uncapped) = std::thread::scope(|scope| {
+        let envelope = wants_envelope.then(|| scope.spawn(|| envelope_run(f64::INFINITY)));
+        let t = Instant::now();
+        let v = verify::verify(microgrid, &gains, Output::Voltage, Some(search.decay_floor));
+        let seconds = t.elapsed().as_secs_f64();
+        let e = envelope.map(|h| h.join().unwrap_or_else(|p| std::panic::resume_unwind(p)));
+        (v, seconds, e)
     });
+    // the computed norm, not its certified bound (which may sit a few % above it)
+    let all_within_reference = verification.all.as_ref().is_some_and(|(h, _)| {
+        h.value() <= (1.0 + settings.all_gain_tolerance) * search.all_reference
+    });
+    // the moderate cap of a shrunk box: relative to the certified nominal gain
+    let gamma_v = verification
+        .performance
+        .as_ref()
+        .map_or(
+            f64::INFINITY,
+            |(h, c)| if c.holds { c.gamma } else { h.value() },
+        );
+    let cap = verification::MODERATE_FACTOR * gamma_v;
+    let (envelope, envelope_seconds) = match uncapped {
+        None => (None, 0.0),
+        Some((mut e, seconds)) if e.fraction >= 1.0 => {
+            e.gamma_cap = cap;
+            (Some(e), seconds)
+        }
+        Some((_, seconds)) => {
+            let (e, again) = envelope_run(cap);
+            (Some(e), seconds + again)
+        }
+    };
     Ok(CertifiedResult {
         gains,
         verification,
@@ -398,6 +424,6 @@ pub fn synthesize(
         start_seconds,
         search_seconds,
         verify_seconds,
-        envelope_seconds: clock.elapsed().as_secs_f64() - search_seconds - verify_seconds,
+        envelope_seconds,
     })
 }
