@@ -87,7 +87,9 @@ def _shipped_rows(spec) -> list[dict]:
     import pyarrow.parquet as pq
 
     tables = [pq.read_table(p) for p in sorted(spec.output.glob("*.parquet"))]
-    return pa.concat_tables([t.replace_schema_metadata(None) for t in tables]).to_pylist()
+    # parts written before a column was added lack it: their rows read it as null
+    return pa.concat_tables([t.replace_schema_metadata(None) for t in tables],
+                            promote_options="default").to_pylist()
 
 
 def _table(md: str, heading: str) -> list[list[str]]:

@@ -213,12 +213,21 @@ def test_the_shipped_datasets_stay_readable_with_the_columns_added_since(tmp_pat
     for name in ("default", "provisional"):
         spec = spec_mod.load(ROOT / "campaign" / f"{name}.toml")
         parts = sorted(spec.output.glob("*.parquet"))
-        meta = json.loads(pq.read_schema(parts[0]).metadata[store.META_KEY])
-        assert spec.fingerprint() == meta["fingerprint"]
-        assert "sec_links" not in pq.read_schema(parts[0]).names
+        for part in parts:
+            meta = json.loads(pq.read_schema(part).metadata[store.META_KEY])
+            assert spec.fingerprint() == meta["fingerprint"], part
+        # the parts of the first run predate the sharing-network columns
+        old = [p for p in parts if "sec_links" not in pq.read_schema(p).names]
+        assert old
+        old_keys = {tuple(r[k] for k in store.KEY)
+                    for p in old for r in pq.read_table(p, columns=list(store.KEY)).to_pylist()}
         _, table = store.read_folder(spec.output, spec.fingerprint(), store.schema(spec))
         assert table.schema.names == store.schema(spec).names
-        assert set(table.column("sec_links").to_pylist()) == {None}
+        rows = table.to_pylist()
+        assert {r["sec_links"] for r in rows if tuple(r[k] for k in store.KEY) in old_keys} == {None}
+        # the re-run rows (docs: campaign/default.stale.md) keep what they recorded
+        assert all(r["sec_links"] is not None for r in rows
+                   if tuple(r[k] for k in store.KEY) not in old_keys and r["status"] == "ok")
     spec = _small(tmp_path)
     with store.Store(spec, batch=100) as s:
         s.add({"seed": 1, "n_dgs": 2, "mode": "nominal", "status": "ok"})
