@@ -95,7 +95,7 @@ pub struct Args {
     /// Certified: search iterations per start.
     #[arg(long, default_value_t = CertifiedSettings::default().iterations)]
     iterations: usize,
-    /// Certified: random restarts.
+    /// Certified: random restarts of the consensus gains (none without consensus links).
     #[arg(long, default_value_t = CertifiedSettings::default().restarts)]
     restarts: usize,
     /// Certified: seed of the restarts.

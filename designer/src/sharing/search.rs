@@ -192,9 +192,7 @@ impl Evaluation {
         }
         out
     }
-}
 
-impl Evaluation {
     /// The settling test's failure, as [`Evaluation::failures`] states it (`None`: the gains
     /// settle within `settle_s`, or there are none).
     pub fn settling_failure(&self, req: &Requirements) -> Option<String> {
@@ -538,7 +536,7 @@ pub fn search(
     // at most this many links for the aspiration (module documentation)
     let aspire_links = (1.5 * candidates.n_nodes() as f64).floor() as usize;
     let mut tried = Vec::new();
-    let mut best: Option<(usize, bool, Evaluation)> = None;
+    let mut best: Option<(bool, Evaluation)> = None;
     // the whole candidate network without the aspiration: its gains and failures
     let mut whole: Option<(Choice, Vec<String>)> = None;
     for aspire in [true, false] {
@@ -578,14 +576,14 @@ pub fn search(
                 whole = eval.choice.clone().map(|c| (c, fails.clone()));
             }
             let key = rank(&eval, req);
-            let better = best.as_ref().is_none_or(|(_, _, b)| key < rank(b, req));
+            let better = best.as_ref().is_none_or(|(_, b)| key < rank(b, req));
             let passed = fails.is_empty();
             if better {
-                best = Some((fails.len(), aspire, eval));
+                best = Some((aspire, eval));
             }
             if passed {
                 return SearchResult {
-                    chosen: best.expect("just set").2,
+                    chosen: best.expect("just set").1,
                     tried,
                     bridges,
                     settle_unattainable: None,
@@ -609,7 +607,7 @@ pub fn search(
         }
     }
     // no network passed: the least-failing one, evaluated in full for its record
-    let (_, aspire, quick) = best.expect("at least one network evaluated");
+    let (aspire, quick) = best.expect("at least one network evaluated");
     let chosen = if quick.losses_skipped > 0 {
         evaluate(
             d,

@@ -128,7 +128,8 @@ pub struct CertifiedSettings {
     pub retune_local: bool,
     /// Proximal-gradient iterations per start.
     pub iterations: usize,
-    /// Random restarts (besides the start at k = 0).
+    /// Random restarts (besides the start at k = 0); none without consensus links, where a
+    /// restart would repeat the first run.
     pub restarts: usize,
     /// Links with |k| below this fraction of the largest are pruned.
     pub prune_relative: f64,
