@@ -103,18 +103,30 @@ pub fn verify(
         ));
         return v;
     }
-    match gain(&sys, &output.matrix(microgrid), eig.as_slice()) {
+    // the two norms and the decay certificate are independent: computed side by side
+    // (each is mostly sequential dense algebra), recorded in this order
+    let (performance, all, decay) = std::thread::scope(|scope| {
+        let all = scope.spawn(|| gain(&sys, &Output::All.matrix(microgrid), eig.as_slice()));
+        let decay =
+            scope.spawn(|| decay_floor.map(|sigma| certificate::certify_decay(&sys.A, sigma)));
+        let performance = gain(&sys, &output.matrix(microgrid), eig.as_slice());
+        (performance, rejoin(all), rejoin(decay))
+    });
+    match performance {
         Ok(p) => v.performance = Some(p),
         Err(e) => v.error = Some(e.to_string()),
     }
-    match gain(&sys, &Output::All.matrix(microgrid), eig.as_slice()) {
+    match all {
         Ok(p) => v.all = Some(p),
         Err(e) => v.error = Some(e.to_string()),
     }
-    if let Some(sigma) = decay_floor {
-        v.decay = Some(certificate::certify_decay(&sys.A, sigma));
-    }
+    v.decay = decay;
     v
+}
+
+/// A scoped thread's result; its panic is raised again on the caller's thread.
+fn rejoin<T>(h: std::thread::ScopedJoinHandle<'_, T>) -> T {
+    h.join().unwrap_or_else(|p| std::panic::resume_unwind(p))
 }
 
 /// The H∞ norm to all error states of the same local gains with K = 0 (a lower bound).
