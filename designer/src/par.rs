@@ -22,15 +22,13 @@ pub fn map<T: Sync, R: Send>(items: &[T], f: impl Fn(&T) -> R + Sync) -> Vec<R> 
             .chunks(chunk)
             .map(|part| scope.spawn(move || part.iter().map(f).collect::<Vec<R>>()))
             .collect();
-        handles
-            .into_iter()
-            .flat_map(|h| match h.join() {
-                Ok(v) => v,
-                // re-raise a worker's panic on the caller's thread
-                Err(payload) => std::panic::resume_unwind(payload),
-            })
-            .collect()
+        handles.into_iter().flat_map(join).collect()
     })
+}
+
+/// A scoped thread's result; its panic is raised again on the caller's thread.
+pub fn join<T>(h: std::thread::ScopedJoinHandle<'_, T>) -> T {
+    h.join().unwrap_or_else(|p| std::panic::resume_unwind(p))
 }
 
 #[cfg(test)]

@@ -110,7 +110,7 @@ pub fn verify(
         let decay =
             scope.spawn(|| decay_floor.map(|sigma| certificate::certify_decay(&sys.A, sigma)));
         let performance = gain(&sys, &output.matrix(microgrid), eig.as_slice());
-        (performance, rejoin(all), rejoin(decay))
+        (performance, crate::par::join(all), crate::par::join(decay))
     });
     match performance {
         Ok(p) => v.performance = Some(p),
@@ -122,11 +122,6 @@ pub fn verify(
     }
     v.decay = decay;
     v
-}
-
-/// A scoped thread's result; its panic is raised again on the caller's thread.
-fn rejoin<T>(h: std::thread::ScopedJoinHandle<'_, T>) -> T {
-    h.join().unwrap_or_else(|p| std::panic::resume_unwind(p))
 }
 
 /// The H∞ norm to all error states of the same local gains with K = 0 (a lower bound).

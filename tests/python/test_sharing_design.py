@@ -177,14 +177,13 @@ def sharing_settling(ref, y, dt=0.02, horizon=30.0, tol=1e-3):
     rating on every DG, on the first and on the last, the last instant of a dt grid at
     which the per-unit current spread exceeds `tol`; the worst of the three steps."""
     n = ref.n
-    A, _, Bh, C = ref.system(y, np.zeros(n))
+    A, c0, Bh, C = ref.system(y, np.zeros(n))
     Acl = A + Bh @ C
     worst = 0.0
     for who in (range(n), [0], [n - 1]):
         ibar = np.zeros(n)
         ibar[list(who)] = 0.1 * np.mean(ref.Ir)
         _, c, _, _ = ref.system(y, ibar)
-        _, c0, _, _ = ref.system(y, np.zeros(n))
         # one step of the deviation from the pre-step equilibrium (exact, augmented expm)
         M = np.zeros((ref.dim + 1, ref.dim + 1))
         M[:-1, :-1], M[:-1, -1] = Acl, c - c0

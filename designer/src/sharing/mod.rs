@@ -264,17 +264,23 @@ pub fn design(
     let miss = eval.settling_failure(&req);
     if let (Some(why), Some(miss)) = (&result.settle_unattainable, &miss) {
         failures.retain(|f| f != miss);
-        let reason = match why {
-            Unattainable::Fastest(t) => format!(
-                "with every candidate link the fastest admissible gains settle in {t:.3} s > settle_s = {} s: \
-                 no network of these candidates meets settle_s",
-                req.settle_s
+        let (reason, fastest) = match why {
+            Unattainable::Fastest(t) => (
+                format!(
+                    "with every candidate link the fastest admissible gains settle in {t:.3} s > settle_s = {} s: \
+                     no network of these candidates meets settle_s",
+                    req.settle_s
+                ),
+                json!(t),
             ),
-            Unattainable::Conflict { k, k_p, settling, fails } => format!(
-                "with every candidate link the smallest admissible gains that settle within settle_s = {} s \
-                 (k = {k:.4}, k_p = {k_p:.4}, {settling:.3} s) fail: {}",
-                req.settle_s,
-                fails.join("; ")
+            Unattainable::Conflict { k, k_p, settling, fails } => (
+                format!(
+                    "with every candidate link the smallest admissible gains that settle within settle_s = {} s \
+                     (k = {k:.4}, k_p = {k_p:.4}, {settling:.3} s) fail: {}",
+                    req.settle_s,
+                    fails.join("; ")
+                ),
+                json!(null),
             ),
         };
         let reason = format!(
@@ -282,10 +288,6 @@ pub fn design(
             c.settling
         );
         progress("settling", t0.elapsed().as_secs_f64(), &reason);
-        let fastest = match why {
-            Unattainable::Fastest(t) => json!(t),
-            Unattainable::Conflict { .. } => json!(null),
-        };
         extra.insert(
             "unattainable".into(),
             json!([{ "requirement": "settle_s", "fastest_s": fastest, "reason": reason }]),

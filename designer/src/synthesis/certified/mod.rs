@@ -373,7 +373,7 @@ pub fn synthesize(
         let t = Instant::now();
         let v = verify::verify(microgrid, &gains, Output::Voltage, Some(search.decay_floor));
         let seconds = t.elapsed().as_secs_f64();
-        let e = envelope.map(|h| h.join().unwrap_or_else(|p| std::panic::resume_unwind(p)));
+        let e = envelope.map(crate::par::join);
         (v, seconds, e)
     });
     // the computed norm, not its certified bound (which may sit a few % above it)
