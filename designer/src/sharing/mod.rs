@@ -177,14 +177,19 @@ pub fn design(
     let cap = (search::ASPIRATION * req.delay_s)
         .min(TAU_CAP)
         .max(req.delay_s);
-    let points: Vec<(nalgebra::DVector<f64>, f64)> = delay_loads(d, &loads)
+    // the search's covers to delay_s (same network, gains and load points) are continued
+    let points: Vec<(nalgebra::DVector<f64>, Vec<exchange::Cell>)> = delay_loads(d, &loads)
         .into_iter()
-        .map(|g| (g, cap))
+        .enumerate()
+        .map(|(i, g)| {
+            let proved = eval.delays.get(i).filter(|c| c.stopped.is_none());
+            (g, proved.map_or_else(Vec::new, |c| c.cells.clone()))
+        })
         .collect();
-    let covers: Vec<_> = crate::par::map(&points, |(g, cap)| {
+    let covers: Vec<_> = crate::par::map(&points, |(g, proved)| {
         (
             g.clone(),
-            delay_cover(d, net, g, c.k, c.k_p, req.delay_s, *cap),
+            delay_cover(d, net, g, c.k, c.k_p, req.delay_s, cap, proved.clone()),
         )
     });
     let delay = block::delay_json(&req, &covers, eval.band.as_ref());

@@ -50,7 +50,9 @@
 //! for.)
 
 use super::envelope::{certify_envelope, EnvelopeCertificate};
-use super::exchange::{band_check, certify_delays, prove_schur, Band, DelayCover, Flow, Lifted};
+use super::exchange::{
+    band_check, extend_cover, prove_schur, Band, Cell, DelayCover, Flow, Lifted, OffsetGrid,
+};
 use super::family::{abscissa, nominal_loads, Family, Loads};
 use super::gains::{choose_gains, Choice};
 use super::network::{reverse_delete, Network, NetworkFacts};
@@ -227,20 +229,16 @@ pub const ASPIRATION: f64 = 5.0;
 /// Points per sampling period of the fine screen up to the aspiration.
 const FINE_POINTS_PER_PERIOD: usize = 20;
 
-/// ρ(M₂₂) < 1 at delay `tau` (computed, not proved).
-fn radius_below_one(f: &Flow, period: f64, tau: f64) -> bool {
-    let q = (tau / period + 1e-9).floor() as usize;
-    let a0 = (tau - q as f64 * period).max(0.0);
-    Lifted::new(f, period, q, a0).is_some_and(|l| l.radius() < 1.0 - 1e-9)
-}
-
 /// The sampled exchange's screen of a gain pair (a necessary condition, computed, not
 /// proved; sampling period `delay_s`): ρ(M₂₂) < 1 at [`SCREEN_DELAYS`] × `delay_s` at
 /// every load point of [`delay_loads`], and, with `aspire`, also on a grid of
 /// [`FINE_POINTS_PER_PERIOD`] points per period up to [`ASPIRATION`] × `delay_s` at every
 /// one of them (instability windows a period wide or less exist — 0.3 ms wide at
 /// paper-10dg's lower corner with k = 10, k_p = 1.78, which a grid at the nominal load
-/// alone let through —: the proof, not this screen, decides).
+/// alone let through —: the proof, not this screen, decides). Every delay is a grid point
+/// q T + j T/m (m = [`FINE_POINTS_PER_PERIOD`]; the [`SCREEN_DELAYS`] are on it), so the
+/// flows come from one matrix exponential per load point ([`OffsetGrid`]); the points are
+/// tried in batches, the coarse ones first, and the screen stops at the first failure.
 pub fn sampled_screen(
     d: &Design,
     net: &Network,
@@ -251,29 +249,46 @@ pub fn sampled_screen(
     aspire: bool,
 ) -> bool {
     let a = net.adjacency();
-    let loads_pts = delay_loads(d, loads);
-    let mut points: Vec<(usize, f64)> = (0..loads_pts.len())
-        .flat_map(|i| SCREEN_DELAYS.iter().map(move |&t| (i, t * delay_s)))
+    let m = FINE_POINTS_PER_PERIOD;
+    let grid_point = |t: f64| {
+        let units = (t * m as f64).round() as usize;
+        (units / m, units % m)
+    };
+    let flows: Option<Vec<(Flow, OffsetGrid)>> = delay_loads(d, loads)
+        .iter()
+        .map(|g| {
+            let f = Flow::new(d, &a, g, k, k_p)?;
+            let grid = OffsetGrid::new(&f, delay_s, m)?;
+            Some((f, grid))
+        })
+        .collect();
+    let Some(flows) = flows else {
+        return false;
+    };
+    // (load point, q, j): the coarse delays at every load point, then the fine grid
+    let mut points: Vec<(usize, (usize, usize))> = (0..flows.len())
+        .flat_map(|i| SCREEN_DELAYS.iter().map(move |&t| (i, grid_point(t))))
         .collect();
     if aspire {
-        let m = (ASPIRATION * FINE_POINTS_PER_PERIOD as f64).round() as usize;
-        for i in 0..loads_pts.len() {
-            points.extend((1..=m).map(|j| (i, j as f64 * delay_s / FINE_POINTS_PER_PERIOD as f64)));
+        let last = (ASPIRATION * m as f64).round() as usize;
+        for u in 1..=last {
+            for i in 0..flows.len() {
+                points.push((i, (u / m, u % m)));
+            }
         }
     }
-    let flows: Vec<Option<Flow>> = loads_pts
-        .iter()
-        .map(|g| Flow::new(d, &a, g, k, k_p))
-        .collect();
-    if flows.iter().any(|f| f.is_none()) {
-        return false;
-    }
-    crate::par::map(&points, |&(i, tau)| {
-        radius_below_one(flows[i].as_ref().expect("checked"), delay_s, tau)
+    points.chunks(SCREEN_BATCH).all(|batch| {
+        crate::par::map(batch, |&(i, (q, j))| {
+            let (f, grid) = &flows[i];
+            grid.lifted(f, q, j).radius() < 1.0 - 1e-9
+        })
+        .into_iter()
+        .all(|ok| ok)
     })
-    .into_iter()
-    .all(|ok| ok)
 }
+
+/// Screen points per batch (the screen stops after a batch with a failure).
+const SCREEN_BATCH: usize = 8;
 
 /// Pointwise proofs (Stein matrix, Cholesky) of the sampled exchange at delays 0 and
 /// `delay_s` (sampling period `delay_s`) at the load `g`.
@@ -318,7 +333,9 @@ pub fn band_of(
     )
 }
 
-/// The delay cover of the network `a` with gains (k, k_p) at load g up to `cap`.
+/// The delay cover of the network `a` with gains (k, k_p) at load g up to `cap`, continued
+/// from the cells `proved` of a shorter cover of the same loop ([`extend_cover`]).
+#[allow(clippy::too_many_arguments)]
 pub fn delay_cover(
     d: &Design,
     net: &Network,
@@ -327,9 +344,10 @@ pub fn delay_cover(
     k_p: f64,
     period: f64,
     cap: f64,
+    proved: Vec<Cell>,
 ) -> DelayCover {
     match Flow::new(d, &net.adjacency(), g, k, k_p) {
-        Some(f) => certify_delays(&f, period, cap),
+        Some(f) => extend_cover(&f, period, cap, proved),
         None => DelayCover {
             period,
             tau_max: 0.0,
@@ -407,7 +425,7 @@ pub fn evaluate(
     ));
     let delays: Vec<DelayCover> = delay_loads(d, loads)
         .iter()
-        .map(|g| delay_cover(d, net, g, k, k_p, req.delay_s, req.delay_s))
+        .map(|g| delay_cover(d, net, g, k, k_p, req.delay_s, req.delay_s, Vec::new()))
         .collect();
     tell(format!(
         "delays up to {} ms covered at {} of {} load points",

@@ -94,16 +94,29 @@ fn prove_cell(f: &Flow, period: f64, q: usize, a0: f64, width: f64) -> Option<Ce
 /// proof fails is halved, down to 1/[`MIN_CELLS_PER_PERIOD`] of the period; the cover
 /// stops at the first piece that cannot be proved.
 pub fn certify_delays(f: &Flow, period: f64, tau_cap: f64) -> DelayCover {
-    let mut cells: Vec<Cell> = Vec::new();
+    extend_cover(f, period, tau_cap, Vec::new())
+}
+
+/// [`certify_delays`] continued from `proved`, the cells of an earlier cover of the same
+/// flow and period from delay 0 (a cover to a smaller cap): its pieces are kept and the
+/// cover goes on from where they end. When they do not end on a boundary of the
+/// [`CELLS_PER_PERIOD`] grid (a cover that stopped inside a halved piece) they are not
+/// used and the cover starts from 0.
+pub fn extend_cover(f: &Flow, period: f64, tau_cap: f64, proved: Vec<Cell>) -> DelayCover {
+    let w = period / CELLS_PER_PERIOD as f64;
+    let reached = proved.last().map_or(0.0, |c| c.delays(period).1);
+    let on_grid = ((reached / w).round() * w - reached).abs() <= 1e-9 * period;
+    let mut cells: Vec<Cell> = if on_grid { proved } else { Vec::new() };
+    let reached = if on_grid { reached } else { 0.0 };
     let min_width = period / MIN_CELLS_PER_PERIOD as f64;
     // pending pieces (q, a0, width) in delay order
     let mut pending: std::collections::VecDeque<(usize, f64, f64)> = Default::default();
     let periods = (tau_cap / period - 1e-12).ceil().max(1.0) as usize;
     for q in 0..periods {
         for c in 0..CELLS_PER_PERIOD {
-            let w = period / CELLS_PER_PERIOD as f64;
             let a0 = c as f64 * w;
-            if q as f64 * period + a0 < tau_cap * (1.0 - 1e-12) {
+            let start = q as f64 * period + a0;
+            if start < tau_cap * (1.0 - 1e-12) && start >= reached - 1e-9 * period {
                 pending.push_back((q, a0, w));
             }
         }

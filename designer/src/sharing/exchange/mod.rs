@@ -119,7 +119,7 @@ mod cover;
 mod proofs;
 mod response;
 
-pub use cover::{certify_delays, Cell, DelayCover};
+pub use cover::{certify_delays, extend_cover, Cell, DelayCover};
 pub use proofs::{gramian, prove_discrete_gain, prove_schur, StabilityProof};
 pub use response::{band_check, Band, BAND_STEP};
 
@@ -179,8 +179,8 @@ impl std::fmt::Debug for Memo {
 }
 
 /// Entries kept per map of a [`Memo`]: a cover's first pass needs the 9 offsets of its 8
-/// cells per period, the screen 21; the halved cells of a hard cover are computed but not
-/// kept (at 30 DGs one entry is about 1.3 MB).
+/// cells per period; the halved cells of a hard cover are computed but not kept (at 30 DGs
+/// one entry is about 1.3 MB).
 const MEMO_CAP: usize = 32;
 
 /// The value of `key` in `map`, computed by `make` (outside the lock) when missing, and
@@ -290,21 +290,70 @@ impl Flow {
     }
 }
 
-/// `[e^{A_h t}, Γ(t) B_h]`: the flow over t acting on (X, ŷ), Γ(t) = ∫₀ᵗ e^{A_h r} dr
-/// (one matrix exponential per t and flow, memoised).
-#[allow(clippy::type_complexity)]
-pub(crate) fn flow_blocks(f: &Flow, t: f64) -> Option<Arc<(DMatrix<f64>, DMatrix<f64>)>> {
+/// The flow over t acting on (X, ŷ): `(e^{A_h t}, Γ(t) B_h)`, Γ(t) = ∫₀ᵗ e^{A_h r} dr.
+pub type Blocks = (DMatrix<f64>, DMatrix<f64>);
+
+/// [`Blocks`] over t (one matrix exponential per t and flow, memoised).
+pub(crate) fn flow_blocks(f: &Flow, t: f64) -> Option<Arc<Blocks>> {
     memoised(&f.memo.flows, t.to_bits(), || {
         let (nx, n) = (f.nx(), f.n);
         let mut big = DMatrix::zeros(nx + n, nx + n);
         big.view_mut((0, 0), (nx, nx)).copy_from(&(&f.A * t));
         big.view_mut((0, nx), (nx, n)).copy_from(&(&f.B * t));
         let e = expm(&big)?;
-        Some((
-            e.view((0, 0), (nx, nx)).into_owned(),
-            e.view((0, nx), (nx, n)).into_owned(),
-        ))
+        Some(split_blocks(&e, nx, n))
     })
+}
+
+fn split_blocks(e: &DMatrix<f64>, nx: usize, n: usize) -> Blocks {
+    (
+        e.view((0, 0), (nx, nx)).into_owned(),
+        e.view((0, nx), (nx, n)).into_owned(),
+    )
+}
+
+/// The flow blocks at the offsets `j T / m`, j = 0 … m, of one period (the screens' grid of
+/// arrival offsets): one matrix exponential of the augmented generator
+/// `G = [[A_h, B_h], [0, 0]]` over h = T/m, and its powers, since `e^{G j h} = (e^{G h})^j`
+/// and `e^{G t} = [[e^{A_h t}, Γ(t) B_h], [0, I]]` (ŷ is constant during the flow). The
+/// powers agree with separate exponentials to rounding (a screen's use; the proofs take
+/// [`flow_blocks`]).
+pub struct OffsetGrid {
+    /// Period T (s) and points per period m.
+    pub period: f64,
+    pub m: usize,
+    blocks: Vec<Blocks>,
+}
+
+impl OffsetGrid {
+    /// The grid of `m` offsets per `period` for the flow `f` (`None` when the exponential
+    /// fails).
+    pub fn new(f: &Flow, period: f64, m: usize) -> Option<OffsetGrid> {
+        let (nx, n) = (f.nx(), f.n);
+        let h = period / m as f64;
+        let mut big = DMatrix::zeros(nx + n, nx + n);
+        big.view_mut((0, 0), (nx, nx)).copy_from(&(&f.A * h));
+        big.view_mut((0, nx), (nx, n)).copy_from(&(&f.B * h));
+        let step = expm(&big)?;
+        let mut power = DMatrix::<f64>::identity(nx + n, nx + n);
+        let mut blocks = Vec::with_capacity(m + 1);
+        blocks.push(split_blocks(&power, nx, n));
+        for _ in 0..m {
+            power = &step * &power;
+            if !power.iter().all(|x| x.is_finite()) {
+                return None;
+            }
+            blocks.push(split_blocks(&power, nx, n));
+        }
+        Some(OffsetGrid { period, m, blocks })
+    }
+
+    /// The lifted model with q + 1 samples in flight and arrival offset `j T / m`.
+    pub fn lifted(&self, f: &Flow, q: usize, j: usize) -> Lifted {
+        let a0 = j as f64 * self.period / self.m as f64;
+        let b = &self.blocks;
+        Lifted::from_blocks(f, q, a0, &b[self.m], &b[j], &b[self.m - j])
+    }
 }
 
 /// `W^{1/2}` of the Gramian `W = e^{A_h s} W(ε) e^{A_hᵀ s}` over [s, s + ε] (the jitter
@@ -343,13 +392,26 @@ impl Lifted {
     /// its blocks (X' = Φ(T) X + Φ(T − a₀) Γ(a₀) ŷ + Γ(T − a₀) Q_q, ŷ' = Q_q,
     /// Q₀' = S_y X', Q_i' = Q_{i−1}; Φ(T) = Φ(T − a₀) Φ(a₀) taken as one exponential).
     pub fn new(f: &Flow, period: f64, q: usize, a0: f64) -> Option<Lifted> {
+        let whole = flow_blocks(f, period)?;
+        let first = flow_blocks(f, a0)?;
+        let rest = flow_blocks(f, period - a0)?;
+        Some(Self::from_blocks(f, q, a0, &whole, &first, &rest))
+    }
+
+    /// M(a₀) from the flow blocks over the period (`whole`), over a₀ (`first`) and over
+    /// T − a₀ (`rest`), each `[e^{A_h t}, Γ(t) B_h]` ([`flow_blocks`], [`OffsetGrid`]).
+    pub fn from_blocks(
+        f: &Flow,
+        q: usize,
+        a0: f64,
+        whole: &Blocks,
+        first: &Blocks,
+        rest: &Blocks,
+    ) -> Lifted {
         let (nx, n) = (f.nx(), f.n);
         let dim = Self::dim(f, q);
         let yh = nx; // ŷ block
         let qi = |i: usize| nx + n + i * n; // queue slot i
-        let whole = flow_blocks(f, period)?;
-        let first = flow_blocks(f, a0)?;
-        let rest = flow_blocks(f, period - a0)?;
         let mut m = DMatrix::zeros(dim, dim);
         m.view_mut((0, 0), (nx, nx)).copy_from(&whole.0);
         m.view_mut((0, yh), (nx, n))
@@ -368,12 +430,12 @@ impl Lifted {
             nu.rows_mut(nx + i * n, n).copy_from(&y);
         }
         let nrm = nu.norm();
-        Some(Lifted {
+        Lifted {
             q,
             a0,
             m,
             nu: nu / nrm,
-        })
+        }
     }
 
     /// The Householder reflector H with H ν = ±e₁: its columns 2… are the basis U of ν^⊥.

@@ -140,3 +140,60 @@ fn gramian_matches_quadrature() {
     }
     assert!((&w - &want).amax() < 1e-6 * want.amax(), "{w} vs {want}");
 }
+
+/// The screens' offset grid (powers of one exponential) gives the lifted map of separate
+/// exponentials at every offset of the period, to rounding.
+#[test]
+fn the_offset_grid_is_the_lifted_map_at_its_offsets() {
+    let d = local_design();
+    let a = physical(&d);
+    let g = d.microgrid.load_conductance();
+    let f = Flow::new(&d, &a, &g, 2.0, 0.3).unwrap();
+    let (period, m) = (0.01, 20);
+    let grid = OffsetGrid::new(&f, period, m).unwrap();
+    for (q, j) in [(0usize, 0usize), (0, 7), (1, 0), (2, 13), (3, 19)] {
+        let a0 = j as f64 * period / m as f64;
+        let want = Lifted::new(&f, period, q, a0).unwrap().m;
+        let got = grid.lifted(&f, q, j).m;
+        let err = (&got - &want).amax();
+        assert!(err <= 1e-9 * want.amax(), "q = {q}, j = {j}: {err:e}");
+    }
+}
+
+/// The cover returns contiguous cells from delay 0, none wider than the period,
+/// and at every cell's two ends the lifted loop is stable by its eigenvalues (a necessary
+/// condition computed independently of the small-gain proof).
+#[test]
+fn the_cover_is_contiguous_stable_at_its_cells_ends_and_continues_itself() {
+    let d = local_design();
+    let a = physical(&d);
+    let g = d.microgrid.load_conductance();
+    let f = Flow::new(&d, &a, &g, 10.0, 1.0).unwrap();
+    let (period, cap) = (0.01, 0.03);
+    let cover = certify_delays(&f, period, cap);
+    let mut end = 0.0;
+    for c in &cover.cells {
+        let (lo, hi) = c.delays(period);
+        assert!((lo - end).abs() <= 1e-12, "gap at {lo} (covered to {end})");
+        assert!(c.width <= period * (1.0 + 1e-12) && c.a0 + c.width <= period * (1.0 + 1e-12));
+        for a0 in [c.a0, c.a0 + c.width * (1.0 - 1e-9)] {
+            let (q, a0) = if a0 >= period {
+                (c.q + 1, 0.0)
+            } else {
+                (c.q, a0)
+            };
+            let rho = Lifted::new(&f, period, q, a0).unwrap().radius();
+            assert!(rho < 1.0, "cell at {lo} s: rho = {rho}");
+        }
+        end = hi;
+    }
+    assert_eq!(cover.tau_max, end.min(cap));
+    // continued from a cover of the first period, it is the same cover
+    let first = certify_delays(&f, period, period);
+    assert!(first.stopped.is_none() && first.cells.len() < cover.cells.len());
+    assert_eq!(extend_cover(&f, period, cap, first.cells), cover);
+    // cells that end off the grid are not used: the cover starts again from 0
+    let mut odd = cover.cells[..1].to_vec();
+    odd[0].width *= 0.75;
+    assert_eq!(extend_cover(&f, period, cap, odd), cover);
+}
