@@ -23,7 +23,7 @@
 pub mod communication;
 
 pub use communication::{
-    Candidate, CandidateRule, CommGraph, CommLink, Communication, GraphError, Resilience,
+    Candidate, CommGraph, CommLink, Communication, Graph, GraphError, Resilience,
 };
 
 use nalgebra::{DMatrix, DVector};

@@ -49,11 +49,13 @@ pub enum ConsensusArg {
     Off,
 }
 
+/// The library's `Graph`.
 #[derive(Clone, Copy, PartialEq, Eq, clap::ValueEnum)]
 pub enum GraphArg {
-    /// Only DGs joined by a line may communicate.
+    /// Only DGs joined by a line may communicate (cost 1).
     Hard,
-    /// Any pair may communicate; non-physical links cost more.
+    /// Any pair may communicate; a link between DGs not joined by a line costs
+    /// --soft-factor.
     Soft,
 }
 
@@ -69,6 +71,8 @@ pub struct Args {
     /// Certified, envelope: bandwidth cap in Hz (the nominal loop's spectral radius ≤ 2π·this).
     #[arg(long, default_value_t = CertifiedSettings::default().max_bandwidth_hz)]
     max_bandwidth: f64,
+    /// The candidate communication links of both layers (the primary consensus pairs and
+    /// the sharing network) when the microgrid lists no `communication.candidates`.
     #[arg(long, value_enum, default_value_t = GraphArg::Hard)]
     graph: GraphArg,
     /// Weight α_V of Theorem 1.
@@ -80,7 +84,7 @@ pub struct Args {
     /// Certified: L1 link weight (relative to the K = 0 norm, per unit of scaled gain).
     #[arg(long, default_value_t = CertifiedSettings::default().link_weight)]
     link_weight: f64,
-    /// Soft graph: cost factor of a non-physical link (both modes).
+    /// Soft graph: cost of a non-physical candidate link, > 0 (both modes, both layers).
     #[arg(long, default_value_t = CertifiedSettings::default().soft_factor)]
     soft_factor: f64,
     /// Certified: decay-rate floor as a fraction of the start's decay rate.
@@ -346,10 +350,7 @@ pub fn run(args: Args) -> Result<()> {
     let mut sharing_error = None;
     if args.secondary == SecondaryArg::Auto {
         let mut opts = dcmg_designer::sharing::Options::of(&design);
-        opts.kind = match args.graph {
-            GraphArg::Hard => dcmg_designer::sharing::network::GraphKind::Hard,
-            GraphArg::Soft => dcmg_designer::sharing::network::GraphKind::Soft,
-        };
+        opts.graph = graph;
         opts.soft_factor = args.soft_factor;
         // a primary loop the layer cannot be designed on (e.g. an uncertified paper-mode
         // design) still gets its design file; the reason is one of the refusals

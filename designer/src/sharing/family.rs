@@ -256,7 +256,7 @@ pub(crate) mod testing {
     /// The adjacency of the microgrid's physical links.
     pub fn physical(d: &Design) -> nalgebra::DMatrix<f64> {
         let m = &d.microgrid;
-        m.default_candidates(dcmg_fmu::microgrid::communication::CandidateRule::Hard)
+        m.default_candidates(dcmg_fmu::microgrid::communication::Graph::Hard, 1.0)
             .expect("the physical graph")
             .adjacency()
     }

@@ -1,8 +1,9 @@
 //! The secondary sharing layer and its communication network: which links to build, the
 //! gains, and what is proved about them.
 //!
-//! Used by: `dcmg secondary` and `dcmg synthesize` (the `secondary` block of
-//! DESIGN-FORMAT.md). The FMU's `layers.secondary` runs it (`dcmg_fmu::model`).
+//! Uses: `synthesis::graph` (the candidate links, the same the primary loop's consensus
+//! pairs come from). Used by: `dcmg secondary` and `dcmg synthesize` (the `secondary` block
+//! of DESIGN-FORMAT.md). The FMU's `layers.secondary` runs it (`dcmg_fmu::model`).
 //!
 //! The modules, in dependency order, each with its maths at its top:
 //! * [`network`] — candidate links, costs, bridges, the first (minimal, N−1) graph;
@@ -15,12 +16,13 @@
 //! * [`search`] — the network: add links to the minimal graph until every test passes;
 //! * [`block`] — the design file's block.
 //!
-//! [`design`] runs them: candidates (the microgrid's `communication` block, else
-//! FORMAT.md's defaults for the design's graph kind), the search, then the records of the
-//! chosen network: its loop certificate with the gain-scale intervals tried widest first,
-//! one entry per lost link, and the delay cover from 0 up to the aspiration
-//! ([`search::ASPIRATION`] × `delay_s`, at most [`TAU_CAP`]) at the nominal load and at the
-//! box's uniform corners; `tau_max_s` is the smallest of the three covers' ends.
+//! [`design`] runs them: candidates (`crate::synthesis::graph::candidates`: the microgrid's
+//! `communication` block, else FORMAT.md's defaults for the design's graph), the search,
+//! then the records of the chosen network: its loop certificate with the gain-scale
+//! intervals tried widest first, one entry per lost link, and the delay cover from 0 up to
+//! the aspiration ([`search::ASPIRATION`] × `delay_s`, at most [`TAU_CAP`]) at the nominal
+//! load and at the box's uniform corners; `tau_max_s` is the smallest of the three covers'
+//! ends.
 
 pub mod network;
 
@@ -37,12 +39,14 @@ pub mod search;
 
 pub mod block;
 
+use crate::synthesis::graph::{candidates, Graph};
 use crate::DesignError;
 use dcmg_fmu::design::{Design, Secondary, SharingLink};
 use dcmg_fmu::microgrid::communication::Resilience;
 use family::{abscissa, loads_of, nominal_loads, Family, Loads};
-use network::{GraphKind, Network, NetworkFacts};
+use network::{Network, NetworkFacts};
 use search::{delay_cover, delay_loads, search, Requirements, Unattainable};
+use serde::Deserialize;
 use serde_json::json;
 
 /// The delay cover of the chosen network stops here (s): a margin beyond is not needed by
@@ -53,9 +57,11 @@ pub const TAU_CAP: f64 = 0.1;
 /// What [`design`] needs besides the design.
 #[derive(Debug, Clone, PartialEq)]
 pub struct Options {
-    pub kind: GraphKind,
+    /// The default candidates' graph (FORMAT.md; unused when the microgrid lists its own).
+    pub graph: Graph,
     pub soft_factor: f64,
-    /// Candidates (`None`: FORMAT.md's defaults for `kind`).
+    /// Candidates (`None`: [`candidates`] of the microgrid, `graph` and `soft_factor`: the
+    /// same the primary loop's consensus pairs come from).
     pub candidates: Option<Network>,
     pub requirements: Requirements,
 }
@@ -65,10 +71,11 @@ impl Options {
     /// (hard and 3 when absent) and the requirements of its microgrid's `communication`
     /// block (FORMAT.md; its defaults when absent).
     pub fn of(d: &Design) -> Options {
-        let kind = match d.settings.get("graph").and_then(|v| v.as_str()) {
-            Some("soft") => GraphKind::Soft,
-            _ => GraphKind::Hard,
-        };
+        let graph = d
+            .settings
+            .get("graph")
+            .and_then(|v| Graph::deserialize(v).ok())
+            .unwrap_or(Graph::Hard);
         let soft_factor = d
             .settings
             .get("soft_factor")
@@ -76,7 +83,7 @@ impl Options {
             .unwrap_or(3.0);
         let c = d.microgrid.communication();
         Options {
-            kind,
+            graph,
             soft_factor,
             candidates: None,
             requirements: Requirements {
@@ -106,9 +113,7 @@ pub fn design(
     let req = opts.requirements;
     let candidates = match &opts.candidates {
         Some(c) => c.clone(),
-        None => m
-            .candidates(opts.kind.rule(opts.soft_factor))
-            .map_err(|e| DesignError::Settings(format!("communication.candidates: {e}")))?,
+        None => candidates(m, opts.graph, opts.soft_factor)?,
     };
     if req.delay_s <= 0.0 {
         return Err(DesignError::Settings(
@@ -226,13 +231,7 @@ pub fn design(
     };
     let delay: dcmg_fmu::design::DelayCertificate = typed("secondary.delay", delay)?;
     let mut extra = serde_json::Map::new();
-    extra.insert(
-        "graph".into(),
-        json!(match opts.kind {
-            GraphKind::Hard => "hard",
-            GraphKind::Soft => "soft",
-        }),
-    );
+    extra.insert("graph".into(), json!(opts.graph.name()));
     extra.insert(
         "requirements".into(),
         json!({

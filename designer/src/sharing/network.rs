@@ -1,15 +1,15 @@
 //! The sharing layer's communication network: candidate links with their costs, and the
 //! graph facts the search needs (connectivity, bridges, Laplacian spectrum).
 //!
-//! Uses: the microgrid (its lines and its optional `communication` block). Used by the
-//! other `sharing` modules.
+//! Uses: the FMU crate's [`CommGraph`]. Used by the other `sharing` modules.
 //!
 //! # Candidates (microgrids/FORMAT.md, `communication`)
 //!
 //! A link is an unordered pair {i, j} of distinct DGs with a cost c > 0; values flow both
-//! ways. The candidates are the file's `communication.candidates` when it lists them, else
-//! every pair joined by a line at cost 1 for a hard graph, and every pair for a soft graph,
-//! at cost 1 if joined by a line and the soft factor otherwise.
+//! ways. The candidates are `crate::synthesis::graph::candidates`, the same the primary
+//! loop's consensus pairs come from: the file's `communication.candidates` when it lists
+//! them, else every pair joined by a line at cost 1 for a hard graph, and every pair for a
+//! soft graph, at cost 1 if joined by a line and the soft factor otherwise.
 //!
 //! # Resilience
 //!
@@ -29,8 +29,7 @@
 //! 1.5 N links, far cheaper than all candidates; the certificates then decide whether links
 //! must be added back ([`super::search`]).
 
-use dcmg_fmu::microgrid::communication::{CandidateRule, CommGraph, CommLink};
-use dcmg_fmu::microgrid::Microgrid;
+use dcmg_fmu::microgrid::communication::{CommGraph, CommLink};
 use nalgebra::DMatrix;
 
 /// The network type: the FMU crate's [`CommGraph`] (the microgrid's candidates and the
@@ -53,27 +52,6 @@ pub fn link(a: usize, b: usize, cost: f64) -> Link {
 pub fn network(n: usize, links: impl IntoIterator<Item = Link>) -> Network {
     CommGraph::new(n, links.into_iter().map(|l| (l.i, l.j, l.cost)))
         .expect("a network of distinct pairs with positive costs")
-}
-
-/// Whether non-physical pairs may communicate (the `--graph` option).
-#[derive(Debug, Clone, Copy, PartialEq, Eq)]
-pub enum GraphKind {
-    /// Only DGs joined by a line.
-    Hard,
-    /// Every pair; a non-physical link costs the soft factor.
-    Soft,
-}
-
-impl GraphKind {
-    /// FORMAT.md's rule for the default candidates.
-    pub fn rule(self, soft_factor: f64) -> CandidateRule {
-        match self {
-            GraphKind::Hard => CandidateRule::Hard,
-            GraphKind::Soft => CandidateRule::Soft {
-                factor: soft_factor,
-            },
-        }
-    }
 }
 
 /// What the search needs of a network beyond [`CommGraph`]'s own methods.
@@ -186,19 +164,6 @@ impl NetworkFacts for CommGraph {
         ev.sort_by(f64::total_cmp);
         ev[1].max(0.0)
     }
-}
-
-/// Pairs (i < j) of DGs joined by at least one line.
-pub fn physical_pairs(m: &Microgrid) -> Vec<(usize, usize)> {
-    let mut out: Vec<(usize, usize)> = m
-        .line_ends()
-        .into_iter()
-        .filter(|(i, j)| i != j)
-        .map(|(i, j)| (i.min(j), i.max(j)))
-        .collect();
-    out.sort_unstable();
-    out.dedup();
-    out
 }
 
 /// The first graph of the module documentation: from `candidates`, drop links from the most

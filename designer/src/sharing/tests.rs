@@ -5,9 +5,10 @@
 use super::exchange::{certify_delays, Flow, Lifted};
 use super::family::testing::envelope_design;
 use super::family::{abscissa, corner_points, loads_of, Loads};
-use super::network::{link, network, GraphKind, Network, NetworkFacts};
+use super::network::{link, network, Network, NetworkFacts};
 use super::search::Requirements;
 use super::{design, Options};
+use crate::synthesis::Graph;
 use dcmg_fmu::design::{Design, Secondary};
 use dcmg_fmu::model::equations::secondary_error_system;
 use dcmg_fmu::model::SecondaryGains;
@@ -38,9 +39,9 @@ fn worst_abscissa(d: &Design, net: &Network, k: f64, k_p: f64) -> f64 {
         .fold(f64::NEG_INFINITY, f64::max)
 }
 
-fn options(kind: GraphKind) -> Options {
+fn options(graph: Graph) -> Options {
     Options {
-        kind,
+        graph,
         soft_factor: 3.0,
         candidates: None,
         requirements: Requirements::default(),
@@ -53,11 +54,8 @@ fn options(kind: GraphKind) -> Options {
 #[test]
 fn paper_4dg_soft_network_is_cheaper_resilient_and_certified() {
     let d = envelope_design("paper-4dg");
-    let s = design(&d, &options(GraphKind::Soft), &mut |_, _, _| {}).unwrap();
-    let all = d
-        .microgrid
-        .default_candidates(GraphKind::Soft.rule(3.0))
-        .unwrap();
+    let s = design(&d, &options(Graph::Soft), &mut |_, _, _| {}).unwrap();
+    let all = d.microgrid.default_candidates(Graph::Soft, 3.0).unwrap();
     let net = network_of(&d, &s);
     assert!(net.connected() && net.bridges().is_empty(), "{:?}", s.links);
     let cost = s.cost.unwrap();
@@ -81,7 +79,7 @@ fn paper_4dg_soft_network_is_cheaper_resilient_and_certified() {
 #[test]
 fn paper_4dg_hard_names_its_bridge() {
     let d = envelope_design("paper-4dg");
-    let s = design(&d, &options(GraphKind::Hard), &mut |_, _, _| {}).unwrap();
+    let s = design(&d, &options(Graph::Hard), &mut |_, _, _| {}).unwrap();
     let un = s.extra["unprotectable"].as_array().unwrap();
     assert_eq!(un.len(), 1);
     let pair: Vec<&str> = un[0]
@@ -119,7 +117,7 @@ fn the_delay_cover_stops_before_an_instability_window() {
     let d = envelope_design("paper-4dg");
     let a = d
         .microgrid
-        .default_candidates(GraphKind::Soft.rule(3.0))
+        .default_candidates(Graph::Soft, 3.0)
         .unwrap()
         .adjacency();
     let g = DVector::from_column_slice(&match loads_of(&d) {
@@ -167,7 +165,7 @@ fn the_delay_cover_stops_before_an_instability_window() {
 #[test]
 fn a_proved_delay_interval_is_stable_on_a_fine_scan() {
     let d = envelope_design("paper-4dg");
-    let s = design(&d, &options(GraphKind::Soft), &mut |_, _, _| {}).unwrap();
+    let s = design(&d, &options(Graph::Soft), &mut |_, _, _| {}).unwrap();
     let net = network_of(&d, &s);
     let g = DVector::from_column_slice(&match loads_of(&d) {
         Loads::Envelope(b, _) => b.g_nominal,

@@ -15,7 +15,8 @@
 //! * [`certified`] — structured H∞ search over PI and consensus gains with an L1 link
 //!   penalty, pruning, then the Riccati and Lyapunov certificates.
 //!
-//! The modes share [`graph`] (which DGs may talk) and [`shared`] (the progress callback,
+//! The modes share [`graph`] (which DGs may talk: the microgrid's candidate links, the same
+//! the sharing layer's network is chosen from) and [`shared`] (the progress callback,
 //! the equilibrium stage, the design file's `settings`, `certificate` and `solver` blocks
 //! and its assembly); no mode uses another.
 

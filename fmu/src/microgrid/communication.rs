@@ -7,7 +7,7 @@
 //!                    "delay_s": 0.01, "settle_s": 1.0 }
 //! ```
 //!
-//! Every field is optional (defaults: the candidates of [`CandidateRule`], `n-1`, 10 ms,
+//! Every field is optional (defaults: the candidates of [`Graph`], `n-1`, 10 ms,
 //! 1 s). Each rule of FORMAT.md is refused by name (`communication.candidates[2]`): a pair
 //! listed twice in either order, an id that names no DG, a DG paired with itself, a cost
 //! that is not finite and > 0, a negative `delay_s`, a `settle_s` that is not > 0, an
@@ -73,7 +73,7 @@ impl From<(String, String, f64)> for Candidate {
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 #[serde(default, deny_unknown_fields)]
 pub struct Communication {
-    /// The pairs that may be linked (`None`: the defaults of [`CandidateRule`]).
+    /// The pairs that may be linked (`None`: the defaults of [`Graph`]).
     #[serde(skip_serializing_if = "Option::is_none")]
     pub candidates: Option<Vec<Candidate>>,
     pub resilience: Resilience,
@@ -96,11 +96,26 @@ impl Default for Communication {
 
 /// Which pairs are candidates when the file lists none (FORMAT.md): the `hard` graph (every
 /// pair of DGs joined by a line, cost 1) or the `soft` one (every pair: cost 1 if joined by
-/// a line, else `factor`).
-#[derive(Debug, Clone, Copy, PartialEq)]
-pub enum CandidateRule {
+/// a line, else the soft factor). The one hard/soft choice of the toolchain: the CLI's
+/// `--graph`, the design file's `settings.graph` and the default candidates of both of the
+/// designer's layers (the primary consensus pairs and the sharing network).
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "lowercase")]
+pub enum Graph {
+    /// Only DGs joined by a line may be linked.
     Hard,
-    Soft { factor: f64 },
+    /// Any pair may be linked; a pair not joined by a line costs the soft factor.
+    Soft,
+}
+
+impl Graph {
+    /// The name in files and on the command line (`hard`, `soft`).
+    pub fn name(self) -> &'static str {
+        match self {
+            Graph::Hard => "hard",
+            Graph::Soft => "soft",
+        }
+    }
 }
 
 /// One undirected link of a [`CommGraph`]: DGs `i < j` (indices into `microgrid.dgs`) and
@@ -450,21 +465,25 @@ impl Microgrid {
     }
 
     /// The default candidates of FORMAT.md (the file's `candidates` are not consulted):
-    /// `Hard`, every pair of DGs joined by a line at cost 1; `Soft { factor }`, every pair,
-    /// cost 1 if joined by a line and `factor` (> 0) otherwise. Pairs `i < j` in
-    /// lexicographic order.
-    pub fn default_candidates(&self, rule: CandidateRule) -> Result<CommGraph, GraphError> {
+    /// `Hard`, every pair of DGs joined by a line at cost 1; `Soft`, every pair, cost 1 if
+    /// joined by a line and `soft_factor` (> 0; unused on the hard graph) otherwise. Pairs
+    /// `i < j` in lexicographic order.
+    pub fn default_candidates(
+        &self,
+        graph: Graph,
+        soft_factor: f64,
+    ) -> Result<CommGraph, GraphError> {
         let physical = self.physical_neighbours();
         let n = self.n_dgs();
-        let links: Vec<(usize, usize, f64)> = match rule {
-            CandidateRule::Hard => physical.iter().map(|&(i, j)| (i, j, 1.0)).collect(),
-            CandidateRule::Soft { factor } => (0..n)
+        let links: Vec<(usize, usize, f64)> = match graph {
+            Graph::Hard => physical.iter().map(|&(i, j)| (i, j, 1.0)).collect(),
+            Graph::Soft => (0..n)
                 .flat_map(|i| ((i + 1)..n).map(move |j| (i, j)))
                 .map(|(i, j)| {
                     let cost = if physical.contains(&(i, j)) {
                         1.0
                     } else {
-                        factor
+                        soft_factor
                     };
                     (i, j, cost)
                 })
@@ -474,8 +493,9 @@ impl Microgrid {
     }
 
     /// The candidate links a design chooses from: the file's `communication.candidates`
-    /// (in the file's order), else [`Microgrid::default_candidates`].
-    pub fn candidates(&self, rule: CandidateRule) -> Result<CommGraph, GraphError> {
+    /// (in the file's order), else [`Microgrid::default_candidates`] of `graph` and
+    /// `soft_factor`.
+    pub fn candidates(&self, graph: Graph, soft_factor: f64) -> Result<CommGraph, GraphError> {
         match self
             .communication
             .as_ref()
@@ -488,7 +508,7 @@ impl Microgrid {
                     (index(&c.a), index(&c.b), c.cost)
                 }),
             ),
-            None => self.default_candidates(rule),
+            None => self.default_candidates(graph, soft_factor),
         }
     }
 }

@@ -539,29 +539,24 @@ fn every_rule_of_the_communication_block_is_refused_by_name() {
 fn default_candidates_follow_format_md_and_the_file_overrides_them() {
     // DG1 – DG3 – DG2 in a line
     let m = parse(base()).unwrap();
-    let hard = m.default_candidates(CandidateRule::Hard).unwrap();
+    let hard = m.default_candidates(Graph::Hard, 3.0).unwrap();
     assert_eq!(hard.pairs(), vec![(0, 2), (1, 2)]);
     assert!(hard.links().iter().all(|l| l.cost == 1.0));
-    let soft = m
-        .default_candidates(CandidateRule::Soft { factor: 3.0 })
-        .unwrap();
+    let soft = m.default_candidates(Graph::Soft, 3.0).unwrap();
     assert_eq!(soft.pairs(), vec![(0, 1), (0, 2), (1, 2)]);
     let costs: Vec<f64> = soft.links().iter().map(|l| l.cost).collect();
     assert_eq!(costs, vec![3.0, 1.0, 1.0]);
     assert_eq!(soft.total_cost(), 5.0);
-    assert_eq!(m.candidates(CandidateRule::Hard).unwrap(), hard);
+    assert_eq!(m.candidates(Graph::Hard, 3.0).unwrap(), hard);
     // the file's candidates, in its order and with its costs, whatever the rule
     let m = parse(with_communication(
         json!({"candidates": [["DG3", "DG2", 2.0], ["DG1", "DG2", 0.5]]}),
     ))
     .unwrap();
-    let c = m.candidates(CandidateRule::Hard).unwrap();
+    let c = m.candidates(Graph::Hard, 3.0).unwrap();
     assert_eq!(c.pairs(), vec![(1, 2), (0, 1)]);
     assert_eq!(c.links()[0].cost, 2.0);
-    assert_eq!(
-        c,
-        m.candidates(CandidateRule::Soft { factor: 9.0 }).unwrap()
-    );
+    assert_eq!(c, m.candidates(Graph::Soft, 9.0).unwrap());
 }
 
 #[test]

@@ -1,18 +1,9 @@
 use super::*;
-use crate::sharing::network::{link, network, physical_pairs};
+use crate::sharing::family::testing::physical;
 
 fn local_design() -> Design {
     let m = crate::test_example("paper-4dg");
     crate::baseline::local_only(&m, &Default::default()).unwrap()
-}
-
-fn physical(d: &Design) -> DMatrix<f64> {
-    let m = &d.microgrid;
-    network(
-        m.n_dgs(),
-        physical_pairs(m).into_iter().map(|(i, j)| link(i, j, 1.0)),
-    )
-    .adjacency()
 }
 
 /// With ŷ = y the flow is the FMU crate's continuous secondary loop.

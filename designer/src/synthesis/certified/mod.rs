@@ -27,9 +27,10 @@
 //! (paper Eq. (10)) and consensus on per-unit currents
 //! `u_iG = Σ_j k_ij (Ĩ_tj/P_nj − Ĩ_ti/P_ni)` (Eq. (12)), which is a weighted Laplacian row
 //! (`K_I P_n 1 = 0`, it vanishes at proportional sharing) for any k_ij. The decision
-//! vector θ holds kP_i, kI_i and k_ij for the allowed directed pairs (`--graph hard`: DGs
-//! joined by a line; `--graph soft`: every ordered pair, non-physical ones cost
-//! `soft_factor` times more).
+//! vector θ holds kP_i, kI_i and k_ij for the directed pairs the microgrid's candidate links
+//! allow (`synthesis::graph`: both directions of every candidate {i, j}, L1 factor c_ij its
+//! cost; without `communication.candidates`, `--graph hard`: DGs joined by a line, c = 1;
+//! `--graph soft`: every ordered pair, non-physical ones at c = `soft_factor`).
 //!
 //! **Objective** (non-smooth): `F(θ) = ‖T_{w→Ṽ}(θ)‖∞ + λ Σ_ij c_ij |θ_ij|`, with
 //! `λ = link_weight · γ_0` (γ_0 the K = 0 value). The H∞ norm is the peak of
@@ -118,7 +119,8 @@ pub struct CertifiedSettings {
     pub consensus: bool,
     /// L1 weight per unit of scaled gain, relative to the K = 0 norm γ_0.
     pub link_weight: f64,
-    /// Extra cost factor of a non-physical link (soft graph).
+    /// Cost of a non-physical candidate link (soft graph, no `communication.candidates`;
+    /// FORMAT.md: > 0).
     pub soft_factor: f64,
     /// The decay-rate floor as a fraction of the start's decay rate.
     pub decay_fraction: f64,
@@ -171,13 +173,19 @@ impl Validate for CertifiedSettings {
             }
         };
         pos(self.link_weight, "link_weight")?;
-        pos(self.soft_factor, "soft_factor")?;
         pos(self.all_gain_tolerance, "all_gain_tolerance")?;
         pos(self.prune_relative, "prune_relative")?;
         if !(self.max_bandwidth_hz.is_finite() && self.max_bandwidth_hz > 0.0) {
             return Err(format!(
                 "max_bandwidth_hz must be finite and > 0, got {}",
                 self.max_bandwidth_hz
+            ));
+        }
+        // a candidate link's cost (FORMAT.md)
+        if !(self.soft_factor.is_finite() && self.soft_factor > 0.0) {
+            return Err(format!(
+                "soft_factor must be finite and > 0 (a candidate link's cost), got {}",
+                self.soft_factor
             ));
         }
         if !(self.decay_fraction.is_finite() && (0.0..1.0).contains(&self.decay_fraction)) {

@@ -63,7 +63,7 @@ impl<'a> Search<'a> {
         let mut fallback = None;
         let mut envelope_start = None;
         let (structure, envelope) = match settings.envelope {
-            Envelope::None => (nominal(), None),
+            Envelope::None => (nominal()?, None),
             Envelope::Auto => {
                 let requested = LoadBox::of(microgrid);
                 let max_radius = 2.0 * std::f64::consts::PI * settings.max_bandwidth_hz;
@@ -92,7 +92,7 @@ impl<'a> Search<'a> {
                             max_radius,
                         );
                         (
-                            Structure::new(microgrid, settings, gains, true),
+                            Structure::new(microgrid, settings, gains, true)?,
                             Some((env, requested)),
                         )
                     }
@@ -103,7 +103,7 @@ impl<'a> Search<'a> {
                             "no common (kP, kI, kC) of the start grid (tuning.rs) is robustly stable over even 1/64 of the load envelope within the bandwidth cap of {} Hz: the nominal-only search ran instead",
                             settings.max_bandwidth_hz
                         ));
-                        (nominal(), None)
+                        (nominal()?, None)
                     }
                 }
             }

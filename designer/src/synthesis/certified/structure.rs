@@ -1,8 +1,12 @@
 //! The parametrisation θ ↦ gains (and, over an envelope, the scaling D) of the certified
 //! search, and the chain rule from ∂f/∂A to ∂f/∂θ.
+//!
+//! Uses: `synthesis::graph` (the consensus pairs the candidates allow, with their L1
+//! factors c_ij), `error`. Used by the other `certified` modules.
 
 use super::CertifiedSettings;
-use crate::synthesis::graph::is_physical;
+use crate::error::DesignError;
+use crate::synthesis::graph::{candidates, consensus_pairs};
 use dcmg_fmu::model::equations::{int_index, it_index, v_index, Gains};
 use dcmg_fmu::Microgrid;
 use nalgebra::DMatrix;
@@ -11,10 +15,12 @@ use nalgebra::DMatrix;
 ///
 /// θ = [kP_i/kP_scale,i, kI_i/kI_scale,i, (kC_i/kC_scale,i) | k_ij/k_scale | (ln d_i)]: the
 /// local block when the local gains are re-tuned (kC only with current feedback), the links
-/// the graph allows in the order of `pairs`, and the scaling's logarithms over an envelope.
+/// the candidates allow in the order of `pairs`, and the scaling's logarithms over an
+/// envelope.
 pub(super) struct Structure {
     pub(super) n: usize,
-    /// Allowed directed pairs (i listens to j) with their L1 cost factor.
+    /// Allowed directed pairs (i listens to j) with their L1 cost factor c_ij
+    /// ([`consensus_pairs`] of the candidates; none without consensus).
     pub(super) pairs: Vec<(usize, usize, f64)>,
     pub(super) kp_scale: Vec<f64>,
     pub(super) ki_scale: Vec<f64>,
@@ -34,28 +40,24 @@ pub(super) struct Structure {
 
 impl Structure {
     /// The parametrisation around the start gains `(kp0, ki0, kc0)`; `envelope` adds kC (if
-    /// the local gains are re-tuned) and ln d.
+    /// the local gains are re-tuned) and ln d. Fails only on invalid candidates.
     pub(super) fn new(
         microgrid: &Microgrid,
         settings: &CertifiedSettings,
         (kp0, ki0, kc0): (Vec<f64>, Vec<f64>, Vec<f64>),
         envelope: bool,
-    ) -> Self {
+    ) -> Result<Self, DesignError> {
         let n = microgrid.n_dgs();
         let rated: Vec<f64> = microgrid.i_rated().iter().copied().collect();
-        let physical = microgrid.physical_neighbours();
-        let mut pairs = Vec::new();
-        for i in 0..n {
-            for j in 0..n {
-                if i == j || !settings.consensus {
-                    continue;
-                }
-                let phys = is_physical(&physical, i, j);
-                if let Some(factor) = settings.graph.link_factor(phys, settings.soft_factor) {
-                    pairs.push((i, j, factor));
-                }
-            }
-        }
+        let pairs = if settings.consensus {
+            consensus_pairs(&candidates(
+                microgrid,
+                settings.graph,
+                settings.soft_factor,
+            )?)
+        } else {
+            Vec::new()
+        };
         // k_ij / (P_nj L_ti) comparable with R_ti / L_ti when k ≈ R_t P_n: scale k by
         // the mean of R_t · I_rated · 10 (one unit of θ is a strong link).
         let k_scale = 10.0
@@ -66,7 +68,7 @@ impl Structure {
                 .map(|(d, r)| d.r_t * r)
                 .sum::<f64>()
             / n as f64;
-        Self {
+        Ok(Self {
             n,
             pairs,
             kp_scale: kp0.iter().map(|k| k.abs().max(0.1)).collect(),
@@ -81,7 +83,7 @@ impl Structure {
             kc0,
             l_t: microgrid.dgs.iter().map(|d| d.l_t).collect(),
             rated,
-        }
+        })
     }
 
     /// θ of the start gains with K = 0 and D = I.

@@ -175,3 +175,70 @@ fn generated_grids_are_certified() {
         check(&m, &r, graph);
     }
 }
+
+/// The parametrisation of a nominal design with these settings.
+fn structure_of(m: &Microgrid, settings: &CertifiedSettings) -> super::structure::Structure {
+    let n = m.n_dgs();
+    let gains = (vec![1.0; n], vec![1.0; n], vec![0.0; n]);
+    super::structure::Structure::new(m, settings, gains, false).unwrap()
+}
+
+/// Settings with consensus on this graph (soft factor 3).
+fn with_consensus(graph: Graph) -> CertifiedSettings {
+    CertifiedSettings {
+        graph,
+        soft_factor: 3.0,
+        consensus: true,
+        ..Default::default()
+    }
+}
+
+/// With `communication.candidates`, θ's links are exactly the candidates, both directions,
+/// with their costs as L1 factors; a nominal design links only candidate pairs.
+#[test]
+fn consensus_pairs_are_the_microgrids_candidates() {
+    use crate::synthesis::graph::testing::{four_dg_expected_pairs, four_dg_with_candidates};
+    let m = four_dg_with_candidates();
+    for graph in [Graph::Hard, Graph::Soft] {
+        // either graph: the file's candidates override both
+        let pairs = structure_of(&m, &with_consensus(graph)).pairs;
+        assert_eq!(pairs, four_dg_expected_pairs());
+    }
+    let settings = CertifiedSettings {
+        envelope: Envelope::None,
+        ..Default::default()
+    };
+    let r = synthesize(&m, &Validated::new(settings).unwrap()).unwrap();
+    check(&m, &r, Graph::Soft);
+    let allowed = four_dg_expected_pairs();
+    for i in 0..m.n_dgs() {
+        for j in 0..m.n_dgs() {
+            if i != j && r.gains.k[(i, j)] != 0.0 {
+                assert!(
+                    allowed.iter().any(|&(a, b, _)| (a, b) == (i, j)),
+                    "link {j}->{i}: {}",
+                    r.gains.k
+                );
+            }
+        }
+    }
+}
+
+/// Without a `communication` block the pairs are the rule of the lines (hard: physical
+/// pairs, factor 1; soft: every pair, 1 if physical else the soft factor), and none
+/// without consensus.
+#[test]
+fn consensus_pairs_without_candidates_follow_the_lines() {
+    use crate::synthesis::graph::testing::{old_rule, without_communication};
+    for m in without_communication() {
+        for graph in [Graph::Hard, Graph::Soft] {
+            let pairs = structure_of(&m, &with_consensus(graph)).pairs;
+            assert_eq!(pairs, old_rule(&m, graph, 3.0), "{} {graph:?}", m.name);
+        }
+        let off = CertifiedSettings {
+            consensus: false,
+            ..with_consensus(Graph::Soft)
+        };
+        assert!(structure_of(&m, &off).pairs.is_empty());
+    }
+}

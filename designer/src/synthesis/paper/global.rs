@@ -2,13 +2,16 @@
 //! and the topology from one LMI in W.
 //!
 //! Uses: [`super::w_matrix`] (W and its row names), [`super::schur`] (the reduced solve),
-//! [`super::settings`], `synthesis::graph` (which links may exist), `lmi`, `error`. Used by
-//! [`super::paper_design`].
+//! [`super::settings`], `synthesis::graph` (which links may exist and their cost factors
+//! c_ij), `lmi`, `error`. Used by [`super::paper_design`].
 //!
 //! **Global** (Theorem 3): W of Eq. (46) (see [`super::w_matrix`]).
 //! Decision variables Q_I (the (2,2) entries of Q = X_p¹¹ K), γ̃, and the symmetric slack
-//! s_W (by default s_W = s·I, see `full_slack`); p_i and p̄_l are the fixed design parameters of the paper's overview. Objective
-//! `Σ c_ij |Q_ij| + c₁ γ̃ + α tr(s_W)`, constraints `W + s_W ⪰ εI`, `s_W ⪰ 0`,
+//! s_W (by default s_W = s·I, see `full_slack`); p_i and p̄_l are the fixed design
+//! parameters of the paper's overview. Q_I[i,j], i ≠ j, is a variable only for the ordered
+//! pairs the microgrid's candidate links allow ([`link_factors`]: both directions of every
+//! candidate {i, j}, factor c_ij its cost; `synthesis::graph`), Q_I[i,i] always. Objective
+//! `c_link Σ c_ij |Q_I[i,j]| + c₁ γ̃ + α tr(s_W)`, constraints `W + s_W ⪰ εI`, `s_W ⪰ 0`,
 //! `tr(s_W) ≤ η`, `0 ≤ γ̃ ≤ γ̄`, `Q_I P_n 1 = 0`. Then `K = (X_p¹¹)⁻¹Q`, i.e.
 //! `k_ij = Q_I[i,j] L_ti P_nj / (−p_i ν_i)` (the printed K_ij carries the opposite sign of
 //! the controller (12); we use the sign of (12)).
@@ -23,7 +26,7 @@ use super::w_matrix::{network, w_matrix, w_row_name, worst_minor, Network};
 use crate::error::DesignError;
 use crate::lmi::{Affine, Lmi, MatExpr, SolveOptions};
 use crate::settings::Validated;
-use crate::synthesis::graph::is_physical;
+use crate::synthesis::graph::{candidates, pair_factors};
 use dcmg_fmu::model::equations::it_index;
 use dcmg_fmu::Microgrid;
 use nalgebra::DMatrix;
@@ -86,6 +89,20 @@ pub(super) fn global_options() -> SolveOptions {
     SolveOptions::new(1e-8, 300).merge("none")
 }
 
+/// The L1 cost factor c_ij of Q_I[i,j] for every ordered pair i ≠ j Theorem 3 may link,
+/// `None` where Q_I[i,j] is structurally 0 (and on the diagonal): the candidates' pairs
+/// (module documentation).
+pub(super) fn link_factors(
+    microgrid: &Microgrid,
+    s: &PaperSettings,
+) -> Result<Vec<Vec<Option<f64>>>, DesignError> {
+    Ok(pair_factors(&candidates(
+        microgrid,
+        s.graph,
+        s.soft_factor,
+    )?))
+}
+
 /// Theorem 3.
 pub fn global_design(
     microgrid: &Microgrid,
@@ -97,16 +114,14 @@ pub fn global_design(
     let n = microgrid.n_dgs();
     let net = network(microgrid, local, lines, s);
     let rated = microgrid.i_rated();
-    let physical = microgrid.physical_neighbours();
+    let factors = link_factors(microgrid, s)?;
     let mut lmi = Lmi::new();
     let mut q = MatExpr::zeros(3 * n, 3 * n);
     let mut qvars = vec![vec![None; n]; n];
     for i in 0..n {
         for j in 0..n {
-            // Q_ii is always a variable; a link i ≠ j costs c_link times its graph factor
-            let factor = s
-                .graph
-                .link_factor(is_physical(&physical, i, j), s.soft_factor);
+            // Q_ii is always a variable; a link i ≠ j costs c_link times its factor c_ij
+            let factor = factors[i][j];
             if i == j || factor.is_some() {
                 let v = lmi.scalar();
                 qvars[i][j] = Some(v);

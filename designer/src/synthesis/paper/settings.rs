@@ -1,7 +1,7 @@
 //! The knobs of the paper's pipeline, [`PaperSettings`], and their validation.
 //!
-//! Uses: `settings` (the `Validate` trait), `synthesis::graph`. Used by every other `paper`
-//! module.
+//! Uses: `settings` (the `Validate` trait), `synthesis::graph` (the [`Graph`] type). Used by
+//! every other `paper` module.
 
 use crate::settings::Validate;
 use crate::synthesis::graph::Graph;
@@ -21,7 +21,8 @@ pub struct PaperSettings {
     pub c1: f64,
     /// Link cost c_ij of a physical link.
     pub c_link: f64,
-    /// Cost factor of a non-physical link (soft graph).
+    /// Cost of a non-physical candidate link (soft graph, no `communication.candidates`;
+    /// FORMAT.md: > 0).
     pub soft_factor: f64,
     /// Slack penalty α.
     pub alpha: f64,
@@ -83,13 +84,14 @@ impl Validate for PaperSettings {
             (self.alpha, "alpha"),
             (self.eta, "eta"),
             (self.gamma_bar, "gamma_bar"),
+            (self.soft_factor, "soft_factor"),
         ] {
             if !(v > 0.0 && v.is_finite()) {
                 return Err(format!("{name} must be > 0, got {v}"));
             }
         }
-        if !(self.c_link >= 0.0 && self.soft_factor >= 0.0 && self.epsilon >= 0.0) {
-            return Err("c_link, soft_factor and epsilon must be ≥ 0".into());
+        if !(self.c_link >= 0.0 && self.epsilon >= 0.0) {
+            return Err("c_link and epsilon must be ≥ 0".into());
         }
         Ok(())
     }

@@ -4,6 +4,7 @@ use super::local::dg_matrices;
 use super::*;
 use crate::lmi::{Affine, Lmi, MatExpr};
 use crate::settings::Validate;
+use crate::synthesis::Graph;
 use nalgebra::DMatrix;
 
 use crate::test_example as example;
@@ -178,4 +179,99 @@ fn zero_nu_line_is_refused() {
         ..Default::default()
     };
     assert!(s.validate().unwrap_err().contains("singular"));
+}
+
+/// With `communication.candidates`, Theorem 3's link variables Q_I[i,j] are exactly the
+/// candidates, both directions, with their costs as L1 factors, and the design's gains
+/// link only those pairs.
+#[test]
+fn theorem_3_links_are_the_microgrids_candidates() {
+    use crate::synthesis::graph::testing::{four_dg_expected_pairs, four_dg_with_candidates};
+    let m = four_dg_with_candidates();
+    let n = m.n_dgs();
+    let mut want = vec![vec![None; n]; n];
+    for (i, j, c) in four_dg_expected_pairs() {
+        want[i][j] = Some(c);
+    }
+    for graph in [Graph::Hard, Graph::Soft] {
+        let s = PaperSettings {
+            graph,
+            ..Default::default()
+        };
+        assert_eq!(super::global::link_factors(&m, &s).unwrap(), want);
+    }
+    // with c_link = 0 nothing drives a link to zero (at the default c_link = 1 every k_ij
+    // is pruned on paper-4dg): the design links candidate pairs only, the non-physical
+    // DG1–DG4 among them
+    let free = PaperSettings {
+        c_link: 0.0,
+        ..Default::default()
+    };
+    let mut log = |_: &str, _: f64, _: &str| {};
+    let d = paper_design(
+        &m,
+        &Validated::default(),
+        &Validated::new(free).unwrap(),
+        &mut log,
+    )
+    .unwrap();
+    let k = d.k_matrix();
+    for i in 0..n {
+        for j in 0..n {
+            if i != j && k[(i, j)] != 0.0 {
+                assert!(want[i][j].is_some(), "link {j}->{i}: {k}");
+            }
+        }
+    }
+    assert!(k[(0, 3)] != 0.0 && k[(3, 0)] != 0.0, "{k}");
+}
+
+/// Without a `communication` block Theorem 3's link variables are the rule of the lines
+/// (hard: physical pairs, factor 1; soft: every pair, 1 if physical else the soft factor).
+#[test]
+fn theorem_3_links_without_candidates_follow_the_lines() {
+    use crate::synthesis::graph::testing::{old_rule, without_communication};
+    for m in without_communication() {
+        let n = m.n_dgs();
+        for graph in [Graph::Hard, Graph::Soft] {
+            let s = PaperSettings {
+                graph,
+                soft_factor: 2.5,
+                ..Default::default()
+            };
+            let got: Vec<(usize, usize, f64)> = super::global::link_factors(&m, &s)
+                .unwrap()
+                .into_iter()
+                .enumerate()
+                .flat_map(|(i, row)| {
+                    row.into_iter()
+                        .enumerate()
+                        .filter_map(move |(j, f)| f.map(|f| (i, j, f)))
+                })
+                .collect();
+            assert_eq!(got, old_rule(&m, graph, 2.5), "{} {graph:?}", m.name);
+            assert!((0..n).all(|i| super::global::link_factors(&m, &s).unwrap()[i][i].is_none()));
+        }
+    }
+}
+
+/// A soft factor that cannot be a candidate's cost (FORMAT.md: > 0) is refused by name, in
+/// both modes.
+#[test]
+fn a_soft_factor_must_be_positive() {
+    use crate::synthesis::certified::CertifiedSettings;
+    for bad in [0.0, -1.0, f64::INFINITY, f64::NAN] {
+        let paper = PaperSettings {
+            soft_factor: bad,
+            ..Default::default()
+        };
+        let certified = CertifiedSettings {
+            soft_factor: bad,
+            ..Default::default()
+        };
+        for e in [paper.validate(), certified.validate()] {
+            let e = e.unwrap_err();
+            assert!(e.contains("soft_factor"), "{e}");
+        }
+    }
 }
