@@ -591,7 +591,12 @@ pub fn search(
             ));
             tried.push((net.len(), net.cost(), fails.len()));
             if !aspire && net.len() == candidates.len() {
-                whole = eval.choice.clone().map(|c| (c, fails.clone()));
+                // its failures other than N−1 (a lost link is not a conflict with settling)
+                let others = eval.failures(&Requirements {
+                    n_minus_1: false,
+                    ..*req
+                });
+                whole = eval.choice.clone().map(|c| (c, others));
             }
             let key = rank(&eval, req);
             let better = best.as_ref().is_none_or(|(_, b)| key < rank(b, req));
@@ -662,22 +667,18 @@ fn rank(e: &Evaluation, req: &Requirements) -> (usize, bool, f64, f64) {
     )
 }
 
-/// [`Unattainable`] from the whole candidate network's choice and failed tests (`None`:
-/// it settles in time and nothing but N−1 fails, so a network can meet `settle_s`).
-fn unattainable(c: &Choice, fails: &[String]) -> Option<Unattainable> {
+/// [`Unattainable`] from the whole candidate network's choice and its failed tests other
+/// than N−1 ([`Evaluation::failures`] without the N−1 requirement; `None`: it settles in
+/// time and nothing else fails, so a network can meet `settle_s`).
+fn unattainable(c: &Choice, others: &[String]) -> Option<Unattainable> {
     if !c.meets_target {
         return Some(Unattainable::Fastest(c.candidate.settling));
     }
-    let other: Vec<String> = fails
-        .iter()
-        .filter(|f| !f.starts_with("N-1") && !f.starts_with("not certified without link"))
-        .cloned()
-        .collect();
-    (!other.is_empty()).then_some(Unattainable::Conflict {
+    (!others.is_empty()).then(|| Unattainable::Conflict {
         k: c.candidate.k,
         k_p: c.candidate.k_p,
         settling: c.candidate.settling,
-        fails: other,
+        fails: others.to_vec(),
     })
 }
 
@@ -720,16 +721,12 @@ mod tests {
             unattainable(&choice(false), &["sharing settles …".into()]),
             Some(Unattainable::Fastest(1.4))
         );
-        // settles in time and only N−1 fails: a network could still meet everything
-        let n1 = [
-            "not certified without link 2".to_string(),
-            "N-1: 3 lost link(s) not evaluated after a failed test".to_string(),
-        ];
-        assert_eq!(unattainable(&choice(true), &n1), None);
+        // settles in time and nothing but N−1 fails (not passed here): a network could
+        // still meet everything
         assert_eq!(unattainable(&choice(true), &[]), None);
         // settles in time but the delay cover fails: the conflict is named with its test
         let delay = "delay 0.01 s: no jitter cell proved".to_string();
-        match unattainable(&choice(true), &[n1[0].clone(), delay.clone()]) {
+        match unattainable(&choice(true), std::slice::from_ref(&delay)) {
             Some(Unattainable::Conflict { fails, k, .. }) => {
                 assert_eq!(fails, vec![delay]);
                 assert_eq!(k, 100.0);
