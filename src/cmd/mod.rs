@@ -3,6 +3,7 @@
 pub mod equilibrium;
 pub mod generate;
 pub mod package;
+pub mod requirements;
 pub mod secondary;
 pub mod synthesize;
 

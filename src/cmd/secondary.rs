@@ -19,6 +19,8 @@ pub struct Args {
     /// whole load box, or misses a requirement (N-1, delay, settling).
     #[arg(long)]
     allow_partial: bool,
+    #[command(flatten)]
+    requirements: super::requirements::RequirementArgs,
 }
 
 /// What keeps a sharing layer from being accepted (empty: accepted).
@@ -92,6 +94,7 @@ pub fn summary(s: &Secondary) -> String {
 
 pub fn run(args: Args) -> Result<()> {
     let mut design = Design::from_path(&args.design)?;
+    args.requirements.apply(&mut design.microgrid)?;
     let opts = Options::of(&design);
     let mut progress = |stage: &str, seconds: f64, detail: &str| {
         eprintln!("[{stage:>12}] {seconds:8.3} s  {detail}");

@@ -132,6 +132,9 @@ pub struct Args {
     /// The secondary sharing layer: designed with its network (`auto`) or left out.
     #[arg(long, value_enum, default_value_t = SecondaryArg::Auto)]
     secondary: SecondaryArg,
+    /// The sharing layer's requirements, over the microgrid's `communication` block.
+    #[command(flatten)]
+    requirements: super::requirements::RequirementArgs,
     /// Certify the loop with the converter limits too (the design file's `limits` block:
     /// generalised sector condition with the anti-windup, docs/derivation.md §6). Opt-in
     /// for its cost: 17 s at 4 DGs, over 10 min at 10 DGs (measured on 2 loaded cores).
@@ -281,7 +284,8 @@ fn refusals(d: &Design, allow_partial: bool) -> Vec<String> {
 }
 
 pub fn run(args: Args) -> Result<()> {
-    let microgrid = super::load_microgrid(&args.microgrid)?;
+    let mut microgrid = super::load_microgrid(&args.microgrid)?;
+    args.requirements.apply(&mut microgrid)?;
     let settings = EquilibriumSettings {
         alpha_v: args.alpha_v,
         alpha_i: args.alpha_i,

@@ -21,6 +21,7 @@ layer with its designed communication network (issue 20), checked from the outsi
 from __future__ import annotations
 
 import itertools
+import subprocess
 import json
 
 import numpy as np
@@ -234,3 +235,35 @@ def test_a_settling_target_the_candidates_cannot_meet_is_named_not_refused(tmp_p
     for e in sec["n_minus_1"]:
         lost = tuple(sorted(ids.index(x) for x in e["lost"]))
         assert e["holds"] == (lost not in named), e
+
+
+def test_requirements_on_the_command_line_override_the_microgrid(tmp_path, dcmg_bin, examples, shipped):
+    """`--delay-s`, `--settle-s`, `--resilience` replace the microgrid's `communication`
+    values: the design file's microgrid says so, the layer is designed for them (sampling
+    period, and with no loss to survive the cheapest connected network: a spanning tree of
+    N − 1 links, where the default N−1 needs a bridge-free one of at least N), and a bad
+    value is refused by name with no file written."""
+    primary = tmp_path / "primary.json"
+    run_dcmg(dcmg_bin, "synthesize", examples["paper-4dg"], "--graph", "soft",
+             "--secondary", "none", "--delay-s", "0.02", "-o", primary)
+    assert json.loads(primary.read_text())["microgrid"]["communication"]["delay_s"] == 0.02
+    out = tmp_path / "sharing.json"
+    run_dcmg(dcmg_bin, "secondary", primary, "-o", out, "--settle-s", "2", "--resilience", "none")
+    d = json.loads(out.read_text())
+    want = {"resilience": "none", "delay_s": 0.02, "settle_s": 2.0}
+    assert {k: d["microgrid"]["communication"][k] for k in want} == want
+    s = d["secondary"]
+    assert s["requirements"] == {"delay_s": 0.02, "resilience": "none", "settle_s": 2.0}
+    assert s["delay"]["period_s"] == 0.02 and s["delay"]["required_s"] == 0.02
+    assert s["delay"]["tau_max_s"] >= 0.02 and s["delay"]["holds"]
+    assert s["settling_s"] <= 2.0
+    n = len(d["microgrid"]["dgs"])
+    pairs, _ = links_of(d)
+    assert len(pairs) == n - 1 and laplacian_lambda2(n, pairs) > 1e-9
+    assert not s.get("n_minus_1")
+    default_pairs, _ = links_of(shipped["design"])
+    assert len(default_pairs) >= n
+    bad = tmp_path / "bad.json"
+    proc = subprocess.run([str(dcmg_bin), "secondary", str(primary), "-o", str(bad), "--settle-s", "0"],
+                          capture_output=True, text=True)
+    assert proc.returncode != 0 and "settle_s" in proc.stderr and not bad.exists()
