@@ -248,8 +248,11 @@ def test_requirements_on_the_command_line_override_the_microgrid(tmp_path, dcmg_
              "--secondary", "none", "--delay-s", "0.02", "-o", primary)
     assert json.loads(primary.read_text())["microgrid"]["communication"]["delay_s"] == 0.02
     out = tmp_path / "sharing.json"
-    run_dcmg(dcmg_bin, "secondary", primary, "-o", out, "--settle-s", "2", "--resilience", "none")
+    proc = run_dcmg(dcmg_bin, "secondary", primary, "-o", out, "--settle-s", "2", "--resilience", "none")
     d = json.loads(out.read_text())
+    # the final delay cover reports each load point's progress (a minute at 20 DGs)
+    for point in (1, 2, 3):
+        assert f"load point {point} of 3: every delay up to" in proc.stderr, proc.stderr
     want = {"resilience": "none", "delay_s": 0.02, "settle_s": 2.0}
     assert {k: d["microgrid"]["communication"][k] for k in want} == want
     s = d["secondary"]

@@ -100,7 +100,7 @@ impl Options {
 pub fn design(
     d: &Design,
     opts: &Options,
-    progress: &mut dyn FnMut(&str, f64, &str),
+    progress: &mut (dyn FnMut(&str, f64, &str) + Send),
 ) -> Result<Secondary, DesignError> {
     let m = &d.microgrid;
     let n = m.n_dgs();
@@ -191,12 +191,37 @@ pub fn design(
             (g, proved.map_or_else(Vec::new, |c| c.cells.clone()))
         })
         .collect();
+    // one line per period proved at each load point (the covers run side by side)
+    let progress = std::sync::Mutex::new(progress);
     let covers: Vec<_> = crate::par::map(&points, |(g, proved)| {
-        (
-            g.clone(),
-            delay_cover(d, net, g, c.k, c.k_p, req.delay_s, cap, proved.clone()),
-        )
+        let which = points.iter().position(|(p, _)| p == g).map_or(0, |i| i + 1);
+        let tell = |tau: f64| {
+            if let Ok(mut p) = progress.lock() {
+                p(
+                    "delay",
+                    t0.elapsed().as_secs_f64(),
+                    &format!(
+                        "load point {which} of {}: every delay up to {:.1} ms proved (aiming at {:.1} ms)",
+                        points.len(),
+                        1e3 * tau,
+                        1e3 * cap
+                    ),
+                );
+            }
+        };
+        let cover = delay_cover(
+            d,
+            net,
+            g,
+            (c.k, c.k_p),
+            req.delay_s,
+            cap,
+            proved.clone(),
+            &tell,
+        );
+        (g.clone(), cover)
     });
+    let progress = progress.into_inner().unwrap_or_else(|e| e.into_inner());
     let delay = block::delay_json(&req, &covers, eval.band.as_ref());
     progress(
         "delay",

@@ -334,20 +334,21 @@ pub fn band_of(
 }
 
 /// The delay cover of the network `a` with gains (k, k_p) at load g up to `cap`, continued
-/// from the cells `proved` of a shorter cover of the same loop ([`extend_cover`]).
+/// from the cells `proved` of a shorter cover of the same loop ([`extend_cover`], which
+/// tells `progress` of every period it gets past).
 #[allow(clippy::too_many_arguments)]
 pub fn delay_cover(
     d: &Design,
     net: &Network,
     g: &DVector<f64>,
-    k: f64,
-    k_p: f64,
+    (k, k_p): (f64, f64),
     period: f64,
     cap: f64,
     proved: Vec<Cell>,
+    progress: &(dyn Fn(f64) + Sync),
 ) -> DelayCover {
     match Flow::new(d, &net.adjacency(), g, k, k_p) {
-        Some(f) => extend_cover(&f, period, cap, proved),
+        Some(f) => extend_cover(&f, period, cap, proved, progress),
         None => DelayCover {
             period,
             tau_max: 0.0,
@@ -425,7 +426,18 @@ pub fn evaluate(
     ));
     let delays: Vec<DelayCover> = delay_loads(d, loads)
         .iter()
-        .map(|g| delay_cover(d, net, g, k, k_p, req.delay_s, req.delay_s, Vec::new()))
+        .map(|g| {
+            delay_cover(
+                d,
+                net,
+                g,
+                (k, k_p),
+                req.delay_s,
+                req.delay_s,
+                Vec::new(),
+                &|_| {},
+            )
+        })
         .collect();
     tell(format!(
         "delays up to {} ms covered at {} of {} load points",

@@ -94,15 +94,22 @@ fn prove_cell(f: &Flow, period: f64, q: usize, a0: f64, width: f64) -> Option<Ce
 /// proof fails is halved, down to 1/[`MIN_CELLS_PER_PERIOD`] of the period; the cover
 /// stops at the first piece that cannot be proved.
 pub fn certify_delays(f: &Flow, period: f64, tau_cap: f64) -> DelayCover {
-    extend_cover(f, period, tau_cap, Vec::new())
+    extend_cover(f, period, tau_cap, Vec::new(), &|_| {})
 }
 
 /// [`certify_delays`] continued from `proved`, the cells of an earlier cover of the same
 /// flow and period from delay 0 (a cover to a smaller cap): its pieces are kept and the
 /// cover goes on from where they end. When they do not end on a boundary of the
 /// [`CELLS_PER_PERIOD`] grid (a cover that stopped inside a halved piece) they are not
-/// used and the cover starts from 0.
-pub fn extend_cover(f: &Flow, period: f64, tau_cap: f64, proved: Vec<Cell>) -> DelayCover {
+/// used and the cover starts from 0. `progress(τ)` hears of every whole period the cover
+/// gets past (τ: the delay proved so far, s).
+pub fn extend_cover(
+    f: &Flow,
+    period: f64,
+    tau_cap: f64,
+    proved: Vec<Cell>,
+    progress: &(dyn Fn(f64) + Sync),
+) -> DelayCover {
     let w = period / CELLS_PER_PERIOD as f64;
     let reached = proved.last().map_or(0.0, |c| c.delays(period).1);
     let on_grid = ((reached / w).round() * w - reached).abs() <= 1e-9 * period;
@@ -123,6 +130,8 @@ pub fn extend_cover(f: &Flow, period: f64, tau_cap: f64, proved: Vec<Cell>) -> D
     }
     let mut proofs = 0usize;
     let mut stopped = None;
+    // whole periods reported to `reached`
+    let mut told = (reached / period + 1e-9).floor() as usize;
     // proved pieces waiting behind an unproved one, keyed by their exact bits
     let key = |q: usize, a0: f64, w: f64| (q, a0.to_bits(), w.to_bits());
     let mut ahead: std::collections::HashMap<(usize, u64, u64), Cell> = Default::default();
@@ -168,6 +177,12 @@ pub fn extend_cover(f: &Flow, period: f64, tau_cap: f64, proved: Vec<Cell>) -> D
         }
         for _ in 0..consumed {
             pending.pop_front();
+        }
+        let end = cells.last().map_or(0.0, |c| c.delays(period).1);
+        let whole = (end / period + 1e-9).floor() as usize;
+        if whole > told {
+            told = whole;
+            progress(end.min(tau_cap));
         }
         if let Some((q, a0, w)) = split {
             pending.pop_front();

@@ -182,9 +182,9 @@ fn the_cover_is_contiguous_stable_at_its_cells_ends_and_continues_itself() {
     // continued from a cover of the first period, it is the same cover
     let first = certify_delays(&f, period, period);
     assert!(first.stopped.is_none() && first.cells.len() < cover.cells.len());
-    assert_eq!(extend_cover(&f, period, cap, first.cells), cover);
+    assert_eq!(extend_cover(&f, period, cap, first.cells, &|_| {}), cover);
     // cells that end off the grid are not used: the cover starts again from 0
     let mut odd = cover.cells[..1].to_vec();
     odd[0].width *= 0.75;
-    assert_eq!(extend_cover(&f, period, cap, odd), cover);
+    assert_eq!(extend_cover(&f, period, cap, odd, &|_| {}), cover);
 }
