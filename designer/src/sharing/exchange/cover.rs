@@ -130,7 +130,7 @@ pub fn extend_cover(
     }
     let mut proofs = 0usize;
     let mut stopped = None;
-    // whole periods reported to `reached`
+    // whole periods reported to `progress`
     let mut told = (reached / period + 1e-9).floor() as usize;
     // proved pieces waiting behind an unproved one, keyed by their exact bits
     let key = |q: usize, a0: f64, w: f64| (q, a0.to_bits(), w.to_bits());
