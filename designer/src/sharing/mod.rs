@@ -183,18 +183,18 @@ pub fn design(
         .min(TAU_CAP)
         .max(req.delay_s);
     // the search's covers to delay_s (same network, gains and load points) are continued
-    let points: Vec<(nalgebra::DVector<f64>, Vec<exchange::Cell>)> = delay_loads(d, &loads)
+    // (1-based index, load, cells already proved)
+    let points: Vec<(usize, nalgebra::DVector<f64>, Vec<exchange::Cell>)> = delay_loads(d, &loads)
         .into_iter()
         .enumerate()
         .map(|(i, g)| {
             let proved = eval.delays.get(i).filter(|c| c.stopped.is_none());
-            (g, proved.map_or_else(Vec::new, |c| c.cells.clone()))
+            (i + 1, g, proved.map_or_else(Vec::new, |c| c.cells.clone()))
         })
         .collect();
     // one line per period proved at each load point (the covers run side by side)
     let progress = std::sync::Mutex::new(progress);
-    let covers: Vec<_> = crate::par::map(&points, |(g, proved)| {
-        let which = points.iter().position(|(p, _)| p == g).map_or(0, |i| i + 1);
+    let covers: Vec<_> = crate::par::map(&points, |(which, g, proved)| {
         let tell = |tau: f64| {
             if let Ok(mut p) = progress.lock() {
                 p(
