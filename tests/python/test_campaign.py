@@ -152,6 +152,19 @@ def _listening_ports_bind_loopback(pids: list[int]) -> bool:
     return True
 
 
+def _dcmg_children(proc: psutil.Process) -> list[psutil.Process]:
+    """The dcmg processes among `proc`'s children. A child may exit between the listing and
+    the look at its name (a dcmg call that just finished): it is not busy, so it is left out."""
+    busy = []
+    for child in proc.children():
+        try:
+            if child.name() == "dcmg":
+                busy.append(child)
+        except psutil.NoSuchProcess:
+            pass
+    return busy
+
+
 def test_distributed_campaign_survives_a_killed_worker_and_matches_local(tmp_path):
     """A real `dask scheduler` and two `dask worker` processes; one worker is SIGKILLed
     while it runs a dcmg call of one of its tasks. Every key is written exactly once, by
@@ -174,7 +187,7 @@ def test_distributed_campaign_survives_a_killed_worker_and_matches_local(tmp_pat
             deadline = time.monotonic() + 240
             while proc.poll() is None and time.monotonic() < deadline:
                 count = _rows_done(lines)
-                busy = [c for c in victim.children() if c.name() == "dcmg"] if killed_at is None else []
+                busy = _dcmg_children(victim) if killed_at is None else []
                 if killed_at is None and count >= 1 and busy:
                     assert _listening_ports_bind_loopback([p.pid for p in cluster.procs.values()])
                     victim.send_signal(signal.SIGKILL)  # in the middle of a dcmg call of one of its tasks
