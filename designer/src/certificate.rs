@@ -45,8 +45,8 @@
 
 use crate::freq::{self, Response};
 use crate::linalg::{
-    self, balancing, eigenvalues, hamiltonian, is_positive_definite, min_eig, riccati,
-    spectral_abscissa,
+    self, balancing, eigenvalues, hamiltonian, has_imaginary_axis_eigenvalue, is_positive_definite,
+    min_eig, spectral_abscissa, try_riccati, ComplexLu, SignFailure,
 };
 use nalgebra::{Complex, DMatrix};
 
@@ -166,7 +166,7 @@ pub fn imaginary_frequencies(h: &DMatrix<f64>) -> Vec<f64> {
     let hscale = h.amax();
     eigenvalues(h)
         .iter()
-        .filter(|z| z.im >= 0.0 && z.re.abs() <= 1e-10 * hscale.max(z.norm()))
+        .filter(|z| z.im >= 0.0 && linalg::on_imaginary_axis(**z, hscale))
         .map(|z| z.im)
         .collect()
 }
@@ -291,6 +291,49 @@ fn dc_level(y: &DMatrix<f64>, q: &DMatrix<f64>) -> Option<f64> {
         .reduce(f64::max)
 }
 
+/// `jωI` as a complex matrix of order n.
+fn shifted_identity(n: usize, w: f64) -> DMatrix<Complex<f64>> {
+    DMatrix::from_diagonal_element(n, n, Complex::new(0.0, w))
+}
+
+/// Power steps of [`level_lower_bound`].
+const LEVEL_POWER_STEPS: usize = 20;
+
+/// A lower bound on the level `λmax(Y S)` at one frequency, `Y = X R Xᴴ` with
+/// `X = (jωI − A)⁻¹` (`lu` factorises jωI − A) and S ≻ 0: `Y S` is similar to the Hermitian
+/// `S^{1/2} Y S^{1/2}`, so for every x ≠ 0 the Rayleigh quotient `(Sx)ᴴ Y (Sx) / xᴴ S x` is at
+/// most λmax; x is taken after [`LEVEL_POWER_STEPS`] power steps `x ← Y S x` from a fixed
+/// start. `None` if a solve fails. A bound only: an ε it does not rule out is still tried.
+fn level_lower_bound(lu: &ComplexLu, r: &DMatrix<f64>, s: &DMatrix<f64>) -> Option<f64> {
+    let n = r.nrows();
+    let complex = |m: &DMatrix<f64>| m.map(|x| Complex::new(x, 0.0));
+    let (rc, sc) = (complex(r), complex(s));
+    // Y v = X (R (Xᴴ v))
+    let apply_y = |v: &DMatrix<Complex<f64>>| -> Option<DMatrix<Complex<f64>>> {
+        lu.solve(&(&rc * lu.solve_adjoint(v)?))
+    };
+    let mut x = DMatrix::from_fn(n, 1, |i, _| {
+        Complex::new(1.0 + (i % 7) as f64 * 0.1, (i % 5) as f64 * 0.1)
+    });
+    let mut bound = 0.0_f64;
+    for _ in 0..LEVEL_POWER_STEPS {
+        let sx = &sc * &x;
+        let y = apply_y(&sx)?;
+        let num = sx.dotc(&y).re;
+        let den = x.dotc(&sx).re;
+        if !(num.is_finite() && den > 0.0) {
+            return None;
+        }
+        bound = bound.max(num / den);
+        let size = y.norm();
+        if !(size.is_finite() && size > 0.0) {
+            break;
+        }
+        x = y / Complex::new(size, 0.0);
+    }
+    Some(bound)
+}
+
 /// Prove `AᵀP + PA + P R P + Q ≺ 0` for some `P ≻ 0`.
 ///
 /// The state is first scaled by the diagonal D of A's balancing (powers of two, so the
@@ -311,7 +354,30 @@ fn dc_level(y: &DMatrix<f64>, q: &DMatrix<f64>) -> Option<f64> {
 /// magnitude, and its Riccati solve (a matrix-sign iteration that cannot converge with
 /// eigenvalues on the imaginary axis) took six times as long as the one that holds. The
 /// test only saves time: whatever is tried is still proved by Cholesky or refused.
+///
+/// For the same reason the ε left are not tried once one has failed on an imaginary-axis
+/// eigenvalue of its Hamiltonian ([`SignFailure::ImaginaryAxis`]) and the smallest ε's
+/// Hamiltonian has one too: with Â Hurwitz, the Hamiltonian of `(Â, R̂, Q̂ + εI)` has no
+/// imaginary eigenvalue iff the level above is below 1 at every frequency, and the level
+/// grows with ε, so no ε left can fit (with Â not Hurwitz no P can pass the checks anyway).
+/// On a 20-DG sharing design the delay cover's cells too wide to prove failed every ε in
+/// turn, each sign iteration wandering 41 steps.
 pub fn bounded_real(a: &DMatrix<f64>, r: &DMatrix<f64>, q: &DMatrix<f64>) -> Option<BoundedReal> {
+    bounded_real_probed(a, r, q, &[])
+}
+
+/// [`bounded_real`], whose ε must also fit at the frequencies `probes` (rad/s, > 0): an ε is
+/// skipped when a lower bound on the level there ([`level_lower_bound`]) already reaches 1.
+/// A gain certificate probes the peak of its transfer function, where the margin is
+/// smallest: on a 100-DG grid the voltage certificate's ε = 10⁻⁴‖Q̂‖ passes the ω = 0 test,
+/// fails at the peak (1230 rad/s), and its failed Riccati solve was the longest part of the
+/// verification.
+pub fn bounded_real_probed(
+    a: &DMatrix<f64>,
+    r: &DMatrix<f64>,
+    q: &DMatrix<f64>,
+    probes: &[f64],
+) -> Option<BoundedReal> {
     let d = balancing(a);
     let n = a.nrows();
     let a = DMatrix::from_fn(n, n, |i, j| a[(i, j)] * d[j] / d[i]);
@@ -322,21 +388,44 @@ pub fn bounded_real(a: &DMatrix<f64>, r: &DMatrix<f64>, q: &DMatrix<f64>) -> Opt
     // skip the ε for which the perturbed equation already fails at ω = 0 (see above)
     let y = dc_input_gram(a, r);
     let mut last = None;
+    // the resolvents at the probes (a similarity leaves the frequencies as they are)
+    let resolvents: Vec<ComplexLu> = probes
+        .iter()
+        .filter(|&&w| w > 0.0)
+        .filter_map(|&w| ComplexLu::new(a.map(|x| Complex::new(-x, 0.0)) + shifted_identity(n, w)))
+        .collect();
     let fits = |eps_rel: f64| {
-        y.as_ref().is_none_or(|y| {
-            let shifted = q + DMatrix::identity(n, n) * (eps_rel * qscale);
-            dc_level(y, &shifted).is_none_or(|l| l < 1.0)
-        })
+        let shifted = q + DMatrix::identity(n, n) * (eps_rel * qscale);
+        let at_dc = y
+            .as_ref()
+            .is_none_or(|y| dc_level(y, &shifted).is_none_or(|l| l < 1.0));
+        at_dc
+            && resolvents
+                .iter()
+                .all(|lu| level_lower_bound(lu, r, &shifted).is_none_or(|l| l < 1.0))
     };
     let mut tried: Vec<f64> = EPSILONS.iter().copied().filter(|&e| fits(e)).collect();
     if tried.is_empty() {
         tried.push(EPSILONS[EPSILONS.len() - 1]);
     }
+    let smallest = tried[tried.len() - 1];
+    let mut smallest_checked = false;
     for eps_rel in tried {
         let eps = eps_rel * qscale;
         let perturbed = q + DMatrix::identity(n, n) * eps;
-        let Some(p) = riccati(a, r, &perturbed) else {
-            continue;
+        let p = match try_riccati(a, r, &perturbed) {
+            Ok(p) => p,
+            Err(SignFailure::ImaginaryAxis) if !smallest_checked && eps_rel != smallest => {
+                // the level grows with ε: if the smallest ε's Hamiltonian has an
+                // imaginary-axis eigenvalue too, no ε left can fit (see above)
+                smallest_checked = true;
+                let q_min = q + DMatrix::identity(n, n) * (smallest * qscale);
+                if has_imaginary_axis_eigenvalue(&hamiltonian(a, r, &q_min)) {
+                    break;
+                }
+                continue;
+            }
+            Err(_) => continue,
         };
         let ric = a.transpose() * &p + &p * a + &p * r * &p + q;
         let neg = -ric;
@@ -364,13 +453,26 @@ pub fn certify_gain(
     c: &DMatrix<f64>,
     hinf: f64,
 ) -> GainCertificate {
+    certify_gain_at_peak(a, e, c, hinf, 0.0)
+}
+
+/// [`certify_gain`] for a transfer function whose norm is reached at `peak` (rad/s; the
+/// level-set iteration's ω): the ε of each δ must also fit there
+/// ([`bounded_real_probed`]).
+pub fn certify_gain_at_peak(
+    a: &DMatrix<f64>,
+    e: &DMatrix<f64>,
+    c: &DMatrix<f64>,
+    hinf: f64,
+    peak: f64,
+) -> GainCertificate {
     let eet = e * e.transpose();
     let ctc = c.transpose() * c;
     let mut last = None;
     for &delta in &DELTAS {
         let gamma = (1.0 + delta) * hinf.max(1e-300);
         let r = &eet / (gamma * gamma);
-        let Some(check) = bounded_real(a, &r, &ctc) else {
+        let Some(check) = bounded_real_probed(a, &r, &ctc, &[peak]) else {
             continue;
         };
         let cert = GainCertificate {
@@ -473,6 +575,92 @@ mod tests {
         // below the norm no P can exist: the Riccati route must not claim it
         let below = certify_gain(&a, &e, &c, 0.9 * h.lower / 1.05);
         assert!(!below.holds, "{below:?}");
+    }
+
+    /// Two resonances at ω = 1 rad/s: a damped one (ζ = 0.1) that the output sees and a
+    /// lightly damped one (ζ = 0.002) that it does not, both driven by the input. At the
+    /// peak the states are far larger than the output, so a perturbation εI of Q that fits at
+    /// ω = 0 can fail there.
+    fn hidden_resonance() -> (DMatrix<f64>, DMatrix<f64>, DMatrix<f64>) {
+        let mut a = DMatrix::zeros(4, 4);
+        for (k, zeta) in [(0, 0.1), (2, 0.002)] {
+            a[(k, k + 1)] = 1.0;
+            a[(k + 1, k)] = -1.0;
+            a[(k + 1, k + 1)] = -2.0 * zeta;
+        }
+        let e = DMatrix::from_row_slice(4, 1, &[0.0, 1.0, 0.0, 1.0]);
+        let c = DMatrix::from_row_slice(1, 4, &[1.0, 0.0, 0.0, 0.0]);
+        (a, e, c)
+    }
+
+    /// The probe's bound is a lower bound on the level at its frequency, and its power steps
+    /// bring it to the level: λmax(Y S) = σ_max([C; √ε I] X E)² / γ² for R = EEᵀ/γ²,
+    /// S = CᵀC + εI (‖S^{1/2} v‖² = ‖Cv‖² + ε‖v‖²), computed here by an SVD.
+    #[test]
+    fn the_probe_bounds_the_level_from_below_and_reaches_it() {
+        let (a, e, c) = hidden_resonance();
+        let gamma = 5.5;
+        let r = &e * e.transpose() / (gamma * gamma);
+        for (w, eps) in [(1.0, 1e-4), (0.7, 1e-2), (3.0, 1e-6)] {
+            let s = c.transpose() * &c + DMatrix::identity(4, 4) * eps;
+            let lu =
+                ComplexLu::new(a.map(|x| Complex::new(-x, 0.0)) + shifted_identity(4, w)).unwrap();
+            let bound = level_lower_bound(&lu, &r, &s).unwrap();
+            let mut stacked = DMatrix::zeros(5, 4);
+            stacked.view_mut((0, 0), (1, 4)).copy_from(&c);
+            stacked
+                .view_mut((1, 0), (4, 4))
+                .copy_from(&(DMatrix::identity(4, 4) * eps.sqrt()));
+            let x_e = lu.solve(&e.map(|x| Complex::new(x, 0.0))).unwrap();
+            let exact = (stacked.map(|x| Complex::new(x, 0.0)) * x_e)
+                .singular_values()
+                .max()
+                .powi(2)
+                / (gamma * gamma);
+            assert!(
+                bound <= exact * (1.0 + 1e-12),
+                "{w} {eps}: {bound} > {exact}"
+            );
+            assert!(
+                bound >= exact * (1.0 - 1e-9),
+                "{w} {eps}: {bound} < {exact}"
+            );
+        }
+    }
+
+    /// Probing the peak skips ε, never the result: with and without the probe the same
+    /// certificate, at every δ, on a system whose peak makes the larger ε fail; and the
+    /// probe does rule out an ε there (which the ω = 0 test lets through).
+    #[test]
+    fn probing_the_peak_skips_failing_perturbations_only() {
+        let (a, e, c) = hidden_resonance();
+        let h = hinf_norm(&a, &e, &c, 1e-9).unwrap();
+        assert!((h.omega - 1.0).abs() < 0.05, "{h:?}");
+        for delta in DELTAS {
+            let gamma = (1.0 + delta) * h.lower;
+            let r = &e * e.transpose() / (gamma * gamma);
+            let q = c.transpose() * &c;
+            assert_eq!(
+                bounded_real_probed(&a, &r, &q, &[h.omega]),
+                bounded_real(&a, &r, &q),
+                "δ = {delta}"
+            );
+        }
+        let with = certify_gain_at_peak(&a, &e, &c, h.lower, h.omega);
+        assert!(with.holds, "{with:?}");
+        assert_eq!(with, certify_gain(&a, &e, &c, h.lower));
+        // at the largest ε the level at the peak is above 1 (the ω = 0 one below it)
+        let gamma = (1.0 + DELTAS[0]) * h.lower;
+        let r = &e * e.transpose() / (gamma * gamma);
+        let d = balancing(&a);
+        let ab = DMatrix::from_fn(4, 4, |i, j| a[(i, j)] * d[j] / d[i]);
+        let rb = DMatrix::from_fn(4, 4, |i, j| r[(i, j)] / (d[i] * d[j]));
+        let qb = DMatrix::from_fn(4, 4, |i, j| (c.transpose() * &c)[(i, j)] * d[i] * d[j]);
+        let s = &qb + DMatrix::identity(4, 4) * (EPSILONS[0] * qb.amax());
+        let lu = ComplexLu::new(ab.map(|x| Complex::new(-x, 0.0)) + shifted_identity(4, h.omega))
+            .unwrap();
+        assert!(level_lower_bound(&lu, &rb, &s).unwrap() >= 1.0);
+        assert!(dc_level(&dc_input_gram(&ab, &rb).unwrap(), &s).unwrap() < 1.0);
     }
 
     #[test]

@@ -75,7 +75,7 @@ pub fn gain(
     eig: &[nalgebra::Complex<f64>],
 ) -> Result<(HinfNorm, GainCertificate), CertificateError> {
     let h = certificate::hinf_norm_with_eigenvalues(&sys.A, &sys.E, c, HINF_TOL, eig)?;
-    let cert = certificate::certify_gain(&sys.A, &sys.E, c, h.value());
+    let cert = certificate::certify_gain_at_peak(&sys.A, &sys.E, c, h.value(), h.omega);
     Ok((h, cert))
 }
 
