@@ -27,7 +27,9 @@
 //! leaves the graph connected and creates no new bridge. What is left is a minimal graph of
 //! that kind (no link can be dropped without losing connectivity or N−1), typically N to
 //! 1.5 N links, far cheaper than all candidates; the certificates then decide whether links
-//! must be added back ([`super::search`]).
+//! must be added back ([`super::search`]). Which minimal graph comes out depends on the
+//! order; when it has more than the search's 1.5 N links, [`reverse_delete_within`] tries
+//! further orders and keeps the cheapest.
 
 use dcmg_fmu::microgrid::communication::{CommGraph, CommLink};
 use nalgebra::DMatrix;
@@ -169,17 +171,56 @@ impl NetworkFacts for CommGraph {
 /// The first graph of the module documentation: from `candidates`, drop links from the most
 /// expensive on while the graph stays connected and gains no bridge.
 pub fn reverse_delete(candidates: &Network) -> Network {
-    drop_while(candidates, true)
+    drop_while(candidates, true, &default_order(candidates))
+}
+
+/// Further visiting orders [`reverse_delete_within`] tries.
+pub const FIRST_GRAPH_ORDERS: usize = 32;
+
+/// [`reverse_delete`], trying harder when its graph has more than `budget` links: the same
+/// drop rule in [`FIRST_GRAPH_ORDERS`] further orders (still from the most expensive link
+/// on, equal costs in a seeded random order), keeping the cheapest graph, then the one with
+/// the fewest links (the default order's on a tie). Every order gives a minimal graph, but
+/// a minimal graph can have many more links than the fewest possible (finding those is
+/// NP-hard: N links means a Hamiltonian cycle among the candidates), and which minimal
+/// graph comes out depends on the order: the default one left 32 of 141 candidate links on
+/// a 20-DG campaign grid (seed 15), above the search's 1.5 N. Within the budget the default
+/// order's graph is kept as it is.
+pub fn reverse_delete_within(candidates: &Network, budget: usize) -> Network {
+    let mut best = reverse_delete(candidates);
+    if best.len() <= budget {
+        return best;
+    }
+    let mut rng = crate::rng::SplitMix64::new(0x5eed_0f0d_e500);
+    for _ in 0..FIRST_GRAPH_ORDERS {
+        let mut keyed: Vec<(f64, Link)> = candidates
+            .links()
+            .iter()
+            .map(|&l| (rng.unit(), l))
+            .collect();
+        keyed.sort_by(|(kx, x), (ky, y)| y.cost.total_cmp(&x.cost).then(kx.total_cmp(ky)));
+        let order: Vec<Link> = keyed.into_iter().map(|(_, l)| l).collect();
+        let g = drop_while(candidates, true, &order);
+        let better = g
+            .cost()
+            .total_cmp(&best.cost())
+            .then(g.len().cmp(&best.len()));
+        if better == std::cmp::Ordering::Less {
+            best = g;
+        }
+    }
+    best
 }
 
 /// As [`reverse_delete`], keeping connectivity only (resilience `none`): a spanning tree of
 /// the cheapest links.
 pub fn reverse_delete_connected(candidates: &Network) -> Network {
-    drop_while(candidates, false)
+    drop_while(candidates, false, &default_order(candidates))
 }
 
-fn drop_while(candidates: &Network, bridgeless: bool) -> Network {
-    let mut net = candidates.clone();
+/// The module documentation's order: the most expensive first, ties the link between the
+/// best-connected DGs first, then the larger index pair.
+fn default_order(candidates: &Network) -> Vec<Link> {
     let degree = candidates.degrees();
     let mut order: Vec<Link> = candidates.links().to_vec();
     order.sort_by(|x, y| {
@@ -188,6 +229,11 @@ fn drop_while(candidates: &Network, bridgeless: bool) -> Network {
             .then((degree[y.i] + degree[y.j]).cmp(&(degree[x.i] + degree[x.j])))
             .then((y.i, y.j).cmp(&(x.i, x.j)))
     });
+    order
+}
+
+fn drop_while(candidates: &Network, bridgeless: bool, order: &[Link]) -> Network {
+    let mut net = candidates.clone();
     let mut allowed_bridges = net.bridges().len();
     for link in order {
         let Some(k) = net.position(link.i, link.j) else {
@@ -281,6 +327,55 @@ mod tests {
                 !t.connected() || !t.bridges().is_empty(),
                 "link {k} of {g:?}"
             );
+        }
+    }
+
+    /// Whether `g` is a minimal graph of the drop rule among `candidates`: connected, no
+    /// bridges but the candidates' own, and no link can go without breaking one of them.
+    fn is_minimal_resilient(g: &Network, candidates: &Network) -> bool {
+        let allowed = candidates.bridges().len();
+        g.connected()
+            && g.bridges().len() <= allowed
+            && (0..g.len()).all(|k| {
+                let t = g.without(k);
+                !t.connected() || t.bridges().len() > g.bridges().len()
+            })
+    }
+
+    /// The campaign's 20-DG grid of seed 15 (141 lines, the default campaign's generator
+    /// settings): the default order left 32 links, above 1.5 N = 30; the further orders
+    /// find a minimal graph within it. Within a budget the default order's graph is kept,
+    /// and on random dense grids the result is never costlier than the default order's and
+    /// always minimal and resilient.
+    #[test]
+    fn further_orders_find_a_smaller_first_graph_on_a_dense_grid() {
+        let lines_graph = |dgs: usize, seed: u64| {
+            let m = crate::generate::generate(&crate::generate::GenerateOptions {
+                dgs,
+                lines: None,
+                radius: 0.6,
+                seed,
+                spread: 0.2,
+                name: None,
+            })
+            .unwrap();
+            crate::synthesis::graph::candidates(&m, crate::synthesis::graph::Graph::Hard, 3.0)
+                .unwrap()
+        };
+        let c = lines_graph(20, 15);
+        assert_eq!(c.len(), 141);
+        let default = reverse_delete(&c);
+        assert_eq!(default.len(), 32);
+        let better = reverse_delete_within(&c, 30);
+        assert!(better.len() <= 30, "{} links", better.len());
+        assert!(is_minimal_resilient(&better, &c));
+        assert_eq!(reverse_delete_within(&c, 32), default);
+        for (n, seed) in [(12, 3), (15, 4), (25, 2), (30, 1)] {
+            let c = lines_graph(n, seed);
+            let d = reverse_delete(&c);
+            let g = reverse_delete_within(&c, n);
+            assert!(is_minimal_resilient(&g, &c), "{n} DGs seed {seed}");
+            assert!(g.cost() <= d.cost(), "{n} DGs seed {seed}");
         }
     }
 

@@ -21,8 +21,9 @@
 //!
 //! # The search
 //!
-//! Start from [`super::network::reverse_delete`] of the candidates (a minimal connected
-//! graph with no avoidable bridge; with `resilience: "none"`, a minimal connected one),
+//! Start from [`super::network::reverse_delete_within`] of the candidates (a minimal
+//! connected graph with no avoidable bridge, from further visiting orders when the first
+//! one leaves more than 1.5 N links; with `resilience: "none"`, a minimal connected one),
 //! choose its gains, and test 1–3. While a test fails, add back the candidate link with the
 //! largest gain of algebraic connectivity λ₂ per unit cost (λ₂ bounds how fast consensus
 //! on the graph can be, and more λ₂ per cost is the cheapest way to speed up sharing and
@@ -55,7 +56,7 @@ use super::exchange::{
 };
 use super::family::{abscissa, nominal_loads, Family, Loads};
 use super::gains::{choose_gains, Choice};
-use super::network::{reverse_delete, Network, NetworkFacts};
+use super::network::{reverse_delete_within, Network, NetworkFacts};
 use super::vertex::{certify_box, BoxCertificate};
 use crate::robust::LoadBox;
 use dcmg_fmu::design::Design;
@@ -558,13 +559,13 @@ pub fn search(
         .into_iter()
         .map(|k| (candidates.links()[k].i, candidates.links()[k].j))
         .collect();
+    // at most this many links for the aspiration (module documentation)
+    let aspire_links = (1.5 * candidates.n_nodes() as f64).floor() as usize;
     let first = if req.n_minus_1 {
-        reverse_delete(candidates)
+        reverse_delete_within(candidates, aspire_links)
     } else {
         super::network::reverse_delete_connected(candidates)
     };
-    // at most this many links for the aspiration (module documentation)
-    let aspire_links = (1.5 * candidates.n_nodes() as f64).floor() as usize;
     let mut tried = Vec::new();
     let mut best: Option<(bool, Evaluation)> = None;
     // the whole candidate network without the aspiration: its gains and failures
