@@ -302,6 +302,9 @@ pub struct SolveOptions {
     /// `"parent_child"` or `"none"`. Clarabel 0.11.1's clique-graph merge panics on some
     /// large patterns (the 100-DG W: index out of bounds in `clique_graph.rs`).
     pub merge: &'static str,
+    /// Clarabel's KKT solver: `"qdldl"` (its default) or `"faer"` (supernodal, for KKT
+    /// systems with large dense blocks).
+    pub kkt: &'static str,
 }
 
 impl SolveOptions {
@@ -310,11 +313,16 @@ impl SolveOptions {
             tol,
             max_iter,
             merge: "clique_graph",
+            kkt: "qdldl",
         }
     }
 
     pub fn merge(self, merge: &'static str) -> Self {
         Self { merge, ..self }
+    }
+
+    pub fn kkt(self, kkt: &'static str) -> Self {
+        Self { kkt, ..self }
     }
 }
 
@@ -505,6 +513,7 @@ impl Lmi {
             .max_iter(options.max_iter)
             .chordal_decomposition_merge_method(options.merge.to_string())
             .chordal_decomposition_complete_dual(false)
+            .direct_solve_method(options.kkt.to_string())
             .build()
             .map_err(|e| format!("{e:?}"))?;
         // Clarabel can panic on some large chordal decompositions (seen at 100 DGs in

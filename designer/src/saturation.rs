@@ -112,9 +112,13 @@
 //! which is (C5) with t ≥ ξᵀPξ exactly: (C5'') is Λ ⪰ H Q⁻¹ Hᵀ, whose diagonal is the
 //! rows' h Q⁻¹ hᵀ; conversely Λ = H Q⁻¹ Hᵀ satisfies it when every row does. On paper-4dg
 //! a solve takes 0.34 s instead of 1.5 s, the same optimum to the solver's tolerance. At 10
-//! DGs (n = 54) it is still an SDP in a 54 × 54 matrix whose KKT factor is dense: 700 s for
-//! the first solve on paper-10dg (2 loaded cores; it re-checks, reach 0.29 pu), so the
-//! certificate stays opt-in (`--limits-certificate`).
+//! DGs (n = 54) it is still an SDP in a 54 × 54 matrix, and Clarabel's KKT system carries a
+//! dense block per PSD cone: its default factorisation (QDLDL, entry by entry) took 700 s
+//! per solve on paper-10dg, its supernodal `faer` factorisation (BLAS-3 blocks) takes the
+//! whole certificate to 3.5 min (5 solves, 2 loaded cores; overload factor 1.058, the
+//! result re-checks). paper-4dg: the same certificate either way (overload factor 1.08011
+//! against 1.08011, to the solver's tolerance). The certificate stays opt-in
+//! (`--limits-certificate`): the SDP grows with the whole loop.
 //!
 //! # The re-check (no solver)
 //!
@@ -401,7 +405,7 @@ pub fn solve(pr: &Problem, delta: f64) -> Result<Candidate, DesignError> {
         ],
     ));
     lmi.minimize(lam.get(m, m), 1.0);
-    let sol = lmi.solve_stage(STAGE, &SolveOptions::new(1e-7, 200), || {
+    let sol = lmi.solve_stage(STAGE, &SolveOptions::new(1e-7, 200).kkt("faer"), || {
         format!("the sector LMIs (C4), (C5) at the load step {delta:.3} pu")
     })?;
     let qz = q.eval(&sol.x);
@@ -458,6 +462,17 @@ impl Certificate {
 /// Certify `design` with its limits: bisection on the load margin δ (C8)–(C9), `iterations`
 /// solves at most after the first.
 pub fn certify(design: &Design, iterations: usize) -> Result<Certificate, DesignError> {
+    certify_with_progress(design, iterations, &mut |_| {})
+}
+
+/// [`certify`], reporting each solve (its load margin δ, what it gave and how long it took)
+/// to `progress`: at 10 DGs one solve takes most of a minute.
+pub fn certify_with_progress(
+    design: &Design,
+    iterations: usize,
+    progress: &mut dyn FnMut(&str),
+) -> Result<Certificate, DesignError> {
+    let t0 = std::time::Instant::now();
     let pr = Problem::of(design)?;
     // the current limit caps δ: I_tE + δ I_rated ≤ i_max
     let cap = (0..pr.i_max.len())
@@ -472,16 +487,32 @@ pub fn certify(design: &Design, iterations: usize) -> Result<Certificate, Design
         .fold(f64::INFINITY, f64::min)
         .min(10.0);
     let reach = |c: &Candidate| 1.0 / (pr.xi.transpose() * &c.p * &pr.xi)[(0, 0)].sqrt();
+    let total = iterations + 1;
     let first = solve(&pr, 0.0)?;
+    progress(&format!(
+        "solve 1 of {total} (delta = 0): reach {:.4} pu ({:.1} s)",
+        reach(&first),
+        t0.elapsed().as_secs_f64()
+    ));
     let (mut lo, mut hi) = (0.0, reach(&first).min(0.999 * cap));
     let mut best = (0.0, first);
-    for _ in 0..iterations {
+    for k in 0..iterations {
         let delta = 0.5 * (lo + hi);
         let Ok(c) = solve(&pr, delta) else {
+            progress(&format!(
+                "solve {} of {total} (delta = {delta:.4} pu): no solution ({:.1} s)",
+                k + 2,
+                t0.elapsed().as_secs_f64()
+            ));
             hi = delta;
             continue;
         };
         let r = reach(&c);
+        progress(&format!(
+            "solve {} of {total} (delta = {delta:.4} pu): reach {r:.4} pu ({:.1} s)",
+            k + 2,
+            t0.elapsed().as_secs_f64()
+        ));
         let step = r.min(delta);
         if recheck(&pr, &c).holds && step > best.0 {
             best = (step, c);
@@ -586,7 +617,12 @@ pub const BISECTION_STEPS: usize = 4;
 /// The `limits` block `synthesize` writes: the certificate's, or, when the LMIs cannot be
 /// solved, a block that says so (`holds` false, no region) with the anti-windup kept.
 pub fn design_block(design: &Design) -> Limits {
-    match certify(design, BISECTION_STEPS) {
+    design_block_with_progress(design, &mut |_| {})
+}
+
+/// [`design_block`], reporting each solve ([`certify_with_progress`]).
+pub fn design_block_with_progress(design: &Design, progress: &mut dyn FnMut(&str)) -> Limits {
+    match certify_with_progress(design, BISECTION_STEPS, progress) {
         Ok(cert) => limits_block(design, &cert),
         Err(e) => Limits {
             method: format!("generalised sector condition (no certificate: {e})"),

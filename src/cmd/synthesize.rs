@@ -137,7 +137,8 @@ pub struct Args {
     requirements: super::requirements::RequirementArgs,
     /// Certify the loop with the converter limits too (the design file's `limits` block:
     /// generalised sector condition with the anti-windup, docs/derivation.md §6). Opt-in
-    /// for its cost: 17 s at 4 DGs, over 10 min at 10 DGs (measured on 2 loaded cores).
+    /// for its cost: about 2 s at 4 DGs, 3.5 min at 10 DGs (2 loaded cores); it grows with
+    /// the whole loop. `scripts/run.sh` asks for it on the shipped grids.
     #[arg(long)]
     limits_certificate: bool,
     /// Certified mode: the primary consensus term u_iG over its own links. With integral
@@ -343,7 +344,10 @@ pub fn run(args: Args) -> Result<()> {
     let mut design = synthesis::design(&microgrid, &settings, &mut progress)?;
     if args.limits_certificate {
         let t_limits = std::time::Instant::now();
-        design.limits = Some(dcmg_designer::saturation::design_block(&design));
+        design.limits = Some(dcmg_designer::saturation::design_block_with_progress(
+            &design,
+            &mut |line| progress("limits", t_limits.elapsed().as_secs_f64(), line),
+        ));
         progress(
             "limits",
             t_limits.elapsed().as_secs_f64(),

@@ -11,6 +11,9 @@ the start points from P by numpy, and the checks are properties (monotone V, ret
 current limit never reached), not numbers copied from the designer.
 """
 
+import json
+import pathlib
+
 import numpy as np
 import pytest
 
@@ -73,15 +76,29 @@ def run_from(fmu, design, x_start, t_end, segments=()):
     return np.array(xs), np.array(codes)
 
 
-@pytest.fixture(scope="module")
-def fmu4(tmp_path_factory, dcmg_bin, examples):
-    """paper-4dg's design with its `limits` certificate (`--limits-certificate`, opt-in)."""
+SHIPPED_10DG = pathlib.Path(__file__).parents[1] / "fixtures" / "limits" / "paper-10dg.design.json"
+
+
+@pytest.fixture(scope="module", params=["paper-4dg", "paper-10dg shipped"])
+def fmu4(request, tmp_path_factory, dcmg_bin, examples):
+    """A design with its `limits` certificate: paper-4dg's, synthesised here
+    (`--limits-certificate`); and paper-10dg's as `scripts/run.sh` ships it, a committed
+    file (`dcmg synthesize examples/paper-10dg.json --mode certified --graph hard
+    --limits-certificate`, 8272fae + the faer KKT solver; its 3.5 min of synthesis are not
+    repeated here): what is checked is the claim the file makes, through the FMU packaged
+    from it now."""
     out = tmp_path_factory.mktemp("saturation")
-    design, fmu = out / "paper-4dg.design.json", out / "paper-4dg.fmu"
-    run_dcmg(dcmg_bin, "synthesize", examples["paper-4dg"], "-o", design, "--secondary", "none",
-             "--limits-certificate")
+    if request.param == "paper-4dg":
+        design, fmu = out / "paper-4dg.design.json", out / "paper-4dg.fmu"
+        run_dcmg(dcmg_bin, "synthesize", examples["paper-4dg"], "-o", design, "--secondary",
+                 "none", "--limits-certificate")
+    else:
+        design, fmu = SHIPPED_10DG, out / "paper-10dg.fmu"
+        # the file is of the shipped microgrid as it is now (else regenerate it)
+        shipped = json.loads(design.read_text())
+        assert shipped["microgrid"] == json.loads(examples["paper-10dg"].read_text())
     run_dcmg(dcmg_bin, "package", design, "-o", fmu)
-    return BuiltFmu("paper-4dg", fmu, design, "certified")
+    return BuiltFmu(request.param.split()[0], fmu, design, "certified")
 
 
 @pytest.fixture(scope="module")
