@@ -268,6 +268,9 @@ fn solve_qp(
         .tol_feas(1e-12)
         .tol_ktratio(1e-10)
         .max_iter(200)
+        // QDLDL, as before Clarabel's faer factorisation was built in for the limits
+        // certificate ("auto" would pick faer for large KKT systems)
+        .direct_solve_method("qdldl".to_string())
         .build()
         .expect("valid Clarabel settings");
     let P_csc = dense_to_csc(&P.upper_triangle());

@@ -302,8 +302,9 @@ pub struct SolveOptions {
     /// `"parent_child"` or `"none"`. Clarabel 0.11.1's clique-graph merge panics on some
     /// large patterns (the 100-DG W: index out of bounds in `clique_graph.rs`).
     pub merge: &'static str,
-    /// Clarabel's KKT solver: `"qdldl"` (its default) or `"faer"` (supernodal, for KKT
-    /// systems with large dense blocks).
+    /// Clarabel's KKT solver: `"qdldl"` (the default here, always named: with the
+    /// `faer-sparse` feature Clarabel's own default, `"auto"`, would pick faer for large
+    /// KKT systems) or `"faer"` (supernodal, for KKT systems with large dense blocks).
     pub kkt: &'static str,
 }
 
