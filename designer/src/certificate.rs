@@ -291,11 +291,6 @@ fn dc_level(y: &DMatrix<f64>, q: &DMatrix<f64>) -> Option<f64> {
         .reduce(f64::max)
 }
 
-/// `jωI` as a complex matrix of order n.
-fn shifted_identity(n: usize, w: f64) -> DMatrix<Complex<f64>> {
-    DMatrix::from_diagonal_element(n, n, Complex::new(0.0, w))
-}
-
 /// Power steps of [`level_lower_bound`].
 const LEVEL_POWER_STEPS: usize = 20;
 
@@ -306,8 +301,7 @@ const LEVEL_POWER_STEPS: usize = 20;
 /// start. `None` if a solve fails. A bound only: an ε it does not rule out is still tried.
 fn level_lower_bound(lu: &ComplexLu, r: &DMatrix<f64>, s: &DMatrix<f64>) -> Option<f64> {
     let n = r.nrows();
-    let complex = |m: &DMatrix<f64>| m.map(|x| Complex::new(x, 0.0));
-    let (rc, sc) = (complex(r), complex(s));
+    let (rc, sc) = (freq::to_complex(r), freq::to_complex(s));
     // Y v = X (R (Xᴴ v))
     let apply_y = |v: &DMatrix<Complex<f64>>| -> Option<DMatrix<Complex<f64>>> {
         lu.solve(&(&rc * lu.solve_adjoint(v)?))
@@ -392,7 +386,7 @@ pub fn bounded_real_probed(
     let resolvents: Vec<ComplexLu> = probes
         .iter()
         .filter(|&&w| w > 0.0)
-        .filter_map(|&w| ComplexLu::new(a.map(|x| Complex::new(-x, 0.0)) + shifted_identity(n, w)))
+        .filter_map(|&w| ComplexLu::new(freq::jw_minus(a, w)))
         .collect();
     let fits = |eps_rel: f64| {
         let shifted = q + DMatrix::identity(n, n) * (eps_rel * qscale);
@@ -603,8 +597,7 @@ mod tests {
         let r = &e * e.transpose() / (gamma * gamma);
         for (w, eps) in [(1.0, 1e-4), (0.7, 1e-2), (3.0, 1e-6)] {
             let s = c.transpose() * &c + DMatrix::identity(4, 4) * eps;
-            let lu =
-                ComplexLu::new(a.map(|x| Complex::new(-x, 0.0)) + shifted_identity(4, w)).unwrap();
+            let lu = ComplexLu::new(freq::jw_minus(&a, w)).unwrap();
             let bound = level_lower_bound(&lu, &r, &s).unwrap();
             let mut stacked = DMatrix::zeros(5, 4);
             stacked.view_mut((0, 0), (1, 4)).copy_from(&c);
@@ -657,8 +650,7 @@ mod tests {
         let rb = DMatrix::from_fn(4, 4, |i, j| r[(i, j)] / (d[i] * d[j]));
         let qb = DMatrix::from_fn(4, 4, |i, j| (c.transpose() * &c)[(i, j)] * d[i] * d[j]);
         let s = &qb + DMatrix::identity(4, 4) * (EPSILONS[0] * qb.amax());
-        let lu = ComplexLu::new(ab.map(|x| Complex::new(-x, 0.0)) + shifted_identity(4, h.omega))
-            .unwrap();
+        let lu = ComplexLu::new(freq::jw_minus(&ab, h.omega)).unwrap();
         assert!(level_lower_bound(&lu, &rb, &s).unwrap() >= 1.0);
         assert!(dc_level(&dc_input_gram(&ab, &rb).unwrap(), &s).unwrap() < 1.0);
     }

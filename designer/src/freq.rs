@@ -253,25 +253,30 @@ pub struct FrequencyPoint {
     pub b: DVector<Complex<f64>>,
 }
 
-fn to_complex(m: &DMatrix<f64>) -> DMatrix<Complex<f64>> {
+/// A real matrix as a complex one.
+pub fn to_complex(m: &DMatrix<f64>) -> DMatrix<Complex<f64>> {
     m.map(|x| Complex::new(x, 0.0))
+}
+
+/// `jωI − A` as a complex matrix (the matrix every frequency-response solve factorises).
+pub fn jw_minus(a: &DMatrix<f64>, omega: f64) -> DMatrix<Complex<f64>> {
+    let mut m = to_complex(&(-a));
+    for i in 0..a.nrows() {
+        m[(i, i)] += Complex::new(0.0, omega);
+    }
+    m
 }
 
 /// σ_max(G(jω)) by a dense LU of the full `jωI − A` (+∞ if it is singular). With fewer
 /// outputs than inputs the adjoint `Gᴴ = Eᵀ (−jωI − Aᵀ)⁻¹ Cᵀ` is formed instead (fewer
 /// right-hand sides).
 pub fn sigma_max_full(a: &DMatrix<f64>, e: &DMatrix<f64>, c: &DMatrix<f64>, omega: f64) -> f64 {
-    let n = a.nrows();
     let adjoint = c.nrows() < e.ncols();
-    let mut m = if adjoint {
-        to_complex(&(-a.transpose()))
+    let m = if adjoint {
+        jw_minus(&a.transpose(), -omega)
     } else {
-        to_complex(&(-a))
+        jw_minus(a, omega)
     };
-    let jw = Complex::new(0.0, if adjoint { -omega } else { omega });
-    for i in 0..n {
-        m[(i, i)] += jw;
-    }
     let rhs = if adjoint {
         to_complex(&c.transpose())
     } else {
@@ -308,11 +313,7 @@ pub fn frequency_points(
     omega: f64,
     rel: f64,
 ) -> Vec<FrequencyPoint> {
-    let n = a.nrows();
-    let mut m = to_complex(&(-a));
-    for i in 0..n {
-        m[(i, i)] += Complex::new(0.0, omega);
-    }
+    let m = jw_minus(a, omega);
     let ec = to_complex(e);
     let cc = to_complex(c);
     let Some(lu) = ComplexLu::new(m) else {

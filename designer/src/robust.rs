@@ -344,11 +344,7 @@ pub fn level_gradient(
         y[wv(i)] += gpv[i] * (lambda * (-r[i]) / d[i]);
     }
     let size = a.nrows();
-    let mut m = a.map(|x| C64::new(-x, 0.0));
-    for i in 0..size {
-        m[(i, i)] += C64::new(0.0, omega);
-    }
-    let lu = ComplexLu::new(m)?;
+    let lu = ComplexLu::new(crate::freq::jw_minus(a, omega))?;
     let ey = e.map(|x| C64::new(x, 0.0)) * &y;
     let av = lu.solve(&DMatrix::from_column_slice(size, 1, ey.as_slice()))?;
     let bv = lu.solve_adjoint_vector(&(cv.transpose().map(|x| C64::new(x, 0.0)) * v))?;
