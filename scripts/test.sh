@@ -9,4 +9,4 @@ cargo build --release --workspace --locked
 echo "== cargo test --release --workspace"
 cargo test --release --workspace --locked
 echo "== pytest tests/python"
-.venv/bin/python -m pytest -q tests/python
+.venv/bin/python -m pytest -q --durations=15 tests/python
