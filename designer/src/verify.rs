@@ -80,12 +80,29 @@ pub fn gain(
 }
 
 /// Verify a closed loop: eigenvalues, both norms with their certificates, and (when
-/// `decay_floor` is given) the decay-rate certificate.
+/// `decay_floor` is given) the decay-rate certificate, on every core of the machine.
 pub fn verify(
     microgrid: &Microgrid,
     gains: &Gains,
     output: Output,
     decay_floor: Option<f64>,
+) -> Verification {
+    verify_beside(microgrid, gains, output, decay_floor, 0)
+}
+
+/// [`verify`] while `busy` cores run other work (the certified search's envelope
+/// certificate runs beside it). Its three parts are independent and mostly sequential
+/// dense algebra: they run side by side on the cores left, at most three at once, and
+/// one after the other on one core. Each holds Hamiltonians of order 2n while it runs, so
+/// parts that outnumber the cores only cost memory: a 200-DG design (n = 1080) peaked at
+/// 1.38 GiB with the three parts beside the envelope certificate on 2 cores. The results
+/// are the same whatever runs at once.
+pub fn verify_beside(
+    microgrid: &Microgrid,
+    gains: &Gains,
+    output: Output,
+    decay_floor: Option<f64>,
+    busy: usize,
 ) -> Verification {
     let sys = error_system(microgrid, gains);
     let eig = linalg::eigenvalues(&sys.A);
@@ -103,15 +120,30 @@ pub fn verify(
         ));
         return v;
     }
-    // the two norms and the decay certificate are independent: computed side by side
-    // (each is mostly sequential dense algebra), recorded in this order
-    let (performance, all, decay) = std::thread::scope(|scope| {
-        let all = scope.spawn(|| gain(&sys, &Output::All.matrix(microgrid), eig.as_slice()));
-        let decay =
-            scope.spawn(|| decay_floor.map(|sigma| certificate::certify_decay(&sys.A, sigma)));
-        let performance = gain(&sys, &output.matrix(microgrid), eig.as_slice());
-        (performance, crate::par::join(all), crate::par::join(decay))
-    });
+    let cores = std::thread::available_parallelism()
+        .map(|n| n.get())
+        .unwrap_or(1)
+        .saturating_sub(busy)
+        .max(1);
+    let performance = || gain(&sys, &output.matrix(microgrid), eig.as_slice());
+    let all = || gain(&sys, &Output::All.matrix(microgrid), eig.as_slice());
+    let decay = || decay_floor.map(|sigma| certificate::certify_decay(&sys.A, sigma));
+    // recorded in this order whatever ran at once
+    let (performance, all, decay) = match cores {
+        1 => (performance(), all(), decay()),
+        2 => std::thread::scope(|scope| {
+            let rest = scope.spawn(|| (all(), decay()));
+            let p = performance();
+            let (a, d) = crate::par::join(rest);
+            (p, a, d)
+        }),
+        _ => std::thread::scope(|scope| {
+            let a = scope.spawn(all);
+            let d = scope.spawn(decay);
+            let p = performance();
+            (p, crate::par::join(a), crate::par::join(d))
+        }),
+    };
     match performance {
         Ok(p) => v.performance = Some(p),
         Err(e) => v.error = Some(e.to_string()),
@@ -144,4 +176,33 @@ pub fn all_states_norm_without_consensus(
     certificate::hinf_norm(&sys.A, &sys.E, &Output::All.matrix(microgrid), HINF_TOL)
         .map(|h| h.value())
         .unwrap_or(f64::INFINITY)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    /// The verification says the same whether its parts run side by side, two at a time or
+    /// one after the other (paper-4dg, the local rule's gains with a consensus term).
+    #[test]
+    fn the_parts_give_the_same_result_however_many_run_at_once() {
+        let path =
+            std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("../examples/paper-4dg.json");
+        let m = Microgrid::from_path(&path).unwrap();
+        let n = m.n_dgs();
+        let gains = Gains {
+            kp: vec![-1.0; n],
+            ki: vec![-10.0; n],
+            kc: vec![-2.0; n],
+            k: DMatrix::from_fn(n, n, |i, j| if i == j { 0.0 } else { 0.05 }),
+        };
+        let cores = std::thread::available_parallelism().map_or(1, |c| c.get());
+        let all_at_once = verify_beside(&m, &gains, Output::Voltage, Some(0.01), 0);
+        // everything computed and holding (no NaN field, so equality is exact)
+        assert!(all_at_once.holds(), "{all_at_once:?}");
+        for busy in [cores.saturating_sub(2), cores.saturating_sub(1), cores + 3] {
+            let v = verify_beside(&m, &gains, Output::Voltage, Some(0.01), busy);
+            assert_eq!(v, all_at_once, "{busy} cores busy");
+        }
+    }
 }

@@ -359,7 +359,8 @@ pub fn synthesize(
     };
     let wants_envelope = search.envelope.is_some() || search.fallback.is_some();
     // The verification and the envelope certificate run side by side (each leaves a core
-    // idle in its dense eigen-decompositions and Riccati solutions). The envelope needs the
+    // idle in its dense eigen-decompositions and Riccati solutions); the verification's
+    // parts then share the cores the envelope leaves (`verify_beside`). The envelope needs the
     // verified nominal gain only as the moderate cap of a *shrunk* box (the whole box is
     // accepted with any bound): it runs first without a cap, and only when it does not
     // hold on the whole box is it run again with the cap, so the outcome is the same as
@@ -379,7 +380,13 @@ pub fn synthesize(
     let (verification, verify_seconds, uncapped) = std::thread::scope(|scope| {
         let envelope = wants_envelope.then(|| scope.spawn(|| envelope_run(f64::INFINITY)));
         let t = Instant::now();
-        let v = verify::verify(microgrid, &gains, Output::Voltage, Some(search.decay_floor));
+        let v = verify::verify_beside(
+            microgrid,
+            &gains,
+            Output::Voltage,
+            Some(search.decay_floor),
+            usize::from(wants_envelope),
+        );
         let seconds = t.elapsed().as_secs_f64();
         let e = envelope.map(crate::par::join);
         (v, seconds, e)
