@@ -183,7 +183,8 @@ mod tests {
     use super::*;
 
     /// The verification says the same whether its parts run side by side, two at a time or
-    /// one after the other (paper-4dg, the local rule's gains with a consensus term).
+    /// one after the other (paper-4dg, fixed PI and current-feedback gains with a
+    /// consensus term).
     #[test]
     fn the_parts_give_the_same_result_however_many_run_at_once() {
         let path =

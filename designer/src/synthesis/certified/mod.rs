@@ -360,7 +360,7 @@ pub fn synthesize(
     let wants_envelope = search.envelope.is_some() || search.fallback.is_some();
     // The verification and the envelope certificate run side by side (each leaves a core
     // idle in its dense eigen-decompositions and Riccati solutions); the verification's
-    // parts then share the cores the envelope leaves (`verify_beside`). The envelope needs the
+    // parts share the cores the envelope leaves (`verify_beside`). The envelope needs the
     // verified nominal gain only as the moderate cap of a *shrunk* box (the whole box is
     // accepted with any bound): it runs first without a cap, and only when it does not
     // hold on the whole box is it run again with the cap, so the outcome is the same as
