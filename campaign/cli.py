@@ -27,7 +27,8 @@ def _run(args: argparse.Namespace) -> int:
     spec = spec_mod.load(args.spec)
     if args.output:
         spec = dataclasses.replace(spec, output=__import__("pathlib").Path(args.output).resolve())
-    summary = runner.run(spec, scheduler=args.scheduler, workers=args.workers, progress_every_s=args.progress_every)
+    summary = runner.run(spec, scheduler=args.scheduler, workers=args.workers, progress_every_s=args.progress_every,
+                         worker_grace_s=args.worker_grace)
     print(f"campaign: {summary.written} rows written ({summary.errors} errors), {summary.skipped} skipped, "
           f"{summary.seconds:.1f} s, output {spec.output}", file=sys.stderr)
     if spec.report is not None and not args.no_report and args.output is None:
@@ -76,7 +77,10 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--workers", type=int, help="LocalCluster worker processes (default: one per core)")
     p.add_argument("--output", help="output folder instead of the spec's (then no report is written)")
     p.add_argument("--no-report", action="store_true", help="do not write the spec's report")
-    p.add_argument("--progress-every", type=float, default=2.0, help="seconds between progress lines off a terminal")
+    p.add_argument("--progress-every", type=float, default=2.0, help="seconds between progress lines off a terminal "
+                   "(also while no row finishes; 0: one line per finished row)")
+    p.add_argument("--worker-grace", type=float, default=300.0, help="seconds without any worker connected after "
+                   "which the run stops (exit 2; the rows written so far are kept)")
     p.set_defaults(func=_run)
     p = sub.add_parser("report", help="regenerate the spec's report (Markdown + figures) from its dataset")
     p.add_argument("spec")
@@ -93,11 +97,11 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--tasks", type=int, default=2000, help="no-op tasks for the overhead measurement")
     p.set_defaults(func=_bench)
     args = parser.parse_args(argv)
-    from .runner import SetupError
+    from .runner import NoWorkersError, SetupError
 
     try:
         return args.func(args)
-    except (spec_mod.SpecError, StoreError, SetupError) as exc:
+    except (spec_mod.SpecError, StoreError, SetupError, NoWorkersError) as exc:
         print(f"campaign: error: {exc}", file=sys.stderr)
         return 2
     except (OSError, TimeoutError) as exc:  # e.g. no scheduler at --scheduler

@@ -1,7 +1,9 @@
 """Progress of a campaign on the terminal: rows done / total, rate, ETA.
 
-On a terminal the line is redrawn in place; otherwise (a log, a pipe) one line is
-printed at most every `every_s` seconds and at the end, each of the form
+On a terminal the line is redrawn in place (at least once a second); otherwise (a log, a
+pipe) one line is printed at most every `every_s` seconds and at the end, and every
+`every_s` (> 0) seconds while no row finishes (then followed by the rows in progress),
+each of the form
 
     campaign: 12/48 rows (3 errors), 1.9 microgrids/min, elapsed 6:20, ETA 0:19:00
 
@@ -62,6 +64,20 @@ class Progress:
             self.stream.flush()
             self._last = now
             self._shown_done = self.done
+
+    def tick(self, in_progress: int = 0) -> None:
+        """Nothing finished: off a terminal the line is repeated every `every_s` (> 0) seconds
+        with the rows in progress, so a log shows the run alive; on a terminal it is redrawn
+        once a second (the elapsed time)."""
+        now = time.monotonic()
+        if self._tty:
+            if now - self._last >= 1.0:
+                self._last = now
+                self.show()
+        elif self.every_s > 0 and now - self._last >= self.every_s:
+            self.stream.write(f"{self.line()}; {in_progress} in progress\n")
+            self.stream.flush()
+            self._last = now
 
     def finish(self) -> None:
         if self._tty:

@@ -13,7 +13,9 @@ is recorded as an error row with stage `dask`; a scheduler that cannot import th
 campaign objects) and a worker without the `dcmg` binary or the Python packages are
 set-up problems: checked on the scheduler (`scheduler_preflight`, run there with
 `Client.run_on_scheduler`) and on every worker (`preflight`) before anything is
-submitted, they stop the run (SetupError) and are never recorded as rows.
+submitted, they stop the run (SetupError) and are never recorded as rows. A cluster
+that loses every worker for good stops the run after `worker_grace_s` (NoWorkersError),
+the rows written so far kept.
 
 Task priorities: larger N first (the longest tasks start first), row tasks before
 design tasks, so that finished designs are simulated and released early.
@@ -42,6 +44,15 @@ from .store import Store
 
 class SetupError(RuntimeError):
     """The scheduler or a worker cannot run campaign tasks (missing packages, no dcmg binary)."""
+
+
+class NoWorkersError(RuntimeError):
+    """Rows are still to compute but no worker has been connected to the scheduler for
+    `worker_grace_s` seconds (every worker died or was stopped, and none came back)."""
+
+
+#: Seconds between the run's looks at the scheduler's worker list while it waits.
+WORKER_POLL_S = 2.0
 
 
 @dataclasses.dataclass
@@ -121,8 +132,11 @@ def _error_row(key: tuple[int, int, str], design: str, exc: BaseException) -> di
 
 
 def run(spec: Spec, scheduler: str | None = None, workers: int | None = None,
-        stream: TextIO | None = None, progress_every_s: float = 2.0) -> RunSummary:
-    """Compute every missing row of `spec` and append it to `spec.output` (module doc)."""
+        stream: TextIO | None = None, progress_every_s: float = 2.0,
+        worker_grace_s: float = 300.0) -> RunSummary:
+    """Compute every missing row of `spec` and append it to `spec.output` (module doc).
+    Raises NoWorkersError when no worker has been connected for `worker_grace_s` seconds
+    while rows are missing (the rows written so far are kept; a re-run computes the rest)."""
     stream = stream or sys.stderr
     started = time.monotonic()
     with Store(spec) as store:
@@ -140,7 +154,8 @@ def run(spec: Spec, scheduler: str | None = None, workers: int | None = None,
             begun, wall = time.time(), time.monotonic()
             outcome = "interrupted"
             try:
-                summary = _submit_and_collect(client, spec, todo, store, stream, progress_every_s)
+                summary = _submit_and_collect(client, spec, todo, store, stream, progress_every_s,
+                                              worker_grace_s)
                 outcome = "finished"
             finally:
                 store.flush()
@@ -155,7 +170,13 @@ def run(spec: Spec, scheduler: str | None = None, workers: int | None = None,
 
 
 def _submit_and_collect(client: Any, spec: Spec, todo: list[tuple[int, int, str]], store: Store,
-                        stream: TextIO, progress_every_s: float) -> RunSummary:
+                        stream: TextIO, progress_every_s: float, worker_grace_s: float) -> RunSummary:
+    """Submit the rows' tasks and write each row as it comes. While none is ready the
+    progress line is repeated (`Progress.tick`: rows of a large grid take most of an hour)
+    and the scheduler's workers are counted every WORKER_POLL_S: a cluster left without
+    workers for `worker_grace_s` ends the run with NoWorkersError instead of waiting for
+    ever (a LocalCluster's nanny replaces a dead worker within seconds; workers frozen past
+    the scheduler's timeout, by a suspended machine or SIGSTOP, are dropped and not)."""
     from distributed import as_completed
 
     token = secrets.token_hex(3)
@@ -178,9 +199,21 @@ def _submit_and_collect(client: Any, spec: Spec, todo: list[tuple[int, int, str]
     progress.show(force=True)
     errors = 0
     ac = as_completed(list(rows))
+    polled = seen = time.monotonic()
     while not ac.is_empty():
         if not ac.has_ready():
             store.tick()
+            progress.tick(in_progress=len(rows))
+            now = time.monotonic()
+            if now - polled >= WORKER_POLL_S:
+                polled = now
+                if client.nthreads():
+                    seen = now
+                elif now - seen >= worker_grace_s:
+                    raise NoWorkersError(
+                        f"no worker has been connected to the scheduler for {now - seen:.0f} s with "
+                        f"{len(rows)} rows still to compute; the rows written so far are kept, a "
+                        "re-run (with workers) computes the rest")
             time.sleep(0.1)
             continue
         for fut in ac.next_batch(block=False):

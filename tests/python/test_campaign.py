@@ -405,3 +405,40 @@ def test_campaign_runs_set_the_converter_limits_of_their_variant(monkeypatch):
             scenarios.run(FakeFmu(), design, spec.scenarios[0], 1, 1, variant, 1e-3)
         assert seen["start"]["limits.enabled"] is variant.limits and seen["start"]["control.mode"] == 1
         assert (set(f"{i}.limit" for i in ids) <= set(seen["record"])) is variant.limits
+
+
+def test_a_cluster_left_without_workers_stops_the_run_and_keeps_its_rows(tmp_path):
+    """A real `dask scheduler` with one `dask worker` (no nanny): the worker is SIGKILLed
+    once a row is written, so nobody is left to compute the rest. The run says so within
+    its worker grace (3 s here) and exits 2, naming the cause; the rows written before are
+    in the folder. Before, such a run waited for ever with no line in its log."""
+    spec_path = _spec_copy(tmp_path)
+    spec = spec_mod.load(spec_path)
+    with _Cluster(tmp_path, workers=("wA",)) as cluster:
+        proc = subprocess.Popen([sys.executable, "-m", "campaign", "run", str(spec_path), "--scheduler",
+                                 cluster.address, "--progress-every", "1", "--worker-grace", "3"],
+                                cwd=tmp_path, env=_env(), stdout=subprocess.PIPE, stderr=subprocess.PIPE,
+                                text=True)
+        try:
+            lines: list[str] = []
+            reader = threading.Thread(target=lambda: lines.extend(iter(proc.stderr.readline, "")), daemon=True)
+            reader.start()
+            deadline = time.monotonic() + 180
+            while _rows_done(lines) < 1 and proc.poll() is None and time.monotonic() < deadline:
+                time.sleep(0.05)
+            assert _rows_done(lines) >= 1, "".join(lines)
+            cluster.procs["wA"].send_signal(signal.SIGKILL)
+            killed = time.monotonic()
+            proc.wait(timeout=90)
+            waited = time.monotonic() - killed
+            reader.join(timeout=10)
+            log = "".join(lines)
+        finally:
+            _stop(proc)
+    assert proc.returncode == 2, log
+    assert "no worker has been connected" in log and "rows written so far are kept" in log, log
+    assert waited < 60, waited
+    assert "in progress" in log, log  # the progress line went on while nothing finished
+    rows = _rows(spec.output)
+    assert 1 <= len(rows) < len(spec.keys())
+    assert all(r["status"] == "ok" for r in rows)
