@@ -2,7 +2,8 @@
 
 On a terminal the line is redrawn in place (at least once a second); otherwise (a log, a
 pipe) one line is printed at most every `every_s` seconds and at the end, and every
-`every_s` (> 0) seconds while no row finishes (then followed by the rows in progress),
+`every_s` (> 0) seconds while no row finishes (then followed by the time since the last
+row, or since the start),
 each of the form
 
     campaign: 12/48 rows (3 errors), 1.9 microgrids/min, elapsed 6:20, ETA 0:19:00
@@ -37,6 +38,7 @@ class Progress:
         self.errors = 0
         self.started = time.monotonic()
         self._last = 0.0
+        self._last_row = self.started
         self._shown_done = -1
         self._tty = bool(getattr(self.stream, "isatty", lambda: False)())
 
@@ -52,6 +54,7 @@ class Progress:
         """One more row done (an error row if `error`)."""
         self.done += 1
         self.errors += int(error)
+        self._last_row = time.monotonic()
         self.show()
 
     def show(self, force: bool = False) -> None:
@@ -65,17 +68,18 @@ class Progress:
             self._last = now
             self._shown_done = self.done
 
-    def tick(self, in_progress: int = 0) -> None:
+    def tick(self) -> None:
         """Nothing finished: off a terminal the line is repeated every `every_s` (> 0) seconds
-        with the rows in progress, so a log shows the run alive; on a terminal it is redrawn
-        once a second (the elapsed time)."""
+        with the time since the last row, so a log shows the run alive; on a terminal it is
+        redrawn once a second (the elapsed time)."""
         now = time.monotonic()
         if self._tty:
             if now - self._last >= 1.0:
                 self._last = now
                 self.show()
         elif self.every_s > 0 and now - self._last >= self.every_s:
-            self.stream.write(f"{self.line()}; {in_progress} in progress\n")
+            since = "the last row" if self.done else "the start"
+            self.stream.write(f"{self.line()}; {_clock(now - self._last_row)} since {since}\n")
             self.stream.flush()
             self._last = now
 

@@ -176,7 +176,7 @@ def _submit_and_collect(client: Any, spec: Spec, todo: list[tuple[int, int, str]
     and the scheduler's workers are counted every WORKER_POLL_S: a cluster left without
     workers for `worker_grace_s` ends the run with NoWorkersError instead of waiting for
     ever (a LocalCluster's nanny replaces a dead worker within seconds; workers frozen past
-    the scheduler's timeout, by a suspended machine or SIGSTOP, are dropped and not)."""
+    the scheduler's timeout, by a suspended machine or SIGSTOP, are dropped for good)."""
     from distributed import as_completed
 
     token = secrets.token_hex(3)
@@ -203,7 +203,7 @@ def _submit_and_collect(client: Any, spec: Spec, todo: list[tuple[int, int, str]
     while not ac.is_empty():
         if not ac.has_ready():
             store.tick()
-            progress.tick(in_progress=len(rows))
+            progress.tick()
             now = time.monotonic()
             if now - polled >= WORKER_POLL_S:
                 polled = now

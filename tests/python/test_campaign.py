@@ -438,7 +438,7 @@ def test_a_cluster_left_without_workers_stops_the_run_and_keeps_its_rows(tmp_pat
     assert proc.returncode == 2, log
     assert "no worker has been connected" in log and "rows written so far are kept" in log, log
     assert waited < 60, waited
-    assert "in progress" in log, log  # the progress line went on while nothing finished
+    assert "since the last row" in log, log  # the progress line went on while nothing finished
     rows = _rows(spec.output)
     assert 1 <= len(rows) < len(spec.keys())
     assert all(r["status"] == "ok" for r in rows)
