@@ -3,8 +3,7 @@
 On a terminal the line is redrawn in place (at least once a second); otherwise (a log, a
 pipe) one line is printed at most every `every_s` seconds and at the end, and every
 `every_s` (> 0) seconds while no row finishes (then followed by the time since the last
-row, or since the start),
-each of the form
+row, or since the start), each of the form
 
     campaign: 12/48 rows (3 errors), 1.9 microgrids/min, elapsed 6:20, ETA 0:19:00
 

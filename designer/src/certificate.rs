@@ -604,8 +604,8 @@ mod tests {
             stacked
                 .view_mut((1, 0), (4, 4))
                 .copy_from(&(DMatrix::identity(4, 4) * eps.sqrt()));
-            let x_e = lu.solve(&e.map(|x| Complex::new(x, 0.0))).unwrap();
-            let exact = (stacked.map(|x| Complex::new(x, 0.0)) * x_e)
+            let x_e = lu.solve(&freq::to_complex(&e)).unwrap();
+            let exact = (freq::to_complex(&stacked) * x_e)
                 .singular_values()
                 .max()
                 .powi(2)

@@ -345,9 +345,9 @@ pub fn level_gradient(
     }
     let size = a.nrows();
     let lu = ComplexLu::new(crate::freq::jw_minus(a, omega))?;
-    let ey = e.map(|x| C64::new(x, 0.0)) * &y;
+    let ey = crate::freq::to_complex(e) * &y;
     let av = lu.solve(&DMatrix::from_column_slice(size, 1, ey.as_slice()))?;
-    let bv = lu.solve_adjoint_vector(&(cv.transpose().map(|x| C64::new(x, 0.0)) * v))?;
+    let bv = lu.solve_adjoint_vector(&(crate::freq::to_complex(&cv.transpose()) * v))?;
     let log_d = (0..n)
         .map(|i| {
             lambda * (v[i].norm_sqr() * d[i] / (1.0 + d[i]).powi(2) - gpv[i].norm_sqr() / d[i])

@@ -104,6 +104,21 @@ pub fn verify_beside(
     decay_floor: Option<f64>,
     busy: usize,
 ) -> Verification {
+    let cores = std::thread::available_parallelism()
+        .map(|n| n.get())
+        .unwrap_or(1)
+        .saturating_sub(busy);
+    verify_on(microgrid, gains, output, decay_floor, cores)
+}
+
+/// [`verify_beside`] with its parts on `cores` threads (at least one).
+fn verify_on(
+    microgrid: &Microgrid,
+    gains: &Gains,
+    output: Output,
+    decay_floor: Option<f64>,
+    cores: usize,
+) -> Verification {
     let sys = error_system(microgrid, gains);
     let eig = linalg::eigenvalues(&sys.A);
     let max_real_eig = linalg::spectral_abscissa(eig.as_slice());
@@ -120,17 +135,12 @@ pub fn verify_beside(
         ));
         return v;
     }
-    let cores = std::thread::available_parallelism()
-        .map(|n| n.get())
-        .unwrap_or(1)
-        .saturating_sub(busy)
-        .max(1);
     let performance = || gain(&sys, &output.matrix(microgrid), eig.as_slice());
     let all = || gain(&sys, &Output::All.matrix(microgrid), eig.as_slice());
     let decay = || decay_floor.map(|sigma| certificate::certify_decay(&sys.A, sigma));
     // recorded in this order whatever ran at once
     let (performance, all, decay) = match cores {
-        1 => (performance(), all(), decay()),
+        0 | 1 => (performance(), all(), decay()),
         2 => std::thread::scope(|scope| {
             let rest = scope.spawn(|| (all(), decay()));
             let p = performance();
@@ -183,8 +193,9 @@ mod tests {
     use super::*;
 
     /// The verification says the same whether its parts run side by side, two at a time or
-    /// one after the other (paper-4dg, fixed PI and current-feedback gains with a
-    /// consensus term).
+    /// one after the other, whatever the machine's core count (paper-4dg, fixed PI and
+    /// current-feedback gains with a consensus term); `verify_beside` with more cores busy
+    /// than there are runs them one after the other.
     #[test]
     fn the_parts_give_the_same_result_however_many_run_at_once() {
         let path =
@@ -197,13 +208,15 @@ mod tests {
             kc: vec![-2.0; n],
             k: DMatrix::from_fn(n, n, |i, j| if i == j { 0.0 } else { 0.05 }),
         };
-        let cores = std::thread::available_parallelism().map_or(1, |c| c.get());
-        let all_at_once = verify_beside(&m, &gains, Output::Voltage, Some(0.01), 0);
+        let all_at_once = verify_on(&m, &gains, Output::Voltage, Some(0.01), 3);
         // everything computed and holding (no NaN field, so equality is exact)
         assert!(all_at_once.holds(), "{all_at_once:?}");
-        for busy in [cores.saturating_sub(2), cores.saturating_sub(1), cores + 3] {
-            let v = verify_beside(&m, &gains, Output::Voltage, Some(0.01), busy);
-            assert_eq!(v, all_at_once, "{busy} cores busy");
+        for cores in [2, 1, 0] {
+            let v = verify_on(&m, &gains, Output::Voltage, Some(0.01), cores);
+            assert_eq!(v, all_at_once, "on {cores} cores");
         }
+        let busy = std::thread::available_parallelism().map_or(1, |c| c.get()) + 3;
+        let v = verify_beside(&m, &gains, Output::Voltage, Some(0.01), busy);
+        assert_eq!(v, all_at_once, "{busy} cores busy");
     }
 }
