@@ -17,14 +17,16 @@ submitted, they stop the run (SetupError) and are never recorded as rows. A clus
 that loses every worker for good stops the run after `worker_grace_s` (NoWorkersError),
 the rows written so far kept.
 
-Task priorities: larger N first (the longest tasks start first), row tasks before
-design tasks, so that finished designs are simulated and released early.
+Designs go in larger N first (the longest tasks start first), at most one per worker
+thread in flight; row tasks have the higher priority, so that a finished design is
+simulated and released before the next design starts (`_submit_and_collect`).
 
 May use: campaign.tasks, campaign.store, campaign.progress, distributed.
 """
 
 from __future__ import annotations
 
+import collections
 import contextlib
 import dataclasses
 import json
@@ -169,54 +171,96 @@ def run(spec: Spec, scheduler: str | None = None, workers: int | None = None,
     return summary
 
 
-def _submit_and_collect(client: Any, spec: Spec, todo: list[tuple[int, int, str]], store: Store,
-                        stream: TextIO, progress_every_s: float, worker_grace_s: float) -> RunSummary:
-    """Submit the rows' tasks and write each row as it comes. While none is ready the
-    progress line is repeated (`Progress.tick`: rows of a large grid take most of an hour)
-    and the scheduler's workers are counted every WORKER_POLL_S: a cluster left without
-    workers for `worker_grace_s` ends the run with NoWorkersError instead of waiting for
-    ever (a LocalCluster's nanny replaces a dead worker within seconds; workers frozen past
-    the scheduler's timeout, by a suspended machine or SIGSTOP, are dropped for good)."""
-    from distributed import as_completed
-
-    token = secrets.token_hex(3)
-    designs: dict[tuple[int, int, str], Any] = {}
-    rows: dict[Any, tuple[tuple[int, int, str], str]] = {}
+def _plan(spec: Spec, todo: list[tuple[int, int, str]]) -> list[tuple[tuple[int, int, str], Any, list[Any]]]:
+    """The missing keys grouped by design: (design key (N, seed, recipe), recipe, [(row key,
+    mode)]), larger N first (the longest tasks start first), then by seed."""
+    plan: dict[tuple[int, int, str], tuple[Any, list[Any]]] = {}
     for key in todo:
         seed, n, mode_name = key
         mode = spec.mode(mode_name)
         recipe = spec.designs[mode.design]
-        dkey = (n, seed, recipe.name)
-        if dkey not in designs:
-            designs[dkey] = client.submit(
+        plan.setdefault((n, seed, recipe.name), (recipe, []))[1].append((key, mode))
+    return [(dkey, recipe, rows) for dkey, (recipe, rows) in sorted(plan.items(), key=lambda kv: (-kv[0][0], kv[0][1]))]
+
+
+def _threads(client: Any) -> int:
+    """Worker threads the scheduler has now (0 without workers, or when it cannot be asked)."""
+    try:
+        return sum(client.nthreads().values())
+    except Exception:  # noqa: BLE001 - a scheduler that does not answer has no threads for us
+        return 0
+
+
+def _submit_and_collect(client: Any, spec: Spec, todo: list[tuple[int, int, str]], store: Store,
+                        stream: TextIO, progress_every_s: float, worker_grace_s: float) -> RunSummary:
+    """Submit the rows' tasks and write each row as it comes.
+
+    Designs are submitted a few at a time: at most one per worker thread is in flight
+    (submitted and not finished), each with its row tasks; when one finishes, the next
+    design of the plan goes in. Submitting every design up front let a worker queue the
+    next design before the scheduler had made the finished design's rows ready, so on one
+    worker each row waited a whole design (up to an hour at N = 30) and a run stopped
+    early lost rows whose design was done. Now the finished design's rows (higher
+    priority) are on the worker before the next design is submitted. Workers that join
+    later are used at the next look at the worker list.
+
+    While no result is ready the progress line is repeated (`Progress.tick`: rows of a
+    large grid take most of an hour) and the scheduler's workers are counted every
+    WORKER_POLL_S: a cluster left without workers for `worker_grace_s` ends the run with
+    NoWorkersError instead of waiting for ever (a LocalCluster's nanny replaces a dead
+    worker within seconds; workers frozen past the scheduler's timeout, by a suspended
+    machine or SIGSTOP, are dropped for good)."""
+    from distributed import as_completed
+
+    token = secrets.token_hex(3)
+    queue = collections.deque(_plan(spec, todo))
+    rows: dict[Any, tuple[tuple[int, int, str], str]] = {}
+    in_flight: set[str] = set()  # keys of the designs submitted and not finished
+    ac = as_completed()
+
+    def top_up(threads: int) -> None:
+        while queue and len(in_flight) < max(1, threads):
+            (n, seed, _), recipe, keys = queue.popleft()
+            design = client.submit(
                 tasks.design_task, n, seed, recipe, spec.radius, spread=spec.spread, check=dict(spec.check),
                 timeout=spec.synthesize_timeout, key=f"design-{recipe.name}-n{n}-s{seed}-{token}", priority=n)
-        fut = client.submit(tasks.row_task, designs[dkey], n, seed, mode, list(spec.scenarios), spec.step,
-                            key=f"row-{mode.name}-n{n}-s{seed}-{token}", priority=1000 + n)
-        rows[fut] = (key, recipe.name)
-    designs.clear()  # the scheduler keeps each design until its row tasks have it
+            in_flight.add(design.key)
+            ac.add(design)
+            for key, mode in keys:
+                fut = client.submit(tasks.row_task, design, n, seed, mode, list(spec.scenarios), spec.step,
+                                    key=f"row-{mode.name}-n{n}-s{seed}-{token}", priority=1000 + n)
+                rows[fut] = (key, recipe.name)
+                ac.add(fut)
+
+    top_up(_threads(client))
     progress = Progress(len(todo), len(spec.modes), stream, every_s=progress_every_s)
     progress.show(force=True)
     errors = 0
-    ac = as_completed(list(rows))
     polled = seen = time.monotonic()
-    while not ac.is_empty():
+    while not ac.is_empty() or queue:
         if not ac.has_ready():
             store.tick()
             progress.tick()
             now = time.monotonic()
             if now - polled >= WORKER_POLL_S:
                 polled = now
-                if client.nthreads():
+                threads = _threads(client)
+                if threads:
                     seen = now
+                    top_up(threads)
                 elif now - seen >= worker_grace_s:
                     raise NoWorkersError(
                         f"no worker has been connected to the scheduler for {now - seen:.0f} s with "
-                        f"{len(rows)} rows still to compute; the rows written so far are kept, a "
-                        "re-run (with workers) computes the rest")
+                        f"{len(rows) + sum(len(k) for _, _, k in queue)} rows still to compute; the rows "
+                        "written so far are kept, a re-run (with workers) computes the rest")
             time.sleep(0.1)
             continue
         for fut in ac.next_batch(block=False):
+            if fut.key in in_flight:
+                # a design: its row tasks hold it on the scheduler; its failure is theirs to report
+                in_flight.discard(fut.key)
+                fut.release()
+                continue
             key, design = rows.pop(fut)
             try:
                 row = fut.result()
@@ -227,6 +271,7 @@ def _submit_and_collect(client: Any, spec: Spec, todo: list[tuple[int, int, str]
                 is_error = row.get("status") == "error"
                 errors += int(is_error)
                 progress.update(error=is_error)
+        top_up(_threads(client))
     store.flush()
     progress.finish()
     return RunSummary(total=0, skipped=0, written=store.written, errors=errors, seconds=0.0, workers=0)

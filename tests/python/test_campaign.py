@@ -442,3 +442,66 @@ def test_a_cluster_left_without_workers_stops_the_run_and_keeps_its_rows(tmp_pat
     rows = _rows(spec.output)
     assert 1 <= len(rows) < len(spec.keys())
     assert all(r["status"] == "ok" for r in rows)
+
+
+def _log_event(path: str, *event) -> None:
+    """One line `kind n seed mode t` appended to `path` (O_APPEND: the writes of two worker
+    threads do not interleave)."""
+    fd = os.open(path, os.O_WRONLY | os.O_APPEND | os.O_CREAT)
+    try:
+        os.write(fd, (" ".join(map(str, event)) + "\n").encode())
+    finally:
+        os.close(fd)
+
+
+@pytest.mark.parametrize("threads", [1, 2])
+def test_a_finished_designs_rows_run_before_the_next_design_starts(tmp_path, monkeypatch, threads):
+    """The runner's scheduling on an in-process LocalCluster with fake tasks (a design
+    sleeps 0.15 s, a row 0.02 s, each logging when it starts and ends). On one thread the
+    rows of a design all end before the next design starts; on two, no more than two
+    designs run at once. Either way the designs go larger N first. Before, every design was
+    submitted up front and on one worker each design's rows ran only after the next
+    design (an hour at N = 30), so a stopped run lost rows whose design was done."""
+    from distributed import Client, LocalCluster
+
+    from campaign import runner, tasks
+
+    log = str(tmp_path / "events.log")
+
+    def design_task(n, seed, recipe, radius, spread, check, timeout):
+        _log_event(log, "design-start", n, seed, "-", time.monotonic())
+        time.sleep(0.15)
+        _log_event(log, "design-end", n, seed, "-", time.monotonic())
+        return {"n": n, "seed": seed}
+
+    def row_task(design, n, seed, mode, scenarios, step):
+        assert design == {"n": n, "seed": seed}
+        _log_event(log, "row-start", n, seed, mode.name, time.monotonic())
+        time.sleep(0.02)
+        _log_event(log, "row-end", n, seed, mode.name, time.monotonic())
+        return {"seed": seed, "n_dgs": n, "mode": mode.name, "design": mode.design, "status": "ok"}
+
+    monkeypatch.setattr(tasks, "design_task", design_task)
+    monkeypatch.setattr(tasks, "row_task", row_task)
+    spec = _small_store_spec(tmp_path)
+    todo = spec.keys()
+    with LocalCluster(n_workers=1, threads_per_worker=threads, processes=False, dashboard_address=None) as cluster:
+        with Client(cluster) as client, store.Store(spec) as st:
+            summary = runner._submit_and_collect(client, spec, todo, st, open(os.devnull, "w"), 60.0, 60.0)
+    assert summary.written == len(todo) and summary.errors == 0
+    assert {(r["seed"], r["n_dgs"], r["mode"]) for r in _rows(spec.output)} == set(todo)
+
+    events = [ln.split() for ln in pathlib.Path(log).read_text().splitlines()]
+    designs = [(int(e[1]), int(e[2])) for e in events if e[0] == "design-start"]
+    assert len(designs) == len(set(designs)) == len({(n, s) for s, n, _ in todo})
+    assert [n for n, _ in designs] == sorted((n for n, _ in designs), reverse=True)
+    running, most = 0, 0
+    for kind, *_ in events:
+        running += {"design-start": 1, "design-end": -1}.get(kind, 0)
+        most = max(most, running)
+    assert most == threads
+    if threads == 1:
+        for (n, seed), (m, s2) in zip(designs, designs[1:]):
+            next_start = next(i for i, e in enumerate(events) if e[0] == "design-start" and e[1:3] == [str(m), str(s2)])
+            row_ends = [i for i, e in enumerate(events) if e[0] == "row-end" and e[1:3] == [str(n), str(seed)]]
+            assert row_ends and max(row_ends) < next_start, (n, seed, events)
