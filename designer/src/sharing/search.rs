@@ -355,6 +355,7 @@ pub fn delay_cover(
             tau_max: 0.0,
             cells: Vec::new(),
             stopped: Some("the continuous loop is singular".into()),
+            proofs: 0,
         },
     }
 }

@@ -33,12 +33,18 @@ pub struct DelayCover {
     pub cells: Vec<Cell>,
     /// Why the cover stopped before `tau_cap` (`None` when it reached it).
     pub stopped: Option<String>,
+    /// Cell proofs tried by this call (a continued cover does not count its `proved`).
+    pub proofs: usize,
 }
 
-/// Cells per period tried first; a cell whose proof fails is halved, down to
-/// [`MIN_CELLS_PER_PERIOD`] per period.
-const CELLS_PER_PERIOD: usize = 8;
-const MIN_CELLS_PER_PERIOD: usize = 1024;
+/// Cells of the first period's partition; a cell whose proof fails is halved, down to
+/// 1/[`UNITS`] of the period, and every later period starts from the cells of the one
+/// before ([`extend_cover`]).
+const FIRST_CELLS: usize = 2;
+/// The finest cell, as a fraction of the period: cells start and end on this grid.
+const UNITS: usize = 1024;
+/// Pieces proved at once (two per core on this 2-core target).
+const BATCH: usize = 4;
 /// At most this many cell proofs per cover (each costs a Riccati solution on the lifted
 /// state); the cover stops there and says so.
 const PROOF_BUDGET: usize = 600;
@@ -90,19 +96,64 @@ fn prove_cell(f: &Flow, period: f64, q: usize, a0: f64, width: f64) -> Option<Ce
 }
 
 /// Cover the delays [0, tau_cap] for sampling period `period` (module documentation):
-/// every period is split into [`CELLS_PER_PERIOD`] cells proved in parallel; a cell whose
-/// proof fails is halved, down to 1/[`MIN_CELLS_PER_PERIOD`] of the period; the cover
-/// stops at the first piece that cannot be proved.
+/// period by period, each split into cells proved [`BATCH`] at a time; a cell whose proof
+/// fails is halved, down to 1/[`UNITS`] of the period; the cover stops at the first piece
+/// that cannot be proved.
 pub fn certify_delays(f: &Flow, period: f64, tau_cap: f64) -> DelayCover {
     extend_cover(f, period, tau_cap, Vec::new(), &|_| {})
 }
 
+/// A cell's place in its period on the [`UNITS`] grid: (start, width) in units.
+type Piece = (usize, usize);
+
+/// The piece of `cell`, `None` if it is not on the grid.
+fn piece_of(cell: &Cell, period: f64) -> Option<Piece> {
+    let unit = period / UNITS as f64;
+    let on = |x: f64| {
+        let u = (x / unit).round();
+        ((x - u * unit).abs() <= 1e-9 * period && u >= 0.0).then_some(u as usize)
+    };
+    Some((on(cell.a0)?, on(cell.width)?)).filter(|&(s, w)| w >= 1 && s + w <= UNITS)
+}
+
+/// The cells of whole periods at the start of `proved` (an earlier cover of the same flow
+/// and period from delay 0), if they are contiguous cells of the grid; else none.
+fn whole_periods(proved: Vec<Cell>, period: f64) -> Vec<Cell> {
+    let mut next = (0usize, 0usize); // (q, start unit) the next cell must begin at
+    let mut whole = 0; // cells up to the last period boundary
+    for (i, c) in proved.iter().enumerate() {
+        match piece_of(c, period) {
+            Some((s, w)) if (c.q, s) == next => {
+                next = if s + w == UNITS {
+                    (c.q + 1, 0)
+                } else {
+                    (c.q, s + w)
+                };
+                if next.1 == 0 {
+                    whole = i + 1;
+                }
+            }
+            _ => return Vec::new(),
+        }
+    }
+    let mut proved = proved;
+    proved.truncate(whole);
+    proved
+}
+
 /// [`certify_delays`] continued from `proved`, the cells of an earlier cover of the same
-/// flow and period from delay 0 (a cover to a smaller cap): its pieces are kept and the
-/// cover goes on from where they end. When they do not end on a boundary of the
-/// [`CELLS_PER_PERIOD`] grid (a cover that stopped inside a halved piece) they are not
-/// used and the cover starts from 0. `progress(τ)` hears of every whole period the cover
-/// gets past (τ: the delay proved so far, s).
+/// flow and period from delay 0 (a cover to a smaller cap): its whole periods are kept and
+/// the cover goes on from the end of the last one (cells that are not contiguous cells of
+/// the grid are not used, and the cover starts from 0). `progress(τ)` hears of every whole
+/// period the cover gets past (τ: the delay proved so far, s).
+///
+/// A period starts from the cells proved in the period before: the cells at the late
+/// arrivals (a₀ near T, where a held value reaches the next sample unsmoothed) need widths
+/// down to T/64 on a 30-DG grid, and every period relearning them by halving paid one
+/// failed proof per halving. Outcomes are kept until their piece is reached, so no piece
+/// is proved twice. The first period starts from [`FIRST_CELLS`] cells. A period's cover
+/// depends on the one before only through its cells, so a cover continued from `proved`
+/// is the cover computed from 0.
 pub fn extend_cover(
     f: &Flow,
     period: f64,
@@ -110,92 +161,86 @@ pub fn extend_cover(
     proved: Vec<Cell>,
     progress: &(dyn Fn(f64) + Sync),
 ) -> DelayCover {
-    let w = period / CELLS_PER_PERIOD as f64;
-    let reached = proved.last().map_or(0.0, |c| c.delays(period).1);
-    let on_grid = ((reached / w).round() * w - reached).abs() <= 1e-9 * period;
-    let mut cells: Vec<Cell> = if on_grid { proved } else { Vec::new() };
-    let reached = if on_grid { reached } else { 0.0 };
-    let min_width = period / MIN_CELLS_PER_PERIOD as f64;
-    // pending pieces (q, a0, width) in delay order
-    let mut pending: std::collections::VecDeque<(usize, f64, f64)> = Default::default();
+    let unit = period / UNITS as f64;
+    let mut cells = whole_periods(proved, period);
+    let first_q = cells.last().map_or(0, |c| c.q + 1);
+    let mut pattern: Vec<Piece> = match cells.last() {
+        Some(last) => cells
+            .iter()
+            .filter(|c| c.q == last.q)
+            .filter_map(|c| piece_of(c, period))
+            .collect(),
+        None => (0..FIRST_CELLS)
+            .map(|i| (i * UNITS / FIRST_CELLS, UNITS / FIRST_CELLS))
+            .collect(),
+    };
     let periods = (tau_cap / period - 1e-12).ceil().max(1.0) as usize;
-    for q in 0..periods {
-        for c in 0..CELLS_PER_PERIOD {
-            let a0 = c as f64 * w;
-            let start = q as f64 * period + a0;
-            if start < tau_cap * (1.0 - 1e-12) && start >= reached - 1e-9 * period {
-                pending.push_back((q, a0, w));
-            }
-        }
-    }
     let mut proofs = 0usize;
     let mut stopped = None;
-    // whole periods reported to `progress`
-    let mut told = (reached / period + 1e-9).floor() as usize;
-    // proved pieces waiting behind an unproved one, keyed by their exact bits
-    let key = |q: usize, a0: f64, w: f64| (q, a0.to_bits(), w.to_bits());
-    let mut ahead: std::collections::HashMap<(usize, u64, u64), Cell> = Default::default();
-    while !pending.is_empty() {
-        // accept the front pieces already proved
-        while let Some(&(q, a0, w)) = pending.front() {
-            match ahead.remove(&key(q, a0, w)) {
-                Some(cell) => {
-                    cells.push(cell);
-                    pending.pop_front();
-                }
-                None => break,
-            }
-        }
-        if pending.is_empty() {
-            break;
-        }
-        if proofs >= PROOF_BUDGET {
-            stopped = Some(format!("proof budget of {PROOF_BUDGET} cells spent"));
-            break;
-        }
-        let batch: Vec<(usize, f64, f64)> = pending.iter().take(4).copied().collect();
-        let results = crate::par::map(&batch, |&(q, a0, w)| prove_cell(f, period, q, a0, w));
-        proofs += batch.len();
-        // keep the proved prefix; the first failure is split (or ends the cover)
-        let mut consumed = 0;
-        let mut split = None;
-        for (piece, r) in batch.iter().zip(results) {
-            match r {
-                Some(cell) if split.is_none() => {
-                    cells.push(cell);
-                    consumed += 1;
-                }
-                Some(cell) => {
-                    ahead.insert(key(piece.0, piece.1, piece.2), cell);
-                }
-                None => {
-                    if split.is_none() {
-                        split = Some(*piece);
+    'periods: for q in first_q..periods {
+        let starts_before_cap =
+            |s: usize| (q as f64 * period + s as f64 * unit) < tau_cap * (1.0 - 1e-12);
+        let mut pending: std::collections::VecDeque<Piece> = pattern
+            .iter()
+            .copied()
+            .filter(|&(s, _)| starts_before_cap(s))
+            .collect();
+        // this period's proved prefix, and the outcomes of pieces behind it
+        let mut done: Vec<Cell> = Vec::new();
+        let mut known: std::collections::HashMap<Piece, Option<Cell>> = Default::default();
+        loop {
+            // take the front pieces whose outcome is known: a proved one is a cell, a failed
+            // one is halved (or ends the cover)
+            while let Some(outcome) = pending.front().and_then(|p| known.remove(p)) {
+                let (s, w) = pending.pop_front().expect("a front piece");
+                match outcome {
+                    Some(cell) => done.push(cell),
+                    None if w == 1 => {
+                        stopped = Some(format!(
+                            "no jitter cell of width >= {:.3e} s proved at delay {:.4} ms",
+                            unit,
+                            1e3 * (q as f64 * period + s as f64 * unit)
+                        ));
+                        cells.extend(done);
+                        break 'periods;
+                    }
+                    None => {
+                        pending.push_front((s + w / 2, w - w / 2));
+                        pending.push_front((s, w / 2));
                     }
                 }
             }
-        }
-        for _ in 0..consumed {
-            pending.pop_front();
-        }
-        let end = cells.last().map_or(0.0, |c| c.delays(period).1);
-        let whole = (end / period + 1e-9).floor() as usize;
-        if whole > told {
-            told = whole;
-            progress(end.min(tau_cap));
-        }
-        if let Some((q, a0, w)) = split {
-            pending.pop_front();
-            if w * 0.5 < min_width * (1.0 - 1e-9) {
-                stopped = Some(format!(
-                    "no jitter cell of width >= {:.3e} s proved at delay {:.4} ms",
-                    min_width,
-                    1e3 * (q as f64 * period + a0)
-                ));
+            if pending.is_empty() {
                 break;
             }
-            pending.push_front((q, a0 + 0.5 * w, 0.5 * w));
-            pending.push_front((q, a0, 0.5 * w));
+            if proofs >= PROOF_BUDGET {
+                stopped = Some(format!("proof budget of {PROOF_BUDGET} cells spent"));
+                cells.extend(done);
+                break 'periods;
+            }
+            // the next pieces not yet tried (the front one among them)
+            let batch: Vec<Piece> = pending
+                .iter()
+                .filter(|p| !known.contains_key(p))
+                .take(BATCH)
+                .copied()
+                .collect();
+            let results = crate::par::map(&batch, |&(s, w)| {
+                prove_cell(f, period, q, s as f64 * unit, w as f64 * unit)
+            });
+            proofs += batch.len();
+            known.extend(batch.into_iter().zip(results));
+        }
+        let whole = done
+            .last()
+            .and_then(|c| piece_of(c, period))
+            .is_some_and(|(s, w)| s + w == UNITS);
+        if whole {
+            pattern = done.iter().filter_map(|c| piece_of(c, period)).collect();
+        }
+        cells.extend(done);
+        if whole {
+            progress(((q as f64 + 1.0) * period).min(tau_cap));
         }
     }
     // the covered interval from 0: cells are contiguous by construction
@@ -208,5 +253,6 @@ pub fn extend_cover(
         tau_max: if stopped.is_none() { tau_cap } else { tau_max },
         cells,
         stopped,
+        proofs,
     }
 }

@@ -97,13 +97,14 @@
 //! `certificate::bounded_real` (Riccati candidate, Cholesky proof).
 //!
 //! The bounded-real inequality with P ≻ 0 also proves M₂₂(a₀) Schur, so a proved cell
-//! needs no separate Stein proof. [`certify_delays`] covers [0, τ_cap]: every period is
-//! split into 8 cells proved in parallel; a cell whose proof fails is halved (down to 1/1024
-//! of the period); the cover stops at the first piece that cannot be proved (an arrival at
-//! a₀ = T before the sampling instant is the same delay as one at a₀ = 0 after it with one
-//! more sample in flight, so the cells of consecutive periods join). τ_max is the end of the
-//! covered interval: every constant delay in [0, τ_max] is proved, and every delay that
-//! jitters within one cell.
+//! needs no separate Stein proof. [`certify_delays`] covers [0, τ_cap] period by period:
+//! the first period is split into 2 cells, every later one into the cells proved in the
+//! period before, and the cells of a period are proved in parallel; a cell whose proof
+//! fails is halved (down to 1/1024 of the period); the cover stops at the first piece that
+//! cannot be proved (an arrival at a₀ = T before the sampling instant is the same delay as
+//! one at a₀ = 0 after it with one more sample in flight, so the cells of consecutive
+//! periods join). τ_max is the end of the covered interval: every constant delay in
+//! [0, τ_max] is proved, and every delay that jitters within one cell.
 //!
 //! # What it covers
 //!

@@ -179,12 +179,39 @@ fn the_cover_is_contiguous_stable_at_its_cells_ends_and_continues_itself() {
         end = hi;
     }
     assert_eq!(cover.tau_max, end.min(cap));
+    // a period's cells refine the period's before (it starts from them): each lies in one
+    // of them
+    for q in 1..=cover.cells.last().unwrap().q {
+        let before: Vec<&Cell> = cover.cells.iter().filter(|c| c.q == q - 1).collect();
+        for c in cover.cells.iter().filter(|c| c.q == q) {
+            assert!(
+                before.iter().any(|b| b.a0 <= c.a0 * (1.0 + 1e-12) + 1e-15
+                    && c.a0 + c.width <= (b.a0 + b.width) * (1.0 + 1e-12)),
+                "cell {c:?} of period {q} crosses the cells of period {}",
+                q - 1
+            );
+        }
+    }
+    // no piece is proved twice and a later period fails only where it needs a cell the
+    // period before did not have: the proofs are the cells plus one failure per halving,
+    // (cells of the first period − 2) in it and (cells of period q − cells of period q − 1)
+    // in every later one
+    let per = |q: usize| cover.cells.iter().filter(|c| c.q == q).count();
+    let last = cover.cells.last().unwrap().q;
+    assert!(cover.stopped.is_none() && last == 2, "{cover:?}");
+    assert_eq!(cover.proofs, cover.cells.len() + per(last) - 2, "{cover:?}");
     // continued from a cover of the first period, it is the same cover
+    let same = |a: &DelayCover, b: &DelayCover| {
+        a.cells == b.cells && a.tau_max == b.tau_max && a.stopped == b.stopped
+    };
     let first = certify_delays(&f, period, period);
     assert!(first.stopped.is_none() && first.cells.len() < cover.cells.len());
-    assert_eq!(extend_cover(&f, period, cap, first.cells, &|_| {}), cover);
+    let n_first = first.cells.len();
+    let continued = extend_cover(&f, period, cap, first.cells, &|_| {});
+    assert!(same(&continued, &cover), "{continued:?}");
+    assert_eq!(continued.proofs, cover.proofs - (n_first + per(0) - 2));
     // cells that end off the grid are not used: the cover starts again from 0
     let mut odd = cover.cells[..1].to_vec();
     odd[0].width *= 0.75;
-    assert_eq!(extend_cover(&f, period, cap, odd, &|_| {}), cover);
+    assert!(same(&extend_cover(&f, period, cap, odd, &|_| {}), &cover));
 }
