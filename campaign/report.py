@@ -279,6 +279,13 @@ def stale_path(spec: Spec) -> pathlib.Path:
     return pathlib.Path(spec.source).with_suffix(".stale.md")
 
 
+def notes_path(spec: Spec) -> pathlib.Path:
+    """`<spec>.notes.md` beside the spec: what the dataset's numbers mean, written by hand
+    from looking into its runs (what a table alone cannot say). The report quotes it below
+    the dataset line."""
+    return pathlib.Path(spec.source).with_suffix(".notes.md")
+
+
 def stale_note(spec: Spec) -> str | None:
     """The text of `stale_path(spec)`, or None when the dataset is current."""
     p = stale_path(spec)
@@ -351,6 +358,8 @@ def write(spec: Spec, md_path: pathlib.Path | None = None, figures: pathlib.Path
              f"graph, ±{spec.spread * 100:g} % parameters), N ∈ {{{', '.join(map(str, sizes))}}}, modes "
              f"{', '.join(modes)}; {', '.join(versions)}; fingerprint `{spec.fingerprint()}`.\n")
     L.append(_wall_time(spec, rows))
+    if notes_path(spec).is_file():
+        L.append("> **Reading it.** " + " ".join(notes_path(spec).read_text().split()) + "\n")
     L.append(
         "Definitions. *designed*: `dcmg synthesize` wrote a design (run with `--allow-uncertified`, so an "
         "uncertified design is still simulated); *certified*: its `certificate.holds`; *confirmed*: the independent "

@@ -30,14 +30,41 @@ def _shipped_spec() -> pathlib.Path:
 SPEC = _shipped_spec()
 
 
-def test_report_regenerates_from_the_shipped_dataset(tmp_path):
-    spec = spec_mod.load(SPEC)
-    assert spec.report == SHIPPED
-    md = report.write(spec, md_path=tmp_path / "REPORT.md", figures=tmp_path / "figures")
-    assert md.read_text() == SHIPPED.read_text()
-    for link in re.findall(r"\]\((figures/[^)]+\.png)\)", SHIPPED.read_text()):
-        assert (SHIPPED.parent / link).is_file(), link
+LIMITS = ROOT / "campaign" / "limits.toml"
+
+
+@pytest.mark.parametrize("spec_path", [SPEC, LIMITS], ids=["default", "limits"])
+def test_report_regenerates_from_the_shipped_dataset(tmp_path, spec_path):
+    spec = spec_mod.load(spec_path)
+    shipped = spec.report
+    assert shipped is not None and shipped.is_file(), shipped
+    md = report.write(spec, md_path=tmp_path / shipped.name, figures=tmp_path / "figures")
+    assert md.read_text() == shipped.read_text()
+    for link in re.findall(r"\]\((figures/[^)]+\.png)\)", shipped.read_text()):
+        assert (shipped.parent / link).is_file(), link
         assert (tmp_path / link).is_file(), link
+
+
+def test_the_limits_campaign_limits_every_walk_and_discards_no_run():
+    """The shipped limits-on dataset, read with pyarrow (not through the report): every run
+    has the converters' limits on and none is discarded (issue 22); its walks do limit, so
+    the runs test the limited converters and not the ideal ones; the notes the report
+    quotes say so."""
+    import pyarrow.parquet as pq
+
+    spec = spec_mod.load(LIMITS)
+    runs = report.variants(spec)
+    assert runs and runs == report.limited_variants(spec)
+    rows = [r for p in sorted(spec.output.glob("*.parquet")) for r in pq.read_table(p).to_pylist()]
+    assert {(r["seed"], r["n_dgs"], r["mode"]) for r in rows} == set(spec.keys())
+    for r in rows:
+        assert r["status"] == "ok", r
+        for v in runs:
+            assert r[f"{v}_discards"] == 0, (r["n_dgs"], r["seed"], v)
+        for v in ("walk_lim", "walk_sec_lim"):
+            assert r[f"{v}_limited_fraction"] > 0 and r[f"{v}_limited_max"] >= 1, (r["n_dgs"], r["seed"], v)
+    notes = " ".join(report.notes_path(spec).read_text().split())
+    assert notes in " ".join(spec.report.read_text().split())
 
 
 def _failures() -> list[tuple[int, str, str, str]]:
