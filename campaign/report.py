@@ -267,7 +267,8 @@ def _wall_time(spec: Spec, rows: list[dict[str, Any]]) -> str:
     workers = sorted({int(r.get("workers", 0)) for r in runs})
     where = sorted({str(r.get("scheduler", "?")) for r in runs})
     return (f"Wall time: **{wall_h:.2f} h** over {len(runs)} run{'s' if len(runs) != 1 else ''} "
-            f"({', '.join(where)}, {'/'.join(map(str, workers))} worker processes; runs.jsonl in the dataset), "
+            f"({', '.join(where)}, {'/'.join(map(str, workers))} worker process{'es' if workers != [1] else ''}; "
+            "runs.jsonl in the dataset), "
             f"for {worker_h:.2f} worker-hours of tasks (designs once per microgrid and design, plus the row "
             "tasks).\n")
 
