@@ -31,13 +31,18 @@ SPEC = _shipped_spec()
 
 
 LIMITS = ROOT / "campaign" / "limits.toml"
+PROVISIONAL = ROOT / "campaign" / "provisional.toml"
 
 
-@pytest.mark.parametrize("spec_path", [SPEC, LIMITS], ids=["default", "limits"])
+@pytest.mark.parametrize("spec_path", [SPEC, LIMITS, PROVISIONAL], ids=["default", "limits", "provisional"])
 def test_report_regenerates_from_the_shipped_dataset(tmp_path, spec_path):
+    """Each shipped spec's report regenerates byte for byte, and no two specs share a
+    report file (the provisional one used to write over the default campaign's)."""
     spec = spec_mod.load(spec_path)
     shipped = spec.report
     assert shipped is not None and shipped.is_file(), shipped
+    others = [spec_mod.load(p).report for p in (SPEC, LIMITS, PROVISIONAL) if p != spec_path]
+    assert shipped not in others, shipped
     md = report.write(spec, md_path=tmp_path / shipped.name, figures=tmp_path / "figures")
     assert md.read_text() == shipped.read_text()
     for link in re.findall(r"\]\((figures/[^)]+\.png)\)", shipped.read_text()):
