@@ -38,10 +38,18 @@ fmu/src/model/limits.rs (L6)) against the ideal converters, the time until every
 back in [v_min, v_max] for good, and the *saturation floor*: the limited FMU with every
 `<DG>.T_aw` at 1e-5 s, whose converters apply u = 0 from the first step after the release
 until their currents have fallen to the new loads, the least voltage a buck converter can
-apply; no controller of these converters pulls the currents down faster, while ideal
-converters apply tens of volts below 0. When every DG is current-limited during the
-overload, the largest deviation is the overload's own sag at the release (the loads
-demand more than Σ i_max), which no controller changes either.
+apply, while ideal converters apply tens of volts below 0. When every DG is
+current-limited during the overload, the largest deviation is the overload's own sag at
+the release (the loads demand more than Σ i_max; V is continuous, so the window [3 s, 5 s]
+starts with it). No controller leaves less sag: averaged over the overload's 1.5 s the
+plant is the resistive network, mean V = G⁻¹ (mean I_t − Ī) with G = diag(Y_L) + B R_l⁻¹ Bᵀ
+an M-matrix, so G⁻¹ ≥ 0 element-wise and every mean V_i is largest with every I_t at i_max,
+where the limited run sits (up to the O(C ΔV / 1.5 s) boundary terms). Whether *any*
+controller could do better after the release is not left to that floor controller:
+`release_bound` (experiments/release_bound.py) solves
+the linear programme of the least peak over every admissible u ∈ [0, v_in] with
+|I_t| ≤ i_max from the limited run's state at the release (ZI loads; skipped with constant
+power), and the ratio target is compared with that bound.
 
 Used by experiments/run.py (section "Converter limits") and tests/python/test_experiments.py.
 """
@@ -55,6 +63,8 @@ import numpy as np
 
 from design_inputs import base_loads, equilibrium_start, ids_of
 from fmusim import Event, simulate
+from phases import release_events
+from release_bound import after_release, bound_of_run, state_names
 
 H = 1e-3
 RECOVERY_S = 0.5
@@ -155,38 +165,30 @@ def run_pair(fmu, design, sc):
 
 def release_recovery(fmu, design, h=RELEASE_H):
     """The issue-22 release (module doc): for the ideal converters, the limited ones and
-    the saturation floor, the largest |V − V_r| in (3 s, 5 s], the time after 3 s until
+    the saturation floor, the largest |V − V_r| in [3 s, 5 s], the time after 3 s until
     every V is back in [v_min, v_max] for good, the sag at the release; and for the floor
     the share of steps between the release and the peak with u = 0 on every converter."""
     m = design["microgrid"]
     ids = ids_of(design)
-    base = base_loads(design)
-    events = [
-        Event(0.5, {f"{i}.load.I": base[f"{i}.load.I"] + 3.0 for i in ids}, "+3 A per DG"),
-        Event(1.5, {f"{i}.load.Y": 2.0 * base[f"{i}.load.Y"] for i in ids}, "Y_L x 2"),
-        Event(3.0, {**{f"{i}.load.Y": base[f"{i}.load.Y"] for i in ids},
-                    **{f"{i}.load.I": base[f"{i}.load.I"] for i in ids}}, "both restored"),
-    ]
+    events = release_events(design, (0.5, 1.5, 3.0), 3.0, 2.0)
     v_ref = np.array(design["equilibrium"]["v_ref"])[:, None]
     runs = {"ideal": {"limits.enabled": False}, "limited": {"limits.enabled": True}}
     if f"{ids[0]}.T_aw" in fmu.vars:
         runs["floor"] = {"limits.enabled": True, **{f"{i}.T_aw": FLOOR_T_AW for i in ids}}
     out = {}
     for key, start in runs.items():
-        res = simulate(fmu, 5.0, h, [f"{i}.{q}" for i in ids for q in ("V", "u")], start=start,
-                       events=events)
+        res = simulate(fmu, 5.0, h, state_names(design) + [f"{i}.u" for i in ids], start=start, events=events)
+        if key == "limited":
+            # the least peak any controller of these converters reaches from the release
+            # state (experiments/release_bound.py); linear for ZI loads only, else None
+            bound = bound_of_run(design, res, 3.0, *limits_of(fmu, design))
         t = res["t"]
         V = np.stack([res[f"{i}.V"] for i in ids])
         U = np.stack([res[f"{i}.u"] for i in ids])
-        after = (t > 3.0 + 1e-12) & (t <= 5.0 + 1e-12)
-        dev = np.abs(V[:, after] - v_ref).max(axis=0)
-        outside = ((V[:, after] < m["v_min"]) | (V[:, after] > m["v_max"])).any(axis=0)
-        k_peak = int(np.argmax(dev))
-        between = after & (t <= t[after][k_peak])
+        a = after_release(t, V, v_ref[:, 0], 3.0, 5.0, m["v_min"], m["v_max"], h)
+        between = a["window"] & (t <= t[a["window"]][a["k_peak"]])
         out[key] = dict(
-            max_dev=float(dev.max()),
-            t_peak=float(t[after][k_peak] - 3.0),
-            back_in_band=0.0 if not outside.any() else float(t[after][np.where(outside)[0].max()] - 3.0 + h),
+            max_dev=a["max_dev"], t_peak=a["t_peak"], back_in_band=a["back_in_band"],
             sag=float(np.abs(V[:, _index_at(res, 3.0)] - v_ref[:, 0]).max()),
             u_zero_share=float((U[:, between] == 0.0).all(axis=0).mean()) if between.any() else None,
         )
@@ -197,6 +199,10 @@ def release_recovery(fmu, design, h=RELEASE_H):
     if "floor" in out:
         out["floor_ratio"] = out["floor"]["max_dev"] / ideal
         out["over_floor"] = out["limited"]["max_dev"] / out["floor"]["max_dev"]
+    if bound is not None:
+        out["bound"] = bound
+        out["bound_ratio"] = out["bound"]["bound"] / ideal
+        out["over_bound"] = out["limited"]["max_dev"] / out["bound"]["bound"]
     return out
 
 
@@ -214,14 +220,35 @@ def release_text(grid, rel):
             r = rel[key]
             s += (f"| {names[key]} | {r['max_dev']:.3f} | {r['max_dev'] / rel['ideal']['max_dev']:.3f} | "
                   f"{r['back_in_band'] * 1e3:.1f} | {r['sag']:.3f} |\n")
+    if "bound" in rel:
+        b = rel["bound"]
+        s += (f"| least any controller can reach (linear programme, {b['window'] * 1e3:g} ms window) | "
+              f"{b['bound']:.3f} | {rel['bound_ratio']:.3f} | — | {rel['limited']['sag']:.3f} |\n")
     s += "\n"
+    if "bound" in rel:
+        b = rel["bound"]
+        s += (f"The last row is experiments/release_bound.py: from the limited run's state at the release, the least "
+              f"peak abs(V − V_r) over the first {b['window'] * 1e3:g} ms that any input u ∈ [0, v_in] with "
+              f"abs(I_t) ≤ i_max reaches (u held over {b['dt'] * 1e6:g} µs: {b['coarse']:.4f} V; over "
+              f"{b['dt'] * 5e5:g} µs: {b['fine']:.4f} V), whatever the controller. "
+              + (f"Its peak is the release instant itself: the sag the overload leaves, which no input after "
+                 f"the release changes. " if b["t_peak"] == 0.0 else
+                 f"Its optimum applies u = 0 on every converter in {b['u_zero_share']:.0%} of the steps up to "
+                 f"its peak ({b['t_peak'] * 1e3:.1f} ms after the release"
+                 f"{'' if b['peak_inside'] else '; **the peak is at the end of the window**'}). ")
+              + f"Ours is {rel['over_bound']:.3f} × it. ")
+        s += (f"{RELEASE_RATIO} × the ideal converters' is "
+              + ("not ruled out by this bound.\n\n" if rel["bound_ratio"] <= RELEASE_RATIO else
+                 f"**beyond reach of any controller of these converters** ({rel['bound_ratio']:.3f} × at best).\n\n"))
     if "floor" in rel:
         f = rel["floor"]
         share = "—" if f["u_zero_share"] is None else f"{f['u_zero_share']:.0%}"
-        s += (f"{grid}: limits on {rel['over_floor']:.3f} × the saturation floor; on the floor every converter "
-              f"applies u = 0 in {share} of the steps from the release to the peak ({f['t_peak'] * 1e3:.1f} ms "
-              f"after it). {RELEASE_RATIO} × the ideal converters' is {'within' if rel['ratio_ok'] else '**beyond**'} "
-              f"reach{'' if rel['ratio_ok'] else ' of any controller of these converters: the floor is ' + format(rel['floor_ratio'], '.3f') + ' ×'}; "
+        s += (f"{grid}: limits on {rel['over_floor']:.3f} × the saturation floor; "
+              + ("on the floor too the peak is the release instant. " if f["t_peak"] == 0.0 else
+                 f"on the floor every converter applies u = 0 in {share} of the steps from the release to the "
+                 f"peak ({f['t_peak'] * 1e3:.1f} ms after it). ")
+              + f"Limits on: {rel['ratio']:.3f} × the ideal converters' "
+              f"({'within' if rel['ratio_ok'] else '**beyond**'} {RELEASE_RATIO} ×); "
               f"back in band {'within' if rel['band_ok'] else '**NOT within**'} {BAND_RETURN_S * 1e3:.0f} ms.\n\n")
     return s
 
@@ -494,6 +521,8 @@ def summary_line(grid, results):
               f"converters' ({'within' if release['ratio_ok'] else '**beyond**'} {RELEASE_RATIO} ×"
               + (f"; the saturation floor is {release['floor_ratio']:.2f} ×, limits on "
                  f"{release['over_floor']:.3f} × the floor" if "floor" in release else "")
+              + (f"; no controller of these converters does better than {release['bound_ratio']:.2f} × "
+                 f"(linear programme), ours is {release['over_bound']:.3f} × that" if "bound" in release else "")
               + f"), back in band after {release['limited']['back_in_band'] * 1e3:.1f} ms")
     beyond = [(r["key"], o) for r in results for o in r["overloads"] if not o["overshoot_ok"]]
     for key, o in beyond:

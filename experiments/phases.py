@@ -3,6 +3,7 @@ import-time effects (no matplotlib, no `sys.path` change), so that the campaign
 (campaign/scenarios.py) imports the very definitions experiments/run.py uses.
 
 * `load_step_events` — +Ī per DG at 2 s, Y_L × y_factor at 4 s, Y_L restored at 8 s.
+* `release_events` — issue 22's beyond-rating release (+3 A, Y_L × 2, both restored).
 * `phase_metrics` — per phase between input events (from 0 to the first event, between
   events, and to t_end): peak |V_i − V_ri| over DGs, settling (the last instant any DG is
   outside the 1 % band of V_ri, from the phase start; inf if still outside at the phase's
@@ -41,6 +42,20 @@ def load_step_events(design, added_current=1.0, y_factor=1.0 / 0.9):
         Event(2.0, plus_i, f"+{added_current:g} A per DG"),
         Event(4.0, more_y, f"Y_L x{y_factor:.3g}"),
         Event(8.0, back_y, "Y_L restored"),
+    ]
+
+
+def release_events(design, times=(0.5, 1.5, 3.0), added_current=3.0, y_factor=2.0):
+    """Issue 22's beyond-rating release: +Ī per DG at t1, Y_L × y_factor at t2, both back to
+    the design's loads at t3 (the release)."""
+    base = base_loads(design)
+    ids = ids_of(design)
+    t1, t2, t3 = times
+    return [
+        Event(t1, {f"{i}.load.I": base[f"{i}.load.I"] + added_current for i in ids}, f"+{added_current:g} A per DG"),
+        Event(t2, {f"{i}.load.Y": y_factor * base[f"{i}.load.Y"] for i in ids}, f"Y_L x {y_factor:g}"),
+        Event(t3, {**{f"{i}.load.Y": base[f"{i}.load.Y"] for i in ids},
+                   **{f"{i}.load.I": base[f"{i}.load.I"] for i in ids}}, "both restored"),
     ]
 
 

@@ -225,3 +225,73 @@ def test_converter_limits_claims_hold_at_every_communication_point(built):
     assert math.isfinite(start[True]["settle"])
     assert "**NOT" not in text and "**windup**" not in text
     assert "limit codes consistent" in text and "| yes |" in text
+
+
+def test_no_recorded_run_beats_the_release_bound_and_its_optimum_is_what_the_plant_does(built):
+    """experiments/release_bound.py, the least peak any controller reaches after the issue-22
+    release: (1) it is a lower bound for what the FMU's controllers do (the designed
+    anti-windup and the saturation floor, both at h = 1e-4 so that their peaks are seen);
+    (2) the programme's optimal input, applied to the plant integrated independently
+    (scipy's Radau on x' = A x + B u + c written out below from the equations, not from the
+    module's matrices), gives the programme's states, respects u in [0, v_in] and
+    |I_t| <= i_max, and peaks at the programme's bound; (3) halving the step moves the bound
+    by less than 1 mV and the peak is inside the window."""
+    from scipy.integrate import solve_ivp
+
+    import release_bound
+
+    _, b = built
+    _, design, fmu = b["hard"]
+    rel = limits.release_recovery(fmu, design, h=limits.RELEASE_H)
+    bound = rel["bound"]
+    assert bound["peak_inside"], bound
+    assert abs(bound["coarse"] - bound["fine"]) < 1e-3, bound
+    for key in ("limited", "floor"):
+        assert rel[key]["max_dev"] >= bound["bound"] * (1 - 1e-4), (key, rel[key], bound)
+    # the ideal converters are not limited: they may (and do) beat it
+    assert rel["ideal"]["max_dev"] < bound["bound"]
+
+    m = design["microgrid"]
+    n, L = len(m["dgs"]), len(m["lines"])
+    ids = run.ids_of(design)
+    base = run.base_loads(design)
+    Y = np.array([base[f"{i}.load.Y"] for i in ids])
+    Ib = np.array([base[f"{i}.load.I"] for i in ids])
+    v_in, i_max = limits.limits_of(fmu, design)
+    v_ref = np.array(design["equilibrium"]["v_ref"])
+    x0 = np.concatenate([v_ref - 1.5, np.asarray(i_max), np.zeros(L)])  # a sagged state at i_max
+    opt = release_bound.least_peak(design, x0, Y, Ib, v_in, i_max, v_ref, dt=5e-5, window=0.01)
+    u, dt = opt["u"], opt["dt"]
+    assert (u >= -1e-9).all() and (u <= v_in[:, None] + 1e-9).all()
+    dg = {g["id"]: k for k, g in enumerate(m["dgs"])}
+
+    def rhs(t, x, uk):
+        V, It, Il = x[:n], x[n:2 * n], x[2 * n:]
+        dV = np.empty(n)
+        dI = np.empty(n)
+        flow = np.zeros(n)
+        dIl = np.empty(L)
+        for k, line in enumerate(m["lines"]):
+            a, c = dg[line["from"]], dg[line["to"]]
+            flow[a] += Il[k]
+            flow[c] -= Il[k]
+            dIl[k] = (V[a] - V[c] - line["r"] * Il[k]) / line["l"]
+        for k, g in enumerate(m["dgs"]):
+            dV[k] = (It[k] - Y[k] * V[k] - Ib[k] - flow[k]) / g["c_t"]
+            dI[k] = (-V[k] - g["r_t"] * It[k] + uk[k]) / g["l_t"]
+        return np.concatenate([dV, dI, dIl])
+
+    x = x0.copy()
+    peak = float(np.abs(x0[:n] - v_ref).max())
+    for k in range(u.shape[1]):
+        seg = solve_ivp(rhs, (0.0, dt), x, args=(u[:, k],), method="Radau", rtol=1e-10, atol=1e-12,
+                        dense_output=True)
+        x = seg.y[:, -1]
+        # HiGHS meets each of the programme's equality rows to its feasibility tolerance
+        # (1e-7), so the states agree to about 1e-7 times the steps taken
+        assert np.abs(x[:n] - opt["V"][:, k + 1]).max() < 1e-5
+        inner = seg.sol(np.linspace(0.0, dt, 5))
+        peak = max(peak, float(np.abs(inner[:n] - v_ref[:, None]).max()))
+        assert (np.abs(inner[n:2 * n]) <= np.asarray(i_max)[:, None] * (1 + 1e-3)).all()
+    # between the grid points the peak may rise above the sampled one, by little
+    assert opt["s"] - 1e-5 <= peak <= opt["s"] + 1e-3, (peak, opt["s"])
