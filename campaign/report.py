@@ -421,6 +421,7 @@ def write(spec: Spec, md_path: pathlib.Path | None = None, figures: pathlib.Path
                      f"{_fmt(float(np.median(sp))) if sp else '—'} / {_fmt(max(sp)) if sp else '—'} | {dis} |")
     L.append("")
     L.extend(_limits_table(rows, modes, limited))
+    L.extend(_release_table(rows, modes, spec))
     for key, caption in (("deviation", "Worst voltage deviation per mode and run (log scale)"),
                          ("settling", "Settling time per mode and run (runs that settled)"),
                          ("spread", "Per-unit current spread at phase ends per mode and run (log scale)")):
@@ -518,6 +519,51 @@ def _limits_table(rows: list[dict[str, Any]], modes: list[str], limited: list[st
     return out
 
 
+# issue 22's target for the release: within this factor of the ideal converters' deviation
+RELEASE_RATIO = 1.2
+
+
+def _release_table(rows: list[dict[str, Any]], modes: list[str], spec: Spec) -> list[str]:
+    """Per `release` scenario, mode and N: the release deviation with the limits on against
+    the ideal converters' in the same row, and against the least any controller reaches
+    (`release_bound_v`)."""
+    out = []
+    for sc in (s for s in spec.scenarios if s.kind == "release"):
+        pairs = [(v.prefix, v.prefix + "_lim") for v in sc.variants() if not v.limits
+                 and any(w.prefix == v.prefix + "_lim" for w in sc.variants())]
+        if not pairs:
+            continue
+        out += [f"### The release (`{sc.name}`)\n",
+                f"The largest abs(V − V_r) from the release at {sc.times[2]:g} s to {sc.t_end:g} s, limits on "
+                f"against the ideal converters of the same row (*ratio*), and the least that any controller of these "
+                f"converters reaches from the limited run's state at the release (*bound*: experiments/release_bound.py, "
+                f"a linear programme over every u ∈ [0, v_in] with abs(I_t) ≤ i_max, 10 ms window); issue 22 asks for a "
+                f"ratio ≤ {RELEASE_RATIO:g} and the band within 0.1 s. *Ruled out*: rows whose bound is above "
+                f"{RELEASE_RATIO:g} × the ideal converters' deviation, where no controller reaches the target.\n",
+                "| mode | run | N | rows | ratio median / max | bound / ideal min / max | ours / bound median / max | "
+                "back in band max [ms] | ruled out | worst ratio (seed) |",
+                "|---|---|---|---|---|---|---|---|---|---|"]
+        for m in modes:
+            for ideal, lim in pairs:
+                mrows = [r for r in rows if r["mode"] == m and r.get(f"{ideal}_release_dev_v") is not None
+                         and r.get(f"{lim}_release_dev_v") is not None]
+                for n, rs in sorted(_by(mrows, "n_dgs").items()):
+                    ratio = [r[f"{lim}_release_dev_v"] / r[f"{ideal}_release_dev_v"] for r in rs]
+                    bounded = [r for r in rs if r.get(f"{lim}_release_bound_v") is not None]
+                    bound = [r[f"{lim}_release_bound_v"] / r[f"{ideal}_release_dev_v"] for r in bounded]
+                    ours = [r[f"{lim}_release_dev_v"] / r[f"{lim}_release_bound_v"] for r in bounded]
+                    band = [r[f"{lim}_release_band_s"] for r in rs if r.get(f"{lim}_release_band_s") is not None]
+                    worst = rs[int(np.argmax(ratio))]
+                    out.append(
+                        f"| {m} | {lim} | {n[0]} | {len(rs)} | {_fmt(float(np.median(ratio)))} / {_fmt(max(ratio))} | "
+                        + (f"{_fmt(min(bound))} / {_fmt(max(bound))} | {_fmt(float(np.median(ours)))} / {_fmt(max(ours))} | "
+                           if bound else "— | — | ")
+                        + f"{_fmt(max(band) * 1e3) if band else '—'} | "
+                        f"{sum(1 for b in bound if b > RELEASE_RATIO)} of {len(bound)} | {_fmt(max(ratio))} ({worst['seed']}) |")
+        out.append("")
+    return out
+
+
 def _cell(text: str) -> str:
     return text.replace("|", "\\|").replace("\n", " ")
 
@@ -526,6 +572,11 @@ def _describe(sc) -> str:
     on = "with and without" if len(sc.secondary) == 2 else ("with" if sc.secondary[0] else "without")
     lim = {(False,): "", (True,): ", with the converters' limits on"}.get(
         sc.limits, ", with and without the converters' limits (`…_lim`)")
+    if sc.kind == "release":
+        t1, t2, t3 = sc.times
+        return (f"`{sc.name}` — +{sc.added_current:g} A per DG at {t1:g} s, Y_L × {sc.y_factor:.4g} at {t2:g} s, "
+                f"both restored at {t3:g} s (the release), until {sc.t_end:g} s"
+                + (f", step {sc.step:g} s" if sc.step else "") + f", {on} the secondary layer{lim}")
     if sc.kind == "load_steps":
         t1, t2, t3 = sc.times
         return (f"`{sc.name}` — +{sc.added_current:g} A per DG at {t1:g} s, Y_L × {sc.y_factor:.4g} at {t2:g} s, "

@@ -3,7 +3,7 @@
 The FMU is driven call by call with fmpy (`experiments/fmusim.py`), starting at the
 design's equilibrium (`experiments/design_inputs.py: equilibrium_start`), inputs held over
 each communication step, with `limits.enabled` as the run's variant says (campaign.spec:
-false = ideal converters unless the spec or the scenario says otherwise). Two kinds of
+false = ideal converters unless the spec or the scenario says otherwise). Three kinds of
 scenario (campaign.spec.Scenario):
 
 * `load_steps` — the paper's load-change sequence (EXPERIMENTS.md): +Ī A per DG at t₁,
@@ -15,6 +15,9 @@ scenario (campaign.spec.Scenario):
   default "from no load to rated loading": y ∈ [0, max(Y_L, I_rated/v_min)],
   p ∈ [0, max(P_L, p_rated)]. The walk is drawn from a generator seeded by (microgrid
   seed, N, scenario name), so every mode of a microgrid sees the same walk.
+* `release` — issue 22's beyond-rating release (`phases.py: release_events`): +Ī A per DG
+  at t₁, Y_L × y_factor at t₂, both back to the design's loads at t₃, usually at a finer
+  step (the scenario's `step`).
 
 Metrics of a run, over the phases after its first event (between consecutive events and
 to t_end), with the definitions of EXPERIMENTS.md (`phases.py: phase_metrics`):
@@ -26,13 +29,20 @@ when the FMU answered fmi2Discard (a diverged step), which ends the run (its oth
 metrics are then NaN). With the limits on, also (from the FMU's `<DG>.limit` outputs at
 the communication points t ≥ the first event): limited_fraction = the fraction of those
 points at which at least one DG is limited (`limit` ≠ 0: voltage command saturated or
-current-limited), limited_max = the most DGs limited at one point.
+current-limited), limited_max = the most DGs limited at one point. A `release` run also
+has release_dev_v = the largest |V_i − V_ri| over [t₃, t_end] (from the release instant
+on: V is continuous, so the sag the overload leaves counts), release_band_s = the time
+after t₃ until every V_i is in [v_min, v_max] for good, and with the limits on
+release_bound_v = the least such peak over the 10 ms after t₃ that *any* controller of
+these converters reaches from that run's state at t₃ (experiments/release_bound.py: a
+linear programme over every u ∈ [0, v_in] with |I_t| ≤ i_max; None with a
+constant-power load).
 
 Imports nothing with import-time effects: experiments/fmusim.py, design_inputs.py and
 phases.py (not run.py, which sets matplotlib's backend and sys.path).
 
-May use: experiments/fmusim.py, experiments/design_inputs.py, experiments/phases.py
-(imported, not copied), numpy.
+May use: experiments/fmusim.py, experiments/design_inputs.py, experiments/phases.py,
+experiments/release_bound.py (imported, not copied), numpy, scipy.
 """
 
 from __future__ import annotations
@@ -49,7 +59,8 @@ from fmpy.fmi1 import FMICallException
 from experiments import fmusim
 from experiments.design_inputs import base_loads, equilibrium_start
 from experiments.fmusim import Event, Fmu
-from experiments.phases import load_step_events, phase_metrics
+from experiments.phases import load_step_events, phase_metrics, release_events
+from experiments.release_bound import after_release, bound_of_run, state_names
 
 from .spec import Scenario, Variant
 
@@ -66,6 +77,9 @@ class Metrics:
     discards: int = 0
     limited_fraction: float | None = None  # only with the limits on
     limited_max: int | None = None
+    release_dev_v: float | None = None  # only in a `release` scenario
+    release_band_s: float | None = None
+    release_bound_v: float | None = None  # only there with the limits on
 
 
 def envelope(design: Mapping[str, Any]) -> list[tuple[float, float, float, float]]:
@@ -123,6 +137,8 @@ def events_of(design: Mapping[str, Any], sc: Scenario, seed: int) -> list[Event]
         t1, t2, t3 = sc.times
         ev = load_step_events(design, added_current=sc.added_current, y_factor=sc.y_factor)
         return [dataclasses.replace(e, t=t) for e, t in zip(ev, (t1, t2, t3))]
+    if sc.kind == "release":
+        return release_events(design, sc.times, sc.added_current, sc.y_factor)
     return walk_events(design, sc, seed)
 
 
@@ -160,6 +176,9 @@ def run(fmu: Fmu, design: Mapping[str, Any], sc: Scenario, seed: int, control: i
     record = [f"{i}.V" for i in ids] + [f"{i}.I_pu" for i in ids] + ["I_pu_spread"]
     if variant.limits:
         record += [f"{i}.limit" for i in ids]
+    if sc.kind == "release":
+        record += [n for n in state_names(design) if n not in record]
+    step = sc.step or step
     try:
         res = fmusim.simulate(fmu, sc.t_end, step, record, start=start, events=events)
     except FMICallException as exc:
@@ -170,7 +189,27 @@ def run(fmu: Fmu, design: Mapping[str, Any], sc: Scenario, seed: int, control: i
     if variant.limits:
         frac, most = limit_metrics(res, ids, events)
         m = dataclasses.replace(m, limited_fraction=frac, limited_max=most)
+    if sc.kind == "release":
+        m = dataclasses.replace(m, **release_metrics(fmu, design, res, sc, step, variant.limits))
     return m
+
+
+def release_metrics(fmu: Fmu, design: Mapping[str, Any], res: Mapping[str, np.ndarray], sc: Scenario,
+                    step: float, limits: bool) -> dict[str, float | None]:
+    """release_dev_v, release_band_s and (limits on) release_bound_v of a `release` run."""
+    mg = design["microgrid"]
+    ids = [d["id"] for d in mg["dgs"]]
+    t_release = sc.times[2]
+    V = np.stack([res[f"{i}.V"] for i in ids])
+    a = after_release(res["t"], V, design["equilibrium"]["v_ref"], t_release, sc.t_end, mg["v_min"], mg["v_max"],
+                      step)
+    out: dict[str, float | None] = {"release_dev_v": a["max_dev"], "release_band_s": a["back_in_band"]}
+    if limits:
+        v_in = np.array([float(fmu.vars[f"{i}.v_in"].start) for i in ids])
+        i_max = np.array([float(fmu.vars[f"{i}.i_max"].start) for i in ids])
+        bound = bound_of_run(design, res, t_release, v_in, i_max)
+        out["release_bound_v"] = None if bound is None else bound["bound"]
+    return out
 
 
 def open_fmu(path: pathlib.Path) -> Fmu:

@@ -37,7 +37,21 @@ t_end = 10.0
 step_fraction = 0.25             # std of a move, as a fraction of the envelope width
 secondary = [false, true]
 limits = [false, true]           # optional: also with the converters' limits on (default: `limits`)
+
+[[scenarios]]                    # issue 22's beyond-rating release
+name = "release"
+kind = "release"
+times = [0.5, 1.5, 3.0]          # s: +I per DG, Y_L × y_factor, both restored (the release)
+t_end = 5.0
+added_current = 3.0              # A
+y_factor = 2.0
+step = 1e-4                      # optional: this scenario's communication step (default: `step`)
+secondary = [true]
+limits = [false, true]
 ```
+
+A `release` scenario's runs have three more columns (`<prefix>_release_dev_v`,
+`_release_band_s`, and with the limits on `_release_bound_v`: campaign.scenarios).
 
 `limits` (top level, default false) is the converters' limit setting of every run
 (FMU `limits.enabled`; false = ideal converters, the paper's model and the one the
@@ -127,7 +141,7 @@ class Scenario:
     """One FMU experiment (see the module doc for the fields of each kind)."""
 
     name: str
-    kind: str  # "load_steps" | "walk"
+    kind: str  # "load_steps" | "walk" | "release"
     t_end: float
     secondary: tuple[bool, ...] = (False, True)
     limits: tuple[bool, ...] = (False,)
@@ -137,6 +151,7 @@ class Scenario:
     first: float = 2.0
     hold: float = 0.5
     step_fraction: float = 0.25
+    step: float | None = None  # this scenario's communication step (s); None: the spec's
 
     def variants(self) -> list[Variant]:
         """Every run of this scenario: one per (secondary, limits) pair (module doc)."""
@@ -156,7 +171,7 @@ class Variant:
 # Fields added after datasets were first written, with the default that is the behaviour
 # before they existed: a fingerprint leaves out such a field at its default, so the
 # datasets of specs that do not use it stay valid (see Spec.fingerprint).
-_LATER_SCENARIO_FIELDS = {"limits": (False,)}
+_LATER_SCENARIO_FIELDS = {"limits": (False,), "step": None}
 _LATER_SPEC_FIELDS = {"limits": False}
 
 
@@ -258,8 +273,11 @@ def _scenario(t: Mapping[str, Any], index: int, limits: bool) -> Scenario:
     if not name.isidentifier():
         raise SpecError(f"{where}name {name!r} must be an identifier (it prefixes column names)")
     kind = _get(t, "kind", str, where)
-    if kind not in ("load_steps", "walk"):
-        raise SpecError(f"{where}kind must be 'load_steps' or 'walk', got {kind!r}")
+    if kind not in ("load_steps", "walk", "release"):
+        raise SpecError(f"{where}kind must be 'load_steps', 'walk' or 'release', got {kind!r}")
+    step = _get(t, "step", float, where, None)
+    if step is not None and not step > 0:
+        raise SpecError(f"{where}step must be > 0, got {step!r}")
     sec = _bools(t, "secondary", where, [False, True])
     lim = _bools(t, "limits", where, [limits])
     s = Scenario(
@@ -268,8 +286,8 @@ def _scenario(t: Mapping[str, Any], index: int, limits: bool) -> Scenario:
         added_current=_get(t, "added_current", float, where, 1.0),
         y_factor=_get(t, "y_factor", float, where, 1.0 / 0.9),
         first=_get(t, "first", float, where, 2.0), hold=_get(t, "hold", float, where, 0.5),
-        step_fraction=_get(t, "step_fraction", float, where, 0.25))
-    if kind == "load_steps" and (len(s.times) != 3 or list(s.times) != sorted(s.times) or s.times[-1] >= s.t_end):
+        step_fraction=_get(t, "step_fraction", float, where, 0.25), step=step)
+    if kind in ("load_steps", "release") and (len(s.times) != 3 or list(s.times) != sorted(s.times) or s.times[-1] >= s.t_end):
         raise SpecError(f"{where}times must be 3 increasing times before t_end")
     if kind == "walk" and not (0 < s.first < s.t_end and s.hold > 0 and s.step_fraction > 0):
         raise SpecError(f"{where}needs 0 < first < t_end, hold > 0, step_fraction > 0")

@@ -70,6 +70,9 @@ SCENARIO_METRICS: list[tuple[str, pa.DataType]] = [
 
 # metrics of a run with the converters' limits on (`<DG>.limit` outputs, campaign.scenarios)
 LIMIT_METRICS: list[tuple[str, pa.DataType]] = [("limited_fraction", pa.float64()), ("limited_max", pa.int64())]
+# metrics of a run of a `release` scenario, and of one with the limits on (campaign.scenarios)
+RELEASE_METRICS: list[tuple[str, pa.DataType]] = [("release_dev_v", pa.float64()), ("release_band_s", pa.float64())]
+RELEASE_LIMIT_METRICS: list[tuple[str, pa.DataType]] = [("release_bound_v", pa.float64())]
 # fixed columns added after the first datasets (read as null from a part without them)
 ADDED = frozenset({"sec_links", "sec_candidates", "sec_cost", "sec_n_minus_1", "sec_tau_max_s"})
 
@@ -80,11 +83,13 @@ class StoreError(RuntimeError):
 
 def schema(spec: Spec) -> pa.Schema:
     """The row schema of `spec`: the fixed columns, then 4 per scenario variant (6 with the
-    converters' limits on)."""
+    converters' limits on; 2 more in a `release` scenario, 3 with the limits on)."""
     fields = list(_FIXED)
     for sc in spec.scenarios:
         for v in sc.variants():
             metrics = SCENARIO_METRICS + (LIMIT_METRICS if v.limits else [])
+            if sc.kind == "release":
+                metrics = metrics + RELEASE_METRICS + (RELEASE_LIMIT_METRICS if v.limits else [])
             fields += [(f"{v.prefix}_{name}", kind) for name, kind in metrics]
     return pa.schema(fields)
 

@@ -255,6 +255,11 @@ def row_task(design: DesignResult, n: int, seed: int, mode: Mode, scenarios: lis
                     if v.limits:
                         row.update({f"{v.prefix}_limited_fraction": m.limited_fraction,
                                     f"{v.prefix}_limited_max": m.limited_max})
+                    if sc.kind == "release":
+                        row.update({f"{v.prefix}_release_dev_v": m.release_dev_v,
+                                    f"{v.prefix}_release_band_s": m.release_band_s})
+                        if v.limits:
+                            row[f"{v.prefix}_release_bound_v"] = m.release_bound_v
         finally:
             fmu.close()
     row["discards"] = discards

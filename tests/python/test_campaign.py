@@ -313,6 +313,10 @@ def _toml(path: pathlib.Path) -> dict:
     ({"sizes": [3, 4], "per_size": [2]}, "per_size"),
     ({"per_size": [0]}, "per_size"),
     ({"scenarios": [{"name": "x", "kind": "load_steps", "t_end": 1.0, "times": [0.5, 0.2, 0.9]}]}, "scenarios[0].times"),
+    ({"scenarios": [{"name": "r", "kind": "release", "t_end": 1.0, "times": [0.5, 0.9, 1.1]}]}, "scenarios[0].times"),
+    ({"scenarios": [{"name": "r", "kind": "release", "t_end": 1.0, "times": [0.2, 0.5, 0.9], "step": 0.0}]},
+     "scenarios[0].step must be > 0"),
+    ({"scenarios": [{"name": "r", "kind": "sweep", "t_end": 1.0}]}, "'load_steps', 'walk' or 'release'"),
 ])
 def test_bad_specs_are_refused_naming_the_field(tmp_path, change, message):
     with pytest.raises(spec_mod.SpecError) as err:
@@ -326,6 +330,10 @@ def test_fingerprint_ignores_sizes_but_not_scenarios(tmp_path):
     b = spec_mod.from_dict({**base, "sizes": [2, 3, 4], "per_size": 9}, base=tmp_path)
     c = spec_mod.from_dict({**base, "step": 5e-4}, base=tmp_path)
     assert a.fingerprint() == b.fingerprint() != c.fingerprint()
+    # a scenario's own step enters only when it is set (the shipped datasets keep theirs)
+    scen = base["scenarios"]
+    e = spec_mod.from_dict({**base, "scenarios": [{**scen[0], "step": 5e-4}, *scen[1:]]}, base=tmp_path)
+    assert a.scenarios[0].step is None and a.fingerprint() != e.fingerprint() and e.scenarios[0].step == 5e-4
 
 
 def test_per_size_counts_choose_the_keys_size_by_size(tmp_path):

@@ -52,22 +52,28 @@ def test_report_regenerates_from_the_shipped_dataset(tmp_path, spec_path):
 
 def test_the_limits_campaign_limits_every_walk_and_discards_no_run():
     """The shipped limits-on dataset, read with pyarrow (not through the report): every run
-    has the converters' limits on and none is discarded (issue 22); its walks do limit, so
-    the runs test the limited converters and not the ideal ones; the notes the report
-    quotes say so."""
+    but the release's ideal yardstick has the converters' limits on and none is discarded
+    (issue 22); its walks and releases do limit, so the runs test the limited converters and
+    not the ideal ones; no release beats its bound; the notes the report quotes say so."""
     import pyarrow.parquet as pq
 
     spec = spec_mod.load(LIMITS)
     runs = report.variants(spec)
-    assert runs and runs == report.limited_variants(spec)
+    # every run has the limits on but the release's ideal-converter yardstick
+    assert runs and set(runs) - set(report.limited_variants(spec)) == {"release_sec"}
     rows = [r for p in sorted(spec.output.glob("*.parquet")) for r in pq.read_table(p).to_pylist()]
     assert {(r["seed"], r["n_dgs"], r["mode"]) for r in rows} == set(spec.keys())
     for r in rows:
         assert r["status"] == "ok", r
         for v in runs:
             assert r[f"{v}_discards"] == 0, (r["n_dgs"], r["seed"], v)
-        for v in ("walk_lim", "walk_sec_lim"):
+        for v in ("walk_lim", "walk_sec_lim", "release_sec_lim"):
             assert r[f"{v}_limited_fraction"] > 0 and r[f"{v}_limited_max"] >= 1, (r["n_dgs"], r["seed"], v)
+        # the release: no limited run beats the least peak any controller reaches (the bound
+        # is a programme over every admissible input from that run's own release state)
+        ideal, lim, bound = (r["release_sec_release_dev_v"], r["release_sec_lim_release_dev_v"],
+                             r["release_sec_lim_release_bound_v"])
+        assert 0 < ideal and bound is not None and bound <= lim * (1 + 1e-3), (r["n_dgs"], r["seed"])
     notes = " ".join(report.notes_path(spec).read_text().split())
     assert notes in " ".join(spec.report.read_text().split())
 

@@ -55,6 +55,8 @@ SCENARIOS = [
      "secondary": [False]},
     {"name": "walk", "kind": "walk", "first": 0.3, "hold": 0.3, "t_end": 1.2, "secondary": [False],
      "limits": [False, True]},
+    {"name": "release", "kind": "release", "times": [0.3, 0.6, 0.9], "t_end": 1.2, "added_current": 3.0,
+     "y_factor": 2.0, "step": 5e-4, "secondary": [False], "limits": [False, True]},
 ]
 
 
@@ -64,7 +66,9 @@ def test_envelope_rows_through_dask_count_a_forced_discard_and_the_limits_walk(t
     run`): the robust block is re-checked over its box; a +10 kA per DG step on ideal
     converters — beyond the physical region the FMU allows (|I| ≤ 100 × the largest rated
     current, checked here from the grid) — must be an fmi2Discard, counted in its run,
-    its row and the report; the limits-on walk records how often a converter limits."""
+    its row and the report; the limits-on walk records how often a converter limits; the
+    release runs at its own step, and no limited release beats the least deviation any
+    controller of those converters reaches (its bound, experiments/release_bound.py)."""
     monkeypatch.setenv("DCMG", str(DCMG))
     spec = _small(tmp_path, sizes=[2, 3], per_size=1, modes=["envelope"], scenarios=SCENARIOS)
     summary = runner.run(spec, workers=2, stream=io.StringIO())
@@ -74,6 +78,7 @@ def test_envelope_rows_through_dask_count_a_forced_discard_and_the_limits_walk(t
     names = set(rows[0])
     assert {"walk_lim_limited_fraction", "walk_lim_limited_max"} <= names
     assert not {"walk_limited_fraction", "steps_limited_fraction", "overload_limited_fraction"} & names
+    assert {"release_release_dev_v", "release_lim_release_bound_v"} <= names and "release_release_bound_v" not in names
     for r in rows:
         assert r["status"] == "ok", r["error"]
         assert r["robust_present"] and r["box_points"] >= 4
@@ -86,7 +91,13 @@ def test_envelope_rows_through_dask_count_a_forced_discard_and_the_limits_walk(t
         i_rated = max(d["p_rated"] for d in grid["dgs"]) / grid["v_nominal"]
         assert OVERLOAD > ABSURD * i_rated  # so the overload must leave the physical region
         assert r["overload_discards"] == 1 and math.isnan(r["overload_worst_dev_v"])
-        assert r["discards"] == sum(r[f"{v}_discards"] for v in ("steps", "steps_sec", "overload", "walk", "walk_lim"))
+        assert r["discards"] == sum(r[f"{v}_discards"] for v in ("steps", "steps_sec", "overload", "walk", "walk_lim",
+                                                                  "release", "release_lim"))
+        assert r["release_discards"] == r["release_lim_discards"] == 0
+        dev, lim, bound = r["release_release_dev_v"], r["release_lim_release_dev_v"], r["release_lim_release_bound_v"]
+        assert bound is not None and 0 < bound <= lim * (1 + 1e-3), (dev, lim, bound)
+        assert r["release_lim_limited_max"] >= 1  # +3 A per DG and Y_L x 2 do limit these converters
+        assert 0 <= r["release_lim_release_band_s"] <= 0.3
         assert r["steps_worst_dev_v"] is not None and r["walk_lim_worst_dev_v"] is not None
         frac, most = r["walk_lim_limited_fraction"], r["walk_lim_limited_max"]
         assert 0.0 <= frac <= 1.0 and 0 <= most <= r["n_dgs"] and (frac > 0) == (most > 0)
@@ -95,8 +106,10 @@ def test_envelope_rows_through_dask_count_a_forced_discard_and_the_limits_walk(t
     sim = {m.group(1): m.group(2) for m in re.finditer(r"^\| envelope \| (\w+) \| .* \| (\d+) \|$", md, re.M)}
     assert sim["overload"] == "2" and sim["steps"] == "0", md
     assert len(re.findall(r"mode `envelope` \| fmi2Discard \(diverged step\) in overload", md)) == 2, md
-    assert "### Converter limits" in md and "`walk_lim` have the converters' limits on" in md
+    assert "### Converter limits" in md and "`walk_lim`, `release_lim` have the converters' limits on" in md
     assert re.search(r"^\| envelope \| walk_lim \| 2 \| [^|]+ \| \d of 2 \| \d \| 0 \|$", md, re.M), md
+    assert "### The release (`release`)" in md
+    assert len(re.findall(r"^\| envelope \| release_lim \| [23] \| 1 \| ", md, re.M)) == 2, md
 
 
 def test_limit_metrics_of_a_known_trajectory():
@@ -112,6 +125,25 @@ def test_limit_metrics_of_a_known_trajectory():
     # points t >= 0.2: 8; with a DG limited: t = 0.3, 0.4, 0.5, 0.9 -> 4; both at once at t = 0.4
     assert limit_metrics(res, ["DG1", "DG2"], [Event(0.2, {}), Event(0.7, {})]) == (0.5, 2)
     assert limit_metrics({**res, "DG2.limit": np.zeros(10)}, ["DG1", "DG2"], [Event(0.6, {})]) == (0.0, 0)
+
+
+def test_release_metrics_of_a_known_trajectory():
+    """after_release (experiments/release_bound.py), which the release rows use: the
+    largest deviation from the release instant on (the sag at the release counts), the
+    time back in the band for good, counted by hand."""
+    from experiments.release_bound import after_release
+
+    t = np.arange(10) * 0.1
+    V = np.array([[48.0, 44.0, 44.0, 45.0, 46.0, 47.0, 51.0, 48.0, 48.0, 48.0],
+                  [48.0, 48.0, 48.0, 49.0, 49.5, 48.0, 48.0, 48.0, 48.0, 48.0]])
+    a = after_release(t, V, [48.0, 48.0], 0.2, 0.9, 45.6, 50.4, 0.1)
+    # from t = 0.2: deviations 4, 3, 2, 1, 3, 0, 0, 0 -> 4 at the release instant; last out of
+    # band at t = 0.6 (51 V), so back in band 0.6 - 0.2 + one step
+    assert a["max_dev"] == 4.0 and a["t_peak"] == 0.0
+    assert math.isclose(a["back_in_band"], 0.5)
+    # from t = 0.4: 2, 1.5, 3 (51 V at 0.6), 0, ... and never out of [45, 52]
+    b = after_release(t, V, [48.0, 48.0], 0.4, 0.9, 45.0, 52.0, 0.1)
+    assert b["max_dev"] == 3.0 and math.isclose(b["t_peak"], 0.2) and b["back_in_band"] == 0.0
 
 
 def _failing_secondary(tmp: pathlib.Path) -> pathlib.Path:
