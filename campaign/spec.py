@@ -287,7 +287,8 @@ def _scenario(t: Mapping[str, Any], index: int, limits: bool) -> Scenario:
         y_factor=_get(t, "y_factor", float, where, 1.0 / 0.9),
         first=_get(t, "first", float, where, 2.0), hold=_get(t, "hold", float, where, 0.5),
         step_fraction=_get(t, "step_fraction", float, where, 0.25), step=step)
-    if kind in ("load_steps", "release") and (len(s.times) != 3 or list(s.times) != sorted(s.times) or s.times[-1] >= s.t_end):
+    if kind in ("load_steps", "release") and (len(s.times) != 3 or list(s.times) != sorted(s.times)
+                                              or s.times[-1] >= s.t_end):
         raise SpecError(f"{where}times must be 3 increasing times before t_end")
     if kind == "walk" and not (0 < s.first < s.t_end and s.hold > 0 and s.step_fraction > 0):
         raise SpecError(f"{where}needs 0 < first < t_end, hold > 0, step_fraction > 0")

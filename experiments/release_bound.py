@@ -31,7 +31,7 @@ point. Since the window is part of the 2 s after the release, s* is also a lower
 the largest deviation over those 2 s. Two approximations, both checked rather than assumed:
 u is held over dt (a restriction, raising s*) and the constraints are imposed at the grid
 points only (a relaxation, lowering s*); `release_bound` solves at dt and dt/2 and reports
-both (they agree to 1e-4 V on the paper grids), and the optimum's peak must lie inside the
+both (they agree to < 1 mV on the paper grids), and the optimum's peak must lie inside the
 window (else the window is too short and the result says so).
 
 What it does not cover: the state at the release. It is the limited run's, i.e. the
