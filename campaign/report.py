@@ -519,14 +519,12 @@ def _limits_table(rows: list[dict[str, Any]], modes: list[str], limited: list[st
     return out
 
 
-# issue 22's target for the release: within this factor of the ideal converters' deviation
-RELEASE_RATIO = 1.2
-
-
 def _release_table(rows: list[dict[str, Any]], modes: list[str], spec: Spec) -> list[str]:
     """Per `release` scenario, mode and N: the release deviation with the limits on against
     the ideal converters' in the same row, and against the least any controller reaches
     (`release_bound_v`)."""
+    from experiments.release_bound import RELEASE_RATIO  # issue 22's target, as in EXPERIMENTS.md
+
     out = []
     for sc in (s for s in spec.scenarios if s.kind == "release"):
         pairs = [(v.prefix, v.prefix + "_lim") for v in sc.variants() if not v.limits

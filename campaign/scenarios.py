@@ -60,7 +60,7 @@ from experiments import fmusim
 from experiments.design_inputs import base_loads, equilibrium_start
 from experiments.fmusim import Event, Fmu
 from experiments.phases import load_step_events, phase_metrics, release_events
-from experiments.release_bound import after_release, bound_of_run, state_names
+from experiments.release_bound import after_release, bound_of_run, limits_of, state_names
 
 from .spec import Scenario, Variant
 
@@ -205,9 +205,7 @@ def release_metrics(fmu: Fmu, design: Mapping[str, Any], res: Mapping[str, np.nd
                       step)
     out: dict[str, float | None] = {"release_dev_v": a["max_dev"], "release_band_s": a["back_in_band"]}
     if limits:
-        v_in = np.array([float(fmu.vars[f"{i}.v_in"].start) for i in ids])
-        i_max = np.array([float(fmu.vars[f"{i}.i_max"].start) for i in ids])
-        bound = bound_of_run(design, res, t_release, v_in, i_max)
+        bound = bound_of_run(design, res, t_release, *limits_of(fmu, design))
         out["release_bound_v"] = None if bound is None else bound["bound"]
     return out
 

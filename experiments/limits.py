@@ -64,7 +64,7 @@ import numpy as np
 from design_inputs import base_loads, equilibrium_start, ids_of
 from fmusim import Event, simulate
 from phases import release_events
-from release_bound import after_release, bound_of_run, state_names
+from release_bound import RELEASE_RATIO, after_release, bound_of_run, limits_of, state_names
 
 H = 1e-3
 RECOVERY_S = 0.5
@@ -73,7 +73,6 @@ OVERSHOOT_FLOOR = 1e-4  # of v_nominal
 LIMIT_TOL = 0.01
 # the release recovery (issue 22): its step, its targets, the floor's tracking time
 RELEASE_H = 1e-4
-RELEASE_RATIO = 1.2
 BAND_RETURN_S = 0.1
 FLOOR_T_AW = 1e-5
 
@@ -145,13 +144,6 @@ def scenarios(fmu, design, quick=False):
         Scenario("droop", "droop (restoration on) through the beyond-rating sequence", t_end,
                  beyond, from_given_start(fmu, {**eq, "control.mode": 2}), [(t_y, t_back)], around),
     ]
-
-
-def limits_of(fmu, design):
-    ids = ids_of(design)
-    v_in = np.array([float(fmu.vars[f"{i}.v_in"].start) for i in ids])
-    i_max = np.array([float(fmu.vars[f"{i}.i_max"].start) for i in ids])
-    return v_in, i_max
 
 
 def run_pair(fmu, design, sc):

@@ -53,6 +53,8 @@ from scipy.linalg import expm
 from scipy.optimize import linprog
 
 WINDOW_S = 0.01
+# issue 22's target: the release deviation within this factor of the ideal converters'
+RELEASE_RATIO = 1.2
 DT_S = 5e-5  # the plant's fastest modes are ~500 rad/s: 0.025 rad per step
 
 
@@ -136,16 +138,11 @@ def least_peak(design, x0, Y, Ib, v_in, i_max, v_ref, dt=DT_S, window=WINDOW_S):
     # V_i(x_k) - s <= V_ri and -V_i(x_k) - s <= -V_ri
     kk, ii = np.meshgrid(np.arange(K), np.arange(n), indexing="ij")
     vcol = (kk * nx + ii).ravel()
-    m_rows = vcol.size
-    r = np.arange(m_rows)
-    up = sp.csr_matrix((np.concatenate([np.ones(m_rows), -np.ones(m_rows)]),
-                        (np.concatenate([r, r]), np.concatenate([vcol, np.full(m_rows, ncols - 1)]))),
-                       shape=(m_rows, ncols))
-    down = sp.csr_matrix((np.concatenate([-np.ones(m_rows), -np.ones(m_rows)]),
-                          (np.concatenate([r, r]), np.concatenate([vcol, np.full(m_rows, ncols - 1)]))),
-                         shape=(m_rows, ncols))
+    r = np.arange(vcol.size)
+    pick = sp.csr_matrix((np.ones(r.size), (r, vcol)), shape=(r.size, ncols))
+    minus_s = sp.csr_matrix((-np.ones(r.size), (r, np.full(r.size, ncols - 1))), shape=(r.size, ncols))
     vr = np.tile(v_ref, K)
-    A_ub = sp.vstack([up, down], format="csr")
+    A_ub = sp.vstack([pick + minus_s, -pick + minus_s], format="csr")
     b_ub = np.concatenate([vr, -vr])
     # bounds: I_t within ±i_max (the release state itself may sit on it), u in [0, v_in],
     # s at least the deviation at the release
@@ -178,8 +175,8 @@ def least_peak(design, x0, Y, Ib, v_in, i_max, v_ref, dt=DT_S, window=WINDOW_S):
 
 
 def release_bound(design, x0, Y, Ib, v_in, i_max, v_ref, dt=DT_S, window=WINDOW_S):
-    """The least peak at dt and at dt/2 (module doc): {bound (the larger-step one's s), fine
-    (dt/2's s), t_peak, u_zero_share, peak_inside}."""
+    """The least peak at dt and at dt/2 (module doc): {bound (the smaller of the two), coarse
+    (dt's s), fine (dt/2's s), t_peak, u_zero_share (of dt/2's optimum), peak_inside}."""
     coarse = least_peak(design, x0, Y, Ib, v_in, i_max, v_ref, dt, window)
     fine = least_peak(design, x0, Y, Ib, v_in, i_max, v_ref, dt / 2, window)
     return dict(bound=min(coarse["s"], fine["s"]), coarse=coarse["s"], fine=fine["s"], dt=dt,
@@ -200,6 +197,14 @@ def after_release(t, V, v_ref, t_release, t_end, v_min, v_max, h):
     return dict(max_dev=float(dev.max()), t_peak=float(tw[k_peak] - t_release), k_peak=k_peak,
                 back_in_band=0.0 if not outside.any() else float(tw[np.where(outside)[0].max()] - t_release + h),
                 window=window)
+
+
+def limits_of(fmu, design):
+    """(v_in, i_max) per DG: the FMU's start values of `<DG>.v_in` and `<DG>.i_max`."""
+    ids = [d["id"] for d in design["microgrid"]["dgs"]]
+    v_in = np.array([float(fmu.vars[f"{i}.v_in"].start) for i in ids])
+    i_max = np.array([float(fmu.vars[f"{i}.i_max"].start) for i in ids])
+    return v_in, i_max
 
 
 def has_constant_power(design):
