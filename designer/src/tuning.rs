@@ -62,6 +62,13 @@
 //! tried; on a 30-DG, 260-line grid it then held over 63 % of the envelope only, and the
 //! search never recovered).
 //!
+//! The kC limit is an argument: `synthesis::certified` asks for 8 Z₀ first and, only when
+//! the search from that start cannot reach gains that hold over the whole envelope, for
+//! [`KC_WIDE_LIMIT_PER_Z0`] = 32 Z₀. On the dense 50-DG, 833-line grid of the default
+//! campaign (seed 3) the start sat at −8 Z₀ on 25 % of the box and the search reached
+//! 78.9 % of it (certified 72.6 %, γ_env 7.2); allowed 32 Z₀ it starts at −16 Z₀, inside
+//! the grid, and the search covers the whole envelope (γ_env 0.738).
+//!
 //! Uses: `linalg`, `par`, `freq`, `robust`. Used by: `synthesis::local`,
 //! `synthesis::certified` (and `freq`'s tests, for a stable closed loop).
 
@@ -232,19 +239,26 @@ impl Axis {
 /// certificate (`secondary`) then holds on 98.4 % of its box only.
 pub const KC_LIMIT_PER_Z0: f64 = 8.0;
 
+/// The wider limit of the start's virtual resistance, |kC| ≤ 32 Z₀ (ζ ≤ 16), asked for
+/// when the search from a start within [`KC_LIMIT_PER_Z0`] does not reach the whole
+/// envelope (`synthesis::certified`).
+pub const KC_WIDE_LIMIT_PER_Z0: f64 = 32.0;
+
 /// The start grid, kC (in units of Z₀), kP (V/V) and kI (1/s): the initial values and the
-/// limits the grid may grow to (see the module documentation).
-fn start_axes(z0: f64) -> [Axis; 3] {
+/// limits the grid may grow to (see the module documentation), |kC| ≤ `kc_limit_per_z0` Z₀
+/// (a power of 2).
+fn start_axes(z0: f64, kc_limit_per_z0: f64) -> [Axis; 3] {
+    // the initial values k = 0..=hi, within the limit
     let axis = |unit: f64, step: f64, hi: i32, min: i32, max: i32| Axis {
         unit,
         step,
-        lo: 0,
-        hi,
+        lo: 0.min(max),
+        hi: hi.min(max),
         min,
         max,
     };
     [
-        axis(-z0, 2.0, 3, -4, KC_LIMIT_PER_Z0.log2() as i32),
+        axis(-z0, 2.0, 3, -4, kc_limit_per_z0.log2().floor() as i32),
         axis(-2.0, 4.0, 3, -3, 6),
         axis(-32.0, 4.0, 4, -3, 8),
     ]
@@ -278,21 +292,30 @@ pub struct StartCache {
 }
 
 /// Choose the start of the envelope search by the rule of the module documentation;
-/// `max_radius` (rad/s) is the bandwidth cap. `None` if no grid point has a finite robust
-/// bound over `lbox` (the caller then shrinks the box).
+/// `max_radius` (rad/s) is the bandwidth cap, |kC| ≤ [`KC_LIMIT_PER_Z0`] Z₀. `None` if no
+/// grid point has a finite robust bound over `lbox` (the caller then shrinks the box).
 pub fn envelope_start(
     microgrid: &Microgrid,
     lbox: &LoadBox,
     max_radius: f64,
 ) -> Option<EnvelopeStart> {
-    envelope_start_with(microgrid, lbox, max_radius, &mut StartCache::default())
+    envelope_start_with(
+        microgrid,
+        lbox,
+        max_radius,
+        KC_LIMIT_PER_Z0,
+        &mut StartCache::default(),
+    )
 }
 
-/// [`envelope_start`] reusing (and filling) the nominal loops of `cache`.
+/// [`envelope_start`] with |kC| ≤ `kc_limit_per_z0` Z₀ (a power of 2 from 2⁻⁴),
+/// reusing (and filling) the nominal loops of `cache` (a grid index means the same gains
+/// under every limit).
 pub fn envelope_start_with(
     microgrid: &Microgrid,
     lbox: &LoadBox,
     max_radius: f64,
+    kc_limit_per_z0: f64,
     cache: &mut StartCache,
 ) -> Option<EnvelopeStart> {
     use std::collections::BTreeMap;
@@ -303,7 +326,7 @@ pub fn envelope_start_with(
         .map(|d| (d.l_t / d.c_t).sqrt())
         .sum::<f64>()
         / n as f64;
-    let mut axes = start_axes(z0);
+    let mut axes = start_axes(z0, kc_limit_per_z0);
     // grid index (kC, kP, kI) -> gains (kP, kI, kC)
     let gains_of = |axes: &[Axis; 3], k: [i32; 3]| {
         (
@@ -527,12 +550,12 @@ mod tests {
         let b = LoadBox::of(&m);
         let cap = 2.0 * std::f64::consts::PI * 500.0;
         let mut cache = StartCache::default();
-        let whole = envelope_start_with(&m, &b, cap, &mut cache).expect("a start");
+        let whole = envelope_start_with(&m, &b, cap, KC_LIMIT_PER_Z0, &mut cache).expect("a start");
         assert_eq!(cache.nominal.len(), whole.points);
         assert_eq!(Some(whole), envelope_start(&m, &b, cap));
         for f in [0.5, 0.25] {
             let shrunk = b.shrunk(f);
-            let cached = envelope_start_with(&m, &shrunk, cap, &mut cache);
+            let cached = envelope_start_with(&m, &shrunk, cap, KC_LIMIT_PER_Z0, &mut cache);
             assert_eq!(cached, envelope_start(&m, &shrunk, cap), "fraction {f}");
         }
     }

@@ -2,7 +2,7 @@
 //! the `robust` block.
 
 use super::verification::EnvelopeOutcome;
-use super::{synthesize, CertifiedSettings};
+use super::{synthesize, CertifiedSettings, OtherSearch};
 use crate::equilibrium::EquilibriumSettings;
 use crate::error::DesignError;
 use crate::robust::LoadBox;
@@ -71,6 +71,29 @@ fn robust_block(e: &EnvelopeOutcome) -> Robust {
     }
 }
 
+/// What the search not kept did (`attempt`), for the local stage's line.
+fn other_search_note(kept_limit: f64, o: &OtherSearch) -> String {
+    let what = match &o.error {
+        Some(e) => format!("failed ({e})"),
+        None => format!(
+            "reached {:.1} % of the envelope ({:.1} s)",
+            100.0 * o.search_fraction,
+            o.seconds
+        ),
+    };
+    if kept_limit > o.kc_limit_per_z0 {
+        format!(
+            "; the start's |kC| <= {kept_limit} Z0: a first search within {} Z0 {what}",
+            o.kc_limit_per_z0
+        )
+    } else {
+        format!(
+            "; the first search did not reach the whole envelope, a second with the start's |kC| <= {} Z0 {what} and was not kept",
+            o.kc_limit_per_z0
+        )
+    }
+}
+
 /// `certified` mode: equilibrium, structured H∞ search, certificates.
 pub fn certified_design(
     microgrid: &Microgrid,
@@ -92,7 +115,7 @@ pub fn certified_design(
         "local",
         r.start_seconds,
         &format!(
-            "start: common {} with K = 0 ({objective} = {:.4}, decay rate {:.4} 1/s); {}",
+            "start: common {} with K = 0 ({objective} = {:.4}, decay rate {:.4} 1/s); {}{}",
             if envelope {
                 let grid = r.envelope_start.map_or(String::new(), |s| {
                     let [c, p, i] = s.grid;
@@ -122,7 +145,10 @@ pub fn certified_design(
                 "re-tuned jointly in the global search"
             } else {
                 "kept fixed"
-            }
+            },
+            r.other_search
+                .as_ref()
+                .map_or(String::new(), |o| other_search_note(r.kc_limit_per_z0, o))
         ),
     );
     let reached = match &r.envelope {
@@ -186,6 +212,19 @@ pub fn certified_design(
     );
     extra.insert("decay_rate_floor".into(), num(r.decay_floor));
     extra.insert("decay_rate_start".into(), num(r.decay_start));
+    if let Some(o) = &r.other_search {
+        // only where a second search ran (`attempt`): the other designs' files are as before
+        extra.insert("start_kc_limit_per_z0".into(), num(r.kc_limit_per_z0));
+        extra.insert(
+            "other_search".into(),
+            json!({
+                "kc_limit_per_z0": num(o.kc_limit_per_z0),
+                "search_fraction": num(o.search_fraction),
+                "seconds": num(o.seconds),
+                "error": o.error,
+            }),
+        );
+    }
     let failures = r.failures();
     if !failures.is_empty() {
         extra.insert("failures".into(), json!(failures));

@@ -54,7 +54,11 @@
 //! point and what it fixes (γ_0, σ_floor, the all-states cap, λ: `Search::start`), one
 //! proximal-gradient run from θ_0 and one from each of a few random consensus gains
 //! (`Search::descend`, `Search::restarts`), pruning of links below
-//! `prune_relative · max|k|` (`prune`); then [`crate::verify`] computes the exact norms
+//! `prune_relative · max|k|` (`prune`). Over an envelope, a search whose final gains are
+//! not feasible over the whole requested box is run once more from a start allowed a
+//! larger virtual resistance (|kC| ≤ 32 Z₀ instead of 8 Z₀), and the search whose box is
+//! larger is kept ([`attempt`]: a design whose first search reaches the whole box is the
+//! single search's). Then [`crate::verify`] computes the exact norms
 //! (Hamiltonian iteration) and the Riccati bounded-real certificates of the final gains,
 //! and the reported γ is the certified bound. [`certified_design`] wraps it with the
 //! equilibrium into a design file.
@@ -62,9 +66,11 @@
 //! **Files** (one named step each): [`structure`] (θ ↦ gains), [`objective`] (the
 //! objective's value and gradient at θ: the nominal σ peak or the robust level), [`start`]
 //! (the start point and the search problem it fixes), [`descent`] (the proximal-gradient
-//! runs, restarts and pruning), [`continuation`] (growing a shrunk box), [`verification`]
+//! runs, restarts and pruning), [`continuation`] (growing a shrunk box), [`attempt`] (one
+//! search from start to final θ, and the second with the wider kC limit), [`verification`]
 //! (the envelope certificate and its point checks), [`design`] (the design file).
 
+mod attempt;
 mod continuation;
 mod descent;
 pub mod design;
@@ -83,11 +89,11 @@ use crate::certificate;
 use crate::error::DesignError;
 use crate::settings::{Validate, Validated};
 use crate::verify::{self, Output, Verification};
+pub use attempt::OtherSearch;
+use attempt::Run;
 use dcmg_fmu::model::equations::Gains;
 use dcmg_fmu::Microgrid;
-use descent::prune;
 use serde::{Deserialize, Serialize};
-use start::Search;
 use std::time::Instant;
 use verification::certify_envelope;
 
@@ -240,6 +246,11 @@ pub struct CertifiedResult {
     pub verify_seconds: f64,
     /// Wall time of the envelope certificate and its point checks (s).
     pub envelope_seconds: f64,
+    /// The start's limit on the virtual resistance |kC| of the kept search (units of Z₀).
+    pub kc_limit_per_z0: f64,
+    /// Over an envelope: the other search, when the first could not reach the whole box
+    /// (`attempt`).
+    pub other_search: Option<OtherSearch>,
 }
 
 impl CertifiedResult {
@@ -331,32 +342,19 @@ pub fn synthesize(
     microgrid: &Microgrid,
     settings: &Validated<CertifiedSettings>,
 ) -> Result<CertifiedResult, DesignError> {
-    let clock = Instant::now();
-    let mut search = Search::start(microgrid, settings)?;
-    let start_seconds = clock.elapsed().as_secs_f64();
-    let start_fraction = match (&search.envelope, &search.fallback) {
-        (Some(e), _) => e.fraction,
-        (None, Some(_)) => 0.0,
-        (None, None) => 1.0,
-    };
-    let (mut theta, mut iterations) = search.restarts(settings);
-    // an envelope search that started on a shrink of the box grows it while the gains it
-    // reached hold on a larger one, and descends again there
-    while let Some(f) = search.growth(&theta) {
-        search.envelope = search.objective_at(f);
-        if let Some((_, t)) = search.descend(theta.clone(), settings.iterations, &mut iterations) {
-            theta = t;
-        }
-    }
-    let links_before_pruning = prune(&search.structure, &mut theta, settings.prune_relative);
+    let (run, other_search) = attempt::best_run(microgrid, settings)?;
+    let Run {
+        search,
+        theta,
+        iterations,
+        links_before_pruning,
+        start_fraction,
+        search_fraction,
+        start_seconds,
+        seconds: search_seconds,
+    } = run;
     let gains = search.structure.gains(&theta);
     let scaling = search.structure.scaling_of(&theta);
-    let search_seconds = clock.elapsed().as_secs_f64();
-    let search_fraction = match (&search.envelope, &search.fallback) {
-        (Some(e), _) => e.fraction,
-        (None, Some(_)) => 0.0,
-        (None, None) => 1.0,
-    };
     let wants_envelope = search.envelope.is_some() || search.fallback.is_some();
     // The verification and the envelope certificate run side by side (each leaves a core
     // idle in its dense eigen-decompositions and Riccati solutions); the verification's
@@ -441,5 +439,7 @@ pub fn synthesize(
         search_seconds,
         verify_seconds,
         envelope_seconds,
+        kc_limit_per_z0: search.kc_limit_per_z0,
+        other_search,
     })
 }

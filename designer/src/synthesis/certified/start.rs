@@ -41,6 +41,8 @@ pub(super) struct Search<'a> {
     pub(super) lambda: f64,
     /// Over an envelope: the start [`crate::tuning::envelope_start`] chose.
     pub(super) envelope_start: Option<crate::tuning::EnvelopeStart>,
+    /// The start's limit on the virtual resistance |kC| (in units of Z₀).
+    pub(super) kc_limit_per_z0: f64,
 }
 
 impl<'a> Search<'a> {
@@ -48,10 +50,12 @@ impl<'a> Search<'a> {
     /// and cap, λ). Nominal designs: common PI gains tuned on the networked loop (see
     /// `tuning`; an isolated-DG tuning leaves modes near −0.06 1/s that the decay floor would
     /// then protect), no consensus. Envelope designs: [`crate::tuning::envelope_start`] on
-    /// the requested box, or on the largest of its shrinks by 1/2, 1/4, … it holds on.
+    /// the requested box, or on the largest of its shrinks by 1/2, 1/4, … it holds on, with
+    /// |kC| ≤ `kc_limit_per_z0` Z₀.
     pub(super) fn start(
         microgrid: &'a Microgrid,
         settings: &CertifiedSettings,
+        kc_limit_per_z0: f64,
     ) -> Result<Self, DesignError> {
         let n = microgrid.n_dgs();
         let c = voltage_output(microgrid);
@@ -72,9 +76,13 @@ impl<'a> Search<'a> {
                 let mut cache = crate::tuning::StartCache::default();
                 let start = loop {
                     let lbox = requested.shrunk(fraction);
-                    if let Some(s) =
-                        crate::tuning::envelope_start_with(microgrid, &lbox, max_radius, &mut cache)
-                    {
+                    if let Some(s) = crate::tuning::envelope_start_with(
+                        microgrid,
+                        &lbox,
+                        max_radius,
+                        kc_limit_per_z0,
+                        &mut cache,
+                    ) {
                         break Some(s);
                     }
                     fraction *= 0.5;
@@ -163,6 +171,7 @@ impl<'a> Search<'a> {
             lambda,
             fallback,
             envelope_start,
+            kc_limit_per_z0,
         })
     }
 }

@@ -242,3 +242,36 @@ fn consensus_pairs_without_candidates_follow_the_lines() {
         assert!(structure_of(&m, &off).pairs.is_empty());
     }
 }
+
+/// A search that cannot reach the whole envelope is run again with a wider limit on the
+/// start's virtual resistance, and the search whose box is larger is kept (`attempt`). A
+/// tiny first limit (|kC| ≤ Z₀/2 at the start) leaves paper-10dg's first search short of
+/// the whole box; the second one (8 Z₀) is then exactly the single search of the default
+/// limits, whose first search reaches the whole box and runs no second. A second search
+/// that reaches less than the first is reported and not kept.
+#[test]
+fn a_search_short_of_the_envelope_runs_again_with_a_wider_virtual_resistance() {
+    let m = example("paper-10dg");
+    let s = CertifiedSettings::default();
+    let (default, none) = attempt::best_run(&m, &s).unwrap();
+    assert!(none.is_none() && default.search_fraction == 1.0);
+    let (kept, other) = attempt::best_run_with(&m, &s, [0.5, 8.0]).unwrap();
+    let other = other.expect("a second search");
+    assert_eq!(other.kc_limit_per_z0, 0.5);
+    assert!(
+        other.search_fraction < 1.0 && other.error.is_none(),
+        "{other:?}"
+    );
+    assert_eq!(kept.search.kc_limit_per_z0, 8.0);
+    assert_eq!(kept.search_fraction, 1.0);
+    assert_eq!(kept.theta, default.theta);
+    // a wider start that holds on less is not kept
+    let (first, worse) = attempt::best_run_with(&m, &s, [0.5, 0.0625]).unwrap();
+    let worse = worse.expect("a second search");
+    assert_eq!(first.search.kc_limit_per_z0, 0.5);
+    assert_eq!(first.search_fraction, other.search_fraction);
+    assert!(worse.search_fraction <= first.search_fraction, "{worse:?}");
+    // the start honours the limit
+    let z0 = m.dgs.iter().map(|d| (d.l_t / d.c_t).sqrt()).sum::<f64>() / m.n_dgs() as f64;
+    assert!(first.search.structure.kc0[0].abs() <= 0.5 * z0 * (1.0 + 1e-12));
+}
