@@ -360,23 +360,23 @@ pub fn synthesize(
     // idle in its dense eigen-decompositions and Riccati solutions); the verification's
     // parts share the cores the envelope leaves (`verify_beside`). The envelope needs the
     // verified nominal gain only as the moderate cap of a *shrunk* box (the whole box is
-    // accepted with any bound): it runs first without a cap, and only when it does not
-    // hold on the whole box is it run again with the cap, so the outcome is the same as
-    // run one after the other.
-    let envelope_run = |cap: f64| {
-        let t = Instant::now();
-        let e = certify_envelope(
-            microgrid,
-            &gains,
-            &scaling,
-            search_fraction,
-            cap,
-            settings.seed,
-        );
-        (e, t.elapsed().as_secs_f64())
-    };
-    let (verification, verify_seconds, uncapped) = std::thread::scope(|scope| {
-        let envelope = wants_envelope.then(|| scope.spawn(|| envelope_run(f64::INFINITY)));
+    // accepted with any bound): the whole box is tried first, beside the verification, and
+    // only when it does not hold is the largest shrink with a moderate bound searched, with
+    // the cap, so the outcome is the same as run one after the other.
+    let (verification, verify_seconds, whole) = std::thread::scope(|scope| {
+        let envelope = wants_envelope.then(|| {
+            scope.spawn(|| {
+                let t = Instant::now();
+                let e = verification::certify_whole_envelope(
+                    microgrid,
+                    &gains,
+                    &scaling,
+                    search_fraction,
+                    settings.seed,
+                );
+                (e, t.elapsed().as_secs_f64())
+            })
+        });
         let t = Instant::now();
         let v = verify::verify_beside(
             microgrid,
@@ -402,15 +402,24 @@ pub fn synthesize(
             |(h, c)| if c.holds { c.gamma } else { h.value() },
         );
     let cap = verification::MODERATE_FACTOR * gamma_v;
-    let (envelope, envelope_seconds) = match uncapped {
+    let (envelope, envelope_seconds) = match whole {
         None => (None, 0.0),
-        Some((mut e, seconds)) if e.fraction >= 1.0 => {
+        Some((Ok(mut e), seconds)) => {
             e.gamma_cap = cap;
             (Some(e), seconds)
         }
-        Some((_, seconds)) => {
-            let (e, again) = envelope_run(cap);
-            (Some(e), seconds + again)
+        Some((Err(whole), seconds)) => {
+            let t = Instant::now();
+            let e = certify_envelope(
+                microgrid,
+                &gains,
+                &scaling,
+                search_fraction,
+                cap,
+                settings.seed,
+                Some(whole),
+            );
+            (Some(e), seconds + t.elapsed().as_secs_f64())
         }
     };
     Ok(CertifiedResult {

@@ -78,6 +78,45 @@ pub(super) fn certify_box(
     Ok(robust::certify(&sys.A, &sys.E, &cv, &r, d, bound))
 }
 
+/// `file` (the microgrid's `envelope` entries) or `default`.
+fn source_of(microgrid: &Microgrid) -> &'static str {
+    if microgrid.conductance_box().default {
+        "default"
+    } else {
+        "file"
+    }
+}
+
+/// [`certify_envelope`] on the whole requested box only: its outcome if the certificate
+/// holds there (a whole box needs no cap), else the whole box's certificate or why there is
+/// none, for [`certify_envelope`] to go on from without computing it again.
+pub(super) fn certify_whole_envelope(
+    microgrid: &Microgrid,
+    gains: &Gains,
+    d: &[f64],
+    known: f64,
+    seed: u64,
+) -> Result<EnvelopeOutcome, Result<RobustCertificate, String>> {
+    let requested = LoadBox::of(microgrid);
+    let known = if known > 0.0 { known } else { 1.0 };
+    let scaled: Vec<f64> = d.iter().map(|x| x / known).collect();
+    let whole = certify_box(microgrid, gains, &scaled, &requested);
+    if !whole.as_ref().is_ok_and(|c| c.holds()) {
+        return Err(whole);
+    }
+    // (the box `certify_envelope` checks: `shrunk(1)` may differ from it in the last bit)
+    let checks = robust::check_points(microgrid, gains, &requested.shrunk(1.0), seed);
+    Ok(EnvelopeOutcome {
+        requested,
+        source: source_of(microgrid),
+        fraction: 1.0,
+        gamma_cap: f64::INFINITY,
+        whole_box_failure: None,
+        certificate: whole,
+        checks,
+    })
+}
+
 /// Prove the robust bound of `gains` on the requested envelope, or on the largest
 /// homothetic shrink of it about the nominal point on which it holds with a moderate bound
 /// (`γ_env ≤ gamma_cap`, see [`MODERATE_FACTOR`]; [`robust::largest_certified_shrink`]:
@@ -90,6 +129,8 @@ pub(super) fn certify_box(
 /// inequality scale as `B_p D⁻¹ B_pᵀ ∝ f²/t` and `C_qᵀ D C_q ∝ t` under `r → f r`,
 /// `D → t D`, so `t ∝ f` keeps their balance, and the bound tends to the nominal gain γ_v
 /// as f → 0 (with a fixed D it would tend to `‖(I + D)^{1/2} G‖∞`).
+///
+/// `whole`: the whole box's certificate if already computed ([`certify_whole_envelope`]).
 pub(super) fn certify_envelope(
     microgrid: &Microgrid,
     gains: &Gains,
@@ -97,19 +138,21 @@ pub(super) fn certify_envelope(
     known: f64,
     gamma_cap: f64,
     seed: u64,
+    whole: Option<Result<RobustCertificate, String>>,
 ) -> EnvelopeOutcome {
     let requested = LoadBox::of(microgrid);
-    let source = if microgrid.conductance_box().default {
-        "default"
-    } else {
-        "file"
-    };
+    let source = source_of(microgrid);
     let known = if known > 0.0 { known } else { 1.0 };
-    let mut whole = None;
+    let mut whole = whole;
     let found =
         robust::largest_certified_shrink(&requested, FRACTION_STEPS, Some(known), |b, f| {
-            let scaled: Vec<f64> = d.iter().map(|x| x * f / known).collect();
-            let c = certify_box(microgrid, gains, &scaled, b);
+            let c = match (&whole, f >= 1.0) {
+                (Some(c), true) => c.clone(),
+                _ => {
+                    let scaled: Vec<f64> = d.iter().map(|x| x * f / known).collect();
+                    certify_box(microgrid, gains, &scaled, b)
+                }
+            };
             let moderate = f >= 1.0 || c.as_ref().is_ok_and(|c| c.gamma <= gamma_cap);
             if f >= 1.0 {
                 whole = Some(c.clone());
