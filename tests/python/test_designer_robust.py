@@ -117,5 +117,13 @@ def test_an_envelope_that_cannot_be_certified_in_full_is_refused(tmp):
     assert accepted.returncode == 0, accepted.stderr
     design = json.loads(accepted.design_path.read_text())  # type: ignore[attr-defined]
     assert 0 < design["robust"]["fraction"] < 1
+    # the first search (start within 8 Z0 of virtual resistance) cannot reach the whole box,
+    # so a second one ran (start within 32 Z0); the one that reached the larger box is kept,
+    # and the file and stderr say which
+    cert = design["certificate"]
+    other = cert["other_search"]
+    assert {other["kc_limit_per_z0"], cert["start_kc_limit_per_z0"]} == {8.0, 32.0}
+    assert other["search_fraction"] < cert["search_fraction"] <= 1
+    assert "|kC| <= 32 Z0" in accepted.stderr, accepted.stderr
     rc = recheck(design, CheckSettings(corners=16, random=8), seed=3)
     assert rc.box_confirms, rc.notes

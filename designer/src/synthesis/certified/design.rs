@@ -215,6 +215,7 @@ pub fn certified_design(
     if let Some(o) = &r.other_search {
         // only where a second search ran (`attempt`): the other designs' files are as before
         extra.insert("start_kc_limit_per_z0".into(), num(r.kc_limit_per_z0));
+        extra.insert("search_fraction".into(), num(r.search_fraction));
         extra.insert(
             "other_search".into(),
             json!({
