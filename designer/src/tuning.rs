@@ -235,8 +235,11 @@ impl Axis {
 
 /// The largest virtual resistance of the start, |kC| ≤ 8 Z₀ (the filter damped with
 /// ζ = |kC|/(2 Z₀) ≤ 4; the initial grid's extreme). Past it the start's γ_env still falls
-/// on paper-10dg (−16 Z₀: 0.52 against 0.72), but the secondary layer's envelope
-/// certificate (`secondary`) then holds on 98.4 % of its box only.
+/// on paper-10dg (−16 Z₀: 0.52 against 0.72), but the envelope certificate of the sharing
+/// layer of the time (before `sharing`, whose gains and network are designed) then held on
+/// 98.4 % of its box only. The wider [`KC_WIDE_LIMIT_PER_Z0`] is asked for only when this
+/// one falls short, and the sharing design that follows certifies or refuses its result
+/// like any other (N = 50 seed 3 of the default campaign starts at −16 Z₀).
 pub const KC_LIMIT_PER_Z0: f64 = 8.0;
 
 /// The wider limit of the start's virtual resistance, |kC| ≤ 32 Z₀ (ζ ≤ 16), asked for
