@@ -1,8 +1,8 @@
 //! Dense linear algebra on `faer` (blocked, SIMD chosen at run time, sequential): the
 //! kernels every other numeric module of the designer builds on.
 //!
-//! Uses: nothing of this crate (faer, nalgebra). Used by: `freq`, `certificate`, `verify`,
-//! `tuning`, `secondary`, `synthesis`.
+//! Uses: nothing of this crate (faer, nalgebra; the FMU crate's matrix exponential). Used
+//! by: `freq`, `certificate`, `verify`, `tuning`, `sharing`, `synthesis`.
 //!
 //! The matrices are of order n = 3N + L (error systems) or 2n (Hamiltonians).
 //!
@@ -17,7 +17,7 @@
 //!   otherwise Lanczos on `GᴴG` with full reorthogonalisation (a lower bound converging
 //!   from below; it stops when the top Ritz value changes by less than 10⁻¹³ relative).
 //!   [`top_singular_triplets`]: the triplets near σ_max from the same Gram matrix.
-//! * [`symmetric_eigenvalues`], [`min_eig`] (λmin of `(M + Mᵀ)/2`), and
+//! * [`symmetric_eigenvalues`], [`min_eig`] (λmin of `(M + Mᵀ)/2`), [`psd_sqrt`], and
 //!   [`is_positive_definite`] by Cholesky (a proof up to rounding in the pivots).
 //! * [`top_generalised_gram`]: the top eigenpair of the Hermitian pencil `(G Gᴴ, M)` by
 //!   Cholesky of M and two triangular solves.
@@ -163,6 +163,14 @@ pub fn inverse_and_log_det(a: &DMatrix<f64>) -> Option<(DMatrix<f64>, f64)> {
     }
     let inv = to_nalgebra(&lu.inverse());
     (finite(&inv) && log_det.is_finite()).then_some((inv, log_det))
+}
+
+/// `exp(m)` as `dcmg_fmu::model::expm::expm` computes it (scaling and squaring, [13/13]
+/// Padé), its Padé system solved by faer's blocked LU ([`solve`]): nalgebra's unblocked
+/// LU and triangular solves took a third of the time of an exponential of order 2 × 10³
+/// (the sharing layer's Gramians at 50 DGs).
+pub fn expm(m: &DMatrix<f64>) -> Option<DMatrix<f64>> {
+    dcmg_fmu::model::expm::expm_with(m, &solve)
 }
 
 /// `A⁻¹ B` for a real square A by LU with partial pivoting; `None` if A is singular or a
@@ -331,6 +339,31 @@ pub fn symmetric_eigenvalues(m: &DMatrix<f64>) -> Option<Vec<f64>> {
     to_faer(m).self_adjoint_eigenvalues(faer::Side::Lower).ok()
 }
 
+/// The positive semidefinite square root `U diag(√max(λ, 0)) Uᵀ` of the symmetric part of
+/// a real square matrix (faer's symmetric eigendecomposition); `None` if it fails or a
+/// result is not finite.
+pub fn psd_sqrt(m: &DMatrix<f64>) -> Option<DMatrix<f64>> {
+    let sym = (m + m.transpose()) * 0.5;
+    if !finite(&sym) {
+        return None;
+    }
+    let evd = to_faer(&sym).self_adjoint_eigen(faer::Side::Lower).ok()?;
+    let (u, s) = (evd.U(), evd.S());
+    let n = sym.nrows();
+    let scaled = Mat::<f64>::from_fn(n, n, |i, j| u[(i, j)] * s[j].max(0.0).sqrt());
+    let mut root = Mat::<f64>::zeros(n, n);
+    faer::linalg::matmul::matmul(
+        root.as_mut(),
+        faer::Accum::Replace,
+        scaled.as_ref(),
+        u.transpose(),
+        1.0,
+        faer::Par::Seq,
+    );
+    let root = to_nalgebra(&root);
+    finite(&root).then_some(root)
+}
+
 /// Whether the Cholesky factorisation of a real symmetric matrix (lower triangle) exists
 /// with positive pivots: a proof of positive definiteness up to rounding in the pivots.
 pub fn cholesky_succeeds(m: &DMatrix<f64>) -> bool {
@@ -479,6 +512,21 @@ mod tests {
                 .wrapping_add(1442695040888963407);
             ((s >> 11) as f64 / (1u64 << 53) as f64) - 0.5
         })
+    }
+
+    /// The root of a PSD matrix squares back to it; a negative direction is clipped to 0.
+    #[test]
+    fn psd_sqrt_squares_back_and_clips() {
+        let g = pseudo_random(9, 5, 8);
+        let w = &g * g.transpose(); // PSD of rank 5
+        let r = psd_sqrt(&w).unwrap();
+        assert!((&r * &r - &w).amax() < 1e-12 * w.amax());
+        assert!((&r - r.transpose()).amax() < 1e-14);
+        assert!(min_eig(&r) > -1e-12);
+        // an indefinite diagonal: diag(4, −1) → diag(2, 0)
+        let d = DMatrix::from_row_slice(2, 2, &[4.0, 0.0, 0.0, -1.0]);
+        let r = psd_sqrt(&d).unwrap();
+        assert!((r[(0, 0)] - 2.0).abs() < 1e-15 && r[(1, 1)].abs() < 1e-15);
     }
 
     #[test]

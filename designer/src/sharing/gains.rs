@@ -1,6 +1,6 @@
 //! The sharing layer's gains (k, k_p) for a given graph: the smallest that settle in time.
 //!
-//! Uses: [`super::family`] (the loop at a load point), the FMU crate's matrix exponential,
+//! Uses: [`super::family`] (the loop at a load point), `linalg` (the matrix exponential),
 //! `par`. Used by [`super::search`].
 //!
 //! # Settling time (the merit)
@@ -41,10 +41,10 @@
 //! pair). Pairs are evaluated on all cores (`par::map`).
 
 use super::family::{abscissa, check_loads, nominal_loads, Family, Loads};
+use crate::linalg::expm;
 use dcmg_fmu::design::Design;
 use dcmg_fmu::microgrid::Microgrid;
 use dcmg_fmu::model::equations::it_index;
-use dcmg_fmu::model::expm::expm;
 use nalgebra::{DMatrix, DVector};
 use std::collections::HashMap;
 

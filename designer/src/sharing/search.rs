@@ -292,7 +292,10 @@ pub fn sampled_screen(
 const SCREEN_BATCH: usize = 8;
 
 /// Pointwise proofs (Stein matrix, Cholesky) of the sampled exchange at delays 0 and
-/// `delay_s` (sampling period `delay_s`) at the load `g`.
+/// `delay_s` (sampling period `delay_s`) at the load `g`. The delay of one period is taken
+/// as the arrival at the sampling instant with one more sample in flight (q = 1, a₀ = 0:
+/// the same exchange as q = 0, a₀ = T, [`super::exchange`]), so both proofs share the flow
+/// over the period and need one matrix exponential between them.
 pub fn delay_points(
     d: &Design,
     net: &Network,
@@ -304,11 +307,9 @@ pub fn delay_points(
     let Some(f) = Flow::new(d, &net.adjacency(), g, k, k_p) else {
         return false;
     };
-    [(0usize, 0.0), (0usize, delay_s * (1.0 - 1e-12))]
+    [0usize, 1]
         .iter()
-        .all(|&(q, a0)| {
-            Lifted::new(&f, delay_s, q, a0).is_some_and(|l| prove_schur(&l.m22()).holds)
-        })
+        .all(|&q| Lifted::new(&f, delay_s, q, 0.0).is_some_and(|l| prove_schur(&l.m22())))
 }
 
 /// The load-step band check ([`band_check`]) at load g, period and delay `delay_s`.

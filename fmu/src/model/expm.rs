@@ -40,6 +40,16 @@ const THETA13: f64 = 5.371920351148152;
 /// `exp(m)`, or `None` if m is not square, not finite, or the Padé denominator is singular
 /// (which cannot happen for finite m after scaling; kept as an error, not a panic).
 pub fn expm(m: &DMatrix<f64>) -> Option<DMatrix<f64>> {
+    expm_with(m, &|q, p| q.clone().lu().solve(p))
+}
+
+/// A linear solver `solve(a, b) = a⁻¹ b` (`None`: a is singular).
+pub type Solver = dyn Fn(&DMatrix<f64>, &DMatrix<f64>) -> Option<DMatrix<f64>>;
+
+/// [`expm`] with the Padé denominator's system `q(M) r = p(M)` solved by `solve(q, p)`
+/// (`None`: singular): a caller with a blocked LU of its own (the designer, on matrices
+/// of order 10³) passes it; [`expm`] uses nalgebra's.
+pub fn expm_with(m: &DMatrix<f64>, solve: &Solver) -> Option<DMatrix<f64>> {
     let n = m.nrows();
     if m.ncols() != n || m.iter().any(|v| !v.is_finite()) {
         return None;
@@ -72,7 +82,7 @@ pub fn expm(m: &DMatrix<f64>) -> Option<DMatrix<f64>> {
         + &id * b[0];
     let p = &v + &u;
     let q = &v - &u;
-    let mut r = q.lu().solve(&p)?;
+    let mut r = solve(&q, &p)?;
     for _ in 0..s {
         r = &r * &r;
     }

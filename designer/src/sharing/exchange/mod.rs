@@ -2,7 +2,8 @@
 //! certificate of its delay margin.
 //!
 //! Uses: [`super::family`] (the design's gains), `linalg`, `certificate` (Riccati +
-//! Cholesky), the FMU crate's equations and matrix exponential. Used by [`super::search`].
+//! Cholesky), the FMU crate's equations and its matrix exponential (with faer's LU,
+//! `linalg::expm`). Used by [`super::search`].
 //!
 //! # The exchange (FMU-INTERFACE.md, `comm.period`, `comm.delay`)
 //!
@@ -58,7 +59,7 @@
 //! uniform z direction, T = [I 0; 0 Q] with Q the Helmert basis (A_r = TᵀAT is the
 //! Hurwitz matrix of `secondary_error_system`).
 //!
-//! **Stability at one delay** ([`StabilityProof`]): P ≻ 0 with `P − M₂₂ᵀ P M₂₂ ≻ 0`,
+//! **Stability at one delay** ([`prove_schur`]): P ≻ 0 with `P − M₂₂ᵀ P M₂₂ ≻ 0`,
 //! both proved by Cholesky in floating point (on M₂₂ balanced by an exact powers-of-two
 //! diagonal similarity). P is the Stein solution `Σ_m (M₂₂ᵀ)^m M₂₂^m` summed by doubling
 //! (Smith's iteration), a candidate only: the Cholesky factorisations are the proof.
@@ -121,19 +122,19 @@ mod proofs;
 mod response;
 
 pub use cover::{certify_delays, extend_cover, Cell, DelayCover};
-pub use proofs::{gramian, prove_discrete_gain, prove_schur, StabilityProof};
+pub use proofs::{gramian, prove_discrete_gain, prove_schur};
 pub use response::{band_check, Band, BAND_STEP};
 
 use super::family::gains;
+use crate::linalg::expm;
 use dcmg_fmu::design::Design;
 use dcmg_fmu::model::equations::{
     error_system_with_loads, helmert_basis, int_index, it_index, secondary_error_system,
 };
-use dcmg_fmu::model::expm::expm;
 use dcmg_fmu::model::SecondaryGains;
 use nalgebra::{DMatrix, DVector};
 use std::collections::HashMap;
-use std::sync::{Arc, Mutex};
+use std::sync::{Arc, Mutex, OnceLock};
 
 /// The flow of the full loop with the neighbours' values as an input (module
 /// documentation).
@@ -158,14 +159,21 @@ pub struct Flow {
 /// The flows and Gramians a [`Flow`] has computed, by the bits of their interval: a delay
 /// cover and a screen ask for the same few intervals (the arrival offsets of one period)
 /// at every delay, and each costs a matrix exponential of the loop's size. A clone starts
-/// empty.
+/// empty. Each value is computed once: the cells of a batch, proved side by side, ask for
+/// the same flows and Gramians at the same time, and the first asker computes while the
+/// others wait for its result.
 #[derive(Default)]
-#[allow(clippy::type_complexity)]
 struct Memo {
-    flows: Mutex<HashMap<u64, Arc<(DMatrix<f64>, DMatrix<f64>)>>>,
-    roots: Mutex<HashMap<(u64, u64), Arc<DMatrix<f64>>>>,
-    gramians: Mutex<HashMap<u64, Arc<DMatrix<f64>>>>,
+    flows: Slots<u64, Blocks>,
+    roots: Slots<(u64, u64), DMatrix<f64>>,
+    gramians: Slots<u64, DMatrix<f64>>,
 }
+
+/// One memoised value: computed once (`None`: its computation failed).
+type Slot<V> = Arc<OnceLock<Option<Arc<V>>>>;
+
+/// The memoised values of one kind, by key.
+type Slots<K, V> = Mutex<HashMap<K, Slot<V>>>;
 
 impl Clone for Memo {
     fn clone(&self) -> Self {
@@ -184,23 +192,34 @@ impl std::fmt::Debug for Memo {
 /// one entry is about 1.3 MB).
 const MEMO_CAP: usize = 32;
 
-/// The value of `key` in `map`, computed by `make` (outside the lock) when missing, and
-/// kept while the map holds fewer than [`MEMO_CAP`] entries.
+/// The value of `key` in `map`, computed by `make` (outside the map's lock, once: a second
+/// asker waits for the first) when missing, and kept while the map holds fewer than
+/// [`MEMO_CAP`] entries.
 fn memoised<K: std::hash::Hash + Eq, V>(
-    map: &Mutex<HashMap<K, Arc<V>>>,
+    map: &Slots<K, V>,
     key: K,
     make: impl FnOnce() -> Option<V>,
 ) -> Option<Arc<V>> {
-    if let Some(v) = map.lock().ok()?.get(&key) {
-        return Some(v.clone());
-    }
-    let v = Arc::new(make()?);
-    let mut kept = map.lock().ok()?;
-    if kept.len() < MEMO_CAP {
-        kept.insert(key, v.clone());
-    }
-    Some(v)
+    let slot = {
+        let mut kept = map.lock().ok()?;
+        match kept.get(&key) {
+            Some(slot) => slot.clone(),
+            None => {
+                let slot = Slot::default();
+                if kept.len() < MEMO_CAP {
+                    kept.insert(key, slot.clone());
+                }
+                slot
+            }
+        }
+    };
+    slot.get_or_init(|| make().map(Arc::new)).clone()
 }
+
+/// Gramian levels kept from one doubling chain ([`proofs::gramian_levels`]): a cover's
+/// cells start at half a period and are halved down to 1/1024 of it (`cover::UNITS`), so
+/// ten widths T/2 … T/1024 are all a cover can ask for.
+const GRAMIAN_LEVELS: usize = 10;
 
 impl Flow {
     /// The flow at incremental conductances `g` (S) with the graph `a` (symmetric weights,
@@ -298,6 +317,10 @@ pub type Blocks = (DMatrix<f64>, DMatrix<f64>);
 pub(crate) fn flow_blocks(f: &Flow, t: f64) -> Option<Arc<Blocks>> {
     memoised(&f.memo.flows, t.to_bits(), || {
         let (nx, n) = (f.nx(), f.n);
+        if t == 0.0 {
+            // e^0 = I: what the exponential returns for the zero matrix, without its products
+            return Some((DMatrix::identity(nx, nx), DMatrix::zeros(nx, n)));
+        }
         let mut big = DMatrix::zeros(nx + n, nx + n);
         big.view_mut((0, 0), (nx, nx)).copy_from(&(&f.A * t));
         big.view_mut((0, nx), (nx, n)).copy_from(&(&f.B * t));
@@ -314,46 +337,74 @@ fn split_blocks(e: &DMatrix<f64>, nx: usize, n: usize) -> Blocks {
 }
 
 /// The flow blocks at the offsets `j T / m`, j = 0 … m, of one period (the screens' grid of
-/// arrival offsets): one matrix exponential of the augmented generator
-/// `G = [[A_h, B_h], [0, 0]]` over h = T/m, and its powers, since `e^{G j h} = (e^{G h})^j`
-/// and `e^{G t} = [[e^{A_h t}, Γ(t) B_h], [0, I]]` (ŷ is constant during the flow). The
-/// powers agree with separate exponentials to rounding (a screen's use; the proofs take
-/// [`flow_blocks`]).
+/// arrival offsets), from one matrix exponential of the augmented generator
+/// `G = [[A_h, B_h], [0, 0]]` over h = T/m: `e^{G h} = [[Φ(h), Γ(h) B_h], [0, I]]` (ŷ is
+/// constant during the flow). The lifted map at offset a needs only Φ(T), Γ(T − a) B_h and
+/// `Φ(T − a) Γ(a) B_h = Γ(T) B_h − Γ(T − a) B_h` (since Γ(T) = Γ(T − a) + Φ(T − a) Γ(a)), so
+/// the grid keeps the thin blocks `Γ(j h) B_h`, by `Γ((j + 1) h) B_h = Γ(h) B_h + Φ(h) Γ(j h)
+/// B_h`, and `Φ(T) = Φ(h)^m` by repeated squaring: a few products of order 3N + L + N where
+/// the powers of `e^{G h}` took m. It agrees with separate exponentials to rounding (a
+/// screen's use; the proofs take [`flow_blocks`]).
 pub struct OffsetGrid {
     /// Period T (s) and points per period m.
     pub period: f64,
     pub m: usize,
-    blocks: Vec<Blocks>,
+    /// Φ(T).
+    whole: DMatrix<f64>,
+    /// Γ(j h) B_h, j = 0 … m.
+    inputs: Vec<DMatrix<f64>>,
 }
 
 impl OffsetGrid {
     /// The grid of `m` offsets per `period` for the flow `f` (`None` when the exponential
-    /// fails).
+    /// fails or a block is not finite).
     pub fn new(f: &Flow, period: f64, m: usize) -> Option<OffsetGrid> {
         let (nx, n) = (f.nx(), f.n);
         let h = period / m as f64;
         let mut big = DMatrix::zeros(nx + n, nx + n);
         big.view_mut((0, 0), (nx, nx)).copy_from(&(&f.A * h));
         big.view_mut((0, nx), (nx, n)).copy_from(&(&f.B * h));
-        let step = expm(&big)?;
-        let mut power = DMatrix::<f64>::identity(nx + n, nx + n);
-        let mut blocks = Vec::with_capacity(m + 1);
-        blocks.push(split_blocks(&power, nx, n));
-        for _ in 0..m {
-            power = &step * &power;
-            if !power.iter().all(|x| x.is_finite()) {
+        let (phi, gamma) = split_blocks(&expm(&big)?, nx, n);
+        let mut inputs = Vec::with_capacity(m + 1);
+        inputs.push(DMatrix::zeros(nx, n));
+        for j in 0..m {
+            let next = &gamma + &phi * &inputs[j];
+            if !next.iter().all(|x| x.is_finite()) {
                 return None;
             }
-            blocks.push(split_blocks(&power, nx, n));
+            inputs.push(next);
         }
-        Some(OffsetGrid { period, m, blocks })
+        // Φ(h)^m: square Φ(h)^(2^i) and multiply in the set bits of m
+        let mut whole: Option<DMatrix<f64>> = None;
+        let mut square = phi;
+        let mut bits = m;
+        while bits > 0 {
+            if bits & 1 == 1 {
+                whole = Some(match whole {
+                    None => square.clone(),
+                    Some(w) => &w * &square,
+                });
+            }
+            bits >>= 1;
+            if bits > 0 {
+                square = &square * &square;
+            }
+        }
+        let whole = whole.unwrap_or_else(|| DMatrix::identity(nx, nx));
+        whole.iter().all(|x| x.is_finite()).then_some(OffsetGrid {
+            period,
+            m,
+            whole,
+            inputs,
+        })
     }
 
     /// The lifted model with q + 1 samples in flight and arrival offset `j T / m`.
     pub fn lifted(&self, f: &Flow, q: usize, j: usize) -> Lifted {
         let a0 = j as f64 * self.period / self.m as f64;
-        let b = &self.blocks;
-        Lifted::from_blocks(f, q, a0, &b[self.m], &b[j], &b[self.m - j])
+        let rest = &self.inputs[self.m - j];
+        let late = &self.inputs[self.m] - rest;
+        Lifted::from_parts(f, q, a0, &self.whole, &late, rest)
     }
 }
 
@@ -361,12 +412,32 @@ impl OffsetGrid {
 /// cell's input, [`cover`]), memoised by (s, ε).
 pub(crate) fn gramian_root(f: &Flow, start: f64, width: f64) -> Option<Arc<DMatrix<f64>>> {
     memoised(&f.memo.roots, (start.to_bits(), width.to_bits()), || {
-        let w0 = memoised(&f.memo.gramians, width.to_bits(), || {
-            gramian(&f.A, &f.B, width)
-        })?;
+        let w0 = pulse_gramian(f, width)?;
         let phi = &flow_blocks(f, start)?.0;
         let w = phi * &*w0 * phi.transpose();
-        Some(proofs::psd_sqrt(&w))
+        crate::linalg::psd_sqrt(&w)
+    })
+}
+
+/// `W(ε)` of the flow's pulse input B_h, memoised by ε; computing it also keeps the
+/// Gramians of ε/2, ε/4, … that its doubling chain passes through ([`GRAMIAN_LEVELS`]),
+/// the widths of the halved cells.
+fn pulse_gramian(f: &Flow, width: f64) -> Option<Arc<DMatrix<f64>>> {
+    memoised(&f.memo.gramians, width.to_bits(), || {
+        let mut levels = proofs::gramian_levels(&f.A, &f.B, width, GRAMIAN_LEVELS).into_iter();
+        let top = levels.next().flatten();
+        if let Ok(mut kept) = f.memo.gramians.lock() {
+            let mut w = width;
+            for level in levels {
+                w *= 0.5; // exact: the chain's level k is the width ε/2^k bit for bit
+                if kept.len() >= MEMO_CAP {
+                    break;
+                }
+                kept.entry(w.to_bits())
+                    .or_insert_with(|| Arc::new(OnceLock::from(level.map(Arc::new))));
+            }
+        }
+        top
     })
 }
 
@@ -400,7 +471,7 @@ impl Lifted {
     }
 
     /// M(a₀) from the flow blocks over the period (`whole`), over a₀ (`first`) and over
-    /// T − a₀ (`rest`), each `[e^{A_h t}, Γ(t) B_h]` ([`flow_blocks`], [`OffsetGrid`]).
+    /// T − a₀ (`rest`), each `[e^{A_h t}, Γ(t) B_h]` ([`flow_blocks`]).
     pub fn from_blocks(
         f: &Flow,
         q: usize,
@@ -409,15 +480,28 @@ impl Lifted {
         first: &Blocks,
         rest: &Blocks,
     ) -> Lifted {
+        Self::from_parts(f, q, a0, &whole.0, &(&rest.0 * &first.1), &rest.1)
+    }
+
+    /// M(a₀) from Φ(T) (`phi`), `Φ(T − a₀) Γ(a₀) B_h` (`late`: the held value's effect
+    /// until the arrival, carried to the period's end) and `Γ(T − a₀) B_h` (`rest`: the
+    /// arriving value's).
+    fn from_parts(
+        f: &Flow,
+        q: usize,
+        a0: f64,
+        phi: &DMatrix<f64>,
+        late: &DMatrix<f64>,
+        rest: &DMatrix<f64>,
+    ) -> Lifted {
         let (nx, n) = (f.nx(), f.n);
         let dim = Self::dim(f, q);
         let yh = nx; // ŷ block
         let qi = |i: usize| nx + n + i * n; // queue slot i
         let mut m = DMatrix::zeros(dim, dim);
-        m.view_mut((0, 0), (nx, nx)).copy_from(&whole.0);
-        m.view_mut((0, yh), (nx, n))
-            .copy_from(&(&rest.0 * &first.1));
-        m.view_mut((0, qi(q)), (nx, n)).copy_from(&rest.1);
+        m.view_mut((0, 0), (nx, nx)).copy_from(phi);
+        m.view_mut((0, yh), (nx, n)).copy_from(late);
+        m.view_mut((0, qi(q)), (nx, n)).copy_from(rest);
         m.view_mut((yh, qi(q)), (n, n)).fill_with_identity();
         let x_rows = m.rows(0, nx).into_owned();
         m.view_mut((qi(0), 0), (n, dim)).copy_from(&(&f.S * x_rows));

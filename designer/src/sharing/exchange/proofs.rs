@@ -1,30 +1,17 @@
 //! The proofs the delay certificate is made of: a matrix is Schur (Stein matrix) and a
 //! discrete system's H∞ norm is below a level (bilinear map, bounded-real Riccati with
 //! feedthrough), each ending in Cholesky factorisations; and the finite-horizon Gramian of
-//! the late-arrival pulse. The maths is in the parent module's documentation.
+//! the late-arrival pulse (and the Gramians of the shorter pulses its doubling chain
+//! passes through). The maths is in the parent module's documentation.
 
 use crate::certificate::{self, BoundedReal};
-use crate::linalg::{balancing, is_positive_definite, min_eig};
-use dcmg_fmu::model::expm::expm;
+use crate::linalg::expm;
+use crate::linalg::{balancing, is_positive_definite};
 use nalgebra::DMatrix;
 
-/// The proof that ρ(M₂₂) < 1 at one delay (module documentation).
-#[derive(Debug, Clone, Copy, PartialEq)]
-pub struct StabilityProof {
-    /// λmin of the (balanced) P.
-    pub p_min_eig: f64,
-    /// λmin of P − M₂₂ᵀ P M₂₂ (balanced).
-    pub lmi_min_eig: f64,
-    pub holds: bool,
-}
-
-/// Prove ρ(m) < 1 by a Stein matrix and Cholesky (module documentation).
-pub fn prove_schur(m: &DMatrix<f64>) -> StabilityProof {
-    let fail = StabilityProof {
-        p_min_eig: f64::NAN,
-        lmi_min_eig: f64::NAN,
-        holds: false,
-    };
+/// Prove ρ(m) < 1 by a Stein matrix and Cholesky (module documentation): true when P ≻ 0
+/// and `P − mᵀ P m ≻ 0` (m balanced) both factorise.
+pub fn prove_schur(m: &DMatrix<f64>) -> bool {
     let n = m.nrows();
     let d = balancing(m);
     let mb = DMatrix::from_fn(n, n, |i, j| m[(i, j)] * d[j] / d[i]);
@@ -36,7 +23,7 @@ pub fn prove_schur(m: &DMatrix<f64>) -> StabilityProof {
         let size = add.amax();
         p += &add;
         if !p.iter().all(|x| x.is_finite()) {
-            return fail;
+            return false;
         }
         if size <= 1e-15 * p.amax() {
             break;
@@ -45,12 +32,7 @@ pub fn prove_schur(m: &DMatrix<f64>) -> StabilityProof {
     }
     let p = (&p + p.transpose()) * 0.5;
     let gap = &p - mb.transpose() * &p * &mb;
-    let gap = (&gap + gap.transpose()) * 0.5;
-    StabilityProof {
-        p_min_eig: min_eig(&p),
-        lmi_min_eig: min_eig(&gap),
-        holds: is_positive_definite(&p) && is_positive_definite(&gap),
-    }
+    is_positive_definite(&p) && is_positive_definite(&gap)
 }
 
 /// Prove `‖C (zI − M)⁻¹ B‖_∞ < γ` through the bilinear map and the bounded-real
@@ -65,7 +47,7 @@ pub fn prove_discrete_gain(
 ) -> Option<BoundedReal> {
     let n = M.nrows();
     let id = DMatrix::<f64>::identity(n, n);
-    let k = (&id + M).try_inverse()?;
+    let k = crate::linalg::inverse_and_log_det(&(&id + M))?.0;
     let ac = &k * (M - &id);
     let s2 = std::f64::consts::SQRT_2;
     let bc = &k * B * s2;
@@ -88,36 +70,66 @@ pub fn prove_discrete_gain(
 /// in time, so stiff stable modes cannot overflow): `W(2t) = W(t) + e^{At} W(t) e^{Aᵀt}`.
 #[allow(non_snake_case)]
 pub fn gramian(A: &DMatrix<f64>, B: &DMatrix<f64>, t: f64) -> Option<DMatrix<f64>> {
+    gramian_levels(A, B, t, 1).into_iter().next().flatten()
+}
+
+/// `[W(t), W(t/2), …]`: the first `levels` Gramians `W(t/2^k)` that the doubling chain of
+/// [`gramian`]`(A, B, t)` passes through on its way to W(t) (fewer when the chain is
+/// shorter; `None` where not finite, none at all when the exponential fails). Each is bit
+/// for bit what `gramian(A, B, t/2^k)` returns: halving t halves the chain's first interval
+/// h exactly (the same h is reached after one halving less) and drops the chain's last
+/// doubling. A delay cover's cells have widths T/2, T/4, … of one
+/// period, so one chain gives every width's Gramian (at 50 DGs one chain costs ~10 s).
+#[allow(non_snake_case)]
+pub fn gramian_levels(
+    A: &DMatrix<f64>,
+    B: &DMatrix<f64>,
+    t: f64,
+    levels: usize,
+) -> Vec<Option<DMatrix<f64>>> {
+    const MAX_STEPS: u32 = 60;
     let n = A.nrows();
     let norm = A.amax() * n as f64;
     let mut steps = 0u32;
     let mut h = t;
-    while h * norm > 0.05 && steps < 60 {
+    while h * norm > 0.05 && steps < MAX_STEPS {
         h *= 0.5;
         steps += 1;
     }
+    // at the cap, a shorter interval's chain would halve further: only W(t) is its own
+    let levels = if steps == MAX_STEPS {
+        1
+    } else {
+        levels.min(steps as usize + 1)
+    };
     // on [0, h]: Van Loan's block exponential, well conditioned for ‖A‖h small
     let mut big = DMatrix::zeros(2 * n, 2 * n);
     big.view_mut((0, 0), (n, n)).copy_from(&(-A * h));
     big.view_mut((0, n), (n, n))
         .copy_from(&(B * B.transpose() * h));
     big.view_mut((n, n), (n, n)).copy_from(&(A.transpose() * h));
-    let e = expm(&big)?;
+    let Some(e) = expm(&big) else {
+        return Vec::new();
+    };
     let f22 = e.view((n, n), (n, n)).into_owned();
     let f12 = e.view((0, n), (n, n)).into_owned();
     let mut w = f22.transpose() * f12;
     let mut phi = f22.transpose();
-    for _ in 0..steps {
-        w = &w + &phi * &w * phi.transpose();
-        phi = &phi * &phi;
+    // W(h 2^j) after j doublings; level k is j = steps − k
+    let symmetric = |w: &DMatrix<f64>| {
+        let w = (w + w.transpose()) * 0.5;
+        w.iter().all(|x| x.is_finite()).then_some(w)
+    };
+    let mut out = Vec::with_capacity(levels);
+    for j in 0..=steps {
+        if (steps - j) < levels as u32 {
+            out.push(symmetric(&w));
+        }
+        if j < steps {
+            w = &w + &phi * &w * phi.transpose();
+            phi = &phi * &phi;
+        }
     }
-    let w = (&w + w.transpose()) * 0.5;
-    w.iter().all(|x| x.is_finite()).then_some(w)
-}
-
-/// A symmetric positive semidefinite square root (eigenvalues below 0 clipped).
-pub(crate) fn psd_sqrt(w: &DMatrix<f64>) -> DMatrix<f64> {
-    let e = w.clone().symmetric_eigen();
-    let s = e.eigenvalues.map(|x| x.max(0.0).sqrt());
-    &e.eigenvectors * DMatrix::from_diagonal(&s) * e.eigenvectors.transpose()
+    out.reverse();
+    out
 }

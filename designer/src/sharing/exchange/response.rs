@@ -81,7 +81,7 @@ pub fn band_check(
         big.view_mut((0, 0), (nx, nx)).copy_from(&(&f.A * t));
         big.view_mut((0, nx), (nx, n)).copy_from(&(&f.B * t));
         big.view_mut((0, nx + n), (nx, n)).copy_from(&(&f.E * t));
-        let e = dcmg_fmu::model::expm::expm(&big)?;
+        let e = crate::linalg::expm(&big)?;
         Some((
             e.view((0, 0), (nx, nx)).into_owned(),
             e.view((0, nx), (nx, n)).into_owned(),

@@ -91,8 +91,8 @@ fn discrete_proofs_bracket_computed_values() {
         .fold(0.0, f64::max);
     let stable = &raw * (0.9 / rho);
     let unstable = &raw * (1.05 / rho);
-    assert!(prove_schur(&stable).holds);
-    assert!(!prove_schur(&unstable).holds);
+    assert!(prove_schur(&stable));
+    assert!(!prove_schur(&unstable));
     let b = DMatrix::from_fn(n, 2, |_, _| rng.unit() - 0.5);
     let c = DMatrix::from_fn(3, n, |_, _| rng.unit() - 0.5);
     let mut peak = 0.0f64;
@@ -130,6 +130,30 @@ fn gramian_matches_quadrature() {
         want += &e * e.transpose() * h;
     }
     assert!((&w - &want).amax() < 1e-6 * want.amax(), "{w} vs {want}");
+}
+
+/// One doubling chain gives the Gramians of the halved widths, bit for bit what the chain
+/// of each width computes (the delay cover's memo relies on it), and none of a width the
+/// chain does not pass through.
+#[test]
+fn a_gramian_chain_holds_the_halved_widths_exactly() {
+    let a = DMatrix::from_row_slice(3, 3, &[-3.0, 1.0, 0.5, 0.0, -400.0, 20.0, 7.0, -2.0, -90.0]);
+    let b = DMatrix::from_row_slice(3, 2, &[1.0, 0.0, 2.0, -1.0, 0.3, 4.0]);
+    let t = 0.01;
+    let levels = super::proofs::gramian_levels(&a, &b, t, 6);
+    assert_eq!(levels.len(), 6);
+    for (k, level) in levels.iter().enumerate() {
+        let alone = gramian(&a, &b, t / 2f64.powi(k as i32)).unwrap();
+        assert_eq!(level.as_ref().unwrap(), &alone, "level {k}");
+    }
+    // a chain of a few steps has no more levels than steps + 1
+    let short = super::proofs::gramian_levels(&a, &b, 1e-5, 30);
+    assert!(short.len() < 30 && !short.is_empty());
+    let last = 1e-5 * 0.5f64.powi(short.len() as i32 - 1);
+    assert_eq!(
+        short.last().unwrap().as_ref().unwrap(),
+        &gramian(&a, &b, last).unwrap()
+    );
 }
 
 /// The screens' offset grid (powers of one exponential) gives the lifted map of separate
