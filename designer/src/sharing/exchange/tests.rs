@@ -156,6 +156,27 @@ fn a_gramian_chain_holds_the_halved_widths_exactly() {
     );
 }
 
+/// A delay of one period is the same exchange whether the value arrives just before the
+/// next sample (q = 0, a₀ → T) or at it with one more sample in flight (q = 1, a₀ = 0): the
+/// lost links' delay proofs take the second, the cover's cells end on the first. The two
+/// lifted maps have the same nonzero spectrum (the larger one adds zeros), so the same
+/// spectral radius, at several gains.
+#[test]
+fn one_period_of_delay_is_one_exchange_in_both_layouts() {
+    let d = local_design();
+    let a = physical(&d);
+    let g = d.microgrid.load_conductance();
+    let period = 0.01;
+    for (k, k_p) in [(2.0, 0.3), (10.0, 1.0), (40.0, 3.0)] {
+        let f = Flow::new(&d, &a, &g, k, k_p).unwrap();
+        let late = Lifted::new(&f, period, 0, period * (1.0 - 1e-12))
+            .unwrap()
+            .radius();
+        let queued = Lifted::new(&f, period, 1, 0.0).unwrap().radius();
+        assert!((late - queued).abs() <= 1e-9, "k = {k}: {late} vs {queued}");
+    }
+}
+
 /// The screens' offset grid (powers of one exponential) gives the lifted map of separate
 /// exponentials at every offset of the period, to rounding.
 #[test]
