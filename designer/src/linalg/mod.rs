@@ -170,7 +170,7 @@ pub fn inverse_and_log_det(a: &DMatrix<f64>) -> Option<(DMatrix<f64>, f64)> {
 /// LU and triangular solves took a third of the time of an exponential of order 2 × 10³
 /// (the sharing layer's Gramians at 50 DGs).
 pub fn expm(m: &DMatrix<f64>) -> Option<DMatrix<f64>> {
-    dcmg_fmu::model::expm::expm_with(m, &solve)
+    dcmg_fmu::model::expm::expm_with(m, &|q, p| solve(&q, p))
 }
 
 /// `A⁻¹ B` for a real square A by LU with partial pivoting; `None` if A is singular or a

@@ -40,11 +40,12 @@ const THETA13: f64 = 5.371920351148152;
 /// `exp(m)`, or `None` if m is not square, not finite, or the Padé denominator is singular
 /// (which cannot happen for finite m after scaling; kept as an error, not a panic).
 pub fn expm(m: &DMatrix<f64>) -> Option<DMatrix<f64>> {
-    expm_with(m, &|q, p| q.clone().lu().solve(p))
+    expm_with(m, &|q, p| q.lu().solve(p))
 }
 
-/// A linear solver `solve(a, b) = a⁻¹ b` (`None`: a is singular).
-pub type Solver = dyn Fn(&DMatrix<f64>, &DMatrix<f64>) -> Option<DMatrix<f64>>;
+/// A linear solver `solve(a, b) = a⁻¹ b` (`None`: a is singular); a is handed over, so a
+/// solver that factorises in place needs no copy.
+pub type Solver = dyn Fn(DMatrix<f64>, &DMatrix<f64>) -> Option<DMatrix<f64>>;
 
 /// [`expm`] with the Padé denominator's system `q(M) r = p(M)` solved by `solve(q, p)`
 /// (`None`: singular): a caller with a blocked LU of its own (the designer, on matrices
@@ -82,7 +83,7 @@ pub fn expm_with(m: &DMatrix<f64>, solve: &Solver) -> Option<DMatrix<f64>> {
         + &id * b[0];
     let p = &v + &u;
     let q = &v - &u;
-    let mut r = solve(&q, &p)?;
+    let mut r = solve(q, &p)?;
     for _ in 0..s {
         r = &r * &r;
     }

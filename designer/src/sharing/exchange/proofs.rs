@@ -78,8 +78,8 @@ pub fn gramian(A: &DMatrix<f64>, B: &DMatrix<f64>, t: f64) -> Option<DMatrix<f64
 /// shorter; `None` where not finite, none at all when the exponential fails). Each is bit
 /// for bit what `gramian(A, B, t/2^k)` returns: halving t halves the chain's first interval
 /// h exactly (the same h is reached after one halving less) and drops the chain's last
-/// doubling. A delay cover's cells have widths T/2, T/4, … of one
-/// period, so one chain gives every width's Gramian (at 50 DGs one chain costs ~10 s).
+/// doubling. A delay cover's cells have widths T/2, T/4, … of one period, so one chain
+/// gives every width's Gramian (at 50 DGs one chain costs ~10 s).
 #[allow(non_snake_case)]
 pub fn gramian_levels(
     A: &DMatrix<f64>,
