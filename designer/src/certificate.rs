@@ -275,8 +275,7 @@ const EPSILONS: [f64; 4] = [1e-4, 1e-6, 1e-8, 1e-10];
 /// `Y = A⁻¹ R A⁻ᵀ` (the input Gram of `(sI − A)⁻¹ R^{1/2}` at ω = 0); `None` if A is
 /// singular.
 fn dc_input_gram(a: &DMatrix<f64>, r: &DMatrix<f64>) -> Option<DMatrix<f64>> {
-    let x = linalg::solve(a, r)?;
-    let y = linalg::solve(a, &x.transpose())?;
+    let y = linalg::inverse_congruence(a, r)?;
     Some((&y + y.transpose()) * 0.5)
 }
 
@@ -388,17 +387,28 @@ pub fn bounded_real_probed(
         .filter(|&&w| w > 0.0)
         .filter_map(|&w| ComplexLu::new(freq::jw_minus(a, w)))
         .collect();
-    let fits = |eps_rel: f64| {
-        let shifted = q + DMatrix::identity(n, n) * (eps_rel * qscale);
-        let at_dc = y
-            .as_ref()
-            .is_none_or(|y| dc_level(y, &shifted).is_none_or(|l| l < 1.0));
-        at_dc
-            && resolvents
-                .iter()
-                .all(|lu| level_lower_bound(lu, r, &shifted).is_none_or(|l| l < 1.0))
+    let shifted = |eps_rel: f64| q + DMatrix::identity(n, n) * (eps_rel * qscale);
+    let at_dc = |eps_rel: f64| {
+        y.as_ref()
+            .is_none_or(|y| dc_level(y, &shifted(eps_rel)).is_none_or(|l| l < 1.0))
     };
-    let mut tried: Vec<f64> = EPSILONS.iter().copied().filter(|&e| fits(e)).collect();
+    let at_probes = |eps_rel: f64| {
+        let shifted = shifted(eps_rel);
+        resolvents
+            .iter()
+            .all(|lu| level_lower_bound(lu, r, &shifted).is_none_or(|l| l < 1.0))
+    };
+    // the level at ω = 0 grows with ε: once an ε fits there, every smaller one does
+    // (EPSILONS descend), and its eigenvalue problem need not be solved again
+    let mut fits_at_dc = false;
+    let mut tried: Vec<f64> = EPSILONS
+        .iter()
+        .copied()
+        .filter(|&e| {
+            fits_at_dc = fits_at_dc || at_dc(e);
+            fits_at_dc && at_probes(e)
+        })
+        .collect();
     if tried.is_empty() {
         tried.push(EPSILONS[EPSILONS.len() - 1]);
     }
@@ -557,6 +567,13 @@ mod tests {
         let (a, e, c) = second_order(0.9);
         let h = hinf_norm(&a, &e, &c, 1e-9).unwrap();
         assert!((h.lower - 1.0).abs() < 1e-8);
+    }
+
+    /// `bounded_real` stops testing ε at ω = 0 once one fits, which is right only if
+    /// they are tried from the largest down.
+    #[test]
+    fn the_perturbations_descend() {
+        assert!(EPSILONS.windows(2).all(|w| w[0] > w[1]));
     }
 
     #[test]

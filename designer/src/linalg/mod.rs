@@ -34,10 +34,12 @@ use faer::Mat;
 use nalgebra::{Complex, DMatrix, DVector};
 
 mod riccati;
+mod symmetric;
 pub use riccati::{
     hamiltonian, has_imaginary_axis_eigenvalue, lyapunov, on_imaginary_axis, riccati, try_riccati,
     SignFailure,
 };
+pub use symmetric::symmetric_inverse_and_log_det;
 
 type C64 = Complex<f64>;
 
@@ -171,6 +173,22 @@ pub fn inverse_and_log_det(a: &DMatrix<f64>) -> Option<(DMatrix<f64>, f64)> {
 /// (the sharing layer's Gramians at 50 DGs).
 pub fn expm(m: &DMatrix<f64>) -> Option<DMatrix<f64>> {
     dcmg_fmu::model::expm::expm_with(m, &|q, p| solve(&q, p))
+}
+
+/// `A⁻¹ R A⁻ᵀ` for a real square A (one LU with partial pivoting, two solves); `None` if A
+/// is singular or a result is not finite.
+pub fn inverse_congruence(a: &DMatrix<f64>, r: &DMatrix<f64>) -> Option<DMatrix<f64>> {
+    if !(finite(a) && finite(r)) {
+        return None;
+    }
+    let lu = to_faer(a).partial_piv_lu();
+    let u = lu.U();
+    if (0..u.nrows()).any(|k| u[(k, k)] == 0.0) {
+        return None;
+    }
+    let x = lu.solve(to_faer(r));
+    let y = to_nalgebra(&lu.solve(x.transpose()));
+    finite(&y).then_some(y)
 }
 
 /// `A⁻¹ B` for a real square A by LU with partial pivoting; `None` if A is singular or a
@@ -512,6 +530,18 @@ mod tests {
                 .wrapping_add(1442695040888963407);
             ((s >> 11) as f64 / (1u64 << 53) as f64) - 0.5
         })
+    }
+
+    #[test]
+    fn inverse_congruence_is_the_explicit_product() {
+        let a = pseudo_random(11, 11, 4) + DMatrix::<f64>::identity(11, 11) * 3.0;
+        let g = pseudo_random(11, 11, 6);
+        let r = &g * g.transpose();
+        let inv = a.clone().try_inverse().unwrap();
+        let expected = &inv * &r * inv.transpose();
+        let y = inverse_congruence(&a, &r).unwrap();
+        assert!((&y - &expected).amax() <= 1e-12 * expected.amax());
+        assert!(inverse_congruence(&DMatrix::zeros(3, 3), &DMatrix::identity(3, 3)).is_none());
     }
 
     /// The root of a PSD matrix squares back to it; a negative direction is clipped to 0.

@@ -2,9 +2,11 @@
 //!
 //! [`riccati`]: the stabilising solution of `AᵀP + PA + P R P + Q = 0` from the matrix
 //! sign of the [`hamiltonian`] `H = [A R; −Q −Aᵀ]`: Newton's iteration
-//! `Z ← (c Z + (c Z)⁻¹)/2` with determinant scaling `c = |det Z|^(−1/n)` (first ten
-//! steps) gives `S = sign(H)`, and `(S + I)[I; P] = 0`, i.e.
+//! `Z ← (c Z + (c Z)⁻¹)/2` with determinant scaling `c = |det Z|^(−1/2n)` (first ten
+//! steps, 2n the order of H) gives `S = sign(H)`, and `(S + I)[I; P] = 0`, i.e.
 //! `[S₁₂; S₂₂ + I] P = −[S₁₁ + I; S₂₁]`, is solved by Householder-QR least squares.
+//! The iteration runs on the symmetric `W = J Z`, `J = [0 I; −I 0]` ([`hamiltonian_sign`]),
+//! whose symmetric inverses cost about two thirds of an LU inverse of Z.
 //! No sign exists when H has an eigenvalue on the imaginary axis (an infeasible equation):
 //! [`try_riccati`] says so ([`SignFailure::ImaginaryAxis`]) after [`SIGN_AXIS_CHECK`] steps
 //! without convergence instead of iterating on. With R = 0 it is the Lyapunov equation
@@ -13,7 +15,9 @@
 //! Every result is a candidate only: the callers (`certificate`) prove their inequalities
 //! with it by Cholesky.
 
-use super::{finite, inverse_and_log_det, least_squares, try_eigenvalues};
+use super::{
+    finite, inverse_and_log_det, least_squares, symmetric_inverse_and_log_det, try_eigenvalues,
+};
 use nalgebra::{Complex, DMatrix};
 
 /// The Hamiltonian matrix `[A R; −Q −Aᵀ]` (A, R, Q square of the same order).
@@ -67,46 +71,77 @@ pub enum SignFailure {
     NotConverged,
 }
 
-/// Matrix sign function by the scaled Newton iteration.
-fn matrix_sign(h: &DMatrix<f64>) -> Result<DMatrix<f64>, SignFailure> {
+/// The sign of the Hamiltonian `H = [A R; −Q −Aᵀ]` by the scaled Newton iteration, carried
+/// out on the symmetric `W = J Z` (`J = [0 I; −I 0]`, module documentation): returns
+/// `W∞ = J sign(H)`.
+///
+/// Every Newton iterate of a Hamiltonian is Hamiltonian (Z⁻¹ is), so `W_k = J Z_k` is
+/// symmetric, and with `Z⁻¹ = W⁻¹ J` the step `Z ← (c Z + (c Z)⁻¹)/2` is
+/// `W ← (c W + c⁻¹ J W⁻¹ J)/2`, where `J X J = [−X₂₂ X₂₁; X₁₂ −X₁₁]` for
+/// `X = [X₁₁ X₁₂; X₂₁ X₂₂]`; `|det Z| = |det W|`. The symmetric inverse
+/// ([`super::symmetric_inverse_and_log_det`]) costs about two thirds of an LU inverse (Byers,
+/// "Solving the algebraic Riccati equation with the matrix sign function", Linear Algebra
+/// Appl. 85, 1987). In exact arithmetic the iterates are those of the unstructured
+/// iteration; `W₀ = J H = [−Q −Aᵀ; −A −R]`.
+fn hamiltonian_sign(
+    a: &DMatrix<f64>,
+    r: &DMatrix<f64>,
+    q: &DMatrix<f64>,
+) -> Result<DMatrix<f64>, SignFailure> {
     // The result only seeds a candidate P that is then checked by Cholesky, so an
     // iterate that stagnates at a small step is accepted too.
-    let n = h.nrows();
-    // a step that breaks down (singular or not finite) says why by h's eigenvalues: an
+    let n = a.nrows();
+    let m = 2 * n;
+    // a step that breaks down (singular or not finite) says why by H's eigenvalues: an
     // imaginary one is mapped onto 0 by some Newton step, where the inverse fails
+    let axis = || has_imaginary_axis_eigenvalue(&hamiltonian(a, r, q));
     let broke_down = || {
-        if has_imaginary_axis_eigenvalue(h) {
+        if axis() {
             SignFailure::ImaginaryAxis
         } else {
             SignFailure::NotConverged
         }
     };
-    let mut z = h.clone();
+    let mut w = DMatrix::zeros(m, m);
+    w.view_mut((0, 0), (n, n)).copy_from(&(-q));
+    w.view_mut((0, n), (n, n)).copy_from(&(-a.transpose()));
+    w.view_mut((n, 0), (n, n)).copy_from(&(-a));
+    w.view_mut((n, n), (n, n)).copy_from(&(-r));
+    let mut w = (&w + w.transpose()) * 0.5;
     let mut best_diff = f64::INFINITY;
     for it in 0..100 {
-        if it == SIGN_AXIS_CHECK && best_diff > 1e-6 && has_imaginary_axis_eigenvalue(h) {
+        if it == SIGN_AXIS_CHECK && best_diff > 1e-6 && axis() {
             return Err(SignFailure::ImaginaryAxis);
         }
-        let (inv, logdet) = inverse_and_log_det(&z).ok_or_else(broke_down)?;
-        // determinant scaling c = |det Z|^(−1/n), only in the first iterations
+        let (x, logdet) = symmetric_inverse_and_log_det(&w).ok_or_else(broke_down)?;
+        // determinant scaling c = |det Z|^(−1/2n), only in the first iterations
         let c = if it < 10 {
-            (-logdet / n as f64).exp()
+            (-logdet / m as f64).exp()
         } else {
             1.0
         };
-        let next = (&z * c + inv / c) * 0.5;
-        let diff = (&next - &z).amax();
+        // next = (c W + c⁻¹ J X J)/2
+        let next = DMatrix::from_fn(m, m, |i, j| {
+            let jxj = match (i < n, j < n) {
+                (true, true) => -x[(i + n, j + n)],
+                (true, false) => x[(i + n, j - n)],
+                (false, true) => x[(i - n, j + n)],
+                (false, false) => -x[(i - n, j - n)],
+            };
+            0.5 * (c * w[(i, j)] + jxj / c)
+        });
+        let diff = (&next - &w).amax();
         let size = next.amax();
-        z = next;
+        w = next;
         if !size.is_finite() {
             return Err(broke_down());
         }
         let rel = diff / size;
         if rel <= 1e-13 && it > 2 {
-            return Ok(z);
+            return Ok(w);
         }
         if it > 12 && rel >= 0.5 * best_diff && rel <= 1e-7 {
-            return Ok(z);
+            return Ok(w);
         }
         best_diff = best_diff.min(rel);
         if it >= SIGN_STALL && best_diff > 1e-6 {
@@ -115,7 +150,7 @@ fn matrix_sign(h: &DMatrix<f64>) -> Result<DMatrix<f64>, SignFailure> {
         }
     }
     if best_diff <= 1e-7 {
-        return Ok(z);
+        return Ok(w);
     }
     Err(SignFailure::NotConverged)
 }
@@ -134,18 +169,21 @@ pub fn try_riccati(
     q: &DMatrix<f64>,
 ) -> Result<DMatrix<f64>, SignFailure> {
     let n = a.nrows();
-    let s = matrix_sign(&hamiltonian(a, r, q))?;
+    // S = sign(H) = −J W∞: S₁₁ = −W₂₁, S₁₂ = −W₂₂, S₂₁ = W₁₁, S₂₂ = W₁₂
+    let w = hamiltonian_sign(a, r, q)?;
     // (S + I)[I; P] = 0  ⇔  [S12; S22 + I] P = −[S11 + I; S21]
+    //                    ⇔  [−W22; W12 + I] P = [W21 − I; −W11]
+    let id = DMatrix::<f64>::identity(n, n);
     let mut lhs = DMatrix::zeros(2 * n, n);
     let mut rhs = DMatrix::zeros(2 * n, n);
     lhs.view_mut((0, 0), (n, n))
-        .copy_from(&s.view((0, n), (n, n)));
+        .copy_from(&(-w.view((n, n), (n, n))));
     lhs.view_mut((n, 0), (n, n))
-        .copy_from(&(s.view((n, n), (n, n)) + DMatrix::identity(n, n)));
+        .copy_from(&(w.view((0, n), (n, n)) + &id));
     rhs.view_mut((0, 0), (n, n))
-        .copy_from(&(-(s.view((0, 0), (n, n)) + DMatrix::identity(n, n))));
+        .copy_from(&(w.view((n, 0), (n, n)) - &id));
     rhs.view_mut((n, 0), (n, n))
-        .copy_from(&(-s.view((n, 0), (n, n))));
+        .copy_from(&(-w.view((0, 0), (n, n))));
     let p = least_squares(&lhs, &rhs).ok_or(SignFailure::NotConverged)?;
     let p = (&p + p.transpose()) * 0.5;
     if p.iter().any(|x| !x.is_finite()) {

@@ -72,18 +72,19 @@ fn cell_gain(f: &Flow, l: &Lifted, period: f64, width: f64) -> Option<BoundedRea
     let bq = l.quotient_cols(&b);
     let cq = l.quotient_rows(&c);
     let gamma = 1.0 / width.sqrt();
-    // necessary conditions first: the gains at z = 1 and z = −1 (one LU each) below γ
+    // a necessary condition first: the gain at z = 1 below γ (one LU of order n with
+    // n_y right-hand sides; the one at z = −1 is σ_max(D_c) of the bilinear map, which
+    // prove_discrete_gain tests first)
     let k = m22.nrows();
-    for z in [1.0, -1.0] {
-        let lu =
-            crate::linalg::inverse_and_log_det(&(DMatrix::<f64>::identity(k, k) * z - &m22))?.0;
-        let g = &cq * (lu * &bq);
-        if g.iter().all(|x| x.is_finite())
-            && crate::linalg::symmetric_eigenvalues(&(g.transpose() * &g))
-                .is_some_and(|e| e.iter().copied().fold(0.0, f64::max).sqrt() >= gamma)
-        {
-            return None;
-        }
+    let left = crate::linalg::solve(
+        &(DMatrix::<f64>::identity(k, k) - m22.transpose()),
+        &cq.transpose(),
+    )?;
+    let g = left.transpose() * &bq;
+    if crate::linalg::symmetric_eigenvalues(&(&g * g.transpose()))
+        .is_some_and(|e| e.iter().copied().fold(0.0, f64::max).sqrt() >= gamma)
+    {
+        return None;
     }
     prove_discrete_gain(&m22, &bq, &cq, gamma)
 }

@@ -38,6 +38,21 @@ pub fn prove_schur(m: &DMatrix<f64>) -> bool {
 /// Prove `‖C (zI − M)⁻¹ B‖_∞ < γ` through the bilinear map and the bounded-real
 /// inequality with feedthrough (module documentation); `None` when it could not be tried
 /// (I + M singular, σ_max(D_c) ≥ γ or the Riccati solver failed).
+///
+/// With K = (I + M)⁻¹: `A_c = K(M − I) = I − 2K`, `B_c = √2 K B`, `C_c = √2 C K`,
+/// `D_c = −C K B`. B is wide here (a Gramian root: as many columns as the flow has states)
+/// and C short (one row per DG), so the order-n_w matrix `R = γ²I − D_cᵀD_c` is never
+/// formed: with `S = γ²I − D_c D_cᵀ` (order n_y; its Cholesky factorisation is the test
+/// σ_max(D_c) < γ), `R⁻¹ D_cᵀ = D_cᵀ S⁻¹` and `R⁻¹ = γ⁻²(I + D_cᵀ S⁻¹ D_c)`, so
+///
+/// ```text
+///   Ã  = A_c + B_c D_cᵀ S⁻¹ C_c,
+///   R̃  = B_c R⁻¹ B_cᵀ = γ⁻² (B_c B_cᵀ + E S⁻¹ Eᵀ),   E = B_c D_cᵀ,
+///   Q̃  = C_cᵀ (I + D_c D_cᵀ S⁻¹) C_c,
+/// ```
+///
+/// the data of `certificate::bounded_real` (exact identities: the push-through identity and
+/// Woodbury's).
 #[allow(non_snake_case)]
 pub fn prove_discrete_gain(
     M: &DMatrix<f64>,
@@ -48,19 +63,22 @@ pub fn prove_discrete_gain(
     let n = M.nrows();
     let id = DMatrix::<f64>::identity(n, n);
     let k = crate::linalg::inverse_and_log_det(&(&id + M))?.0;
-    let ac = &k * (M - &id);
     let s2 = std::f64::consts::SQRT_2;
-    let bc = &k * B * s2;
-    let cc = C * &k * s2;
-    let dc = -(C * &k * B);
+    let ac = &id - &k * 2.0;
+    let kb = &k * B;
+    let ck = C * &k;
+    let bc = &kb * s2;
+    let cc = &ck * s2;
+    let dc = -(C * &kb);
     let ny = C.nrows();
-    let nw = B.ncols();
-    let r = DMatrix::<f64>::identity(nw, nw) * (gamma * gamma) - dc.transpose() * &dc;
-    let r_inv = r.clone().cholesky()?.inverse();
-    let at = &ac + &bc * &r_inv * dc.transpose() * &cc;
-    let rr = &bc * &r_inv * bc.transpose();
-    let qq =
-        cc.transpose() * (DMatrix::<f64>::identity(ny, ny) + &dc * &r_inv * dc.transpose()) * &cc;
+    let g2 = gamma * gamma;
+    let ddt = &dc * dc.transpose();
+    let s = DMatrix::<f64>::identity(ny, ny) * g2 - &ddt;
+    let s_inv = s.cholesky()?.inverse();
+    let e = &bc * dc.transpose();
+    let at = &ac + &e * (&s_inv * &cc);
+    let rr = (&bc * bc.transpose() + &e * &s_inv * e.transpose()) / g2;
+    let qq = cc.transpose() * (DMatrix::<f64>::identity(ny, ny) + &ddt * &s_inv) * &cc;
     let rr = (&rr + rr.transpose()) * 0.5;
     let qq = (&qq + qq.transpose()) * 0.5;
     certificate::bounded_real(&at, &rr, &qq)

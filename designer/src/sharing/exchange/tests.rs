@@ -93,25 +93,29 @@ fn discrete_proofs_bracket_computed_values() {
     let unstable = &raw * (1.05 / rho);
     assert!(prove_schur(&stable));
     assert!(!prove_schur(&unstable));
-    let b = DMatrix::from_fn(n, 2, |_, _| rng.unit() - 0.5);
-    let c = DMatrix::from_fn(3, n, |_, _| rng.unit() - 0.5);
-    let mut peak = 0.0f64;
-    for k in 0..20_000 {
-        let th = std::f64::consts::PI * k as f64 / 19_999.0;
-        let z = nalgebra::Complex::new(th.cos(), th.sin());
-        let zi = DMatrix::<nalgebra::Complex<f64>>::identity(n, n) * z
-            - stable.map(|x| nalgebra::Complex::new(x, 0.0));
-        let g = c.map(|x| nalgebra::Complex::new(x, 0.0))
-            * zi.try_inverse().unwrap()
-            * b.map(|x| nalgebra::Complex::new(x, 0.0));
-        peak = peak.max(g.singular_values()[0]);
+    // B narrower than C is tall, and B as wide as the state (a Gramian root, as in the
+    // delay cover, where the feedthrough's order-n_w matrix is handled through C's side)
+    for width in [2, n] {
+        let b = DMatrix::from_fn(n, width, |_, _| rng.unit() - 0.5);
+        let c = DMatrix::from_fn(3, n, |_, _| rng.unit() - 0.5);
+        let mut peak = 0.0f64;
+        for k in 0..20_000 {
+            let th = std::f64::consts::PI * k as f64 / 19_999.0;
+            let z = nalgebra::Complex::new(th.cos(), th.sin());
+            let zi = DMatrix::<nalgebra::Complex<f64>>::identity(n, n) * z
+                - stable.map(|x| nalgebra::Complex::new(x, 0.0));
+            let g = c.map(|x| nalgebra::Complex::new(x, 0.0))
+                * zi.try_inverse().unwrap()
+                * b.map(|x| nalgebra::Complex::new(x, 0.0));
+            peak = peak.max(g.singular_values()[0]);
+        }
+        assert!(
+            prove_discrete_gain(&stable, &b, &c, peak * 1.01)
+                .unwrap()
+                .holds
+        );
+        assert!(!prove_discrete_gain(&stable, &b, &c, peak * 0.99).is_some_and(|p| p.holds));
     }
-    assert!(
-        prove_discrete_gain(&stable, &b, &c, peak * 1.01)
-            .unwrap()
-            .holds
-    );
-    assert!(!prove_discrete_gain(&stable, &b, &c, peak * 0.99).is_some_and(|p| p.holds));
 }
 
 /// The Gramian by doubling against a fine quadrature.
