@@ -66,9 +66,8 @@ pub fn prove_discrete_gain(
     let s2 = std::f64::consts::SQRT_2;
     let ac = &id - &k * 2.0;
     let kb = &k * B;
-    let ck = C * &k;
     let bc = &kb * s2;
-    let cc = &ck * s2;
+    let cc = C * &k * s2;
     let dc = -(C * &kb);
     let ny = C.nrows();
     let g2 = gamma * gamma;
