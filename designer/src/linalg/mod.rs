@@ -29,7 +29,7 @@
 //! cost grows with n³. Every function reports a failed factorisation (singular matrix,
 //! non-finite input) as `None` (or NaN, where documented) rather than panicking.
 
-use faer::linalg::solvers::{DenseSolveCore, Solve};
+use faer::linalg::solvers::{DenseSolveCore, PartialPivLu, Solve};
 use faer::Mat;
 use nalgebra::{Complex, DMatrix, DVector};
 
@@ -148,21 +148,22 @@ pub fn max_real_eig(a: &DMatrix<f64>) -> f64 {
     spectral_abscissa(eigenvalues(a).as_slice())
 }
 
-/// Inverse of a real square matrix and log |det|; `None` if it is singular or not finite.
-pub fn inverse_and_log_det(a: &DMatrix<f64>) -> Option<(DMatrix<f64>, f64)> {
+/// faer's LU factorisation with partial pivoting of a real square matrix; `None` if the
+/// matrix is not finite or a pivot is exactly zero (singular).
+fn nonsingular_lu(a: &DMatrix<f64>) -> Option<PartialPivLu<f64>> {
     if !finite(a) {
         return None;
     }
     let lu = to_faer(a).partial_piv_lu();
     let u = lu.U();
-    let mut log_det = 0.0;
-    for k in 0..u.nrows() {
-        let d = u[(k, k)].abs();
-        if d == 0.0 {
-            return None;
-        }
-        log_det += d.ln();
-    }
+    (0..u.nrows()).all(|k| u[(k, k)] != 0.0).then_some(lu)
+}
+
+/// Inverse of a real square matrix and log |det|; `None` if it is singular or not finite.
+pub fn inverse_and_log_det(a: &DMatrix<f64>) -> Option<(DMatrix<f64>, f64)> {
+    let lu = nonsingular_lu(a)?;
+    let u = lu.U();
+    let log_det: f64 = (0..u.nrows()).map(|k| u[(k, k)].abs().ln()).sum();
     let inv = to_nalgebra(&lu.inverse());
     (finite(&inv) && log_det.is_finite()).then_some((inv, log_det))
 }
@@ -178,14 +179,10 @@ pub fn expm(m: &DMatrix<f64>) -> Option<DMatrix<f64>> {
 /// `A⁻¹ R A⁻ᵀ` for a real square A (one LU with partial pivoting, two solves); `None` if A
 /// is singular or a result is not finite.
 pub fn inverse_congruence(a: &DMatrix<f64>, r: &DMatrix<f64>) -> Option<DMatrix<f64>> {
-    if !(finite(a) && finite(r)) {
+    if !finite(r) {
         return None;
     }
-    let lu = to_faer(a).partial_piv_lu();
-    let u = lu.U();
-    if (0..u.nrows()).any(|k| u[(k, k)] == 0.0) {
-        return None;
-    }
+    let lu = nonsingular_lu(a)?;
     let x = lu.solve(to_faer(r));
     let y = to_nalgebra(&lu.solve(x.transpose()));
     finite(&y).then_some(y)
@@ -194,14 +191,10 @@ pub fn inverse_congruence(a: &DMatrix<f64>, r: &DMatrix<f64>) -> Option<DMatrix<
 /// `A⁻¹ B` for a real square A by LU with partial pivoting; `None` if A is singular or a
 /// result is not finite.
 pub fn solve(a: &DMatrix<f64>, b: &DMatrix<f64>) -> Option<DMatrix<f64>> {
-    if !(finite(a) && finite(b)) {
+    if !finite(b) {
         return None;
     }
-    let lu = to_faer(a).partial_piv_lu();
-    let u = lu.U();
-    if (0..u.nrows()).any(|k| u[(k, k)] == 0.0) {
-        return None;
-    }
+    let lu = nonsingular_lu(a)?;
     let x = to_nalgebra(&lu.solve(to_faer(b)));
     finite(&x).then_some(x)
 }
