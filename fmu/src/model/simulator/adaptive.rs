@@ -7,12 +7,13 @@
 //! [`crate::model::limits`].
 
 use super::cache::{lookup, matrix_key, store};
+use super::sparse::LoopMatrix;
 use super::{max_substeps, Simulator, StepStats};
 use crate::model::equations::v_index;
 use crate::model::integrate::{dopri5_hybrid, Budget, Failure, Hybrid, Surface, Switch, CPL_RTOL};
 use crate::model::limits::{LimitMode, LimitModel};
 use crate::model::{Divergence, Inputs, ModelError, Parameters, State};
-use nalgebra::{DMatrix, DVector};
+use nalgebra::DVector;
 use std::sync::Arc;
 
 impl Simulator {
@@ -30,7 +31,7 @@ impl Simulator {
         let a = match lookup(&mut self.matrices, &key) {
             Some(a) => a,
             None => {
-                let a = Arc::new(self.plant.matrix(p, u));
+                let a = Arc::new(LoopMatrix::new(self.plant.matrix(p, u)));
                 store(&mut self.matrices, key, a.clone());
                 a
             }
@@ -39,7 +40,7 @@ impl Simulator {
         let limits = p
             .limits
             .enabled
-            .then(|| LimitModel::new(plant, p, &u.w_c, &a, c));
+            .then(|| LimitModel::new(plant, p, &u.w_c, &a.dense, c));
         let mut x = self.x0.clone();
         let mut mode = LoopMode {
             limits: limits.as_ref().map_or(
@@ -110,7 +111,7 @@ struct LoopMode {
 /// currents on their frozen branches of g(V) (analytically continued across V_th), and the
 /// limits' field in the frozen modes. Surface ids: the loads' first, then the limits'.
 struct ClosedLoop<'a> {
-    a: &'a DMatrix<f64>,
+    a: &'a LoopMatrix,
     c: &'a DVector<f64>,
     /// The simulated plant's filter capacitances C_ti (F).
     c_t: &'a [f64],
@@ -126,10 +127,7 @@ impl Hybrid for ClosedLoop<'_> {
     type Mode = LoopMode;
 
     fn rhs(&mut self, x: &[f64], mode: &LoopMode, dx: &mut [f64]) {
-        let xv = nalgebra::DVectorView::from_slice(x, x.len());
-        let mut d = nalgebra::DVectorViewMut::from_slice(dx, x.len());
-        d.copy_from(self.c);
-        d.gemv(1.0, self.a, &xv, 1.0);
+        self.a.affine(self.c.as_slice(), x, dx);
         let v_th2 = self.v_th * self.v_th;
         for (k, &i) in self.cpl.iter().enumerate() {
             let v = x[v_index(i)];

@@ -12,6 +12,7 @@
 //! * `adaptive` — the adaptive step: the closed loop as a hybrid system (constant-power
 //!   branches, limit modes) for the event-locating integrator;
 //! * `cache` — the step matrices' cache keys and most-recently-used lists;
+//! * `sparse` — the adaptive path's A, dense and by compressed rows;
 //! * `kernel` — the cached exact step ([`StepMatrix`](kernel::StepMatrix)) and its
 //!   panel mat-vec kernel.
 //!
@@ -22,6 +23,7 @@
 mod adaptive;
 mod cache;
 mod kernel;
+mod sparse;
 mod step;
 
 use super::closed_loop::Plant;
@@ -95,7 +97,7 @@ pub struct Simulator {
     /// Most recently used first: (key, step matrix) for exact steps.
     steps: Vec<(Vec<u64>, Arc<StepMatrix>)>,
     /// (key, A) for the adaptive path.
-    matrices: Vec<(Vec<u64>, Arc<DMatrix<f64>>)>,
+    matrices: Vec<(Vec<u64>, Arc<sparse::LoopMatrix>)>,
     /// Per-component absolute tolerances of the adaptive integrator.
     atol: Vec<f64>,
     /// Per-component natural scales (V for voltages, A for currents, V·s for integrators).
