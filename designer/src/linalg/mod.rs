@@ -25,6 +25,10 @@
 //!   solution of `AᵀP + PA + P R P + Q = 0` and of the Lyapunov equation by the matrix sign
 //!   function of the [`hamiltonian`], with its imaginary-axis test.
 //!
+//! * [`product`], [`product_tn`]: `A B` and `Aᵀ B` by faer's blocked product on one
+//!   thread (nalgebra's `*` goes to `matrixmultiply`, which at orders 400–1 000 took
+//!   1.2–1.6× the time on both cores of what faer takes on one).
+//!
 //! nalgebra's own decompositions are unblocked; faer's are used for every operation whose
 //! cost grows with n³. Every function reports a failed factorisation (singular matrix,
 //! non-finite input) as `None` (or NaN, where documented) rather than panicking.
@@ -375,6 +379,37 @@ pub fn psd_sqrt(m: &DMatrix<f64>) -> Option<DMatrix<f64>> {
     finite(&root).then_some(root)
 }
 
+/// `A B` by faer's product, sequential (module documentation); panics on mismatched
+/// shapes, as nalgebra's `*` does.
+pub fn product(a: &DMatrix<f64>, b: &DMatrix<f64>) -> DMatrix<f64> {
+    assert_eq!(a.ncols(), b.nrows(), "product: shapes do not match");
+    let mut c = DMatrix::<f64>::zeros(a.nrows(), b.ncols());
+    faer::linalg::matmul::matmul(
+        faer::MatMut::from_column_major_slice_mut(c.as_mut_slice(), a.nrows(), b.ncols()),
+        faer::Accum::Replace,
+        faer::MatRef::from_column_major_slice(a.as_slice(), a.nrows(), a.ncols()),
+        faer::MatRef::from_column_major_slice(b.as_slice(), b.nrows(), b.ncols()),
+        1.0,
+        faer::Par::Seq,
+    );
+    c
+}
+
+/// `Aᵀ B` by faer's product, sequential, without forming Aᵀ.
+pub fn product_tn(a: &DMatrix<f64>, b: &DMatrix<f64>) -> DMatrix<f64> {
+    assert_eq!(a.nrows(), b.nrows(), "product_tn: shapes do not match");
+    let mut c = DMatrix::<f64>::zeros(a.ncols(), b.ncols());
+    faer::linalg::matmul::matmul(
+        faer::MatMut::from_column_major_slice_mut(c.as_mut_slice(), a.ncols(), b.ncols()),
+        faer::Accum::Replace,
+        faer::MatRef::from_column_major_slice(a.as_slice(), a.nrows(), a.ncols()).transpose(),
+        faer::MatRef::from_column_major_slice(b.as_slice(), b.nrows(), b.ncols()),
+        1.0,
+        faer::Par::Seq,
+    );
+    c
+}
+
 /// Whether the Cholesky factorisation of a real symmetric matrix (lower triangle) exists
 /// with positive pivots: a proof of positive definiteness up to rounding in the pivots.
 pub fn cholesky_succeeds(m: &DMatrix<f64>) -> bool {
@@ -514,6 +549,20 @@ pub fn top_generalised_gram(
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    /// faer's products equal nalgebra's on rectangular shapes (to rounding).
+    #[test]
+    fn the_products_are_nalgebras() {
+        let a = DMatrix::from_fn(37, 23, |i, j| ((i * 7 + j * 13) % 17) as f64 * 0.3 - 2.1);
+        let b = DMatrix::from_fn(23, 41, |i, j| ((i * 3 + j * 5) % 11) as f64 * 0.7 - 3.3);
+        let c = DMatrix::from_fn(37, 41, |i, j| (i as f64 - j as f64 * 0.5).sin());
+        let close = |x: &DMatrix<f64>, y: &DMatrix<f64>| {
+            x.shape() == y.shape() && (x - y).amax() <= 1e-12 * (1.0 + y.amax())
+        };
+        assert!(close(&product(&a, &b), &(&a * &b)));
+        assert!(close(&product_tn(&a, &c), &(a.transpose() * &c)));
+        assert!(close(&product_tn(&c, &a), &(c.transpose() * &a)));
+    }
 
     pub(super) fn pseudo_random(n: usize, m: usize, seed: u64) -> DMatrix<f64> {
         let mut s = seed;

@@ -213,8 +213,7 @@ pub fn lyapunov(a: &DMatrix<f64>, q: &DMatrix<f64>) -> Option<DMatrix<f64>> {
             1.0
         };
         let next = (&ak * c + &inv / c) * 0.5;
-        let inv_t = inv.transpose();
-        qk = (&qk * c + (&inv_t * &qk * &inv) / c) * 0.5;
+        qk = (&qk * c + super::product_tn(&inv, &super::product(&qk, &inv)) / c) * 0.5;
         let diff = (&next - &ak).amax() / next.amax();
         ak = next;
         if !diff.is_finite() {

@@ -13,7 +13,10 @@
 //! ```
 //!
 //! The first candidate is the Lyapunov matrix of the box's centre (AcᵀP + PAc = −I, by
-//! [`crate::linalg::riccati`] with R = 0), which often already satisfies the vertex
+//! [`crate::linalg::lyapunov`]: the sign iteration on Ac alone, order n, where the
+//! Hamiltonian's of [`crate::linalg::riccati`] with R = 0 is of order 2n and, when it has
+//! not converged in 12 steps, pays an eigen-decomposition of order 2n to rule out an
+//! imaginary-axis eigenvalue that a Hurwitz Ac cannot have), which often already satisfies the vertex
 //! inequalities; otherwise, for at most 30 states, the LMI is solved on Clarabel
 //! ([`crate::lmi`], ε = 10⁻⁶ · scale, minimising tr P). By convexity,
 //! `A(s,θ)ᵀ P + P A(s,θ) ≺ 0` on the whole box, so V = xᵀPx proves exponential stability
@@ -136,9 +139,7 @@ pub fn certify_box(
         let m = fam.at(&(&y * s), g * k, g * k_p);
         DMatrix::from_fn(n, n, |i, j| m[(i, j)] * dscale[j] / dscale[i])
     };
-    if let Some(p0) =
-        crate::linalg::riccati(&centre, &DMatrix::zeros(n, n), &DMatrix::identity(n, n))
-    {
+    if let Some(p0) = crate::linalg::lyapunov(&centre, &DMatrix::identity(n, n)) {
         let c = check(
             &vertices,
             &p0,
@@ -207,7 +208,9 @@ fn check(
     let mut lmi_min = f64::INFINITY;
     let mut holds = crate::linalg::is_positive_definite(&pv);
     for v in vertices {
-        let neg = -(v.transpose() * &pv + &pv * v);
+        // vᵀP + P v = (P v)ᵀ + P v, P symmetric
+        let pv_v = crate::linalg::product(&pv, v);
+        let neg = -(pv_v.transpose() + &pv_v);
         lmi_min = lmi_min.min(crate::linalg::min_eig(&neg));
         holds &= crate::linalg::is_positive_definite(&neg);
     }

@@ -6,7 +6,7 @@
 
 use crate::certificate::{self, BoundedReal};
 use crate::linalg::expm;
-use crate::linalg::{balancing, is_positive_definite};
+use crate::linalg::{balancing, is_positive_definite, product, product_tn};
 use nalgebra::DMatrix;
 
 /// Prove ρ(m) < 1 by a Stein matrix and Cholesky (module documentation): true when P ≻ 0
@@ -19,7 +19,7 @@ pub fn prove_schur(m: &DMatrix<f64>) -> bool {
     let mut p = DMatrix::<f64>::identity(n, n);
     let mut mk = mb.clone();
     for _ in 0..40 {
-        let add = mk.transpose() * &p * &mk;
+        let add = product_tn(&mk, &product(&p, &mk));
         let size = add.amax();
         p += &add;
         if !p.iter().all(|x| x.is_finite()) {
@@ -28,10 +28,10 @@ pub fn prove_schur(m: &DMatrix<f64>) -> bool {
         if size <= 1e-15 * p.amax() {
             break;
         }
-        mk = &mk * &mk;
+        mk = product(&mk, &mk);
     }
     let p = (&p + p.transpose()) * 0.5;
-    let gap = &p - mb.transpose() * &p * &mb;
+    let gap = &p - product_tn(&mb, &product(&p, &mb));
     is_positive_definite(&p) && is_positive_definite(&gap)
 }
 
