@@ -27,7 +27,7 @@
 //!
 //! * [`product`], [`product_tn`]: `A B` and `Aᵀ B` by faer's blocked product on one
 //!   thread (nalgebra's `*` goes to `matrixmultiply`, which at orders 400–1 000 took
-//!   1.2–1.6× the time on both cores of what faer takes on one).
+//!   1.2–1.6× faer's time, both on one core).
 //!
 //! nalgebra's own decompositions are unblocked; faer's are used for every operation whose
 //! cost grows with n³. Every function reports a failed factorisation (singular matrix,
