@@ -17,8 +17,8 @@
 //! Hamiltonian's of [`crate::linalg::riccati`] with R = 0 is of order 2n and, when it has
 //! not converged in 12 steps, pays an eigen-decomposition of order 2n to rule out an
 //! imaginary-axis eigenvalue, which a Hurwitz Ac cannot have), which often already
-//! satisfies the vertex inequalities; otherwise, for at most 30 states, the LMI is solved on Clarabel
-//! ([`crate::lmi`], ε = 10⁻⁶ · scale, minimising tr P). By convexity,
+//! satisfies the vertex inequalities; otherwise, for at most 30 states, the LMI is solved
+//! on Clarabel ([`crate::lmi`], ε = 10⁻⁶ · scale, minimising tr P). By convexity,
 //! `A(s,θ)ᵀ P + P A(s,θ) ≺ 0` on the whole box, so V = xᵀPx proves exponential stability
 //! of every load scaling and gain scaling in the box — even when they vary in time
 //! (quadratic stability). The solver only proposes P: the certificate **holds** only when
