@@ -379,35 +379,35 @@ pub fn psd_sqrt(m: &DMatrix<f64>) -> Option<DMatrix<f64>> {
     finite(&root).then_some(root)
 }
 
-/// `A B` by faer's product, sequential (module documentation); panics on mismatched
+/// A view of nalgebra's column-major storage as a faer matrix (no copy).
+fn view(a: &DMatrix<f64>) -> faer::MatRef<'_, f64> {
+    faer::MatRef::from_column_major_slice(a.as_slice(), a.nrows(), a.ncols())
+}
+
+/// `a b` of two faer views into a new nalgebra matrix, sequential; panics on mismatched
 /// shapes, as nalgebra's `*` does.
-pub fn product(a: &DMatrix<f64>, b: &DMatrix<f64>) -> DMatrix<f64> {
+fn faer_product(a: faer::MatRef<'_, f64>, b: faer::MatRef<'_, f64>) -> DMatrix<f64> {
     assert_eq!(a.ncols(), b.nrows(), "product: shapes do not match");
     let mut c = DMatrix::<f64>::zeros(a.nrows(), b.ncols());
     faer::linalg::matmul::matmul(
         faer::MatMut::from_column_major_slice_mut(c.as_mut_slice(), a.nrows(), b.ncols()),
         faer::Accum::Replace,
-        faer::MatRef::from_column_major_slice(a.as_slice(), a.nrows(), a.ncols()),
-        faer::MatRef::from_column_major_slice(b.as_slice(), b.nrows(), b.ncols()),
+        a,
+        b,
         1.0,
         faer::Par::Seq,
     );
     c
 }
 
+/// `A B` by faer's product, sequential (module documentation).
+pub fn product(a: &DMatrix<f64>, b: &DMatrix<f64>) -> DMatrix<f64> {
+    faer_product(view(a), view(b))
+}
+
 /// `Aᵀ B` by faer's product, sequential, without forming Aᵀ.
 pub fn product_tn(a: &DMatrix<f64>, b: &DMatrix<f64>) -> DMatrix<f64> {
-    assert_eq!(a.nrows(), b.nrows(), "product_tn: shapes do not match");
-    let mut c = DMatrix::<f64>::zeros(a.ncols(), b.ncols());
-    faer::linalg::matmul::matmul(
-        faer::MatMut::from_column_major_slice_mut(c.as_mut_slice(), a.ncols(), b.ncols()),
-        faer::Accum::Replace,
-        faer::MatRef::from_column_major_slice(a.as_slice(), a.nrows(), a.ncols()).transpose(),
-        faer::MatRef::from_column_major_slice(b.as_slice(), b.nrows(), b.ncols()),
-        1.0,
-        faer::Par::Seq,
-    );
-    c
+    faer_product(view(a).transpose(), view(b))
 }
 
 /// Whether the Cholesky factorisation of a real symmetric matrix (lower triangle) exists
